@@ -1,0 +1,1 @@
+"""The flocking laws: pure numpy, no I/O, vectorised over all vehicles."""

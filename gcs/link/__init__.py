@@ -1,0 +1,1 @@
+"""MAVLink I/O: transports, live vehicle state, sans-IO protocol state machines."""

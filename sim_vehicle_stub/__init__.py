@@ -1,0 +1,1 @@
+"""A MAVLink vehicle emulator that real clients accept as a PX4 or an ArduPilot multicopter."""

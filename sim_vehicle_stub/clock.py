@@ -1,0 +1,37 @@
+"""One notion of time for the emulator and the GCS, optionally running faster than real time.
+
+Simulated seconds advance ``speedup`` times faster than the wall clock. The in-process demo
+hands the same ``SimClock`` to the emulator and to the ground station so both agree on time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+
+class SimClock:
+    """Simulated time = speedup x (wall time since start), starting at ``t0`` seconds."""
+
+    def __init__(self, speedup: float = 1.0, t0: float = 0.0) -> None:
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.speedup = float(speedup)
+        self._t0 = float(t0)
+        self._wall0 = time.monotonic()
+
+    def now(self) -> float:
+        """Simulated seconds since the clock started (plus t0)."""
+        return self._t0 + (time.monotonic() - self._wall0) * self.speedup
+
+    def wall_of(self, sim_seconds: float) -> float:
+        """Wall-clock duration of a simulated interval."""
+        return sim_seconds / self.speedup
+
+    async def sleep(self, sim_seconds: float) -> None:
+        """Sleep for a simulated interval."""
+        await asyncio.sleep(max(0.0, sim_seconds) / self.speedup)
+
+    async def sleep_until(self, sim_time: float) -> None:
+        """Sleep until the simulated clock reads ``sim_time`` (returns at once if past)."""
+        await asyncio.sleep(max(0.0, sim_time - self.now()) / self.speedup)
