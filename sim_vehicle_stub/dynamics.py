@@ -103,4 +103,6 @@ class Fleet:
         # battery
         speed = np.linalg.norm(self.v, axis=1)
         drain = (m.drain_hover_pct_s + m.drain_speed_pct_s_per_mps * speed) * dt
-        self.battery = np.maximum(0.0, self.battery - np.where(airborne | self.motors_on, drain, 0.0))
+        self.battery = np.maximum(
+            0.0, self.battery - np.where(airborne | self.motors_on, drain, 0.0)
+        )
