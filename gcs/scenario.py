@@ -7,11 +7,17 @@ gives it, the line.
 
 from __future__ import annotations
 
+import json
+import math
+import re
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gcs.frames import Origin
 
@@ -72,3 +78,451 @@ class Scenario:
 
     def rank_of(self, mission: str) -> int:
         return self.ranks[mission]
+
+
+# --- loading ---------------------------------------------------------------------------------
+
+SCENARIO_FILE = "scenario.toml"
+PRIORITIES_FILE = "priorities.toml"
+
+_STRICT = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class _OriginModel(BaseModel):
+    model_config = _STRICT
+    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)]
+    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)]
+    alt_m: float
+
+
+class _SeparationModel(BaseModel):
+    model_config = _STRICT
+    collision_distance_m: Annotated[float, Field(gt=0.0)]
+    safe_distance_m: Annotated[float, Field(gt=0.0)]
+
+    @model_validator(mode="after")
+    def _safe_beyond_collision(self) -> _SeparationModel:
+        if self.safe_distance_m <= self.collision_distance_m:
+            raise ValueError("safe_distance_m must be greater than collision_distance_m")
+        return self
+
+
+class _GeofenceModel(BaseModel):
+    """Either a box (min, max) or a .plan geoFence with altitude bounds (min_z, max_z)."""
+
+    model_config = _STRICT
+    min: Vec3 | None = None
+    max: Vec3 | None = None
+    plan: Annotated[str, Field(min_length=1)] | None = None
+    min_z: float | None = None
+    max_z: float | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> _GeofenceModel:
+        box = self.min is not None or self.max is not None
+        if box == (self.plan is not None):
+            raise ValueError("give either min and max, or plan with min_z and max_z")
+        if box:
+            if (
+                self.min is None
+                or self.max is None
+                or self.min_z is not None
+                or self.max_z is not None
+            ):
+                raise ValueError("a box geofence needs exactly min = [x, y, z] and max = [x, y, z]")
+            if any(lo >= hi for lo, hi in zip(self.min, self.max, strict=True)):
+                raise ValueError("min must be below max on every axis")
+        else:
+            if self.min_z is None or self.max_z is None:
+                raise ValueError("a plan geofence needs min_z and max_z")
+            if self.min_z >= self.max_z:
+                raise ValueError("min_z must be below max_z")
+        return self
+
+
+class _VehicleModel(BaseModel):
+    model_config = _STRICT
+    sysid: Annotated[int, Field(ge=1, le=255)]
+    mission: Annotated[str, Field(min_length=1)]
+    battery_pct: Annotated[float, Field(ge=0.0, le=100.0)]
+    start: Vec3
+    target: Vec3 | None = None
+    route: Annotated[list[Vec3], Field(min_length=1)] | None = None
+    route_file: Annotated[str, Field(min_length=1)] | None = None
+    cruise_speed_mps: Annotated[float, Field(gt=0.0)]
+
+    @model_validator(mode="after")
+    def _one_route(self) -> _VehicleModel:
+        given = [k for k in ("target", "route", "route_file") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError("give exactly one of target, route or route_file")
+        return self
+
+
+class _ScenarioModel(BaseModel):
+    model_config = _STRICT
+    name: Annotated[str, Field(min_length=1)] | None = None
+    priorities: Annotated[str, Field(min_length=1)] | None = None
+    ranks: dict[str, Annotated[int, Field(ge=1)]] | None = None
+    origin: _OriginModel
+    separation: _SeparationModel
+    geofence: _GeofenceModel | None = None
+    law: dict[str, Any] | None = None
+    vehicles: Annotated[list[_VehicleModel], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _one_priority_source(self) -> _ScenarioModel:
+        if (self.priorities is None) == (self.ranks is None):
+            raise ValueError("give exactly one of priorities = FILE or an inline [ranks] table")
+        return self
+
+
+class _PrioritiesModel(BaseModel):
+    model_config = _STRICT
+    ranks: Annotated[
+        dict[Annotated[str, Field(min_length=1)], Annotated[int, Field(ge=1)]],
+        Field(min_length=1),
+    ]
+
+
+def _field_path(loc: tuple[int | str, ...]) -> str:
+    """('vehicles', 2, 'start') -> 'vehicles[2].start'."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
+
+
+def _find_line(text: str, loc: tuple[int | str, ...]) -> int | None:
+    """Best-effort 1-based line of the TOML key at ``loc`` (or of its table header)."""
+    lines = text.splitlines()
+    sections: list[tuple[str, int, int]] = []  # (table name, index within array, header line)
+    counts: dict[str, int] = {}
+    for i, line in enumerate(lines):
+        m = _HEADER.match(line)
+        if m:
+            name = m.group(2).strip()
+            idx = counts.get(name, 0)
+            counts[name] = idx + 1
+            sections.append((name, idx if m.group(1) == "[[" else -1, i))
+
+    def key_line(start: int, end: int, key: str) -> int | None:
+        pattern = re.compile(rf"^\s*\"?{re.escape(key)}\"?\s*=")
+        for j in range(start, end):
+            if pattern.match(lines[j]):
+                return j + 1
+        return None
+
+    def section_span(name: str, index: int) -> tuple[int, int] | None:
+        for k, (n, idx, header) in enumerate(sections):
+            if n == name and idx == index:
+                end = sections[k + 1][2] if k + 1 < len(sections) else len(lines)
+                return header, end
+        return None
+
+    first_header = sections[0][2] if sections else len(lines)
+    if not loc:
+        return None
+    head = str(loc[0])
+    if len(loc) >= 2 and isinstance(loc[1], int):
+        span = section_span(head, loc[1])
+        if span:
+            key = loc[2] if len(loc) >= 3 and isinstance(loc[2], str) else None
+            found = key_line(span[0] + 1, span[1], key) if key else None
+            return found or span[0] + 1
+    span = section_span(head, -1)
+    if span:
+        key = loc[1] if len(loc) >= 2 and isinstance(loc[1], str) else None
+        found = key_line(span[0] + 1, span[1], key) if key else None
+        return found or span[0] + 1
+    return key_line(0, first_header, head)
+
+
+def _error(path: Path, text: str | None, loc: tuple[int | str, ...], message: str) -> ScenarioError:
+    line = _find_line(text, loc) if text is not None else None
+    where = f"{path}: line {line}" if line else f"{path}"
+    field_name = _field_path(loc)
+    return ScenarioError(
+        f"{where}: {field_name}: {message}" if field_name else f"{where}: {message}"
+    )
+
+
+def _describe(err: dict[str, Any]) -> str:
+    """One pydantic error -> a short human message."""
+    kind = err.get("type", "")
+    if kind == "missing":
+        return "missing"
+    if kind == "extra_forbidden":
+        return "unknown field"
+    msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+    if "input" in err and kind not in ("model_type",) and not isinstance(err["input"], dict):
+        shown = repr(err["input"])
+        msg += f" (got {shown[:40]})"
+    return msg
+
+
+def _read_toml(path: Path, what: str) -> tuple[str, dict[str, Any]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read {what} ({exc})") from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc)
+        m = re.search(r"\(at line (\d+), column (\d+)\)", msg)
+        if m:
+            msg = msg[: m.start()].strip()
+            raise ScenarioError(
+                f"{path}: line {m.group(1)}: TOML syntax error: {msg} (column {m.group(2)})"
+            ) from None
+        raise ScenarioError(f"{path}: TOML syntax error: {msg}") from None
+
+
+def _validate(model: type[BaseModel], data: dict[str, Any], path: Path, text: str) -> Any:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors()
+        first = errors[0]
+        loc = tuple(first.get("loc", ()))
+        message = _describe(first)
+        if len(errors) > 1:
+            message += f" (and {len(errors) - 1} more)"
+        raise _error(path, text, loc, message) from None
+
+
+def load_priorities(path: str | Path) -> dict[str, int]:
+    """Mission type -> rank (1 = most urgent) from a priority TOML file with a [ranks] table."""
+    path = Path(path)
+    text, data = _read_toml(path, "priority file")
+    model = _validate(_PrioritiesModel, data, path, text)
+    return dict(model.ranks)
+
+
+def _resolve_scenario_path(path: Path) -> Path:
+    if path.is_dir():
+        candidate = path / SCENARIO_FILE
+        if not candidate.is_file():
+            raise ScenarioError(f"{path}: directory has no {SCENARIO_FILE}")
+        return candidate
+    if not path.exists():
+        raise ScenarioError(f"{path}: scenario not found")
+    return path
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario directory (holding scenario.toml) or a scenario .toml file."""
+    from gcs.mission_files import fence_bounds_enu, load_mission, mission_route_enu
+
+    file = _resolve_scenario_path(Path(path))
+    text, data = _read_toml(file, "scenario file")
+    model: _ScenarioModel = _validate(_ScenarioModel, data, file, text)
+    base = file.parent
+    origin = Origin(model.origin.lat_deg, model.origin.lon_deg, model.origin.alt_m)
+
+    if model.priorities is not None:
+        ranks = load_priorities(base / model.priorities)
+    else:
+        ranks = dict(model.ranks or {})
+        if not ranks:
+            raise _error(file, text, ("ranks",), "empty")
+
+    geofence = None
+    if model.geofence is not None:
+        g = model.geofence
+        if g.plan is not None:
+            fence_plan = load_mission(base / g.plan)
+            lo_xy, hi_xy = fence_bounds_enu(fence_plan, origin, where=str(base / g.plan))
+            geofence = Geofence(
+                np.array([lo_xy[0], lo_xy[1], g.min_z], dtype=float),
+                np.array([hi_xy[0], hi_xy[1], g.max_z], dtype=float),
+            )
+        else:
+            geofence = Geofence(np.array(g.min, dtype=float), np.array(g.max, dtype=float))
+
+    if model.law is not None:
+        for key, value in model.law.items():
+            bad = isinstance(value, float) and not math.isfinite(value)
+            if bad or not isinstance(value, int | float | bool | str):
+                raise _error(file, text, ("law", key), "must be a finite number, bool or string")
+
+    vehicles: list[VehicleSpec] = []
+    seen: dict[int, int] = {}
+    for i, v in enumerate(model.vehicles):
+        if v.sysid in seen:
+            raise _error(
+                file,
+                text,
+                ("vehicles", i, "sysid"),
+                f"duplicate sysid {v.sysid} (also vehicles[{seen[v.sysid]}])",
+            )
+        seen[v.sysid] = i
+        if v.mission not in ranks:
+            known = ", ".join(sorted(ranks))
+            raise _error(
+                file,
+                text,
+                ("vehicles", i, "mission"),
+                f"unknown mission type {v.mission!r} (priority file has: {known})",
+            )
+        start = np.array(v.start, dtype=float)
+        if v.route_file is not None:
+            mission_path = base / v.route_file
+            route = mission_route_enu(load_mission(mission_path), origin, start, str(mission_path))
+        elif v.route is not None:
+            route = np.array(v.route, dtype=float)
+        else:
+            route = np.array([v.target], dtype=float)
+        spec = VehicleSpec(
+            v.sysid, v.mission, float(v.battery_pct), start, route, v.cruise_speed_mps
+        )
+        if spec.real_distance_m <= 0.0:
+            key = (
+                "target"
+                if v.target is not None
+                else ("route" if v.route is not None else "route_file")
+            )
+            raise _error(
+                file, text, ("vehicles", i, key), "route has zero length (target equals start)"
+            )
+        if geofence is not None:
+            pts = spec.waypoints
+            outside = np.any((pts < geofence.min_xyz) | (pts > geofence.max_xyz), axis=1)
+            if outside.any():
+                k = int(np.argmax(outside))
+                what = "start" if k == 0 else f"route point {k - 1}"
+                raise _error(
+                    file,
+                    text,
+                    ("vehicles", i),
+                    f"{what} {pts[k].round(3).tolist()} lies outside the geofence",
+                )
+        vehicles.append(spec)
+
+    extra: dict[str, Any] = {}
+    if model.law is not None:
+        extra["law"] = dict(model.law)
+    name = model.name or (file.parent.name if file.name == SCENARIO_FILE else file.stem)
+    return Scenario(
+        name=name,
+        path=file,
+        origin=origin,
+        collision_distance_m=model.separation.collision_distance_m,
+        safe_distance_m=model.separation.safe_distance_m,
+        vehicles=vehicles,
+        ranks=ranks,
+        geofence=geofence,
+        extra=extra,
+    )
+
+
+# --- writing ---------------------------------------------------------------------------------
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        return repr(float(value))
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, list | tuple | np.ndarray):
+        return "[" + ", ".join(_toml_value(x) for x in list(value)) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def save_scenario(scenario: Scenario, out_dir: str | Path) -> Path:
+    """Write ``scenario`` as a directory (scenario.toml + priorities.toml) that loads back equal.
+
+    Routes are written out in full (route = [...]); a mission file a route came from is not kept.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ranks = ["[ranks]"] + [f"{json.dumps(m)} = {r}" for m, r in scenario.ranks.items()]
+    (out / PRIORITIES_FILE).write_text("\n".join(ranks) + "\n", encoding="utf-8")
+    o = scenario.origin
+    rows = [
+        f"name = {_toml_value(scenario.name)}",
+        f"priorities = {_toml_value(PRIORITIES_FILE)}",
+        "",
+        "[origin]",
+        f"lat_deg = {_toml_value(o.lat_deg)}",
+        f"lon_deg = {_toml_value(o.lon_deg)}",
+        f"alt_m = {_toml_value(o.alt_m)}",
+        "",
+        "[separation]",
+        f"collision_distance_m = {_toml_value(scenario.collision_distance_m)}",
+        f"safe_distance_m = {_toml_value(scenario.safe_distance_m)}",
+    ]
+    if scenario.geofence is not None:
+        rows += [
+            "",
+            "[geofence]",
+            f"min = {_toml_value(scenario.geofence.min_xyz)}",
+            f"max = {_toml_value(scenario.geofence.max_xyz)}",
+        ]
+    law = scenario.extra.get("law")
+    if law:
+        rows += ["", "[law]"] + [f"{k} = {_toml_value(v)}" for k, v in law.items()]
+    for v in scenario.vehicles:
+        rows += [
+            "",
+            "[[vehicles]]",
+            f"sysid = {_toml_value(v.sysid)}",
+            f"mission = {_toml_value(v.mission)}",
+            f"battery_pct = {_toml_value(float(v.battery_pct))}",
+            f"start = {_toml_value(np.asarray(v.start, dtype=float))}",
+        ]
+        route = np.asarray(v.route, dtype=float)
+        if route.shape[0] == 1:
+            rows.append(f"target = {_toml_value(route[0])}")
+        else:
+            rows.append(f"route = {_toml_value(route)}")
+        rows.append(f"cruise_speed_mps = {_toml_value(float(v.cruise_speed_mps))}")
+    path = out / SCENARIO_FILE
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return path
+
+
+def scenarios_equal(a: Scenario, b: Scenario) -> bool:
+    """Same content (the source path is not compared): for write/read round trips."""
+    if (a.name, a.origin, a.ranks) != (b.name, b.origin, b.ranks):
+        return False
+    if (a.collision_distance_m, a.safe_distance_m) != (b.collision_distance_m, b.safe_distance_m):
+        return False
+    if (a.geofence is None) != (b.geofence is None):
+        return False
+    if (
+        a.geofence is not None
+        and b.geofence is not None
+        and not (
+            np.array_equal(a.geofence.min_xyz, b.geofence.min_xyz)
+            and np.array_equal(a.geofence.max_xyz, b.geofence.max_xyz)
+        )
+    ):
+        return False
+    if a.extra.get("law") != b.extra.get("law") or len(a.vehicles) != len(b.vehicles):
+        return False
+    for va, vb in zip(a.vehicles, b.vehicles, strict=True):
+        if (va.sysid, va.mission, va.battery_pct, va.cruise_speed_mps) != (
+            vb.sysid,
+            vb.mission,
+            vb.battery_pct,
+            vb.cruise_speed_mps,
+        ):
+            return False
+        if not (np.array_equal(va.start, vb.start) and np.array_equal(va.route, vb.route)):
+            return False
+    return True
