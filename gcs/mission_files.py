@@ -778,7 +778,8 @@ def mission_route_enu(
     Relative-altitude frames are above the plan's home (or the origin when the file has no
     home); AMSL frames are converted through the origin altitude. Take-off/landing without
     coordinates happen above/below the previous point (the start for the first). Return to
-    launch flies to above home at the current altitude, then down to home. Non-navigation items are skipped.
+    launch flies to above home at the current altitude, then down to home. Items that do not
+    move the vehicle are skipped.
     """
     label = where or str(plan.source or "<mission>")
     home_alt = plan.home[2] if plan.home is not None else origin.alt_m
