@@ -1,0 +1,341 @@
+"""Mission protocol, client side, sans-IO: upload, download and the read-back check.
+
+Upload: MISSION_COUNT -> (vehicle) MISSION_REQUEST_INT/MISSION_REQUEST(seq) -> MISSION_ITEM_INT
+... -> (vehicle) MISSION_ACK. Requests may come in any order, twice, or not at all (lost); every
+request is answered, and when the vehicle goes quiet the last message is sent again, up to
+``retries`` times in a row. Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> request each item
+in turn -> MISSION_ACK. Items are ``gcs.mission_files.MissionItem`` both ways.
+
+Both machines take received messages and the time, return messages to send, and end with
+``ok`` True or an ``error`` line naming what failed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.mission_files import MissionItem
+
+DEFAULT_ITEM_TIMEOUT_S = 1.5
+DEFAULT_RETRIES = 5
+
+#: INT and float frame variants mean the same; autopilots report either on read-back.
+_FRAME_CANON = {
+    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+_GLOBAL_FLOAT_FRAMES = frozenset(_FRAME_CANON.values())
+
+
+def mission_result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_MISSION_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_MISSION_RESULT({result})"
+
+
+def item_message(item: MissionItem, target_system: int, target_component: int) -> Any:
+    """MISSION_ITEM_INT carrying ``item``."""
+    return mavlink.MAVLink_mission_item_int_message(
+        target_system,
+        target_component,
+        item.seq,
+        item.frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        item.x,
+        item.y,
+        item.z,
+        item.mission_type,
+    )
+
+
+def item_from_message(msg: Any) -> MissionItem:
+    """MISSION_ITEM_INT (or the legacy float MISSION_ITEM) -> ``MissionItem``."""
+    x, y = msg.x, msg.y
+    if msg.get_type() == "MISSION_ITEM" and msg.frame in _GLOBAL_FLOAT_FRAMES:
+        x, y = round(x * 1e7), round(y * 1e7)
+    return MissionItem(
+        seq=msg.seq,
+        frame=msg.frame,
+        command=msg.command,
+        current=msg.current,
+        autocontinue=msg.autocontinue,
+        param1=msg.param1,
+        param2=msg.param2,
+        param3=msg.param3,
+        param4=msg.param4,
+        x=int(x),
+        y=int(y),
+        z=msg.z,
+        mission_type=getattr(msg, "mission_type", 0) or 0,
+    )
+
+
+class _Transfer:
+    """Shared bookkeeping: target, timeouts, retries, last message for resending."""
+
+    def __init__(
+        self,
+        target_system: int,
+        target_component: int,
+        mission_type: int,
+        timeout_s: float,
+        retries: int,
+        own_system: int | None,
+    ) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self.mission_type = mission_type
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.own_system = own_system
+        self.deadline: float | None = None
+        self.ok = False
+        self.error: str | None = None
+        self.resends = 0  # total, for diagnostics
+        self._quiet_resends = 0  # consecutive, reset by progress
+        self._last: list[Any] = []
+
+    @property
+    def done(self) -> bool:
+        return self.ok or self.error is not None
+
+    def _from_target(self, msg: Any) -> bool:
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        if (getattr(msg, "mission_type", 0) or 0) != self.mission_type:
+            return False
+        ts = getattr(msg, "target_system", 0)
+        return not (ts and self.own_system is not None and ts != self.own_system)
+
+    def _send(self, msgs: list[Any], now: float, progress: bool = True) -> list[Any]:
+        self._last = msgs
+        self.deadline = now + self.timeout_s
+        if progress:
+            self._quiet_resends = 0
+        return msgs
+
+    def _ack(self, result: int) -> Any:
+        return mavlink.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, result, self.mission_type
+        )
+
+    def _fail(self, error: str) -> None:
+        self.error = error
+        self.deadline = None
+
+    def poll(self, now: float) -> list[Any]:
+        """Time passes: resend the last message when the vehicle went quiet, or give up."""
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if self._quiet_resends >= self.retries:
+            self._fail(self._timeout_message())
+            return []
+        self._quiet_resends += 1
+        self.resends += 1
+        return self._send(self._last, now, progress=False)
+
+    def _timeout_message(self) -> str:
+        raise NotImplementedError
+
+
+class MissionUpload(_Transfer):
+    """Upload ``items`` (their ``seq`` must be 0..n-1 in order)."""
+
+    def __init__(
+        self,
+        items: Sequence[MissionItem],
+        target_system: int,
+        target_component: int = 1,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = DEFAULT_ITEM_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+        own_system: int | None = None,
+    ) -> None:
+        super().__init__(
+            target_system, target_component, mission_type, timeout_s, retries, own_system
+        )
+        for i, it in enumerate(items):
+            if it.seq != i:
+                raise ValueError(f"mission item {i} has seq {it.seq}; expected {i}")
+            if it.mission_type != mission_type:
+                raise ValueError(f"mission item {i} has mission_type {it.mission_type}")
+        self.items = list(items)
+        self.requested: set[int] = set()
+        self.duplicate_requests = 0
+        self.bad_requests = 0
+
+    def start(self, now: float) -> list[Any]:
+        count = mavlink.MAVLink_mission_count_message(
+            self.target_system, self.target_component, len(self.items), self.mission_type
+        )
+        return self._send([count], now)
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        if self.done or not self._from_target(msg):
+            return []
+        mtype = msg.get_type()
+        if mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            seq = int(msg.seq)
+            if not 0 <= seq < len(self.items):
+                self.bad_requests += 1
+                return []
+            if seq in self.requested:
+                self.duplicate_requests += 1
+            self.requested.add(seq)
+            item = item_message(self.items[seq], self.target_system, self.target_component)
+            return self._send([item], now)
+        if mtype == "MISSION_ACK":
+            if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                if len(self.requested) < len(self.items):
+                    missing = len(self.items) - len(self.requested)
+                    self._fail(
+                        f"vehicle {self.target_system} accepted the upload with "
+                        f"{missing} item(s) never requested"
+                    )
+                    return []
+                self.ok = True
+                self.deadline = None
+            else:
+                self._fail(
+                    f"vehicle {self.target_system} rejected the mission upload: "
+                    f"{mission_result_name(msg.type)} (after {len(self.requested)} of "
+                    f"{len(self.items)} items)"
+                )
+        return []
+
+    def _timeout_message(self) -> str:
+        what = "MISSION_ACK" if len(self.requested) == len(self.items) else "a MISSION_REQUEST"
+        return (
+            f"vehicle {self.target_system}: mission upload timed out waiting for {what} "
+            f"({len(self.requested)} of {len(self.items)} items requested, "
+            f"{self.retries} resends)"
+        )
+
+
+class MissionDownload(_Transfer):
+    """Download the vehicle's mission; ``items`` holds it when ``ok``."""
+
+    def __init__(
+        self,
+        target_system: int,
+        target_component: int = 1,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = DEFAULT_ITEM_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+        own_system: int | None = None,
+    ) -> None:
+        super().__init__(
+            target_system, target_component, mission_type, timeout_s, retries, own_system
+        )
+        self.count: int | None = None
+        self.items: list[MissionItem] = []
+        self.duplicates = 0
+
+    def start(self, now: float) -> list[Any]:
+        req = mavlink.MAVLink_mission_request_list_message(
+            self.target_system, self.target_component, self.mission_type
+        )
+        return self._send([req], now)
+
+    def _request(self, seq: int) -> Any:
+        return mavlink.MAVLink_mission_request_int_message(
+            self.target_system, self.target_component, seq, self.mission_type
+        )
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        if self.done or not self._from_target(msg):
+            return []
+        mtype = msg.get_type()
+        if mtype == "MISSION_COUNT":
+            if self.count is not None:
+                self.duplicates += 1
+                return []
+            self.count = int(msg.count)
+            if self.count == 0:
+                self.ok = True
+                self.deadline = None
+                return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
+            return self._send([self._request(0)], now)
+        if mtype in ("MISSION_ITEM_INT", "MISSION_ITEM") and self.count is not None:
+            seq = int(msg.seq)
+            expected = len(self.items)
+            if seq < expected:
+                self.duplicates += 1
+                return []
+            if seq > expected:  # ours was lost or reordered: ask again for the one we need
+                return self._send([self._request(expected)], now, progress=False)
+            self.items.append(item_from_message(msg))
+            if len(self.items) == self.count:
+                self.ok = True
+                self.deadline = None
+                return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
+            return self._send([self._request(len(self.items))], now)
+        if mtype == "MISSION_ACK" and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            self._fail(
+                f"vehicle {self.target_system} aborted the mission download: "
+                f"{mission_result_name(msg.type)}"
+            )
+        return []
+
+    def _timeout_message(self) -> str:
+        what = "MISSION_COUNT" if self.count is None else f"item {len(self.items)} of {self.count}"
+        return (
+            f"vehicle {self.target_system}: mission download timed out waiting for {what} "
+            f"({self.retries} resends)"
+        )
+
+
+def _same_float(a: float, b: float) -> bool:
+    fa, fb = float(np.float32(a)), float(np.float32(b))
+    return fa == fb or (math.isnan(fa) and math.isnan(fb))
+
+
+#: Fields that describe vehicle state rather than mission content: not compared.
+_IGNORED_FIELDS = frozenset({"current"})
+
+
+def compare_missions(
+    uploaded: Sequence[MissionItem],
+    downloaded: Sequence[MissionItem],
+    *,
+    skip_home: bool = False,
+) -> list[str]:
+    """Differences between what was sent and what was read back ([] = equal).
+
+    ``skip_home``: ArduPilot keeps its home position in seq 0 and reports its own home there,
+    so item 0 is not compared. INT/float frame variants count as equal; params and z compare
+    as float32 with NaN == NaN; ``current`` (which item is active) is not mission content.
+    """
+    diffs: list[str] = []
+    if len(uploaded) != len(downloaded):
+        diffs.append(f"item count: uploaded {len(uploaded)}, read back {len(downloaded)}")
+    for up, down in zip(uploaded, downloaded, strict=False):
+        if skip_home and up.seq == 0:
+            continue
+        for f in fields(MissionItem):
+            if f.name in _IGNORED_FIELDS:
+                continue
+            a, b = getattr(up, f.name), getattr(down, f.name)
+            if f.name == "frame":
+                same = _FRAME_CANON.get(a, a) == _FRAME_CANON.get(b, b)
+            elif isinstance(a, float) or isinstance(b, float):
+                same = _same_float(a, b)
+            else:
+                same = a == b
+            if not same:
+                diffs.append(f"item {up.seq} {f.name}: uploaded {a!r}, read back {b!r}")
+    return diffs

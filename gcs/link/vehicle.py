@@ -1,0 +1,400 @@
+"""Live vehicle state from telemetry, kept in arrays so the control loop can snapshot it cheaply.
+
+A vehicle is identified by ``(link_id, sysid)``: every link is its own sysid space, so swarms
+larger than 255 work across several links. It is discovered by a HEARTBEAT from an autopilot
+(a MAV_TYPE that flies, not a GCS, companion computer, gimbal, ...).
+
+Position in the shared swarm frame comes from GLOBAL_POSITION_INT only (DESIGN §3): each
+vehicle's LOCAL_POSITION_NED is relative to its own home, which differs between vehicles.
+Handlers store the raw integers per message; conversion to ENU happens once per snapshot for
+all vehicles together (vectorised), so a message costs a few array stores.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.frames import Origin
+
+VehicleKey = tuple[int, int]  # (link_id, sysid)
+
+
+class Flavour(StrEnum):
+    """Which autopilot a vehicle runs; it decides modes and command sequences."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+    GENERIC = "generic"
+
+
+#: MAV_TYPEs that are not vehicles: heartbeats from these are counted and ignored.
+NON_VEHICLE_TYPES = frozenset(
+    {
+        mavlink.MAV_TYPE_GCS,
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink.MAV_TYPE_GIMBAL,
+        mavlink.MAV_TYPE_ADSB,
+        mavlink.MAV_TYPE_ANTENNA_TRACKER,
+        mavlink.MAV_TYPE_CAMERA,
+        mavlink.MAV_TYPE_CHARGING_STATION,
+        mavlink.MAV_TYPE_FLARM,
+        mavlink.MAV_TYPE_SERVO,
+        mavlink.MAV_TYPE_ODID,
+        mavlink.MAV_TYPE_BATTERY,
+        mavlink.MAV_TYPE_PARACHUTE,
+        mavlink.MAV_TYPE_LOG,
+        mavlink.MAV_TYPE_OSD,
+        mavlink.MAV_TYPE_IMU,
+        mavlink.MAV_TYPE_GPS,
+        mavlink.MAV_TYPE_WINCH,
+    }
+)
+
+PX4_MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+}
+PX4_AUTO_SUB_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}
+ARDUCOPTER_MODES = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    19: "AVOID_ADSB",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
+}
+
+
+def px4_mode_parts(custom_mode: int) -> tuple[int, int]:
+    """PX4 packs (main mode, sub mode) into bits 16-23 and 24-31 of custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def mode_name(flavour: Flavour, base_mode: int, custom_mode: int) -> str:
+    """Human mode name: ``OFFBOARD``, ``AUTO.LOITER`` (PX4), ``GUIDED`` (ArduCopter)."""
+    if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return f"BASE({base_mode})"
+    if flavour is Flavour.PX4:
+        main, sub = px4_mode_parts(custom_mode)
+        name = PX4_MAIN_MODES.get(main, f"MAIN{main}")
+        if main == 4:
+            name += "." + PX4_AUTO_SUB_MODES.get(sub, f"SUB{sub}")
+        return name
+    if flavour is Flavour.ARDUPILOT:
+        return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
+    return f"CUSTOM({custom_mode})"
+
+
+def flavour_of(autopilot: int) -> Flavour:
+    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return Flavour.PX4
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return Flavour.ARDUPILOT
+    return Flavour.GENERIC
+
+
+@dataclass
+class Vehicle:
+    """Per-vehicle bookkeeping that is not needed in the control loop's arrays."""
+
+    key: VehicleKey
+    index: int  # row in the registry arrays
+    component: int  # the autopilot component that sent the heartbeat
+    flavour: Flavour
+    mav_type: int
+    first_seen: float
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    mode: str = ""
+    home_lat_lon_alt: tuple[float, float, float] | None = None
+    local_ned: tuple[float, float, float] | None = None  # as reported; NOT the shared frame
+    statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
+    packets: int = 0
+    lost: int = 0  # sequence-number gaps
+    out_of_order: int = 0
+    _last_seq: int = -1
+
+    @property
+    def link_id(self) -> int:
+        return self.key[0]
+
+    @property
+    def sysid(self) -> int:
+        return self.key[1]
+
+    @property
+    def link_quality(self) -> float:
+        """Fraction of the vehicle's packets that arrived (1.0 before any loss)."""
+        total = self.packets + self.lost
+        return self.packets / total if total else 1.0
+
+    def __str__(self) -> str:
+        return f"vehicle {self.sysid} (link {self.link_id}, {self.flavour})"
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Every known vehicle's state at one instant (copies; safe to keep)."""
+
+    t: float
+    keys: list[VehicleKey]
+    sysid: NDArray[np.int64]  # (N,)
+    p: NDArray[np.float64]  # (N, 3) shared ENU metres; NaN until a position arrived
+    v: NDArray[np.float64]  # (N, 3) ENU m/s
+    battery: NDArray[np.float64]  # (N,) percent; NaN unknown
+    armed: NDArray[np.bool_]  # (N,)
+    landed_state: NDArray[np.int8]  # (N,) MAV_LANDED_STATE (0 = unknown)
+    last_seen: NDArray[np.float64]  # (N,) clock seconds of the last packet
+    last_heartbeat: NDArray[np.float64]  # (N,)
+    position_time: NDArray[np.float64]  # (N,) clock seconds of the last GLOBAL_POSITION_INT
+    lost: NDArray[np.bool_]  # (N,) heartbeat timed out
+
+    @property
+    def n(self) -> int:
+        return len(self.keys)
+
+
+class VehicleRegistry:
+    """All vehicles seen on all links; ``handle`` updates it, ``snapshot`` reads it."""
+
+    def __init__(
+        self, origin: Origin, capacity: int = 64, heartbeat_timeout_s: float = 3.0
+    ) -> None:
+        self.origin = origin
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.vehicles: list[Vehicle] = []
+        self.by_key: dict[VehicleKey, Vehicle] = {}
+        self.ignored_heartbeats = 0  # GCSs, companions, gimbals, ... (not vehicles)
+        self.ignored_messages = 0  # telemetry from senders that are not discovered vehicles
+        self._alloc(capacity)
+        self._handlers: dict[str, Callable[[Vehicle, Any, float], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "GLOBAL_POSITION_INT": self._on_global_position,
+            "LOCAL_POSITION_NED": self._on_local_position,
+            "SYS_STATUS": self._on_sys_status,
+            "BATTERY_STATUS": self._on_battery_status,
+            "EXTENDED_SYS_STATE": self._on_extended_sys_state,
+            "HOME_POSITION": self._on_home_position,
+            "STATUSTEXT": self._on_statustext,
+        }
+
+    # ------------------------------------------------------------------ arrays
+    def _alloc(self, cap: int) -> None:
+        n = len(self.vehicles)
+        old = getattr(self, "_raw_pos", None)
+
+        def grow(a: NDArray | None, shape: tuple[int, ...], fill: Any, dtype: Any) -> NDArray:
+            new = np.full(shape, fill, dtype=dtype)
+            if a is not None:
+                new[:n] = a[:n]
+            return new
+
+        self._raw_pos = grow(old, (cap, 3), np.nan, np.float64)  # lat deg, lon deg, alt m
+        self._vel = grow(getattr(self, "_vel", None), (cap, 3), np.nan, np.float64)  # ENU
+        self._battery = grow(getattr(self, "_battery", None), (cap,), np.nan, np.float64)
+        self._armed = grow(getattr(self, "_armed", None), (cap,), False, np.bool_)
+        self._landed = grow(getattr(self, "_landed", None), (cap,), 0, np.int8)
+        self._last_seen = grow(getattr(self, "_last_seen", None), (cap,), -np.inf, np.float64)
+        self._last_hb = grow(getattr(self, "_last_hb", None), (cap,), -np.inf, np.float64)
+        self._pos_t = grow(getattr(self, "_pos_t", None), (cap,), -np.inf, np.float64)
+        self._sysid = grow(getattr(self, "_sysid", None), (cap,), 0, np.int64)
+        self._cap = cap
+
+    def __len__(self) -> int:
+        return len(self.vehicles)
+
+    def get(self, key: VehicleKey) -> Vehicle | None:
+        return self.by_key.get(key)
+
+    # ------------------------------------------------------------------ update
+    def handle(self, link_id: int, msg: Any, now: float) -> Vehicle | None:
+        """Update state from one message; returns the vehicle it belongs to (None if none)."""
+        mtype = msg.get_type()
+        key = (link_id, msg.get_srcSystem())
+        veh = self.by_key.get(key)
+        if veh is None:
+            if mtype == "HEARTBEAT":
+                veh = self._discover(key, msg, now)
+            if veh is None:
+                self.ignored_messages += 1
+                return None
+        elif msg.get_srcComponent() != veh.component:
+            return None  # a camera or companion on the vehicle: not autopilot telemetry
+        self._track_sequence(veh, msg.get_seq())
+        self._last_seen[veh.index] = now
+        handler = self._handlers.get(mtype)
+        if handler is not None:
+            handler(veh, msg, now)
+        return veh
+
+    def _discover(self, key: VehicleKey, hb: Any, now: float) -> Vehicle | None:
+        if hb.type in NON_VEHICLE_TYPES or hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            self.ignored_heartbeats += 1
+            return None
+        index = len(self.vehicles)
+        if index >= self._cap:
+            self._alloc(self._cap * 2)
+        veh = Vehicle(
+            key=key,
+            index=index,
+            component=hb.get_srcComponent(),
+            flavour=flavour_of(hb.autopilot),
+            mav_type=hb.type,
+            first_seen=now,
+        )
+        self.vehicles.append(veh)
+        self.by_key[key] = veh
+        self._sysid[index] = key[1]
+        return veh
+
+    @staticmethod
+    def _track_sequence(veh: Vehicle, seq: int) -> None:
+        veh.packets += 1
+        if veh._last_seq >= 0:
+            gap = (seq - veh._last_seq - 1) & 0xFF
+            if gap >= 128:  # a duplicate or a late packet, not a loss
+                veh.out_of_order += 1
+                return
+            veh.lost += gap
+        veh._last_seq = seq
+
+    def _on_heartbeat(self, veh: Vehicle, hb: Any, now: float) -> None:
+        i = veh.index
+        self._last_hb[i] = now
+        self._armed[i] = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        veh.base_mode = hb.base_mode
+        veh.custom_mode = hb.custom_mode
+        veh.system_status = hb.system_status
+        veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
+
+    def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:
+        i = veh.index
+        raw = self._raw_pos[i]
+        raw[0] = m.lat * 1e-7
+        raw[1] = m.lon * 1e-7
+        raw[2] = m.alt * 1e-3
+        vel = self._vel[i]
+        vel[0] = m.vy * 0.01  # east
+        vel[1] = m.vx * 0.01  # north
+        vel[2] = -m.vz * 0.01  # up
+        self._pos_t[i] = now
+
+    def _on_local_position(self, veh: Vehicle, m: Any, now: float) -> None:
+        veh.local_ned = (m.x, m.y, m.z)
+
+    def _on_sys_status(self, veh: Vehicle, m: Any, now: float) -> None:
+        if m.battery_remaining >= 0:
+            self._battery[veh.index] = float(m.battery_remaining)
+
+    def _on_battery_status(self, veh: Vehicle, m: Any, now: float) -> None:
+        if m.id == 0 and m.battery_remaining >= 0:
+            self._battery[veh.index] = float(m.battery_remaining)
+
+    def _on_extended_sys_state(self, veh: Vehicle, m: Any, now: float) -> None:
+        self._landed[veh.index] = m.landed_state
+
+    def _on_home_position(self, veh: Vehicle, m: Any, now: float) -> None:
+        veh.home_lat_lon_alt = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+
+    def _on_statustext(self, veh: Vehicle, m: Any, now: float) -> None:
+        text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else str(m.text)
+        veh.statustext.append((now, int(m.severity), text.rstrip("\x00")))
+
+    # ------------------------------------------------------------------- read
+    def position(self, veh: Vehicle) -> NDArray[np.float64]:
+        """One vehicle's shared-frame ENU position (NaN until known)."""
+        lat, lon, alt = self._raw_pos[veh.index]
+        if math.isnan(lat):
+            return np.full(3, np.nan)
+        return self.origin.to_enu(lat, lon, alt)
+
+    def velocity(self, veh: Vehicle) -> NDArray[np.float64]:
+        return self._vel[veh.index].copy()
+
+    def battery(self, veh: Vehicle) -> float:
+        return float(self._battery[veh.index])
+
+    def armed(self, veh: Vehicle) -> bool:
+        return bool(self._armed[veh.index])
+
+    def landed_state(self, veh: Vehicle) -> int:
+        return int(self._landed[veh.index])
+
+    def last_seen(self, veh: Vehicle) -> float:
+        return float(self._last_seen[veh.index])
+
+    def has_position(self, veh: Vehicle) -> bool:
+        return bool(np.isfinite(self._pos_t[veh.index]))
+
+    def home_enu(self, veh: Vehicle) -> NDArray[np.float64] | None:
+        if veh.home_lat_lon_alt is None:
+            return None
+        return self.origin.to_enu(*veh.home_lat_lon_alt)
+
+    def is_lost(self, veh: Vehicle, now: float) -> bool:
+        return now - float(self._last_hb[veh.index]) > self.heartbeat_timeout_s
+
+    def snapshot(self, now: float) -> Snapshot:
+        """All vehicles at once, positions converted to the shared ENU frame in one call."""
+        n = len(self.vehicles)
+        raw = self._raw_pos[:n]
+        p = self.origin.to_enu(raw[:, 0], raw[:, 1], raw[:, 2]) if n else np.zeros((0, 3))
+        last_hb = self._last_hb[:n].copy()
+        return Snapshot(
+            t=now,
+            keys=[v.key for v in self.vehicles],
+            sysid=self._sysid[:n].copy(),
+            p=np.asarray(p, dtype=np.float64).reshape(n, 3),
+            v=self._vel[:n].copy(),
+            battery=self._battery[:n].copy(),
+            armed=self._armed[:n].copy(),
+            landed_state=self._landed[:n].copy(),
+            last_seen=self._last_seen[:n].copy(),
+            last_heartbeat=last_hb,
+            position_time=self._pos_t[:n].copy(),
+            lost=(now - last_hb) > self.heartbeat_timeout_s,
+        )
