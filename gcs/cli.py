@@ -6,6 +6,13 @@ Exit codes: 0 success, 1 the mission failed (a vehicle did not arrive, a collisi
 
 from __future__ import annotations
 
+import json
+import math
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
 import typer
 
 app = typer.Typer(
@@ -15,6 +22,109 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(no_args_is_help=True, help="Create scenario files.")
 app.add_typer(scenario_app, name="scenario")
+
+
+# --- gcs simulate / gcs scenario random ------------------------------------------------------
+
+
+class SimMethod(StrEnum):
+    """Which law(s) `gcs simulate` runs."""
+
+    classic = "classic"
+    priority = "priority"
+    both = "both"
+
+
+def exit_bad_input(message: object) -> typer.Exit:
+    """Print the one-line error on stderr and return the exit-2 signal (raise it)."""
+    text = " ".join(str(message).split())  # always exactly one line
+    print(f"error: {text}", file=sys.stderr)
+    return typer.Exit(code=2)
+
+
+def jsonable(value: Any) -> Any:
+    """Numpy scalars/arrays -> plain Python; non-finite floats -> null (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy array or scalar
+        return jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def runs_failed(runs: dict[str, dict[str, Any]]) -> bool:
+    """True when any vehicle of any run did not arrive or any run had a collision."""
+    for run in runs.values():
+        if int(run.get("collisions", 0) or 0) > 0:
+            return True
+        if not all(bool(v.get("arrived")) for v in run.get("vehicles", [])):
+            return True
+    return False
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[
+        Path, typer.Argument(help="Scenario directory (holding scenario.toml) or a .toml file.")
+    ],
+    method: Annotated[
+        SimMethod, typer.Option("--method", "-m", help="Law to run; both = classic then priority.")
+    ] = SimMethod.both,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) and nothing else.")
+    ] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Seed for the simulator.")] = 0,
+) -> None:
+    """Fly a scenario in the offline lockstep simulator and print the paper's tables.
+
+    Exit code 0 when every vehicle arrived without collision, 1 otherwise, 2 on bad input.
+    """
+    from gcs.scenario import ScenarioError, load_scenario
+
+    try:
+        loaded = load_scenario(scenario)
+    except ScenarioError as exc:
+        raise exit_bad_input(exc) from None
+
+    from gcs.metrics import summarize
+    from gcs.sim import simulate as run_simulation
+
+    methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
+    records = {m: run_simulation(loaded, m, seed=seed) for m in methods}
+    runs = {m: jsonable(summarize(r)) for m, r in records.items()}
+    if json_output:
+        print(json.dumps({"scenario": loaded.name, "runs": runs}))
+    else:
+        from gcs.tables import print_runs
+
+        print_runs(runs, loaded.name)
+    raise typer.Exit(code=1 if runs_failed(runs) else 0)
+
+
+@scenario_app.command("random")
+def scenario_random(
+    vehicles: Annotated[
+        int, typer.Option("--vehicles", "-n", min=1, max=255, help="Number of drones.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Directory to write the scenario into.")],
+    seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
+    force: Annotated[
+        bool, typer.Option("--force", help="Overwrite an existing scenario in --out.")
+    ] = False,
+) -> None:
+    """Write a random crossing scenario (scenario.toml + priorities.toml) for tests and sweeps."""
+    from gcs.scenario import SCENARIO_FILE, save_scenario
+    from gcs.scenario_random import random_crossing
+
+    if (out / SCENARIO_FILE).exists() and not force:
+        raise exit_bad_input(f"{out / SCENARIO_FILE}: already exists (use --force to overwrite)")
+    if out.exists() and not out.is_dir():
+        raise exit_bad_input(f"{out}: not a directory")
+    path = save_scenario(random_crossing(vehicles, seed), out)
+    print(f"wrote {path} ({vehicles} vehicles, seed {seed})")
 
 
 def main() -> None:
