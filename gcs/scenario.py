@@ -292,7 +292,8 @@ def _validate(model: type[BaseModel], data: dict[str, Any], path: Path, text: st
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
+        # A misspelt key also shows up as the real key missing: report the misspelling first.
+        errors = sorted(exc.errors(), key=lambda e: e.get("type") != "extra_forbidden")
         first = errors[0]
         loc = tuple(first.get("loc", ()))
         message = _describe(first)
