@@ -127,6 +127,45 @@ def scenario_random(
     print(f"wrote {path} ({vehicles} vehicles, seed {seed})")
 
 
+# --- gcs report ------------------------------------------------------------------------------
+
+
+@app.command()
+def report(
+    run: Annotated[
+        Path,
+        typer.Argument(help="Run directory (<method>.tlog files, summary.json) or one .tlog."),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Output directory [default: RUN/report, or <tlog>_report]."),
+    ] = None,
+    scenario: Annotated[
+        Path | None,
+        typer.Option("--scenario", help="Scenario the log flew: routes, missions, origin."),
+    ] = None,
+) -> None:
+    """Figures (PNG) and one self-contained HTML page of a flown run, from its telemetry logs.
+
+    Works on logs of any MAVLink GCS: metrics come from GLOBAL_POSITION_INT alone.
+    """
+    from gcs.report import ReportError, report_run
+
+    loaded = None
+    if scenario is not None:
+        from gcs.scenario import ScenarioError, load_scenario
+
+        try:
+            loaded = load_scenario(scenario)
+        except ScenarioError as exc:
+            raise exit_bad_input(exc) from None
+    try:
+        html_path = report_run(run, out, scenario=loaded)
+    except ReportError as exc:
+        raise exit_bad_input(exc) from None
+    print(f"wrote {html_path}")
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

@@ -1,0 +1,425 @@
+"""Reports people look at: the paper's figures and tables for any run.
+
+``write_report(records, out_dir)`` turns ``RunRecord``s keyed by method name (``"classic"``,
+``"priority"``, or any label) into PNG files plus one self-contained ``report.html`` and returns
+the HTML path; ``gcs simulate --plots`` and ``gcs demo --plots`` call it.
+
+``gcs report RUN`` reads what a flight left behind. RUN is either a single ``.tlog`` (from this
+GCS or any other MAVLink GCS) or a run directory laid out as::
+
+    runs/<timestamp>/
+        <method>.tlog      one telemetry log per flown method: classic.tlog, priority.tlog
+        summary.json       optional, the DESIGN §8 object (used only for mission names/ranks)
+
+A run directory holding a single ``.tlog`` of another name is labelled with the one method in
+``summary.json`` if there is exactly one, else with the file's stem. Metrics always come from
+the logs' GLOBAL_POSITION_INT (``gcs.tlog.read_tlog``), never from the flight's bookkeeping.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Mapping, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs import metrics
+from gcs.metrics import RunRecord
+from gcs.report_figures import comparison_rows, fig_comparison, plt, run_figures
+from gcs.report_html import Section, Table, fmt, render
+from gcs.tlog import TlogError, read_tlog
+
+HTML_NAME = "report.html"
+_DPI = 100
+
+
+class ReportError(ValueError):
+    """Bad report input: a missing run, no telemetry log in it, a malformed summary.json."""
+
+
+# ------------------------------------------------------------------------------------------
+# Metrics (the control engineer's gcs.metrics when present; a local stand-in until then)
+# ------------------------------------------------------------------------------------------
+
+
+def summarize_run(record: RunRecord) -> dict[str, Any]:
+    """The DESIGN §8 per-run object of a record."""
+    summarize = getattr(metrics, "summarize", None)
+    return dict(summarize(record)) if summarize is not None else _summarize_local(record)
+
+
+def close_approach_events(record: RunRecord) -> list[dict[str, Any]]:
+    """Events below the safe distance as dicts: ``t``, ``sysids`` (a, b), ``distance``,
+    ``point`` (3,) -- whatever shape ``gcs.metrics.close_approaches`` returns them in."""
+    finder = getattr(metrics, "close_approaches", None)
+    raw = finder(record) if finder is not None else _close_approaches_local(record)
+    return [_as_event(e) for e in raw]
+
+
+def _field(event: Any, *names: str) -> Any:
+    for name in names:
+        if isinstance(event, Mapping) and name in event:
+            return event[name]
+        if hasattr(event, name):
+            return getattr(event, name)
+    raise ReportError(f"close approach event without any of the fields {names}: {event!r}")
+
+
+def _as_event(event: Any) -> dict[str, Any]:
+    if hasattr(event, "sysid_a"):
+        pair = (event.sysid_a, event.sysid_b)
+    else:
+        pair = _field(event, "sysids", "pair", "sysid_pair")
+    return {
+        "t": float(_field(event, "t", "time", "t_s", "time_s")),
+        "sysids": (int(pair[0]), int(pair[1])),
+        "distance": float(_field(event, "distance", "distance_m", "d")),
+        "point": np.asarray(_field(event, "point", "position", "p", "midpoint"), dtype=float),
+    }
+
+
+def _path_length(p: np.ndarray) -> float:
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    return float(np.nansum(step))
+
+
+def _summarize_local(record: RunRecord) -> dict[str, Any]:
+    """Stand-in for ``gcs.metrics.summarize`` while it is being written: travel distance and
+    time up to the first arrival within the arrival radius of the route's last waypoint."""
+    vehicles = []
+    for i, sysid in enumerate(record.sysid.tolist()):
+        route = np.asarray(record.route[i], dtype=float)
+        real_d = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
+        p = record.p[:, i]
+        dist = np.linalg.norm(p - route[-1], axis=1)
+        hit = np.flatnonzero(dist <= record.arrival_radius_m)
+        arrived = hit.size > 0
+        end = int(hit[0]) if arrived else len(record.t) - 1
+        batt = record.battery[:, i]
+        seen = batt[np.isfinite(batt)]
+        avoids = int(record.yielding[:, i].sum()) if record.yielding is not None else None
+        cruise = float(record.cruise_speed[i])
+        vehicles.append(
+            {
+                "sysid": int(sysid),
+                "mission": record.mission[i],
+                "priority_rank": int(record.priority_rank[i]),
+                "battery_start": float(seen[0]) if seen.size else None,
+                "battery_end": float(seen[-1]) if seen.size else None,
+                "real_distance_m": real_d,
+                "travel_distance_m": _path_length(p[: end + 1]),
+                "real_time_s": real_d / cruise if cruise > 0 else None,
+                "travel_time_s": float(record.t[end] - record.t[0]) if arrived else None,
+                "avoids": avoids,
+                "arrived": bool(arrived),
+            }
+        )
+    d = _pair_distances(record)
+    finite = d[np.isfinite(d)]
+    collisions = int(np.sum(np.nanmin(d, axis=0) < record.collision_distance_m)) if d.size else 0
+    return {
+        "vehicles": vehicles,
+        "min_separation_m": float(finite.min()) if finite.size else None,
+        "collisions": collisions,
+        "duration_s": float(record.t[-1] - record.t[0]) if record.t.size else 0.0,
+    }
+
+
+def _pair_distances(record: RunRecord) -> np.ndarray:
+    """(T, P) distance of every pair i < j over time (NaN where either is unobserved)."""
+    i, j = np.triu_indices(record.n, k=1)
+    return np.linalg.norm(record.p[:, i] - record.p[:, j], axis=2)
+
+
+def _close_approaches_local(record: RunRecord) -> list[dict[str, Any]]:
+    """One event per pair and per spell below the safe distance, at its closest instant."""
+    i_idx, j_idx = np.triu_indices(record.n, k=1)
+    d = _pair_distances(record)
+    below = np.nan_to_num(d, nan=np.inf) < record.safe_distance_m
+    events = []
+    for k in np.flatnonzero(below.any(axis=0)):
+        mask = below[:, k].astype(np.int8)
+        edges = np.diff(np.concatenate([[0], mask, [0]]))
+        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+            m = a + int(np.nanargmin(d[a:b, k]))
+            i, j = int(i_idx[k]), int(j_idx[k])
+            events.append(
+                {
+                    "t": float(record.t[m]),
+                    "sysids": (int(record.sysid[i]), int(record.sysid[j])),
+                    "distance": float(d[m, k]),
+                    "point": (record.p[m, i] + record.p[m, j]) / 2.0,
+                }
+            )
+    return sorted(events, key=lambda e: e["t"])
+
+
+# ------------------------------------------------------------------------------------------
+# Writing
+# ------------------------------------------------------------------------------------------
+
+_FIGURE_CAPTIONS = {
+    "paths_3d": "3D paths",
+    "top_view": "Top view (x, y)",
+    "side_views": "Side views (z, x) and (z, y)",
+    "altitude": "Altitude over time",
+    "speed": "Speed over time",
+    "travel_bars": "Travel vs real time and travel vs real distance per drone",
+}
+
+
+def _png(fig: Any) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_DPI)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _vehicle_table(method: str, summary: Mapping[str, Any]) -> Table:
+    rows = [
+        [
+            fmt(v.get("sysid")),
+            fmt(v.get("mission") or ""),
+            fmt(v.get("priority_rank")),
+            fmt(v.get("battery_start"), 0),
+            fmt(v.get("battery_end"), 0),
+            fmt(v.get("real_distance_m"), 3),
+            fmt(v.get("travel_distance_m"), 3),
+            fmt(v.get("real_time_s")),
+            fmt(v.get("travel_time_s")),
+            fmt(v.get("avoids")),
+            fmt(v.get("arrived")),
+        ]
+        for v in summary["vehicles"]
+    ]
+    headers = [
+        "drone",
+        "mission",
+        "rank",
+        "battery start %",
+        "battery end %",
+        "real dist (m)",
+        "travel dist (m)",
+        "real time (s)",
+        "travel time (s)",
+        "avoids",
+        "arrived",
+    ]
+    return Table(f"{method}: per-drone results", headers, rows)
+
+
+def _approach_table(method: str, events: Sequence[Mapping[str, Any]]) -> Table:
+    rows = [
+        [
+            fmt(e["t"]),
+            f"{e['sysids'][0]}-{e['sysids'][1]}",
+            fmt(e["distance"], 3),
+            ", ".join(fmt(float(c)) for c in e["point"]),
+        ]
+        for e in events
+    ]
+    headers = ["time (s)", "pair", "distance (m)", "point x, y, z (m)"]
+    return Table(f"{method}: close approaches below the safe distance", headers, rows)
+
+
+def _comparison_table(rows: Sequence[Mapping[str, Any]]) -> Table:
+    body = [
+        [
+            fmt(r["sysid"]),
+            fmt(r["mission"]),
+            fmt(r["real_distance_m"], 3),
+            fmt(r["classic_distance_m"], 3),
+            fmt(r["priority_distance_m"], 3),
+            fmt(r["distance_saved_m"], 3),
+            fmt(r["classic_time_s"]),
+            fmt(r["priority_time_s"]),
+            fmt(r["time_saved_s"]),
+        ]
+        for r in rows
+    ]
+
+    def total(key: str) -> float | None:
+        vals = [r[key] for r in rows]
+        return None if any(v is None for v in vals) else float(sum(vals))
+
+    body.append(
+        [
+            "total",
+            "",
+            fmt(total("real_distance_m"), 3),
+            fmt(total("classic_distance_m"), 3),
+            fmt(total("priority_distance_m"), 3),
+            fmt(total("distance_saved_m"), 3),
+            fmt(total("classic_time_s")),
+            fmt(total("priority_time_s")),
+            fmt(total("time_saved_s")),
+        ]
+    )
+    headers = [
+        "drone",
+        "mission",
+        "real dist (m)",
+        "classic dist (m)",
+        "priority dist (m)",
+        "distance saved (m)",
+        "classic time (s)",
+        "priority time (s)",
+        "time saved (s)",
+    ]
+    return Table("Classic vs priority: distance and time saved by priority", headers, body)
+
+
+def _run_notes(record: RunRecord, summary: Mapping[str, Any]) -> list[str]:
+    notes = [
+        f"scenario {record.scenario}; {record.n} drones; duration {fmt(summary.get('duration_s'))}"
+        f" s; minimum separation {fmt(summary.get('min_separation_m'), 3)} m; collisions "
+        f"(closer than {record.collision_distance_m:g} m): {summary.get('collisions')}; safe "
+        f"distance {record.safe_distance_m:g} m."
+    ]
+    tlog = record.extra.get("tlog")
+    if tlog:
+        notes.append(
+            f"from telemetry log {record.extra.get('source')}: {tlog['records']} records, "
+            f"{tlog['bad']} corrupt (skipped), truncated tail {tlog['truncated_tail_bytes']} "
+            f"bytes; time base {record.extra.get('time_base')}; first "
+            f"{fmt(record.extra.get('trimmed_s'))} s before departure left out."
+        )
+    return notes
+
+
+def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
+    """Figures (PNG) and one self-contained HTML page for runs keyed by method name.
+
+    Per method: 3D paths, top view, side views, altitude and speed over time, travel vs real
+    bars, with close approaches marked on the path plots; plus the classic-vs-priority
+    comparison when both are present. Returns the path of the HTML page.
+    """
+    if not records:
+        raise ReportError("no runs to report")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sections = []
+    summaries = {}
+    for method, record in records.items():
+        summary = summarize_run(record)
+        summaries[method] = summary
+        events = close_approach_events(record)
+        section = Section(title=f"Method: {method}", anchor=f"method-{method}")
+        section.notes = _run_notes(record, summary)
+        section.tables = [_vehicle_table(method, summary), _approach_table(method, events)]
+        for key, fig in run_figures(record, summary["vehicles"], events).items():
+            png = _png(fig)
+            name = f"{method}_{key}.png"
+            (out / name).write_bytes(png)
+            section.figures.append((f"{method}_{key}", f"{method}: {_FIGURE_CAPTIONS[key]}", png))
+        sections.append(section)
+    if "classic" in summaries and "priority" in summaries:
+        rows = comparison_rows(summaries["classic"]["vehicles"], summaries["priority"]["vehicles"])
+        section = Section(title="Classic vs priority", anchor="comparison")
+        section.tables = [_comparison_table(rows)]
+        png = _png(fig_comparison(rows))
+        (out / "comparison.png").write_bytes(png)
+        section.figures.append(("comparison", "Classic vs priority: distance and time", png))
+        sections.append(section)
+    scenario = next(iter(records.values())).scenario
+    meta = {
+        "methods": ", ".join(records),
+        "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+    }
+    page = render(f"Swarm GCS report — {scenario}", sections, meta)
+    html_path = out / HTML_NAME
+    html_path.write_text(page, encoding="utf-8")
+    (out / "summary.json").write_text(
+        json.dumps({"scenario": scenario, "runs": summaries}, indent=2, default=_json_default),
+        encoding="utf-8",
+    )
+    return html_path
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+# ------------------------------------------------------------------------------------------
+# Reading a run back
+# ------------------------------------------------------------------------------------------
+
+
+def _read_summary(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ReportError(f"{path}: line {e.lineno}: not valid JSON ({e.msg})") from None
+    except OSError as e:
+        raise ReportError(f"{path}: {e.strerror}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("runs", {}), dict):
+        raise ReportError(f"{path}: field 'runs': expected an object keyed by method")
+    return data
+
+
+def _apply_summary_labels(record: RunRecord, run: Mapping[str, Any]) -> None:
+    """Mission names, ranks and cruise speeds the log cannot carry, taken from summary.json."""
+    by_sysid = {}
+    for v in run.get("vehicles", []):
+        if isinstance(v, Mapping) and "sysid" in v:
+            by_sysid[int(v["sysid"])] = v
+    for i, sysid in enumerate(record.sysid.tolist()):
+        v = by_sysid.get(int(sysid))
+        if v is None:
+            continue
+        if not record.mission[i] and v.get("mission"):
+            record.mission[i] = str(v["mission"])
+        if record.priority_rank[i] == 0 and v.get("priority_rank") is not None:
+            record.priority_rank[i] = int(v["priority_rank"])
+        real_d, real_t = v.get("real_distance_m"), v.get("real_time_s")
+        if "scenario_cruise" not in record.extra and real_d and real_t:
+            record.cruise_speed[i] = float(real_d) / float(real_t)
+
+
+def load_run(path: str | Path, scenario: Any = None) -> dict[str, RunRecord]:
+    """RunRecords keyed by method from a run directory or a single .tlog (see module doc)."""
+    p = Path(path)
+    if not p.exists():
+        raise ReportError(f"{p}: no such file or directory")
+    if p.is_dir():
+        tlogs = sorted(p.glob("*.tlog"))
+        if not tlogs:
+            raise ReportError(f"{p}: no .tlog file in this run directory")
+        summary_path = p / "summary.json"
+        summary = _read_summary(summary_path) if summary_path.exists() else {}
+    else:
+        tlogs, summary = [p], {}
+    runs = summary.get("runs", {}) if summary else {}
+    records = {}
+    for tlog in tlogs:
+        method = tlog.stem
+        if len(tlogs) == 1 and method not in runs and len(runs) == 1:
+            method = next(iter(runs))
+        try:
+            record = read_tlog(tlog, scenario=scenario, method=method)
+        except TlogError as e:
+            raise ReportError(str(e)) from None
+        if scenario is not None:
+            record.extra["scenario_cruise"] = True
+        elif summary.get("scenario"):
+            record.scenario = str(summary["scenario"])
+        if method in runs:
+            _apply_summary_labels(record, runs[method])
+        records[method] = record
+    return records
+
+
+def report_run(run: str | Path, out_dir: str | Path | None = None, scenario: Any = None) -> Path:
+    """``gcs report``: read a run (directory or .tlog) and write its report; HTML path back."""
+    records = load_run(run, scenario=scenario)
+    p = Path(run)
+    default = p / "report" if p.is_dir() else p.with_name(f"{p.stem}_report")
+    return write_report(records, out_dir if out_dir is not None else default)

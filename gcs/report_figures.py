@@ -1,0 +1,355 @@
+"""The paper's figures for one run (and the classic-vs-priority comparison), as matplotlib
+figures built on the headless Agg backend.
+
+Every function returns a ``Figure`` and draws only from a ``RunRecord`` plus the per-run
+summary dict (DESIGN §8 ``vehicles`` list) and the close-approach events, so the same figures
+come out of an offline simulation, a flight, or a log from another GCS. Conventions that tests
+and readers rely on:
+
+- path axes hold exactly one line per drone; start / target markers and close approaches are
+  scatter collections with ``gid`` ``"starts"``, ``"targets"`` and ``"close_approaches"``;
+- a drone has the same colour in every figure (``drone_colour(sysid)``), and legends name
+  sysid and mission.
+"""
+
+from __future__ import annotations
+
+import colorsys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: reports are made in CI and over SSH; set before pyplot
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from gcs.metrics import RunRecord
+
+_TAB10 = plt.get_cmap("tab10").colors
+_APPROACH_COLOUR = "black"  # no drone is black (tab10 has no black)
+_APPROACH_LIMIT = 40  # label at most this many close approaches per axes (the rest: markers)
+
+
+def drone_colour(sysid: int) -> tuple[float, float, float]:
+    """A fixed colour per sysid, whatever the run or figure: tab10 for 1-10, then hues spread
+    by the golden ratio so neighbouring sysids stay distinguishable."""
+    if 1 <= sysid <= 10:
+        return tuple(_TAB10[sysid - 1])
+    hue = (sysid * 0.618033988749895) % 1.0
+    return colorsys.hsv_to_rgb(hue, 0.75, 0.85)
+
+
+def drone_label(sysid: int, mission: str) -> str:
+    """Legend text: sysid and mission."""
+    return f"drone {sysid} · {mission}" if mission else f"drone {sysid}"
+
+
+def _legend(ax: Axes, n: int) -> None:
+    if n <= 12:
+        ax.legend(fontsize="small", loc="best")
+    else:  # big swarms: keep the legend out of the plot
+        ax.legend(fontsize="xx-small", loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=2)
+
+
+def _title(kind: str, record: RunRecord) -> str:
+    return f"{kind} — {record.method}"
+
+
+def _endpoints(record: RunRecord) -> tuple[np.ndarray, np.ndarray]:
+    """Planned start and target of every drone, (N, 3) each."""
+    starts = np.array([r[0] for r in record.route], dtype=float).reshape(-1, 3)
+    targets = np.array([r[-1] for r in record.route], dtype=float).reshape(-1, 3)
+    return starts, targets
+
+
+def _approach_points(approaches: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, list[str]]:
+    pts = np.array([a["point"] for a in approaches], dtype=float).reshape(-1, 3)
+    labels = [f"{a['sysids'][0]}-{a['sysids'][1]}" for a in approaches]
+    return pts, labels
+
+
+def _mark_approaches_2d(
+    ax: Axes, approaches: Sequence[Mapping[str, Any]], dims: tuple[int, int]
+) -> None:
+    """Cross at every close approach, named by the pair (the paper's collision points)."""
+    if not approaches:
+        return
+    pts, labels = _approach_points(approaches)
+    a, b = dims
+    ax.scatter(
+        pts[:, a],
+        pts[:, b],
+        marker="x",
+        s=60,
+        color=_APPROACH_COLOUR,
+        zorder=5,
+        gid="close_approaches",
+        label=f"close approach ({len(approaches)})",
+    )
+    for (x, y), text in list(zip(pts[:, [a, b]], labels, strict=True))[:_APPROACH_LIMIT]:
+        ax.annotate(
+            text,
+            (x, y),
+            xytext=(4, 4),
+            textcoords="offset points",
+            fontsize="x-small",
+            color=_APPROACH_COLOUR,
+        )
+
+
+def fig_paths_3d(record: RunRecord, approaches: Sequence[Mapping[str, Any]] = ()) -> Figure:
+    """3D flight paths, one line per drone (paper figs. 3 and 13)."""
+    fig = plt.figure(figsize=(7.5, 6))
+    ax = fig.add_subplot(projection="3d")
+    for i, sysid in enumerate(record.sysid.tolist()):
+        p = record.p[:, i]
+        ax.plot(
+            p[:, 0],
+            p[:, 1],
+            p[:, 2],
+            color=drone_colour(sysid),
+            label=drone_label(sysid, record.mission[i]),
+        )
+    starts, targets = _endpoints(record)
+    colours = [drone_colour(s) for s in record.sysid.tolist()]
+    ax.scatter(*starts.T, marker="o", color=colours, gid="starts")
+    ax.scatter(*targets.T, marker="*", s=80, color=colours, gid="targets")
+    if approaches:
+        pts, labels = _approach_points(approaches)
+        ax.scatter(
+            *pts.T,
+            marker="x",
+            s=60,
+            color=_APPROACH_COLOUR,
+            gid="close_approaches",
+            label=f"close approach ({len(approaches)})",
+        )
+        for pt, text in list(zip(pts, labels, strict=True))[:_APPROACH_LIMIT]:
+            ax.text(*pt, f" {text}", fontsize="x-small", color=_APPROACH_COLOUR)
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_zlabel("z up (m)")
+    ax.set_title(_title("3D paths", record))
+    _legend(ax, record.n)
+    return fig
+
+
+def fig_top_view(record: RunRecord, approaches: Sequence[Mapping[str, Any]] = ()) -> Figure:
+    """Top view (x, y): the sideways avoidance (paper figs. 4 and 14)."""
+    fig, ax = plt.subplots(figsize=(7, 6))
+    _plan_view(ax, record, approaches, (0, 1))
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(_title("Top view (x, y)", record))
+    _legend(ax, record.n)
+    fig.tight_layout()
+    return fig
+
+
+def _plan_view(
+    ax: Axes, record: RunRecord, approaches: Sequence[Mapping[str, Any]], dims: tuple[int, int]
+) -> None:
+    a, b = dims
+    for i, sysid in enumerate(record.sysid.tolist()):
+        p = record.p[:, i]
+        ax.plot(
+            p[:, a], p[:, b], color=drone_colour(sysid), label=drone_label(sysid, record.mission[i])
+        )
+    starts, targets = _endpoints(record)
+    colours = [drone_colour(s) for s in record.sysid.tolist()]
+    ax.scatter(starts[:, a], starts[:, b], marker="o", color=colours, gid="starts")
+    ax.scatter(targets[:, a], targets[:, b], marker="*", s=80, color=colours, gid="targets")
+    _mark_approaches_2d(ax, approaches, dims)
+    ax.grid(True, alpha=0.3)
+
+
+def fig_side_views(record: RunRecord, approaches: Sequence[Mapping[str, Any]] = ()) -> Figure:
+    """Side views (z, x) and (z, y): the vertical avoidance (paper figs. 15 and 16)."""
+    fig, (ax_x, ax_y) = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    _plan_view(ax_x, record, approaches, (0, 2))
+    ax_x.set_xlabel("x east (m)")
+    ax_x.set_ylabel("z up (m)")
+    ax_x.set_title(_title("Side view (z, x)", record))
+    _plan_view(ax_y, record, approaches, (1, 2))
+    ax_y.set_xlabel("y north (m)")
+    ax_y.set_ylabel("z up (m)")
+    ax_y.set_title(_title("Side view (z, y)", record))
+    _legend(ax_y, record.n)
+    fig.tight_layout()
+    return fig
+
+
+def _time_series(record: RunRecord, values: np.ndarray, kind: str, ylabel: str) -> Figure:
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, sysid in enumerate(record.sysid.tolist()):
+        ax.plot(
+            record.t,
+            values[:, i],
+            color=drone_colour(sysid),
+            label=drone_label(sysid, record.mission[i]),
+        )
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(_title(kind, record))
+    ax.grid(True, alpha=0.3)
+    _legend(ax, record.n)
+    fig.tight_layout()
+    return fig
+
+
+def fig_altitude(record: RunRecord) -> Figure:
+    """Altitude over time: who changed height to avoid (paper figs. 8 and 20)."""
+    return _time_series(record, record.p[:, :, 2], "Altitude over time", "altitude z (m)")
+
+
+def fig_speed(record: RunRecord) -> Figure:
+    """Speed over time: slow-downs and speed-ups while avoiding (paper figs. 9 and 21)."""
+    speed = np.linalg.norm(record.v, axis=2)
+    return _time_series(record, speed, "Speed over time", "speed (m/s)")
+
+
+def _paired_bars(
+    ax: Axes,
+    sysids: Sequence[int],
+    first: Sequence[float],
+    second: Sequence[float],
+    labels: tuple[str, str],
+) -> None:
+    """Two bars per drone in the drone's colour: the first hatched and pale, the second solid."""
+    x = np.arange(len(sysids))
+    colours = [drone_colour(s) for s in sysids]
+    w = 0.38
+    ax.bar(
+        x - w / 2,
+        first,
+        w,
+        color=colours,
+        alpha=0.45,
+        hatch="//",
+        edgecolor="black",
+        linewidth=0.5,
+        label=labels[0],
+    )
+    ax.bar(x + w / 2, second, w, color=colours, edgecolor="black", linewidth=0.5, label=labels[1])
+    ax.set_xticks(x, [str(s) for s in sysids])
+    ax.set_xlabel("drone (sysid)")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize="small")
+
+
+def _column(vehicles: Sequence[Mapping[str, Any]], key: str) -> list[float]:
+    return [float("nan") if v.get(key) is None else float(v[key]) for v in vehicles]
+
+
+def fig_travel_bars(record: RunRecord, vehicles: Sequence[Mapping[str, Any]]) -> Figure:
+    """Per drone: travel vs real time and travel vs real distance (paper figs. 11-12, 23-24)."""
+    sysids = [int(v["sysid"]) for v in vehicles]
+    fig, (ax_t, ax_d) = plt.subplots(1, 2, figsize=(11, 4.5))
+    _paired_bars(
+        ax_t,
+        sysids,
+        _column(vehicles, "real_time_s"),
+        _column(vehicles, "travel_time_s"),
+        ("real time", "travel time"),
+    )
+    ax_t.set_ylabel("time (s)")
+    ax_t.set_title(_title("Travel vs real time", record))
+    _paired_bars(
+        ax_d,
+        sysids,
+        _column(vehicles, "real_distance_m"),
+        _column(vehicles, "travel_distance_m"),
+        ("real distance", "travel distance"),
+    )
+    ax_d.set_ylabel("distance (m)")
+    ax_d.set_title(_title("Travel vs real distance", record))
+    fig.tight_layout()
+    return fig
+
+
+def comparison_rows(
+    classic: Sequence[Mapping[str, Any]], priority: Sequence[Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    """Drones present in both runs, matched by sysid, with what priority saved over classic
+    (the paper's Tables 7 and 8: positive = priority shorter / faster)."""
+    by_sysid = {int(v["sysid"]): v for v in priority}
+    rows = []
+    for c in classic:
+        p = by_sysid.get(int(c["sysid"]))
+        if p is None:
+            continue
+        row = {
+            "sysid": int(c["sysid"]),
+            "mission": c.get("mission") or p.get("mission") or "",
+            "real_distance_m": c.get("real_distance_m"),
+            "classic_distance_m": c.get("travel_distance_m"),
+            "priority_distance_m": p.get("travel_distance_m"),
+            "classic_time_s": c.get("travel_time_s"),
+            "priority_time_s": p.get("travel_time_s"),
+        }
+        row["distance_saved_m"] = _diff(row["classic_distance_m"], row["priority_distance_m"])
+        row["time_saved_s"] = _diff(row["classic_time_s"], row["priority_time_s"])
+        rows.append(row)
+    return rows
+
+
+def _diff(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else float(a) - float(b)
+
+
+def fig_comparison(rows: Sequence[Mapping[str, Any]]) -> Figure:
+    """Classic vs priority per drone: travel distance and travel time (paper figs. 25-26)."""
+    sysids = [int(r["sysid"]) for r in rows]
+    fig, (ax_d, ax_t) = plt.subplots(1, 2, figsize=(11, 4.5))
+    _paired_bars(
+        ax_d,
+        sysids,
+        _column(rows, "classic_distance_m"),
+        _column(rows, "priority_distance_m"),
+        ("classic", "priority"),
+    )
+    ax_d.scatter(
+        np.arange(len(sysids)),
+        _column(rows, "real_distance_m"),
+        marker="_",
+        s=900,
+        color="black",
+        zorder=5,
+        gid="real_distance",
+        label="real distance",
+    )
+    ax_d.legend(fontsize="small")
+    ax_d.set_ylabel("travel distance (m)")
+    ax_d.set_title("Distance evaluation: classic vs priority")
+    _paired_bars(
+        ax_t,
+        sysids,
+        _column(rows, "classic_time_s"),
+        _column(rows, "priority_time_s"),
+        ("classic", "priority"),
+    )
+    ax_t.set_ylabel("travel time (s)")
+    ax_t.set_title("Time evaluation: classic vs priority")
+    fig.tight_layout()
+    return fig
+
+
+def run_figures(
+    record: RunRecord,
+    vehicles: Sequence[Mapping[str, Any]],
+    approaches: Sequence[Mapping[str, Any]] = (),
+) -> dict[str, Figure]:
+    """Every per-run figure, keyed by a short name used for file names and HTML anchors."""
+    return {
+        "paths_3d": fig_paths_3d(record, approaches),
+        "top_view": fig_top_view(record, approaches),
+        "side_views": fig_side_views(record, approaches),
+        "altitude": fig_altitude(record),
+        "speed": fig_speed(record),
+        "travel_bars": fig_travel_bars(record, vehicles),
+    }
