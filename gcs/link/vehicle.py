@@ -242,6 +242,9 @@ class VehicleRegistry:
         self._last_hb = grow(getattr(self, "_last_hb", None), (cap,), -np.inf, np.float64)
         self._pos_t = grow(getattr(self, "_pos_t", None), (cap,), -np.inf, np.float64)
         self._sysid = grow(getattr(self, "_sysid", None), (cap,), 0, np.int64)
+        self._rel_alt = grow(getattr(self, "_rel_alt", None), (cap,), np.nan, np.float64)
+        self._sp_last = grow(getattr(self, "_sp_last", None), (cap,), -np.inf, np.float64)
+        self._sp_since = grow(getattr(self, "_sp_since", None), (cap,), np.inf, np.float64)
         self._cap = cap
 
     def __len__(self) -> int:
@@ -317,6 +320,7 @@ class VehicleRegistry:
         raw[0] = m.lat * 1e-7
         raw[1] = m.lon * 1e-7
         raw[2] = m.alt * 1e-3
+        self._rel_alt[i] = m.relative_alt * 1e-3
         vel = self._vel[i]
         vel[0] = m.vy * 0.01  # east
         vel[1] = m.vx * 0.01  # north
@@ -374,6 +378,27 @@ class VehicleRegistry:
         if veh.home_lat_lon_alt is None:
             return None
         return self.origin.to_enu(*veh.home_lat_lon_alt)
+
+    def altitude_above_home(self, veh: Vehicle) -> float:
+        """GLOBAL_POSITION_INT.relative_alt in metres (NaN until known)."""
+        return float(self._rel_alt[veh.index])
+
+    #: a gap longer than this between setpoints breaks the stream (PX4 wants > 2 Hz)
+    SETPOINT_GAP_S = 0.5
+
+    def note_setpoints(self, indices: NDArray[np.intp] | list[int], now: float) -> None:
+        """Record that setpoints went to these rows now (tracks how long each stream runs)."""
+        idx = np.asarray(indices, dtype=np.intp)
+        broken = (now - self._sp_last[idx]) > self.SETPOINT_GAP_S
+        self._sp_since[idx] = np.where(broken, now, self._sp_since[idx])
+        self._sp_last[idx] = now
+
+    def setpoint_stream_s(self, veh: Vehicle, now: float) -> float:
+        """Seconds the setpoint stream to ``veh`` has run without a gap (0 if it is not)."""
+        i = veh.index
+        if now - self._sp_last[i] > self.SETPOINT_GAP_S:
+            return 0.0
+        return float(now - self._sp_since[i])
 
     def is_lost(self, veh: Vehicle, now: float) -> bool:
         return now - float(self._last_hb[veh.index]) > self.heartbeat_timeout_s

@@ -1,0 +1,541 @@
+"""The ground station's MAVLink side: links, vehicle registry, GCS heartbeat, request drivers.
+
+``LinkHub`` owns every link, feeds their messages into one ``VehicleRegistry``, sends the GCS
+heartbeat at 1 Hz on every link, and runs the sans-IO protocol machines (commands, missions,
+sequences) over the links. The control loop uses ``snapshot()`` and ``send_velocity_ned()``;
+everything else is ``await hub.<request>(vehicle, ...)``.
+
+All times are the clock's seconds (``SimClock``: simulated seconds), so timeouts and rates
+scale with the emulator's speedup like everything else.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.frames import Origin
+from gcs.link.protocol.command import (
+    DEFAULT_RETRIES,
+    DEFAULT_TIMEOUT_S,
+    CommandOutcome,
+    CommandRequest,
+    CommandTransaction,
+)
+from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
+from gcs.link.protocol.mission import (
+    MissionDownload,
+    MissionUpload,
+    compare_missions,
+)
+from gcs.link.protocol.sequences import (
+    Failed,
+    Finished,
+    IssueCommand,
+    SequenceMachine,
+    Step,
+    VehicleStatus,
+    WaitUntil,
+    hold_sequence,
+    land_sequence,
+    rtl_sequence,
+    start_sequence,
+)
+from gcs.link.transport import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink, make_link
+from gcs.link.vehicle import Flavour, Snapshot, Vehicle, VehicleRegistry
+from gcs.mission_files import MissionItem, MissionPlan
+from sim_vehicle_stub.clock import SimClock
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
+#: acceleration, yaw and yaw rate).
+VELOCITY_ONLY_TYPE_MASK = 3527
+_ROUTED = frozenset(
+    {
+        "COMMAND_ACK",
+        "MISSION_REQUEST",
+        "MISSION_REQUEST_INT",
+        "MISSION_ACK",
+        "MISSION_COUNT",
+        "MISSION_ITEM",
+        "MISSION_ITEM_INT",
+    }
+)
+
+
+class Clock(Protocol):
+    speedup: float
+
+    def now(self) -> float: ...
+
+
+class CommandError(RuntimeError):
+    """A command the vehicle refused or never acknowledged (message says which and why)."""
+
+    def __init__(self, outcome: CommandOutcome) -> None:
+        super().__init__(outcome.describe())
+        self.outcome = outcome
+
+
+class MissionError(RuntimeError):
+    """A mission upload/download that failed, or a read-back that differs."""
+
+
+class SequenceError(RuntimeError):
+    """A mode/arm/takeoff sequence that did not complete."""
+
+
+class NoVehicleError(TimeoutError):
+    """No (matching) vehicle heartbeat within the timeout."""
+
+
+class _Machine(Protocol):
+    deadline: float | None
+
+    @property
+    def done(self) -> bool: ...
+
+    def start(self, now: float) -> list[Any]: ...
+
+    def receive(self, msg: Any, now: float) -> list[Any]: ...
+
+    def poll(self, now: float) -> list[Any]: ...
+
+
+@dataclass
+class UploadReport:
+    """What ``upload_and_verify`` did."""
+
+    uploaded: list[MissionItem]
+    read_back: list[MissionItem]
+    differences: list[str]
+    resends: int
+
+    @property
+    def equal(self) -> bool:
+        return not self.differences
+
+
+def items_for_vehicle(plan: MissionPlan, flavour: Flavour) -> list[MissionItem]:
+    """The mission items to upload to a vehicle of ``flavour``, numbered from 0.
+
+    ArduPilot keeps home in seq 0, so it gets the file's home item (``.waypoints``) or one made
+    from the plan's planned home (``.plan``); PX4 and others get the navigation items only.
+    """
+    nav = plan.nav_items()
+    if flavour is Flavour.ARDUPILOT:
+        if plan.home_is_item0:
+            home = plan.items[0]
+        else:
+            lat, lon, alt = plan.home if plan.home is not None else (0.0, 0.0, 0.0)
+            home = MissionItem(
+                seq=0,
+                frame=mavlink.MAV_FRAME_GLOBAL,
+                command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                current=0,
+                autocontinue=1,
+                x=round(lat * 1e7),
+                y=round(lon * 1e7),
+                z=alt,
+            )
+        seqd = [home, *nav]
+    else:
+        seqd = nav
+    return [_with_seq(it, i) for i, it in enumerate(seqd)]
+
+
+def _with_seq(item: MissionItem, seq: int) -> MissionItem:
+    if item.seq == seq:
+        return item
+    values = {name: getattr(item, name) for name in item.__dataclass_fields__}
+    values["seq"] = seq
+    return MissionItem(**values)
+
+
+class LinkHub:
+    """Every link of one ground station and the vehicles behind them."""
+
+    def __init__(
+        self,
+        origin: Origin | None = None,
+        *,
+        clock: Clock | None = None,
+        signing_key: bytes | None = None,
+        signing_state_dir: str | Path | None = None,
+        tlog: TlogSink | None = None,
+        source_system: int = GCS_SYSTEM_ID,
+        source_component: int = GCS_COMPONENT_ID,
+        heartbeat_timeout_s: float = 3.0,
+        heartbeat_period_s: float = 1.0,
+    ) -> None:
+        self.clock: Clock = clock if clock is not None else SimClock(1.0)
+        self.registry = VehicleRegistry(
+            origin or Origin(0.0, 0.0, 0.0), heartbeat_timeout_s=heartbeat_timeout_s
+        )
+        self.links: list[Link] = []
+        self.signing_key = signing_key
+        self.signing_state_dir = Path(signing_state_dir) if signing_state_dir else None
+        self.tlog = tlog
+        self.source_system = source_system
+        self.source_component = source_component
+        self.heartbeat_period_s = heartbeat_period_s
+        self._waiters: dict[tuple[int, int], set[asyncio.Queue[Any]]] = defaultdict(set)
+        self._locks: dict[tuple[Any, ...], asyncio.Lock] = defaultdict(asyncio.Lock)
+        self._heartbeat_task: asyncio.Task[None] | None = None
+        self._boot = self.clock.now()
+
+    # ---------------------------------------------------------------- links
+    async def add_link(self, connection: str) -> Link:
+        """Open a link for a connection string (raises ``ConnectionStringError``)."""
+        link_id = len(self.links)
+        state = (
+            self.signing_state_dir / f"signing-link{link_id}.txt"
+            if self.signing_state_dir is not None
+            else None
+        )
+        link = make_link(
+            connection,
+            link_id,
+            source_system=self.source_system,
+            source_component=self.source_component,
+            signing_key=self.signing_key,
+            signing_state_path=state,
+            tlog=self.tlog,
+            on_message=self._on_message,
+        )
+        await link.open()
+        self.links.append(link)
+        if self._heartbeat_task is None:
+            self._heartbeat_task = asyncio.create_task(self._heartbeat_loop(), name="gcs-hb")
+        else:
+            self._send_heartbeat(link)
+        return link
+
+    async def close(self) -> None:
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._heartbeat_task
+            self._heartbeat_task = None
+        for link in self.links:
+            await link.close()
+
+    async def __aenter__(self) -> LinkHub:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def _wall(self, sim_s: float) -> float:
+        return max(0.0, sim_s) / self.clock.speedup
+
+    def _heartbeat_msg(self) -> Any:
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
+
+    def _send_heartbeat(self, link: Link) -> None:
+        link.send(self._heartbeat_msg(), None)
+
+    async def _heartbeat_loop(self) -> None:
+        beats = 0
+        while True:
+            for link in self.links:
+                self._send_heartbeat(link)
+                if beats % 10 == 0:
+                    link.persist_signing_state()
+            beats += 1
+            await asyncio.sleep(self._wall(self.heartbeat_period_s))
+
+    def _on_message(self, link: Link, msg: Any) -> None:
+        veh = self.registry.handle(link.link_id, msg, self.clock.now())
+        if veh is not None and msg.get_type() in _ROUTED:
+            for q in self._waiters.get(veh.key, ()):
+                q.put_nowait(msg)
+
+    def link_of(self, vehicle: Vehicle) -> Link:
+        return self.links[vehicle.link_id]
+
+    # ------------------------------------------------------------- vehicles
+    @property
+    def vehicles(self) -> list[Vehicle]:
+        return self.registry.vehicles
+
+    def snapshot(self) -> Snapshot:
+        return self.registry.snapshot(self.clock.now())
+
+    async def wait_for_vehicles(
+        self,
+        count: int = 1,
+        *,
+        sysids: Iterable[int] | None = None,
+        timeout_s: float = 10.0,
+        with_position: bool = False,
+    ) -> list[Vehicle]:
+        """Wait until ``count`` vehicles (or the given sysids, on any link) are discovered."""
+        wanted = set(sysids) if sysids is not None else None
+        deadline = self.clock.now() + timeout_s
+
+        def matching() -> list[Vehicle]:
+            out = [
+                v
+                for v in self.registry.vehicles
+                if (wanted is None or v.sysid in wanted)
+                and (not with_position or self.registry.has_position(v))
+            ]
+            return out
+
+        while True:
+            found = matching()
+            if (wanted is not None and {v.sysid for v in found} >= wanted) or (
+                wanted is None and len(found) >= count
+            ):
+                return found
+            if self.clock.now() >= deadline:
+                need = f"sysid(s) {sorted(wanted)}" if wanted is not None else f"{count} vehicle(s)"
+                links = ", ".join(str(link.endpoint) for link in self.links)
+                raise NoVehicleError(
+                    f"no heartbeat from {need} on {links} within {timeout_s:g} s "
+                    f"(found {len(found)}; ignored {self.registry.ignored_heartbeats} "
+                    "non-vehicle heartbeat(s))"
+                )
+            await asyncio.sleep(0.02)
+
+    def status(self, vehicle: Vehicle) -> VehicleStatus:
+        reg = self.registry
+        now = self.clock.now()
+        return VehicleStatus(
+            armed=reg.armed(vehicle),
+            mode=vehicle.mode,
+            altitude_m=reg.altitude_above_home(vehicle),
+            landed_state=reg.landed_state(vehicle),
+            setpoint_stream_s=reg.setpoint_stream_s(vehicle, now),
+        )
+
+    # ------------------------------------------------------------- sending
+    def send(self, vehicle: Vehicle, msg: Any) -> None:
+        self.link_of(vehicle).send(msg, vehicle.sysid)
+
+    def send_velocity_ned(self, vehicles: Sequence[Vehicle], v_ned: ArrayLike) -> None:
+        """One velocity-only SET_POSITION_TARGET_LOCAL_NED per vehicle, batched per link.
+
+        ``v_ned`` is (N, 3) north/east/down m/s, row i for ``vehicles[i]``. NED velocity is the
+        same whatever a vehicle's local origin, so no per-vehicle frame correction is needed.
+        """
+        vel = np.asarray(v_ned, dtype=np.float64).reshape(len(vehicles), 3).tolist()
+        t_ms = int((self.clock.now() - self._boot) * 1000) & 0xFFFFFFFF
+        per_link: dict[int, list[tuple[Any, int]]] = defaultdict(list)
+        frame = mavlink.MAV_FRAME_LOCAL_NED
+        make = mavlink.MAVLink_set_position_target_local_ned_message
+        for veh, (vn, ve, vd) in zip(vehicles, vel, strict=True):
+            msg = make(
+                t_ms,
+                veh.sysid,
+                veh.component,
+                frame,
+                VELOCITY_ONLY_TYPE_MASK,
+                0.0,
+                0.0,
+                0.0,
+                vn,
+                ve,
+                vd,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+            per_link[veh.link_id].append((msg, veh.sysid))
+        for link_id, items in per_link.items():
+            self.links[link_id].send_many(items)
+        self.registry.note_setpoints([v.index for v in vehicles], self.clock.now())
+
+    # ------------------------------------------------------------- machines
+    async def _run(self, vehicle: Vehicle, machine: _Machine) -> None:
+        """Drive a sans-IO machine: send what it says, feed it replies and time."""
+        q: asyncio.Queue[Any] = asyncio.Queue()
+        waiters = self._waiters[vehicle.key]
+        waiters.add(q)
+        link = self.link_of(vehicle)
+        clock = self.clock
+        try:
+            out = machine.start(clock.now())
+            while True:
+                if out:
+                    link.send_many((m, vehicle.sysid) for m in out)
+                if machine.done:
+                    return
+                dl = machine.deadline
+                wait = self._wall(dl - clock.now()) if dl is not None else 0.05
+                try:
+                    msg = await asyncio.wait_for(q.get(), wait)
+                    out = machine.receive(msg, clock.now())
+                except TimeoutError:
+                    out = machine.poll(clock.now())
+        finally:
+            waiters.discard(q)
+
+    async def command_request(
+        self,
+        vehicle: Vehicle,
+        request: CommandRequest,
+        *,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+        check: bool = True,
+    ) -> CommandOutcome:
+        """Send a command until ACKed; raise ``CommandError`` on refusal/timeout if ``check``."""
+        tx = CommandTransaction(
+            request,
+            timeout_s=timeout_s,
+            retries=retries,
+            own_system=self.source_system,
+            own_component=self.source_component,
+        )
+        async with self._locks[(vehicle.key, "cmd", request.command)]:
+            await self._run(vehicle, tx)
+        assert tx.outcome is not None
+        if check and not tx.outcome.ok:
+            raise CommandError(tx.outcome)
+        return tx.outcome
+
+    async def command(
+        self,
+        vehicle: Vehicle,
+        command: int,
+        *params: float,
+        use_int: bool = False,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+        check: bool = True,
+    ) -> CommandOutcome:
+        """``await hub.command(v, MAV_CMD_..., p1, ..., p7)``."""
+        req = CommandRequest.make(
+            command,
+            *params,
+            target_system=vehicle.sysid,
+            target_component=vehicle.component,
+            use_int=use_int,
+        )
+        return await self.command_request(
+            vehicle, req, timeout_s=timeout_s, retries=retries, check=check
+        )
+
+    async def upload_mission(
+        self,
+        vehicle: Vehicle,
+        items: Sequence[MissionItem],
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = 1.5,
+        retries: int = 5,
+    ) -> MissionUpload:
+        up = MissionUpload(
+            items,
+            vehicle.sysid,
+            vehicle.component,
+            mission_type=mission_type,
+            timeout_s=timeout_s,
+            retries=retries,
+            own_system=self.source_system,
+        )
+        async with self._locks[(vehicle.key, "mission")]:
+            await self._run(vehicle, up)
+        if not up.ok:
+            raise MissionError(up.error)
+        return up
+
+    async def download_mission(
+        self,
+        vehicle: Vehicle,
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+        timeout_s: float = 1.5,
+        retries: int = 5,
+    ) -> list[MissionItem]:
+        down = MissionDownload(
+            vehicle.sysid,
+            vehicle.component,
+            mission_type=mission_type,
+            timeout_s=timeout_s,
+            retries=retries,
+            own_system=self.source_system,
+        )
+        async with self._locks[(vehicle.key, "mission")]:
+            await self._run(vehicle, down)
+        if not down.ok:
+            raise MissionError(down.error)
+        return down.items
+
+    async def upload_and_verify(
+        self,
+        vehicle: Vehicle,
+        items: Sequence[MissionItem],
+        *,
+        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+    ) -> UploadReport:
+        """Upload, download back, compare field by field (seq 0 skipped on ArduPilot)."""
+        up = await self.upload_mission(vehicle, items, mission_type=mission_type)
+        back = await self.download_mission(vehicle, mission_type=mission_type)
+        skip_home = vehicle.flavour is Flavour.ARDUPILOT and mission_type == 0
+        diffs = compare_missions(items, back, skip_home=skip_home)
+        return UploadReport(list(items), back, diffs, up.resends)
+
+    async def request_telemetry(self, vehicle: Vehicle, rate_hz: float) -> bool:
+        """Ask for position at ``rate_hz`` and status at 1 Hz; False if only legacy worked."""
+        ok = True
+        for req in interval_requests(vehicle.sysid, vehicle.component, rate_hz):
+            outcome = await self.command_request(vehicle, req, check=False, retries=2)
+            if not outcome.ok:
+                ok = False
+        if not ok:
+            for _ in range(3):
+                self.link_of(vehicle).send_many(
+                    (m, vehicle.sysid)
+                    for m in legacy_stream_requests(vehicle.sysid, vehicle.component, rate_hz)
+                )
+        return ok
+
+    async def run_sequence(self, vehicle: Vehicle, steps: Sequence[Step]) -> list[str]:
+        """Walk a sequence; returns its log, raises ``SequenceError`` with the reason."""
+        machine = SequenceMachine(steps, vehicle.sysid, vehicle.component)
+        while True:
+            action = machine.next_action(self.clock.now(), self.status(vehicle))
+            if isinstance(action, IssueCommand):
+                outcome = await self.command_request(vehicle, action.request, check=False)
+                machine.on_outcome(outcome, self.clock.now())
+            elif isinstance(action, WaitUntil):
+                await asyncio.sleep(self._wall(action.t - self.clock.now()))
+            elif isinstance(action, Finished):
+                return machine.log
+            elif isinstance(action, Failed):
+                raise SequenceError(action.error)
+
+    async def start_flying(
+        self, vehicle: Vehicle, altitude_m: float, arm_wait_s: float = 60.0
+    ) -> list[str]:
+        """PX4: OFFBOARD + arm (setpoints must stream already); ArduPilot: GUIDED, arm, takeoff."""
+        return await self.run_sequence(
+            vehicle, start_sequence(vehicle.flavour, altitude_m, arm_wait_s)
+        )
+
+    async def land(self, vehicle: Vehicle) -> list[str]:
+        return await self.run_sequence(vehicle, land_sequence(vehicle.flavour))
+
+    async def hold(self, vehicle: Vehicle) -> list[str]:
+        return await self.run_sequence(vehicle, hold_sequence(vehicle.flavour))
+
+    async def return_to_launch(self, vehicle: Vehicle) -> list[str]:
+        return await self.run_sequence(vehicle, rtl_sequence(vehicle.flavour))

@@ -1,0 +1,263 @@
+"""Per-autopilot command sequences (arm, offboard/guided, takeoff, land, hold, RTL), sans-IO.
+
+A sequence is a list of steps: commands (with an optional "keep retrying while refused" window,
+because ArduCopter refuses to arm for ~40 s after boot until its EKF uses GPS) and waits for a
+condition on the vehicle's state. ``SequenceMachine`` walks the steps; the driver issues the
+commands it asks for, feeds back their outcomes and the vehicle's status, and sleeps when told.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.protocol.command import CommandOutcome, CommandRequest, CommandStatus
+from gcs.link.vehicle import Flavour
+
+CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+PX4_MAIN_AUTO = 4
+PX4_MAIN_OFFBOARD = 6
+PX4_SUB_LOITER = 3
+PX4_SUB_RTL = 5
+PX4_SUB_LAND = 6
+APM_GUIDED = 4
+APM_LOITER = 5
+APM_RTL = 6
+APM_LAND = 9
+#: Results that mean "not now" rather than "never": worth retrying during boot.
+RETRYABLE_REFUSALS = frozenset({mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED})
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What sequence conditions may look at (filled in by the driver)."""
+
+    armed: bool
+    mode: str
+    altitude_m: float  # above home (GLOBAL_POSITION_INT.relative_alt); NaN unknown
+    landed_state: int  # MAV_LANDED_STATE
+    setpoint_stream_s: float  # how long setpoints have been streaming without a gap
+
+
+@dataclass(frozen=True)
+class CommandStep:
+    name: str
+    command: int
+    params: tuple[float, ...] = ()
+    retry_refused_for_s: float = 0.0  # re-issue while refused (FAILED/TEMP_REJECTED) this long
+    retry_interval_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class WaitStep:
+    name: str
+    condition: Callable[[VehicleStatus], bool]
+    timeout_s: float
+    poll_s: float = 0.1
+
+
+Step = CommandStep | WaitStep
+
+
+@dataclass(frozen=True)
+class IssueCommand:
+    request: CommandRequest
+    step: str
+
+
+@dataclass(frozen=True)
+class WaitUntil:
+    t: float
+
+
+@dataclass(frozen=True)
+class Finished:
+    pass
+
+
+@dataclass(frozen=True)
+class Failed:
+    error: str
+
+
+Action = IssueCommand | WaitUntil | Finished | Failed
+
+
+@dataclass
+class SequenceMachine:
+    """Walks ``steps`` for one vehicle; see the module docstring for the driver's part."""
+
+    steps: Sequence[Step]
+    target_system: int
+    target_component: int = 0
+    index: int = 0
+    log: list[str] = field(default_factory=list)
+    _step_started: float | None = None
+    _awaiting: bool = False
+    _retry_at: float | None = None
+    _failed: str | None = None
+
+    def _advance(self, now: float, note: str) -> None:
+        self.log.append(note)
+        self.index += 1
+        self._step_started = None
+        self._retry_at = None
+
+    def next_action(self, now: float, status: VehicleStatus) -> Action:
+        if self._failed is not None:
+            return Failed(self._failed)
+        while self.index < len(self.steps):
+            step = self.steps[self.index]
+            if self._step_started is None:
+                self._step_started = now
+            if isinstance(step, CommandStep):
+                if self._awaiting:
+                    raise RuntimeError("next_action called before on_outcome")
+                if self._retry_at is not None and now < self._retry_at:
+                    return WaitUntil(self._retry_at)
+                self._awaiting = True
+                req = CommandRequest.make(
+                    step.command,
+                    *step.params,
+                    target_system=self.target_system,
+                    target_component=self.target_component,
+                )
+                return IssueCommand(req, step.name)
+            if step.condition(status):
+                self._advance(now, f"{step.name}: done")
+                continue
+            if now - self._step_started > step.timeout_s:
+                self._failed = (
+                    f"vehicle {self.target_system}: {step.name} not reached within "
+                    f"{step.timeout_s:g} s (armed={status.armed}, mode={status.mode}, "
+                    f"altitude={status.altitude_m:.1f} m)"
+                )
+                return Failed(self._failed)
+            return WaitUntil(now + step.poll_s)
+        return Finished()
+
+    def on_outcome(self, outcome: CommandOutcome, now: float) -> None:
+        """Feed back the outcome of the command last asked for."""
+        if not self._awaiting:
+            raise RuntimeError("on_outcome without an IssueCommand")
+        self._awaiting = False
+        step = self.steps[self.index]
+        assert isinstance(step, CommandStep) and self._step_started is not None
+        if outcome.ok:
+            self._advance(now, f"{step.name}: {outcome.describe()}")
+            return
+        retryable = outcome.status is CommandStatus.REFUSED and outcome.result in RETRYABLE_REFUSALS
+        if retryable and now - self._step_started < step.retry_refused_for_s:
+            self.log.append(f"{step.name}: {outcome.describe()}; retrying")
+            self._retry_at = now + step.retry_interval_s
+            return
+        self._failed = f"{step.name} failed: {outcome.describe()}"
+
+
+# --------------------------------------------------------------------------- steps
+
+
+def set_mode_step(flavour: Flavour, mode: str, retry_refused_for_s: float = 0.0) -> CommandStep:
+    """MAV_CMD_DO_SET_MODE for a named mode (OFFBOARD, GUIDED, LAND, HOLD, RTL)."""
+    table: dict[tuple[Flavour, str], tuple[float, ...]] = {
+        (Flavour.PX4, "OFFBOARD"): (CUSTOM, PX4_MAIN_OFFBOARD, 0),
+        (Flavour.PX4, "HOLD"): (CUSTOM, PX4_MAIN_AUTO, PX4_SUB_LOITER),
+        (Flavour.PX4, "LAND"): (CUSTOM, PX4_MAIN_AUTO, PX4_SUB_LAND),
+        (Flavour.PX4, "RTL"): (CUSTOM, PX4_MAIN_AUTO, PX4_SUB_RTL),
+        (Flavour.ARDUPILOT, "GUIDED"): (CUSTOM, APM_GUIDED),
+        (Flavour.ARDUPILOT, "HOLD"): (CUSTOM, APM_LOITER),
+        (Flavour.ARDUPILOT, "LAND"): (CUSTOM, APM_LAND),
+        (Flavour.ARDUPILOT, "RTL"): (CUSTOM, APM_RTL),
+    }
+    try:
+        params = table[(flavour, mode)]
+    except KeyError:
+        raise ValueError(f"no {mode} mode known for a {flavour} vehicle") from None
+    return CommandStep(
+        f"set mode {mode}",
+        mavlink.MAV_CMD_DO_SET_MODE,
+        params,
+        retry_refused_for_s=retry_refused_for_s,
+    )
+
+
+def arm_step(retry_refused_for_s: float) -> CommandStep:
+    return CommandStep(
+        "arm",
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        (1.0,),
+        retry_refused_for_s=retry_refused_for_s,
+    )
+
+
+def disarm_step() -> CommandStep:
+    return CommandStep("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+
+
+def px4_offboard_start(
+    min_stream_s: float = 1.0, arm_wait_s: float = 30.0, timeout_s: float = 10.0
+) -> list[Step]:
+    """PX4: setpoints must already stream (> 2 Hz) before OFFBOARD is accepted; then arm.
+
+    The climb itself is the control loop's job (velocity setpoints).
+    """
+    return [
+        WaitStep(
+            "setpoint stream running",
+            lambda s: s.setpoint_stream_s >= min_stream_s,
+            timeout_s,
+        ),
+        set_mode_step(Flavour.PX4, "OFFBOARD", retry_refused_for_s=arm_wait_s),
+        arm_step(arm_wait_s),
+        WaitStep("armed in OFFBOARD", lambda s: s.armed and s.mode == "OFFBOARD", timeout_s),
+    ]
+
+
+def ardupilot_guided_takeoff(
+    altitude_m: float, arm_wait_s: float = 60.0, climb_timeout_s: float = 60.0
+) -> list[Step]:
+    """ArduCopter: GUIDED, arm (retried through the EKF wait after boot), NAV_TAKEOFF, climb."""
+    reached = max(0.9 * altitude_m, altitude_m - 0.5)
+    return [
+        set_mode_step(Flavour.ARDUPILOT, "GUIDED", retry_refused_for_s=arm_wait_s),
+        arm_step(arm_wait_s),
+        CommandStep(
+            "takeoff",
+            mavlink.MAV_CMD_NAV_TAKEOFF,
+            (0, 0, 0, 0, 0, 0, float(altitude_m)),
+            retry_refused_for_s=5.0,
+            retry_interval_s=1.0,
+        ),
+        WaitStep(
+            f"climb to {altitude_m:g} m",
+            lambda s: s.altitude_m >= reached,
+            climb_timeout_s,
+        ),
+    ]
+
+
+def start_sequence(flavour: Flavour, altitude_m: float, arm_wait_s: float = 60.0) -> list[Step]:
+    """What makes a vehicle fly under GCS velocity control, per flavour."""
+    if flavour is Flavour.PX4:
+        return px4_offboard_start(arm_wait_s=arm_wait_s)
+    if flavour is Flavour.ARDUPILOT:
+        return ardupilot_guided_takeoff(altitude_m, arm_wait_s=arm_wait_s)
+    raise ValueError(f"no start sequence for a {flavour} vehicle")
+
+
+def land_sequence(flavour: Flavour) -> list[Step]:
+    if flavour is Flavour.GENERIC:
+        return [CommandStep("land", mavlink.MAV_CMD_NAV_LAND)]
+    return [set_mode_step(flavour, "LAND")]
+
+
+def hold_sequence(flavour: Flavour) -> list[Step]:
+    return [set_mode_step(flavour, "HOLD")]
+
+
+def rtl_sequence(flavour: Flavour) -> list[Step]:
+    if flavour is Flavour.GENERIC:
+        return [CommandStep("return to launch", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
+    return [set_mode_step(flavour, "RTL")]
