@@ -77,6 +77,10 @@ def simulate(
         bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) and nothing else.")
     ] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed for the simulator.")] = 0,
+    plots: Annotated[
+        Path | None,
+        typer.Option("--plots", help="Also write figures and an HTML report into this directory."),
+    ] = None,
 ) -> None:
     """Fly a scenario in the offline lockstep simulator and print the paper's tables.
 
@@ -95,12 +99,24 @@ def simulate(
     methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
     records = {m: run_simulation(loaded, m, seed=seed) for m in methods}
     runs = {m: jsonable(summarize(r)) for m, r in records.items()}
+    report_path = None
+    if plots is not None:
+        if plots.exists() and not plots.is_dir():
+            raise exit_bad_input(f"{plots}: --plots must be a directory")
+        from contextlib import redirect_stdout
+
+        from gcs.report import write_report
+
+        with redirect_stdout(sys.stderr):  # keep stdout for the tables / the one JSON object
+            report_path = write_report(records, plots)
     if json_output:
         print(json.dumps({"scenario": loaded.name, "runs": runs}))
     else:
         from gcs.tables import print_runs
 
         print_runs(runs, loaded.name)
+    if report_path is not None:
+        print(f"report: {report_path}", file=sys.stderr if json_output else sys.stdout)
     raise typer.Exit(code=1 if runs_failed(runs) else 0)
 
 
