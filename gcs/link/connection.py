@@ -130,7 +130,7 @@ def items_for_vehicle(plan: MissionPlan, flavour: Flavour) -> list[MissionItem]:
     ArduPilot keeps home in seq 0, so it gets the file's home item (``.waypoints``) or one made
     from the plan's planned home (``.plan``); PX4 and others get the navigation items only.
     """
-    nav = plan.nav_items()
+    nav = plan.nav_items
     if flavour is Flavour.ARDUPILOT:
         if plan.home_is_item0:
             home = plan.items[0]

@@ -1,0 +1,140 @@
+"""Per-flavour sequences (sans-IO): ArduPilot's boot-time arm refusals, PX4's setpoint stream."""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.protocol.command import CommandOutcome, CommandStatus
+from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
+from gcs.link.protocol.sequences import (
+    Failed,
+    Finished,
+    IssueCommand,
+    SequenceMachine,
+    VehicleStatus,
+    WaitUntil,
+    ardupilot_guided_takeoff,
+    land_sequence,
+    px4_offboard_start,
+)
+from gcs.link.vehicle import Flavour
+
+
+def status(**kw: object) -> VehicleStatus:
+    base = {
+        "armed": False,
+        "mode": "",
+        "altitude_m": math.nan,
+        "landed_state": 1,
+        "setpoint_stream_s": 0.0,
+    }
+    base.update(kw)
+    return VehicleStatus(**base)  # type: ignore[arg-type]
+
+
+def answer(action: IssueCommand, result: int | None) -> CommandOutcome:
+    st = (
+        CommandStatus.TIMED_OUT
+        if result is None
+        else CommandStatus.ACCEPTED
+        if result == mavlink.MAV_RESULT_ACCEPTED
+        else CommandStatus.REFUSED
+    )
+    return CommandOutcome(action.request, st, result, attempts=1)
+
+
+def test_ardupilot_arm_is_retried_through_the_ekf_wait_then_takes_off() -> None:
+    m = SequenceMachine(ardupilot_guided_takeoff(5.0, arm_wait_s=60.0), target_system=2)
+    t = 0.0
+    a = m.next_action(t, status())
+    assert isinstance(a, IssueCommand) and a.request.command == mavlink.MAV_CMD_DO_SET_MODE
+    assert a.request.params[:2] == (1.0, 4.0)  # custom mode enabled, GUIDED
+    m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), t)
+    arm_attempts = 0
+    while True:
+        a = m.next_action(t, status(mode="GUIDED"))
+        if isinstance(a, WaitUntil):
+            t = a.t
+            continue
+        assert isinstance(a, IssueCommand)
+        if a.request.command != mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            break
+        arm_attempts += 1
+        # refused (as ArduCopter does until its EKF uses GPS) for the first 40 s
+        result = mavlink.MAV_RESULT_FAILED if t < 40.0 else mavlink.MAV_RESULT_ACCEPTED
+        m.on_outcome(answer(a, result), t)
+        t += 0.1
+    assert arm_attempts > 10 and t >= 40.0
+    assert a.request.command == mavlink.MAV_CMD_NAV_TAKEOFF and a.request.params[6] == 5.0
+    m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), t)
+    assert isinstance(m.next_action(t, status(armed=True, altitude_m=1.0)), WaitUntil)
+    assert isinstance(m.next_action(t + 5, status(armed=True, altitude_m=4.8)), Finished)
+
+
+def test_ardupilot_arm_refused_past_the_window_fails_with_the_reason() -> None:
+    m = SequenceMachine(ardupilot_guided_takeoff(5.0, arm_wait_s=10.0), target_system=2)
+    t = 0.0
+    a = m.next_action(t, status())
+    assert isinstance(a, IssueCommand)
+    m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), t)
+    while True:
+        a = m.next_action(t, status())
+        if isinstance(a, Failed):
+            break
+        if isinstance(a, WaitUntil):
+            t = a.t
+            continue
+        assert isinstance(a, IssueCommand)
+        m.on_outcome(answer(a, mavlink.MAV_RESULT_TEMPORARILY_REJECTED), t)
+    assert t >= 10.0
+    assert "arm failed" in a.error and "MAV_RESULT_TEMPORARILY_REJECTED" in a.error
+
+
+def test_denied_is_not_retried() -> None:
+    m = SequenceMachine(ardupilot_guided_takeoff(5.0), target_system=2)
+    a = m.next_action(0.0, status())
+    assert isinstance(a, IssueCommand)
+    m.on_outcome(answer(a, mavlink.MAV_RESULT_DENIED), 0.0)
+    assert isinstance(m.next_action(0.1, status()), Failed)
+
+
+def test_px4_waits_for_the_setpoint_stream_before_offboard() -> None:
+    m = SequenceMachine(px4_offboard_start(min_stream_s=1.0), target_system=1)
+    assert isinstance(m.next_action(0.0, status(setpoint_stream_s=0.0)), WaitUntil)
+    assert isinstance(m.next_action(0.5, status(setpoint_stream_s=0.5)), WaitUntil)
+    a = m.next_action(1.1, status(setpoint_stream_s=1.1))
+    assert isinstance(a, IssueCommand) and a.request.command == mavlink.MAV_CMD_DO_SET_MODE
+    assert a.request.params[:3] == (1.0, 6.0, 0.0)  # custom main mode 6 = OFFBOARD
+    m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), 1.1)
+    a = m.next_action(1.2, status(setpoint_stream_s=1.2))
+    assert isinstance(a, IssueCommand) and a.request.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), 1.2)
+    assert isinstance(m.next_action(1.3, status(armed=True, mode="OFFBOARD")), Finished)
+
+
+def test_px4_without_setpoints_fails_instead_of_switching() -> None:
+    m = SequenceMachine(px4_offboard_start(timeout_s=2.0), target_system=1)
+    t = 0.0
+    while not isinstance(a := m.next_action(t, status()), Failed):
+        assert not isinstance(a, IssueCommand)
+        t += 0.5
+    assert "setpoint stream" in a.error
+
+
+def test_land_per_flavour() -> None:
+    (px4,) = land_sequence(Flavour.PX4)
+    (apm,) = land_sequence(Flavour.ARDUPILOT)
+    assert px4.params == (1.0, 4, 6)  # AUTO.LAND
+    assert apm.params == (1.0, 9)  # LAND
+
+
+def test_interval_requests_ask_position_at_the_control_rate() -> None:
+    reqs = interval_requests(5, 1, 20.0)
+    by_msg = {int(r.params[0]): r.params[1] for r in reqs}
+    assert by_msg[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] == 50_000.0  # µs
+    assert by_msg[mavlink.MAVLINK_MSG_ID_SYS_STATUS] == 1_000_000.0
+    assert all(r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL for r in reqs)
+    legacy = legacy_stream_requests(5, 1, 20.0)
+    assert all(m.req_message_rate == 20 and m.start_stop == 1 for m in legacy)
