@@ -736,7 +736,12 @@ class MissionExecutor:
         self.active = True
         self.server.mission_running = True
         self._version = self.server.mission_version
-        self._activate(self.server.current_seq, np.asarray(position_ned_m, float), now)
+        pos = np.asarray(position_ned_m, float)
+        if self.server.mission_complete:  # finished before: hold until a client resets it
+            self._phase, self._hold_point = "complete", pos.copy()
+            self._seq = self.server.current_seq
+            return True
+        self._activate(self.server.current_seq, pos, now)
         return True
 
     def stop(self) -> None:
