@@ -8,9 +8,11 @@ Metrics and reports are computed from records only, never from a controller's bo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 
 @dataclass
@@ -37,3 +39,209 @@ class RunRecord:
     @property
     def n(self) -> int:
         return int(self.sysid.shape[0])
+
+
+# --------------------------------------------------------------------------------------------
+# Metrics. Every function takes a record only; NaN samples (a vehicle not observed) are
+# skipped, so records rebuilt from telemetry logs with gaps work the same way.
+# --------------------------------------------------------------------------------------------
+
+_DENSE_MAX_N = 300  # above this, pair distances per sample come from a KD-tree
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def arrival_index(record: RunRecord) -> NDArray[np.int64]:
+    """First sample index at which each vehicle is within the arrival radius (-1: never)."""
+    targets = np.array([np.asarray(r, float)[-1] for r in record.route])  # (N, 3)
+    dist = np.linalg.norm(record.p - targets[None, :, :], axis=2)  # (T, N), NaN stays NaN
+    inside = np.where(np.isfinite(dist), dist <= record.arrival_radius_m, False)
+    first = np.argmax(inside, axis=0)
+    return np.where(inside.any(axis=0), first, -1).astype(np.int64)
+
+
+def path_length(p: NDArray[np.float64]) -> float:
+    """Length of a sampled path (T, 3), joining the finite samples in order."""
+    ok = np.isfinite(p).all(axis=1)
+    q = p[ok]
+    if q.shape[0] < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+
+
+def route_length(route: NDArray[np.float64]) -> float:
+    """Length of a planned route (K, 3), start first."""
+    r = np.asarray(route, float).reshape(-1, 3)
+    return float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum())
+
+
+@dataclass(frozen=True)
+class CloseApproach:
+    """One episode of two vehicles closer than the safe distance, at its closest moment."""
+
+    t: float
+    sysid_a: int
+    sysid_b: int
+    distance_m: float
+    point: tuple[float, float, float]  # midpoint of the two vehicles (ENU m)
+    start_t: float
+    end_t: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "t": self.t,
+            "sysids": [self.sysid_a, self.sysid_b],
+            "distance_m": self.distance_m,
+            "point": list(self.point),
+            "start_t": self.start_t,
+            "end_t": self.end_t,
+        }
+
+
+def _pairs_below(
+    record: RunRecord, radius: float
+) -> tuple[float, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Minimum pairwise separation over the run, and every (tick, i, j, d) with d < radius."""
+    p = record.p
+    t_count, n = p.shape[0], p.shape[1]
+    best = np.inf
+    ks: list[np.ndarray] = []
+    iis: list[np.ndarray] = []
+    jjs: list[np.ndarray] = []
+    ds: list[np.ndarray] = []
+    if n < 2 or t_count == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return np.nan, empty, empty, empty, np.zeros(0)
+    if n <= _DENSE_MAX_N:
+        iu, ju = np.triu_indices(n, k=1)
+        chunk = max(1, int(2_000_000 // max(1, iu.size)))
+        for t0 in range(0, t_count, chunk):
+            block = p[t0 : t0 + chunk]
+            d = np.linalg.norm(block[:, iu, :] - block[:, ju, :], axis=2)  # (C, P)
+            finite = np.isfinite(d)
+            if finite.any():
+                best = min(best, float(d[finite].min()))
+            with np.errstate(invalid="ignore"):
+                tk, pk = np.nonzero(np.where(finite, d < radius, False))
+            ks.append(tk + t0)
+            iis.append(iu[pk])
+            jjs.append(ju[pk])
+            ds.append(d[tk, pk])
+    else:
+        for k in range(t_count):
+            ok = np.flatnonzero(np.isfinite(p[k]).all(axis=1))
+            if ok.size < 2:
+                continue
+            tree = cKDTree(p[k, ok])
+            dd, _ = tree.query(p[k, ok], k=2)
+            best = min(best, float(dd[:, 1].min()))
+            pr = tree.query_pairs(radius, output_type="ndarray")
+            if pr.size:
+                a, b = ok[pr[:, 0]], ok[pr[:, 1]]
+                ks.append(np.full(a.size, k))
+                iis.append(a)
+                jjs.append(b)
+                ds.append(np.linalg.norm(p[k, a] - p[k, b], axis=1))
+    cat = np.concatenate
+    if not ks:
+        empty = np.zeros(0, dtype=np.int64)
+        return (best if np.isfinite(best) else np.nan), empty, empty, empty, np.zeros(0)
+    return (
+        best if np.isfinite(best) else np.nan,
+        cat(ks).astype(np.int64),
+        cat(iis).astype(np.int64),
+        cat(jjs).astype(np.int64),
+        cat(ds),
+    )
+
+
+def min_separation(record: RunRecord) -> float:
+    """Smallest distance between any two observed vehicles over the run (NaN if none)."""
+    return _pairs_below(record, 0.0)[0]
+
+
+def close_approaches(record: RunRecord, radius: float | None = None) -> list[CloseApproach]:
+    """Episodes of vehicle pairs closer than ``radius`` (default: the safe distance).
+
+    Consecutive samples below the radius form one episode; it is reported at its closest
+    sample (time, sysid pair, distance, midpoint) - the paper's "potential collision points".
+    Sorted by time.
+    """
+    r = record.safe_distance_m if radius is None else float(radius)
+    _, ks, ii, jj, ds = _pairs_below(record, r)
+    if ks.size == 0:
+        return []
+    order = np.lexsort((ks, jj, ii))
+    ks, ii, jj, ds = ks[order], ii[order], jj[order], ds[order]
+    new = np.ones(ks.size, dtype=bool)
+    new[1:] = (ii[1:] != ii[:-1]) | (jj[1:] != jj[:-1]) | (ks[1:] != ks[:-1] + 1)
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], ks.size)
+    out: list[CloseApproach] = []
+    for s, e in zip(starts, ends, strict=True):
+        m = s + int(np.argmin(ds[s:e]))
+        k, i, j = int(ks[m]), int(ii[m]), int(jj[m])
+        mid = 0.5 * (record.p[k, i] + record.p[k, j])
+        out.append(
+            CloseApproach(
+                t=float(record.t[k]),
+                sysid_a=int(record.sysid[i]),
+                sysid_b=int(record.sysid[j]),
+                distance_m=float(ds[m]),
+                point=(float(mid[0]), float(mid[1]), float(mid[2])),
+                start_t=float(record.t[ks[s]]),
+                end_t=float(record.t[ks[e - 1]]),
+            )
+        )
+    out.sort(key=lambda c: (c.t, c.sysid_a, c.sysid_b))
+    return out
+
+
+def summarize(record: RunRecord) -> dict[str, Any]:
+    """The per-run object of DESIGN section 8, computed from the record alone.
+
+    Per vehicle: real distance = route length, travel distance = sampled path up to arrival
+    (whole run if it never arrived), real time = route length / cruise speed, travel time =
+    time of the first sample within the arrival radius of the target (None if never), avoids =
+    control ticks with the separation term active (None if the record has no such data).
+    Swarm: minimum pairwise separation and the number of vehicle pairs that ever came closer
+    than the collision distance; duration = time span of the record.
+    """
+    arrive = arrival_index(record)
+    t0 = float(record.t[0]) if record.t.size else 0.0
+    vehicles = []
+    for i in range(record.n):
+        k = int(arrive[i])
+        upto = record.p[: k + 1, i] if k >= 0 else record.p[:, i]
+        real_d = route_length(record.route[i])
+        bat = record.battery[:, i]
+        bat_ok = bat[np.isfinite(bat)]
+        vehicles.append(
+            {
+                "sysid": int(record.sysid[i]),
+                "mission": str(record.mission[i]),
+                "priority_rank": int(record.priority_rank[i]),
+                "battery_start": float(bat_ok[0]) if bat_ok.size else None,
+                "battery_end": float(bat_ok[-1]) if bat_ok.size else None,
+                "real_distance_m": real_d,
+                "travel_distance_m": path_length(upto),
+                "real_time_s": real_d / float(record.cruise_speed[i]),
+                "travel_time_s": float(record.t[k]) - t0 if k >= 0 else None,
+                "avoids": (
+                    int(np.count_nonzero(record.yielding[:, i]))
+                    if record.yielding is not None
+                    else None
+                ),
+                "arrived": bool(k >= 0),
+            }
+        )
+    best, _, ii, jj, _ = _pairs_below(record, record.collision_distance_m)
+    collided = {(int(a), int(b)) for a, b in zip(ii, jj, strict=True)}
+    return {
+        "vehicles": vehicles,
+        "min_separation_m": _finite_or_none(best),
+        "collisions": len(collided),
+        "duration_s": float(record.t[-1]) - t0 if record.t.size else 0.0,
+    }

@@ -1,0 +1,154 @@
+"""Every constant of the classic and the priority flocking law, named, with its default.
+
+The paper reuses alpha/beta/gamma for two different things (density sensitivity of the dynamic
+gains and the shape of the adjustment function fa); here each constant has its own name.
+Defaults are tuned for the paper's scale (a 3 m x 4 m arena, ~0.25 m/s cruise, 0.5 m safe
+distance); a scenario overrides any of them with ``LawConfig.with_overrides``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Constants of both laws (SI units). Frozen: a controller never mutates its config."""
+
+    # --- flocking gains (paper eq. 1; the base gains of eqs. 2-3) ---
+    k1: float = 0.1
+    """Alignment gain [1/s]: pull of a drone's velocity toward the flock's mean velocity."""
+    k2: float = 0.01
+    """Cohesion gain [1/s^2]: pull toward the flock's centre of mass."""
+    k3_classic: float = 0.4
+    """Classic separation gain [m/s^2] for the unit-vector form sum (p_i-p_j)/|p_i-p_j|."""
+    k3: float = 0.02
+    """Priority separation gain [m^3/s^2] for the inverse-square form sum (p_i-p_j)/|p_i-p_j|^3."""
+    # --- dynamic gains (paper eq. "parameter adaptation"): k1' k2' k3' ---
+    a1: float = 0.5
+    """Alignment damping per close neighbour: k1' = k1 / (1 + a1 N_close)."""
+    a2: float = 0.5
+    """Cohesion damping per close neighbour: k2' = k2 / (1 + a2 N_close)."""
+    a3: float = 0.1
+    """Separation reduction per far neighbour: k3' = k3 max(0, 1 - a3 N_far)."""
+    r_close: float = 0.6
+    """Radius [m] that counts a neighbour as close (N_close)."""
+    r_far: float = 1.2
+    """Outer radius [m]: N_far counts neighbours in [r_close, r_far); density rho all < r_far."""
+    r_avoid: float = 1.0
+    """Separation radius [m]: only neighbours closer than this enter the separation sum."""
+    r_hold: float = 0.4
+    """Inside this radius [m] a drone keeps yielding even while the gap is already opening."""
+    yield_only_closing: bool = True
+    """Priority law: between r_hold and r_avoid yield only to neighbours that are getting closer
+    and whose straight-line closest approach would come within r_miss. (The classic law, the
+    paper's unmodified baseline, always avoids every neighbour inside r_avoid.)"""
+    r_miss: float = 0.6
+    """Predicted miss distance [m] below which a closing neighbour must be avoided."""
+    flock_scope: str = "global"
+    """'global': v_avg, p_cm over every flying drone (the paper); 'local': over drones < r_far."""
+    # --- adjustment function fa (time damping x distance sigmoid x density log) ---
+    fa_lambda: float = 0.5
+    """Time damping lambda [1/s]: factor exp(-lambda dt)."""
+    fa_amp: float = 1.0
+    """Sigmoid amplitude A: far from the target fa grows up to (1 + A)."""
+    fa_steep: float = 4.0
+    """Sigmoid steepness B [1/m]."""
+    fa_mid: float = 0.5
+    """Sigmoid midpoint D [m]: distance to target where half of A applies."""
+    fa_density: float = 0.5
+    """Density weight G: factor (1 + G log(1 + rho))."""
+    # --- route following (both laws) ---
+    cross_track_gain: float = 1.0
+    """Gain [1/s] of the velocity that pulls a drone back onto its route line."""
+    arrival_radius: float = 0.1
+    """A drone has arrived once within this distance [m] of its target."""
+    waypoint_radius: float = 0.15
+    """An intermediate waypoint counts as reached within this distance [m]."""
+    brake_accel: float = 0.5
+    """Deceleration [m/s^2] used to slow down before the target: v <= sqrt(2 a d)."""
+    landing_speed: float = 0.3
+    """Descent speed [m/s] commanded after arrival (targets are on the ground)."""
+    return_tau: float = 1.0
+    """Time constant [s] with which the avoidance velocity decays: return to the route."""
+    # --- avoidance geometry rules (beyond the paper) ---
+    keep_right: float = 1.0
+    """Sidestep to the right per unit of separation push that opposes the route (head-on rule)."""
+    head_on_deg: float = 30.0
+    """The keep-right sidestep fades in as the push comes within this angle of straight back."""
+    vertical_ratio: float = 1.0
+    """Priority law: vertical escape per unit of horizontal separation (same-altitude rule)."""
+    level_eps: float = 0.15
+    """Two drones within this height difference [m] count as level: the yielder climbs."""
+    climb_margin: float = 0.5
+    """A yielder within this distance [m] of alt_max descends instead of climbing."""
+    # --- safety (both laws) ---
+    r_hard: float = 0.3
+    """Hard bubble [m]: inside it every drone separates from every other, priority or not."""
+    hard_gain: float = 0.6
+    """Repulsive speed [m/s] at zero distance inside the hard bubble (linear to 0 at r_hard)."""
+    v_max: float = 1.0
+    """Horizontal speed limit [m/s] of any command."""
+    vz_max: float = 0.6
+    """Vertical speed limit [m/s] (up and down) of any command."""
+    a_max: float = 2.0
+    """Limit [m/s^2] on the change of the commanded velocity between ticks."""
+    alt_min: float = 0.2
+    """Lowest altitude [m] avoidance may take a drone (the route itself may go lower to land)."""
+    route_dip: float = 0.05
+    """Where the route runs below alt_min, avoidance may go at most this far [m] below it."""
+    alt_max: float = 120.0
+    """Highest altitude [m] any drone is commanded to."""
+    alt_gain: float = 2.0
+    """Gain [1/s] of the velocity pushing a drone back inside [alt_min, alt_max]."""
+    battery_bucket: float = 1.0
+    """Battery % is compared in buckets of this width, so 0.01 % drain does not reorder."""
+    # --- neighbour search ---
+    kdtree_threshold: int = 96
+    """Above this many vehicles neighbours come from a cKDTree Verlet list, below from dense."""
+    verlet_skin: float = 0.4
+    """Extra radius [m] of the cached pair list; rebuilt once anyone moved skin/2."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if isinstance(val, float) and not math.isfinite(val):
+                raise ValueError(f"LawConfig.{f.name} must be finite, got {val}")
+        if not 0 < self.r_hard <= self.r_avoid:
+            raise ValueError("LawConfig: need 0 < r_hard <= r_avoid")
+        if not 0 < self.r_close <= self.r_far:
+            raise ValueError("LawConfig: need 0 < r_close <= r_far")
+        if self.flock_scope not in ("global", "local"):
+            raise ValueError("LawConfig.flock_scope must be 'global' or 'local'")
+        if self.alt_min >= self.alt_max:
+            raise ValueError("LawConfig: need alt_min < alt_max")
+        if self.arrival_radius <= 0 or self.return_tau <= 0:
+            raise ValueError("LawConfig: arrival_radius and return_tau must be > 0")
+
+    @property
+    def cutoff(self) -> float:
+        """Largest interaction radius: the neighbour search must find every pair below it."""
+        return max(self.r_far, self.r_avoid, self.r_hard)
+
+    def with_overrides(self, overrides: dict[str, Any] | None) -> LawConfig:
+        """A copy with the given fields replaced (e.g. a scenario's ``[law]`` table).
+
+        Unknown names raise ``ValueError`` naming the field, so a typo is never ignored.
+        """
+        if not overrides:
+            return self
+        known = {f.name: f for f in fields(self)}
+        clean: dict[str, Any] = {}
+        for name, value in overrides.items():
+            if name not in known:
+                raise ValueError(f"unknown law constant '{name}'")
+            default = getattr(self, name)
+            if isinstance(default, bool) or not isinstance(default, int | float):
+                clean[name] = value
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"law constant '{name}' must be a number, got {value!r}")
+            clean[name] = type(default)(value)
+        return replace(self, **clean)

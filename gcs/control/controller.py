@@ -1,0 +1,218 @@
+"""FlockController: the one stateful object both the offline simulator and the live swarm call.
+
+Each tick it takes the swarm's state as arrays and returns velocity commands. It keeps the
+route progress (current waypoint, arrival) and the avoidance velocity of every drone: the
+paper's integrated flocking update ``V_{t+1} = V_t + dv`` acts on this avoidance part, which
+decays with ``return_tau`` so a drone returns to its route once clear.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.control import flocking, priority, safety
+from gcs.control.config import LawConfig
+from gcs.control.neighbors import NeighborSearch
+from gcs.control.route import RouteTracker
+from gcs.scenario import VehicleSpec
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+METHODS = ("classic", "priority")
+
+
+class Status(IntEnum):
+    """Vehicle status as the controller needs it. Anything but ACTIVE is an obstacle."""
+
+    ACTIVE = 0
+    LOST = 1
+    LANDED = 2
+    FAILSAFE = 3
+
+
+@dataclass
+class Command:
+    """One tick's output for N vehicles (indices follow the ``specs`` order)."""
+
+    v_cmd: Array  # (N, 3) ENU m/s; zero for vehicles that are not commanded
+    commanded: BoolArray  # (N,) True where v_cmd should be sent (active, position known)
+    yielding: BoolArray  # (N,) separation term active this tick (the paper's avoids counter)
+    yield_pairs: NDArray[np.intp]  # (M, 2) rows (i, j): drone i yields to drone j
+    arrived: BoolArray  # (N,) within the arrival radius of the target (latched)
+    priority_order: NDArray[np.intp]  # (N,) indices by priority key, most important first
+    hard: BoolArray  # (N,) hard safety bubble active this tick
+    diag: dict = field(default_factory=dict)  # per-drone law internals (gains, fa, counts)
+
+    def yield_to(self, i: int) -> list[int]:
+        """Indices of the drones that drone ``i`` gives way to this tick."""
+        return [int(j) for j in self.yield_pairs[self.yield_pairs[:, 0] == i, 1]]
+
+
+class FlockController:
+    """Classic or priority flocking for a fixed list of vehicles.
+
+    ``method``: 'classic' (paper eq. 1, 2D, everyone avoids everyone) or 'priority'
+    (paper eqs. 2-3, 3D, only lower-priority drones give way). ``ranks`` maps mission type to
+    rank (1 = most urgent). ``step`` must be called at the control rate with live state;
+    battery is live input, so the priority order may change in flight.
+    """
+
+    def __init__(
+        self,
+        method: str,
+        specs: Sequence[VehicleSpec],
+        ranks: Mapping[str, int],
+        cfg: LawConfig | None = None,
+        neighbor_mode: str = "auto",
+    ) -> None:
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r} (expected one of {METHODS})")
+        if not specs:
+            raise ValueError("FlockController needs at least one vehicle")
+        self.method = method
+        self.cfg = cfg or LawConfig()
+        self.specs = list(specs)
+        self.n = len(self.specs)
+        self.sysid = np.array([s.sysid for s in self.specs], dtype=np.int64)
+        self.route = RouteTracker(
+            [s.waypoints for s in self.specs],
+            np.array([s.cruise_speed_mps for s in self.specs], dtype=float),
+        )
+        self.rank = np.zeros(self.n, dtype=np.int64)
+        self.set_ranks(ranks)
+        self.search = NeighborSearch(
+            self.cfg.cutoff, self.cfg.verlet_skin, self.cfg.kdtree_threshold, neighbor_mode
+        )
+        self.u = np.zeros((self.n, 3))  # avoidance velocity (integrated flocking update)
+        self._prev_cmd: Array | None = None
+        self._sentinel = np.stack(
+            [
+                1e7 + np.arange(self.n) * 10.0 * self.cfg.cutoff,
+                np.full(self.n, 1e7),
+                np.zeros(self.n),
+            ],
+            axis=1,
+        )
+
+    def set_ranks(self, ranks: Mapping[str, int]) -> None:
+        """Replace the mission -> rank table (a reloaded priority file), effective next tick."""
+        missing = sorted({s.mission for s in self.specs} - set(ranks))
+        if missing:
+            raise ValueError(f"no priority rank for mission(s): {', '.join(missing)}")
+        self.rank = np.array([int(ranks[s.mission]) for s in self.specs], dtype=np.int64)
+
+    @property
+    def arrived(self) -> BoolArray:
+        return self.route.arrived.copy()
+
+    @property
+    def waypoint_index(self) -> NDArray[np.intp]:
+        """Index (in start-first waypoints) of the waypoint each drone is flying to."""
+        return self.route.k.copy()
+
+    def step(
+        self,
+        t: float,
+        dt: float,
+        p: Array,
+        v: Array,
+        battery: Array,
+        status: Array | None = None,
+    ) -> Command:
+        """Commands for this tick from positions p, velocities v (N, 3), battery % (N,)."""
+        cfg, n = self.cfg, self.n
+        p = np.asarray(p, float).reshape(n, 3)
+        v = np.asarray(v, float).reshape(n, 3)
+        battery = np.asarray(battery, float).reshape(n)
+        st = np.zeros(n, np.int64) if status is None else np.asarray(status).reshape(n)
+        known = np.isfinite(p).all(axis=1)
+        v = np.where(np.isfinite(v), v, 0.0)
+        p_safe = np.where(known[:, None], p, self._sentinel)
+        active = known & (st == Status.ACTIVE)
+
+        nav = self.route.update(p_safe, cfg, active)
+        arrived = self.route.arrived.copy()
+        flying = active & ~arrived
+        obstacle = ~flying
+
+        planar = self.method == "classic"
+        p_law = p_safe.copy()
+        if planar:
+            p_law[:, 2] = 0.0
+        pairs = self.search.pairs(p_law)
+        order, pos = priority.priority_order(self.rank, battery, self.sysid, cfg.battery_bucket)
+        v_avg, p_cm = flocking.flock_means(p_law, v, flying, pairs, cfg)
+        v_law = v.copy()
+        if planar:
+            v_law[:, 2] = 0.0
+            v_avg[:, 2] = 0.0
+
+        diag: dict = {}
+        if planar:
+            # the unmodified law: every neighbour inside r_avoid is avoided (no near-miss test)
+            m = pairs.d < cfg.r_avoid
+            i, j, diff, d = pairs.i[m], pairs.j[m], pairs.diff[m], pairs.d[m]
+            y = np.concatenate([i, j])
+            lead = np.concatenate([j, i])
+            dif = np.concatenate([diff, -diff])
+            dd = np.concatenate([d, d])
+            keep = flying[y]
+            y, lead, dif, dd = y[keep], lead[keep], dif[keep], dd[keep]
+            sep = flocking.separation_unit(y, dif, dd, n)
+            sep += flocking.keep_right(sep, nav.heading, cfg.keep_right, cfg.head_on_deg)
+            dv = flocking.classic_dv(p_law, v_law, v_avg, p_cm, sep, cfg, dt)
+            yielding = np.zeros(n, dtype=bool)
+            yielding[y] = True
+        else:
+            encounter = priority.encounter_mask(pairs, v_law, cfg)
+            y, lead, dif, dd = priority.yield_pairs(pairs, pos, obstacle, flying, encounter)
+            yielding = np.zeros(n, dtype=bool)
+            yielding[y] = True
+            n_close, n_far = priority.neighbour_counts(pairs, n, cfg)
+            k1p, k2p, k3p = priority.dynamic_gains(n_close, n_far, cfg)
+            fa = priority.adjustment_fa(dt, nav.d_target, n_close + n_far, cfg)
+            sep = priority.separation_inverse_square(y, dif, dd, n)
+            sep[:, 2] += priority.vertical_escape(y, dif, dd, p_law[:, 2], n, cfg)
+            sep += flocking.keep_right(sep, nav.heading, cfg.keep_right, cfg.head_on_deg)
+            dv = priority.priority_dv(p_law, v_law, v_avg, p_cm, sep, k1p, k2p, k3p, fa, dt)
+            dv[~yielding] = 0.0
+            diag.update(n_close=n_close, n_far=n_far, k1p=k1p, k2p=k2p, k3p=k3p, fa=fa)
+
+        decay = np.exp(-dt / cfg.return_tau)
+        self.u = self.u * decay + np.where(flying[:, None], dv, 0.0)
+        self.u[~flying] = 0.0
+
+        cmd = nav.v_nav + self.u
+        cmd[arrived] = (0.0, 0.0, -cfg.landing_speed)
+        prev = v if self._prev_cmd is None else self._prev_cmd
+        commanded = active.copy()
+        cmd = np.where(commanded[:, None], safety.limit_accel(cmd, prev, dt, cfg.a_max), 0.0)
+        rep, hard = safety.hard_bubble(pairs, n, nav.heading, flying, cfg)
+        cmd += rep
+        cmd = safety.limit_speed(cmd, cfg)
+        floor = np.minimum(cfg.alt_min, nav.foot[:, 2] - cfg.route_dip)
+        limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
+        cmd = np.where(flying[:, None], limited, cmd)
+        cmd[~commanded] = 0.0
+        self._prev_cmd = cmd.copy()
+
+        diag.update(sep=sep, u=self.u.copy(), v_nav=nav.v_nav, flying=flying)
+        ypairs = (
+            np.stack([y, lead], axis=1).astype(np.intp) if y.size else np.zeros((0, 2), np.intp)
+        )
+        return Command(
+            v_cmd=cmd,
+            commanded=commanded,
+            yielding=yielding,
+            yield_pairs=ypairs,
+            arrived=arrived,
+            priority_order=order,
+            hard=hard,
+            diag=diag,
+        )

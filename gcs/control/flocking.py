@@ -1,0 +1,114 @@
+"""The classic (unmodified) flocking law, paper eq. 1, and the terms both laws share.
+
+Classic: ``dv_i = k1 (v_avg - v_i) dt + k2 (p_cm - p_i) dt + k3 sum_j (p_i - p_j)/|p_i - p_j| dt``
+in the horizontal plane only (altitude is left to the route). Every drone avoids every
+neighbour inside ``r_avoid``. The separation sum is multiplied by ``dt`` here (the paper adds
+it once per step) so the behaviour does not depend on the control rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.control.config import LawConfig
+from gcs.control.neighbors import Pairs
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
+
+
+def scatter_sum(index: IntArray, values: Array, n: int) -> Array:
+    """Row sums of ``values`` (M, C) grouped by ``index`` (M,) into an (n, C) array."""
+    out = np.zeros((n, values.shape[1]))
+    if index.size:
+        for c in range(values.shape[1]):
+            out[:, c] = np.bincount(index, weights=values[:, c], minlength=n)
+    return out
+
+
+def alignment(v_avg: Array, v: Array, k1: Array | float, dt: float) -> Array:
+    """Alignment term ``k1 (v_avg - v_i) dt``; ``k1`` may be per drone (N,)."""
+    return np.asarray(k1, float).reshape(-1, 1) * (v_avg - v) * dt
+
+
+def cohesion(p_cm: Array, p: Array, k2: Array | float, dt: float) -> Array:
+    """Cohesion term ``k2 (p_cm - p_i) dt``; ``k2`` may be per drone (N,)."""
+    return np.asarray(k2, float).reshape(-1, 1) * (p_cm - p) * dt
+
+
+def flock_means(
+    p: Array, v: Array, flying: BoolArray, pairs: Pairs, cfg: LawConfig
+) -> tuple[Array, Array]:
+    """Mean velocity and centre of mass each drone sees, (N, 3) each.
+
+    'global' scope (the paper): means over every flying drone. 'local': over the flying
+    drones within ``r_far`` of each drone, itself included.
+    """
+    n = p.shape[0]
+    if not flying.any():
+        return v.copy(), p.copy()
+    if cfg.flock_scope == "global":
+        v_avg = v[flying].mean(axis=0)
+        p_cm = p[flying].mean(axis=0)
+        return np.broadcast_to(v_avg, (n, 3)).copy(), np.broadcast_to(p_cm, (n, 3)).copy()
+    near = pairs.d < cfg.r_far
+    i, j = pairs.i[near], pairs.j[near]
+    both = np.concatenate([i, j])
+    other = np.concatenate([j, i])
+    use = flying[other]
+    both, other = both[use], other[use]
+    count = np.bincount(both, minlength=n).astype(float) + flying
+    v_sum = scatter_sum(both, v[other], n) + v * flying[:, None]
+    p_sum = scatter_sum(both, p[other], n) + p * flying[:, None]
+    safe = np.maximum(count, 1.0)[:, None]
+    v_avg = np.where(count[:, None] > 0, v_sum / safe, v)
+    p_cm = np.where(count[:, None] > 0, p_sum / safe, p)
+    return v_avg, p_cm
+
+
+def separation_unit(yielder: IntArray, diff: Array, d: Array, n: int) -> Array:
+    """Classic separation sum ``sum_j (p_i - p_j) / |p_i - p_j|`` for directed pairs.
+
+    ``yielder[m]`` is the drone that moves away, ``diff[m] = p_yielder - p_other``.
+    """
+    return scatter_sum(yielder, diff / np.maximum(d, 1e-9)[:, None], n)
+
+
+def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 30.0) -> Array:
+    """Sidestep to the right of the route when the push points (nearly) straight back.
+
+    Two drones meeting head-on on one line push each other straight back along their routes
+    and would stall; if both also step right (rules-of-the-air convention) they pass. The
+    sidestep is ``ratio`` times the opposing part of the push, faded in linearly as the push
+    comes within ``head_on_deg`` of straight back (so a neighbour beside the route is not
+    steered toward). Returns the extra horizontal vector (N, 3) to add to ``sep``.
+    """
+    h = heading[:, :2]
+    hn = np.linalg.norm(h, axis=1)
+    ok = hn > 1e-6
+    hu = np.where(ok[:, None], h / np.maximum(hn, 1e-12)[:, None], 0.0)
+    oppose = np.maximum(0.0, -np.einsum("ij,ij->i", sep[:, :2], hu))
+    mag = np.linalg.norm(sep[:, :2], axis=1)
+    cos_back = oppose / np.maximum(mag, 1e-12)
+    cos_thr = np.cos(np.radians(head_on_deg))
+    fade = np.clip((cos_back - cos_thr) / max(1.0 - cos_thr, 1e-9), 0.0, 1.0)
+    right = np.stack([hu[:, 1], -hu[:, 0], np.zeros_like(hn)], axis=1)
+    return ratio * (fade * oppose)[:, None] * right
+
+
+def classic_dv(
+    p: Array,
+    v: Array,
+    v_avg: Array,
+    p_cm: Array,
+    sep: Array,
+    cfg: LawConfig,
+    dt: float,
+) -> Array:
+    """Classic velocity change (paper eq. 1), horizontal only: z components are zero."""
+    dv = alignment(v_avg, v, cfg.k1, dt) + cohesion(p_cm, p, cfg.k2, dt)
+    dv += cfg.k3_classic * sep * dt
+    dv[:, 2] = 0.0
+    return dv

@@ -1,0 +1,154 @@
+"""Offline lockstep simulator: the same controller and vehicle model as a MAVLink run, no sockets.
+
+The control law runs at ``control_hz`` on the true state of a ``sim_vehicle_stub.dynamics.Fleet``
+stepped at ``physics_hz``; samples are recorded at the control rate into a ``RunRecord``, so the
+metrics of an offline run and of a telemetry log come from the same code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from gcs.control import FlockController, LawConfig, Status
+from gcs.metrics import RunRecord
+from gcs.scenario import Scenario
+from sim_vehicle_stub.dynamics import Fleet, VehicleModel
+
+
+@dataclass(frozen=True)
+class SimEvent:
+    """Something that happens to the swarm at sim time ``t`` (seconds).
+
+    ``battery_pct`` sets vehicle ``sysid``'s battery (a fault or a swap), ``ranks`` replaces the
+    mission -> rank table (a reloaded priority file), ``lost`` freezes vehicle ``sysid`` in a
+    hover that no longer takes commands (an obstacle everyone must avoid).
+    """
+
+    t: float
+    sysid: int | None = None
+    battery_pct: float | None = None
+    ranks: Mapping[str, int] | None = None
+    lost: bool = False
+
+
+def default_timeout(scenario: Scenario) -> float:
+    """Generous limit: three times the slowest planned flight plus half a minute."""
+    return 3.0 * max(v.real_time_s for v in scenario.vehicles) + 30.0
+
+
+def simulate(
+    scenario: Scenario,
+    method: str,
+    *,
+    cfg: LawConfig | None = None,
+    seed: int = 0,
+    control_hz: float = 20.0,
+    physics_hz: float = 200.0,
+    timeout_s: float | None = None,
+    events: Sequence[SimEvent] | None = None,
+    noise_m: float = 0.0,
+    model: VehicleModel | None = None,
+) -> RunRecord:
+    """Fly ``scenario`` with ``method`` until every drone has landed on its target or timeout.
+
+    Drones start airborne at their start points with motors on; after arrival the controller
+    descends them and the motors stop on ground contact. ``noise_m`` adds Gaussian position
+    noise (seeded by ``seed``) to what the controller sees; 0 gives an exactly repeatable run.
+    """
+    if control_hz <= 0 or physics_hz <= 0:
+        raise ValueError("control_hz and physics_hz must be > 0")
+    cfg = cfg or LawConfig()
+    specs = scenario.vehicles
+    n = len(specs)
+    rng = np.random.default_rng(seed)
+    ctrl = FlockController(method, specs, scenario.ranks, cfg)
+    fleet = Fleet(
+        np.array([s.start for s in specs]),
+        battery_pct=np.array([s.battery_pct for s in specs]),
+        model=model,
+    )
+    fleet.motors_on[:] = True
+    sysid_index = {s.sysid: k for k, s in enumerate(specs)}
+    pending = sorted(events or [], key=lambda e: e.t)
+    for ev in pending:
+        if ev.sysid is not None and ev.sysid not in sysid_index:
+            raise ValueError(f"event at t={ev.t}: unknown sysid {ev.sysid}")
+
+    dt = 1.0 / control_hz
+    n_sub = max(1, round(physics_hz / control_hz))
+    limit = default_timeout(scenario) if timeout_s is None else float(timeout_s)
+    status = np.full(n, int(Status.ACTIVE), dtype=np.int64)
+    ts: list[float] = []
+    ps: list[np.ndarray] = []
+    vs: list[np.ndarray] = []
+    bs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    ypairs: list[np.ndarray] = []
+    k = 0
+    timed_out = False
+    while True:
+        t = k * dt
+        while pending and pending[0].t <= t + 1e-9:
+            ev = pending.pop(0)
+            idx = sysid_index.get(ev.sysid) if ev.sysid is not None else None
+            if ev.battery_pct is not None and idx is not None:
+                fleet.battery[idx] = float(ev.battery_pct)
+            if ev.ranks is not None:
+                ctrl.set_ranks(ev.ranks)
+            if ev.lost and idx is not None:
+                status[idx] = Status.LOST
+        landed_now = ctrl.route.arrived & fleet.on_ground & (status == Status.ACTIVE)
+        fleet.motors_on[landed_now] = False
+        status[landed_now] = Status.LANDED
+        ts.append(t)
+        ps.append(fleet.p.copy())
+        vs.append(fleet.v.copy())
+        bs.append(fleet.battery.copy())
+        if not (status == Status.ACTIVE).any():
+            ys.append(np.zeros(n, dtype=bool))
+            break
+        if t >= limit:
+            timed_out = True
+            ys.append(np.zeros(n, dtype=bool))
+            break
+        seen = fleet.p + (rng.normal(0.0, noise_m, fleet.p.shape) if noise_m > 0 else 0.0)
+        cmd = ctrl.step(t, dt, seen, fleet.v.copy(), fleet.battery.copy(), status)
+        ys.append(cmd.yielding.copy())
+        if cmd.yield_pairs.size:
+            ypairs.append(np.column_stack([np.full(cmd.yield_pairs.shape[0], k), cmd.yield_pairs]))
+        v_set = np.where(cmd.commanded[:, None], cmd.v_cmd, 0.0)
+        fleet.set_velocity(v_set)
+        for _ in range(n_sub):
+            fleet.step(dt / n_sub)
+        k += 1
+
+    return RunRecord(
+        scenario=scenario.name,
+        method=method,
+        sysid=np.array([s.sysid for s in specs], dtype=np.int64),
+        mission=[s.mission for s in specs],
+        priority_rank=ctrl.rank.copy(),
+        route=[s.waypoints for s in specs],
+        cruise_speed=np.array([s.cruise_speed_mps for s in specs]),
+        t=np.array(ts),
+        p=np.array(ps),
+        v=np.array(vs),
+        battery=np.array(bs),
+        yielding=np.array(ys),
+        arrival_radius_m=cfg.arrival_radius,
+        collision_distance_m=scenario.collision_distance_m,
+        safe_distance_m=scenario.safe_distance_m,
+        extra={
+            "yield_pairs": (
+                np.concatenate(ypairs) if ypairs else np.zeros((0, 3), dtype=np.int64)
+            ),  # rows (tick, i, j): drone i yielded to drone j at sample ``tick``
+            "control_hz": control_hz,
+            "physics_hz": physics_hz,
+            "seed": seed,
+            "timed_out": timed_out,
+            "law": asdict(cfg),
+        },
+    )
