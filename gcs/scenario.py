@@ -310,6 +310,25 @@ def load_priorities(path: str | Path) -> dict[str, int]:
     return dict(model.ranks)
 
 
+def _check_law(law: dict[str, Any], file: Path, text: str) -> None:
+    """Each [law] entry must be a known, valid constant of the control law (typos are errors)."""
+    from gcs.control.config import LawConfig
+
+    base = LawConfig()
+    for key, value in law.items():
+        bad = isinstance(value, float) and not math.isfinite(value)
+        if bad or not isinstance(value, int | float | bool | str):
+            raise _error(file, text, ("law", key), "must be a finite number, bool or string")
+        try:
+            base.with_overrides({key: value})
+        except (ValueError, TypeError) as exc:
+            raise _error(file, text, ("law", key), str(exc)) from None
+    try:
+        base.with_overrides(law)
+    except (ValueError, TypeError) as exc:
+        raise _error(file, text, ("law",), str(exc)) from None
+
+
 def _resolve_scenario_path(path: Path) -> Path:
     if path.is_dir():
         candidate = path / SCENARIO_FILE
@@ -352,10 +371,7 @@ def load_scenario(path: str | Path) -> Scenario:
             geofence = Geofence(np.array(g.min, dtype=float), np.array(g.max, dtype=float))
 
     if model.law is not None:
-        for key, value in model.law.items():
-            bad = isinstance(value, float) and not math.isfinite(value)
-            if bad or not isinstance(value, int | float | bool | str):
-                raise _error(file, text, ("law", key), "must be a finite number, bool or string")
+        _check_law(model.law, file, text)
 
     vehicles: list[VehicleSpec] = []
     seen: dict[int, int] = {}

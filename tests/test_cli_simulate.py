@@ -149,3 +149,23 @@ def test_plots_write_report_and_keep_stdout_json(tmp_path: Path) -> None:
 def test_unknown_method_is_bad_input() -> None:
     result = CliRunner().invoke(app, ["simulate", str(PAPER), "--method", "fastest"])
     assert result.exit_code == 2 and result.stdout == ""
+
+
+def test_law_table_reaches_the_simulator(tmp_path: Path) -> None:
+    """A scenario's [law] overrides are applied: a wider arrival radius ends flights earlier."""
+    text = (PAPER / "scenario.toml").read_text()
+    text = text.replace(
+        'priorities = "priorities.toml"', f'priorities = "{PAPER / "priorities.toml"}"'
+    )
+    (tmp_path / "scenario.toml").write_text(
+        text.replace("[separation]", "[law]\narrival_radius = 0.4\n\n[separation]")
+    )
+    runner = CliRunner()
+    default = runner.invoke(app, ["simulate", str(PAPER), "-m", "priority", "--json"])
+    wide = runner.invoke(app, ["simulate", str(tmp_path), "-m", "priority", "--json"])
+    assert default.exit_code == 0 and wide.exit_code == 0, (default.stderr, wide.stderr)
+    t_default = [
+        v["travel_time_s"] for v in json.loads(default.stdout)["runs"]["priority"]["vehicles"]
+    ]
+    t_wide = [v["travel_time_s"] for v in json.loads(wide.stdout)["runs"]["priority"]["vehicles"]]
+    assert sum(t_wide) < sum(t_default)

@@ -321,3 +321,22 @@ def test_real_console_script_exit_2(paper_copy: Path) -> None:
     assert proc.returncode == 2
     assert proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "vehicles[1].mission" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("law", "field", "expected"),
+    [
+        ("k_one = 0.5", "law.k_one", "unknown law constant 'k_one'"),
+        ('k1 = "fast"', "law.k1", "must be a number"),
+        ("v_max = nan", "law.v_max", "must be a finite number"),
+        ("r_hard = 5.0", "law.r_hard", "r_hard <= r_avoid"),
+        ("r_close = 1.0\nr_far = 0.8", "law", "r_close <= r_far"),  # fine alone, not together
+    ],
+)
+def test_bad_law_table_exit_2(paper_copy: Path, law: str, field: str, expected: str) -> None:
+    scn = paper_copy / "scenario.toml"
+    edit(scn, "[separation]", f"[law]\n{law}\n\n[separation]")
+    message = run_simulate_bad(paper_copy)
+    assert f"{field}:" in message and expected in message
+    line_text = law.splitlines()[0] if field != "law" else "[law]"
+    assert f"line {line_of(scn, line_text)}:" in message
