@@ -340,3 +340,22 @@ def test_bad_law_table_exit_2(paper_copy: Path, law: str, field: str, expected: 
     assert f"{field}:" in message and expected in message
     line_text = law.splitlines()[0] if field != "law" else "[law]"
     assert f"line {line_of(scn, line_text)}:" in message
+
+
+def test_save_scenario_keeps_routes_geofence_and_law(tmp_path: Path) -> None:
+    src = tmp_path / "src.toml"
+    text = (PAPER / "scenario.toml").read_text()
+    text = text.replace(
+        'priorities = "priorities.toml"', f'priorities = "{PAPER / "priorities.toml"}"'
+    )
+    text = text.replace("target = [3.0, 4.0, 0.0]", "route = [[2.0, 2.0, 1.0], [3.0, 4.0, 0.0]]")
+    fence = "[geofence]\nmin = [-1.0, -1.0, -0.5]\nmax = [4.0, 5.0, 3.0]\n\n[law]\nk1 = 0.15\n\n"
+    src.write_text(text.replace("[separation]", fence + "[separation]"))
+    original = load_scenario(src)
+    save_scenario(original, tmp_path / "out")
+    back = load_scenario(tmp_path / "out")
+    assert scenarios_equal(original, back)
+    assert back.vehicles[0].route.shape == (2, 3) and back.extra["law"] == {"k1": 0.15}
+    # and the comparison is not vacuous: a changed battery is noticed
+    edit(tmp_path / "out" / "scenario.toml", "battery_pct = 90.0", "battery_pct = 91.0")
+    assert not scenarios_equal(original, load_scenario(tmp_path / "out"))
