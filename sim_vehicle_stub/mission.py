@@ -20,6 +20,10 @@ Interface for the endpoint / autopilot (the only calls they need)::
     fleet.set_velocity(ENU of step.velocity_ned) ; send step.messages
     executor.stop()                                 # on leaving AUTO
 
+``VehicleMission(sysid, compid, flavor, home)`` bundles the two for an autopilot's hooks:
+``handle``, ``poll``, ``command`` (MAV_CMD_MISSION_START / DO_SET_MISSION_CURRENT -> MAV_RESULT),
+``start``, ``update``, ``stop``, ``mission_current_message``.
+
 ``position_ned_m`` is the vehicle's position in metres north/east/down from its own home (the
 same frame as its LOCAL_POSITION_NED). ``step.landed_final`` tells the autopilot that a LAND /
 RTL item has touched down (it disarms as its flavour does); ``step.complete`` that the mission
@@ -947,3 +951,71 @@ class MissionExecutor:
             vel[:2] *= lim.cruise_mps / h
         vel[2] = float(np.clip(vel[2], -lim.climb_mps, lim.descent_mps))
         return vel
+
+
+# ====================================================================== one vehicle's facade
+
+
+class VehicleMission:
+    """Server and executor of one vehicle behind the few calls an autopilot's hooks make.
+
+    ``handle``/``poll`` for the protocol, ``command`` for MAV_CMD_MISSION_START and
+    MAV_CMD_DO_SET_MISSION_CURRENT (the caller sends the COMMAND_ACK with the result), and
+    ``start``/``update``/``stop`` around the time the vehicle is in its AUTO mission mode.
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        flavor: str,
+        home: tuple[float, float, float],
+        limits: FlightLimits | None = None,
+    ) -> None:
+        self.server = MissionServer(sysid, compid, flavor, home=home)
+        self.executor = MissionExecutor(self.server, limits)
+
+    def handle(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:
+        return self.server.handle(msg, now)
+
+    def poll(self, now: float) -> list[mav.MAVLink_message]:
+        return self.server.poll(now)
+
+    def mission_current_message(self) -> mav.MAVLink_mission_current_message:
+        return self.server.mission_current_message()
+
+    def has_mission(self) -> bool:
+        """True when there is at least one item AUTO could fly."""
+        return len(self.server.items(MISSION)) > self.server.first_flyable_seq
+
+    def command(
+        self, command: int, params: Sequence[float], now: float
+    ) -> tuple[int, list[mav.MAVLink_message]]:
+        """MAV_RESULT and extra messages for a mission command.
+
+        MAV_CMD_MISSION_START (param1 = first item, 0 keeps the current one) only checks
+        that there is a mission and picks the item; switching to the AUTO mission mode and
+        calling :meth:`start` stay with the autopilot, which owns the modes.
+        """
+        p1 = params[0] if params else 0.0
+        p2 = params[1] if len(params) > 1 else 0.0
+        if command == CMD_SET_MISSION_CURRENT:
+            return self.server.set_current_command(p1, p2)
+        if command == mav.MAV_CMD_MISSION_START:
+            if not self.has_mission():
+                return mav.MAV_RESULT_DENIED, [
+                    _statustext(mav.MAV_SEVERITY_CRITICAL, "Mission start denied: no mission")
+                ]
+            if math.isfinite(p1) and int(p1) > 0 and not self.server.set_current(int(p1)):
+                return mav.MAV_RESULT_DENIED, []
+            return mav.MAV_RESULT_ACCEPTED, []
+        return mav.MAV_RESULT_UNSUPPORTED, []
+
+    def start(self, now: float, position_ned_m: Sequence[float], landed: bool) -> bool:
+        return self.executor.start(now, position_ned_m, landed)
+
+    def update(self, now: float, position_ned_m: Sequence[float], landed: bool) -> MissionStep:
+        return self.executor.update(now, position_ned_m, landed)
+
+    def stop(self) -> None:
+        self.executor.stop()

@@ -472,3 +472,17 @@ def test_ardupilot_refuses_to_clear_the_mission_it_is_flying() -> None:
     got = client.send(mav.MAVLink_mission_clear_all_message(1, 1, MISSION), 1.0)
     assert got[0].type == mav.MAV_MISSION_ERROR
     assert len(server.items()) == 4
+
+
+def test_vehicle_mission_start_command_needs_a_mission_and_can_pick_the_first_item() -> None:
+    from sim_vehicle_stub.mission import VehicleMission
+
+    vm = VehicleMission(1, 1, "px4", HOME)
+    result, msgs = vm.command(mav.MAV_CMD_MISSION_START, (0.0, 0.0), 0.0)
+    assert result == mav.MAV_RESULT_DENIED and kinds(msgs) == ["STATUSTEXT"]
+    upload(Client(vm.server), four_items())
+    assert vm.command(mav.MAV_CMD_MISSION_START, (2.0, 3.0), 1.0)[0] == mav.MAV_RESULT_ACCEPTED
+    assert vm.server.current_seq == 2
+    assert vm.command(mav.MAV_CMD_MISSION_START, (7.0, 0.0), 1.0)[0] == mav.MAV_RESULT_DENIED
+    result, msgs = vm.command(mav.MAV_CMD_DO_SET_MISSION_CURRENT, (1.0, 0.0), 1.0)
+    assert result == mav.MAV_RESULT_ACCEPTED and msgs[0].seq == 1
