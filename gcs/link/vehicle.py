@@ -260,10 +260,11 @@ class VehicleRegistry:
         key = (link_id, msg.get_srcSystem())
         veh = self.by_key.get(key)
         if veh is None:
-            if mtype == "HEARTBEAT":
-                veh = self._discover(key, msg, now)
-            if veh is None:
+            if mtype != "HEARTBEAT":
                 self.ignored_messages += 1
+                return None
+            veh = self._discover(key, msg, now)
+            if veh is None:
                 return None
         elif msg.get_srcComponent() != veh.component:
             return None  # a camera or companion on the vehicle: not autopilot telemetry
