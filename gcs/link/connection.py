@@ -539,3 +539,28 @@ class LinkHub:
 
     async def return_to_launch(self, vehicle: Vehicle) -> list[str]:
         return await self.run_sequence(vehicle, rtl_sequence(vehicle.flavour))
+
+
+MISSION_TYPE_NAMES = {
+    mavlink.MAV_MISSION_TYPE_MISSION: "mission",
+    mavlink.MAV_MISSION_TYPE_FENCE: "fence",
+    mavlink.MAV_MISSION_TYPE_RALLY: "rally",
+}
+
+
+async def upload_plan(hub: LinkHub, vehicle: Vehicle, plan: MissionPlan) -> dict[str, UploadReport]:
+    """Upload a mission file's mission (and its fence and rally points when it has any),
+    each read back and compared; keyed "mission" / "fence" / "rally"."""
+    reports: dict[str, UploadReport] = {}
+    parts = [
+        (mavlink.MAV_MISSION_TYPE_MISSION, items_for_vehicle(plan, vehicle.flavour)),
+        (mavlink.MAV_MISSION_TYPE_FENCE, [_with_seq(it, i) for i, it in enumerate(plan.fence)]),
+        (mavlink.MAV_MISSION_TYPE_RALLY, [_with_seq(it, i) for i, it in enumerate(plan.rally)]),
+    ]
+    for mission_type, items in parts:
+        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION and not items:
+            continue
+        reports[MISSION_TYPE_NAMES[mission_type]] = await hub.upload_and_verify(
+            vehicle, items, mission_type=mission_type
+        )
+    return reports
