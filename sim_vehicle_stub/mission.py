@@ -519,11 +519,11 @@ class MissionServer:
         if mtype == MISSION:
             self.mission_version += 1
             self.mission_complete = False
-            flagged = [it.seq for it in items if it.current]
-            start = flagged[0] if flagged else 0
-            if self.flavor == ARDUPILOT:
-                start = 0 if len(items) <= 1 else max(start, 1) if flagged else 0
-            self.current_seq = start
+            if self.flavor == PX4:  # PX4 honours the item flagged ``current``
+                flagged = [it.seq for it in items if it.current]
+                self.current_seq = flagged[0] if flagged else 0
+            elif not (self.mission_running and self.current_seq < len(items)):
+                self.current_seq = 0  # ArduPilot ignores the flag; a running mission keeps its item
 
     def _on_mission_ack(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:
         partner = self._partner(msg)
@@ -584,16 +584,18 @@ class MissionServer:
         if self.flavor == ARDUPILOT and mtype == MISSION and seq == 0 and self.home is not None:
             lat, lon, alt = self.home
             return MissionItem(
-                0, mav.MAV_FRAME_GLOBAL, CMD_WAYPOINT, int(self.current_seq == 0), 1,
+                0, mav.MAV_FRAME_GLOBAL, CMD_WAYPOINT, 0, 1,
                 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt, MISSION,
             )  # fmt: skip
         if not 0 <= seq < len(items):
             return None
         item = items[seq]
         if mtype == MISSION:
-            item = replace(item, current=int(seq == self.current_seq))
-            if self.flavor == ARDUPILOT:
-                item = replace(item, autocontinue=1)
+            if self.flavor == PX4:
+                item = replace(item, current=int(seq == self.current_seq))
+            else:  # only the item being flown is marked, and autocontinue is always set
+                current = int(self.mission_running and seq == self.current_seq)
+                item = replace(item, current=current, autocontinue=1)
         return item
 
     # -- clear / set current
