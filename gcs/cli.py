@@ -200,7 +200,9 @@ def upload(
     ],
     sysid: Annotated[
         int | None,
-        typer.Option("--sysid", min=1, max=255, help="Vehicle to upload to (default: the first one heard)."),
+        typer.Option(
+            "--sysid", min=1, max=255, help="Vehicle to upload to (default: first heard)."
+        ),
     ] = None,
     timeout: Annotated[
         float, typer.Option("--timeout", min=0.1, help="Seconds to wait for the vehicle.")
