@@ -1,0 +1,544 @@
+"""The emulator: N vehicles, their links, one physics loop, telemetry, faults.
+
+``Emulator`` is the library API used in-process by tests and ``gcs demo``; the ``sim-vehicle``
+console script wraps it. One asyncio task runs everything: it steps the shared ``World`` at
+``physics_hz`` simulated Hz (catching up in sub-steps, so the wall loop stays near 100 Hz
+whatever the speedup), runs each autopilot's slow state machine at ``autopilot_hz``, and sends
+the telemetry that is due, batched into one datagram per vehicle per loop. Incoming packets are
+handled as they arrive, and the replies (ACKs, parameters) leave at once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.dynamics import VehicleModel
+from sim_vehicle_stub.endpoint import MAX_DATAGRAM, Encoder, Link, TcpLink, UdpLink
+from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
+from sim_vehicle_stub.telemetry import BUILDERS, STREAMABLE, TelemetryScheduler
+from sim_vehicle_stub.world import GeoRef, World
+
+log = logging.getLogger("sim_vehicle_stub")
+
+FLAVORS = ("px4", "ardupilot")
+TRANSPORTS = ("udp", "tcp", "shared-udp")
+DEFAULT_BASE_PORT = {"udp": 14540, "tcp": 5760, "shared-udp": 14550}
+DEFAULT_TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
+# Realistic time from power-on until arming is allowed (EKF has a GPS position).
+DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
+TCP_PORT_STEP = 10  # ArduPilot SITL instance i listens on 5760 + 10 i
+COMPID = 1
+LOOP_WALL_PERIOD_S = 0.01
+MAX_CATCHUP_STEPS = 50
+
+
+@dataclass(frozen=True)
+class VehicleSetup:
+    """Where one vehicle boots: sysid, home (degrees, degrees, metres AMSL), battery, heading."""
+
+    sysid: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    battery_pct: float = 100.0
+    heading_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 255:
+            raise ValueError(f"sysid must be 1..255, got {self.sysid}")
+        if not -90.0 <= self.lat_deg <= 90.0 or not -180.0 <= self.lon_deg <= 180.0:
+            raise ValueError(f"vehicle {self.sysid}: latitude/longitude out of range")
+        if not 0.0 <= self.battery_pct <= 100.0:
+            raise ValueError(f"vehicle {self.sysid}: battery_pct must be 0..100")
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Ground truth of one vehicle for assertions (not what telemetry says, what *is*)."""
+
+    sysid: int
+    position_enu: tuple[float, float, float]  # metres in the emulator frame (anchored at ref)
+    position_from_home_ned: tuple[float, float, float]
+    velocity_enu: tuple[float, float, float]
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    armed: bool
+    landed: bool
+    mode: str
+    custom_mode: int
+    phase: str
+    failsafe: str
+    battery_pct: float
+
+
+def grid_setups(
+    count: int,
+    lat_deg: float = 47.397742,
+    lon_deg: float = 8.545594,
+    alt_m: float = 488.0,
+    spacing_m: float = 5.0,
+    sysid_base: int = 1,
+    battery_pct: float = 100.0,
+) -> list[VehicleSetup]:
+    """``count`` vehicles on a square grid, ``spacing_m`` apart, around a reference point."""
+    from sim_vehicle_stub.geo import enu_to_geodetic
+
+    if count < 1:
+        raise ValueError("count must be >= 1")
+    if sysid_base < 1 or sysid_base + count - 1 > 255:
+        raise ValueError(f"sysids {sysid_base}..{sysid_base + count - 1} exceed 1..255")
+    side = math.ceil(math.sqrt(count))
+    enu = np.array([[(k % side) * spacing_m, (k // side) * spacing_m, 0.0] for k in range(count)])
+    lat, lon, alt = enu_to_geodetic(lat_deg, lon_deg, alt_m, enu)
+    return [
+        VehicleSetup(sysid_base + k, float(lat[k]), float(lon[k]), float(alt[k]), battery_pct)
+        for k in range(count)
+    ]
+
+
+@dataclass
+class EmulatorStats:
+    """Loop performance figures (for the benchmark)."""
+
+    physics_steps: int = 0
+    autopilot_ticks: int = 0
+    telemetry_messages: int = 0
+    loop_iterations: int = 0
+    skipped_sim_s: float = 0.0
+    started_sim_s: float = 0.0
+    started_wall_s: float = 0.0
+    started_cpu_s: float = 0.0
+    per_message: dict[str, int] = field(default_factory=dict)
+
+
+class Emulator:
+    """N emulated PX4 or ArduPilot vehicles on loopback. Use ``async with`` or start/stop."""
+
+    def __init__(
+        self,
+        vehicles: list[VehicleSetup],
+        flavor: str = "px4",
+        transport: str | None = None,
+        base_port: int | None = None,
+        host: str = "127.0.0.1",
+        local_base_port: int | None = None,
+        clock: SimClock | None = None,
+        signing_key: bytes | None = None,
+        faults: FaultConfig | None = None,
+        boot_time_s: float | None = None,
+        physics_hz: float = 100.0,
+        autopilot_hz: float = 20.0,
+        model: VehicleModel | None = None,
+        ref: tuple[float, float, float] | None = None,
+    ) -> None:
+        """Build (not start) the emulator.
+
+        flavor: "px4" or "ardupilot". transport: "udp" (PX4 style: vehicle i sends to
+        host:base_port+i from local port local_base_port+i, or an OS-chosen port), "tcp"
+        (ArduPilot style: vehicle i listens on host:base_port+10*i) or "shared-udp" (all
+        vehicles on one socket sending to host:base_port). Defaults follow the flavour.
+        boot_time_s: seconds after start before arming is allowed (None = realistic
+        default: 8 s PX4, 40 s ArduPilot). signing_key: 32 bytes enables MAVLink 2 signing.
+        ref: (lat, lon, alt) anchor of the truth ENU frame (default: first vehicle's home).
+        """
+        if flavor not in FLAVORS:
+            raise ValueError(f"flavor must be one of {FLAVORS}, got {flavor!r}")
+        transport = transport or DEFAULT_TRANSPORT[flavor]
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
+        if not vehicles:
+            raise ValueError("at least one vehicle is needed")
+        sysids = [v.sysid for v in vehicles]
+        if len(set(sysids)) != len(sysids):
+            raise ValueError("vehicle sysids must be unique")
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError("signing_key must be 32 bytes")
+        if physics_hz < 100.0:
+            raise ValueError("physics_hz must be >= 100")
+        self.setups = list(vehicles)
+        self.flavor = flavor
+        self.transport = transport
+        self.base_port = DEFAULT_BASE_PORT[transport] if base_port is None else base_port
+        n = len(vehicles)
+        last_port = self.base_port + (TCP_PORT_STEP * (n - 1) if transport == "tcp" else n - 1)
+        if transport != "shared-udp" and not (self.base_port > 0 and last_port <= 65535):
+            raise ValueError(f"ports {self.base_port}..{last_port} do not fit in 1..65535")
+        self.host = host
+        self.local_base_port = local_base_port
+        self.clock = clock or SimClock()
+        self.signing_key = signing_key
+        self.faults = faults or FaultConfig()
+        self.boot_time_s = DEFAULT_BOOT_TIME_S[flavor] if boot_time_s is None else boot_time_s
+        self.physics_dt = 1.0 / physics_hz
+        self.autopilot_every = max(1, round(physics_hz / autopilot_hz))
+        self.model = model
+        self.ref = ref
+        self.world: World | None = None
+        self.autopilots: list[Autopilot] = []
+        self.by_sysid: dict[int, Autopilot] = {}
+        self.encoders: list[Encoder] = []
+        self.links: list[Link] = []
+        self.link_of: list[Link] = []
+        self.telemetry: TelemetryScheduler | None = None
+        self.stats = EmulatorStats()
+        self._task: asyncio.Task[None] | None = None
+        self._running = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.handler_errors = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def start(self) -> None:
+        """Bind the sockets and start the vehicles (boot time starts now)."""
+        self._loop = asyncio.get_running_loop()
+        now = self.clock.now()
+        homes = np.array([[v.lat_deg, v.lon_deg, v.alt_m] for v in self.setups])
+        ref = GeoRef(*(self.ref or homes[0]))
+        self.world = World(
+            ref,
+            homes,
+            np.array([v.battery_pct for v in self.setups]),
+            np.radians([v.heading_deg for v in self.setups]),
+            self.model,
+        )
+        self.world.time_s = now
+        n = len(self.setups)
+        self.telemetry = TelemetryScheduler(n, self.flavor, now)
+        for i, setup in enumerate(self.setups):
+            ap = make_autopilot(
+                self.flavor, i, setup.sysid, self.world, self.telemetry, now, self.boot_time_s
+            )
+            self.autopilots.append(ap)
+            self.by_sysid[setup.sysid] = ap
+            self.encoders.append(Encoder(setup.sysid, COMPID, self.signing_key))
+        self._attach_missions()
+        self._build_links()
+        try:
+            for link in self.links:
+                await link.open()
+        except OSError:
+            for link in self.links:
+                link.close()
+            raise
+        self.stats = EmulatorStats(
+            started_sim_s=now, started_wall_s=time.monotonic(), started_cpu_s=time.process_time()
+        )
+        self._running = True
+        self._task = asyncio.create_task(self._run(), name="sim-vehicle-loop")
+
+    async def stop(self) -> None:
+        """Stop the loop and close every socket."""
+        self._running = False
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        for link in self.links:
+            link.close()
+
+    async def __aenter__(self) -> Emulator:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    def run_in_thread(self) -> EmulatorThread:
+        """Run this emulator on its own event loop in a daemon thread; returns once bound."""
+        runner = EmulatorThread(self)
+        runner.start()
+        return runner
+
+    # ------------------------------------------------------------------ wiring
+
+    def _build_links(self) -> None:
+        n = len(self.setups)
+        if self.transport == "shared-udp":
+            bind_port = 0 if self.local_base_port is None else self.local_base_port
+            link = UdpLink(
+                0,
+                [s.sysid for s in self.setups],
+                self.clock,
+                LinkFaults(self.faults, 0),
+                self.signing_key,
+                self._dispatch,
+                bind=(self.host, bind_port),
+                remote=(self.host, self.base_port),
+            )
+            self.links = [link]
+            self.link_of = [link] * n
+            return
+        for i, setup in enumerate(self.setups):
+            common = (i, [setup.sysid], self.clock, LinkFaults(self.faults, i), self.signing_key)
+            if self.transport == "udp":
+                local = 0 if self.local_base_port is None else self.local_base_port + i
+                link: Link = UdpLink(
+                    *common,
+                    self._dispatch,
+                    bind=(self.host, local),
+                    remote=(self.host, self.base_port + i),
+                )
+            else:
+                link = TcpLink(
+                    *common, self._dispatch, bind=(self.host, self.base_port + TCP_PORT_STEP * i)
+                )
+            self.links.append(link)
+            self.link_of.append(link)
+
+    def _attach_missions(self) -> None:
+        """Wire in the mission protocol/executor when sim_vehicle_stub.mission provides it."""
+        try:
+            from sim_vehicle_stub import mission_glue
+        except ImportError:
+            return
+        for ap in self.autopilots:
+            mission_glue.attach(ap)
+
+    # ------------------------------------------------------------------ incoming
+
+    def _dispatch(self, link: Link, msg: Any) -> None:
+        now = self.clock.now()
+        target = getattr(msg, "target_system", 0)
+        header = msg.get_header()
+        src = (header.srcSystem, header.srcComponent)
+        if target:
+            if target not in link.sysids:
+                return
+            targets = [target]
+        else:
+            targets = link.sysids
+        target_comp = getattr(msg, "target_component", 0)
+        if target_comp not in (0, COMPID):
+            return
+        for sysid in targets:
+            if sysid == src[0]:
+                continue  # our own packets echoed back by a router
+            if sysid in self.faults.silent_sysids:
+                continue
+            ap = self.by_sysid[sysid]
+            try:
+                replies = ap.handle(msg, now, src)
+            except Exception:  # a message we cannot digest must not stop the vehicle
+                self.handler_errors += 1
+                log.exception("vehicle %d: error handling %s", sysid, msg.get_type())
+                continue
+            if replies:
+                self._send(ap, replies)
+
+    def _send(self, ap: Autopilot, msgs: list[Any]) -> None:
+        if ap.sysid in self.faults.silent_sysids:
+            return
+        enc = self.encoders[ap.index]
+        link = self.link_of[ap.index]
+        chunk = bytearray()
+        for msg in msgs:
+            buf = enc.pack(msg)
+            if len(chunk) + len(buf) > MAX_DATAGRAM:
+                link.send(ap.sysid, bytes(chunk))
+                chunk = bytearray()
+            chunk += buf
+        link.send(ap.sysid, bytes(chunk))
+
+    # ------------------------------------------------------------------ main loop
+
+    async def _run(self) -> None:
+        assert self.world is not None and self.telemetry is not None
+        world = self.world
+        dt = self.physics_dt
+        steps_done = 0
+        while self._running:
+            now = self.clock.now()
+            behind = now - world.time_s
+            steps = int(behind / dt)
+            if steps > MAX_CATCHUP_STEPS:
+                skipped = (steps - MAX_CATCHUP_STEPS) * dt
+                world.time_s += skipped  # overloaded: give up the time we cannot simulate
+                self.stats.skipped_sim_s += skipped
+                steps = MAX_CATCHUP_STEPS
+            for _ in range(steps):
+                world.step(dt)
+                steps_done += 1
+                if steps_done % self.autopilot_every == 0:
+                    self._tick_autopilots(world.time_s)
+            self.stats.physics_steps = steps_done
+            if steps:
+                self._send_telemetry(now)
+            self.stats.loop_iterations += 1
+            await asyncio.sleep(LOOP_WALL_PERIOD_S)
+
+    def _tick_autopilots(self, now: float) -> None:
+        self.stats.autopilot_ticks += 1
+        for ap in self.autopilots:
+            out = ap.tick(now)
+            if out:
+                self._send(ap, out)
+
+    def _send_telemetry(self, now: float) -> None:
+        assert self.telemetry is not None
+        rows, cols = self.telemetry.due(now)
+        if rows.size == 0:
+            return
+        silent = self.faults.silent_sysids
+        batches: dict[int, list[Any]] = defaultdict(list)
+        for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
+            ap = self.autopilots[i]
+            if silent and ap.sysid in silent:
+                continue
+            msg = BUILDERS[STREAMABLE[k]](ap, now)
+            if msg is not None:
+                batches[i].append(msg)
+        self.stats.telemetry_messages += int(rows.size)
+        for i, msgs in batches.items():
+            self._send(self.autopilots[i], msgs)
+
+    # ------------------------------------------------------------------ inspection
+
+    def autopilot(self, sysid: int) -> Autopilot:
+        return self.by_sysid[sysid]
+
+    def state(self, sysid: int) -> VehicleState:
+        """Ground truth of vehicle ``sysid`` (thread-safe enough for test assertions)."""
+        assert self.world is not None, "emulator not started"
+        ap = self.by_sysid[sysid]
+        i = ap.index
+        f = self.world.fleet
+        p = f.p[i].copy()
+        v = f.v[i].copy()
+        d = p - self.world.home_enu[i]
+        lat, lon, alt = self.world.geodetic()
+        return VehicleState(
+            sysid=sysid,
+            position_enu=(float(p[0]), float(p[1]), float(p[2])),
+            position_from_home_ned=(float(d[1]), float(d[0]), float(-d[2])),
+            velocity_enu=(float(v[0]), float(v[1]), float(v[2])),
+            lat_deg=float(lat[i]),
+            lon_deg=float(lon[i]),
+            alt_m=float(alt[i]),
+            armed=ap.armed,
+            landed=ap.landed,
+            mode=ap.mode_name(),
+            custom_mode=ap.custom_mode,
+            phase=ap.phase.value,
+            failsafe=ap.failsafe,
+            battery_pct=float(f.battery[i]),
+        )
+
+    def states(self) -> list[VehicleState]:
+        return [self.state(s.sysid) for s in self.setups]
+
+    def addresses(self) -> dict[int, tuple[str, int]]:
+        """sysid -> local (host, port) each vehicle's link is bound to / listens on."""
+        return {s.sysid: self.link_of[i].address for i, s in enumerate(self.setups)}
+
+    def link(self, sysid: int) -> Link:
+        return self.link_of[self.by_sysid[sysid].index]
+
+    def counters(self) -> dict[str, int]:
+        """Link counters summed over every link."""
+        total: dict[str, int] = defaultdict(int)
+        for link in self.links:
+            for name, value in vars(link.counters).items():
+                if isinstance(value, int):
+                    total[name] += value
+        return dict(total)
+
+    # ------------------------------------------------------------------ faults at run time
+
+    def cut_link(
+        self, duration_s: float, sysid: int | None = None, at_s: float | None = None
+    ) -> None:
+        """Kill both directions for ``duration_s`` simulated seconds from ``at_s`` (default now)."""
+        start = self.clock.now() if at_s is None else at_s
+        self.faults.cuts.append(LinkCut(start, duration_s, sysid))
+
+    def set_loss(self, in_pct: float | None = None, out_pct: float | None = None) -> None:
+        """Packet loss percentages (GCS->vehicle, vehicle->GCS) on every link."""
+        if in_pct is not None:
+            self.faults.loss_in_pct = float(in_pct)
+        if out_pct is not None:
+            self.faults.loss_out_pct = float(out_pct)
+
+    def set_latency(self, latency_s: float, jitter_s: float = 0.0) -> None:
+        self.faults.latency_s = latency_s
+        self.faults.jitter_s = jitter_s
+
+    def set_silent(self, sysid: int, silent: bool = True) -> None:
+        """A silent vehicle keeps flying but neither answers nor sends anything."""
+        if silent:
+            self.faults.silent_sysids.add(sysid)
+        else:
+            self.faults.silent_sysids.discard(sysid)
+
+    # ------------------------------------------------------------------ benchmark figures
+
+    def measured_rates(self) -> dict[str, float]:
+        """Physics Hz and telemetry messages/s reached so far (simulated seconds)."""
+        sim_elapsed = max(1e-9, self.clock.now() - self.stats.started_sim_s)
+        wall = max(1e-9, time.monotonic() - self.stats.started_wall_s)
+        cpu = time.process_time() - self.stats.started_cpu_s
+        return {
+            "sim_elapsed_s": sim_elapsed,
+            "physics_hz": self.stats.physics_steps / sim_elapsed,
+            "telemetry_msgs_per_s": self.stats.telemetry_messages / sim_elapsed,
+            "skipped_sim_s": self.stats.skipped_sim_s,
+            "cpu_pct": 100.0 * cpu / wall,
+        }
+
+
+class EmulatorThread:
+    """An emulator running on a private event loop in a daemon thread."""
+
+    def __init__(self, emulator: Emulator) -> None:
+        self.emulator = emulator
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._main, name="sim-vehicle", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+        self._ready.wait(30.0)
+        if self._error is not None:
+            raise self._error
+
+    def _main(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self.emulator.start())
+        except BaseException as exc:
+            self._error = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        self._loop.run_forever()
+        self._loop.run_until_complete(self.emulator.stop())
+        self._loop.close()
+
+    def call(self, fn: Any, *args: Any) -> None:
+        """Run ``fn(*args)`` on the emulator's loop (for run-time fault controls)."""
+        self._loop.call_soon_threadsafe(fn, *args)
+
+    def stop(self) -> None:
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(10.0)
+
+    def __enter__(self) -> EmulatorThread:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,315 @@
+"""MAVLink endpoints of the emulator: bytes in and out, parsing, signing, fault injection.
+
+A ``Link`` is one transport that carries one or more vehicles: PX4-style UDP (one socket per
+vehicle, sending to 127.0.0.1:base+i and answering whoever talks to it), ArduPilot-style TCP
+(one server port per vehicle, one client served per port) or a shared UDP link carrying every
+vehicle, as behind a radio or a router. A link owns the parser of what arrives (and its
+signing check); each vehicle owns an ``Encoder`` with its own sequence numbers and signing
+timestamp for what it sends. Malformed input is counted and skipped, never fatal.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.faults import LinkFaults
+
+SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
+UNSIGNED_ALLOWED = frozenset(
+    {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
+)
+MAX_DATAGRAM = 1400  # keep batched telemetry datagrams under a typical MTU
+
+Message = Any
+Dispatch = Callable[["Link", Message], None]
+
+
+def signing_timestamp_now() -> int:
+    """MAVLink 2 signing timestamp: 10 microsecond units since 2015-01-01."""
+    return int((time.time() - SIGNING_EPOCH_UNIX) * 100_000)
+
+
+def parse_signing_key(text: str) -> bytes:
+    """A 32-byte key given as 64 hex digits; ValueError with a readable reason otherwise."""
+    cleaned = text.strip()
+    try:
+        key = bytes.fromhex(cleaned)
+    except ValueError:
+        raise ValueError("signing key must be hexadecimal (64 hex digits)") from None
+    if len(key) != 32:
+        raise ValueError(f"signing key must be 32 bytes (64 hex digits), got {len(key)} bytes")
+    return key
+
+
+class Encoder:
+    """Outgoing MAVLink 2 state of one vehicle: sequence number and signing."""
+
+    def __init__(self, sysid: int, compid: int, key: bytes | None) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = 0
+            self.mav.signing.timestamp = signing_timestamp_now()
+
+    def pack(self, msg: Message) -> bytes:
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return bytes(buf)
+
+
+@dataclass
+class LinkCounters:
+    """What a link saw; tests and the benchmark read these."""
+
+    rx_bytes: int = 0
+    rx_packets: int = 0
+    rx_messages: int = 0
+    rx_malformed: int = 0  # bad CRC, bad prefix, truncated, unknown id
+    rx_rejected_signature: int = 0  # unsigned or wrongly signed, with a key configured
+    rx_dropped_fault: int = 0
+    tx_packets: int = 0
+    tx_bytes: int = 0
+    tx_dropped_fault: int = 0
+    tx_duplicated: int = 0
+    malformed_reasons: dict[str, int] = field(default_factory=dict)
+
+
+def _make_parser(key: bytes | None) -> Any:
+    mav = mavlink.MAVLink(None, srcSystem=0, srcComponent=0)
+    mav.robust_parsing = True
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.timestamp = signing_timestamp_now()
+        mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
+    return mav
+
+
+class Link:
+    """A transport carrying the vehicles ``sysids``; subclasses do the socket part."""
+
+    kind = "link"
+
+    def __init__(
+        self,
+        index: int,
+        sysids: list[int],
+        clock: SimClock,
+        faults: LinkFaults,
+        key: bytes | None,
+        dispatch: Dispatch,
+    ) -> None:
+        self.index = index
+        self.sysids = sysids
+        self.clock = clock
+        self.faults = faults
+        self.parser = _make_parser(key)
+        self.dispatch = dispatch
+        self.counters = LinkCounters()
+        self.loop: asyncio.AbstractEventLoop | None = None
+
+    # ---- receive side
+
+    def on_bytes(self, data: bytes) -> None:
+        """Bytes from the peer: apply incoming faults, then parse."""
+        now = self.clock.now()
+        self.counters.rx_bytes += len(data)
+        self.counters.rx_packets += 1
+        if self.faults.drop_incoming(now, self.sysids[0] if len(self.sysids) == 1 else None):
+            self.counters.rx_dropped_fault += 1
+            return
+        delay = self.faults.delay_s()
+        if delay > 0 and self.loop is not None:
+            self.loop.call_later(self.clock.wall_of(delay), self._parse, data)
+        else:
+            self._parse(data)
+
+    def _parse(self, data: bytes) -> None:
+        try:
+            msgs = self.parser.parse_buffer(data)
+        except Exception as exc:  # pymavlink raises on a few corrupt inputs even when robust
+            self._count_malformed(type(exc).__name__)
+            self.parser.buf = bytearray()
+            self.parser.buf_index = 0
+            return
+        for msg in msgs or ():
+            if msg.get_type() == "BAD_DATA":
+                reason = str(getattr(msg, "reason", "bad data"))
+                if "signature" in reason.lower():
+                    self.counters.rx_rejected_signature += 1
+                else:
+                    self._count_malformed(reason.split(" ")[0] if reason else "bad")
+                continue
+            self.counters.rx_messages += 1
+            self.dispatch(self, msg)
+
+    def _count_malformed(self, reason: str) -> None:
+        self.counters.rx_malformed += 1
+        key = reason[:40]
+        self.counters.malformed_reasons[key] = self.counters.malformed_reasons.get(key, 0) + 1
+
+    # ---- send side
+
+    def send(self, sysid: int, data: bytes) -> None:
+        """Bytes from vehicle ``sysid`` to the peer, through the outgoing faults."""
+        if not data:
+            return
+        now = self.clock.now()
+        if self.faults.drop_outgoing(now, sysid):
+            self.counters.tx_dropped_fault += 1
+            return
+        copies = 2 if self.faults.duplicate() else 1
+        if copies == 2:
+            self.counters.tx_duplicated += 1
+        delay = self.faults.delay_s()
+        for _ in range(copies):
+            if delay > 0 and self.loop is not None:
+                self.loop.call_later(self.clock.wall_of(delay), self._write, data)
+            else:
+                self._write(data)
+
+    def _write(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The local address the link is bound to (or listens on)."""
+        raise NotImplementedError
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: UdpLink) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.link.remote = addr  # answer whoever talks to us
+        self.link.on_bytes(data)
+
+    def error_received(self, exc: Exception) -> None:
+        self.link.send_errors += 1  # e.g. ICMP port unreachable while nobody listens yet
+
+
+class UdpLink(Link):
+    """UDP socket bound to ``bind``; sends to ``remote`` until someone else talks to it."""
+
+    kind = "udp"
+
+    def __init__(
+        self, *args: Any, bind: tuple[str, int], remote: tuple[str, int], **kwargs: Any
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        self.bind = bind
+        self.remote = remote
+        self.transport: asyncio.DatagramTransport | None = None
+        self.send_errors = 0
+
+    async def open(self) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.transport, _ = await self.loop.create_datagram_endpoint(
+            lambda: _UdpProtocol(self), local_addr=self.bind
+        )
+
+    def _write(self, data: bytes) -> None:
+        if self.transport is None or self.transport.is_closing():
+            return
+        try:
+            self.transport.sendto(data, self.remote)
+        except OSError:
+            self.send_errors += 1
+            return
+        self.counters.tx_packets += 1
+        self.counters.tx_bytes += len(data)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        if self.transport is None:
+            return self.bind
+        return self.transport.get_extra_info("sockname")[:2]
+
+
+class TcpLink(Link):
+    """TCP server on one port; the first client is served, later ones get nothing (like SITL)."""
+
+    kind = "tcp"
+
+    def __init__(self, *args: Any, bind: tuple[str, int], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.bind = bind
+        self.server: asyncio.base_events.Server | None = None
+        self.writer: asyncio.StreamWriter | None = None
+        self.clients_refused = 0
+        self._tasks: set[asyncio.Task[None]] = set()
+
+    async def open(self) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.server = await asyncio.start_server(self._on_client, self.bind[0], self.bind[1])
+
+    async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        served = self.writer is None
+        if served:
+            self.writer = writer
+        else:
+            self.clients_refused += 1
+        try:
+            while True:
+                data = await reader.read(4096)
+                if not data:
+                    break
+                if served:
+                    self.on_bytes(data)
+        except (ConnectionError, asyncio.CancelledError):
+            pass
+        finally:
+            if served:
+                self.writer = None
+                self.parser.buf = bytearray()
+                self.parser.buf_index = 0
+            writer.close()
+
+    def _write(self, data: bytes) -> None:
+        w = self.writer
+        if w is None or w.is_closing():
+            return
+        if w.transport.get_write_buffer_size() > 1_000_000:
+            self.counters.tx_dropped_fault += 1  # peer not reading; drop rather than grow
+            return
+        w.write(data)
+        self.counters.tx_packets += 1
+        self.counters.tx_bytes += len(data)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+        if self.server is not None:
+            self.server.close()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        if self.server is None or not self.server.sockets:
+            return self.bind
+        return self.server.sockets[0].getsockname()[:2]
+
+    @property
+    def connected(self) -> bool:
+        return self.writer is not None
