@@ -41,121 +41,10 @@ class ReportError(ValueError):
     """Bad report input: a missing run, no telemetry log in it, a malformed summary.json."""
 
 
-# ------------------------------------------------------------------------------------------
-# Metrics (the control engineer's gcs.metrics when present; a local stand-in until then)
-# ------------------------------------------------------------------------------------------
-
-
-def summarize_run(record: RunRecord) -> dict[str, Any]:
-    """The DESIGN §8 per-run object of a record."""
-    summarize = getattr(metrics, "summarize", None)
-    return dict(summarize(record)) if summarize is not None else _summarize_local(record)
-
-
 def close_approach_events(record: RunRecord) -> list[dict[str, Any]]:
-    """Events below the safe distance as dicts: ``t``, ``sysids`` (a, b), ``distance``,
-    ``point`` (3,) -- whatever shape ``gcs.metrics.close_approaches`` returns them in."""
-    finder = getattr(metrics, "close_approaches", None)
-    raw = finder(record) if finder is not None else _close_approaches_local(record)
-    return [_as_event(e) for e in raw]
-
-
-def _field(event: Any, *names: str) -> Any:
-    for name in names:
-        if isinstance(event, Mapping) and name in event:
-            return event[name]
-        if hasattr(event, name):
-            return getattr(event, name)
-    raise ReportError(f"close approach event without any of the fields {names}: {event!r}")
-
-
-def _as_event(event: Any) -> dict[str, Any]:
-    if hasattr(event, "sysid_a"):
-        pair = (event.sysid_a, event.sysid_b)
-    else:
-        pair = _field(event, "sysids", "pair", "sysid_pair")
-    return {
-        "t": float(_field(event, "t", "time", "t_s", "time_s")),
-        "sysids": (int(pair[0]), int(pair[1])),
-        "distance": float(_field(event, "distance", "distance_m", "d")),
-        "point": np.asarray(_field(event, "point", "position", "p", "midpoint"), dtype=float),
-    }
-
-
-def _path_length(p: np.ndarray) -> float:
-    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    return float(np.nansum(step))
-
-
-def _summarize_local(record: RunRecord) -> dict[str, Any]:
-    """Stand-in for ``gcs.metrics.summarize`` while it is being written: travel distance and
-    time up to the first arrival within the arrival radius of the route's last waypoint."""
-    vehicles = []
-    for i, sysid in enumerate(record.sysid.tolist()):
-        route = np.asarray(record.route[i], dtype=float)
-        real_d = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
-        p = record.p[:, i]
-        dist = np.linalg.norm(p - route[-1], axis=1)
-        hit = np.flatnonzero(dist <= record.arrival_radius_m)
-        arrived = hit.size > 0
-        end = int(hit[0]) if arrived else len(record.t) - 1
-        batt = record.battery[:, i]
-        seen = batt[np.isfinite(batt)]
-        avoids = int(record.yielding[:, i].sum()) if record.yielding is not None else None
-        cruise = float(record.cruise_speed[i])
-        vehicles.append(
-            {
-                "sysid": int(sysid),
-                "mission": record.mission[i],
-                "priority_rank": int(record.priority_rank[i]),
-                "battery_start": float(seen[0]) if seen.size else None,
-                "battery_end": float(seen[-1]) if seen.size else None,
-                "real_distance_m": real_d,
-                "travel_distance_m": _path_length(p[: end + 1]),
-                "real_time_s": real_d / cruise if cruise > 0 else None,
-                "travel_time_s": float(record.t[end] - record.t[0]) if arrived else None,
-                "avoids": avoids,
-                "arrived": bool(arrived),
-            }
-        )
-    d = _pair_distances(record)
-    finite = d[np.isfinite(d)]
-    collisions = int(np.sum(np.nanmin(d, axis=0) < record.collision_distance_m)) if d.size else 0
-    return {
-        "vehicles": vehicles,
-        "min_separation_m": float(finite.min()) if finite.size else None,
-        "collisions": collisions,
-        "duration_s": float(record.t[-1] - record.t[0]) if record.t.size else 0.0,
-    }
-
-
-def _pair_distances(record: RunRecord) -> np.ndarray:
-    """(T, P) distance of every pair i < j over time (NaN where either is unobserved)."""
-    i, j = np.triu_indices(record.n, k=1)
-    return np.linalg.norm(record.p[:, i] - record.p[:, j], axis=2)
-
-
-def _close_approaches_local(record: RunRecord) -> list[dict[str, Any]]:
-    """One event per pair and per spell below the safe distance, at its closest instant."""
-    i_idx, j_idx = np.triu_indices(record.n, k=1)
-    d = _pair_distances(record)
-    below = np.nan_to_num(d, nan=np.inf) < record.safe_distance_m
-    events = []
-    for k in np.flatnonzero(below.any(axis=0)):
-        mask = below[:, k].astype(np.int8)
-        edges = np.diff(np.concatenate([[0], mask, [0]]))
-        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
-            m = a + int(np.nanargmin(d[a:b, k]))
-            i, j = int(i_idx[k]), int(j_idx[k])
-            events.append(
-                {
-                    "t": float(record.t[m]),
-                    "sysids": (int(record.sysid[i]), int(record.sysid[j])),
-                    "distance": float(d[m, k]),
-                    "point": (record.p[m, i] + record.p[m, j]) / 2.0,
-                }
-            )
-    return sorted(events, key=lambda e: e["t"])
+    """Episodes below the safe distance (``gcs.metrics.close_approaches``) as dicts: ``t``,
+    ``sysids`` [a, b], ``distance_m``, ``point`` [x, y, z] at the closest moment."""
+    return [c.as_dict() for c in metrics.close_approaches(record)]
 
 
 # ------------------------------------------------------------------------------------------
@@ -217,7 +106,7 @@ def _approach_table(method: str, events: Sequence[Mapping[str, Any]]) -> Table:
         [
             fmt(e["t"]),
             f"{e['sysids'][0]}-{e['sysids'][1]}",
-            fmt(e["distance"], 3),
+            fmt(e["distance_m"], 3),
             ", ".join(fmt(float(c)) for c in e["point"]),
         ]
         for e in events
@@ -305,7 +194,7 @@ def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
     sections = []
     summaries = {}
     for method, record in records.items():
-        summary = summarize_run(record)
+        summary = metrics.summarize(record)
         summaries[method] = summary
         events = close_approach_events(record)
         section = Section(title=f"Method: {method}", anchor=f"method-{method}")

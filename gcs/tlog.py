@@ -387,14 +387,16 @@ def _departure_index(speed_h: np.ndarray, cruise: np.ndarray) -> int:
     return min(starts) if starts else 0
 
 
-def _estimate_cruise(speed_h: np.ndarray) -> np.ndarray:
-    """Typical horizontal speed of each vehicle while it is really moving (m/s)."""
-    out = np.full(speed_h.shape[1], np.nan)  # NaN: never moved, speed unknown
-    for i in range(speed_h.shape[1]):
-        s = speed_h[:, i]
+def _estimate_cruise(speed: np.ndarray) -> np.ndarray:
+    """Typical cruise speed of each vehicle (m/s): the 75th percentile of the samples above
+    half its top speed. Only an estimate (avoidance slows drones down); a scenario or the
+    run's summary.json gives the planned speed instead."""
+    out = np.full(speed.shape[1], np.nan)  # NaN: never moved, speed unknown
+    for i in range(speed.shape[1]):
+        s = speed[:, i]
         s = s[np.isfinite(s)]
         if s.size and s.max() > 0.01:
-            out[i] = float(np.median(s[s > 0.5 * s.max()]))
+            out[i] = float(np.percentile(s[s > 0.5 * s.max()], 75))
     return out
 
 
@@ -461,7 +463,7 @@ def read_tlog(
     - ``trim_start``: the run starts when the first vehicle sets off horizontally along its
       route (takeoff and waiting before it are dropped), as an offline simulation does.
     - Routes: the scenario's, else the mission items seen in the log, else start -> final
-      position. Cruise speed: the scenario's, else the typical horizontal speed while moving.
+      position. Cruise speed: the scenario's, else estimated from the speeds flown.
     - A truncated last record is ignored; corrupt records are counted in ``extra["tlog"]``.
     """
     p = Path(path)
@@ -512,7 +514,7 @@ def read_tlog(
             vel[:, i] = np.gradient(pos[:, i], grid, axis=0)
 
     speed_h = np.hypot(vel[:, :, 0], vel[:, :, 1])
-    cruise = _estimate_cruise(speed_h)
+    cruise = _estimate_cruise(np.linalg.norm(vel, axis=2))
     spec = {v.sysid: v for v in scenario.vehicles} if scenario is not None else {}
     for i, sysid in enumerate(sysids):
         if sysid in spec:
@@ -583,11 +585,14 @@ def write_record_tlog(
     rate_hz: float | None = None,
     epoch_s: float = 1_700_000_000.0,
     gcs_sysid: int = 255,
+    log_speedup: float = 1.0,
 ) -> int:
     """Write a run as the telemetry a swarm would have sent: per vehicle GLOBAL_POSITION_INT
     at ``rate_hz`` (default: the record's own rate), HEARTBEAT and SYS_STATUS at 1 Hz, plus the
     GCS heartbeat. Lets an offline run be opened in MAVExplorer and checks the reader against
-    real MAVLink. Returns the number of packets written."""
+    real MAVLink. ``log_speedup`` S stamps records with a wall clock S times slower than the
+    autopilots' time_boot_ms, as a GCS logging a sped-up emulator would. Returns the number of
+    packets written."""
     t = np.asarray(record.t, dtype=float)
     if rate_hz is not None and t.size > 1:
         idx = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 1e-9, 1.0 / rate_hz)))
@@ -643,7 +648,7 @@ def write_record_tlog(
     Path(path).unlink(missing_ok=True)  # TlogWriter appends; this log is one run
     with TlogWriter(path) as w:
         for tk, _, pkt in out:
-            w.write(pkt, t_us=round((epoch_s + tk) * 1e6))
+            w.write(pkt, t_us=round((epoch_s + tk / log_speedup) * 1e6))
         return w.packets
 
 

@@ -1,0 +1,192 @@
+"""The report's figures and HTML page: expected panels, titles, labels, one line per drone,
+close approaches marked and named, colours constant per sysid, every figure in the page."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.colors import to_rgb
+from test_report_synth import HEAD_ON, straight_run
+
+from gcs.metrics import close_approaches, summarize
+from gcs.report import close_approach_events, write_report
+from gcs.report_figures import (
+    comparison_rows,
+    drone_colour,
+    fig_comparison,
+    plt,
+    run_figures,
+)
+
+PANELS = {  # figure -> titles of its axes (method appended), in order
+    "paths_3d": ["3D paths"],
+    "top_view": ["Top view (x, y)"],
+    "side_views": ["Side view (z, x)", "Side view (z, y)"],
+    "altitude": ["Altitude over time"],
+    "speed": ["Speed over time"],
+    "travel_bars": ["Travel vs real time", "Travel vs real distance"],
+}
+PATH_FIGURES = ("paths_3d", "top_view", "side_views")
+
+
+@pytest.fixture(scope="module")
+def classic() -> object:
+    return straight_run("classic", bumps={1: 0.3, 2: 0.2, 5: 0.5})
+
+
+@pytest.fixture(scope="module")
+def priority() -> object:
+    return straight_run("priority", bumps={5: 0.8})
+
+
+def _close_all() -> None:
+    plt.close("all")
+
+
+def test_every_run_figure_has_its_panels_lines_and_labels(classic: object) -> None:
+    events = close_approach_events(classic)
+    assert len(events) >= 1  # the paper's crossing lines come closer than the safe distance
+    figs = run_figures(classic, summarize(classic)["vehicles"], events)
+    assert set(figs) == set(PANELS)
+    for key, fig in figs.items():
+        titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+        assert titles == [f"{t} — classic" for t in PANELS[key]], key
+        for ax in fig.axes:
+            if not ax.get_title():
+                continue
+            assert ax.get_xlabel() and ax.get_ylabel(), (key, ax.get_title())
+            if key in ("travel_bars",):
+                assert len(ax.patches) == 2 * classic.n  # real and travel bar per drone
+            else:
+                assert len(ax.lines) == classic.n, key  # one line per drone, nothing else
+    assert figs["paths_3d"].axes[0].get_zlabel() == "z up (m)"
+    assert figs["altitude"].axes[0].get_ylabel() == "altitude z (m)"
+    assert figs["speed"].axes[0].get_xlabel() == "time (s)"
+    _close_all()
+
+
+def test_close_approaches_are_marked_and_named_on_every_path_plot(classic: object) -> None:
+    events = close_approach_events(classic)
+    pairs = {f"{a}-{b}" for a, b in (e["sysids"] for e in events)}
+    figs = run_figures(classic, summarize(classic)["vehicles"], events)
+    for key in PATH_FIGURES:
+        for ax in figs[key].axes:
+            marks = [c for c in ax.collections if c.get_gid() == "close_approaches"]
+            assert len(marks) == 1, key
+            assert len(marks[0].get_offsets()) == len(events)
+            texts = {t.get_text().strip() for t in ax.texts}
+            assert pairs <= texts, (key, pairs, texts)
+    # the marks sit where the pair met: the midpoint of the two drones at that moment
+    top = figs["top_view"].axes[0]
+    mark = next(c for c in top.collections if c.get_gid() == "close_approaches")
+    e = events[0]
+    i, j = (classic.sysid.tolist().index(s) for s in e["sysids"])
+    k = int(np.argmin(np.abs(classic.t - e["t"])))
+    mid = (classic.p[k, i] + classic.p[k, j]) / 2
+    np.testing.assert_allclose(mark.get_offsets()[0], mid[:2], atol=1e-6)
+    _close_all()
+
+
+def test_no_close_approach_means_no_marker() -> None:
+    far = straight_run("priority", vehicles=[HEAD_ON[0]])
+    figs = run_figures(far, summarize(far)["vehicles"], close_approach_events(far))
+    for key in PATH_FIGURES:
+        for ax in figs[key].axes:
+            assert not [c for c in ax.collections if c.get_gid() == "close_approaches"]
+    _close_all()
+
+
+def test_head_on_pair_is_named_in_the_marker() -> None:
+    rec = straight_run("classic", vehicles=HEAD_ON)
+    events = close_approach_events(rec)
+    assert [tuple(e["sysids"]) for e in events] == [(1, 2)]
+    assert len(close_approaches(rec)) == 1
+    ax = run_figures(rec, summarize(rec)["vehicles"], events)["top_view"].axes[0]
+    assert "1-2" in {t.get_text().strip() for t in ax.texts}
+    _close_all()
+
+
+def test_drone_colours_are_the_same_in_every_figure(classic: object, priority: object) -> None:
+    seen: dict[int, set] = {}
+    for rec in (classic, priority):
+        figs = run_figures(rec, summarize(rec)["vehicles"], close_approach_events(rec))
+        for fig in figs.values():
+            for ax in fig.axes:
+                for line in ax.lines:
+                    sysid = int(re.match(r"drone (\d+)", line.get_label()).group(1))
+                    seen.setdefault(sysid, set()).add(tuple(np.round(to_rgb(line.get_color()), 4)))
+    assert set(seen) == {1, 2, 3, 4, 5}
+    for sysid, colours in seen.items():
+        assert colours == {tuple(np.round(drone_colour(sysid), 4))}
+    assert len({c for cs in seen.values() for c in cs}) == 5  # five distinct colours
+    assert len({drone_colour(s) for s in range(1, 60)}) == 59
+    _close_all()
+
+
+def test_legend_names_sysid_and_mission(classic: object) -> None:
+    fig = run_figures(classic, summarize(classic)["vehicles"])["top_view"]
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert legend[:5] == [
+        "drone 1 · clothes",
+        "drone 2 · food",
+        "drone 3 · water",
+        "drone 4 · medicine",
+        "drone 5 · monitoring",
+    ]
+    _close_all()
+
+
+def test_comparison_figure_and_rows(classic: object, priority: object) -> None:
+    rows = comparison_rows(summarize(classic)["vehicles"], summarize(priority)["vehicles"])
+    assert [r["sysid"] for r in rows] == [1, 2, 3, 4, 5]
+    r5 = rows[4]
+    assert r5["distance_saved_m"] == pytest.approx(
+        r5["classic_distance_m"] - r5["priority_distance_m"]
+    )
+    assert r5["distance_saved_m"] < 0  # drone 5 detours more under "priority" here
+    fig = fig_comparison(rows)
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == [
+        "Distance evaluation: classic vs priority",
+        "Time evaluation: classic vs priority",
+    ]
+    for ax in fig.axes:
+        assert len(ax.patches) == 2 * len(rows)
+        assert {"classic", "priority"} <= {t.get_text() for t in ax.get_legend().get_texts()}
+    _close_all()
+
+
+def test_write_report_embeds_every_figure_and_table(
+    tmp_path: Path, classic: object, priority: object
+) -> None:
+    html_path = write_report({"classic": classic, "priority": priority}, tmp_path / "out")
+    assert html_path == tmp_path / "out" / "report.html"
+    page = html_path.read_text(encoding="utf-8")
+    expected = [f"{m}_{k}" for m in ("classic", "priority") for k in PANELS] + ["comparison"]
+    for fig_id in expected:
+        png = (tmp_path / "out" / f"{fig_id}.png").read_bytes()
+        assert png.startswith(b"\x89PNG")
+        match = re.search(
+            rf'<figure id="{fig_id}"><img [^>]*src="data:image/png;base64,([^"]+)"', page
+        )
+        assert match, fig_id
+        assert base64.b64decode(match.group(1)) == png  # self-contained: the same image inline
+    assert 'src="http' not in page and "<script" not in page
+    assert page.count("<table>") == 2 * 2 + 1  # per method: drones + approaches; comparison
+    assert "distance saved (m)" in page and "monitoring" in page
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert set(summary["runs"]) == {"classic", "priority"}
+    assert len(summary["runs"]["classic"]["vehicles"]) == 5
+
+
+def test_single_method_report_has_no_comparison(tmp_path: Path, priority: object) -> None:
+    html_path = write_report({"priority": priority}, tmp_path)
+    page = html_path.read_text(encoding="utf-8")
+    assert 'id="priority_paths_3d"' in page
+    assert 'id="comparison"' not in page
+    assert not (tmp_path / "comparison.png").exists()
