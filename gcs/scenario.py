@@ -464,13 +464,20 @@ def save_scenario(scenario: Scenario, out_dir: str | Path) -> Path:
     """Write ``scenario`` as a directory (scenario.toml + priorities.toml) that loads back equal.
 
     Routes are written out in full (route = [...]); a mission file a route came from is not kept.
+    Plain ``extra`` entries other than ``law`` (e.g. a generator's seed) become comments.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ranks = ["[ranks]"] + [f"{json.dumps(m)} = {r}" for m, r in scenario.ranks.items()]
     (out / PRIORITIES_FILE).write_text("\n".join(ranks) + "\n", encoding="utf-8")
     o = scenario.origin
+    notes = [
+        f"# {k} = {_toml_value(v)}"
+        for k, v in scenario.extra.items()
+        if k != "law" and isinstance(v, int | float | str | bool)
+    ]
     rows = [
+        *notes,
         f"name = {_toml_value(scenario.name)}",
         f"priorities = {_toml_value(PRIORITIES_FILE)}",
         "",

@@ -169,3 +169,32 @@ def test_law_table_reaches_the_simulator(tmp_path: Path) -> None:
     ]
     t_wide = [v["travel_time_s"] for v in json.loads(wide.stdout)["runs"]["priority"]["vehicles"]]
     assert sum(t_wide) < sum(t_default)
+
+
+def test_scenario_random_loads_back_equal_and_flies(tmp_path: Path) -> None:
+    from gcs.scenario import scenarios_equal
+    from gcs.scenario_random import random_crossing
+
+    out = tmp_path / "rand"
+    runner = CliRunner()
+    made = runner.invoke(
+        app, ["scenario", "random", "--vehicles", "8", "--seed", "3", "--out", str(out)]
+    )
+    assert made.exit_code == 0, made.stderr
+    assert (out / "scenario.toml").is_file() and (out / "priorities.toml").is_file()
+    loaded = load_scenario(out)
+    assert scenarios_equal(loaded, random_crossing(8, 3))
+    assert not scenarios_equal(loaded, random_crossing(8, 4))
+    flown = runner.invoke(app, ["simulate", str(out), "--method", "priority", "--json"])
+    assert flown.exit_code == 0, flown.stdout + flown.stderr
+    run = json.loads(flown.stdout)["runs"]["priority"]
+    assert len(run["vehicles"]) == 8 and run["collisions"] == 0
+    assert all(v["arrived"] for v in run["vehicles"])
+    # refuses to overwrite silently; bad counts are bad input
+    again = runner.invoke(app, ["scenario", "random", "--vehicles", "8", "--out", str(out)])
+    assert again.exit_code == 2 and "already exists" in again.stderr
+    for bad in ("0", "256"):
+        result = runner.invoke(
+            app, ["scenario", "random", "--vehicles", bad, "--out", str(tmp_path / "x")]
+        )
+        assert result.exit_code == 2 and not (tmp_path / "x").exists()
