@@ -1,0 +1,173 @@
+"""The link layer against the real emulator on loopback: discovery on one link per vehicle and
+on one shared link, shared-frame positions vs the emulator's truth, commands, telemetry
+requests, and the per-flavour start sequences flying for real."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from gcs.frames import Origin
+from gcs.link.connection import LinkHub, SequenceError
+from gcs.link.vehicle import Flavour
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from tests.netutil import LOOPBACK, free_port_block, free_udp_port
+
+ORIGIN = Origin(47.397742, 8.545594, 488.0)
+ORIGIN_TUPLE = (ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)
+SPEEDUP = 10.0
+
+
+def setups(n: int, spacing_m: float = 7.0) -> list[VehicleSetup]:
+    """Vehicles on a line east of the origin, each booting at its own home (own local frame)."""
+    out = []
+    for k in range(n):
+        lat, lon, alt = ORIGIN.to_geodetic(np.array([k * spacing_m, 2.0 * k, 0.0]))
+        out.append(VehicleSetup(k + 1, float(lat), float(lon), float(alt), 90.0 - 5 * k))
+    return out
+
+
+def truth_enu(emu: Emulator, sysid: int) -> np.ndarray:
+    """The emulator's true position, expressed in our shared frame."""
+    st = emu.state(sysid)
+    return ORIGIN.to_enu(st.lat_deg, st.lon_deg, st.alt_m)
+
+
+async def _positions_settle(hub: LinkHub, emu: Emulator, tol: float) -> np.ndarray:
+    """Shared-frame positions once they track the emulator's truth (or the last try)."""
+    err = np.inf
+    for _ in range(100):
+        snap = hub.snapshot()
+        truth = np.array([truth_enu(emu, int(s)) for s in snap.sysid])
+        err = float(np.nanmax(np.linalg.norm(snap.p - truth, axis=1)))
+        if err < tol:
+            return err
+        await asyncio.sleep(0.02)
+    return err
+
+
+def test_one_link_per_vehicle_discovery_and_shared_frame_positions() -> None:
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        n = 3
+        base = free_port_block(n, "udp")
+        emu = Emulator(
+            setups(n), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE, boot_time_s=1
+        )
+        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+            for i in range(n):
+                await hub.add_link(f"udpin:{LOOPBACK}:{base + i}")
+            found = await hub.wait_for_vehicles(n, timeout_s=20, with_position=True)
+            assert sorted((v.link_id, v.sysid) for v in found) == [(0, 1), (1, 2), (2, 3)]
+            assert all(v.flavour is Flavour.PX4 for v in found)
+            assert await _positions_settle(hub, emu, 0.05) < 0.05
+            # every vehicle's LOCAL_POSITION_NED is ~0 (its own home), the shared frame is not
+            await asyncio.sleep(0.3)
+            local = np.array([v.local_ned for v in hub.vehicles])
+            shared = hub.snapshot().p
+            assert np.abs(local).max() < 0.05
+            spread = np.linalg.norm(shared[:, None] - shared[None], axis=-1).max()
+            assert spread > 10.0
+            assert all(v.link_quality > 0.95 for v in hub.vehicles)
+
+    asyncio.run(run())
+
+
+def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> None:
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        port = free_udp_port()
+        n = 5
+        emu = Emulator(
+            setups(n), "px4", "shared-udp", base_port=port, clock=clock, ref=ORIGIN_TUPLE
+        )
+        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+            link = await hub.add_link(f"udpin:{LOOPBACK}:{port}")
+            found = await hub.wait_for_vehicles(n, timeout_s=20, with_position=True)
+            assert sorted(v.sysid for v in found) == list(range(1, n + 1))
+            assert {v.link_id for v in found} == {0} and len(set(link.peers.values())) == 1
+            oks = await asyncio.gather(*(hub.request_telemetry(v, 20.0) for v in found))
+            assert all(oks)
+            assert await _positions_settle(hub, emu, 0.05) < 0.05
+            # one vehicle told to switch mode: only that one changes
+            target = hub.registry.by_key[(0, 3)]
+            await hub.hold(target)
+            await asyncio.sleep(0.3)
+            assert target.mode == "AUTO.LOITER"
+
+    asyncio.run(run())
+
+
+def test_ardupilot_streams_only_after_interval_requests_then_guided_takeoff() -> None:
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        base = free_port_block(21, "tcp")
+        emu = Emulator(
+            setups(2),
+            "ardupilot",
+            "tcp",
+            base_port=base,
+            clock=clock,
+            ref=ORIGIN_TUPLE,
+            boot_time_s=4.0,  # arming refused until then, as on a real ArduCopter
+        )
+        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+            for i in range(2):
+                await hub.add_link(f"tcp:{LOOPBACK}:{base + 10 * i}")
+            found = await hub.wait_for_vehicles(2, timeout_s=20)
+            assert all(v.flavour is Flavour.ARDUPILOT for v in found)
+            await asyncio.sleep(0.2)
+            assert not any(hub.registry.has_position(v) for v in found)  # only HEARTBEAT
+            for v in found:
+                assert await hub.request_telemetry(v, 20.0)
+            await hub.wait_for_vehicles(2, timeout_s=10, with_position=True)
+            assert await _positions_settle(hub, emu, 0.05) < 0.05
+            v1 = hub.registry.by_key[(0, 1)]
+            log = await hub.start_flying(v1, altitude_m=3.0, arm_wait_s=30.0)
+            assert any("retrying" in line for line in log)  # refused during boot, retried
+            st = emu.state(1)
+            assert st.armed and st.mode == "GUIDED" and st.position_enu[2] > 2.4
+            # the vehicle that was not commanded is still on the ground, disarmed
+            assert not emu.state(2).armed
+
+    asyncio.run(run())
+
+
+def test_px4_offboard_needs_the_setpoint_stream_then_flies_on_velocity() -> None:
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        base = free_port_block(1, "udp")
+        emu = Emulator(
+            setups(1), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE, boot_time_s=1
+        )
+        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+            await hub.add_link(f"udpin:{LOOPBACK}:{base}")
+            (v,) = await hub.wait_for_vehicles(1, timeout_s=20, with_position=True)
+            with pytest.raises(SequenceError, match="setpoint stream"):
+                from gcs.link.protocol.sequences import px4_offboard_start
+
+                await hub.run_sequence(v, px4_offboard_start(timeout_s=1.0))
+            climb = np.array([[0.0, 0.0, -1.0]])  # NED: up at 1 m/s
+
+            async def stream() -> None:
+                while True:
+                    hub.send_velocity_ned([v], climb)
+                    await asyncio.sleep(0.05 / SPEEDUP)
+
+            task = asyncio.create_task(stream())
+            try:
+                await hub.start_flying(v, altitude_m=2.0)
+                t0 = clock.now()
+                while clock.now() - t0 < 3.0:
+                    await asyncio.sleep(0.02)
+                st = emu.state(1)
+                assert st.armed and st.mode.upper().startswith("OFFBOARD")
+                assert st.position_enu[2] > 1.5
+                assert abs(hub.snapshot().p[0, 2] - truth_enu(emu, 1)[2]) < 0.3
+            finally:
+                task.cancel()
+
+    asyncio.run(run())
