@@ -277,3 +277,20 @@ def test_malformed_route_file_exits_2_through_cli(
     assert result.exit_code == 2 and result.stdout == ""
     line = result.stderr.strip()
     assert "\n" not in line and str(tmp_path / f"r.{suffix}") in line and expected in line
+
+
+def test_route_refuses_terrain_frames_and_fence_refuses_exclusions(tmp_path: Path) -> None:
+    from gcs.mission_files import fence_bounds_enu
+
+    doc = _plan_doc()
+    doc["mission"]["items"][2]["frame"] = 10  # GLOBAL_TERRAIN_ALT: needs a terrain model
+    doc["geoFence"]["polygons"][0]["inclusion"] = False
+    f = tmp_path / "t.plan"
+    f.write_text(json.dumps(doc))
+    plan = load_mission(f)
+    with pytest.raises(ScenarioError, match=r"t\.plan: item 2: terrain-relative altitude"):
+        mission_route_enu(plan, ORIGIN, np.zeros(3))
+    with pytest.raises(
+        ScenarioError, match=r"t\.plan: geoFence: exclusion zones are not supported"
+    ):
+        fence_bounds_enu(plan, ORIGIN)
