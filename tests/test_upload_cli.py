@@ -1,0 +1,116 @@
+"""`gcs upload` as a user runs it (the console entry point in a subprocess): malformed input
+exits 2 and sends nothing; no vehicle exits 1 with a clear line."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from tests.netutil import LOOPBACK
+
+ROOT = Path(__file__).resolve().parent.parent
+PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
+WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
+
+WPL_OK = "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.3977420\t8.5455940\t488\t1\n"
+WPL_ROW = "1\t0\t3\t16\t0\t0\t0\t0\t47.3978\t8.5457\t10\t1\n"
+
+
+def gcs_upload(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "upload", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+
+
+def _plan_without_coordinates() -> str:
+    doc = json.loads(PLAN.read_text())
+    for item in doc["mission"]["items"]:
+        if item.get("command") == 16:
+            item["params"][4] = None
+            break
+    return json.dumps(doc)
+
+
+MALFORMED = [
+    ("bad.plan", "{ this is not json", "bad.plan"),
+    ("version.waypoints", "QGC WPL 100\n" + WPL_ROW, "expected 'QGC WPL 110'"),
+    ("cmd.waypoints", WPL_OK + WPL_ROW.replace("\t16\t", "\t999\t"), "unknown MAV_CMD 999"),
+    ("nocoord.plan", _plan_without_coordinates(), "has no coordinates"),
+]
+
+
+@pytest.fixture
+def listener() -> socket.socket:
+    """A UDP socket standing in for a vehicle: it records whatever the GCS sends it."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((LOOPBACK, 0))
+    s.settimeout(0.3)
+    yield s
+    s.close()
+
+
+def _received_anything(s: socket.socket) -> bool:
+    try:
+        s.recv(4096)
+        return True
+    except TimeoutError:
+        return False
+
+
+@pytest.mark.parametrize(("name", "text", "fragment"), MALFORMED, ids=[m[0] for m in MALFORMED])
+def test_malformed_file_exits_2_with_one_line_and_sends_nothing(
+    tmp_path: Path, listener: socket.socket, name: str, text: str, fragment: str
+) -> None:
+    path = tmp_path / name
+    path.write_text(text)
+    port = listener.getsockname()[1]
+    res = gcs_upload(str(path), "--connect", f"udpout:{LOOPBACK}:{port}", "--timeout", "1")
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0]
+    assert name in lines[0]  # names the file
+    assert res.stdout == ""
+    assert not _received_anything(listener)  # not even a heartbeat went out
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--connect", "udpout:127.0.0.1"], "missing ':PORT'"),
+        (["--connect", "carrier-pigeon:1:2"], "unknown kind"),
+        (["--connect", "udpout:127.0.0.1:9", "--signing-key", "abc"], "signing key"),
+    ],
+)
+def test_bad_connection_or_key_exits_2(args: list[str], fragment: str) -> None:
+    res = gcs_upload(str(PLAN), *args)
+    assert res.returncode == 2
+    assert fragment in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_no_vehicle_exits_1_naming_the_link(listener: socket.socket) -> None:
+    port = listener.getsockname()[1]
+    url = f"udpout:{LOOPBACK}:{port}"
+    res = gcs_upload(str(WAYPOINTS), "--connect", url, "--timeout", "0.5")
+    assert res.returncode == 1
+    assert "no heartbeat" in res.stderr and url in res.stderr
+    # it did talk (GCS heartbeats) but uploaded nothing: no MISSION_COUNT went out
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    kinds = set()
+    while True:
+        try:
+            data = listener.recv(4096)
+        except TimeoutError:
+            break
+        kinds |= {m.get_type() for m in parser.parse_buffer(data) or []}
+    assert kinds == {"HEARTBEAT"}
