@@ -53,6 +53,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -692,13 +693,49 @@ class FlightLimits:
     acceptance_radius_m: float  # PX4 NAV_ACC_RAD, ArduPilot WPNAV_RADIUS
     altitude_acceptance_m: float  # PX4 NAV_MC_ALT_RAD
     rtl_alt_m: float  # PX4 RTL_RETURN_ALT, ArduPilot RTL_ALT
+    takeoff_mps: float = 0.0  # NAV_TAKEOFF climb (PX4 MPC_TKO_SPEED); 0: climb_mps
     position_gain_per_s: float = 1.0  # P gain from position error to velocity
 
     @classmethod
     def for_flavor(cls, flavor: str) -> FlightLimits:
         if flavor == PX4:
-            return cls(5.0, 1.5, 1.5, 0.7, 5.0, 2.0, 0.8, 30.0)
+            return cls(5.0, 3.0, 1.5, 0.7, 5.0, 2.0, 0.8, 30.0, takeoff_mps=1.5)
         return cls(10.0, 2.5, 1.5, 0.5, 10.0, 2.0, 0.8, 15.0)
+
+    @classmethod
+    def from_params(cls, flavor: str, params: Any) -> FlightLimits:
+        """Flavour defaults overridden by whichever of the named parameters ``params`` has.
+
+        ``params`` maps parameter names to values (``in`` and ``[]``); ArduPilot's are in cm.
+        """
+        base = cls.for_flavor(flavor)
+        names = (
+            {
+                "cruise_mps": ("MPC_XY_CRUISE", 1.0),
+                "climb_mps": ("MPC_Z_VEL_MAX_UP", 1.0),
+                "descent_mps": ("MPC_Z_VEL_MAX_DN", 1.0),
+                "land_mps": ("MPC_LAND_SPEED", 1.0),
+                "acceptance_radius_m": ("NAV_ACC_RAD", 1.0),
+                "altitude_acceptance_m": ("NAV_MC_ALT_RAD", 1.0),
+                "rtl_alt_m": ("RTL_RETURN_ALT", 1.0),
+                "takeoff_mps": ("MPC_TKO_SPEED", 1.0),
+            }
+            if flavor == PX4
+            else {
+                "cruise_mps": ("WPNAV_SPEED", 0.01),
+                "climb_mps": ("WPNAV_SPEED_UP", 0.01),
+                "descent_mps": ("WPNAV_SPEED_DN", 0.01),
+                "land_mps": ("LAND_SPEED", 0.01),
+                "acceptance_radius_m": ("WPNAV_RADIUS", 0.01),
+                "rtl_alt_m": ("RTL_ALT", 0.01),
+            }
+        )
+        values = {
+            key: float(params[name]) * scale
+            for key, (name, scale) in names.items()
+            if name in params and float(params[name]) > 0
+        }
+        return replace(base, **values)
 
 
 @dataclass
@@ -937,6 +974,8 @@ class MissionExecutor:
                 vel[2] = lim.land_mps if -pos[2] <= lim.land_slow_alt_m else lim.descent_mps
             return vel
         vel = self._toward(pos, tgt)
+        if self._phase == "takeoff" and lim.takeoff_mps > 0:
+            vel[2] = max(vel[2], -lim.takeoff_mps)
         if tgt[2] < pos[2] - 0.05 and (landed or -pos[2] < 1.0):
             vel[:2] = 0.0  # climb clear of the ground before moving sideways
             vel[2] = min(vel[2], -0.5)

@@ -1,0 +1,134 @@
+"""MAVSDK 4.x (real client, asyncio API) against the emulated PX4 over loopback UDP.
+
+Uploads a 4-item mission with ``mission_raw``, downloads it back, arms and flies it in AUTO,
+and checks what MAVSDK reports (progress, mission finished) against where the vehicle is.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.plugins.mission_raw import MissionItem
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.geo import geodetic_to_enu
+from tests.netutil import free_udp_port
+
+HOME = (47.397742, 8.545594, 488.0)
+SPEEDUP = 4.0
+M_PER_DEG_LAT = 111_195.0
+
+
+def _offset(north_m: float, east_m: float) -> tuple[int, int]:
+    lat = HOME[0] + north_m / M_PER_DEG_LAT
+    lon = HOME[1] + east_m / (M_PER_DEG_LAT * math.cos(math.radians(HOME[0])))
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+def _item(seq: int, command: int, north: float, east: float, alt: float) -> MissionItem:
+    x, y = _offset(north, east)
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    return MissionItem(seq, rel, command, int(seq == 0), 1, 0.0, 0.0, 0.0, math.nan, x, y, alt, 0)
+
+
+MISSION = [
+    _item(0, mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 5.0),
+    _item(1, mav.MAV_CMD_NAV_WAYPOINT, 15.0, 0.0, 5.0),
+    _item(2, mav.MAV_CMD_NAV_WAYPOINT, 15.0, 12.0, 7.0),
+    _item(3, mav.MAV_CMD_NAV_WAYPOINT, 0.0, 12.0, 6.0),
+]
+
+
+def _fields(it: MissionItem) -> tuple:
+    """Every field of a raw item; NaN made comparable."""
+    vals = (it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2,
+            it.param3, it.param4, it.x, it.y, it.z, it.mission_type)  # fmt: skip
+    return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in vals)
+
+
+async def _wait(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while loop.time() < end:
+        if await predicate():
+            return True
+        await asyncio.sleep(period_s)
+    return False
+
+
+async def _arm_when_ready(action: ActionAsync, attempts: int = 40) -> None:
+    """PX4 refuses to arm until its estimator is ready; a GCS retries."""
+    for _ in range(attempts):
+        try:
+            await action.arm()
+            return
+        except Exception:  # ActionError: denied / temporarily rejected while booting
+            await asyncio.sleep(0.25)
+    raise AssertionError("vehicle never accepted ARM")
+
+
+async def _scenario() -> dict:
+    port = free_udp_port()
+    emulator = Emulator(
+        [VehicleSetup(1, *HOME)],
+        flavor="px4",
+        base_port=port,
+        clock=SimClock(SPEEDUP),
+        boot_time_s=2.0,
+    )
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    result: dict = {}
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        async with emulator:
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None, "MAVSDK never saw the emulated autopilot"
+            mission = MissionRawAsync(system)
+            action = ActionAsync(system)
+            await mission.upload_mission(MISSION)
+            result["downloaded"] = await mission.download_mission()
+
+            progress: list[tuple[int, int]] = []
+
+            async def watch() -> None:
+                async for p in mission.subscribe_mission_progress():
+                    progress.append((p.current, p.total))
+
+            watcher = asyncio.create_task(watch())
+            await _arm_when_ready(action)
+            await mission.start_mission()
+            result["finished"] = await _wait(mission.is_mission_finished, timeout_s=30.0)
+            # let the vehicle settle on the last item (it holds there)
+            await asyncio.sleep(4.0 / SPEEDUP)
+            result["state"] = emulator.state(1)
+            watcher.cancel()
+            result["progress"] = progress
+            result["server"] = emulator.autopilot(1).mission.server
+    return result
+
+
+@pytest.mark.timeout(90)
+def test_mavsdk_uploads_downloads_and_flies_a_mission_raw_on_px4() -> None:
+    r = asyncio.run(_scenario())
+    assert [_fields(i) for i in r["downloaded"]] == [_fields(i) for i in MISSION]
+    assert r["finished"], f"mission not finished; progress seen: {r['progress']}"
+    currents = [c for c, total in r["progress"] if total == 4]
+    # MAVSDK derives progress from MISSION_ITEM_REACHED (current = reached + 1)
+    for expected in (1, 2, 3, 4):
+        assert expected in currents, r["progress"]
+    assert currents == sorted(currents)
+    state = r["state"]
+    last = MISSION[3]
+    enu = geodetic_to_enu(*HOME, state.lat_deg, state.lon_deg, state.alt_m)
+    want = geodetic_to_enu(*HOME, last.x * 1e-7, last.y * 1e-7, HOME[2] + last.z)
+    assert math.dist(enu[:2], want[:2]) < 0.5
+    assert abs(float(enu[2]) - last.z) < 0.3
+    assert state.armed and not state.landed
+    assert r["server"].mission_complete
