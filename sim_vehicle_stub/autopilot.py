@@ -19,6 +19,8 @@ from typing import Any, ClassVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim_vehicle_stub.mission import HANDLED_MESSAGES as MISSION_MESSAGES
+from sim_vehicle_stub.mission import VehicleMission
 from sim_vehicle_stub.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamStore
 from sim_vehicle_stub.telemetry import ARDUPILOT_STREAMS, TelemetryScheduler, build_message
 from sim_vehicle_stub.world import World
@@ -92,6 +94,8 @@ class Autopilot:
     flavor = "base"
     mav_autopilot = mavlink.MAV_AUTOPILOT_GENERIC
     sysid_param = "MAV_SYS_ID"
+    mission_mode = 0
+    mode_rejected = DENIED
 
     def __init__(
         self,
@@ -123,7 +127,10 @@ class Autopilot:
         self.takeoff_alt_enu = 0.0
         self.touchdown_s: float | None = None
         self.battery_warned: set[str] = set()
-        self.mission: Any = None  # mission integration hook (sim_vehicle_stub.mission)
+        home = world.home_geodetic[index]
+        self.mission = VehicleMission(
+            sysid, COMPID_AUTOPILOT, self.flavor, (float(home[0]), float(home[1]), float(home[2]))
+        )
         self.counters: dict[str, int] = {"commands": 0, "setpoints": 0}
         self.log: list[str] = []  # STATUSTEXTs sent, for tests and debugging
         self.rx_types: dict[str, int] = {}  # message types received
@@ -176,15 +183,17 @@ class Autopilot:
             self, "_on_" + name.lower(), None
         )
         if handler is None:
-            if self.mission is not None and name.startswith("MISSION_"):
-                return self.mission_handle(msg, now)
+            if name in MISSION_MESSAGES:
+                return self.mission.handle(msg, now)
             return []
         return handler(msg, now, src)
 
     def tick(self, now: float) -> list[Message]:
         """Slow state machine: phase transitions, timeouts, failsafes."""
         self._now = now
-        out: list[Message] = []
+        out: list[Message] = self.mission.poll(now)
+        if self.phase != Phase.MISSION and self.mission.executor.active:
+            self.mission.stop()
         if self.phase == Phase.GROUND and not self.armed:
             return out
         self._tick_phase(now, out)
@@ -428,6 +437,8 @@ class Autopilot:
             return DENIED
         xy, up, down = self.cruise_limits()
         self.world.set_limits(self.index, min(speed, xy * 3), up, down)
+        if self.mission.executor.active:
+            self.mission.executor.set_speed(speed)
         return ACCEPTED
 
     def cmd_reposition(
@@ -461,21 +472,38 @@ class Autopilot:
     def cmd_mission(
         self, command: int, p: tuple[float, ...], now: float, out: list[Message]
     ) -> int:
-        if self.mission is None:
-            return UNSUPPORTED
-        return self.mission_command(command, p, now, out)
+        """MISSION_START (switches to the AUTO mission mode) and DO_SET_MISSION_CURRENT."""
+        result, extra = self.mission.command(command, p, now)
+        out.extend(extra)
+        if command == mavlink.MAV_CMD_MISSION_START and result == ACCEPTED:
+            return self.start_mission_mode(now, out)
+        return result
 
-    # mission hooks, filled in when sim_vehicle_stub.mission is wired in
-    def mission_handle(self, msg: Message, now: float) -> list[Message]:
-        return []
+    def start_mission_mode(self, now: float, out: list[Message]) -> int:
+        if not self.mission.has_mission():
+            out.append(
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Mission rejected: no mission")
+            )
+            return self.mode_rejected
+        self.failsafe = ""
+        self.custom_mode = self.mission_mode
+        self.world.set_limits(self.index, *self.cruise_limits())
+        self.phase = Phase.MISSION
+        started = self.mission.start(now, self._position_ned(), self.landed)
+        if not started:
+            self.hold_here()
+            return self.mode_rejected
+        return ACCEPTED
 
-    def mission_command(
-        self, command: int, p: tuple[float, ...], now: float, out: list[Message]
-    ) -> int:
-        return UNSUPPORTED
+    def _position_ned(self) -> np.ndarray:
+        d = self._position() - self._home()
+        return np.array([d[1], d[0], -d[2]])
 
     def mission_tick(self, now: float, out: list[Message]) -> None:
-        return None
+        step = self.mission.update(now, self._position_ned(), self.landed)
+        v = step.velocity_ned
+        self.world.follow_velocity(self.index, np.array([v[1], v[0], -v[2]], dtype=float))
+        out.extend(step.messages)
 
     def cmd_arm(self, arm: bool, force: bool, now: float, out: list[Message]) -> int:
         raise NotImplementedError
@@ -632,6 +660,8 @@ class Px4Autopilot(Autopilot):
     flavor = "px4"
     mav_autopilot = mavlink.MAV_AUTOPILOT_PX4
     sysid_param = "MAV_SYS_ID"
+    mission_mode = (PX4_AUTO << 16) | (PX4_AUTO_MISSION << 24)
+    mode_rejected = TEMP_REJECTED
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -900,6 +930,8 @@ class ArduPilotAutopilot(Autopilot):
     flavor = "ardupilot"
     mav_autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     sysid_param = "MAV_SYSID"
+    mission_mode = AC_AUTO
+    mode_rejected = FAILED
     MODES: ClassVar[dict[int, str]] = {
         AC_STABILIZE: "STABILIZE",
         AC_ALT_HOLD: "ALT_HOLD",

@@ -1,12 +1,276 @@
-"""`sim-vehicle`: run N emulated PX4 or ArduPilot vehicles on loopback."""
+"""`sim-vehicle`: run N emulated PX4 or ArduPilot vehicles on loopback.
+
+Prints one line per vehicle (sysid and where it talks) and then ``ready`` on stdout, so a
+parent process can wait for it. Bad options give a one-line error on stderr and exit code 2
+before any socket is opened.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import sys
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
-app = typer.Typer(add_completion=False, help="MAVLink vehicle emulator (PX4 / ArduPilot flavours).")
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import (
+    DEFAULT_BOOT_TIME_S,
+    FLAVORS,
+    TRANSPORTS,
+    Emulator,
+    VehicleSetup,
+    grid_setups,
+)
+from sim_vehicle_stub.endpoint import parse_signing_key
+from sim_vehicle_stub.faults import FaultConfig, LinkCut
+from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
+
+app = typer.Typer(
+    add_completion=False,
+    help="MAVLink vehicle emulator (PX4 / ArduPilot flavours).",
+    pretty_exceptions_enable=False,
+)
+
+
+class BadOptionError(Exception):
+    """An option value that cannot be used; the message is the one-line error."""
+
+
+def _parse_cut(text: str) -> LinkCut:
+    parts = text.split(":")
+    if len(parts) not in (2, 3):
+        raise BadOptionError(f"--cut {text!r}: expected T:D or T:D:SYSID (simulated seconds)")
+    try:
+        start, duration = float(parts[0]), float(parts[1])
+        sysid = int(parts[2]) if len(parts) == 3 else None
+    except ValueError:
+        raise BadOptionError(f"--cut {text!r}: T and D must be numbers, SYSID an integer") from None
+    if start < 0 or duration <= 0:
+        raise BadOptionError(f"--cut {text!r}: need T >= 0 and D > 0")
+    return LinkCut(start, duration, sysid)
+
+
+def _pct(name: str, value: float) -> float:
+    if not 0.0 <= value <= 100.0:
+        raise BadOptionError(f"{name} must be within 0..100, got {value}")
+    return value
+
+
+def build_emulator(
+    count: int | None,
+    flavor: str,
+    sysid_base: int,
+    base_port: int | None,
+    transport: str | None,
+    host: str,
+    spacing: float,
+    scenario: Path | None,
+    speedup: float,
+    signing_key: str | None,
+    loss: float,
+    loss_in: float | None,
+    loss_out: float | None,
+    latency_ms: float,
+    jitter_ms: float,
+    duplicate: float,
+    cut: list[str],
+    silent: list[int],
+    boot_time: float | None,
+    lat: float,
+    lon: float,
+    alt: float,
+) -> Emulator:
+    """Validate the options and build the emulator (nothing is bound yet)."""
+    if flavor not in FLAVORS:
+        raise BadOptionError(f"--flavor must be one of {', '.join(FLAVORS)}, got {flavor!r}")
+    if transport is not None and transport not in TRANSPORTS:
+        raise BadOptionError(
+            f"--transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}"
+        )
+    if not speedup > 0:
+        raise BadOptionError(f"--speedup must be > 0, got {speedup}")
+    if boot_time is not None and boot_time < 0:
+        raise BadOptionError(f"--boot-time must be >= 0, got {boot_time}")
+    if latency_ms < 0 or jitter_ms < 0:
+        raise BadOptionError("--latency-ms and --jitter-ms must be >= 0")
+    if base_port is not None and not 1 <= base_port <= 65535:
+        raise BadOptionError(f"--base-port must be 1..65535, got {base_port}")
+    key = None
+    if signing_key is not None:
+        try:
+            key = parse_signing_key(signing_key)
+        except ValueError as exc:
+            raise BadOptionError(f"--signing-key: {exc}") from None
+    ref: tuple[float, float, float] | None = None
+    setups: list[VehicleSetup]
+    if scenario is not None:
+        if count is not None:
+            raise BadOptionError(
+                "--count and --scenario exclude each other (the scenario lists the vehicles)"
+            )
+        try:
+            ref, setups = load_scenario_vehicles(scenario)
+        except ScenarioFileError as exc:
+            raise BadOptionError(str(exc)) from None
+    else:
+        n = 1 if count is None else count
+        if n < 1:
+            raise BadOptionError(f"--count must be >= 1, got {n}")
+        if not spacing > 0:
+            raise BadOptionError(f"--spacing must be > 0, got {spacing}")
+        if sysid_base < 1 or sysid_base + n - 1 > 255:
+            raise BadOptionError(
+                f"--sysid-base {sysid_base} with --count {n} gives sysids beyond 1..255 "
+                "(MAVLink allows 255 per network; run several emulators for more)"
+            )
+        try:
+            setups = grid_setups(n, lat, lon, alt, spacing, sysid_base)
+        except ValueError as exc:
+            raise BadOptionError(str(exc)) from None
+    faults = FaultConfig(
+        loss_in_pct=_pct("--loss-in", loss if loss_in is None else loss_in),
+        loss_out_pct=_pct("--loss-out", loss if loss_out is None else loss_out),
+        latency_s=latency_ms / 1000.0,
+        jitter_s=jitter_ms / 1000.0,
+        duplicate_pct=_pct("--duplicate", duplicate),
+        cuts=[_parse_cut(c) for c in cut],
+        silent_sysids=set(silent),
+    )
+    try:
+        return Emulator(
+            setups,
+            flavor=flavor,
+            transport=transport,
+            base_port=base_port,
+            host=host,
+            clock=SimClock(speedup),
+            signing_key=key,
+            faults=faults,
+            boot_time_s=boot_time,
+            ref=ref,
+        )
+    except ValueError as exc:
+        raise BadOptionError(str(exc)) from None
+
+
+async def _serve(emu: Emulator, duration: float | None) -> None:
+    await emu.start()
+    try:
+        for sysid, (h, port) in emu.addresses().items():
+            i = emu.by_sysid[sysid].index
+            if emu.transport == "tcp":
+                where = f"tcp server {h}:{port}"
+            else:
+                remote = emu.base_port + (0 if emu.transport == "shared-udp" else i)
+                where = f"udp {h}:{port} -> {emu.host}:{remote}"
+            print(f"sysid {sysid} {emu.flavor}: {where}", flush=True)
+        print("ready", flush=True)
+        if duration is None:
+            await asyncio.Event().wait()
+        else:
+            await emu.clock.sleep(duration)
+    finally:
+        await emu.stop()
+
+
+@app.command()
+def run(
+    count: Annotated[int | None, typer.Option(help="Number of vehicles (default 1).")] = None,
+    flavor: Annotated[str, typer.Option(help="px4 or ardupilot.")] = "px4",
+    sysid_base: Annotated[int, typer.Option(help="Sysid of the first vehicle.")] = 1,
+    base_port: Annotated[
+        int | None,
+        typer.Option(
+            help="UDP: vehicle i sends to base+i (14540). TCP: listens on base+10i (5760)."
+        ),
+    ] = None,
+    transport: Annotated[
+        str | None, typer.Option(help="udp (PX4 default), tcp (ArduPilot default) or shared-udp.")
+    ] = None,
+    host: Annotated[str, typer.Option(help="Address to bind and send to.")] = "127.0.0.1",
+    spacing: Annotated[float, typer.Option(help="Metres between vehicles on the grid.")] = 5.0,
+    scenario: Annotated[
+        Path | None,
+        typer.Option(help="Scenario dir: vehicles at their starts, with their battery."),
+    ] = None,
+    speedup: Annotated[float, typer.Option(help="Run S times faster than real time.")] = 1.0,
+    signing_key: Annotated[
+        str | None, typer.Option(help="MAVLink 2 signing key, 64 hex digits.")
+    ] = None,
+    loss: Annotated[float, typer.Option(help="Packet loss %% both ways.")] = 0.0,
+    loss_in: Annotated[float | None, typer.Option(help="Loss %% GCS -> vehicle.")] = None,
+    loss_out: Annotated[float | None, typer.Option(help="Loss %% vehicle -> GCS.")] = None,
+    latency_ms: Annotated[float, typer.Option(help="One-way latency (simulated ms).")] = 0.0,
+    jitter_ms: Annotated[float, typer.Option(help="Extra random latency up to this.")] = 0.0,
+    duplicate: Annotated[float, typer.Option(help="Duplicated outgoing packets %%.")] = 0.0,
+    cut: Annotated[
+        list[str] | None, typer.Option(help="Link cut T:D[:SYSID] in simulated seconds.")
+    ] = None,
+    silent: Annotated[
+        list[int] | None, typer.Option(help="Sysid of a vehicle that never answers.")
+    ] = None,
+    boot_time: Annotated[
+        float | None,
+        typer.Option(help=f"Seconds until arming is allowed (default {DEFAULT_BOOT_TIME_S})."),
+    ] = None,
+    lat: Annotated[float, typer.Option(help="Grid reference latitude.")] = 47.397742,
+    lon: Annotated[float, typer.Option(help="Grid reference longitude.")] = 8.545594,
+    alt: Annotated[float, typer.Option(help="Ground altitude AMSL, metres.")] = 488.0,
+    duration: Annotated[
+        float | None, typer.Option(help="Stop after this many simulated seconds.")
+    ] = None,
+) -> None:
+    """Run emulated vehicles until interrupted (or for --duration)."""
+    try:
+        emu = build_emulator(
+            count,
+            flavor,
+            sysid_base,
+            base_port,
+            transport,
+            host,
+            spacing,
+            scenario,
+            speedup,
+            signing_key,
+            loss,
+            loss_in,
+            loss_out,
+            latency_ms,
+            jitter_ms,
+            duplicate,
+            cut or [],
+            silent or [],
+            boot_time,
+            lat,
+            lon,
+            alt,
+        )
+    except BadOptionError as exc:
+        _fail(str(exc))
+    try:
+        asyncio.run(_serve(emu, duration))
+    except OSError as exc:
+        _fail(f"cannot open the vehicle sockets: {exc}")
+    except KeyboardInterrupt:
+        pass
+
+
+def _fail(message: str) -> None:
+    print(f"sim-vehicle: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: click usage errors become one-line errors, exit 2."""
+    try:
+        app(standalone_mode=False)
+    except typer.Abort:
+        raise SystemExit(130) from None
+    except Exception as exc:
+        # typer's (vendored click) usage errors carry exit_code 2 and format_message()
+        if getattr(exc, "exit_code", None) == 2 and hasattr(exc, "format_message"):
+            _fail(" ".join(str(exc.format_message()).split()))
+        raise

@@ -224,7 +224,6 @@ class Emulator:
             self.autopilots.append(ap)
             self.by_sysid[setup.sysid] = ap
             self.encoders.append(Encoder(setup.sysid, COMPID, self.signing_key))
-        self._attach_missions()
         self._build_links()
         try:
             for link in self.links:
@@ -298,15 +297,6 @@ class Emulator:
                 )
             self.links.append(link)
             self.link_of.append(link)
-
-    def _attach_missions(self) -> None:
-        """Wire in the mission protocol/executor when sim_vehicle_stub.mission provides it."""
-        try:
-            from sim_vehicle_stub import mission_glue
-        except ImportError:
-            return
-        for ap in self.autopilots:
-            mission_glue.attach(ap)
 
     # ------------------------------------------------------------------ incoming
 

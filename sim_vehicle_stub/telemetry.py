@@ -32,6 +32,7 @@ BATTERY_STATUS = M.MAVLINK_MSG_ID_BATTERY_STATUS
 AUTOPILOT_VERSION = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 HOME_POSITION = M.MAVLINK_MSG_ID_HOME_POSITION
 EXTENDED_SYS_STATE = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
 
 STREAMABLE: tuple[int, ...] = (
     HEARTBEAT,
@@ -45,6 +46,7 @@ STREAMABLE: tuple[int, ...] = (
     BATTERY_STATUS,
     HOME_POSITION,
     EXTENDED_SYS_STATE,
+    MISSION_CURRENT,
 )
 COLUMN = {msg_id: k for k, msg_id in enumerate(STREAMABLE)}
 
@@ -61,13 +63,17 @@ PX4_DEFAULT_HZ = {
     BATTERY_STATUS: 1.0,
     HOME_POSITION: 0.5,
     EXTENDED_SYS_STATE: 1.0,
+    MISSION_CURRENT: 1.0,
 }
 ARDUPILOT_DEFAULT_HZ = {HEARTBEAT: 1.0}
 
 # ArduPilot REQUEST_DATA_STREAM groups -> the MAV1_* parameter and the messages we emulate.
 ARDUPILOT_STREAMS: dict[int, tuple[str, tuple[int, ...]]] = {
     M.MAV_DATA_STREAM_RAW_SENSORS: ("MAV1_RAW_SENS", ()),
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("MAV1_EXT_STAT", (SYS_STATUS, GPS_RAW_INT)),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        "MAV1_EXT_STAT",
+        (SYS_STATUS, GPS_RAW_INT, MISSION_CURRENT),
+    ),
     M.MAV_DATA_STREAM_RC_CHANNELS: ("MAV1_RC_CHAN", ()),
     M.MAV_DATA_STREAM_RAW_CONTROLLER: ("MAV1_RAW_CTRL", ()),
     M.MAV_DATA_STREAM_POSITION: ("MAV1_POSITION", (GLOBAL_POSITION_INT, LOCAL_POSITION_NED)),
@@ -354,7 +360,12 @@ def _autopilot_version(ap: Autopilot, now: float) -> Any:
     )
 
 
+def _mission_current(ap: Autopilot, now: float) -> Any:
+    return ap.mission.mission_current_message()
+
+
 BUILDERS = {
+    MISSION_CURRENT: _mission_current,
     HEARTBEAT: _heartbeat,
     SYS_STATUS: _sys_status,
     SYSTEM_TIME: _system_time,
