@@ -8,9 +8,11 @@ import asyncio
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as ARM
 
 from gcs.frames import Origin
-from gcs.link.connection import LinkHub, SequenceError
+from gcs.link.connection import LinkHub, NoVehicleError, SequenceError
+from gcs.link.protocol.command import CommandStatus
 from gcs.link.vehicle import Flavour
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
@@ -82,7 +84,13 @@ def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> N
         port = free_udp_port()
         n = 5
         emu = Emulator(
-            setups(n), "px4", "shared-udp", base_port=port, clock=clock, ref=ORIGIN_TUPLE
+            setups(n),
+            "px4",
+            "shared-udp",
+            base_port=port,
+            clock=clock,
+            ref=ORIGIN_TUPLE,
+            boot_time_s=0.5,
         )
         async with emu, LinkHub(ORIGIN, clock=clock) as hub:
             link = await hub.add_link(f"udpin:{LOOPBACK}:{port}")
@@ -92,11 +100,18 @@ def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> N
             oks = await asyncio.gather(*(hub.request_telemetry(v, 20.0) for v in found))
             assert all(oks)
             assert await _positions_settle(hub, emu, 0.05) < 0.05
-            # one vehicle told to switch mode: only that one changes
+            # one vehicle told to arm: only that one arms, and the GCS sees it in its heartbeat
             target = hub.registry.by_key[(0, 3)]
-            await hub.hold(target)
+            await hub.command(target, ARM, 1)
+            assert [emu.state(s).armed for s in range(1, n + 1)] == [
+                False,
+                False,
+                True,
+                False,
+                False,
+            ]
             await asyncio.sleep(0.3)
-            assert target.mode == "AUTO.LOITER"
+            assert [hub.registry.armed(v) for v in found] == [v.sysid == 3 for v in found]
 
     asyncio.run(run())
 
@@ -169,5 +184,47 @@ def test_px4_offboard_needs_the_setpoint_stream_then_flies_on_velocity() -> None
                 assert abs(hub.snapshot().p[0, 2] - truth_enu(emu, 1)[2]) < 0.3
             finally:
                 task.cancel()
+
+    asyncio.run(run())
+
+
+def test_signing_with_the_emulator_right_key_works_unsigned_and_wrong_key_do_not() -> None:
+    key = bytes(range(100, 132))
+
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        base = free_port_block(1, "udp")
+        emu = Emulator(
+            setups(1),
+            "px4",
+            "udp",
+            base_port=base,
+            clock=clock,
+            ref=ORIGIN_TUPLE,
+            signing_key=key,
+            boot_time_s=0.5,
+        )
+        url = f"udpin:{LOOPBACK}:{base}"
+        async with emu:
+            # wrong key: every vehicle packet fails the signature check, nobody is discovered
+            async with LinkHub(ORIGIN, clock=clock, signing_key=bytes(32)) as hub:
+                link = await hub.add_link(url)
+                with pytest.raises(NoVehicleError):
+                    await hub.wait_for_vehicles(1, timeout_s=1.0)
+                assert link.stats.bad_signature > 0 and link.stats.rx_packets == 0
+            # no key: telemetry is readable, but the vehicle ignores our unsigned command
+            async with LinkHub(ORIGIN, clock=clock) as hub:
+                await hub.add_link(url)
+                (v,) = await hub.wait_for_vehicles(1, timeout_s=10)
+                out = await hub.command(v, ARM, 1, timeout_s=0.5, retries=1, check=False)
+                assert out.status is CommandStatus.TIMED_OUT
+                assert not emu.state(1).armed
+            # the right key: the same command is accepted
+            async with LinkHub(ORIGIN, clock=clock, signing_key=key) as hub:
+                link = await hub.add_link(url)
+                (v,) = await hub.wait_for_vehicles(1, timeout_s=10)
+                out = await hub.command(v, ARM, 1)
+                assert out.ok and link.stats.bad_signature == 0
+                assert emu.state(1).armed
 
     asyncio.run(run())

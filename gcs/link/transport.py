@@ -394,6 +394,7 @@ class UdpLink(Link):
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+            await asyncio.sleep(0)  # let asyncio release the socket, so the port can be reused
 
 
 class TcpLink(Link):
