@@ -1,0 +1,187 @@
+"""`gcs demo`: the emulator in-process on loopback, flown by the real ground station.
+
+For each method a fresh ``sim_vehicle_stub.Emulator`` boots one vehicle per scenario entry at
+its start point (on the ground below it) with its battery, on OS-chosen free loopback ports; the
+ground station connects through the same link code a real flight uses (``gcs.link.transport``),
+flies the scenario with ``SwarmFlight`` and writes ``<method>.tlog``. Emulator and ground station
+share one ``SimClock``, so ``--speedup`` makes both run faster together.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs.link.transport import Link, open_link
+from gcs.runlog import RunDirectory
+from gcs.scenario import Scenario
+from gcs.swarm import FlightOptions, FlightResult, SwarmFlight
+from gcs.tlog import TlogWriter
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
+from sim_vehicle_stub.faults import FaultConfig
+
+FLAVORS = ("px4", "ardupilot")
+LINK_LAYOUTS = ("per-vehicle", "shared")
+LOOPBACK = "127.0.0.1"
+
+
+@dataclass
+class DemoOptions:
+    """How the in-process demo is set up (the flight itself: ``FlightOptions``)."""
+
+    speedup: float = 1.0
+    flavor: str = "px4"
+    link: str = "per-vehicle"  # one GCS link per vehicle, or one UDP link for every sysid
+    signing_key: bytes | None = None
+    boot_time_s: float | None = None  # None: the emulator's realistic default per flavour
+    faults: FaultConfig | None = None
+    flight: FlightOptions = field(default_factory=FlightOptions)
+
+    def __post_init__(self) -> None:
+        if self.flavor not in FLAVORS:
+            raise ValueError(f"flavor must be one of {FLAVORS}, got {self.flavor!r}")
+        if self.link not in LINK_LAYOUTS:
+            raise ValueError(f"link must be one of {LINK_LAYOUTS}, got {self.link!r}")
+        if not self.speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {self.speedup}")
+
+
+def emulator_setups(scenario: Scenario) -> list[VehicleSetup]:
+    """One emulated vehicle per scenario entry, on the ground (z = 0) below its start point."""
+    starts = np.array([s.start for s in scenario.vehicles], dtype=float)
+    ground = starts.copy()
+    ground[:, 2] = 0.0
+    lat, lon, alt = scenario.origin.to_geodetic(ground)
+    return [
+        VehicleSetup(
+            sysid=s.sysid,
+            lat_deg=float(lat[k]),
+            lon_deg=float(lon[k]),
+            alt_m=float(alt[k]),
+            battery_pct=float(s.battery_pct),
+        )
+        for k, s in enumerate(scenario.vehicles)
+    ]
+
+
+def free_port_block(count: int, step: int, kind: int) -> int:
+    """A base port such that base + step*k (k < count) are all free on loopback now."""
+    for _ in range(200):
+        with socket.socket(socket.AF_INET, kind) as probe:
+            probe.bind((LOOPBACK, 0))
+            base = int(probe.getsockname()[1])
+        if base + step * (count - 1) > 65535:
+            continue
+        held: list[socket.socket] = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, kind)
+                held.append(s)
+                s.bind((LOOPBACK, base + step * k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in held:
+                s.close()
+    raise RuntimeError(f"no block of {count} free ports found on {LOOPBACK}")
+
+
+def connection_plan(n: int, flavor: str, layout: str) -> tuple[str, int, list[str]]:
+    """(emulator transport, emulator base port, GCS connection strings) on free ports."""
+    if layout == "shared":
+        base = free_port_block(1, 1, socket.SOCK_DGRAM)
+        return "shared-udp", base, [f"udpin:{LOOPBACK}:{base}"]
+    if flavor == "ardupilot":
+        base = free_port_block(n, TCP_PORT_STEP, socket.SOCK_STREAM)
+        return "tcp", base, [f"tcp:{LOOPBACK}:{base + TCP_PORT_STEP * k}" for k in range(n)]
+    base = free_port_block(n, 1, socket.SOCK_DGRAM)
+    return "udp", base, [f"udpin:{LOOPBACK}:{base + k}" for k in range(n)]
+
+
+async def open_links(
+    urls: Sequence[str], tlog: TlogWriter | None, signing_key: bytes | None
+) -> list[Link]:
+    """Open one GCS link per connection string (closing the opened ones if one fails)."""
+    links: list[Link] = []
+    try:
+        for k, url in enumerate(urls):
+            links.append(await open_link(url, k, tlog=tlog, signing_key=signing_key))
+    except BaseException:
+        await close_links(links)
+        raise
+    return links
+
+
+async def close_links(links: Sequence[Link]) -> None:
+    for ln in links:
+        with contextlib.suppress(Exception):
+            await ln.close()
+
+
+async def fly_demo_method(
+    scenario: Scenario,
+    method: str,
+    run_dir: RunDirectory,
+    options: DemoOptions,
+    *,
+    view: Any = None,
+    on_emulator: Callable[[Emulator, SwarmFlight], Any] | None = None,
+) -> FlightResult:
+    """Boot a fresh emulator for ``scenario``, fly ``method`` over MAVLink, log to the run dir.
+
+    ``on_emulator(emulator, flight)`` is called once both run (tests inject faults with it);
+    if it returns a coroutine, it runs alongside the flight.
+    """
+    clock = SimClock(options.speedup)
+    transport, base, urls = connection_plan(len(scenario.vehicles), options.flavor, options.link)
+    emulator = Emulator(
+        emulator_setups(scenario),
+        flavor=options.flavor,
+        transport=transport,
+        base_port=base,
+        host=LOOPBACK,
+        clock=clock,
+        signing_key=options.signing_key,
+        faults=options.faults,
+        boot_time_s=options.boot_time_s,
+        ref=(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m),
+    )
+    tlog = TlogWriter(run_dir.tlog_path(method))
+    links: list[Link] = []
+    side: asyncio.Task[Any] | None = None
+    try:
+        links = await open_links(urls, tlog, options.signing_key)
+        await emulator.start()
+        flight = SwarmFlight(
+            scenario,
+            method,
+            links,
+            clock,
+            options=options.flight,
+            view=view,
+        )
+        if on_emulator is not None:
+            maybe = on_emulator(emulator, flight)
+            if asyncio.iscoroutine(maybe):
+                side = asyncio.create_task(maybe)
+        result = await flight.run()
+        result.record.extra["tlog"] = str(run_dir.tlog_path(method))
+        result.record.extra["flavor"] = options.flavor
+        result.record.extra["link_layout"] = options.link
+        return result
+    finally:
+        if side is not None:
+            side.cancel()
+            with contextlib.suppress(BaseException):
+                await side
+        await close_links(links)
+        await emulator.stop()
+        tlog.close()

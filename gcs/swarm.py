@@ -1,0 +1,1014 @@
+"""The control loop that flies a swarm over MAVLink: telemetry -> arrays -> law -> setpoints.
+
+One ``SwarmFlight`` drives every vehicle of a scenario through the same ``FlockController``
+the offline simulator (``gcs.sim``) steps, at a fixed rate on a ``SimClock`` (so ``--speedup``
+works and the law integrates in simulated seconds). Phases:
+
+1. discovery: every scenario vehicle (matched by sysid) must send a HEARTBEAT;
+2. bring-up, per autopilot flavour: telemetry intervals at the control rate, then
+   PX4 = stream setpoints, OFFBOARD, arm, climb to the start; ArduPilot = GUIDED, arm (retried
+   while the EKF boots), NAV_TAKEOFF, settle on the start;
+3. flight: each tick snapshots all vehicles in the shared ENU frame, runs the law, clamps to the
+   geofence and sends one SET_POSITION_TARGET_LOCAL_NED velocity (type_mask 3527) to every
+   active vehicle; arrived vehicles descend (the law) and are told to land, or hold;
+4. stop: all landed / lost, a timeout, or an operator stop (SIGINT/SIGTERM): every vehicle still
+   flying is told to hold, then (configurable) to land.
+
+Safety stays on throughout: a vehicle whose heartbeats stop is LOST and becomes an obstacle at
+its last reported position; a vehicle outside the geofence is put in hold (or RTL) loudly; the
+hard separation bubble and the speed/altitude limits live in the controller.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.control import FlockController, LawConfig, Status
+from gcs.frames import enu_to_ned, ned_to_enu
+from gcs.link.protocol.command import CommandOutcome, CommandRequest, CommandTransaction
+from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
+from gcs.link.protocol.sequences import (
+    Finished,
+    IssueCommand,
+    SequenceMachine,
+    VehicleStatus,
+    WaitUntil,
+    hold_sequence,
+    land_sequence,
+    rtl_sequence,
+    start_sequence,
+)
+from gcs.link.transport import Link
+from gcs.link.vehicle import Flavour, VehicleKey, VehicleRegistry
+from gcs.metrics import RunRecord
+from gcs.scenario import Scenario, load_priorities
+from sim_vehicle_stub.clock import SimClock
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
+#: acceleration, yaw and yaw rate).
+VELOCITY_TYPE_MASK = 3527
+#: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
+#: rate (float metres, see ``_precise_state``).
+FLIGHT_TELEMETRY = (*TELEMETRY_MESSAGES, (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0))
+LOCAL_FRESH_S = 0.5  # LOCAL_POSITION_NED older than this (sim s) is not used
+LOCAL_AGREE_M = 1.0  # local+home must agree with GLOBAL_POSITION_INT within this
+LANDED_HEIGHT_M = 0.05  # above the target: counts as touched down
+LANDED_VZ_MPS = 0.15
+
+
+class FlightError(RuntimeError):
+    """The flight could not start (a vehicle missing, bring-up refused); one-line message."""
+
+
+class VehicleMissingError(FlightError):
+    """A scenario vehicle never showed up on any link (CLI exit code 2)."""
+
+
+class Phase(StrEnum):
+    """Where one vehicle is in the flight (what the live view shows as status)."""
+
+    WAITING = "waiting"  # discovered, bring-up not finished
+    CLIMBING = "climbing"  # armed, being placed on its start point
+    READY = "ready"  # hovering on its start, waiting for the others
+    FLYING = "flying"
+    ARRIVED = "arrived"  # inside the arrival radius, descending / holding
+    LANDED = "landed"
+    LOST = "lost"
+    FENCED = "fenced"  # left the geofence: taken out of the flight
+    STOPPED = "stopped"  # operator stop: told to hold / land
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How the flight is flown (the law itself is configured by ``LawConfig``)."""
+
+    rate_hz: float = 20.0
+    heartbeat_timeout_s: float = 3.0  # sim seconds without HEARTBEAT -> LOST
+    discovery_timeout_s: float = 30.0  # sim seconds for every vehicle's first HEARTBEAT
+    bringup_timeout_s: float = 120.0  # sim seconds for arm + climb (ArduPilot's EKF is slow)
+    flight_timeout_s: float | None = None  # None: 3 x slowest planned flight + 30 s (as gcs.sim)
+    at_target: str = "land"  # "land" | "hold"
+    on_stop: str = "land"  # after hold on Ctrl-C/SIGTERM: "land" | "hold"
+    fence_action: str = "hold"  # vehicle outside the geofence: "hold" | "rtl"
+    fence_gain: float = 1.0  # 1/s: allowed speed toward a fence wall per metre left
+    settle_tolerance_m: float = 0.05  # on the start point within this before t = 0
+    settle_speed_mps: float = 0.05
+    climb_gain: float = 1.2  # 1/s: P gain placing a vehicle on its start point
+    climb_speed_mps: float = 0.5
+    telemetry_slow_hz: float = 2.0  # SYS_STATUS / EXTENDED_SYS_STATE
+    command_timeout_wall_s: float = 0.5  # per attempt; link latency does not scale with speedup
+    command_retries: int = 6
+    arm_wait_s: float = 90.0  # sim seconds an autopilot may keep refusing to arm while booting
+    handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError("rate_hz must be > 0")
+        for name, allowed in (
+            ("at_target", ("land", "hold")),
+            ("on_stop", ("land", "hold")),
+            ("fence_action", ("hold", "rtl")),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}")
+
+
+@dataclass
+class FlightResult:
+    """What a flight produced: the record for metrics plus the loop's own bookkeeping."""
+
+    record: RunRecord
+    ticks: int
+    late_ticks: int
+    tick_ms: NDArray[np.float64]  # wall milliseconds of work per tick
+    lost: list[int]  # sysids marked lost
+    fenced: list[int]
+    stopped: bool  # an operator stop ended the flight
+    timed_out: bool
+    messages: list[str] = field(default_factory=list)  # loud events, in order
+
+
+def law_config_for(scenario: Scenario, base: LawConfig | None = None) -> LawConfig:
+    """The law constants of a scenario: defaults plus its ``[law]`` table."""
+    return (base or LawConfig()).with_overrides(scenario.extra.get("law"))
+
+
+def priorities_path_of(scenario: Scenario) -> Path | None:
+    """The priority file a scenario names (``priorities = "..."``), for in-flight reloads."""
+    import tomllib
+
+    stored = scenario.extra.get("priorities_path")
+    if stored:
+        return Path(stored)
+    try:
+        data = tomllib.loads(Path(scenario.path).read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    name = data.get("priorities")
+    return Path(scenario.path).parent / name if isinstance(name, str) else None
+
+
+def split_global_sysid(sysid: int) -> tuple[int, int]:
+    """Scenario sysids above 255 name vehicles on later links: (link index, sysid on it).
+
+    Link k carries scenario sysids 255*k + 1 .. 255*k + 255, so a 500-vehicle scenario
+    flies over two links with the sysids each autopilot really has.
+    """
+    return (sysid - 1) // 255, (sysid - 1) % 255 + 1
+
+
+class _Commands:
+    """Async driver of the sans-IO ``CommandTransaction``: one command at a time per vehicle."""
+
+    def __init__(self, options: FlightOptions) -> None:
+        self.options = options
+        self._pending: dict[VehicleKey, CommandTransaction] = {}
+        self._locks: dict[VehicleKey, asyncio.Lock] = {}
+
+    def on_ack(self, key: VehicleKey, msg: Any) -> None:
+        tr = self._pending.get(key)
+        if tr is not None:
+            tr.receive(msg, time.monotonic())
+
+    async def send_request(
+        self, link: Link, key: VehicleKey, request: CommandRequest
+    ) -> CommandOutcome:
+        """Send a COMMAND_LONG until a final ACK or the retries run out."""
+        lock = self._locks.setdefault(key, asyncio.Lock())
+        async with lock:
+            tr = CommandTransaction(
+                request,
+                timeout_s=self.options.command_timeout_wall_s,
+                retries=self.options.command_retries,
+                own_system=link.mav.srcSystem,
+                own_component=link.mav.srcComponent,
+            )
+            self._pending[key] = tr
+            try:
+                for m in tr.start(time.monotonic()):
+                    link.send(m, key[1])
+                while not tr.done:
+                    await asyncio.sleep(0.01)
+                    for m in tr.poll(time.monotonic()):
+                        link.send(m, key[1])
+            finally:
+                self._pending.pop(key, None)
+            assert tr.outcome is not None
+            return tr.outcome
+
+
+def _say(text: str) -> None:
+    """Loud operator messages go to stderr, so ``--json`` stdout stays clean."""
+    print(f"gcs: {text}", file=sys.stderr, flush=True)
+
+
+class SwarmFlight:
+    """Fly one scenario with one method over already opened links."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        method: str,
+        links: Sequence[Link],
+        clock: SimClock,
+        *,
+        options: FlightOptions | None = None,
+        law: LawConfig | None = None,
+        priorities_path: str | Path | None = None,
+        view: Any = None,
+        say: Callable[[str], None] = _say,
+    ) -> None:
+        if not links:
+            raise ValueError("SwarmFlight needs at least one link")
+        self.scenario = scenario
+        self.method = method
+        self.links = list(links)
+        self.link_by_id = {ln.link_id: ln for ln in self.links}
+        self.clock = clock
+        self.options = options or FlightOptions()
+        self.law = law or law_config_for(scenario)
+        self.priorities_path = (
+            Path(priorities_path) if priorities_path else priorities_path_of(scenario)
+        )
+        self.view = view
+        self._say = say
+        self.specs = list(scenario.vehicles)
+        self.n = len(self.specs)
+        self.controller = FlockController(method, self.specs, scenario.ranks, self.law)
+        self.registry = VehicleRegistry(
+            scenario.origin,
+            capacity=max(64, self.n),
+            heartbeat_timeout_s=self.options.heartbeat_timeout_s,
+        )
+        self.commands = _Commands(self.options)
+        for ln in self.links:
+            ln.on_message = self._on_message
+        self.keys: list[VehicleKey | None] = [None] * self.n
+        self.rows = np.zeros(self.n, dtype=np.intp)  # registry row of each scenario vehicle
+        self.phase = [Phase.WAITING] * self.n
+        self.status = np.full(self.n, int(Status.ACTIVE), dtype=np.int64)
+        self.v_sp = np.zeros((self.n, 3))  # ENU setpoint sent this tick
+        self.send_mask = np.zeros(self.n, dtype=bool)
+        self.start = np.array([s.start for s in self.specs], dtype=float)
+        self.target = np.array([s.target for s in self.specs], dtype=float)
+        self.messages: list[str] = []
+        self._stop = asyncio.Event()
+        self._stop_requested = False
+        self._reload_requested = False
+        self._pending_ranks: Mapping[str, int] | None = None
+        self._flying = False
+        self._t_start = 0.0
+        self._yield_to: list[tuple[int, ...]] = [()] * self.n
+        self._background: set[asyncio.Task[Any]] = set()
+        self._rec: dict[str, list[Any]] = {"t": [], "p": [], "v": [], "b": [], "y": []}
+        self._yield_pairs: list[NDArray[np.int64]] = []
+        self.ticks = 0
+        self.late_ticks = 0
+        self._tick_ms: list[float] = []
+        self._lost_ever: list[int] = []
+        self._fenced_ever: list[int] = []
+        self._timed_out = False
+        self._stopping: list[int] = []  # vehicles being told to hold/land at a stop
+        self._hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
+        self._stream_since: dict[int, float] = {}
+        self._index_of: dict[VehicleKey, int] = {}
+        self._p_last = np.full((self.n, 3), np.nan)
+        self._v_last = np.zeros((self.n, 3))
+        self._local_p = np.full((self.n, 3), np.nan)
+        self._local_v = np.zeros((self.n, 3))
+        self._local_t = np.full(self.n, -np.inf)
+        self._home_local = np.zeros((self.n, 3))
+        self._home_enu = np.full((self.n, 3), np.nan)
+        self._local_disagree = np.zeros(self.n, dtype=bool)
+        self._ground_z: dict[int, float] = {}
+
+    # ------------------------------------------------------------------ operator controls
+    def request_stop(self) -> None:
+        """Ctrl-C / SIGTERM: end the flight; every vehicle is told to hold (then land)."""
+        self._stop_requested = True
+
+    def request_priority_reload(self) -> None:
+        """SIGHUP: re-read the priority file at the next tick."""
+        self._reload_requested = True
+
+    def set_ranks(self, ranks: Mapping[str, int]) -> None:
+        """Replace the mission ranks in flight; applied at the start of the next tick."""
+        self._pending_ranks = dict(ranks)
+
+    def _note(self, text: str) -> None:
+        self.messages.append(text)
+        self._say(text)
+
+    # ------------------------------------------------------------------ telemetry in
+    def _on_message(self, link: Link, msg: Any) -> None:
+        now = self.clock.now()
+        veh = self.registry.handle(link.link_id, msg, now)
+        if veh is None:
+            return
+        mtype = msg.get_type()
+        if mtype == "COMMAND_ACK":
+            self.commands.on_ack(veh.key, msg)
+        elif mtype == "LOCAL_POSITION_NED":
+            i = self._index_of.get(veh.key)
+            if i is not None:
+                self._local_p[i] = (msg.x, msg.y, msg.z)
+                self._local_v[i] = (msg.vx, msg.vy, msg.vz)
+                self._local_t[i] = now
+        elif mtype == "HOME_POSITION":
+            i = self._index_of.get(veh.key)
+            if i is not None:
+                self._home_local[i] = (msg.x, msg.y, msg.z)
+                home = self.registry.home_enu(veh)
+                if home is not None:
+                    self._home_enu[i] = home
+
+    def _precise_state(
+        self, now: float, p_global: NDArray[np.float64], v_global: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Positions in the shared frame without GLOBAL_POSITION_INT's 1e-7 degree steps.
+
+        GLOBAL_POSITION_INT is quantised to ~1.1 cm (and 1 cm/s), which at the paper's scale
+        (0.25 m/s, 1.25 cm per tick) adds jitter to the law and length to every sampled path.
+        Each vehicle's float LOCAL_POSITION_NED is relative to its own home, so it is placed
+        in the shared frame through that vehicle's HOME_POSITION (converted from lat/lon once;
+        its quantisation is a constant offset). Where local data is stale, the home unknown,
+        or the two disagree by more than ``LOCAL_AGREE_M``, GLOBAL_POSITION_INT is used.
+        """
+        ok = np.isfinite(self._home_enu).all(axis=1) & (now - self._local_t < LOCAL_FRESH_S)
+        if not ok.any():
+            return p_global, v_global
+        p_local = self._home_enu + ned_to_enu(self._local_p - self._home_local)
+        gap = np.linalg.norm(p_local - p_global, axis=1)
+        agree = np.where(np.isfinite(gap), gap < LOCAL_AGREE_M, True)
+        for i in np.flatnonzero(ok & ~agree & ~self._local_disagree):
+            self._local_disagree[i] = True
+            self._note(
+                f"vehicle {self.specs[i].sysid}: LOCAL_POSITION_NED + home is {gap[i]:.2f} m from "
+                "GLOBAL_POSITION_INT; using the global position"
+            )
+        use = ok & agree
+        p = np.where(use[:, None], p_local, p_global)
+        v = np.where(use[:, None], ned_to_enu(self._local_v), v_global)
+        return p, v
+
+    # ------------------------------------------------------------------ entry point
+    async def run(self) -> FlightResult:
+        """Discover, bring up, fly, stop. Raises ``FlightError`` if the flight cannot start."""
+        installed = self._install_signals()
+        heartbeat = asyncio.create_task(self._gcs_heartbeat(), name="gcs-heartbeat")
+        ticker: asyncio.Task[None] | None = None
+        try:
+            await self._discover()
+            ticker = asyncio.create_task(self._tick_loop(), name="swarm-ticks")
+            await self._bring_up_all()
+            if not self._stop_requested:
+                self._begin_flight()
+                await self._wait_flight_end()
+            await self._finish()
+        finally:
+            self._stop.set()
+            if ticker is not None:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await ticker
+            heartbeat.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await heartbeat
+            for task in list(self._background):
+                task.cancel()
+            self._remove_signals(installed)
+        return self._result()
+
+    # ------------------------------------------------------------------ signals
+    def _install_signals(self) -> list[int]:
+        if (
+            not self.options.handle_signals
+            or threading.current_thread() is not threading.main_thread()
+        ):
+            return []
+        loop = asyncio.get_running_loop()
+        done: list[int] = []
+        for sig, handler in (
+            (signal.SIGINT, self.request_stop),
+            (signal.SIGTERM, self.request_stop),
+            (signal.SIGHUP, self.request_priority_reload),
+        ):
+            try:
+                loop.add_signal_handler(sig, handler)
+                done.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):
+                continue
+        return done
+
+    @staticmethod
+    def _remove_signals(installed: Iterable[int]) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in installed:
+            with contextlib.suppress(Exception):
+                loop.remove_signal_handler(sig)
+
+    # ------------------------------------------------------------------ GCS heartbeat
+    async def _gcs_heartbeat(self) -> None:
+        """1 Hz HEARTBEAT (MAV_TYPE_GCS) on every link, so vehicles see their GCS alive."""
+        while True:
+            msg = mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
+            for ln in self.links:
+                ln.send(msg, None)
+            await self.clock.sleep(1.0)
+
+    # ------------------------------------------------------------------ discovery
+    def _match(self) -> list[int]:
+        """Fill ``keys`` for vehicles seen so far; returns indices still missing."""
+        missing = []
+        by_sysid: dict[int, list[VehicleKey]] = {}
+        for key in self.registry.by_key:
+            by_sysid.setdefault(key[1], []).append(key)
+        single = len(self.links) == 1
+        for i, spec in enumerate(self.specs):
+            if self.keys[i] is not None:
+                continue
+            key: VehicleKey | None = None
+            if spec.sysid > 255 or (
+                not single and spec.sysid in by_sysid and len(by_sysid[spec.sysid]) > 1
+            ):
+                k, local = split_global_sysid(spec.sysid)
+                if k < len(self.links):
+                    cand = (self.links[k].link_id, local)
+                    key = cand if cand in self.registry.by_key else None
+            elif spec.sysid in by_sysid:
+                key = by_sysid[spec.sysid][0]
+            if key is None:
+                missing.append(i)
+                continue
+            self.keys[i] = key
+            self._index_of[key] = i
+            self.rows[i] = self.registry.by_key[key].index
+        return missing
+
+    async def _discover(self) -> None:
+        deadline = self.clock.now() + self.options.discovery_timeout_s
+        if self.view is not None:
+            self.view.message(f"waiting for {self.n} vehicles")
+        while True:
+            missing = self._match()
+            if not missing:
+                return
+            if self._stop_requested:
+                raise FlightError("stopped by the operator before every vehicle was found")
+            if self.clock.now() > deadline:
+                names = ", ".join(
+                    f"{self.specs[i].sysid} ({self.specs[i].mission})" for i in missing[:8]
+                )
+                more = f" and {len(missing) - 8} more" if len(missing) > 8 else ""
+                where = ", ".join(str(ln.endpoint) for ln in self.links)
+                raise VehicleMissingError(
+                    f"scenario vehicle(s) {names}{more} sent no HEARTBEAT within "
+                    f"{self.options.discovery_timeout_s:g} s on {where}"
+                )
+            await self.clock.sleep(0.1)
+
+    # ------------------------------------------------------------------ bring-up
+    def _link_of(self, i: int) -> tuple[Link, VehicleKey]:
+        key = self.keys[i]
+        assert key is not None
+        return self.link_by_id[key[0]], key
+
+    def _flavour(self, i: int) -> Flavour:
+        key = self.keys[i]
+        assert key is not None
+        return self.registry.by_key[key].flavour
+
+    async def _bring_up_all(self) -> None:
+        if self.view is not None:
+            self.view.message("bringing vehicles up")
+        tasks = [asyncio.create_task(self._bring_up(i)) for i in range(self.n)]
+        deadline = self.clock.now() + self.options.bringup_timeout_s
+        try:
+            pending = set(tasks)
+            while pending and not self._stop_requested and self.clock.now() < deadline:
+                done, pending = await asyncio.wait(
+                    pending, timeout=0.05, return_when=asyncio.FIRST_EXCEPTION
+                )
+                for t in done:
+                    exc = t.exception()
+                    if exc is not None:
+                        raise exc
+            if self._stop_requested:
+                return
+            not_ready = [i for i in range(self.n) if self.phase[i] is not Phase.READY]
+            if not_ready:
+                names = ", ".join(str(self.specs[i].sysid) for i in not_ready[:8])
+                raise FlightError(
+                    f"vehicle(s) {names} not on their start point within "
+                    f"{self.options.bringup_timeout_s:g} s (bring-up timed out)"
+                )
+        finally:
+            for t in tasks:
+                t.cancel()
+
+    def _vehicle_status(self, i: int) -> VehicleStatus:
+        """What the link layer's sequence machines look at, from live telemetry."""
+        veh = self.registry.vehicles[self.rows[i]]
+        p = self.registry.position(veh)
+        ground = self._ground_z.get(i, float("nan"))
+        stream_since = self._stream_since.get(i)
+        return VehicleStatus(
+            armed=self.registry.armed(veh),
+            mode=veh.mode,
+            altitude_m=float(p[2] - ground),
+            landed_state=self.registry.landed_state(veh),
+            setpoint_stream_s=0.0 if stream_since is None else self.clock.now() - stream_since,
+        )
+
+    async def _run_sequence(self, i: int, steps: Sequence[Any]) -> None:
+        """Drive one of the link layer's sans-IO sequences against vehicle ``i``."""
+        link, key = self._link_of(i)
+        machine = SequenceMachine(steps, target_system=key[1])
+        while True:
+            action = machine.next_action(self.clock.now(), self._vehicle_status(i))
+            if isinstance(action, IssueCommand):
+                outcome = await self.commands.send_request(link, key, action.request)
+                machine.on_outcome(outcome, self.clock.now())
+            elif isinstance(action, WaitUntil):
+                await self.clock.sleep_until(action.t)
+            elif isinstance(action, Finished):
+                return
+            else:
+                raise FlightError(action.error)
+
+    async def _request_telemetry(self, i: int) -> None:
+        link, key = self._link_of(i)
+        for req in interval_requests(key[1], 0, self.options.rate_hz, FLIGHT_TELEMETRY):
+            out = await self.commands.send_request(link, key, req)
+            if not out.ok:
+                self._note(f"telemetry interval refused: {out.describe()}")
+
+    async def _wait_state(self, i: int) -> None:
+        """Until position and battery of vehicle ``i`` are known."""
+        veh = self.registry.vehicles[self.rows[i]]
+        while not (self.registry.has_position(veh) and math.isfinite(self.registry.battery(veh))):
+            await self.clock.sleep(0.05)
+
+    async def _bring_up(self, i: int) -> None:
+        await self._request_telemetry(i)
+        await self._wait_state(i)
+        veh = self.registry.vehicles[self.rows[i]]
+        home = self.registry.home_enu(veh)
+        self._ground_z[i] = float(home[2]) if home is not None else float(self._position(i)[2])
+        flavour = self._flavour(i)
+        climb = float(self.start[i, 2] - self._ground_z[i])
+        if flavour is Flavour.PX4:
+            # setpoints stream (zero velocity) before OFFBOARD; the loop then does the climb
+            self._hold_start[i] = True
+            self._stream_since[i] = self.clock.now()
+            await self._run_sequence(i, start_sequence(flavour, climb, self.options.arm_wait_s))
+            self._hold_start[i] = False
+        elif flavour is Flavour.ARDUPILOT:
+            p = self._position(i)
+            if self.start[i, 2] - p[2] > self.options.settle_tolerance_m:
+                await self._run_sequence(i, start_sequence(flavour, climb, self.options.arm_wait_s))
+            else:  # already airborne at the start height: GUIDED and armed is enough
+                await self._run_sequence(
+                    i, start_sequence(flavour, climb, self.options.arm_wait_s)[:2]
+                )
+        else:
+            raise FlightError(
+                f"vehicle {self.specs[i].sysid}: autopilot is neither PX4 nor ArduPilot; "
+                "no start sequence known"
+            )
+        self.phase[i] = Phase.CLIMBING
+        # the tick loop places the vehicle on its start point; wait for it to settle there
+        tol, vtol = self.options.settle_tolerance_m, self.options.settle_speed_mps
+        while True:
+            p, v = self._position(i), self._velocity(i)
+            if np.linalg.norm(p - self.start[i]) < tol and np.linalg.norm(v) < vtol:
+                break
+            await self.clock.sleep(0.05)
+        self.phase[i] = Phase.READY
+
+    def _position(self, i: int) -> NDArray[np.float64]:
+        """Latest shared-frame position (as the last tick saw it, else from the registry)."""
+        if np.isfinite(self._p_last[i]).all():
+            return self._p_last[i].copy()
+        return self.registry.position(self.registry.vehicles[self.rows[i]])
+
+    def _velocity(self, i: int) -> NDArray[np.float64]:
+        if np.isfinite(self._p_last[i]).all():
+            return self._v_last[i].copy()
+        v = self.registry.velocity(self.registry.vehicles[self.rows[i]])
+        return np.where(np.isfinite(v), v, 0.0)
+
+    # ------------------------------------------------------------------ flight
+    def _begin_flight(self) -> None:
+        self._t_start = self.clock.now()
+        self._flying = True
+        for i in range(self.n):
+            self.phase[i] = Phase.FLYING
+        if self.view is not None:
+            self.view.message("flying")
+
+    def _flight_limit(self) -> float:
+        if self.options.flight_timeout_s is not None:
+            return self.options.flight_timeout_s
+        return 3.0 * max(v.real_time_s for v in self.specs) + 30.0
+
+    async def _wait_flight_end(self) -> None:
+        limit = self._flight_limit()
+        while True:
+            if self._stop_requested:
+                return
+            if not (self.status == Status.ACTIVE).any():
+                return
+            if self.clock.now() - self._t_start > limit:
+                self._timed_out = True
+                self._note(f"flight timed out after {limit:.0f} s; holding the swarm")
+                return
+            await self.clock.sleep(1.0 / self.options.rate_hz)
+
+    # ------------------------------------------------------------------ the tick
+    async def _tick_loop(self) -> None:
+        dt = 1.0 / self.options.rate_hz
+        clock = self.clock
+        t0 = clock.now()
+        k = 0
+        while not self._stop.is_set():
+            await clock.sleep_until(t0 + k * dt)
+            w0 = time.perf_counter()
+            now = clock.now()
+            try:
+                self._tick(now, dt)
+            except Exception as exc:  # never let one bad tick silence the setpoint stream
+                self._note(f"tick failed: {type(exc).__name__}: {exc}")
+            self._tick_ms.append((time.perf_counter() - w0) * 1e3)
+            self.ticks += 1
+            k += 1
+            behind = clock.now() - (t0 + k * dt)
+            if behind > 0:  # the work of this tick ran into the next one
+                self.late_ticks += 1
+                k += int(behind // dt) + 1  # skip the ticks we can no longer make
+
+    def _tick(self, now: float, dt: float) -> None:
+        if self._reload_requested:
+            self._reload_requested = False
+            self._reload_priorities()
+        if self._pending_ranks is not None:
+            ranks, self._pending_ranks = self._pending_ranks, None
+            try:
+                self.controller.set_ranks(ranks)
+                self._note(f"priorities now {dict(sorted(ranks.items(), key=lambda kv: kv[1]))}")
+            except ValueError as exc:
+                self._note(f"priority change refused: {exc}")
+        snap = self.registry.snapshot(now)
+        rows = self.rows
+        p, v = self._precise_state(
+            now, snap.p[rows], np.where(np.isfinite(snap.v[rows]), snap.v[rows], 0.0)
+        )
+        battery = snap.battery[rows]
+        self._p_last, self._v_last = p, v
+        self._update_lost(snap.lost[rows])
+        self.send_mask[:] = False
+        if self._flying:
+            self._tick_flight(now, dt, p, v, battery, snap.landed_state[rows])
+        else:
+            self._tick_bringup(p, v)
+        self._send_setpoints(now)
+        if self.view is not None and getattr(self.view, "enabled", False):
+            self._draw(now, p, v, battery, snap)
+
+    def _update_lost(self, lost: NDArray[np.bool_]) -> None:
+        for i in np.flatnonzero(lost & (self.status != Status.LOST)):
+            if self.phase[i] in (Phase.LANDED, Phase.STOPPED):
+                continue
+            self.status[i] = Status.LOST
+            self.phase[i] = Phase.LOST
+            self._lost_ever.append(int(self.specs[i].sysid))
+            self._note(
+                f"LINK LOST: vehicle {self.specs[i].sysid} sent no heartbeat for "
+                f"{self.options.heartbeat_timeout_s:g} s; now an obstacle at its last position"
+            )
+
+    def _tick_bringup(self, p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
+        """Before t = 0: stream hold setpoints; place climbing vehicles on their start point."""
+        opt = self.options
+        for i in range(self.n):
+            if self.keys[i] is None or self.status[i] == Status.LOST:
+                continue
+            ph = self.phase[i]
+            if self._hold_start.get(i):
+                self.v_sp[i] = 0.0
+                self.send_mask[i] = True
+            elif ph in (Phase.CLIMBING, Phase.READY) and np.isfinite(p[i]).all():
+                err = self.start[i] - p[i]
+                cmd = err * opt.climb_gain
+                speed = float(np.linalg.norm(cmd))
+                if speed > opt.climb_speed_mps:
+                    cmd *= opt.climb_speed_mps / speed
+                self.v_sp[i] = cmd
+                self.send_mask[i] = True
+
+    def _tick_flight(
+        self,
+        now: float,
+        dt: float,
+        p: NDArray[np.float64],
+        v: NDArray[np.float64],
+        battery: NDArray[np.float64],
+        landed_state: NDArray[np.int8],
+    ) -> None:
+        t = now - self._t_start
+        ctrl = self.controller
+        # touchdown of arrived vehicles: out of the flight, told to land
+        arrived = ctrl.arrived
+        near_ground = (p[:, 2] - self.target[:, 2] <= LANDED_HEIGHT_M) & (
+            np.abs(v[:, 2]) < LANDED_VZ_MPS
+        )
+        on_ground = (landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND) | near_ground
+        for i in np.flatnonzero(arrived & (self.status == Status.ACTIVE)):
+            if self.options.at_target == "hold":
+                self.status[i] = Status.LANDED
+                self.phase[i] = Phase.ARRIVED
+                self._spawn(self._hold(i))
+            elif on_ground[i]:
+                self.status[i] = Status.LANDED
+                self.phase[i] = Phase.LANDED
+                self._spawn(self._land(i))
+            else:
+                self.phase[i] = Phase.ARRIVED
+        self._check_fence(p)
+        if self._stopping:
+            # hold/land commands are on their way: keep the stream alive with zero velocity
+            self.v_sp[:] = 0.0
+            self.send_mask[self._stopping] = True
+            return
+        active_any = (self.status == Status.ACTIVE).any()
+        cmd = ctrl.step(t, dt, p, v, battery, self.status) if active_any else None
+        # record one sample per tick (the sim records before stepping, so do we)
+        rec = self._rec
+        rec["t"].append(t)
+        rec["p"].append(p.copy())
+        rec["v"].append(v.copy())
+        rec["b"].append(battery.copy())
+        if cmd is None:
+            rec["y"].append(np.zeros(self.n, dtype=bool))
+            return
+        rec["y"].append(cmd.yielding.copy())
+        if cmd.yield_pairs.size:
+            k = len(rec["t"]) - 1
+            self._yield_pairs.append(
+                np.column_stack([np.full(cmd.yield_pairs.shape[0], k), cmd.yield_pairs])
+            )
+        yt: list[tuple[int, ...]] = [()] * self.n
+        for a, b in cmd.yield_pairs:
+            yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
+        self._yield_to = yt
+        v_cmd = self._clamp_to_fence(p, cmd.v_cmd)
+        mask = cmd.commanded & (self.status == Status.ACTIVE)
+        self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
+        self.send_mask[:] = mask
+
+    def _send_setpoints(self, now: float) -> None:
+        idx = np.flatnonzero(self.send_mask)
+        if idx.size == 0:
+            return
+        ned = enu_to_ned(self.v_sp[idx])
+        boot_ms = int(now * 1000) & 0xFFFFFFFF
+        per_link: dict[int, list[tuple[Any, int | None]]] = {}
+        for i, (vn, ve, vd) in zip(idx, ned.tolist(), strict=True):
+            key = self.keys[i]
+            if key is None:
+                continue
+            msg = mavlink.MAVLink_set_position_target_local_ned_message(
+                boot_ms,
+                key[1],
+                0,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                VELOCITY_TYPE_MASK,
+                0.0,
+                0.0,
+                0.0,
+                vn,
+                ve,
+                vd,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+            per_link.setdefault(key[0], []).append((msg, key[1]))
+        for link_id, items in per_link.items():
+            self.link_by_id[link_id].send_many(items)
+
+    # ------------------------------------------------------------------ geofence
+    def _clamp_to_fence(
+        self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Slow every commanded velocity so that it cannot carry a vehicle through a fence wall."""
+        fence = self.scenario.geofence
+        if fence is None:
+            return v_cmd
+        g = self.options.fence_gain
+        pp = np.where(np.isfinite(p), p, 0.0)
+        hi = np.maximum(0.0, (fence.max_xyz - pp) * g)
+        lo = np.minimum(0.0, (fence.min_xyz - pp) * g)
+        return np.clip(v_cmd, lo, hi)
+
+    def _check_fence(self, p: NDArray[np.float64]) -> None:
+        fence = self.scenario.geofence
+        if fence is None:
+            return
+        tol = 0.05
+        known = np.isfinite(p).all(axis=1)
+        outside = known & (
+            np.any(p < fence.min_xyz - tol, axis=1) | np.any(p > fence.max_xyz + tol, axis=1)
+        )
+        for i in np.flatnonzero(outside & (self.status == Status.ACTIVE)):
+            self.status[i] = Status.FAILSAFE
+            self.phase[i] = Phase.FENCED
+            self._fenced_ever.append(int(self.specs[i].sysid))
+            action = self.options.fence_action
+            self._note(
+                f"GEOFENCE BREACH: vehicle {self.specs[i].sysid} at {np.round(p[i], 2).tolist()} "
+                f"is outside the fence; commanding {action.upper()}"
+            )
+            self._spawn(self._hold(i) if action == "hold" else self._rtl(i))
+
+    # ------------------------------------------------------------------ mode commands
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    async def _mode_sequence(self, i: int, what: str, steps: Sequence[Any]) -> bool:
+        try:
+            await self._run_sequence(i, steps)
+            return True
+        except FlightError as exc:
+            self._note(f"{what} FAILED for vehicle {self.specs[i].sysid}: {exc}")
+            return False
+
+    async def _hold(self, i: int) -> bool:
+        return await self._mode_sequence(i, "HOLD", hold_sequence(self._flavour(i)))
+
+    async def _land(self, i: int) -> bool:
+        return await self._mode_sequence(i, "LAND", land_sequence(self._flavour(i)))
+
+    async def _rtl(self, i: int) -> bool:
+        return await self._mode_sequence(i, "RTL", rtl_sequence(self._flavour(i)))
+
+    # ------------------------------------------------------------------ stop
+    async def _finish(self) -> None:
+        """Let pending land/hold commands complete; on a stop or timeout hold, then land."""
+        if self._stop_requested or self._timed_out:
+            self._note(
+                "stopping: every vehicle told to hold"
+                + (", then land" if self.options.on_stop == "land" else "")
+            )
+            targets = [
+                i
+                for i in range(self.n)
+                if self.keys[i] is not None
+                and self.status[i] not in (Status.LOST,)
+                and self.phase[i] is not Phase.LANDED
+            ]
+            for i in targets:
+                if self.status[i] == Status.ACTIVE:
+                    self.status[i] = Status.LANDED
+            # the tick loop streams zero velocity to these while the mode changes go out
+            self._stopping = targets
+            await asyncio.gather(*(self._hold(i) for i in targets), return_exceptions=True)
+            if self.options.on_stop == "land":
+                await asyncio.gather(*(self._land(i) for i in targets), return_exceptions=True)
+            for i in targets:
+                self.phase[i] = Phase.STOPPED
+        if self._background:
+            await asyncio.wait(list(self._background), timeout=self.clock.wall_of(10.0) + 5.0)
+
+    # ------------------------------------------------------------------ priorities
+    def _reload_priorities(self) -> None:
+        if self.priorities_path is None:
+            self._note("SIGHUP: this scenario has no priority file to reload")
+            return
+        try:
+            ranks = load_priorities(self.priorities_path)
+            self.controller.set_ranks(ranks)
+        except (ValueError, OSError) as exc:
+            self._note(f"priority reload refused, keeping the old ranks: {exc}")
+            return
+        self._note(f"priorities reloaded from {self.priorities_path}")
+
+    # ------------------------------------------------------------------ live view
+    def _draw(self, now: float, p: NDArray, v: NDArray, battery: NDArray, snap: Any) -> None:
+        from gcs.live import VehicleRow
+
+        if hasattr(self.view, "due") and not self.view.due():
+            return
+        rows = []
+        total = np.array([max(s.real_distance_m, 1e-9) for s in self.specs])
+        d_target = np.linalg.norm(p - self.target, axis=1)
+        for i, s in enumerate(self.specs):
+            key = self.keys[i]
+            veh = self.registry.by_key.get(key) if key is not None else None
+            rows.append(
+                VehicleRow(
+                    sysid=s.sysid,
+                    mission=s.mission,
+                    mode=veh.mode if veh else "-",
+                    armed=bool(snap.armed[self.rows[i]]) if veh else False,
+                    battery_pct=float(battery[i]),
+                    priority_rank=int(self.controller.rank[i]),
+                    yielding_to=self._yield_to[i] if self._flying else (),
+                    distance_to_target_m=float(d_target[i]),
+                    speed_mps=float(np.linalg.norm(v[i])),
+                    link_quality_pct=100.0 * veh.link_quality if veh else float("nan"),
+                    progress=float(1.0 - min(1.0, d_target[i] / total[i]))
+                    if np.isfinite(d_target[i])
+                    else 0.0,
+                    status=self.phase[i].value,
+                )
+            )
+        self.view.update(now - self._t_start if self._flying else 0.0, rows, self.late_ticks)
+
+    # ------------------------------------------------------------------ result
+    def _result(self) -> FlightResult:
+        rec = self._rec
+        n = self.n
+        if rec["t"]:
+            t = np.array(rec["t"])
+            p = np.array(rec["p"])
+            v = np.array(rec["v"])
+            b = np.array(rec["b"])
+            y = np.array(rec["y"])
+        else:
+            t, p, v = np.zeros(0), np.zeros((0, n, 3)), np.zeros((0, n, 3))
+            b, y = np.zeros((0, n)), np.zeros((0, n), dtype=bool)
+        tick_ms = np.array(self._tick_ms)
+        link_stats = {str(ln.endpoint): ln.stats.as_dict() for ln in self.links}
+        record = RunRecord(
+            scenario=self.scenario.name,
+            method=self.method,
+            sysid=np.array([s.sysid for s in self.specs], dtype=np.int64),
+            mission=[s.mission for s in self.specs],
+            priority_rank=self.controller.rank.copy(),
+            route=[s.waypoints for s in self.specs],
+            cruise_speed=np.array([s.cruise_speed_mps for s in self.specs]),
+            t=t,
+            p=p,
+            v=v,
+            battery=b,
+            yielding=y,
+            arrival_radius_m=self.law.arrival_radius,
+            collision_distance_m=self.scenario.collision_distance_m,
+            safe_distance_m=self.scenario.safe_distance_m,
+            extra={
+                "source": "mavlink",
+                "yield_pairs": (
+                    np.concatenate(self._yield_pairs)
+                    if self._yield_pairs
+                    else np.zeros((0, 3), dtype=np.int64)
+                ),
+                "control_hz": self.options.rate_hz,
+                "ticks": self.ticks,
+                "late_ticks": self.late_ticks,
+                "tick_ms_p50": float(np.percentile(tick_ms, 50)) if tick_ms.size else None,
+                "tick_ms_p99": float(np.percentile(tick_ms, 99)) if tick_ms.size else None,
+                "lost": list(self._lost_ever),
+                "fenced": list(self._fenced_ever),
+                "stopped": self._stop_requested,
+                "timed_out": self._timed_out,
+                "link_stats": link_stats,
+                "options": asdict(self.options),
+            },
+        )
+        return FlightResult(
+            record=record,
+            ticks=self.ticks,
+            late_ticks=self.late_ticks,
+            tick_ms=tick_ms,
+            lost=list(self._lost_ever),
+            fenced=list(self._fenced_ever),
+            stopped=self._stop_requested,
+            timed_out=self._timed_out,
+            messages=list(self.messages),
+        )
