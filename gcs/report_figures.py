@@ -236,10 +236,16 @@ def _paired_bars(
         label=labels[0],
     )
     ax.bar(x + w / 2, second, w, color=colours, edgecolor="black", linewidth=0.5, label=labels[1])
-    ax.set_xticks(x, [str(s) for s in sysids])
+    every = max(1, -(-len(sysids) // 25))  # at most ~25 tick labels
+    ax.set_xticks(x[::every], [str(s) for s in sysids][::every], fontsize="small")
     ax.set_xlabel("drone (sysid)")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize="small")
+
+
+def _bar_width(n: int) -> float:
+    """Figure width (inches) that leaves every drone's bars visible."""
+    return float(min(30.0, max(11.0, 0.22 * n)))
 
 
 def _column(vehicles: Sequence[Mapping[str, Any]], key: str) -> list[float]:
@@ -249,7 +255,7 @@ def _column(vehicles: Sequence[Mapping[str, Any]], key: str) -> list[float]:
 def fig_travel_bars(record: RunRecord, vehicles: Sequence[Mapping[str, Any]]) -> Figure:
     """Per drone: travel vs real time and travel vs real distance (paper figs. 11-12, 23-24)."""
     sysids = [int(v["sysid"]) for v in vehicles]
-    fig, (ax_t, ax_d) = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig, (ax_t, ax_d) = plt.subplots(1, 2, figsize=(_bar_width(len(sysids)), 4.5))
     _paired_bars(
         ax_t,
         sysids,
@@ -305,7 +311,7 @@ def _diff(a: float | None, b: float | None) -> float | None:
 def fig_comparison(rows: Sequence[Mapping[str, Any]]) -> Figure:
     """Classic vs priority per drone: travel distance and travel time (paper figs. 25-26)."""
     sysids = [int(r["sysid"]) for r in rows]
-    fig, (ax_d, ax_t) = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig, (ax_d, ax_t) = plt.subplots(1, 2, figsize=(_bar_width(len(sysids)), 4.5))
     _paired_bars(
         ax_d,
         sysids,
@@ -313,11 +319,11 @@ def fig_comparison(rows: Sequence[Mapping[str, Any]]) -> Figure:
         _column(rows, "priority_distance_m"),
         ("classic", "priority"),
     )
-    ax_d.scatter(
-        np.arange(len(sysids)),
+    x = np.arange(len(sysids))
+    ax_d.hlines(
         _column(rows, "real_distance_m"),
-        marker="_",
-        s=900,
+        x - 0.45,
+        x + 0.45,
         color="black",
         zorder=5,
         gid="real_distance",

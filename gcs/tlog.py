@@ -306,17 +306,18 @@ def _run_times(
 
     The log stamps are the default. When the autopilots' own clocks (time_boot_ms) run at a
     different rate than the stamps (a sped-up emulator logged with wall-clock stamps), the
-    autopilot clocks are the simulated time and are used instead, aligned at each vehicle's
-    first sample.
+    autopilot clocks are the simulated time and are used instead: each vehicle's clock is
+    mapped onto the scaled log clock by its median offset, so one late packet does not shift
+    a whole track.
     """
     log0 = min(float(s[0, 0]) for s in samples.values())
-    rates = []
-    for s in samples.values():
+    rates = {}
+    for sysid, s in samples.items():
         span_log = s[-1, 0] - s[0, 0]
         span_boot = (s[-1, 1] - s[0, 1]) * 1e-3
         if len(s) >= 10 and span_log > 0 and span_boot > 0 and np.all(np.diff(s[:, 1]) >= 0):
-            rates.append(span_boot / span_log)
-    rate = float(np.median(rates)) if rates else 1.0
+            rates[sysid] = float(np.polyfit(s[:, 0] - log0, s[:, 1] * 1e-3, 1)[0])
+    rate = float(np.median(list(rates.values()))) if rates else 1.0
     base = time_base
     if base == "auto":
         base = "boot" if rates and abs(rate - 1.0) > 0.05 else "log"
@@ -324,10 +325,12 @@ def _run_times(
         raise TlogError("time_base 'boot' needs increasing time_boot_ms in GLOBAL_POSITION_INT")
     times = {}
     for sysid, s in samples.items():
-        if base == "boot":
-            times[sysid] = (s[:, 1] - s[0, 1]) * 1e-3 + rate * (s[0, 0] - log0)
-        else:
-            times[sysid] = s[:, 0] - log0
+        scaled_log = (s[:, 0] - log0) * (rate if base == "boot" else 1.0)
+        if base == "boot" and sysid in rates:
+            boot = s[:, 1] * 1e-3
+            times[sysid] = boot - float(np.median(boot - scaled_log))
+        else:  # log stamps, or an autopilot clock that jumps: fall back to the log
+            times[sysid] = scaled_log
     return times, base, (rate if base == "boot" else 1.0), log0
 
 
@@ -487,8 +490,9 @@ def read_tlog(
         resample_hz = float(np.clip(1.0 / med if med > 0 else 50.0, 1.0, 50.0))
     step = 1.0 / resample_hz
     max_gap = max(1.0, 5.0 * (float(np.median(dts)) if dts else 1.0))
+    t_first = min(float(t[0]) for t in times.values())
     t_end = max(float(t[-1]) for t in times.values())
-    grid = np.arange(0.0, t_end + 0.5 * step, step)
+    grid = t_first + np.arange(0.0, t_end - t_first + 0.5 * step, step)
 
     n = len(sysids)
     pos = np.full((grid.size, n, 3), np.nan)
