@@ -1,8 +1,10 @@
-"""`gcs upload` as a user runs it (the console entry point in a subprocess): malformed input
-exits 2 and sends nothing; no vehicle exits 1 with a clear line."""
+"""`gcs upload` as a user runs it (the console entry point in a subprocess): uploads to the
+emulated PX4 and ArduPilot read back equal; malformed input exits 2 and sends nothing; no
+vehicle exits 1 with a clear line."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import socket
 import subprocess
@@ -12,7 +14,12 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.netutil import LOOPBACK
+from gcs.link.connection import items_for_vehicle
+from gcs.link.vehicle import Flavour
+from gcs.mission_files import load_mission
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from tests.netutil import LOOPBACK, free_port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
@@ -114,3 +121,97 @@ def test_no_vehicle_exits_1_naming_the_link(listener: socket.socket) -> None:
             break
         kinds |= {m.get_type() for m in parser.parse_buffer(data) or []}
     assert kinds == {"HEARTBEAT"}
+
+
+# --- against the emulator: the real mission protocol, verified by read-back -----------------
+
+
+async def _upload_to_emulator(
+    flavor: str, mission: Path, extra: list[str]
+) -> tuple[int, str, str, Emulator]:
+    transport = "udp" if flavor == "px4" else "tcp"
+    base = free_port_block(1, transport)
+    home = VehicleSetup(3, 47.3977420, 8.5455940, 488.0)
+    emu = Emulator([home], flavor, transport, base_port=base, clock=SimClock(1.0))
+    url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
+    async with emu:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "gcs.cli",
+            "upload",
+            str(mission),
+            "--connect",
+            url,
+            "--timeout",
+            "20",
+            *extra,
+            cwd=ROOT,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
+        out, err = await asyncio.wait_for(proc.communicate(), 60)
+    assert proc.returncode is not None
+    return proc.returncode, out.decode(), err.decode(), emu
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("mission", [PLAN, WAYPOINTS], ids=["plan", "waypoints"])
+def test_upload_reads_back_equal_on_both_flavours(flavor: str, mission: Path) -> None:
+    code, out, err, emu = asyncio.run(_upload_to_emulator(flavor, mission, ["--sysid", "3"]))
+    assert code == 0, err
+    plan = load_mission(mission)
+    assert (
+        f"uploaded {len(items_for_vehicle(plan, Flavour(flavor)))} mission item(s); read back equal"
+        in out
+    )
+    # what the vehicle now holds is the file's mission, item by item
+    stored = emu.autopilot(3).mission.server.items(0)
+    nav = plan.nav_items
+    offset = 1 if flavor == "ardupilot" else 0  # ArduPilot keeps home in seq 0
+    assert len(stored) == len(nav) + offset
+    for want, got in zip(nav, stored[offset:], strict=True):
+        assert (got.command, got.x, got.y) == (want.command, want.x, want.y)
+        assert got.z == pytest.approx(want.z)
+    if plan.fence:
+        assert "fence item(s); read back equal" in out
+        assert len(emu.autopilot(3).mission.server.items(1)) == len(plan.fence)
+    if plan.rally:
+        assert len(emu.autopilot(3).mission.server.items(2)) == len(plan.rally)
+
+
+def test_signed_upload_reads_back_equal() -> None:
+    key = "ab" * 32
+
+    async def run() -> tuple[int, str]:
+        base = free_port_block(1, "udp")
+        emu = Emulator(
+            [VehicleSetup(1, 47.3977420, 8.5455940, 488.0)],
+            "px4",
+            "udp",
+            base_port=base,
+            clock=SimClock(1.0),
+            signing_key=bytes.fromhex(key),
+        )
+        async with emu:
+            proc = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-m",
+                "gcs.cli",
+                "upload",
+                str(WAYPOINTS),
+                "--connect",
+                f"udpin:{LOOPBACK}:{base}",
+                "--signing-key",
+                key,
+                cwd=ROOT,
+                stdout=asyncio.subprocess.PIPE,
+                stderr=asyncio.subprocess.PIPE,
+            )
+            out, err = await asyncio.wait_for(proc.communicate(), 60)
+        stored = len(emu.autopilot(1).mission.server.items(0))
+        assert stored == len(load_mission(WAYPOINTS).nav_items)
+        return proc.returncode or 0, out.decode() + err.decode()
+
+    code, text = asyncio.run(run())
+    assert code == 0 and "read back equal" in text
