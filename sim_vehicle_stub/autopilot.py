@@ -20,7 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.mission import HANDLED_MESSAGES as MISSION_MESSAGES
-from sim_vehicle_stub.mission import VehicleMission
+from sim_vehicle_stub.mission import FlightLimits, VehicleMission
 from sim_vehicle_stub.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamStore
 from sim_vehicle_stub.telemetry import ARDUPILOT_STREAMS, TelemetryScheduler, build_message
 from sim_vehicle_stub.world import World
@@ -226,6 +226,8 @@ class Autopilot:
         if self.landed:
             self.world.hold_position(self.index, self._position())
             self.phase = Phase.GROUND
+        if self.custom_mode == self.mission_mode and not self.mission.server.mission_complete:
+            self._begin_mission(now)  # arming in mission mode starts the mission
 
     def disarm(self) -> None:
         self.armed = False
@@ -480,6 +482,7 @@ class Autopilot:
         return result
 
     def start_mission_mode(self, now: float, out: list[Message]) -> int:
+        """Enter the flavour's mission mode; the mission flies once the vehicle is armed."""
         if not self.mission.has_mission():
             out.append(
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Mission rejected: no mission")
@@ -487,13 +490,20 @@ class Autopilot:
             return self.mode_rejected
         self.failsafe = ""
         self.custom_mode = self.mission_mode
-        self.world.set_limits(self.index, *self.cruise_limits())
-        self.phase = Phase.MISSION
-        started = self.mission.start(now, self._position_ned(), self.landed)
-        if not started:
+        if self.armed:
+            self._begin_mission(now)
+        else:
             self.hold_here()
-            return self.mode_rejected
         return ACCEPTED
+
+    def _begin_mission(self, now: float) -> None:
+        executor = self.mission.executor
+        executor.limits = executor.defaults = FlightLimits.from_params(self.flavor, self.params)
+        self.world.set_limits(self.index, *self.cruise_limits())
+        if self.mission.start(now, self._position_ned(), self.landed):
+            self.phase = Phase.MISSION
+        else:
+            self.hold_here()
 
     def _position_ned(self) -> np.ndarray:
         d = self._position() - self._home()

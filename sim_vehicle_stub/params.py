@@ -49,6 +49,8 @@ PX4_PARAMS: tuple[ParamDef, ...] = (
     _f("MPC_TKO_SPEED", 1.5),
     _f("MPC_LAND_SPEED", 0.7),
     _f("MIS_TAKEOFF_ALT", 2.5),
+    _f("NAV_ACC_RAD", 2.0),  # m, mission waypoint acceptance radius
+    _f("NAV_MC_ALT_RAD", 0.8),  # m, mission altitude acceptance
     _f("RTL_RETURN_ALT", 30.0),
     _f("RTL_DESCEND_ALT", 10.0),
     _f("BAT_LOW_THR", 0.15),  # fraction
@@ -64,6 +66,7 @@ ARDUPILOT_PARAMS: tuple[ParamDef, ...] = (
     _f("WPNAV_SPEED", 1000.0),  # cm/s
     _f("WPNAV_SPEED_UP", 250.0),  # cm/s
     _f("WPNAV_SPEED_DN", 150.0),  # cm/s
+    _f("WPNAV_RADIUS", 200.0),  # cm, waypoint acceptance radius
     _f("LAND_SPEED", 50.0),  # cm/s, final descent
     _f("RTL_ALT", 1500.0),  # cm
     _f("DISARM_DELAY", 10.0),  # s armed on the ground before auto-disarm
