@@ -57,10 +57,12 @@ def simulate(
     Drones start airborne at their start points with motors on; after arrival the controller
     descends them and the motors stop on ground contact. ``noise_m`` adds Gaussian position
     noise (seeded by ``seed``) to what the controller sees; 0 gives an exactly repeatable run.
+    Without ``cfg`` the defaults plus the scenario's ``[law]`` overrides are used.
     """
     if control_hz <= 0 or physics_hz <= 0:
         raise ValueError("control_hz and physics_hz must be > 0")
-    cfg = cfg or LawConfig()
+    if cfg is None:
+        cfg = LawConfig().with_overrides(scenario.extra.get("law"))
     specs = scenario.vehicles
     n = len(specs)
     rng = np.random.default_rng(seed)

@@ -24,7 +24,7 @@ class LawConfig:
     """Cohesion gain [1/s^2]: pull toward the flock's centre of mass."""
     k3_classic: float = 0.4
     """Classic separation gain [m/s^2] for the unit-vector form sum (p_i-p_j)/|p_i-p_j|."""
-    k3: float = 0.02
+    k3: float = 0.05
     """Priority separation gain [m^3/s^2] for the inverse-square form sum (p_i-p_j)/|p_i-p_j|^3."""
     # --- dynamic gains (paper eq. "parameter adaptation"): k1' k2' k3' ---
     a1: float = 0.5
@@ -76,7 +76,7 @@ class LawConfig:
     # --- avoidance geometry rules (beyond the paper) ---
     keep_right: float = 1.0
     """Sidestep to the right per unit of separation push that opposes the route (head-on rule)."""
-    head_on_deg: float = 30.0
+    head_on_deg: float = 60.0
     """The keep-right sidestep fades in as the push comes within this angle of straight back."""
     vertical_ratio: float = 1.0
     """Priority law: vertical escape per unit of horizontal separation (same-altitude rule)."""

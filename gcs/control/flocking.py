@@ -76,7 +76,7 @@ def separation_unit(yielder: IntArray, diff: Array, d: Array, n: int) -> Array:
     return scatter_sum(yielder, diff / np.maximum(d, 1e-9)[:, None], n)
 
 
-def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 30.0) -> Array:
+def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 60.0) -> Array:
     """Sidestep to the right of the route when the push points (nearly) straight back.
 
     Two drones meeting head-on on one line push each other straight back along their routes
