@@ -228,3 +228,39 @@ def test_signing_with_the_emulator_right_key_works_unsigned_and_wrong_key_do_not
                 assert emu.state(1).armed
 
     asyncio.run(run())
+
+
+def test_two_links_with_the_same_sysids_are_separate_vehicles_and_silence_marks_lost() -> None:
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        ports = [free_udp_port(), free_udp_port()]
+        emus = [
+            Emulator(
+                setups(3),
+                "px4",
+                "shared-udp",
+                base_port=port,
+                clock=clock,
+                ref=ORIGIN_TUPLE,
+                boot_time_s=0.5,
+            )
+            for port in ports
+        ]
+        async with emus[0], emus[1], LinkHub(ORIGIN, clock=clock) as hub:
+            for port in ports:
+                await hub.add_link(f"udpin:{LOOPBACK}:{port}")
+            found = await hub.wait_for_vehicles(6, timeout_s=20)
+            assert sorted(v.key for v in found) == [(0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3)]
+            # sysid 2 behind the second link is a different vehicle from sysid 2 behind the first
+            await hub.command(hub.registry.by_key[(1, 2)], ARM, 1)
+            assert emus[1].state(2).armed and not emus[0].state(2).armed
+            # a vehicle that goes silent is marked lost after the heartbeat timeout
+            emus[0].set_silent(3)
+            t0 = clock.now()
+            while clock.now() - t0 < hub.registry.heartbeat_timeout_s + 1.0:
+                await asyncio.sleep(0.02)
+            snap = hub.snapshot()
+            lost = {key for key, is_lost in zip(snap.keys, snap.lost, strict=True) if is_lost}
+            assert lost == {(0, 3)}
+
+    asyncio.run(run())

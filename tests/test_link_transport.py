@@ -270,3 +270,56 @@ def test_signing_key_must_be_32_hex_bytes() -> None:
     for bad in ("zz" * 32, "00" * 31):
         with pytest.raises(SigningKeyError):
             parse_signing_key(bad)
+
+
+def test_a_failing_message_handler_is_counted_and_the_socket_stays_open() -> None:
+    async def run() -> None:
+        calls = 0
+
+        def handler(_link: Link, _msg: object) -> None:
+            nonlocal calls
+            calls += 1
+            if calls == 1:
+                raise RuntimeError("bug in a consumer")
+
+        port = free_udp_port()
+        link = await open_link(f"udpin:{LOOPBACK}:{port}", on_message=handler)
+        s = _udp_sender()
+        v = VehicleSide(sysid=2)
+        try:
+            s.sendto(v.pack(heartbeat()), (LOOPBACK, port))
+            await _until(lambda: calls == 1)
+            s.sendto(v.pack(heartbeat()), (LOOPBACK, port))
+            await _until(lambda: calls == 2)
+        finally:
+            s.close()
+            await link.close()
+        assert link.stats.handler_errors == 1 and link.stats.rx_packets == 2
+
+    asyncio.run(run())
+
+
+def test_serial_link_over_a_pseudo_terminal() -> None:
+    import os
+    import pty
+
+    async def run() -> None:
+        master, slave = pty.openpty()
+        got: list[int] = []
+        link = await open_link(
+            f"serial:{os.ttyname(slave)}:57600",
+            on_message=lambda _l, m: got.append(m.get_srcSystem()),
+        )
+        try:
+            os.write(master, VehicleSide(sysid=8).pack(heartbeat()))
+            await _until(lambda: got == [8])
+            link.send(heartbeat(mav_type=mavlink.MAV_TYPE_GCS))
+            data = await asyncio.to_thread(os.read, master, 4096)
+            (m,) = mavlink.MAVLink(None).parse_buffer(data)
+            assert m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 255
+        finally:
+            await link.close()
+            os.close(master)
+            os.close(slave)
+
+    asyncio.run(run())

@@ -175,6 +175,7 @@ class LinkHub:
         source_component: int = GCS_COMPONENT_ID,
         heartbeat_timeout_s: float = 3.0,
         heartbeat_period_s: float = 1.0,
+        min_wall_timeout_s: float = 0.3,
     ) -> None:
         self.clock: Clock = clock if clock is not None else SimClock(1.0)
         self.registry = VehicleRegistry(
@@ -187,6 +188,9 @@ class LinkHub:
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_period_s = heartbeat_period_s
+        #: protocol timeouts never get shorter than this in wall seconds, however fast the
+        #: clock runs: latency and scheduling stalls happen in wall time
+        self.min_wall_timeout_s = min_wall_timeout_s
         self._waiters: dict[tuple[int, int], set[asyncio.Queue[Any]]] = defaultdict(set)
         self._locks: dict[tuple[Any, ...], asyncio.Lock] = defaultdict(asyncio.Lock)
         self._heartbeat_task: asyncio.Task[None] | None = None
@@ -239,6 +243,10 @@ class LinkHub:
 
     def _wall(self, sim_s: float) -> float:
         return max(0.0, sim_s) / self.clock.speedup
+
+    def _timeout(self, clock_s: float) -> float:
+        """A protocol timeout in clock seconds, floored at ``min_wall_timeout_s`` wall seconds."""
+        return max(clock_s, self.min_wall_timeout_s * self.clock.speedup)
 
     def _heartbeat_msg(self) -> Any:
         return mavlink.MAVLink_heartbeat_message(
@@ -399,7 +407,7 @@ class LinkHub:
         """Send a command until ACKed; raise ``CommandError`` on refusal/timeout if ``check``."""
         tx = CommandTransaction(
             request,
-            timeout_s=timeout_s,
+            timeout_s=self._timeout(timeout_s),
             retries=retries,
             own_system=self.source_system,
             own_component=self.source_component,
@@ -447,7 +455,7 @@ class LinkHub:
             vehicle.sysid,
             vehicle.component,
             mission_type=mission_type,
-            timeout_s=timeout_s,
+            timeout_s=self._timeout(timeout_s),
             retries=retries,
             own_system=self.source_system,
         )
@@ -469,7 +477,7 @@ class LinkHub:
             vehicle.sysid,
             vehicle.component,
             mission_type=mission_type,
-            timeout_s=timeout_s,
+            timeout_s=self._timeout(timeout_s),
             retries=retries,
             own_system=self.source_system,
         )

@@ -161,6 +161,7 @@ class LinkStats:
     unsigned_rejected: int = 0
     bad_signature: int = 0
     other_errors: int = 0
+    handler_errors: int = 0  # exceptions raised by the on_message callback (counted, skipped)
     connects: int = 0
     connect_failures: int = 0
     rcvbuf_bytes: int = 0
@@ -242,7 +243,10 @@ class Link:
                 self.peers[m.get_srcSystem()] = addr
             n += 1
             if self.on_message is not None:
-                self.on_message(self, m)
+                try:
+                    self.on_message(self, m)
+                except Exception:  # a handler bug must not close the socket (asyncio would)
+                    st.handler_errors += 1
         if self.is_datagram and mav.buf_len() > 0:
             st.truncated += 1
             self._reset_parser()
