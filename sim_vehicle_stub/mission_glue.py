@@ -14,6 +14,7 @@ autopilot only keeps its three hooks (``mission_handle``, ``mission_command``,
   the mission when the vehicle is armed in mission mode, and stop the executor when another
   mode or a failsafe has taken the vehicle over.
 - In ``Phase.MISSION`` the executor's velocity setpoint goes to the shared ``World``.
+- MAV_CMD_DO_CHANGE_SPEED, once the autopilot accepts it, also sets the AUTO cruise speed.
 """
 
 from __future__ import annotations
@@ -101,6 +102,14 @@ def attach(ap: Autopilot) -> None:
         self.world.follow_velocity(self.index, np.array([v[1], v[0], -v[2]]))
         out.extend(step.messages)
 
+    base_change_speed = ap.cmd_change_speed
+
+    def cmd_change_speed(speed: float) -> int:
+        result = base_change_speed(speed)
+        if result == mav.MAV_RESULT_ACCEPTED:
+            vm.executor.set_speed(speed)  # AUTO flies at the new speed too
+        return result
+
     base_tick = ap.tick
 
     def tick(now: float) -> list[Any]:
@@ -127,3 +136,4 @@ def attach(ap: Autopilot) -> None:
     ap.mission_command = types.MethodType(mission_command, ap)  # type: ignore[method-assign]
     ap.mission_tick = types.MethodType(mission_tick, ap)  # type: ignore[method-assign]
     ap.tick = tick  # type: ignore[method-assign]
+    ap.cmd_change_speed = cmd_change_speed  # type: ignore[method-assign]

@@ -90,6 +90,13 @@ def _command(conn, command: int, *params: float) -> int:
     raise AssertionError(f"no COMMAND_ACK for {command}")
 
 
+def _until_accepted(conn, command: int, *params: float, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while (result := _command(conn, command, *params)) != mavlink.MAV_RESULT_ACCEPTED:
+        assert time.monotonic() < deadline, f"command {command} refused: {result}"
+        time.sleep(0.2)
+
+
 @pytest.mark.timeout(90)
 def test_mavwp_upload_download_equal_and_auto_flight_on_ardupilot(tmp_path: Path) -> None:
     path = tmp_path / "mission.waypoints"
@@ -126,12 +133,10 @@ def test_mavwp_upload_download_equal_and_auto_flight_on_ardupilot(tmp_path: Path
                 assert got.x == pytest.approx(want.x, abs=2e-5)
                 assert got.y == pytest.approx(want.y, abs=2e-5)
 
-            # fly it: GUIDED, arm, MISSION_START (ArduCopter starts AUTO from the ground so)
-            assert _command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == 0
-            deadline = time.monotonic() + 10
-            while _command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != 0:
-                assert time.monotonic() < deadline, "never armed"
-                time.sleep(0.2)
+            # fly it: GUIDED, arm, MISSION_START (ArduCopter starts AUTO from the ground so);
+            # like a GCS, retry while the vehicle still waits for its position estimate
+            _until_accepted(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4)
+            _until_accepted(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert _command(conn, mavlink.MAV_CMD_MISSION_START, 0, 0) == 0
             reached: list[int] = []
             deadline = time.monotonic() + 40
