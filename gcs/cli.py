@@ -268,6 +268,13 @@ def upload(
     raise typer.Exit(code=code)
 
 
+# --- gcs fly / gcs demo / gcs priorities reload (defined in gcs/flight_cli.py) ---------------
+
+from gcs.flight_cli import register_flight_commands  # noqa: E402
+
+register_flight_commands(app)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

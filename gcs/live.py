@@ -68,7 +68,7 @@ class LiveView:
                 Text(f"{self.title}: connecting…"),
                 console=self._console,
                 auto_refresh=False,
-                transient=False,
+                transient=True,
             )
             self._live.__enter__()
         return self
@@ -87,6 +87,10 @@ class LiveView:
         """A one-line status (bring-up phase, warnings) shown above the table."""
         if self._live is not None:
             self._live.update(Text(f"{self.title}: {text}"), refresh=True)
+
+    def due(self) -> bool:
+        """True when a redraw would be shown now (lets callers skip building rows)."""
+        return self._live is not None and time.monotonic() - self._last_draw >= self._min_interval
 
     def update(
         self,

@@ -108,6 +108,7 @@ class FlightOptions:
     fence_gain: float = 1.0  # 1/s: allowed speed toward a fence wall per metre left
     settle_tolerance_m: float = 0.05  # on the start point within this before t = 0
     settle_speed_mps: float = 0.05
+    min_height_m: float = 0.08  # above the target until arrival (land detectors use ~5 cm)
     climb_gain: float = 1.2  # 1/s: P gain placing a vehicle on its start point
     climb_speed_mps: float = 0.5
     telemetry_slow_hz: float = 2.0  # SYS_STATUS / EXTENDED_SYS_STATE
@@ -625,6 +626,7 @@ class SwarmFlight:
         self._flying = True
         for i in range(self.n):
             self.phase[i] = Phase.FLYING
+        self._say(f"all {self.n} vehicles on their start points: flying {self.method}")
         if self.view is not None:
             self.view.message("flying")
 
@@ -689,7 +691,7 @@ class SwarmFlight:
         self._update_lost(snap.lost[rows])
         self.send_mask[:] = False
         if self._flying:
-            self._tick_flight(now, dt, p, v, battery, snap.landed_state[rows])
+            self._tick_flight(now, dt, p, v, battery, snap.landed_state[rows], snap.armed[rows])
         else:
             self._tick_bringup(p, v)
         self._send_setpoints(now)
@@ -735,6 +737,7 @@ class SwarmFlight:
         v: NDArray[np.float64],
         battery: NDArray[np.float64],
         landed_state: NDArray[np.int8],
+        armed: NDArray[np.bool_],
     ) -> None:
         t = now - self._t_start
         ctrl = self.controller
@@ -755,6 +758,13 @@ class SwarmFlight:
                 self._spawn(self._land(i))
             else:
                 self.phase[i] = Phase.ARRIVED
+        for i in np.flatnonzero(~arrived & ~armed & (self.status == Status.ACTIVE)):
+            self.status[i] = Status.LANDED
+            self.phase[i] = Phase.LANDED
+            self._note(
+                f"vehicle {self.specs[i].sysid} disarmed before reaching its target "
+                f"(at {np.round(p[i], 2).tolist()}); it is now an obstacle"
+            )
         self._check_fence(p)
         if self._stopping:
             # hold/land commands are on their way: keep the stream alive with zero velocity
@@ -782,7 +792,7 @@ class SwarmFlight:
         for a, b in cmd.yield_pairs:
             yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
         self._yield_to = yt
-        v_cmd = self._clamp_to_fence(p, cmd.v_cmd)
+        v_cmd = self._clamp_to_fence(p, self._keep_off_ground(p, cmd.v_cmd, cmd.arrived))
         mask = cmd.commanded & (self.status == Status.ACTIVE)
         self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
         self.send_mask[:] = mask
@@ -819,6 +829,23 @@ class SwarmFlight:
             per_link.setdefault(key[0], []).append((msg, key[1]))
         for link_id, items in per_link.items():
             self.link_by_id[link_id].send_many(items)
+
+    def _keep_off_ground(
+        self, p: NDArray[np.float64], v_cmd: NDArray[np.float64], arrived: NDArray[np.bool_]
+    ) -> NDArray[np.float64]:
+        """Until it has arrived, no vehicle descends below ``min_height_m`` over its target.
+
+        Routes that end on the ground skim it for the last half metre; an autopilot's land
+        detector (low height, low vertical speed) would disarm the vehicle short of its target.
+        """
+        floor = self.target[:, 2] + self.options.min_height_m
+        low = ~arrived & np.isfinite(p[:, 2]) & (p[:, 2] < floor + 0.05)
+        if not low.any():
+            return v_cmd
+        out = v_cmd.copy()
+        push = (floor - p[:, 2]) * self.options.climb_gain
+        out[low, 2] = np.maximum(out[low, 2], push[low])
+        return out
 
     # ------------------------------------------------------------------ geofence
     def _clamp_to_fence(

@@ -1,0 +1,354 @@
+"""`gcs fly`, `gcs demo` and `gcs priorities reload`: argument parsing around ``gcs.swarm``.
+
+Registered on the main typer app by ``gcs.cli``. Everything that can be checked before a link
+opens (scenario, connection strings, signing key) is checked first, so bad input exits 2 with
+one line on stderr and nothing is ever sent to a vehicle.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+if TYPE_CHECKING:
+    from gcs.metrics import RunRecord
+    from gcs.runlog import RunDirectory
+    from gcs.swarm import FlightResult
+
+DEFAULT_SCENARIO = Path("missions/paper-scenario-1")
+
+
+class FlyMethod(StrEnum):
+    classic = "classic"
+    priority = "priority"
+
+
+class DemoMethod(StrEnum):
+    classic = "classic"
+    priority = "priority"
+    both = "both"
+
+
+class Flavor(StrEnum):
+    px4 = "px4"
+    ardupilot = "ardupilot"
+
+
+class LinkLayout(StrEnum):
+    per_vehicle = "per-vehicle"
+    shared = "shared"
+
+
+class AtTarget(StrEnum):
+    land = "land"
+    hold = "hold"
+
+
+def _bad(message: object) -> typer.Exit:
+    from gcs.cli import exit_bad_input
+
+    return exit_bad_input(message)
+
+
+def _load_scenario(path: Path) -> Any:
+    from gcs.scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(path)
+    except ScenarioError as exc:
+        raise _bad(exc) from None
+
+
+def _signing_key(text: str | None) -> bytes | None:
+    if text is None:
+        return None
+    from gcs.link.signing import SigningKeyError, parse_signing_key
+
+    try:
+        return parse_signing_key(text)
+    except SigningKeyError as exc:
+        raise _bad(f"--signing-key: {exc}") from None
+
+
+def default_scenario_path() -> Path:
+    """`missions/paper-scenario-1` in the working directory, else next to the package."""
+    if DEFAULT_SCENARIO.exists():
+        return DEFAULT_SCENARIO
+    here = Path(__file__).resolve().parent.parent / DEFAULT_SCENARIO
+    return here if here.exists() else DEFAULT_SCENARIO
+
+
+def flight_facts(result: FlightResult, tlog: Path) -> dict[str, Any]:
+    """What summary.json records about the flight itself, next to the §8 metrics."""
+    ex = result.record.extra
+    return {
+        "tlog": str(tlog),
+        "ticks": result.ticks,
+        "late_ticks": result.late_ticks,
+        "tick_ms_p50": ex.get("tick_ms_p50"),
+        "tick_ms_p99": ex.get("tick_ms_p99"),
+        "lost": result.lost,
+        "fenced": result.fenced,
+        "stopped": result.stopped,
+        "timed_out": result.timed_out,
+        "events": result.messages,
+    }
+
+
+def _finish_run(
+    scenario_name: str,
+    results: dict[str, FlightResult],
+    run_dir: RunDirectory,
+    json_output: bool,
+    plots: Path | None,
+) -> None:
+    """Summaries -> summary.json, stdout (JSON or tables), optional figures, exit code."""
+    from gcs.cli import jsonable, runs_failed
+    from gcs.metrics import summarize
+
+    records: dict[str, RunRecord] = {m: r.record for m, r in results.items()}
+    runs = {m: jsonable(summarize(rec)) for m, rec in records.items()}
+    summary = {"scenario": scenario_name, "runs": runs}
+    run_dir.write_summary(
+        {
+            **summary,
+            "flights": {
+                m: jsonable(flight_facts(r, run_dir.tlog_path(m))) for m, r in results.items()
+            },
+        }
+    )
+    if plots is not None:
+        from gcs.report import write_report
+
+        write_report(records, plots)
+    if json_output:
+        print(json.dumps(summary))
+    else:
+        from gcs.tables import print_runs
+
+        print_runs(runs, scenario_name)
+        print(f"run saved in {run_dir.path}", file=sys.stderr)
+    failed = runs_failed(runs) or any(r.stopped or r.timed_out for r in results.values())
+    raise typer.Exit(code=1 if failed else 0)
+
+
+def _make_view(title: str, json_output: bool) -> Any:
+    from gcs.live import LiveView
+
+    return LiveView(title, enabled=(not json_output) and sys.stdout.isatty())
+
+
+def register_flight_commands(app: typer.Typer) -> None:
+    """Add `fly`, `demo` and the `priorities` group to the main app."""
+    priorities_app = typer.Typer(no_args_is_help=True, help="Priority files of a running flight.")
+    app.add_typer(priorities_app, name="priorities")
+
+    @app.command()
+    def fly(
+        scenario: Annotated[
+            Path, typer.Argument(help="Scenario directory (holding scenario.toml) or .toml file.")
+        ],
+        connect: Annotated[
+            list[str],
+            typer.Option(
+                "--connect",
+                "-c",
+                help="Connection string (udpin:HOST:PORT, udpout:..., tcp:..., serial:DEV:BAUD);"
+                " repeat for several links.",
+            ),
+        ],
+        method: Annotated[FlyMethod, typer.Option("--method", "-m")] = FlyMethod.priority,
+        signing_key: Annotated[
+            str | None,
+            typer.Option("--signing-key", help="MAVLink 2 key (64 hex): sign all, drop unsigned."),
+        ] = None,
+        out: Annotated[
+            Path | None, typer.Option("--out", help="Run directory [default: runs/<UTC time>/].")
+        ] = None,
+        json_output: Annotated[
+            bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")
+        ] = False,
+        speedup: Annotated[
+            float, typer.Option("--speedup", help="Match an emulator run S times faster.")
+        ] = 1.0,
+        rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 20.0,
+        at_target: Annotated[
+            AtTarget, typer.Option("--at-target", help="At the target: land or hold.")
+        ] = AtTarget.land,
+        on_stop: Annotated[
+            AtTarget,
+            typer.Option("--on-stop", help="After Ctrl-C/SIGTERM every vehicle holds, then this."),
+        ] = AtTarget.land,
+        discovery_timeout: Annotated[
+            float, typer.Option("--discovery-timeout", help="Seconds to wait for every vehicle.")
+        ] = 30.0,
+        plots: Annotated[
+            Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
+        ] = None,
+    ) -> None:
+        """Fly a scenario with real (or SITL, or emulated) vehicles, matched by sysid.
+
+        SIGINT/SIGTERM: every vehicle holds, then lands. SIGHUP (or `gcs priorities reload
+        --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
+        """
+        from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
+        from gcs.runlog import RunDirectory
+        from gcs.swarm import FlightError, FlightOptions, SwarmFlight, VehicleMissingError
+        from gcs.tlog import TlogWriter
+        from sim_vehicle_stub.clock import SimClock
+
+        loaded = _load_scenario(scenario)
+        try:
+            endpoints = [parse_connection_string(url) for url in connect]
+        except ConnectionStringError as exc:
+            raise _bad(exc) from None
+        key = _signing_key(signing_key)
+        if not speedup > 0 or not rate > 0 or not discovery_timeout > 0:
+            raise _bad("--speedup, --rate and --discovery-timeout must be > 0")
+        if plots is not None and plots.exists() and not plots.is_dir():
+            raise _bad(f"{plots}: --plots must be a directory")
+        options = FlightOptions(
+            rate_hz=rate,
+            at_target=at_target.value,
+            on_stop=on_stop.value,
+            discovery_timeout_s=discovery_timeout,
+        )
+        run_dir = RunDirectory(out)
+        print(
+            f"gcs fly: pid {os.getpid()}; `gcs priorities reload --pid {os.getpid()}` reloads "
+            "the priority file",
+            file=sys.stderr,
+            flush=True,
+        )
+
+        async def go() -> FlightResult:
+            from gcs.demo import close_links
+            from gcs.link.transport import open_link
+
+            clock = SimClock(speedup)
+            tlog = TlogWriter(run_dir.tlog_path(method.value))
+            links = []
+            try:
+                for k, ep in enumerate(endpoints):
+                    links.append(await open_link(ep, k, tlog=tlog, signing_key=key))
+                view = _make_view(f"gcs fly {loaded.name} ({method.value})", json_output)
+                with view:
+                    flight = SwarmFlight(
+                        loaded, method.value, links, clock, options=options, view=view
+                    )
+                    return await flight.run()
+            finally:
+                await close_links(links)
+                tlog.close()
+
+        try:
+            result = asyncio.run(go())
+        except (LinkOpenError, VehicleMissingError) as exc:
+            raise _bad(exc) from None
+        except FlightError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            raise typer.Exit(code=1) from None
+        _finish_run(loaded.name, {method.value: result}, run_dir, json_output, plots)
+
+    @app.command()
+    def demo(
+        scenario: Annotated[
+            Path | None,
+            typer.Argument(
+                help="Scenario directory or .toml [default: missions/paper-scenario-1]."
+            ),
+        ] = None,
+        method: Annotated[DemoMethod, typer.Option("--method", "-m")] = DemoMethod.both,
+        speedup: Annotated[
+            float, typer.Option("--speedup", help="Emulator and GCS run S times faster.")
+        ] = 1.0,
+        flavor: Annotated[
+            Flavor, typer.Option("--flavor", help="Emulated autopilot.")
+        ] = Flavor.px4,
+        link: Annotated[
+            LinkLayout,
+            typer.Option("--link", help="One link per vehicle, or one UDP link for all sysids."),
+        ] = LinkLayout.per_vehicle,
+        json_output: Annotated[
+            bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")
+        ] = False,
+        out: Annotated[
+            Path | None, typer.Option("--out", help="Run directory [default: runs/<UTC time>/].")
+        ] = None,
+        plots: Annotated[
+            Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
+        ] = None,
+        signing_key: Annotated[
+            str | None, typer.Option("--signing-key", help="Sign every link (64 hex digits).")
+        ] = None,
+        boot_time: Annotated[
+            float | None,
+            typer.Option("--boot-time", help="Emulated seconds until arming is allowed."),
+        ] = None,
+    ) -> None:
+        """Fly a scenario against the built-in emulator over real MAVLink on loopback.
+
+        Each method gets a fresh emulator; prints the paper's tables and the classic-vs-priority
+        comparison, and saves <method>.tlog files and summary.json in the run directory.
+        """
+        from gcs.demo import DemoOptions, fly_demo_method
+        from gcs.runlog import RunDirectory
+        from gcs.swarm import FlightError
+
+        loaded = _load_scenario(scenario if scenario is not None else default_scenario_path())
+        key = _signing_key(signing_key)
+        if not speedup > 0:
+            raise _bad(f"--speedup must be > 0, got {speedup}")
+        if boot_time is not None and boot_time < 0:
+            raise _bad(f"--boot-time must be >= 0, got {boot_time}")
+        if plots is not None and plots.exists() and not plots.is_dir():
+            raise _bad(f"{plots}: --plots must be a directory")
+        options = DemoOptions(
+            speedup=speedup,
+            flavor=flavor.value,
+            link=link.value,
+            signing_key=key,
+            boot_time_s=boot_time,
+        )
+        methods = ["classic", "priority"] if method is DemoMethod.both else [method.value]
+        run_dir = RunDirectory(out)
+
+        async def go() -> dict[str, FlightResult]:
+            results: dict[str, FlightResult] = {}
+            for m in methods:
+                view = _make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
+                with view:
+                    results[m] = await fly_demo_method(loaded, m, run_dir, options, view=view)
+                if results[m].stopped:
+                    break
+            return results
+
+        try:
+            results = asyncio.run(go())
+        except FlightError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            raise typer.Exit(code=1) from None
+        _finish_run(loaded.name, results, run_dir, json_output, plots)
+
+    @priorities_app.command("reload")
+    def priorities_reload(
+        pid: Annotated[int, typer.Option("--pid", help="Process id of the running `gcs fly`.")],
+    ) -> None:
+        """Make a running `gcs fly` re-read its priority file (sends it SIGHUP)."""
+        if pid <= 0:
+            raise _bad(f"--pid must be a positive process id, got {pid}")
+        try:
+            os.kill(pid, signal.SIGHUP)
+        except ProcessLookupError:
+            raise _bad(f"--pid {pid}: no such process") from None
+        except PermissionError:
+            raise _bad(f"--pid {pid}: not allowed to signal that process") from None
+        print(f"asked process {pid} to reload its priority file")
