@@ -9,11 +9,15 @@ GCS or any other MAVLink GCS) or a run directory laid out as::
 
     runs/<timestamp>/
         <method>.tlog      one telemetry log per flown method: classic.tlog, priority.tlog
-        summary.json       optional, the DESIGN §8 object (used only for mission names/ranks)
+        summary.json       optional, the DESIGN §8 object: mission names, ranks and planned
+                           speeds only (never its metrics); an optional "scenario_path" field
+                           names the scenario file, whose routes and origin are then used
 
 A run directory holding a single ``.tlog`` of another name is labelled with the one method in
 ``summary.json`` if there is exactly one, else with the file's stem. Metrics always come from
 the logs' GLOBAL_POSITION_INT (``gcs.tlog.read_tlog``), never from the flight's bookkeeping.
+The report directory gets ``<method>_<figure>.png``, ``comparison.png`` (both methods present),
+``report.html`` and ``report_summary.json`` (the metrics shown).
 """
 
 from __future__ import annotations
@@ -31,9 +35,13 @@ from gcs import metrics
 from gcs.metrics import RunRecord
 from gcs.report_figures import comparison_rows, fig_comparison, plt, run_figures
 from gcs.report_html import Section, Table, fmt, render
+from gcs.scenario import Scenario, ScenarioError, load_scenario
 from gcs.tlog import TlogError, read_tlog
 
 HTML_NAME = "report.html"
+# the metrics behind the page; not "summary.json", which is the flight's own record when
+# --plots points into a run directory
+REPORT_SUMMARY_NAME = "report_summary.json"
 _DPI = 100
 
 
@@ -169,8 +177,8 @@ def _run_notes(record: RunRecord, summary: Mapping[str, Any]) -> list[str]:
         f"(closer than {record.collision_distance_m:g} m): {summary.get('collisions')}; safe "
         f"distance {record.safe_distance_m:g} m."
     ]
-    tlog = record.extra.get("tlog")
-    if tlog:
+    tlog = record.extra.get("tlog_stats")  # set by gcs.tlog.read_tlog
+    if isinstance(tlog, dict):
         notes.append(
             f"from telemetry log {record.extra.get('source')}: {tlog['records']} records, "
             f"{tlog['bad']} corrupt (skipped), truncated tail {tlog['truncated_tail_bytes']} "
@@ -222,7 +230,7 @@ def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
     page = render(f"Swarm GCS report — {scenario}", sections, meta)
     html_path = out / HTML_NAME
     html_path.write_text(page, encoding="utf-8")
-    (out / "summary.json").write_text(
+    (out / REPORT_SUMMARY_NAME).write_text(
         json.dumps({"scenario": scenario, "runs": summaries}, indent=2, default=_json_default),
         encoding="utf-8",
     )
@@ -273,7 +281,19 @@ def _apply_summary_labels(record: RunRecord, run: Mapping[str, Any]) -> None:
             record.cruise_speed[i] = float(real_d) / float(real_t)
 
 
-def load_run(path: str | Path, scenario: Any = None) -> dict[str, RunRecord]:
+def _scenario_from_summary(run_dir: Path, ref: str) -> Scenario | None:
+    """The scenario a run's summary.json points to (relative to the run or the cwd), if it
+    still loads; None otherwise (the report then relies on the log alone)."""
+    for candidate in (run_dir / ref, Path(ref)):
+        if candidate.exists():
+            try:
+                return load_scenario(candidate)
+            except ScenarioError:
+                return None
+    return None
+
+
+def load_run(path: str | Path, scenario: Scenario | None = None) -> dict[str, RunRecord]:
     """RunRecords keyed by method from a run directory or a single .tlog (see module doc)."""
     p = Path(path)
     if not p.exists():
@@ -287,6 +307,8 @@ def load_run(path: str | Path, scenario: Any = None) -> dict[str, RunRecord]:
     else:
         tlogs, summary = [p], {}
     runs = summary.get("runs", {}) if summary else {}
+    if scenario is None and summary.get("scenario_path"):
+        scenario = _scenario_from_summary(p, str(summary["scenario_path"]))
     records = {}
     for tlog in tlogs:
         method = tlog.stem
@@ -306,7 +328,9 @@ def load_run(path: str | Path, scenario: Any = None) -> dict[str, RunRecord]:
     return records
 
 
-def report_run(run: str | Path, out_dir: str | Path | None = None, scenario: Any = None) -> Path:
+def report_run(
+    run: str | Path, out_dir: str | Path | None = None, scenario: Scenario | None = None
+) -> Path:
     """``gcs report``: read a run (directory or .tlog) and write its report; HTML path back."""
     records = load_run(run, scenario=scenario)
     p = Path(run)

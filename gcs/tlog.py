@@ -467,7 +467,7 @@ def read_tlog(
       route (takeoff and waiting before it are dropped), as an offline simulation does.
     - Routes: the scenario's, else the mission items seen in the log, else start -> final
       position. Cruise speed: the scenario's, else estimated from the speeds flown.
-    - A truncated last record is ignored; corrupt records are counted in ``extra["tlog"]``.
+    - A truncated last record is ignored; corrupt records are counted in ``extra["tlog_stats"]``.
     """
     p = Path(path)
     c = scan_tlog(p)
@@ -571,7 +571,7 @@ def read_tlog(
             "log_start_s": log0,
             "trimmed_s": float(k0 * step),
             "autopilot": autopilot,
-            "tlog": {
+            "tlog_stats": {
                 "records": c.records,
                 "decoded": c.decoded,
                 "bad": c.bad,

@@ -54,7 +54,7 @@ def test_report_on_a_run_directory(run_dir: Path) -> None:
         assert (out / f"{name}.png").stat().st_size > 0
         assert f'id="{name}"' in page
     assert "paper-scenario-1" in page and "medicine" in page  # names from summary.json
-    summary = json.loads((out / "summary.json").read_text())
+    summary = json.loads((out / "report_summary.json").read_text())
     water = next(v for v in summary["runs"]["priority"]["vehicles"] if v["sysid"] == 3)
     assert water["mission"] == "water" and water["real_time_s"] == pytest.approx(
         water["real_distance_m"] / 0.25

@@ -179,7 +179,7 @@ def test_write_report_embeds_every_figure_and_table(
     assert 'src="http' not in page and "<script" not in page
     assert page.count("<table>") == 2 * 2 + 1  # per method: drones + approaches; comparison
     assert "distance saved (m)" in page and "monitoring" in page
-    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    summary = json.loads((tmp_path / "out" / "report_summary.json").read_text())
     assert set(summary["runs"]) == {"classic", "priority"}
     assert len(summary["runs"]["classic"]["vehicles"]) == 5
 

@@ -108,7 +108,7 @@ def test_truncated_and_corrupt_tlog_still_reads(tmp_path: Path) -> None:
     assert contents.truncated_tail_bytes > 0
     assert contents.bad >= 1
     record = read_tlog(cut)
-    assert record.extra["tlog"]["truncated_tail_bytes"] > 0
+    assert record.extra["tlog_stats"]["truncated_tail_bytes"] > 0
     assert record.n == 5
     # what it holds: about 80 % of the run, with positions on the flown lines
     assert 0.7 * reference.t[-1] < record.t[-1] < 0.9 * reference.t[-1]

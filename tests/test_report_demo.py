@@ -1,0 +1,75 @@
+"""The report of a MAVLink flight's telemetry log agrees with `gcs simulate` of the same
+scenario: the paper scenario flown by the real ground station against the in-process emulator
+on loopback (priority law, speedup 10), then reported from its run directory alone."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+import pytest
+
+from gcs.cli import jsonable
+from gcs.demo import DemoOptions, fly_demo_method
+from gcs.metrics import summarize
+from gcs.report import report_run
+from gcs.runlog import RunDirectory
+from gcs.scenario import Scenario, load_scenario
+from gcs.sim import simulate
+from gcs.tlog import read_tlog
+
+ROOT = Path(__file__).resolve().parent.parent
+METRICS = ("real_distance_m", "travel_distance_m", "real_time_s", "travel_time_s")
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario(ROOT / "missions" / "paper-scenario-1")
+
+
+@pytest.fixture(scope="module")
+def flown(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """A run directory as `gcs demo` leaves it: priority.tlog + summary.json."""
+    run_dir = RunDirectory(tmp_path_factory.mktemp("demo-run"))
+    result = asyncio.run(fly_demo_method(scenario, "priority", run_dir, DemoOptions(speedup=10)))
+    assert not result.timed_out
+    summary = {"scenario": scenario.name, "runs": {"priority": jsonable(summarize(result.record))}}
+    run_dir.write_summary(summary)
+    return run_dir.path, summary["runs"]["priority"]
+
+
+def _by_sysid(run: dict) -> dict[int, dict]:
+    return {v["sysid"]: v for v in run["vehicles"]}
+
+
+def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
+    scenario: Scenario, flown: tuple[Path, dict]
+) -> None:
+    run_dir, _ = flown
+    html_path = report_run(run_dir)  # the run directory alone: no scenario given
+    reported = json.loads((html_path.parent / "report_summary.json").read_text())
+    got = _by_sysid(reported["runs"]["priority"])
+    expected = _by_sysid(summarize(simulate(scenario, "priority")))
+    assert set(got) == set(expected)
+    for sysid, ref in expected.items():
+        assert got[sysid]["arrived"], sysid
+        assert got[sysid]["mission"] == ref["mission"]  # named through summary.json
+        for key in ("travel_distance_m", "travel_time_s", "real_time_s"):
+            assert got[sysid][key] == pytest.approx(ref[key], rel=0.05), (sysid, key)
+        # without the scenario the route is start -> where the drone ended up
+        assert got[sysid]["real_distance_m"] == pytest.approx(ref["real_distance_m"], rel=0.05)
+    assert reported["runs"]["priority"]["collisions"] == 0
+
+
+def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
+    scenario: Scenario, flown: tuple[Path, dict]
+) -> None:
+    run_dir, gcs_run = flown
+    record = read_tlog(run_dir / "priority.tlog", scenario=scenario)
+    assert record.extra["time_base"] == "boot"  # wall-clock stamps, 10x simulated time
+    assert record.extra["tlog_stats"]["bad"] == 0
+    got = _by_sysid(summarize(record))
+    for sysid, ref in _by_sysid(gcs_run).items():
+        for key in METRICS:
+            assert got[sysid][key] == pytest.approx(ref[key], rel=0.05), (sysid, key)
