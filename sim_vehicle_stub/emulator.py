@@ -247,7 +247,7 @@ class Emulator:
                 await self._task
             self._task = None
         for link in self.links:
-            link.close()
+            await link.aclose()
 
     async def __aenter__(self) -> Emulator:
         await self.start()

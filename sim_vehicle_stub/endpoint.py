@@ -187,6 +187,10 @@ class Link:
     def close(self) -> None:
         raise NotImplementedError
 
+    async def aclose(self) -> None:
+        """Close and wait for the link's own tasks to finish."""
+        self.close()
+
     @property
     def address(self) -> tuple[str, int]:
         """The local address the link is bound to (or listens on)."""
@@ -265,6 +269,10 @@ class TcpLink(Link):
         self.server = await asyncio.start_server(self._on_client, self.bind[0], self.bind[1])
 
     async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
         served = self.writer is None
         if served:
             self.writer = writer
@@ -303,6 +311,14 @@ class TcpLink(Link):
             self.writer = None
         if self.server is not None:
             self.server.close()
+
+    async def aclose(self) -> None:
+        self.close()
+        tasks = list(self._tasks)
+        for task in tasks:
+            task.cancel()
+        if tasks:
+            await asyncio.gather(*tasks, return_exceptions=True)
 
     @property
     def address(self) -> tuple[str, int]:

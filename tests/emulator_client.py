@@ -1,0 +1,107 @@
+"""A small pymavlink ground-station client for the emulator tests (real sockets, no mocks)."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_vehicle_stub.clock import SimClock
+
+GCS_SYSID = 255
+GCS_COMPID = 190
+VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate
+
+
+def connect(url: str, key: bytes | None = None, sign: bool = True) -> Any:
+    """A pymavlink connection speaking MAVLink 2 (optionally signing with ``key``)."""
+    conn = mavutil.mavlink_connection(
+        url, source_system=GCS_SYSID, source_component=GCS_COMPID, dialect="ardupilotmega"
+    )
+    if key is not None:
+        conn.setup_signing(key, sign_outgoing=sign)
+    return conn
+
+
+def recv(
+    conn: Any,
+    msg_type: str | list[str],
+    timeout: float,
+    sysid: int | None = None,
+    cond: Callable[[Any], bool] | None = None,
+) -> Any | None:
+    """First message of ``msg_type`` (from ``sysid``, satisfying ``cond``) within ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while (left := end - time.monotonic()) > 0:
+        msg = conn.recv_match(type=msg_type, blocking=True, timeout=min(left, 0.2))
+        if msg is None:
+            continue
+        if sysid is not None and msg.get_srcSystem() != sysid:
+            continue
+        if cond is None or cond(msg):
+            return msg
+    return None
+
+
+def command(
+    conn: Any,
+    sysid: int,
+    cmd: int,
+    *params: float,
+    timeout: float = 1.0,
+    attempts: int = 5,
+) -> tuple[int | None, int]:
+    """COMMAND_LONG with retries: (result or None if never acknowledged, attempts used)."""
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    for attempt in range(1, attempts + 1):
+        conn.mav.command_long_send(sysid, 1, cmd, attempt - 1, *p)
+        ack = recv(conn, "COMMAND_ACK", timeout, sysid=sysid, cond=lambda m: m.command == cmd)
+        if ack is not None:
+            return ack.result, attempt
+    return None, attempts
+
+
+def command_until(
+    conn: Any, sysid: int, cmd: int, *params: float, within: float = 20.0
+) -> int | None:
+    """Repeat a command (as a GCS waiting for the EKF would) until it is ACCEPTED."""
+    end = time.monotonic() + within
+    result = None
+    while time.monotonic() < end:
+        result, _ = command(conn, sysid, cmd, *params)
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            return result
+        time.sleep(0.2)
+    return result
+
+
+def send_velocity_ned(conn: Any, sysid: int, vn: float, ve: float, vd: float) -> None:
+    conn.mav.set_position_target_local_ned_send(
+        0, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
+        0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
+def wait_until(pred: Callable[[], bool], timeout: float, period: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(period)
+    return pred()
+
+
+def sim_sleep(clock: SimClock, sim_seconds: float) -> None:
+    """Block for a simulated interval (the tests' notion of time)."""
+    time.sleep(clock.wall_of(sim_seconds))
+
+
+def speed(v: tuple[float, float, float]) -> float:
+    return math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
