@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.metrics import RunRecord, close_approaches, summarize
+from gcs.control import LawConfig
+from gcs.metrics import RunRecord, arrival_index, close_approaches, summarize
 from gcs.scenario import load_scenario
 from gcs.sim import simulate
 
@@ -25,11 +26,17 @@ def runs() -> dict[str, tuple[RunRecord, dict]]:
 
 
 def _height_above_route(rec: RunRecord, i: int) -> np.ndarray:
-    """Altitude of drone i above its (descending, straight) route at the same progress."""
+    """Altitude of drone i above its planned altitude at the same progress, up to arrival.
+
+    Planned: the straight descending route, but never lower than the ground clearance the
+    law keeps above a target on the ground until arrival.
+    """
     a, b = SCENARIO.vehicles[i].start, SCENARIO.vehicles[i].target
     e = (b - a)[:2]
     s = np.clip(((rec.p[:, i, :2] - a[:2]) @ e) / (e @ e), 0.0, 1.0)
-    return rec.p[:, i, 2] - (a[2] + (b[2] - a[2]) * s)
+    planned = np.maximum(a[2] + (b[2] - a[2]) * s, b[2] + LawConfig().target_clearance)
+    k = arrival_index(rec)[i]
+    return (rec.p[:, i, 2] - planned)[: k + 1]
 
 
 def _by_sysid(summary: dict) -> dict[int, dict]:

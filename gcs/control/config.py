@@ -99,6 +99,9 @@ class LawConfig:
     """Lowest altitude [m] avoidance may take a drone (the route itself may go lower to land)."""
     route_dip: float = 0.05
     """Where the route runs below alt_min, avoidance may go at most this far [m] below it."""
+    target_clearance: float = 0.08
+    """Until arrival a drone stays this high [m] above a target that lies below alt_min (on
+    the ground), so the route's end does not skim the ground (land detectors would disarm)."""
     alt_max: float = 120.0
     """Highest altitude [m] any drone is commanded to."""
     alt_gain: float = 2.0
@@ -106,7 +109,7 @@ class LawConfig:
     battery_bucket: float = 1.0
     """Battery % is compared in buckets of this width, so 0.01 % drain does not reorder."""
     # --- neighbour search ---
-    kdtree_threshold: int = 96
+    kdtree_threshold: int = 48
     """Above this many vehicles neighbours come from a cKDTree Verlet list, below from dense."""
     verlet_skin: float = 0.4
     """Extra radius [m] of the cached pair list; rebuilt once anyone moved skin/2."""

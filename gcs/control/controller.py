@@ -197,6 +197,8 @@ class FlockController:
         cmd += rep
         cmd = safety.limit_speed(cmd, cfg)
         floor = np.minimum(cfg.alt_min, nav.foot[:, 2] - cfg.route_dip)
+        tz = self.route.target[:, 2]
+        floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
         limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
         cmd = np.where(flying[:, None], limited, cmd)
         cmd[~commanded] = 0.0
