@@ -744,7 +744,7 @@ class MissionStep:
 
     velocity_ned: np.ndarray  # m/s setpoint for the dynamics (north, east, down)
     messages: list[mav.MAVLink_message]  # MISSION_ITEM_REACHED, MISSION_CURRENT, STATUSTEXT
-    phase: str  # idle, takeoff, waypoint, hold, land, rtl, complete
+    phase: str  # idle, takeoff, waypoint, do, land, rtl_climb, rtl_return, paused, complete
     target_ned: np.ndarray | None = None  # where the vehicle is heading (home-relative)
     landed_final: bool = False  # a LAND/RTL item touched down: disarm per flavour
     complete: bool = False
@@ -817,7 +817,7 @@ class MissionExecutor:
             self._activate(server.current_seq, pos, now)
 
         for _ in range(len(items) + 1):  # positionless items complete within the same tick
-            if self._phase in ("complete", "idle"):
+            if self._phase in ("complete", "idle", "paused"):
                 break
             item = items[self._seq]
             reached, landed_final = self._progress(item, pos, landed, now)
@@ -830,12 +830,18 @@ class MissionExecutor:
             if landed_final:
                 self._advance(items, pos, now, messages)
                 return MissionStep(np.zeros(3), messages, self._phase, None, True, False)
+            if not item.autocontinue and server.flavor == PX4 and self._seq < len(items) - 1:
+                # PX4 waits at an item without autocontinue until a client sets the next one
+                self._phase = "paused"
+                self._hold_point = self._target.copy() if self._target is not None else pos
+                break
             self._advance(items, pos, now, messages)
 
-        if self._phase == "complete":
+        if self._phase in ("complete", "paused"):
             hold = self._hold_point if self._hold_point is not None else pos
             vel = np.zeros(3) if landed else self._toward(pos, hold)
-            return MissionStep(vel, messages, "complete", hold, landed, True)
+            done = self._phase == "complete"
+            return MissionStep(vel, messages, self._phase, hold, landed and done, done)
         vel = self._command(pos, landed)
         return MissionStep(vel, messages, self._phase, self._target)
 

@@ -210,3 +210,19 @@ def test_executor_refuses_to_start_without_a_mission() -> None:
     assert not executor.start(0.0, (0.0, 0.0, 0.0), True)
     step = executor.update(0.0, (0.0, 0.0, 0.0), True)
     assert step.phase == "idle" and not step.velocity_ned.any()
+
+
+def test_px4_waits_at_an_item_without_autocontinue_until_the_next_is_set() -> None:
+    items = [
+        item(0, mav.MAV_CMD_NAV_TAKEOFF, alt=4.0),
+        item(1, mav.MAV_CMD_NAV_WAYPOINT, north=10.0, alt=4.0, autocontinue=0),
+        item(2, mav.MAV_CMD_NAV_WAYPOINT, north=10.0, east=10.0, alt=4.0),
+    ]
+    flight = Flight("px4", items)
+    step = flight.run(30.0, stop_when_complete=False)
+    assert [seq for _, seq in flight.reached] == [0, 1]
+    assert step.phase == "paused" and not step.complete
+    assert np.linalg.norm(flight.ned - ned_of(items[1])) < 0.3  # waiting at item 1
+    assert flight.server.set_current(2)
+    step = flight.run(30.0)
+    assert step.complete and [seq for _, seq in flight.reached] == [0, 1, 2]

@@ -25,7 +25,7 @@ N_ITEMS = 12
 
 
 def _items(target: tuple[int, int]) -> list:
-    """Items as a MAVLink 1 client (mavutil's default dialect) builds them: no mission_type."""
+    """Items as mavutil builds them (MAVLink 1 or 2 dialect): mission_type left at its default."""
     out = []
     for seq in range(N_ITEMS):
         cmd = mavlink.MAV_CMD_NAV_TAKEOFF if seq == 0 else mavlink.MAV_CMD_NAV_WAYPOINT
@@ -53,7 +53,7 @@ def _items(target: tuple[int, int]) -> list:
 
 
 def _upload(conn, items: list, deadline: float) -> int:
-    conn.mav.mission_count_send(1, 1, len(items), 0)
+    conn.mav.mission_count_send(1, 1, len(items))
     requested = False
     last_sent = -1
     while time.monotonic() < deadline:
@@ -64,7 +64,7 @@ def _upload(conn, items: list, deadline: float) -> int:
         )
         if m is None:
             if not requested:
-                conn.mav.mission_count_send(1, 1, len(items), 0)  # COUNT itself was lost
+                conn.mav.mission_count_send(1, 1, len(items))  # COUNT itself was lost
             elif last_sent == len(items) - 1:
                 conn.mav.send(items[last_sent])  # our last item or its ACK was lost
             continue
@@ -79,17 +79,17 @@ def _upload(conn, items: list, deadline: float) -> int:
 def _download(conn, deadline: float) -> list:
     count = None
     while count is None and time.monotonic() < deadline:
-        conn.mav.mission_request_list_send(1, 1, 0)
+        conn.mav.mission_request_list_send(1, 1)
         count = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=0.4)
     assert count is not None
     got: dict[int, object] = {}
     while len(got) < count.count and time.monotonic() < deadline:
         seq = min(set(range(count.count)) - set(got))
-        conn.mav.mission_request_int_send(1, 1, seq, 0)
+        conn.mav.mission_request_int_send(1, 1, seq)
         m = conn.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=0.4)
         if m is not None:
             got[m.seq] = m
-    conn.mav.mission_ack_send(1, 1, 0, 0)
+    conn.mav.mission_ack_send(1, 1, 0)
     return [got[i] for i in sorted(got)]
 
 
