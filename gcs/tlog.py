@@ -347,7 +347,8 @@ def _interp(grid: np.ndarray, t: np.ndarray, y: np.ndarray, max_gap_s: float) ->
         return out
     idx = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
     gap = t[idx] - t[idx - 1]
-    ok = inside & (gap <= max_gap_s)
+    on_sample = np.minimum(np.abs(grid - t[idx - 1]), np.abs(t[idx] - grid)) <= 1e-4
+    ok = inside & ((gap <= max_gap_s) | on_sample)
     for d in range(y.shape[1]):
         out[ok, d] = np.interp(grid[ok], t, y[:, d])
     return out

@@ -12,8 +12,8 @@ import pytest
 
 from gcs.cli import jsonable
 from gcs.demo import DemoOptions, fly_demo_method
-from gcs.metrics import summarize
-from gcs.report import report_run
+from gcs.metrics import RunRecord, summarize
+from gcs.report import report_run, write_report
 from gcs.runlog import RunDirectory
 from gcs.scenario import Scenario, load_scenario
 from gcs.sim import simulate
@@ -29,14 +29,17 @@ def scenario() -> Scenario:
 
 
 @pytest.fixture(scope="module")
-def flown(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    """A run directory as `gcs demo` leaves it: priority.tlog + summary.json."""
+def flown(
+    scenario: Scenario, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict, RunRecord]:
+    """A run directory as `gcs demo` leaves it (priority.tlog + summary.json), and the
+    ground station's own record of the flight."""
     run_dir = RunDirectory(tmp_path_factory.mktemp("demo-run"))
     result = asyncio.run(fly_demo_method(scenario, "priority", run_dir, DemoOptions(speedup=10)))
     assert not result.timed_out
     summary = {"scenario": scenario.name, "runs": {"priority": jsonable(summarize(result.record))}}
     run_dir.write_summary(summary)
-    return run_dir.path, summary["runs"]["priority"]
+    return run_dir.path, summary["runs"]["priority"], result.record
 
 
 def _by_sysid(run: dict) -> dict[int, dict]:
@@ -46,7 +49,7 @@ def _by_sysid(run: dict) -> dict[int, dict]:
 def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
     scenario: Scenario, flown: tuple[Path, dict]
 ) -> None:
-    run_dir, _ = flown
+    run_dir, _, _ = flown
     html_path = report_run(run_dir)  # the run directory alone: no scenario given
     reported = json.loads((html_path.parent / "report_summary.json").read_text())
     got = _by_sysid(reported["runs"]["priority"])
@@ -65,7 +68,7 @@ def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
 def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
     scenario: Scenario, flown: tuple[Path, dict]
 ) -> None:
-    run_dir, gcs_run = flown
+    run_dir, gcs_run, _ = flown
     record = read_tlog(run_dir / "priority.tlog", scenario=scenario)
     assert record.extra["time_base"] == "boot"  # wall-clock stamps, 10x simulated time
     assert record.extra["tlog_stats"]["bad"] == 0
@@ -73,3 +76,16 @@ def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
     for sysid, ref in _by_sysid(gcs_run).items():
         for key in METRICS:
             assert got[sysid][key] == pytest.approx(ref[key], rel=0.05), (sysid, key)
+
+
+def test_ground_station_record_gives_the_whole_report(
+    tmp_path: Path, flown: tuple[Path, dict, RunRecord]
+) -> None:
+    """What `gcs demo --plots DIR` does with the flight's own record."""
+    _, gcs_run, record = flown
+    page = write_report({"priority": record}, tmp_path).read_text(encoding="utf-8")
+    for key in ("paths_3d", "top_view", "side_views", "altitude", "speed", "travel_bars"):
+        assert f'<figure id="priority_{key}">' in page
+        assert (tmp_path / f"priority_{key}.png").is_file()
+    reported = json.loads((tmp_path / "report_summary.json").read_text())
+    assert reported["runs"]["priority"]["vehicles"] == json.loads(json.dumps(gcs_run["vehicles"]))

@@ -158,3 +158,43 @@ def test_not_a_tlog_is_refused_with_one_line(tmp_path: Path, content: bytes) -> 
 def test_missing_file_is_refused(tmp_path: Path) -> None:
     with pytest.raises(TlogError, match="no such file"):
         read_tlog(tmp_path / "absent.tlog")
+
+
+def test_mavlink1_and_signed_packets_are_read(tmp_path: Path) -> None:
+    """Logs of other GCSs: MAVLink 1 framing, and MAVLink 2 signed packets (no key needed to
+    read them); a vehicle silent for 3 s is NaN over the gap, not interpolated across it."""
+    record = straight_run()
+    path = tmp_path / "other-gcs.tlog"
+    v1 = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    signed = mavlink.MAVLink(None, srcSystem=8, srcComponent=1)
+    signed.signing.secret_key = bytes(range(32))
+    signed.signing.link_id = 1
+    signed.signing.timestamp = 1
+    signed.signing.sign_outgoing = True
+    lat, lon, alt = ORIGIN.to_geodetic(record.p)
+    with TlogWriter(path) as w:
+        for k, tk in enumerate(record.t):
+            stamp = round((1_700_000_000 + tk) * 1e6)
+            for i, (mav, v1_only) in enumerate([(v1, True), (signed, False)]):
+                if i == 1 and 5.0 <= tk < 8.0:
+                    continue  # vehicle 8 silent
+                msg = mav.global_position_int_encode(
+                    round(tk * 1000), round(float(lat[k, i]) * 1e7), round(float(lon[k, i]) * 1e7),
+                    round(float(alt[k, i]) * 1e3), 0, 0, 0, 0, 65535,
+                )  # fmt: skip
+                w.write(msg.pack(mav, force_mavlink1=v1_only), t_us=stamp)
+                mav.seq = (mav.seq + 1) % 256
+    raw = path.read_bytes()
+    assert raw[8] == 0xFE  # first packet is MAVLink 1
+    got = read_tlog(path, origin=ORIGIN, trim_start=False, smooth_s=0)
+    assert got.sysid.tolist() == [7, 8]
+    assert got.extra["tlog_stats"]["bad"] == 0
+    np.testing.assert_allclose(got.p[:, 0, :2], record.p[:, 0, :2], atol=0.02)
+    silent = (got.t > 4.96) & (got.t < 7.99)  # last sample before at 4.95, next at 8.0
+    assert np.isnan(got.p[silent, 1]).all()
+    assert np.isfinite(got.p[~silent, 1]).all()
+    # velocity was left at zero by this "autopilot": derived from the positions instead
+    moving = (got.t > 1.0) & (got.t < 15.0)
+    assert np.median(np.linalg.norm(got.v[moving, 0], axis=1)) == pytest.approx(
+        np.linalg.norm(record.v[5, 0]), rel=0.1
+    )
