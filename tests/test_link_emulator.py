@@ -5,19 +5,23 @@ requests, and the per-flavour start sequences flying for real."""
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as ARM
 
 from gcs.frames import Origin
-from gcs.link.connection import LinkHub, NoVehicleError, SequenceError
+from gcs.link.connection import LinkHub, NoVehicleError, SequenceError, items_for_vehicle
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.vehicle import Flavour
+from gcs.mission_files import load_mission
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.faults import FaultConfig
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port
 
+ROOT = Path(__file__).resolve().parent.parent
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 ORIGIN_TUPLE = (ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)
 SPEEDUP = 10.0
@@ -262,5 +266,41 @@ def test_two_links_with_the_same_sysids_are_separate_vehicles_and_silence_marks_
             snap = hub.snapshot()
             lost = {key for key, is_lost in zip(snap.keys, snap.lost, strict=True) if is_lost}
             assert lost == {(0, 3)}
+
+    asyncio.run(run())
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -> None:
+    plan = load_mission(ROOT / "missions" / "examples" / "survey-square.plan")
+
+    async def run() -> None:
+        clock = SimClock(SPEEDUP)
+        transport = "udp" if flavor == "px4" else "tcp"
+        base = free_port_block(1, transport)
+        faults = FaultConfig(loss_in_pct=10.0, loss_out_pct=10.0, duplicate_pct=10.0, seed=4)
+        emu = Emulator(
+            setups(1),
+            flavor,
+            transport,
+            base_port=base,
+            clock=clock,
+            ref=ORIGIN_TUPLE,
+            faults=faults,
+        )
+        url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
+        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+            await hub.add_link(url)
+            (v,) = await hub.wait_for_vehicles(1, timeout_s=20)
+            items = items_for_vehicle(plan, v.flavour)
+            report = await hub.upload_and_verify(v, items)
+            assert report.equal, report.differences
+            stored = emu.autopilot(1).mission.server.items(0)
+            skip = 1 if flavor == "ardupilot" else 0  # ArduPilot's home slot
+            assert [(it.command, it.x, it.y) for it in stored[skip:]] == [
+                (it.command, it.x, it.y) for it in items[skip:]
+            ]
+            faults_hit = emu.counters()
+            assert faults_hit["rx_dropped_fault"] > 0 and faults_hit["tx_dropped_fault"] > 0
 
     asyncio.run(run())

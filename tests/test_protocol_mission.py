@@ -179,3 +179,25 @@ def test_items_for_each_flavour_are_numbered_from_zero() -> None:
         assert [it.command for it in px4] == [it.command for it in nav]
         assert [it.command for it in apm[1:]] == [it.command for it in nav]
         assert apm[0].command == mavlink.MAV_CMD_NAV_WAYPOINT  # the home slot
+
+
+def test_upload_starts_over_when_the_vehicle_waits_for_an_item_we_never_heard_of() -> None:
+    v = VehicleSide(sysid=1)
+    mission = items(3)
+    up = MissionUpload(mission, 1, 1, timeout_s=1.0, retries=2, restarts=1)
+    up.start(0.0)
+    up.receive(v.recv(request(0)), 0.1)
+    up.receive(v.recv(request(1)), 0.2)
+    # the vehicle's request for item 2 is lost and it never asks again (it is busy booting):
+    # resending item 1 does not help, so the GCS sends a fresh MISSION_COUNT
+    sent = [m for t in (1.2, 2.2, 3.2) for m in up.poll(t)]
+    assert [(m.get_type(), getattr(m, "seq", None)) for m in sent] == [
+        ("MISSION_ITEM_INT", 1),
+        ("MISSION_ITEM_INT", 1),
+        ("MISSION_COUNT", None),
+    ]
+    assert up.restarts == 1 and not up.done
+    for seq in range(3):
+        up.receive(v.recv(request(seq)), 3.3 + 0.1 * seq)
+    up.receive(v.recv(mission_ack()), 3.7)
+    assert up.ok

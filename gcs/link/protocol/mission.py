@@ -3,8 +3,10 @@
 Upload: MISSION_COUNT -> (vehicle) MISSION_REQUEST_INT/MISSION_REQUEST(seq) -> MISSION_ITEM_INT
 ... -> (vehicle) MISSION_ACK. Requests may come in any order, twice, or not at all (lost); every
 request is answered, and when the vehicle goes quiet the last message is sent again, up to
-``retries`` times in a row. Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> request each item
-in turn -> MISSION_ACK. Items are ``gcs.mission_files.MissionItem`` both ways.
+``retries`` times in a row; after that the upload starts over with a new MISSION_COUNT (a
+vehicle whose request went missing may otherwise wait for an item we never knew it wanted).
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> request each item in turn -> MISSION_ACK.
+Items are ``gcs.mission_files.MissionItem`` both ways.
 
 Both machines take received messages and the time, return messages to send, and end with
 ``ok`` True or an ``error`` line naming what failed.
@@ -163,10 +165,13 @@ class MissionUpload(_Transfer):
         timeout_s: float = DEFAULT_ITEM_TIMEOUT_S,
         retries: int = DEFAULT_RETRIES,
         own_system: int | None = None,
+        restarts: int = 2,
     ) -> None:
         super().__init__(
             target_system, target_component, mission_type, timeout_s, retries, own_system
         )
+        self.restarts_left = restarts
+        self.restarts = 0
         for i, it in enumerate(items):
             if it.seq != i:
                 raise ValueError(f"mission item {i} has seq {it.seq}; expected {i}")
@@ -182,6 +187,25 @@ class MissionUpload(_Transfer):
             self.target_system, self.target_component, len(self.items), self.mission_type
         )
         return self._send([count], now)
+
+    def poll(self, now: float) -> list[Any]:
+        """As for any transfer, but when resending the last item stops helping (the vehicle
+        may be waiting for a different item, or may have dropped the transfer), start over
+        with a fresh MISSION_COUNT, up to ``restarts`` times."""
+        stuck = (
+            self.deadline is not None
+            and now >= self.deadline
+            and self._quiet_resends >= self.retries
+            and self.requested
+            and self.restarts_left > 0
+            and not self.done
+        )
+        if not stuck:
+            return super().poll(now)
+        self.restarts_left -= 1
+        self.restarts += 1
+        self.requested.clear()
+        return self.start(now)
 
     def receive(self, msg: Any, now: float) -> list[Any]:
         if self.done or not self._from_target(msg):
@@ -221,7 +245,7 @@ class MissionUpload(_Transfer):
         return (
             f"vehicle {self.target_system}: mission upload timed out waiting for {what} "
             f"({len(self.requested)} of {len(self.items)} items requested, "
-            f"{self.retries} resends)"
+            f"{self.retries} resends, {self.restarts} restart(s))"
         )
 
 
