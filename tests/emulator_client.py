@@ -30,6 +30,16 @@ def connect(url: str, key: bytes | None = None, sign: bool = True) -> Any:
     return conn
 
 
+def wait_peer(conn: Any, timeout: float = 5.0) -> bool:
+    """A udpin connection replies to whoever it last heard from: wait to hear something."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        conn.recv_match(blocking=True, timeout=0.2)
+        if getattr(conn, "clients", None) or getattr(conn, "last_address", None):
+            return True
+    return False
+
+
 def recv(
     conn: Any,
     msg_type: str | list[str],

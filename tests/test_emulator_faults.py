@@ -1,0 +1,163 @@
+"""Fault injection: lossy links, link cuts (offboard-loss failsafe), silent vehicles, garbage."""
+
+from __future__ import annotations
+
+import os
+import socket
+import struct
+
+import pytest
+
+from sim_vehicle_stub import Emulator, FaultConfig, SimClock, VehicleSetup
+from tests.emulator_client import (
+    command,
+    connect,
+    mavlink,
+    recv,
+    send_velocity_ned,
+    sim_sleep,
+    wait_peer,
+    wait_until,
+)
+from tests.netutil import free_udp_port
+
+HOME = (47.397742, 8.545594, 488.0)
+PX4_LAND = (4 << 16) | (6 << 24)
+PX4_OFFBOARD = 6 << 16
+
+
+@pytest.mark.timeout(60)
+def test_commands_acknowledged_after_retries_under_30pct_loss() -> None:
+    port = free_udp_port()
+    faults = FaultConfig(loss_in_pct=30.0, loss_out_pct=30.0, seed=3)
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, faults=faults)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        attempts_used = []
+        for k in range(12):
+            interval_us = 200_000 + 10_000 * k
+            result, attempts = command(
+                conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                mavlink.MAVLINK_MSG_ID_ATTITUDE, interval_us, timeout=0.3, attempts=15,
+            )  # fmt: skip
+            assert result == mavlink.MAV_RESULT_ACCEPTED, f"command {k} never acknowledged"
+            attempts_used.append(attempts)
+        # the last interval asked is the one in force
+        assert emu.telemetry.rate_hz(0, mavlink.MAVLINK_MSG_ID_ATTITUDE) == pytest.approx(
+            1e6 / (200_000 + 10_000 * 11)
+        )
+        c = emu.counters()
+        assert c["rx_dropped_fault"] > 0 and c["tx_dropped_fault"] > 0
+        assert max(attempts_used) > 1  # some commands or ACKs were lost and retried
+        conn.close()
+
+
+@pytest.mark.timeout(60)
+def test_link_cut_triggers_offboard_loss_failsafe_with_configured_action() -> None:
+    port = free_udp_port()
+    clock = SimClock(2.0)
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        # COM_OBL_RC_ACT = 4: land when the offboard stream is lost (PX4 sends ints bytewise)
+        conn.mav.param_set_send(
+            1, 1, b"COM_OBL_RC_ACT", _int_as_float(4), mavlink.MAV_PARAM_TYPE_INT32
+        )
+        assert wait_until(lambda: emu.autopilot(1).params["COM_OBL_RC_ACT"] == 4, 3.0)
+
+        # offboard is refused without a setpoint stream ...
+        result, _ = command(conn, 1, mavlink.MAV_CMD_DO_SET_MODE, 1, 6)
+        assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        # ... and accepted while setpoints stream (> 2 Hz)
+        assert command(conn, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        for _ in range(5):
+            send_velocity_ned(conn, 1, 0.0, 0.0, -1.0)
+            sim_sleep(clock, 0.1)
+        assert command(conn, 1, mavlink.MAV_CMD_DO_SET_MODE, 1, 6)[0] == 0
+        for _ in range(30):  # 3 s climbing at 1 m/s
+            send_velocity_ned(conn, 1, 0.0, 0.0, -1.0)
+            sim_sleep(clock, 0.1)
+        st = emu.state(1)
+        assert st.mode == "OFFBOARD" and st.position_from_home_ned[2] < -2.0
+
+        emu.cut_link(3.0, sysid=1)  # the GCS keeps streaming; nothing gets through
+        cut_at = clock.now()
+        while clock.now() - cut_at < 3.0:
+            send_velocity_ned(conn, 1, 0.0, 0.0, -1.0)
+            sim_sleep(clock, 0.1)
+        st = emu.state(1)
+        assert st.failsafe == "offboard_loss" and st.mode == "AUTO.LAND"
+        # after the cut the GCS sees the failsafe in telemetry and the vehicle lands
+        hb = recv(conn, "HEARTBEAT", 3.0, sysid=1, cond=lambda m: m.custom_mode == PX4_LAND)
+        assert hb is not None and hb.system_status == mavlink.MAV_STATE_CRITICAL
+        assert wait_until(lambda: not emu.state(1).armed, 15.0)
+        assert emu.state(1).landed
+        assert "Failsafe activated: no offboard signal" in emu.autopilot(1).log
+        conn.close()
+
+
+@pytest.mark.timeout(30)
+def test_silent_vehicle_stops_answering_and_comes_back() -> None:
+    port = free_udp_port()
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert recv(conn, "HEARTBEAT", 5.0, sysid=1) is not None
+        emu.set_silent(1)
+        while conn.recv_match(blocking=False) is not None:
+            pass  # what was already on its way
+        assert recv(conn, ["HEARTBEAT", "ATTITUDE"], 1.5) is None
+        assert command(conn, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, attempts=1)[0] is None
+        assert not emu.state(1).armed
+        emu.set_silent(1, False)
+        assert recv(conn, "HEARTBEAT", 3.0, sysid=1) is not None
+        assert command(conn, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        conn.close()
+
+
+@pytest.mark.timeout(40)
+def test_garbage_and_truncated_packets_counted_skipped_vehicle_keeps_flying() -> None:
+    port = free_udp_port()
+    clock = SimClock(2.0)
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        assert command(conn, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        takeoff = command(conn, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, HOME[2] + 4.0)
+        assert takeoff[0] == 0
+        assert wait_until(lambda: emu.state(1).position_from_home_ned[2] < -3.5, 10.0)
+
+        vehicle_addr = emu.addresses()[1]
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        valid = conn.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                             0, 0, 0, 0, 0, 0).pack(conn.mav)  # fmt: skip
+        bad_crc = bytearray(valid)
+        bad_crc[-1] ^= 0xFF
+        junk = [os.urandom(40), b"\x00" * 64, bytes(valid[: len(valid) // 2]), bytes(bad_crc),
+                b"\xfd\x09\x00\x00\x00\xff\xbe\xff\xff\xff" + b"\x01" * 5]  # fmt: skip
+        for packet in junk * 4:
+            raw.sendto(packet, vehicle_addr)
+        raw.close()
+
+        link = emu.link(1)
+        assert wait_until(lambda: link.counters.rx_malformed >= 8, 3.0)
+        # the vehicle is unharmed: holding altitude, armed, and still answering commands
+        sim_sleep(clock, 1.0)
+        st = emu.state(1)
+        assert st.armed and st.position_from_home_ned[2] == pytest.approx(-4.0, abs=0.3)
+        result, _ = command(conn, 1, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)  # fmt: skip
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        assert recv(conn, "AUTOPILOT_VERSION", 2.0, sysid=1) is not None
+        assert recv(conn, "HEARTBEAT", 2.0, sysid=1) is not None
+        assert emu.handler_errors == 0
+        conn.close()
+
+
+def _int_as_float(value: int) -> float:
+    """PX4 puts int32 parameter values bytewise into PARAM_SET's float field."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
