@@ -25,8 +25,10 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gcs.control import FlockController, LawConfig
+from gcs.control.neighbors import NeighborSearch, dense_pairs
 from gcs.scenario import VehicleSpec
 
 RANKS = {"water": 1, "medicine": 2, "food": 3}
@@ -48,10 +50,25 @@ def swarm(n: int, seed: int = 0) -> tuple[list[VehicleSpec], np.ndarray, np.ndar
     return specs, start, battery
 
 
-def time_steps(n: int, mode: str, steps: int, cfg: LawConfig) -> tuple[float, int]:
-    """Mean seconds per step and the number of neighbour-list builds."""
+class PlainQueryPairs(NeighborSearch):
+    """The straightforward version: a balanced tree and a Python set of pairs every tick."""
+
+    def _rebuild(self, p: np.ndarray) -> None:
+        found = cKDTree(p).query_pairs(self.cutoff)
+        cand = np.array(list(found), dtype=np.intp).reshape(-1, 2)
+        self._ci, self._cj = cand[:, 0].copy(), cand[:, 1].copy()
+        self._ref = p.copy()
+        self.rebuilds += 1
+
+
+def time_steps(
+    n: int, mode: str, steps: int, cfg: LawConfig, plain: bool = False
+) -> tuple[float, int]:
+    """Seconds per step (best batch mean) and the number of neighbour-list builds."""
     specs, p, battery = swarm(n)
     ctrl = FlockController("priority", specs, RANKS, cfg, neighbor_mode=mode)
+    if plain:
+        ctrl.search = PlainQueryPairs(cfg.cutoff, 0.0, 0, "kdtree")
     v = np.zeros((n, 3))
     dt = 0.05
     status = np.zeros(n, dtype=np.int64)
@@ -60,14 +77,18 @@ def time_steps(n: int, mode: str, steps: int, cfg: LawConfig) -> tuple[float, in
         v = cmd.v_cmd
         p = p + v * dt
     builds0 = ctrl.search.rebuilds
-    total = 0.0
-    for k in range(steps):
-        t0 = time.perf_counter()
-        cmd = ctrl.step(k * dt, dt, p, v, battery, status)
-        total += time.perf_counter() - t0
-        v = cmd.v_cmd
-        p = p + v * dt
-    return total / steps, ctrl.search.rebuilds - builds0
+    batch_means = []
+    per_batch = max(1, steps // 4)
+    for b in range(4):  # best of 4 batches: the machine is shared, contention only adds time
+        total = 0.0
+        for k in range(per_batch):
+            t0 = time.perf_counter()
+            cmd = ctrl.step((b * per_batch + k) * dt, dt, p, v, battery, status)
+            total += time.perf_counter() - t0
+            v = cmd.v_cmd
+            p = p + v * dt
+        batch_means.append(total / per_batch)
+    return min(batch_means), ctrl.search.rebuilds - builds0
 
 
 def naive_separation(
@@ -111,7 +132,6 @@ def naive_separation(
 
 def time_naive(n: int, cfg: LawConfig, repeats: int) -> float:
     """Seconds per naive pair loop, after checking it agrees with the vectorised law."""
-    from gcs.control.neighbors import dense_pairs
     from gcs.control.priority import (
         encounter_mask,
         neighbour_counts,
@@ -147,18 +167,25 @@ def main() -> None:
     steps = 20 if args.quick else 200
     cfg = LawConfig()
     fresh = replace(cfg, verlet_skin=0.0)  # cutoff-only search, rebuilt every tick
-    print("priority-law step, mean ms per step (1 thread); builds = neighbour-list builds")
-    head = f"{'N':>6} {'dense':>10} {'kdtree+verlet':>14} {'builds':>7} {'kdtree fresh':>13}"
-    print(head + f" {'naive loop':>11}")
+    print("priority-law step: ms per step (1 thread), best of 4 batch means;")
+    print("  builds = neighbour-list builds / steps timed")
+    print("  dense: all-pairs numpy; verlet: cKDTree pair list reused (skin 0.4 m);")
+    print("  fresh: unbalanced cKDTree + ndarray pairs every tick; plain: balanced cKDTree +")
+    print("  query_pairs set every tick; naive: per-pair Python loop (pair terms only)")
+    head = f"{'N':>6} {'nbrs':>5} {'dense':>9} {'verlet':>8} {'builds':>8} {'fresh':>8}"
+    print(head + f" {'plain':>8} {'naive':>9}")
     for n in (5, 50, 200, 1000, 5000):
         k = max(10, steps if n <= 1000 else steps // 2)
+        _, p0, _ = swarm(n)
+        nbrs = 2.0 * len(dense_pairs(p0, cfg.cutoff)) / n
         dense = time_steps(n, "dense", k if n <= 1000 else max(5, k // 10), cfg)[0]
         tree, builds = time_steps(n, "kdtree", k, cfg)
-        plain = time_steps(n, "kdtree", max(10, k // 2), fresh)[0]
-        naive = f"{time_naive(n, cfg, 3 if n <= 50 else 1) * 1e3:11.2f}" if n <= 200 else " " * 11
+        fresh_t = time_steps(n, "kdtree", max(10, k // 2), fresh)[0]
+        plain_t = time_steps(n, "kdtree", max(10, k // 2), cfg, plain=True)[0]
+        naive = f"{time_naive(n, cfg, 3 if n <= 50 else 1) * 1e3:9.2f}" if n <= 200 else ""
         print(
-            f"{n:>6} {dense * 1e3:10.3f} {tree * 1e3:14.3f} {builds:>3}/{k:<3} "
-            f"{plain * 1e3:13.3f} {naive}"
+            f"{n:>6} {nbrs:5.1f} {dense * 1e3:9.3f} {tree * 1e3:8.3f} {builds:>3}/{k:<4} "
+            f"{fresh_t * 1e3:8.3f} {plain_t * 1e3:8.3f} {naive:>9}"
         )
 
 

@@ -19,6 +19,11 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 
+def row_norm(a: Array) -> Array:
+    """Euclidean norm of each row (cheaper than np.linalg.norm for small row counts)."""
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
+
+
 def scatter_sum(index: IntArray, values: Array, n: int) -> Array:
     """Row sums of ``values`` (M, C) grouped by ``index`` (M,) into an (n, C) array."""
     out = np.zeros((n, values.shape[1]))
@@ -86,11 +91,11 @@ def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 60
     steered toward). Returns the extra horizontal vector (N, 3) to add to ``sep``.
     """
     h = heading[:, :2]
-    hn = np.linalg.norm(h, axis=1)
+    hn = row_norm(h)
     ok = hn > 1e-6
     hu = np.where(ok[:, None], h / np.maximum(hn, 1e-12)[:, None], 0.0)
     oppose = np.maximum(0.0, -np.einsum("ij,ij->i", sep[:, :2], hu))
-    mag = np.linalg.norm(sep[:, :2], axis=1)
+    mag = row_norm(sep[:, :2])
     cos_back = oppose / np.maximum(mag, 1e-12)
     cos_thr = np.cos(np.radians(head_on_deg))
     fade = np.clip((cos_back - cos_thr) / max(1.0 - cos_thr, 1e-9), 0.0, 1.0)

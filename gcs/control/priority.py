@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control.config import LawConfig
-from gcs.control.flocking import alignment, cohesion, scatter_sum
+from gcs.control.flocking import alignment, cohesion, row_norm, scatter_sum
 from gcs.control.neighbors import Pairs
 
 Array = NDArray[np.float64]
@@ -132,7 +132,7 @@ def vertical_escape(
     level = np.abs(dz) <= cfg.level_eps
     near_ceiling = z[yielder] > cfg.alt_max - cfg.climb_margin
     sign = np.where(level & near_ceiling, -1.0, sign)
-    h = np.linalg.norm(diff[:, :2], axis=1)
+    h = row_norm(diff[:, :2])
     push = cfg.vertical_ratio * sign * h / np.maximum(d, 1e-6) ** 3
     return np.bincount(yielder, weights=push, minlength=n) if yielder.size else np.zeros(n)
 

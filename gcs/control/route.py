@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control.config import LawConfig
+from gcs.control.flocking import row_norm
 
 Array = NDArray[np.float64]
 
@@ -59,23 +60,23 @@ class RouteTracker:
     def update(self, p: Array, cfg: LawConfig, valid: NDArray[np.bool_]) -> Nav:
         """Advance waypoints, latch arrivals and return the route velocity for positions p."""
         # pass intermediate waypoints that are reached or already behind the vehicle
-        for _ in range(self.w.shape[1]):
+        for _ in range(self.w.shape[1] if (self.k < self.last).any() else 0):
             a, b = self._segment()
             seg = b - a
-            length = np.linalg.norm(seg, axis=1)
+            length = row_norm(seg)
             along = np.einsum("ij,ij->i", p - a, seg) / np.maximum(length, 1e-12)
-            near = np.linalg.norm(p - b, axis=1) < cfg.waypoint_radius
+            near = row_norm(p - b) < cfg.waypoint_radius
             step = valid & (self.k < self.last) & (near | (along >= length))
             if not step.any():
                 break
             self.k[step] += 1
         target = self.target
-        d_target = np.linalg.norm(p - target, axis=1)
+        d_target = row_norm(p - target)
         self.arrived |= valid & (d_target <= cfg.arrival_radius)
 
         a, b = self._segment()
         seg = b - a
-        length = np.linalg.norm(seg, axis=1)
+        length = row_norm(seg)
         heading = seg / np.maximum(length, 1e-12)[:, None]
         along = np.einsum("ij,ij->i", p - a, heading)
         foot = a + np.clip(along, 0.0, length)[:, None] * heading
@@ -88,7 +89,7 @@ class RouteTracker:
             self.cruise,
         )
         back = -cfg.cross_track_gain * (p - foot)
-        back_norm = np.linalg.norm(back, axis=1)
+        back_norm = row_norm(back)
         cap = np.where(back_norm > self.cruise, self.cruise / np.maximum(back_norm, 1e-12), 1.0)
         v_nav = speed[:, None] * heading + back * cap[:, None]
         return Nav(v_nav=v_nav, heading=heading, foot=foot, d_target=d_target)

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control.config import LawConfig
-from gcs.control.flocking import keep_right, scatter_sum
+from gcs.control.flocking import keep_right, row_norm, scatter_sum
 from gcs.control.neighbors import Pairs
 
 Array = NDArray[np.float64]
@@ -32,7 +32,9 @@ def hard_bubble(
     idx = np.concatenate([i, j])
     vec = np.concatenate([unit * w, -unit * w])
     rep = scatter_sum(idx, vec, n)
-    rep += keep_right(rep, heading, cfg.keep_right, cfg.head_on_deg)
+    if idx.size:
+        rows = np.unique(idx)
+        rep[rows] += keep_right(rep[rows], heading[rows], cfg.keep_right, cfg.head_on_deg)
     active = np.zeros(n, dtype=bool)
     active[idx] = True
     active &= commanded
@@ -43,7 +45,7 @@ def hard_bubble(
 def limit_accel(v_cmd: Array, v_prev: Array, dt: float, a_max: float) -> Array:
     """Limit the change of command per tick to ``a_max dt`` (vector norm)."""
     dv = v_cmd - v_prev
-    norm = np.linalg.norm(dv, axis=1)
+    norm = row_norm(dv)
     cap = a_max * dt
     scale = np.where(norm > cap, cap / np.maximum(norm, 1e-12), 1.0)
     return v_prev + dv * scale[:, None]
