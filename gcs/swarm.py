@@ -106,8 +106,8 @@ class FlightOptions:
     on_stop: str = "land"  # after hold on Ctrl-C/SIGTERM: "land" | "hold"
     fence_action: str = "hold"  # vehicle outside the geofence: "hold" | "rtl"
     fence_gain: float = 1.0  # 1/s: allowed speed toward a fence wall per metre left
-    settle_tolerance_m: float = 0.05  # on the start point within this before t = 0
-    settle_speed_mps: float = 0.05
+    settle_tolerance_m: float = 0.01  # on the start point within this before t = 0
+    settle_speed_mps: float = 0.01
     min_height_m: float = 0.08  # above the target until arrival (land detectors use ~5 cm)
     climb_gain: float = 1.2  # 1/s: P gain placing a vehicle on its start point
     climb_speed_mps: float = 0.5
@@ -363,8 +363,11 @@ class SwarmFlight:
                 "GLOBAL_POSITION_INT; using the global position"
             )
         use = ok & agree
-        p = np.where(use[:, None], p_local, p_global)
-        v = np.where(use[:, None], ned_to_enu(self._local_v), v_global)
+        v_local = ned_to_enu(self._local_v)
+        # telemetry is up to one report old: carry it forward to the tick time
+        age = np.clip(now - self._local_t, 0.0, LOCAL_FRESH_S)[:, None]
+        p = np.where(use[:, None], p_local + v_local * age, p_global)
+        v = np.where(use[:, None], v_local, v_global)
         return p, v
 
     # ------------------------------------------------------------------ entry point
@@ -688,7 +691,7 @@ class SwarmFlight:
         )
         battery = snap.battery[rows]
         self._p_last, self._v_last = p, v
-        self._update_lost(snap.lost[rows])
+        self._update_lost(self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows]))
         self.send_mask[:] = False
         if self._flying:
             self._tick_flight(now, dt, p, v, battery, snap.landed_state[rows], snap.armed[rows])
@@ -697,6 +700,17 @@ class SwarmFlight:
         self._send_setpoints(now)
         if self.view is not None and getattr(self.view, "enabled", False):
             self._draw(now, p, v, battery, snap)
+
+    def _link_lost(
+        self, now: float, last_heartbeat: NDArray[np.float64], last_seen: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Heartbeat timeout, confirmed by silence: a lossy link that still delivers telemetry
+        (20 Hz) is not lost because three 1 Hz heartbeats in a row were dropped; a vehicle that
+        sends telemetry but no heartbeat at all for three timeouts is lost regardless."""
+        t = self.options.heartbeat_timeout_s
+        no_heartbeat = now - last_heartbeat > t
+        silent = now - last_seen > min(1.0, t)
+        return (no_heartbeat & silent) | (now - last_heartbeat > 3.0 * t)
 
     def _update_lost(self, lost: NDArray[np.bool_]) -> None:
         for i in np.flatnonzero(lost & (self.status != Status.LOST)):

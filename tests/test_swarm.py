@@ -1,0 +1,167 @@
+"""The ground station flying the emulator over loopback MAVLink: flavours, links, faults, scale.
+
+Each test boots a fresh ``sim_vehicle_stub.Emulator`` on OS-chosen ports and flies it with
+``SwarmFlight`` through the real link layer; results are judged from the recorded trajectories
+(``gcs.metrics.summarize``) and from the emulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.demo import DemoOptions, fly_demo_method
+from gcs.metrics import summarize
+from gcs.runlog import RunDirectory
+from gcs.scenario import load_scenario
+from gcs.scenario_random import random_crossing
+from gcs.sim import simulate
+from gcs.swarm import FlightOptions, Phase
+from sim_vehicle_stub.faults import FaultConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "missions" / "paper-scenario-1"
+TOLERANCE = 0.05
+
+
+def fly(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[no-untyped-def]
+    opts = DemoOptions(speedup=demo.pop("speedup", 10.0), **demo)
+    return asyncio.run(
+        fly_demo_method(
+            scenario, method, RunDirectory(tmp_path / method), opts, on_emulator=on_emulator
+        )
+    )
+
+
+def assert_matches_sim(result, scenario, method) -> dict:  # type: ignore[no-untyped-def]
+    flown = summarize(result.record)
+    ref = summarize(simulate(scenario, method))
+    assert flown["collisions"] == 0
+    for v, r in zip(flown["vehicles"], ref["vehicles"], strict=True):
+        assert v["arrived"], f"vehicle {v['sysid']} did not arrive"
+        for key in ("travel_time_s", "travel_distance_m"):
+            rel = abs(v[key] - r[key]) / r[key]
+            assert rel <= TOLERANCE, f"vehicle {v['sysid']} {key}: {100 * rel:.1f} % from sim"
+    return flown
+
+
+@pytest.mark.timeout(120)
+def test_ardupilot_guided_flight_matches_simulation(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    # boot_time > 0: arming is refused at first and the GCS must keep retrying
+    result = fly(scenario, "priority", tmp_path, flavor="ardupilot", boot_time_s=15.0)
+    assert result.record.extra["flavor"] == "ardupilot"
+    assert_matches_sim(result, scenario, "priority")
+
+
+@pytest.mark.timeout(120)
+def test_one_shared_udp_link_carries_every_sysid(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    seen: dict[str, int] = {}
+
+    def check(emulator, flight):  # type: ignore[no-untyped-def]
+        seen["links"] = len(flight.links)
+
+    result = fly(scenario, "priority", tmp_path, link="shared", boot_time_s=2.0, on_emulator=check)
+    assert seen["links"] == 1
+    assert_matches_sim(result, scenario, "priority")
+
+
+@pytest.mark.timeout(180)
+def test_twenty_drone_random_crossing_over_mavlink(tmp_path: Path) -> None:
+    scenario = random_crossing(20, seed=7)
+    result = fly(scenario, "priority", tmp_path, boot_time_s=2.0)
+    summary = summarize(result.record)
+    assert summary["collisions"] == 0
+    assert all(v["arrived"] for v in summary["vehicles"])
+    assert summary["min_separation_m"] > scenario.collision_distance_m
+
+
+@pytest.mark.timeout(120)
+def test_link_cut_vehicle_is_lost_and_avoided(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    victim = 3  # the water drone: top priority, crossing the others' routes
+    truth: dict[str, object] = {}
+
+    async def cut_when_flying(emulator, flight):  # type: ignore[no-untyped-def]
+        while flight.phase[0] is not Phase.FLYING:
+            await asyncio.sleep(0.01)
+        await flight.clock.sleep(4.0)
+        emulator.cut_link(1e6, sysid=victim)
+        while flight.phase[scenario.vehicles.index(_spec(scenario, victim))] is not Phase.LOST:
+            await asyncio.sleep(0.01)
+        truth["at_loss"] = emulator.state(victim).position_enu
+
+    result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, on_emulator=cut_when_flying)
+    assert result.lost == [victim]
+    summary = summarize(result.record)
+    assert summary["collisions"] == 0
+    for v in summary["vehicles"]:
+        assert v["arrived"] == (v["sysid"] != victim), v
+    # the others kept clear of where the lost vehicle really is
+    k = [s.sysid for s in scenario.vehicles].index(victim)
+    others = [i for i in range(len(scenario.vehicles)) if i != k]
+    last = result.record.p[-1, k]
+    gaps = np.linalg.norm(result.record.p[:, others] - last, axis=2)
+    assert np.nanmin(gaps) > scenario.collision_distance_m
+    assert truth["at_loss"] is not None
+
+
+def _spec(scenario, sysid):  # type: ignore[no-untyped-def]
+    return next(s for s in scenario.vehicles if s.sysid == sysid)
+
+
+@pytest.mark.timeout(150)
+def test_ten_percent_packet_loss_both_ways(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    faults = FaultConfig(loss_in_pct=10.0, loss_out_pct=10.0, seed=3)
+    result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, faults=faults)
+    summary = summarize(result.record)
+    assert summary["collisions"] == 0
+    assert all(v["arrived"] for v in summary["vehicles"])
+    assert result.lost == []
+    stats = next(iter(result.record.extra["link_stats"].values()))
+    assert stats["rx_packets"] > 0
+
+
+@pytest.mark.timeout(150)
+def test_priority_reload_in_flight_changes_who_yields(tmp_path: Path) -> None:
+    scenario_dir = tmp_path / "scenario"
+    shutil.copytree(PAPER, scenario_dir)
+    scenario = load_scenario(scenario_dir)
+    base = simulate(scenario, "priority")
+    base_pairs = {(int(i), int(j)) for _, i, j in base.extra["yield_pairs"]}
+    assert base_pairs, "the paper scenario has conflicts"
+    # invert the mission ranks: whoever had to give way now has right of way
+    ranks = scenario.ranks
+    top = max(ranks.values())
+    inverted = {m: top + 1 - r for m, r in ranks.items()}
+    lines = ["[ranks]"] + [f"{m} = {r}" for m, r in inverted.items()]
+
+    async def reload_when_flying(emulator, flight):  # type: ignore[no-untyped-def]
+        while flight.phase[0] is not Phase.FLYING:
+            await asyncio.sleep(0.01)
+        (scenario_dir / "priorities.toml").write_text("\n".join(lines) + "\n")
+        flight.request_priority_reload()  # what SIGHUP and `gcs priorities reload` trigger
+
+    result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, on_emulator=reload_when_flying)
+    assert any("priorities reloaded" in m for m in result.messages)
+    assert result.record.priority_rank.tolist() == [inverted[s.mission] for s in scenario.vehicles]
+    flown_pairs = {(int(i), int(j)) for _, i, j in result.record.extra["yield_pairs"]}
+    assert flown_pairs, "conflicts still happen after the reload"
+    assert flown_pairs != base_pairs
+    # at least one conflict resolved the other way round
+    assert any((j, i) in flown_pairs for i, j in base_pairs)
+    summary = summarize(result.record)
+    assert summary["collisions"] == 0
+
+
+def test_flight_options_reject_unknown_actions() -> None:
+    with pytest.raises(ValueError, match="at_target"):
+        FlightOptions(at_target="crash")
+    with pytest.raises(ValueError, match="rate_hz"):
+        FlightOptions(rate_hz=0)
