@@ -358,6 +358,8 @@ class UdpLink(Link):
             self.stats.rcvbuf_bytes = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
             if self.endpoint.kind == "udpin":
                 sock.bind((self.endpoint.host, self.endpoint.port))
+            else:  # resolve a host name once, not on every sendto
+                self.remote = (socket.gethostbyname(self.endpoint.host), self.endpoint.port)
             sock.setblocking(False)
         except OSError as exc:
             sock.close()
