@@ -1,0 +1,105 @@
+"""`sim-vehicle` as a separate process: it serves vehicles; bad options exit 2 with one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.emulator_client import command, connect, mavlink, recv, wait_peer
+from tests.netutil import free_port_block, free_tcp_port
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-c", "from sim_vehicle_stub.cli import main; main()"]
+
+
+def _start(*args: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+    )
+    assert proc.stdout is not None
+    lines = []
+    for line in proc.stdout:
+        lines.append(line.strip())
+        if line.strip() == "ready":
+            return proc
+    proc.wait(5)
+    raise AssertionError(f"sim-vehicle did not start: {lines} {proc.stderr.read()}")
+
+
+@pytest.mark.timeout(60)
+def test_cli_px4_vehicles_in_another_process() -> None:
+    base = free_port_block(2, "udp")
+    proc = _start("--count", "2", "--sysid-base", "5", "--base-port", str(base),
+                  "--boot-time", "0", "--speedup", "2", "--duration", "60")  # fmt: skip
+    try:
+        for k, sysid in enumerate((5, 6)):
+            conn = connect(f"udpin:127.0.0.1:{base + k}")
+            hb = recv(conn, "HEARTBEAT", 5.0)
+            assert hb is not None and hb.get_srcSystem() == sysid
+            assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+            assert wait_peer(conn)
+            result, _ = command(conn, sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            assert result == mavlink.MAV_RESULT_ACCEPTED
+            hb = recv(conn, "HEARTBEAT", 3.0, sysid=sysid,
+                      cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # fmt: skip
+            assert hb is not None
+            conn.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+@pytest.mark.timeout(60)
+def test_cli_ardupilot_scenario_over_tcp() -> None:
+    port = free_tcp_port()
+    proc = _start("--flavor", "ardupilot", "--scenario", str(ROOT / "missions/paper-scenario-1"),
+                  "--base-port", str(port), "--boot-time", "0", "--duration", "60")  # fmt: skip
+    try:
+        conn = connect(f"tcp:127.0.0.1:{port}")
+        hb = recv(conn, "HEARTBEAT", 5.0)
+        assert hb is not None and hb.get_srcSystem() == 1
+        assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTRA3, 2, 1)
+        batt = recv(conn, "BATTERY_STATUS", 3.0, sysid=1)
+        assert batt is not None and batt.battery_remaining == 10  # scenario: drone 1 at 10 %
+        conn.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--flavor", "inav"], "--flavor"),
+        (["--count", "0"], "--count"),
+        (["--count", "300"], "255"),
+        (["--speedup", "0"], "--speedup"),
+        (["--signing-key", "abc"], "--signing-key"),
+        (["--loss", "120"], "0..100"),
+        (["--cut", "5"], "--cut"),
+        (["--transport", "serial"], "--transport"),
+        (["--scenario", "/nonexistent/dir"], "/nonexistent/dir"),
+        (["--no-such-option"], "no-such-option"),
+    ],
+)
+def test_cli_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
+    proc = subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=ROOT, timeout=30)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "ready" not in proc.stdout
+
+
+def test_cli_malformed_scenario_names_file_and_field(tmp_path: Path) -> None:
+    bad = tmp_path / "scenario.toml"
+    bad.write_text('[origin]\nlat_deg = 47.0\nlon_deg = 8.0\nalt_m = 400.0\n'
+                   '[[vehicles]]\nsysid = 1\nstart = [0.0, "x", 0.5]\n')  # fmt: skip
+    proc = subprocess.run([*CLI, "--scenario", str(tmp_path)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=30)  # fmt: skip
+    assert proc.returncode == 2
+    assert str(bad) in proc.stderr and "'start'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,136 @@
+"""Telemetry rates and their control, parameters that change behaviour, simulated timestamps."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+
+from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
+from tests.emulator_client import (
+    command,
+    connect,
+    mavlink,
+    recv,
+    send_velocity_ned,
+    sim_sleep,
+    wait_peer,
+    wait_until,
+)
+from tests.netutil import free_udp_port
+
+HOME = (47.397742, 8.545594, 488.0)
+GPI = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+
+
+def _count(conn, msg_type: str, clock: SimClock, sim_seconds: float) -> int:
+    """Messages of one type received during a simulated interval."""
+    while conn.recv_match(blocking=False) is not None:
+        pass
+    n = 0
+    start = clock.now()
+    while clock.now() - start < sim_seconds:
+        msg = conn.recv_match(type=msg_type, blocking=True, timeout=0.05)
+        if msg is not None:
+            n += 1
+    return n
+
+
+@pytest.mark.timeout(60)
+def test_px4_default_rates_message_interval_request_message_and_sim_timestamps() -> None:
+    port = free_udp_port()
+    clock = SimClock(4.0)
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        # PX4 streams from boot: the listed set arrives without asking
+        wanted = {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT",
+                  "LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "GPS_RAW_INT",
+                  "HOME_POSITION", "SYSTEM_TIME"}  # fmt: skip
+        seen: set[str] = set()
+        assert wait_until(lambda: _drain_types(conn, seen) >= wanted, 8.0)
+        hb = recv(conn, "HEARTBEAT", 3.0, sysid=1)
+        assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        assert hb.system_status == mavlink.MAV_STATE_STANDBY
+
+        # 20 Hz asked -> about 20 Hz seen (in simulated time); then switched off
+        result, _ = command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, 50_000)
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        n = _count(conn, "GLOBAL_POSITION_INT", clock, 4.0)
+        assert 70 <= n <= 90
+        assert command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, -1)[0] == 0
+        assert _count(conn, "GLOBAL_POSITION_INT", clock, 1.0) <= 1
+
+        # time_boot_ms follows the simulated clock, not the wall clock
+        a = recv(conn, "ATTITUDE", 2.0, sysid=1)
+        sim_a = clock.now()
+        sim_sleep(clock, 4.0)
+        while conn.recv_match(blocking=False) is not None:
+            pass
+        b = recv(conn, "ATTITUDE", 2.0, sysid=1)
+        sim_b = clock.now()
+        assert (b.time_boot_ms - a.time_boot_ms) / 1000.0 == pytest.approx(sim_b - sim_a, abs=0.4)
+
+        # REQUEST_MESSAGE: ACK then the message; unknown ones are refused
+        result, _ = command(conn, 1, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)  # fmt: skip
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        ver = recv(conn, "AUTOPILOT_VERSION", 2.0, sysid=1)
+        assert ver is not None and ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        assert command(conn, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 9999)[0] in (
+            mavlink.MAV_RESULT_UNSUPPORTED, mavlink.MAV_RESULT_DENIED,
+        )  # fmt: skip
+        conn.close()
+
+
+def _drain_types(conn, seen: set[str]) -> set[str]:
+    while (msg := conn.recv_match(blocking=False)) is not None:
+        seen.add(msg.get_type())
+    return seen
+
+
+@pytest.mark.timeout(60)
+def test_px4_params_list_encoding_and_speed_limit_changes_flight() -> None:
+    port = free_udp_port()
+    clock = SimClock(3.0)
+    emu = Emulator([VehicleSetup(4, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        conn.mav.param_request_list_send(4, 1)
+        values = {}
+        total = None
+        while (m := recv(conn, "PARAM_VALUE", 1.0, sysid=4)) is not None:
+            values[m.param_id] = m
+            total = m.param_count
+            if len(values) == total:
+                break
+        assert total is not None and len(values) == total
+        assert {"MAV_SYS_ID", "COM_OF_LOSS_T", "MPC_XY_VEL_MAX", "COM_OBL_RC_ACT"} <= set(values)
+        sysid_param = values["MAV_SYS_ID"]
+        assert sysid_param.param_type == mavlink.MAV_PARAM_TYPE_INT32
+        assert struct.unpack("<i", struct.pack("<f", sysid_param.param_value))[0] == 4  # bytewise
+
+        # MPC_XY_VEL_MAX caps what offboard velocity setpoints can ask
+        conn.mav.param_set_send(4, 1, b"MPC_XY_VEL_MAX", 2.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        echo = recv(
+            conn, "PARAM_VALUE", 2.0, sysid=4, cond=lambda m: m.param_id == "MPC_XY_VEL_MAX"
+        )
+        assert echo is not None and echo.param_value == pytest.approx(2.0)
+        assert command(conn, 4, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        for _ in range(5):
+            send_velocity_ned(conn, 4, 0.0, 0.0, -1.0)
+            sim_sleep(clock, 0.1)
+        assert command(conn, 4, mavlink.MAV_CMD_DO_SET_MODE, 1, 6)[0] == 0
+        for _ in range(20):
+            send_velocity_ned(conn, 4, 0.0, 0.0, -1.0)
+            sim_sleep(clock, 0.1)
+        for _ in range(30):
+            send_velocity_ned(conn, 4, 8.0, 0.0, 0.0)
+            sim_sleep(clock, 0.1)
+        vn = emu.state(4).velocity_enu[1]
+        assert vn == pytest.approx(2.0, abs=0.1)
+        conn.close()
