@@ -1,0 +1,84 @@
+"""LinkHub on a real loopback socket: one tick of setpoints for many vehicles behind one link,
+and the GCS heartbeat on every link."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.frames import Origin
+from gcs.link.connection import VELOCITY_ONLY_TYPE_MASK, LinkHub
+from sim_vehicle_stub.clock import SimClock
+from tests.linkutil import VehicleSide, heartbeat
+from tests.netutil import LOOPBACK, free_udp_port
+
+
+def _drain(sock: socket.socket) -> list:
+    parser = mavlink.MAVLink(None)
+    out = []
+    sock.settimeout(0.3)
+    while True:
+        try:
+            data = sock.recv(65536)
+        except TimeoutError:
+            return out
+        out += parser.parse_buffer(data) or []
+
+
+def test_one_tick_sends_one_velocity_setpoint_per_vehicle_in_ned() -> None:
+    n = 120
+
+    async def run() -> list:
+        port = free_udp_port()
+        router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # many sysids, one address
+        router.bind((LOOPBACK, 0))
+        router.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        async with LinkHub(Origin(47.4, 8.5, 488.0), clock=SimClock(1.0)) as hub:
+            await hub.add_link(f"udpin:{LOOPBACK}:{port}")
+            for sysid in range(1, n + 1):
+                router.sendto(VehicleSide(sysid=sysid).pack(heartbeat()), (LOOPBACK, port))
+            found = await hub.wait_for_vehicles(n, timeout_s=5)
+            await asyncio.to_thread(_drain, router)  # GCS heartbeats so far
+            by_sysid = sorted(found, key=lambda v: v.sysid)
+            v_ned = np.array([[0.01 * s, -0.02 * s, 0.5] for s in range(1, n + 1)])
+            hub.send_velocity_ned(by_sysid, v_ned)
+            got = await asyncio.to_thread(_drain, router)
+            snap = hub.snapshot()
+            assert snap.n == n
+        router.close()
+        return got
+
+    msgs = [m for m in asyncio.run(run()) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert sorted(m.target_system for m in msgs) == list(range(1, n + 1))
+    for m in msgs:
+        s = m.target_system
+        assert m.type_mask == VELOCITY_ONLY_TYPE_MASK and m.coordinate_frame == 1  # LOCAL_NED
+        assert (m.vx, m.vy, m.vz) == tuple(np.float32([0.01 * s, -0.02 * s, 0.5]).tolist())
+        assert m.get_srcSystem() == 255
+
+
+def test_gcs_heartbeat_goes_out_on_every_link_at_1_hz_clock_time() -> None:
+    async def run() -> list[list]:
+        socks = []
+        async with LinkHub(clock=SimClock(10.0)) as hub:
+            for _ in range(2):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind((LOOPBACK, 0))
+                socks.append(s)
+                await hub.add_link(f"udpout:{LOOPBACK}:{s.getsockname()[1]}")
+            t0 = hub.now()
+            while hub.now() - t0 < 5.0:  # 5 simulated seconds, 0.5 s of wall time
+                await asyncio.sleep(0.01)
+        got = [await asyncio.to_thread(_drain, s) for s in socks]
+        for s in socks:
+            s.close()
+        return got
+
+    per_link = asyncio.run(run())
+    for msgs in per_link:
+        beats = [m for m in msgs if m.get_type() == "HEARTBEAT"]
+        assert 2 <= len(beats) <= 7  # periodic, and never faster than 1 Hz of clock time
+        assert all(b.type == mavlink.MAV_TYPE_GCS for b in beats)
