@@ -1,0 +1,231 @@
+"""`gcs fly` as a separate process against an emulator: signals, bad input, the tlog after a kill.
+
+The emulator runs on its own event loop thread in the test process (so its ground truth can be
+checked); the ground station is the real console entry point in a child process, signalled the
+way an operator would (Ctrl-C = SIGINT, SIGHUP via `gcs priorities reload`, SIGKILL).
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from gcs.demo import emulator_setups
+from gcs.scenario import load_scenario
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import Emulator
+from tests.netutil import free_port_block, free_udp_port
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "missions" / "paper-scenario-1"
+SPEEDUP = 4.0
+GCS_FLY = [sys.executable, "-m", "gcs.cli", "fly"]
+
+
+class GcsProcess:
+    """A `gcs fly` child process whose stderr is collected line by line in the background."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs.cli", "fly", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, text: str, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(text in ln for ln in self.lines):
+                return
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"never saw {text!r}; stderr so far: {self.lines}")
+
+    def finish(self, timeout_s: float = 60.0) -> int:
+        rc = self.proc.wait(timeout_s)
+        self._reader.join(5.0)
+        return rc
+
+
+@pytest.fixture
+def scenario_dir(tmp_path: Path) -> Path:
+    target = tmp_path / "scenario"
+    shutil.copytree(PAPER, target)
+    return target
+
+
+@pytest.fixture
+def emulator(scenario_dir: Path) -> Iterator[tuple[Emulator, list[str]]]:
+    scenario = load_scenario(scenario_dir)
+    n = len(scenario.vehicles)
+    base = free_port_block(n, "udp")
+    emu = Emulator(
+        emulator_setups(scenario),
+        flavor="px4",
+        transport="udp",
+        base_port=base,
+        clock=SimClock(SPEEDUP),
+        boot_time_s=1.0,
+        ref=(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m),
+    )
+    runner = emu.run_in_thread()
+    try:
+        yield emu, [f"udpin:127.0.0.1:{base + k}" for k in range(n)]
+    finally:
+        runner.stop()
+
+
+def _connect_args(urls: list[str]) -> list[str]:
+    out: list[str] = []
+    for url in urls:
+        out += ["--connect", url]
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_sigint_mid_flight_leaves_every_vehicle_holding_or_landed(
+    emulator: tuple[Emulator, list[str]], scenario_dir: Path, tmp_path: Path
+) -> None:
+    emu, urls = emulator
+    run = tmp_path / "run"
+    gcs = GcsProcess(
+        [str(scenario_dir), *_connect_args(urls), "--speedup", str(SPEEDUP), "--out", str(run)]
+    )
+    gcs.wait_for("flying priority")
+    # a priority reload through the CLI command reaches the running flight
+    (scenario_dir / "priorities.toml").write_text(
+        "[ranks]\nwater = 3\nmedicine = 3\nfood = 1\nclothes = 2\nmonitoring = 2\n"
+    )
+    reload = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "priorities", "reload", "--pid", str(gcs.proc.pid)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert reload.returncode == 0, reload.stderr
+    gcs.wait_for("priorities reloaded")
+    airborne = [s for s in emu.states() if not s.landed]
+    assert airborne, "the interrupt must come while vehicles fly"
+    gcs.proc.send_signal(signal.SIGINT)
+    rc = gcs.finish()
+    assert rc == 1, gcs.lines  # the mission did not complete
+    for state in emu.states():
+        assert state.landed or state.mode in ("AUTO.LOITER", "AUTO.LAND"), state
+        assert state.mode != "OFFBOARD", state
+    assert (run / "summary.json").exists()
+    assert (run / "priority.tlog").stat().st_size > 0
+
+
+@pytest.mark.timeout(120)
+def test_sigkill_mid_flight_leaves_a_readable_tlog(
+    emulator: tuple[Emulator, list[str]], scenario_dir: Path, tmp_path: Path
+) -> None:
+    _emu, urls = emulator
+    run = tmp_path / "run"
+    gcs = GcsProcess(
+        [str(scenario_dir), *_connect_args(urls), "--speedup", str(SPEEDUP), "--out", str(run)]
+    )
+    gcs.wait_for("flying priority")
+    time.sleep(0.5)
+    gcs.proc.send_signal(signal.SIGKILL)
+    gcs.finish()
+    log = mavutil.mavlink_connection(str(run / "priority.tlog"))
+    counts: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    assert "BAD_DATA" not in counts
+    assert counts.get("GLOBAL_POSITION_INT", 0) > 20
+    assert counts.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 20
+    assert not (run / "summary.json").exists()
+
+
+def test_missing_vehicle_exits_2(tmp_path: Path) -> None:
+    port = free_udp_port()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs.cli",
+            "fly",
+            str(PAPER),
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--discovery-timeout",
+            "1",
+            "--out",
+            str(tmp_path / "run"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert "sent no HEARTBEAT" in proc.stderr and "1 (clothes)" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "url", ["udpin:127.0.0.1", "carrier-pigeon:1.2.3.4:5", "tcp:127.0.0.1:99999"]
+)
+def test_malformed_connection_string_exits_2_and_sends_nothing(url: str, tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
+        listener.bind(("127.0.0.1", 0))
+        port = listener.getsockname()[1]
+        # a valid link first: if the GCS opened links before checking all of them, its
+        # heartbeat would reach this socket
+        proc = subprocess.run(
+            [
+                *GCS_FLY,
+                str(PAPER),
+                "--connect",
+                f"udpout:127.0.0.1:{port}",
+                "--connect",
+                url,
+                "--out",
+                str(tmp_path / "run"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        listener.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            listener.recv(4096)
+    assert proc.returncode == 2
+    err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and url in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_priorities_reload_unknown_pid_exits_2() -> None:
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "priorities", "reload", "--pid", str(dead.pid)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode == 2
+    assert "no such process" in proc.stderr
