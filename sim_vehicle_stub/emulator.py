@@ -384,6 +384,7 @@ class Emulator:
             return
         silent = self.faults.silent_sysids
         batches: dict[int, list[Any]] = defaultdict(list)
+        built = 0
         for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
             ap = self.autopilots[i]
             if silent and ap.sysid in silent:
@@ -391,7 +392,8 @@ class Emulator:
             msg = BUILDERS[STREAMABLE[k]](ap, now)
             if msg is not None:
                 batches[i].append(msg)
-        self.stats.telemetry_messages += int(rows.size)
+                built += 1
+        self.stats.telemetry_messages += built
         for i, msgs in batches.items():
             self._send(self.autopilots[i], msgs)
 
