@@ -161,3 +161,34 @@ def test_garbage_and_truncated_packets_counted_skipped_vehicle_keeps_flying() ->
 def _int_as_float(value: int) -> float:
     """PX4 puts int32 parameter values bytewise into PARAM_SET's float field."""
     return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+@pytest.mark.timeout(30)
+def test_latency_delays_replies_and_duplication_repeats_packets() -> None:
+    port = free_udp_port()
+    clock = SimClock(2.0)
+    faults = FaultConfig(latency_s=0.4, jitter_s=0.1, duplicate_pct=100.0)
+    emu = Emulator(
+        [VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock, faults=faults
+    )
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        # every outgoing datagram arrives twice: the same sequence numbers show up twice
+        seqs = []
+        while len(seqs) < 6:
+            hb = recv(conn, "HEARTBEAT", 3.0, sysid=1)
+            assert hb is not None
+            seqs.append(hb.get_seq())
+        assert len(set(seqs)) <= len(seqs) // 2
+        # a command's ACK takes at least the latency both ways (simulated seconds)
+        while conn.recv_match(blocking=False) is not None:
+            pass
+        sent = clock.now()
+        conn.mav.command_long_send(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+        ack = recv(conn, "COMMAND_ACK", 5.0, sysid=1)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert clock.now() - sent >= 0.8
+        conn.close()
