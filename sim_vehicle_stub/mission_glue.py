@@ -19,6 +19,7 @@ autopilot only keeps its three hooks (``mission_handle``, ``mission_command``,
 
 from __future__ import annotations
 
+import logging
 import math
 import types
 from typing import Any
@@ -37,7 +38,8 @@ from sim_vehicle_stub.autopilot import (
 from sim_vehicle_stub.mission import FlightLimits, VehicleMission
 
 COMPID = 1
-PX4_MISSION_CURRENT_PERIOD_S = 1.0  # PX4 streams MISSION_CURRENT at about 1 Hz
+log = logging.getLogger("sim_vehicle_stub.mission")
+PX4_MISSION_CURRENT_PERIOD_S = 1.0  # the emulated PX4 streams MISSION_CURRENT at 1 Hz
 
 
 def _mission_mode(ap: Autopilot) -> int:
@@ -77,7 +79,8 @@ def attach(ap: Autopilot) -> None:
     home = tuple(float(v) for v in ap.world.home_geodetic[ap.index])
     vm = VehicleMission(ap.sysid, COMPID, ap.flavor, home)  # type: ignore[arg-type]
     ap.mission = vm
-    state: dict[str, float] = {"last_current_s": -math.inf}
+    state: dict[str, float] = {"last_current_s": -math.inf, "errors": 0}
+    ap.mission_errors = state  # type: ignore[attr-defined]
 
     def mission_handle(self: Autopilot, msg: Any, now: float) -> list[Any]:
         return vm.handle(msg, now)
@@ -97,7 +100,14 @@ def attach(ap: Autopilot) -> None:
         return int(result)
 
     def mission_tick(self: Autopilot, now: float, out: list[Any]) -> None:
-        step = vm.update(now, _position_ned_from_home(self), self.landed)
+        try:
+            step = vm.update(now, _position_ned_from_home(self), self.landed)
+        except Exception:  # a mission bug must not stop the vehicle: hold and say so
+            log.exception("vehicle %d: mission executor failed; holding", self.sysid)
+            state["errors"] += 1
+            vm.stop()
+            self.enter_hold_mode()
+            return
         v = step.velocity_ned
         self.world.follow_velocity(self.index, np.array([v[1], v[0], -v[2]]))
         out.extend(step.messages)
@@ -114,6 +124,14 @@ def attach(ap: Autopilot) -> None:
 
     def tick(now: float) -> list[Any]:
         out = base_tick(now)
+        try:
+            _mission_housekeeping(now, out)
+        except Exception:  # counted and logged, never fatal to the emulator loop
+            log.exception("vehicle %d: mission housekeeping failed", ap.sysid)
+            state["errors"] += 1
+        return out
+
+    def _mission_housekeeping(now: float, out: list[Any]) -> None:
         if vm.executor.active and ap.phase != Phase.MISSION:
             vm.stop()  # a mode change or failsafe took over
         if (
@@ -130,7 +148,6 @@ def attach(ap: Autopilot) -> None:
         if now - state["last_current_s"] >= period:
             state["last_current_s"] = now
             out.append(vm.mission_current_message())
-        return out
 
     ap.mission_handle = types.MethodType(mission_handle, ap)  # type: ignore[method-assign]
     ap.mission_command = types.MethodType(mission_command, ap)  # type: ignore[method-assign]
