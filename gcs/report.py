@@ -65,6 +65,7 @@ _FIGURE_CAPTIONS = {
     "side_views": "Side views (z, x) and (z, y)",
     "altitude": "Altitude over time",
     "speed": "Speed over time",
+    "separation": "Distance to the nearest drone over time (safe and collision distance)",
     "travel_bars": "Travel vs real time and travel vs real distance per drone",
 }
 

@@ -31,6 +31,7 @@ from gcs.metrics import RunRecord
 
 _TAB10 = plt.get_cmap("tab10").colors
 _APPROACH_COLOUR = "black"  # no drone is black (tab10 has no black)
+_COLLISION_COLOUR = "#b00000"
 _APPROACH_LIMIT = 40  # label at most this many close approaches per axes (the rest: markers)
 
 
@@ -213,6 +214,59 @@ def fig_speed(record: RunRecord) -> Figure:
     return _time_series(record, speed, "Speed over time", "speed (m/s)")
 
 
+def nearest_neighbour_distance(record: RunRecord) -> np.ndarray:
+    """(T, N) distance from each drone to its nearest other drone (NaN if unobserved or
+    alone), computed in time chunks so big swarms stay within memory."""
+    t_count, n = record.p.shape[:2]
+    out = np.full((t_count, n), np.nan)
+    if n < 2:
+        return out
+    chunk = max(1, 4_000_000 // (n * n))
+    eye = np.eye(n, dtype=bool)
+    for a in range(0, t_count, chunk):
+        p = record.p[a : a + chunk]
+        d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=3)
+        d[:, eye] = np.inf
+        d = np.where(np.isnan(d), np.inf, d)  # an unobserved drone is nobody's neighbour
+        best = d.min(axis=2)
+        out[a : a + chunk] = np.where(np.isfinite(best), best, np.nan)
+    return out
+
+
+def fig_separation(record: RunRecord) -> Figure:
+    """Each drone's distance to its nearest neighbour over time, against the safe and the
+    collision distance (the paper shows none; a swarm flight is judged by it)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    nn = nearest_neighbour_distance(record)
+    for i, sysid in enumerate(record.sysid.tolist()):
+        ax.plot(
+            record.t,
+            nn[:, i],
+            color=drone_colour(sysid),
+            label=drone_label(sysid, record.mission[i]),
+        )
+    if record.t.size:
+        ax.hlines(
+            [record.safe_distance_m, record.collision_distance_m],
+            record.t[0],
+            record.t[-1],
+            colors=["black", _COLLISION_COLOUR],
+            linestyles=["dashed", "solid"],
+            gid="thresholds",
+            label=(
+                f"safe {record.safe_distance_m:g} m, collision {record.collision_distance_m:g} m"
+            ),
+        )
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("distance to nearest drone (m)")
+    ax.set_title(_title("Separation over time", record))
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    _legend(ax, record.n)
+    fig.tight_layout()
+    return fig
+
+
 def _paired_bars(
     ax: Axes,
     sysids: Sequence[int],
@@ -357,5 +411,6 @@ def run_figures(
         "side_views": fig_side_views(record, approaches),
         "altitude": fig_altitude(record),
         "speed": fig_speed(record),
+        "separation": fig_separation(record),
         "travel_bars": fig_travel_bars(record, vehicles),
     }

@@ -9,8 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_report_synth import ORIGIN, straight_run
+from test_report_synth import HEAD_ON, ORIGIN, straight_run
+from typer.testing import CliRunner
 
+from gcs.cli import app
 from gcs.tlog import write_record_tlog
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -70,21 +72,39 @@ def test_report_on_a_lone_tlog_of_a_killed_run(run_dir: Path, tmp_path: Path) ->
     page = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
     assert 'id="flight_paths_3d"' in page
     assert "truncated tail" in page
+    assert 'id="comparison"' not in page  # one method: no comparison
     assert not (tmp_path / "rep" / "comparison.png").exists()
 
 
-@pytest.mark.parametrize("kind", ["missing", "not-a-tlog", "empty-dir"])
-def test_bad_input_exits_2_with_one_line(tmp_path: Path, kind: str) -> None:
-    if kind == "missing":
-        target = tmp_path / "nope.tlog"
-    elif kind == "not-a-tlog":
-        target = tmp_path / "mission.tlog"
-        target.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.0\t8.0\t10\t1\n")
-    else:
-        target = tmp_path / "run"
-        target.mkdir()
+def _one_line_error(stderr: str, target: Path) -> None:
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and str(target) in lines[0], stderr
+
+
+def test_missing_run_exits_2_with_one_line(tmp_path: Path) -> None:
+    target = tmp_path / "nope.tlog"
     res = gcs("report", str(target))
     assert res.returncode == 2
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(target) in lines[0], res.stderr
-    assert not (tmp_path / "report").exists() and not list(tmp_path.glob("*_report"))
+    _one_line_error(res.stderr, target)
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.parametrize("kind", ["not-a-tlog", "empty-dir", "bad-summary"])
+def test_bad_input_exits_2_with_one_line(tmp_path: Path, kind: str) -> None:
+    """In-process (same CLI code, no interpreter start-up) to keep the suite fast."""
+    if kind == "not-a-tlog":
+        target = tmp_path / "mission.tlog"
+        target.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.0\t8.0\t10\t1\n")
+        culprit = target
+    elif kind == "empty-dir":
+        target = culprit = tmp_path / "run"
+        target.mkdir()
+    else:
+        target = tmp_path / "run"
+        write_record_tlog(straight_run(vehicles=HEAD_ON), target / "priority.tlog", ORIGIN)
+        culprit = target / "summary.json"
+        culprit.write_text('{"scenario": "x",\n "runs": [}')
+    res = CliRunner().invoke(app, ["report", str(target)])
+    assert res.exit_code == 2
+    _one_line_error(res.stderr, culprit)
+    assert not list(tmp_path.rglob("report*")) and not list(tmp_path.glob("*_report"))

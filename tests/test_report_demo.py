@@ -84,7 +84,15 @@ def test_ground_station_record_gives_the_whole_report(
     """What `gcs demo --plots DIR` does with the flight's own record."""
     _, gcs_run, record = flown
     page = write_report({"priority": record}, tmp_path).read_text(encoding="utf-8")
-    for key in ("paths_3d", "top_view", "side_views", "altitude", "speed", "travel_bars"):
+    for key in (
+        "paths_3d",
+        "top_view",
+        "side_views",
+        "altitude",
+        "speed",
+        "separation",
+        "travel_bars",
+    ):
         assert f'<figure id="priority_{key}">' in page
         assert (tmp_path / f"priority_{key}.png").is_file()
     reported = json.loads((tmp_path / "report_summary.json").read_text())

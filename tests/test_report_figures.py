@@ -29,6 +29,7 @@ PANELS = {  # figure -> titles of its axes (method appended), in order
     "side_views": ["Side view (z, x)", "Side view (z, y)"],
     "altitude": ["Altitude over time"],
     "speed": ["Speed over time"],
+    "separation": ["Separation over time"],
     "travel_bars": ["Travel vs real time", "Travel vs real distance"],
 }
 PATH_FIGURES = ("paths_3d", "top_view", "side_views")
@@ -67,6 +68,21 @@ def test_every_run_figure_has_its_panels_lines_and_labels(classic: object) -> No
     assert figs["paths_3d"].axes[0].get_zlabel() == "z up (m)"
     assert figs["altitude"].axes[0].get_ylabel() == "altitude z (m)"
     assert figs["speed"].axes[0].get_xlabel() == "time (s)"
+    sep = figs["separation"].axes[0]
+    thresholds = [c for c in sep.collections if c.get_gid() == "thresholds"]
+    assert len(thresholds) == 1 and len(thresholds[0].get_segments()) == 2
+    _close_all()
+
+
+def test_separation_figure_shows_each_drones_nearest_neighbour() -> None:
+    rec = straight_run("classic", vehicles=HEAD_ON)  # 4 m apart, closing at 1 m/s
+    sep = run_figures(rec, summarize(rec)["vehicles"])["separation"].axes[0]
+    both = [line.get_ydata() for line in sep.lines]
+    assert len(both) == 2
+    np.testing.assert_allclose(both[0], both[1])  # a pair: each is the other's neighbour
+    expected = np.linalg.norm(rec.p[:, 0] - rec.p[:, 1], axis=1)
+    np.testing.assert_allclose(both[0], expected)
+    assert float(np.min(both[0])) == pytest.approx(summarize(rec)["min_separation_m"])
     _close_all()
 
 
@@ -182,11 +198,3 @@ def test_write_report_embeds_every_figure_and_table(
     summary = json.loads((tmp_path / "out" / "report_summary.json").read_text())
     assert set(summary["runs"]) == {"classic", "priority"}
     assert len(summary["runs"]["classic"]["vehicles"]) == 5
-
-
-def test_single_method_report_has_no_comparison(tmp_path: Path, priority: object) -> None:
-    html_path = write_report({"priority": priority}, tmp_path)
-    page = html_path.read_text(encoding="utf-8")
-    assert 'id="priority_paths_3d"' in page
-    assert 'id="comparison"' not in page
-    assert not (tmp_path / "comparison.png").exists()

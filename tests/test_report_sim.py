@@ -15,7 +15,15 @@ from gcs.sim import simulate
 from gcs.tlog import read_tlog, write_record_tlog
 
 ROOT = Path(__file__).resolve().parent.parent
-RUN_FIGURES = ("paths_3d", "top_view", "side_views", "altitude", "speed", "travel_bars")
+RUN_FIGURES = (
+    "paths_3d",
+    "top_view",
+    "side_views",
+    "altitude",
+    "speed",
+    "separation",
+    "travel_bars",
+)
 
 
 @pytest.fixture(scope="module")
