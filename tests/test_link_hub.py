@@ -82,3 +82,51 @@ def test_gcs_heartbeat_goes_out_on_every_link_at_1_hz_clock_time() -> None:
         beats = [m for m in msgs if m.get_type() == "HEARTBEAT"]
         assert 2 <= len(beats) <= 7  # periodic, and never faster than 1 Hz of clock time
         assert all(b.type == mavlink.MAV_TYPE_GCS for b in beats)
+
+
+def test_telemetry_request_falls_back_to_request_data_stream_when_intervals_are_refused() -> None:
+    """A scripted vehicle (real MAVLink on a socket) that refuses SET_MESSAGE_INTERVAL."""
+
+    async def run() -> tuple[bool, set[int], list[int]]:
+        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        vehicle.bind((LOOPBACK, 0))
+        vehicle.setblocking(False)
+        side = VehicleSide(sysid=1)
+        parser = mavlink.MAVLink(None)
+        streams: set[int] = set()
+        refused: list[int] = []
+        loop = asyncio.get_running_loop()
+        async with LinkHub(clock=SimClock(1.0)) as hub:
+            port = free_udp_port()
+            await hub.add_link(f"udpin:{LOOPBACK}:{port}")
+            vehicle.sendto(
+                side.pack(heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)), (LOOPBACK, port)
+            )
+            (v,) = await hub.wait_for_vehicles(1, timeout_s=5)
+            task = asyncio.create_task(hub.request_telemetry(v, 10.0))
+            while True:  # until the request is over and nothing more arrives
+                try:
+                    data = await asyncio.wait_for(loop.sock_recv(vehicle, 4096), 0.3)
+                except TimeoutError:
+                    if task.done():
+                        break
+                    continue
+                for m in parser.parse_buffer(data) or []:
+                    if m.get_type() == "COMMAND_LONG":
+                        refused.append(int(m.param1))
+                        ack = mavlink.MAVLink_command_ack_message(
+                            m.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0, 255, 190
+                        )
+                        vehicle.sendto(side.pack(ack), (LOOPBACK, port))
+                    elif m.get_type() == "REQUEST_DATA_STREAM":
+                        assert m.req_message_rate == 10 and m.start_stop == 1
+                        streams.add(m.req_stream_id)
+            ok = await task
+        vehicle.close()
+        return ok, streams, refused
+
+    ok, streams, refused = asyncio.run(run())
+    assert not ok
+    assert mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in refused
+    assert mavlink.MAV_DATA_STREAM_POSITION in streams
+    assert mavlink.MAV_DATA_STREAM_EXTENDED_STATUS in streams
