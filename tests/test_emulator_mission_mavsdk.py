@@ -132,3 +132,40 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_raw_on_px4() -> None:
     assert abs(float(enu[2]) - last.z) < 0.3
     assert state.armed and not state.landed
     assert r["server"].mission_complete
+
+
+async def _set_current_and_clear() -> dict:
+    port = free_udp_port()
+    emulator = Emulator(
+        [VehicleSetup(1, *HOME)], flavor="px4", base_port=port, clock=SimClock(SPEEDUP)
+    )
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    out: dict = {}
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        async with emulator:
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            mission = MissionRawAsync(system)
+            server = emulator.autopilot(1).mission.server
+            await mission.upload_mission(MISSION)
+            await mission.set_current_mission_item(2)  # MAVSDK waits for MISSION_CURRENT == 2
+            out["current"] = server.current_seq
+            out["marked"] = [i.current for i in await mission.download_mission()]
+            await mission.clear_mission()
+            out["after_clear"] = await mission.download_mission()
+            try:
+                await mission.start_mission()
+                out["start"] = "accepted"
+            except Exception as exc:  # MissionRawError(DENIED): nothing to fly
+                out["start"] = repr(exc)
+    return out
+
+
+@pytest.mark.timeout(60)
+def test_mavsdk_set_current_item_and_clear_mission_on_px4() -> None:
+    r = asyncio.run(_set_current_and_clear())
+    assert r["current"] == 2
+    assert r["marked"] == [0, 0, 1, 0]
+    assert r["after_clear"] == []
+    assert "DENIED" in r["start"]
