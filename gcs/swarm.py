@@ -284,6 +284,15 @@ class SwarmFlight:
         self._lost_ever: list[int] = []
         self._fenced_ever: list[int] = []
         self._timed_out = False
+        self._flight_tick0 = 0
+        self._flight_late0 = 0
+        self._flight_wall0 = 0.0
+        self._flight_cpu0 = 0.0
+        self._flight_wall_s = 0.0
+        self._flight_cpu_s = 0.0
+        self._flight_ticks = 0
+        self._flight_late = 0
+        self.setpoints_sent = 0
         self._stopping: list[int] = []  # vehicles being told to hold/land at a stop
         self._hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
         self._stream_since: dict[int, float] = {}
@@ -627,6 +636,11 @@ class SwarmFlight:
     def _begin_flight(self) -> None:
         self._t_start = self.clock.now()
         self._flying = True
+        self._flight_tick0 = len(self._tick_ms)
+        self._flight_late0 = self.late_ticks
+        self._flight_wall0 = time.monotonic()
+        self._flight_cpu0 = time.process_time()
+        self.setpoints_sent = 0
         for i in range(self.n):
             self.phase[i] = Phase.FLYING
         self._say(f"all {self.n} vehicles on their start points: flying {self.method}")
@@ -815,6 +829,8 @@ class SwarmFlight:
         idx = np.flatnonzero(self.send_mask)
         if idx.size == 0:
             return
+        if self._flying:
+            self.setpoints_sent += int(idx.size)
         ned = enu_to_ned(self.v_sp[idx])
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         per_link: dict[int, list[tuple[Any, int | None]]] = {}
@@ -921,6 +937,11 @@ class SwarmFlight:
     # ------------------------------------------------------------------ stop
     async def _finish(self) -> None:
         """Let pending land/hold commands complete; on a stop or timeout hold, then land."""
+        if self._flying:
+            self._flight_wall_s = time.monotonic() - self._flight_wall0
+            self._flight_cpu_s = time.process_time() - self._flight_cpu0
+            self._flight_ticks = len(self._tick_ms) - self._flight_tick0
+            self._flight_late = self.late_ticks - self._flight_late0
         if self._stop_requested or self._timed_out:
             self._note(
                 "stopping: every vehicle told to hold"
@@ -1005,6 +1026,22 @@ class SwarmFlight:
             t, p, v = np.zeros(0), np.zeros((0, n, 3)), np.zeros((0, n, 3))
             b, y = np.zeros((0, n)), np.zeros((0, n), dtype=bool)
         tick_ms = np.array(self._tick_ms)
+        flight_ms = tick_ms[self._flight_tick0 : self._flight_tick0 + self._flight_ticks]
+        sim_s = self._flight_wall_s * self.clock.speedup
+        flight = {
+            "ticks": int(flight_ms.size),
+            "late_ticks": self._flight_late,
+            "tick_ms_p50": float(np.percentile(flight_ms, 50)) if flight_ms.size else None,
+            "tick_ms_p99": float(np.percentile(flight_ms, 99)) if flight_ms.size else None,
+            "tick_ms_max": float(flight_ms.max()) if flight_ms.size else None,
+            "wall_s": self._flight_wall_s,
+            "cpu_pct": 100.0 * self._flight_cpu_s / self._flight_wall_s
+            if self._flight_wall_s
+            else None,
+            "setpoint_hz_per_vehicle": (
+                self.setpoints_sent / (sim_s * self.n) if sim_s > 0 else None
+            ),
+        }
         link_stats = {str(ln.endpoint): ln.stats.as_dict() for ln in self.links}
         record = RunRecord(
             scenario=self.scenario.name,
@@ -1034,6 +1071,7 @@ class SwarmFlight:
                 "late_ticks": self.late_ticks,
                 "tick_ms_p50": float(np.percentile(tick_ms, 50)) if tick_ms.size else None,
                 "tick_ms_p99": float(np.percentile(tick_ms, 99)) if tick_ms.size else None,
+                "flight_phase": flight,
                 "lost": list(self._lost_ever),
                 "fenced": list(self._fenced_ever),
                 "stopped": self._stop_requested,

@@ -1,0 +1,156 @@
+"""How far does the ground station scale? The GCS flies N emulated vehicles at 20 Hz, real time.
+
+The emulator runs as separate `sim-vehicle` processes (one shared-UDP link of at most 250
+vehicles each, so above 255 vehicles the GCS holds several links, each its own sysid space);
+this process runs only the ground station. For each N the swarm is brought up (OFFBOARD, arm,
+climb) and then flown for ``--duration`` seconds of a random crossing; the figures cover that
+flight phase only:
+
+- setpoint rate reached per vehicle (Hz; 20 means no tick skipped anybody),
+- p50 / p99 / max tick time (wall ms of work per control tick),
+- late ticks (a tick whose work ran into the next one),
+- GCS CPU % (process time / wall time of this process).
+
+Target: 200 vehicles at 20 Hz with p99 tick < 25 ms and no late ticks.
+
+    python benchmarks/gcs_scale.py                  # N = 10 50 100 200 500
+    python benchmarks/gcs_scale.py --sizes 200 --duration 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from gcs.demo import close_links
+from gcs.link.transport import open_link
+from gcs.scenario import Scenario, save_scenario
+from gcs.scenario_random import random_crossing
+from gcs.swarm import FlightOptions, SwarmFlight
+from sim_vehicle_stub.clock import SimClock
+
+PER_LINK = 250
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def split_links(scenario: Scenario) -> tuple[Scenario, list[Scenario]]:
+    """The GCS scenario (sysid 255*k + j for vehicle j of link k) and one per emulator."""
+    vehicles = scenario.vehicles
+    chunks = [vehicles[k : k + PER_LINK] for k in range(0, len(vehicles), PER_LINK)]
+    gcs_vehicles = []
+    per_link = []
+    for k, chunk in enumerate(chunks):
+        local = [replace(v, sysid=j + 1) for j, v in enumerate(chunk)]
+        per_link.append(replace(scenario, vehicles=local))
+        gcs_vehicles += [replace(v, sysid=255 * k + j + 1) for j, v in enumerate(chunk)]
+    return replace(scenario, vehicles=gcs_vehicles), per_link
+
+
+def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name("sim-vehicle")),
+            "--scenario",
+            str(scenario_dir),
+            "--flavor",
+            "px4",
+            "--transport",
+            "shared-udp",
+            "--base-port",
+            str(port),
+            "--boot-time",
+            "1",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.strip() == "ready":
+            return proc
+    raise RuntimeError(f"sim-vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
+
+
+async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> dict:
+    clock = SimClock(1.0)
+    links = [await open_link(f"udpin:127.0.0.1:{p}", k) for k, p in enumerate(ports)]
+    try:
+        options = FlightOptions(
+            rate_hz=20.0,
+            flight_timeout_s=duration_s,
+            discovery_timeout_s=60.0,
+            bringup_timeout_s=240.0,
+            on_stop="land",
+        )
+        flight = SwarmFlight(
+            scenario, "priority", links, clock, options=options, say=lambda _text: None
+        )
+        result = await flight.run()
+    finally:
+        await close_links(links)
+    return result.record.extra["flight_phase"]
+
+
+def run_size(n: int, duration_s: float, seed: int) -> dict:
+    gcs_scenario, per_link = split_links(random_crossing(n, seed=seed))
+    procs: list[subprocess.Popen[str]] = []
+    with tempfile.TemporaryDirectory(prefix="gcs-scale-") as tmp:
+        ports = []
+        try:
+            for k, sc in enumerate(per_link):
+                d = save_scenario(sc, Path(tmp) / f"link{k}").parent
+                port = _free_udp_port()
+                ports.append(port)
+                procs.append(start_emulator(d, port))
+            t0 = time.monotonic()
+            figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s))
+            figures["total_wall_s"] = time.monotonic() - t0
+        finally:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+    figures["n"] = n
+    figures["links"] = len(per_link)
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 200, 500])
+    parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    header = (
+        f"{'N':>5} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
+        f"{'max ms':>7} {'late/ticks':>11} {'GCS CPU %':>9}"
+    )
+    print(header)
+    for n in args.sizes:
+        f = run_size(n, args.duration, args.seed)
+        print(
+            f"{f['n']:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
+            f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
+            f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f}",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
