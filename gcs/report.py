@@ -120,6 +120,8 @@ def _approach_table(method: str, events: Sequence[Mapping[str, Any]]) -> Table:
         ]
         for e in events
     ]
+    if not rows:
+        rows = [["–", "none", "–", "–"]]
     headers = ["time (s)", "pair", "distance (m)", "point x, y, z (m)"]
     return Table(f"{method}: close approaches below the safe distance", headers, rows)
 

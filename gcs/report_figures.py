@@ -31,7 +31,7 @@ from gcs.metrics import RunRecord
 
 _TAB10 = plt.get_cmap("tab10").colors
 _APPROACH_COLOUR = "black"  # no drone is black (tab10 has no black)
-_COLLISION_COLOUR = "#b00000"
+_COLLISION_COLOUR = "dimgray"  # not a drone colour (tab10 grey is lighter)
 _APPROACH_LIMIT = 40  # label at most this many close approaches per axes (the rest: markers)
 
 
@@ -251,7 +251,7 @@ def fig_separation(record: RunRecord) -> Figure:
             record.t[0],
             record.t[-1],
             colors=["black", _COLLISION_COLOUR],
-            linestyles=["dashed", "solid"],
+            linestyles=["dashed", "dotted"],
             gid="thresholds",
             label=(
                 f"safe {record.safe_distance_m:g} m, collision {record.collision_distance_m:g} m"
