@@ -173,6 +173,43 @@ def split_global_sysid(sysid: int) -> tuple[int, int]:
     return (sysid - 1) // 255, (sysid - 1) % 255 + 1
 
 
+def keep_off_ground(
+    p: NDArray[np.float64],
+    v_cmd: NDArray[np.float64],
+    arrived: NDArray[np.bool_],
+    floor_z: NDArray[np.float64],
+    gain: float,
+) -> NDArray[np.float64]:
+    """Until it has arrived, no vehicle is commanded below ``floor_z`` (its target + a margin).
+
+    Routes that end on the ground skim it for the last half metre; an autopilot's land
+    detector (low height, low vertical speed) would disarm the vehicle short of its target.
+    Within 5 cm above the floor the descent is slowed in proportion; below it, a climb.
+    """
+    low = ~arrived & np.isfinite(p[:, 2]) & (p[:, 2] < floor_z + 0.05)
+    if not low.any():
+        return v_cmd
+    out = v_cmd.copy()
+    push = (floor_z - p[:, 2]) * gain
+    out[low, 2] = np.maximum(out[low, 2], push[low])
+    return out
+
+
+def clamp_to_fence(
+    p: NDArray[np.float64],
+    v_cmd: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    gain: float,
+) -> NDArray[np.float64]:
+    """Slow every velocity toward a fence wall to ``gain`` x the distance left: no setpoint
+    can carry a vehicle through the box [lo, hi]; motion away from a wall is untouched."""
+    pp = np.where(np.isfinite(p), p, 0.0)
+    upper = np.maximum(0.0, (hi - pp) * gain)
+    lower = np.minimum(0.0, (lo - pp) * gain)
+    return np.clip(v_cmd, lower, upper)
+
+
 class _Commands:
     """Async driver of the sans-IO ``CommandTransaction``: one command at a time per vehicle."""
 
@@ -863,33 +900,21 @@ class SwarmFlight:
     def _keep_off_ground(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64], arrived: NDArray[np.bool_]
     ) -> NDArray[np.float64]:
-        """Until it has arrived, no vehicle descends below ``min_height_m`` over its target.
+        return keep_off_ground(
+            p,
+            v_cmd,
+            arrived,
+            self.target[:, 2] + self.options.min_height_m,
+            self.options.climb_gain,
+        )
 
-        Routes that end on the ground skim it for the last half metre; an autopilot's land
-        detector (low height, low vertical speed) would disarm the vehicle short of its target.
-        """
-        floor = self.target[:, 2] + self.options.min_height_m
-        low = ~arrived & np.isfinite(p[:, 2]) & (p[:, 2] < floor + 0.05)
-        if not low.any():
-            return v_cmd
-        out = v_cmd.copy()
-        push = (floor - p[:, 2]) * self.options.climb_gain
-        out[low, 2] = np.maximum(out[low, 2], push[low])
-        return out
-
-    # ------------------------------------------------------------------ geofence
     def _clamp_to_fence(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Slow every commanded velocity so that it cannot carry a vehicle through a fence wall."""
         fence = self.scenario.geofence
         if fence is None:
             return v_cmd
-        g = self.options.fence_gain
-        pp = np.where(np.isfinite(p), p, 0.0)
-        hi = np.maximum(0.0, (fence.max_xyz - pp) * g)
-        lo = np.minimum(0.0, (fence.min_xyz - pp) * g)
-        return np.clip(v_cmd, lo, hi)
+        return clamp_to_fence(p, v_cmd, fence.min_xyz, fence.max_xyz, self.options.fence_gain)
 
     def _check_fence(self, p: NDArray[np.float64]) -> None:
         fence = self.scenario.geofence
