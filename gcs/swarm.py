@@ -330,6 +330,8 @@ class SwarmFlight:
         self._flight_ticks = 0
         self._flight_late = 0
         self.setpoints_sent = 0
+        self._active_vehicle_s = 0.0
+        self._last_send_t: float | None = None
         self._stopping: list[int] = []  # vehicles being told to hold/land at a stop
         self._hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
         self._stream_since: dict[int, float] = {}
@@ -864,10 +866,15 @@ class SwarmFlight:
 
     def _send_setpoints(self, now: float) -> None:
         idx = np.flatnonzero(self.send_mask)
+        if self._flying:
+            # vehicle-seconds under control, to express the setpoint rate each one received
+            active = int(np.count_nonzero(self.status == Status.ACTIVE))
+            if self._last_send_t is not None:
+                self._active_vehicle_s += active * (now - self._last_send_t)
+            self._last_send_t = now
+            self.setpoints_sent += int(idx.size)
         if idx.size == 0:
             return
-        if self._flying:
-            self.setpoints_sent += int(idx.size)
         ned = enu_to_ned(self.v_sp[idx])
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         per_link: dict[int, list[tuple[Any, int | None]]] = {}
@@ -1052,7 +1059,6 @@ class SwarmFlight:
             b, y = np.zeros((0, n)), np.zeros((0, n), dtype=bool)
         tick_ms = np.array(self._tick_ms)
         flight_ms = tick_ms[self._flight_tick0 : self._flight_tick0 + self._flight_ticks]
-        sim_s = self._flight_wall_s * self.clock.speedup
         flight = {
             "ticks": int(flight_ms.size),
             "late_ticks": self._flight_late,
@@ -1064,7 +1070,7 @@ class SwarmFlight:
             if self._flight_wall_s
             else None,
             "setpoint_hz_per_vehicle": (
-                self.setpoints_sent / (sim_s * self.n) if sim_s > 0 else None
+                self.setpoints_sent / self._active_vehicle_s if self._active_vehicle_s else None
             ),
         }
         link_stats = {str(ln.endpoint): ln.stats.as_dict() for ln in self.links}
