@@ -12,7 +12,8 @@ Interface for the endpoint / autopilot (the only calls they need)::
     out = server.handle(msg, now)      # for every MISSION_* message (see HANDLED_MESSAGES)
                                        # and COMMAND_LONG/INT MAV_CMD_DO_SET_MISSION_CURRENT
     out += server.poll(now)            # every tick: per-item re-requests and timeouts
-    server.mission_current_message()   # MISSION_CURRENT, streamed at the endpoint's rate
+    server.periodic_messages()         # MISSION_CURRENT (+ PX4's repeated last ITEM_REACHED),
+                                       # streamed at the endpoint's MISSION_CURRENT rate
 
     executor = MissionExecutor(server, limits=FlightLimits.for_flavor(flavor))
     executor.start(now, position_ned_m, landed)     # on entering AUTO / MISSION mode
@@ -311,6 +312,8 @@ class MissionServer:
         self.mission_version = 0  # bumped whenever the stored MISSION changes
         self.mission_running = False  # set by the executor while AUTO flies the mission
         self.mission_complete = False
+        self.last_reached = -1
+        self._reached_repeats = 0
         self.counters: dict[str, int] = {
             "uploads_accepted": 0,
             "uploads_failed": 0,
@@ -363,6 +366,24 @@ class MissionServer:
             state = mav.MISSION_STATE_NOT_STARTED
         mode = 1 if self.mission_running else 2
         return mav.MAVLink_mission_current_message(self.current_seq, total, state, mode)
+
+    def note_reached(self, seq: int) -> mav.MAVLink_mission_item_reached_message:
+        """Record that ``seq`` was reached and return its MISSION_ITEM_REACHED."""
+        self.last_reached = seq
+        self._reached_repeats = 0
+        return mav.MAVLink_mission_item_reached_message(seq)
+
+    def periodic_messages(self) -> list[mav.MAVLink_message]:
+        """What the endpoint streams at the MISSION_CURRENT rate.
+
+        PX4 also repeats the last MISSION_ITEM_REACHED on that tick, up to 10 times, so a
+        client on a lossy link still learns that the final item was reached.
+        """
+        out: list[mav.MAVLink_message] = [self.mission_current_message()]
+        if self.flavor == PX4 and self.last_reached >= 0 and self._reached_repeats < 10:
+            self._reached_repeats += 1
+            out.append(mav.MAVLink_mission_item_reached_message(self.last_reached))
+        return out
 
     def set_current(self, seq: int) -> bool:
         """Make ``seq`` the current item (False if it is out of range)."""
@@ -520,6 +541,7 @@ class MissionServer:
         if mtype == MISSION:
             self.mission_version += 1
             self.mission_complete = False
+            self.last_reached = -1
             if self.flavor == PX4:  # PX4 honours the item flagged ``current``
                 flagged = [it.seq for it in items if it.current]
                 self.current_seq = flagged[0] if flagged else 0
@@ -623,6 +645,7 @@ class MissionServer:
                 self.mission_version += 1
                 self.current_seq = 0
                 self.mission_complete = False
+                self.last_reached = -1
         return [self._ack(partner, mav.MAV_MISSION_ACCEPTED, mtype)]
 
     def _on_mission_set_current(
@@ -823,7 +846,7 @@ class MissionExecutor:
             reached, landed_final = self._progress(item, pos, landed, now)
             if not reached:
                 break
-            messages.append(mav.MAVLink_mission_item_reached_message(item.seq))
+            messages.append(server.note_reached(item.seq))
             if landed_final and self._seq == len(items) - 1:
                 self._finish(messages, pos, "Mission complete: landed")
                 return MissionStep(np.zeros(3), messages, "complete", None, True, True)

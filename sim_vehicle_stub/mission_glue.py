@@ -147,7 +147,7 @@ def attach(ap: Autopilot) -> None:
         period = _mission_current_period(ap)
         if now - state["last_current_s"] >= period:
             state["last_current_s"] = now
-            out.append(vm.mission_current_message())
+            out.extend(vm.server.periodic_messages())
 
     ap.mission_handle = types.MethodType(mission_handle, ap)  # type: ignore[method-assign]
     ap.mission_command = types.MethodType(mission_command, ap)  # type: ignore[method-assign]

@@ -486,3 +486,14 @@ def test_vehicle_mission_start_command_needs_a_mission_and_can_pick_the_first_it
     assert vm.command(mav.MAV_CMD_MISSION_START, (7.0, 0.0), 1.0)[0] == mav.MAV_RESULT_DENIED
     result, msgs = vm.command(mav.MAV_CMD_DO_SET_MISSION_CURRENT, (1.0, 0.0), 1.0)
     assert result == mav.MAV_RESULT_ACCEPTED and msgs[0].seq == 1
+
+
+def test_px4_repeats_the_last_item_reached_ten_times_with_mission_current() -> None:
+    for flavor, repeats in (("px4", 10), ("ardupilot", 0)):
+        server = MissionServer(1, 1, flavor, home=HOME)
+        upload(Client(server), four_items())
+        server.note_reached(3)
+        sent = [kinds(server.periodic_messages()) for _ in range(15)]
+        assert all(k[0] == "MISSION_CURRENT" for k in sent)
+        reached = sum(k.count("MISSION_ITEM_REACHED") for k in sent)
+        assert reached == repeats, flavor
