@@ -12,6 +12,7 @@ from gcs.control import FlockController, LawConfig, Status
 from gcs.control.flocking import (
     alignment,
     cohesion,
+    edge_fade,
     flock_means,
     keep_right,
     separation_unit,
@@ -71,6 +72,17 @@ def test_classic_separation_sums_unit_vectors() -> None:
     sep = separation_unit(np.array([0, 0]), diff, d, 3)
     np.testing.assert_allclose(sep[0], [-0.6 + 1.0, -0.8, 0.0])
     np.testing.assert_allclose(sep[1:], 0.0)
+
+
+def test_classic_separation_fades_in_at_the_radius() -> None:
+    d = np.array([0.2, 0.7, 0.85, 1.0, 1.2])
+    np.testing.assert_allclose(edge_fade(d, 1.0, 0.3), [1.0, 1.0, 0.5, 0.0, 0.0])
+    # two neighbours 0.2 m (full push) and 0.85 m away (half push), both along +x
+    diff = np.array([[0.2, 0.0, 0.0], [0.85, 0.0, 0.0]])
+    w = edge_fade(np.array([0.2, 0.85]), 1.0, 0.3)
+    np.testing.assert_allclose(
+        separation_unit(np.array([0, 0]), diff, diff[:, 0], 1, w)[0], [1.5, 0, 0]
+    )
 
 
 def test_priority_separation_is_inverse_square() -> None:

@@ -22,7 +22,7 @@ class LawConfig:
     """Alignment gain [1/s]: pull of a drone's velocity toward the flock's mean velocity."""
     k2: float = 0.01
     """Cohesion gain [1/s^2]: pull toward the flock's centre of mass."""
-    k3_classic: float = 0.4
+    k3_classic: float = 0.8
     """Classic separation gain [m/s^2] for the unit-vector form sum (p_i-p_j)/|p_i-p_j|."""
     k3: float = 0.05
     """Priority separation gain [m^3/s^2] for the inverse-square form sum (p_i-p_j)/|p_i-p_j|^3."""
@@ -39,6 +39,8 @@ class LawConfig:
     """Outer radius [m]: N_far counts neighbours in [r_close, r_far); density rho all < r_far."""
     r_avoid: float = 1.0
     """Separation radius [m]: only neighbours closer than this enter the separation sum."""
+    classic_fade: float = 0.3
+    """Classic law: the unit-vector push fades in over this outer band [m] of r_avoid."""
     r_hold: float = 0.4
     """Inside this radius [m] a drone keeps yielding even while the gap is already opening."""
     yield_only_closing: bool = True

@@ -164,7 +164,8 @@ class FlockController:
             dd = np.concatenate([d, d])
             keep = flying[y]
             y, lead, dif, dd = y[keep], lead[keep], dif[keep], dd[keep]
-            sep = flocking.separation_unit(y, dif, dd, n)
+            fade = flocking.edge_fade(dd, cfg.r_avoid, cfg.classic_fade)
+            sep = flocking.separation_unit(y, dif, dd, n, fade)
             sep += flocking.keep_right(sep, nav.heading, cfg.keep_right, cfg.head_on_deg)
             dv = flocking.classic_dv(p_law, v_law, v_avg, p_cm, sep, cfg, dt)
             yielding = np.zeros(n, dtype=bool)

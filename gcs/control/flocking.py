@@ -73,12 +73,30 @@ def flock_means(
     return v_avg, p_cm
 
 
-def separation_unit(yielder: IntArray, diff: Array, d: Array, n: int) -> Array:
-    """Classic separation sum ``sum_j (p_i - p_j) / |p_i - p_j|`` for directed pairs.
+def separation_unit(
+    yielder: IntArray, diff: Array, d: Array, n: int, weight: Array | None = None
+) -> Array:
+    """Classic separation sum ``sum_j w_j (p_i - p_j) / |p_i - p_j|`` for directed pairs.
 
-    ``yielder[m]`` is the drone that moves away, ``diff[m] = p_yielder - p_other``.
+    ``yielder[m]`` is the drone that moves away, ``diff[m] = p_yielder - p_other``;
+    ``weight`` (default 1: the paper's form) lets the caller fade a pair in.
     """
-    return scatter_sum(yielder, diff / np.maximum(d, 1e-9)[:, None], n)
+    unit = diff / np.maximum(d, 1e-9)[:, None]
+    if weight is not None:
+        unit = unit * weight[:, None]
+    return scatter_sum(yielder, unit, n)
+
+
+def edge_fade(d: Array, radius: float, band: float) -> Array:
+    """1 inside ``radius - band``, falling linearly to 0 at ``radius``.
+
+    The unit-vector push has the same strength at any distance, so without a fade a
+    neighbour crossing the avoidance radius switches a full push on in one tick, and tiny
+    timing differences (telemetry latency) change the outcome of an encounter.
+    """
+    if band <= 0:
+        return np.where(d < radius, 1.0, 0.0)
+    return np.clip((radius - d) / band, 0.0, 1.0)
 
 
 def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 60.0) -> Array:
