@@ -53,6 +53,17 @@ def _fields(it: MissionItem) -> tuple:
     return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in vals)
 
 
+def _enu_of(state) -> tuple[float, float, float]:
+    """Where GLOBAL_POSITION_INT puts the vehicle, as ENU metres from HOME."""
+    e = geodetic_to_enu(*HOME, state.lat_deg, state.lon_deg, state.alt_m)
+    return float(e[0]), float(e[1]), float(e[2])
+
+
+def _enu_of_item(item: MissionItem) -> tuple[float, float, float]:
+    e = geodetic_to_enu(*HOME, item.x * 1e-7, item.y * 1e-7, HOME[2] + item.z)
+    return float(e[0]), float(e[1]), float(e[2])
+
+
 async def _wait(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
     loop = asyncio.get_running_loop()
     end = loop.time() + timeout_s
@@ -105,8 +116,14 @@ async def _scenario() -> dict:
             await _arm_when_ready(action)
             await mission.start_mission()
             result["finished"] = await _wait(mission.is_mission_finished, timeout_s=30.0)
-            # let the vehicle settle on the last item (it holds there)
-            await asyncio.sleep(4.0 / SPEEDUP)
+
+            async def settled() -> bool:  # it holds at the last item once there
+                st = emulator.state(1)
+                return math.dist(_enu_of(st)[:2], _enu_of_item(MISSION[3])[:2]) < 0.5 and (
+                    math.hypot(*st.velocity_enu) < 0.2
+                )
+
+            result["settled"] = await _wait(settled, timeout_s=15.0)
             result["state"] = emulator.state(1)
             watcher.cancel()
             result["progress"] = progress
@@ -125,11 +142,10 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_raw_on_px4() -> None:
         assert expected in currents, r["progress"]
     assert currents == sorted(currents)
     state = r["state"]
-    last = MISSION[3]
-    enu = geodetic_to_enu(*HOME, state.lat_deg, state.lon_deg, state.alt_m)
-    want = geodetic_to_enu(*HOME, last.x * 1e-7, last.y * 1e-7, HOME[2] + last.z)
+    enu, want = _enu_of(state), _enu_of_item(MISSION[3])
+    assert r["settled"], f"vehicle at {enu}, last item at {want}"
     assert math.dist(enu[:2], want[:2]) < 0.5
-    assert abs(float(enu[2]) - last.z) < 0.3
+    assert abs(enu[2] - want[2]) < 0.3
     assert state.armed and not state.landed
     assert r["server"].mission_complete
 
