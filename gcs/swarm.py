@@ -40,7 +40,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.control import FlockController, LawConfig, Status
 from gcs.frames import enu_to_ned, ned_to_enu
-from gcs.link.protocol.command import CommandOutcome, CommandRequest, CommandTransaction
+from gcs.link.protocol.command import (
+    CommandOutcome,
+    CommandRequest,
+    CommandStatus,
+    CommandTransaction,
+)
 from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
 from gcs.link.protocol.sequences import (
     Finished,
@@ -114,6 +119,7 @@ class FlightOptions:
     telemetry_slow_hz: float = 2.0  # SYS_STATUS / EXTENDED_SYS_STATE
     command_timeout_wall_s: float = 0.5  # per attempt; link latency does not scale with speedup
     command_retries: int = 6
+    command_rounds: int = 3  # whole transactions tried before a sequence step fails
     arm_wait_s: float = 90.0  # sim seconds an autopilot may keep refusing to arm while booting
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
 
@@ -600,7 +606,12 @@ class SwarmFlight:
         while True:
             action = machine.next_action(self.clock.now(), self._vehicle_status(i))
             if isinstance(action, IssueCommand):
-                outcome = await self.commands.send_request(link, key, action.request)
+                # a busy or lossy link may swallow every retry of one transaction: try again
+                # a few times before the sequence gives up (these commands are idempotent)
+                for _ in range(self.options.command_rounds):
+                    outcome = await self.commands.send_request(link, key, action.request)
+                    if outcome.status is not CommandStatus.TIMED_OUT:
+                        break
                 machine.on_outcome(outcome, self.clock.now())
             elif isinstance(action, WaitUntil):
                 await self.clock.sleep_until(action.t)

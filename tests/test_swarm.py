@@ -165,3 +165,26 @@ def test_flight_options_reject_unknown_actions() -> None:
         FlightOptions(at_target="crash")
     with pytest.raises(ValueError, match="rate_hz"):
         FlightOptions(rate_hz=0)
+
+
+@pytest.mark.timeout(120)
+def test_signed_flight_completes_and_rejects_nothing_it_needs(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    key = bytes(range(32))
+    result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, signing_key=key)
+    summary = summarize(result.record)
+    assert all(v["arrived"] for v in summary["vehicles"])
+    assert summary["collisions"] == 0
+    for stats in result.record.extra["link_stats"].values():
+        assert stats["bad_signature"] == 0 and stats["unsigned_rejected"] == 0
+    # everything the GCS sent is signed (MAVLink 2 incompat flag bit 0)
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "priority" / "priority.tlog"))
+    sent = 0
+    while (m := log.recv_match()) is not None:
+        if m.get_srcSystem() == 255:
+            sent += 1
+            raw = bytes(m.get_msgbuf())
+            assert raw[0] == 0xFD and raw[2] & 0x01, m  # MAVLink 2, signed
+    assert sent > 100
