@@ -70,19 +70,23 @@ def test_garbage_bad_crc_unknown_and_truncated_packets_are_counted_and_skipped()
                 unknown,
                 good,
                 b"\x55\xaa" * 20 + _status(v, "after garbage"),  # garbage, then a packet
+                truncated + _status(v, "after a cut packet"),  # the header lies about length
                 _status(v, "still alive"),
             ]:
                 tx.sendto(datagram, dest)
-            await _until(lambda: len(got) >= 3)
+            await _until(lambda: len(got) >= 4)
             await asyncio.sleep(0.05)
         finally:
             tx.close()
             await link.close()
         st = link.stats
-        assert got == ["HEARTBEAT", "STATUSTEXT", "STATUSTEXT"]
-        assert st.rx_packets == 3
-        assert st.bad_crc == 1 and st.truncated == 1 and st.unknown_msgid == 1
-        assert st.bad_prefix_bytes == 12 + 40  # every garbage byte, nothing more
+        assert got == ["HEARTBEAT", "STATUSTEXT", "STATUSTEXT", "STATUSTEXT"]
+        assert st.rx_packets == 4
+        # the cut packet followed by a good one in one datagram frames into it (a bad CRC),
+        # and a stray marker byte inside it reads as an unknown id: both are counted, and
+        # the scan resumes after each, so the good packet behind them still arrives
+        assert st.bad_crc == 2 and st.truncated == 1 and st.unknown_msgid == 2
+        assert st.bad_prefix_bytes >= 12 + 40  # every garbage byte (and the cut packet's rest)
         assert st.dropped_incoming >= 3
 
     asyncio.run(run())

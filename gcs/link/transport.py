@@ -216,41 +216,96 @@ class Link:
         self.closed = False
 
     # ------------------------------------------------------------------ receive
+    #: how often one datagram is re-scanned after a packet that failed to frame (bad CRC or
+    #: length, or cut short); each pass starts one byte after that packet's start marker
+    MAX_RESYNC_PASSES = 8
+
     def feed(self, data: bytes, addr: Address | None = None) -> int:
         """Parse received bytes, dispatch valid messages; returns how many were dispatched."""
-        st = self.stats
-        st.rx_bytes += len(data)
-        mav = self.mav
+        self.stats.rx_bytes += len(data)
+        if self.is_datagram:
+            return self._feed_datagram(data, addr)
         try:
-            msgs = mav.parse_buffer(data) or ()
+            msgs = self.mav.parse_buffer(data) or ()
         except Exception:  # a peer must never be able to kill the link
-            st.other_errors += 1
+            self.stats.other_errors += 1
             self._reset_parser()
             return 0
+        return sum(self._accept(m, addr) for m in msgs)
+
+    def _feed_datagram(self, data: bytes, addr: Address | None) -> int:
+        """Every datagram stands alone. A packet that does not frame (bad CRC, bad length, cut
+        short by the datagram's end) is counted, and the bytes after its start marker are
+        scanned again, so one corrupt header cannot hide the valid packets behind it."""
+        mav = self.mav
         n = 0
-        for m in msgs:
-            mid = m.get_msgId()
-            if mid < 0:
-                if mid == mavlink.MAVLINK_MSG_ID_UNKNOWN:
-                    st.unknown_msgid += 1
-                else:
-                    self._count_bad(m)
-                continue
-            st.rx_packets += 1
-            if self.tlog is not None:
-                self.tlog.write(bytes(m.get_msgbuf()))
-            if addr is not None:
-                self.peers[m.get_srcSystem()] = addr
-            n += 1
-            if self.on_message is not None:
-                try:
-                    self.on_message(self, m)
-                except Exception:  # a handler bug must not close the socket (asyncio would)
-                    st.handler_errors += 1
-        if self.is_datagram and mav.buf_len() > 0:
-            st.truncated += 1
+        view = data
+        cut = False
+        for _ in range(self.MAX_RESYNC_PASSES + 1):
             self._reset_parser()
+            consumed = 0
+            restart: int | None = None
+            try:
+                m = mav.parse_char(view)
+                while m is not None:
+                    size = len(m.get_msgbuf())
+                    consumed += size
+                    if self._misframed(m):
+                        self._accept(m, addr)  # counts it
+                        restart = consumed - size + 1
+                        break
+                    n += self._accept(m, addr)
+                    m = mav.parse_char(b"")
+            except Exception:  # a peer must never be able to kill the link
+                self.stats.other_errors += 1
+                break
+            if restart is None:
+                if mav.buf_len() == 0:
+                    break
+                if not cut:  # one cut-short datagram counts once, however often re-scanned
+                    self.stats.truncated += 1
+                    cut = True
+                restart = consumed + 1
+            view = view[restart:]
+            if not view:
+                break
+        self._reset_parser()
         return n
+
+    @staticmethod
+    def _misframed(m: Any) -> bool:
+        """Bytes that may hide the start of a real packet: a bad CRC or length, or an unknown
+        message id (pymavlink checks no CRC for those, so a stray marker byte inside another
+        packet looks like one). Not garbage, not a well-framed packet with a bad signature."""
+        mid = m.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_UNKNOWN:
+            return True
+        if mid != mavlink.MAVLINK_MSG_ID_BAD_DATA:
+            return False
+        reason = str(getattr(m, "reason", ""))
+        return "prefix" not in reason and "signature" not in reason
+
+    def _accept(self, m: Any, addr: Address | None) -> int:
+        """Count, log and dispatch one parsed item; 1 if it was a valid message."""
+        st = self.stats
+        mid = m.get_msgId()
+        if mid < 0:
+            if mid == mavlink.MAVLINK_MSG_ID_UNKNOWN:
+                st.unknown_msgid += 1
+            else:
+                self._count_bad(m)
+            return 0
+        st.rx_packets += 1
+        if self.tlog is not None:
+            self.tlog.write(bytes(m.get_msgbuf()))
+        if addr is not None:
+            self.peers[m.get_srcSystem()] = addr
+        if self.on_message is not None:
+            try:
+                self.on_message(self, m)
+            except Exception:  # a handler bug must not close the socket (asyncio would)
+                st.handler_errors += 1
+        return 1
 
     def _count_bad(self, m: Any) -> None:
         st = self.stats
