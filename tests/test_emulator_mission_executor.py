@@ -226,3 +226,21 @@ def test_px4_waits_at_an_item_without_autocontinue_until_the_next_is_set() -> No
     assert flight.server.set_current(2)
     step = flight.run(30.0)
     assert step.complete and [seq for _, seq in flight.reached] == [0, 1, 2]
+
+
+def test_absolute_altitude_frame_is_relative_to_home_altitude_amsl() -> None:
+    items = [
+        item(0, mav.MAV_CMD_NAV_TAKEOFF, alt=3.0),
+        item(
+            1,
+            mav.MAV_CMD_NAV_WAYPOINT,
+            north=5.0,
+            alt=HOME[2] + 7.0,
+            frame=mav.MAV_FRAME_GLOBAL_INT,
+        ),
+    ]
+    flight = Flight("px4", items)
+    flight.run(30.0)
+    flight.run(5.0, stop_when_complete=False)
+    assert -flight.ned[2] == pytest.approx(7.0, abs=0.1)  # 7 m above home, not 495 m
+    assert flight.ned[0] == pytest.approx(5.0, abs=0.2)
