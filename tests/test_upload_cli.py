@@ -19,7 +19,7 @@ from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
-from tests.netutil import LOOPBACK, free_port_block
+from tests.netutil import LOOPBACK, free_port_block, free_tcp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
@@ -215,3 +215,11 @@ def test_signed_upload_reads_back_equal() -> None:
 
     code, text = asyncio.run(run())
     assert code == 0 and "read back equal" in text
+
+
+def test_nothing_listening_on_tcp_exits_1_saying_so() -> None:
+    port = free_tcp_port()  # free a moment ago: nobody listens there
+    res = gcs_upload(str(PLAN), "--connect", f"tcp:{LOOPBACK}:{port}", "--timeout", "0.5")
+    assert res.returncode == 1
+    (line,) = res.stderr.strip().splitlines()
+    assert "no heartbeat" in line and "never connected" in line

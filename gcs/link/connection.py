@@ -50,7 +50,14 @@ from gcs.link.protocol.sequences import (
     rtl_sequence,
     start_sequence,
 )
-from gcs.link.transport import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink, make_link
+from gcs.link.transport import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    Link,
+    TcpLink,
+    TlogSink,
+    make_link,
+)
 from gcs.link.vehicle import Flavour, Snapshot, Vehicle, VehicleRegistry
 from gcs.mission_files import MissionItem, MissionPlan
 from sim_vehicle_stub.clock import SimClock
@@ -313,10 +320,15 @@ class LinkHub:
             if self.clock.now() >= deadline:
                 need = f"sysid(s) {sorted(wanted)}" if wanted is not None else f"{count} vehicle(s)"
                 links = ", ".join(str(link.endpoint) for link in self.links)
+                never = [
+                    f"{link.endpoint} never connected ({link.stats.connect_failures} attempts)"
+                    for link in self.links
+                    if isinstance(link, TcpLink) and link.stats.connects == 0
+                ]
                 raise NoVehicleError(
                     f"no heartbeat from {need} on {links} within {timeout_s:g} s "
                     f"(found {len(found)}; ignored {self.registry.ignored_heartbeats} "
-                    "non-vehicle heartbeat(s))"
+                    "non-vehicle heartbeat(s)" + "".join(f"; {text}" for text in never) + ")"
                 )
             await asyncio.sleep(0.02)
 
