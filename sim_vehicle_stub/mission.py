@@ -23,24 +23,29 @@ Interface for the endpoint / autopilot (the only calls they need)::
 
 ``VehicleMission(sysid, compid, flavor, home)`` bundles the two for an autopilot's hooks:
 ``handle``, ``poll``, ``command`` (MAV_CMD_MISSION_START / DO_SET_MISSION_CURRENT -> MAV_RESULT),
-``start``, ``update``, ``stop``, ``mission_current_message``.
+``start``, ``update``, ``stop``, ``mission_current_message``; ``sim_vehicle_stub.autopilot``
+holds one per vehicle.
 
 ``position_ned_m`` is the vehicle's position in metres north/east/down from its own home (the
 same frame as its LOCAL_POSITION_NED). ``step.landed_final`` tells the autopilot that a LAND /
 RTL item has touched down (it disarms as its flavour does); ``step.complete`` that the mission
 is finished (PX4 and ArduPilot both hold at the last position if it did not land).
 
-Protocol choices, as the real autopilots behave:
+Protocol choices, as the real autopilots behave (and where the emulator differs, why):
 
 - PX4 re-requests a missing item every 0.25 s and drops the transfer 5 s after the last
-  message from the client; ArduPilot re-requests every 1 s and gives up after 8 s. On giving
-  up the server sends MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED) and a STATUSTEXT.
+  message from the client (about 20 re-requests); ArduPilot re-requests every 1 s and gives up
+  after 8 s. Both flavours then send MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED) and a
+  STATUSTEXT (ArduPilot does both; PX4 itself only sends the text, the ACK lets any client stop
+  waiting at once).
+- PX4 repeats the last MISSION_ITEM_REACHED with MISSION_CURRENT, up to 10 times.
 - Items are requested with MISSION_REQUEST_INT; a client that answers with a legacy
   MISSION_ITEM is asked with MISSION_REQUEST from then on. Downloads answer in the kind the
   client asked for (MISSION_REQUEST -> MISSION_ITEM, MISSION_REQUEST_INT -> MISSION_ITEM_INT).
 - An item ahead of the expected one makes the server re-request the expected item at once;
-  a stale duplicate of an earlier item is ignored (the retry timer covers losses). A repeat of
-  the last item after the final ACK (the ACK was lost) gets the ACK again.
+  a stale duplicate of an earlier item is ignored (the retry timer covers losses), as PX4 does
+  (ArduPilot 4.5+ answers MAV_MISSION_INVALID_SEQUENCE instead). A repeat of the last item
+  after the final ACK (the ACK was lost) gets the ACK again.
 - An invalid item ends the upload with the matching MAV_MISSION_RESULT; the stored mission
   is replaced only when an upload completes, so a failed upload leaves the old one intact.
 - ArduPilot: item 0 is home. A download of seq 0 returns the current home (MAV_FRAME_GLOBAL,
