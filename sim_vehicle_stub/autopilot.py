@@ -11,6 +11,7 @@ hold those differences.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from enum import Enum
@@ -26,6 +27,7 @@ from sim_vehicle_stub.telemetry import ARDUPILOT_STREAMS, TelemetryScheduler, bu
 from sim_vehicle_stub.world import World
 
 Message = Any  # a pymavlink MAVLink_message
+log = logging.getLogger("sim_vehicle_stub")
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -423,7 +425,8 @@ class Autopilot:
         reply = build_message(self, msg_id, now)
         if reply is None:
             return [self.ack(command, UNSUPPORTED, src)]
-        return [self.ack(command, ACCEPTED, src), reply]
+        replies = reply if isinstance(reply, list) else [reply]
+        return [self.ack(command, ACCEPTED, src), *replies]
 
     def cmd_message_interval(self, msg_id: int, interval_us: float) -> int:
         if interval_us < -0.5:
@@ -439,8 +442,7 @@ class Autopilot:
             return DENIED
         xy, up, down = self.cruise_limits()
         self.world.set_limits(self.index, min(speed, xy * 3), up, down)
-        if self.mission.executor.active:
-            self.mission.executor.set_speed(speed)
+        self.mission.executor.set_speed(speed)  # AUTO flies at the new speed too
         return ACCEPTED
 
     def cmd_reposition(
@@ -510,7 +512,15 @@ class Autopilot:
         return np.array([d[1], d[0], -d[2]])
 
     def mission_tick(self, now: float, out: list[Message]) -> None:
-        step = self.mission.update(now, self._position_ned(), self.landed)
+        try:
+            step = self.mission.update(now, self._position_ned(), self.landed)
+        except Exception:  # a mission bug must not take the vehicle down: hold, say so
+            log.exception("vehicle %d: mission executor failed; holding", self.sysid)
+            self.counters["mission_errors"] = self.counters.get("mission_errors", 0) + 1
+            self.mission.stop()
+            self.enter_hold_mode()
+            out.append(self.statustext(mavlink.MAV_SEVERITY_ERROR, "Mission failed: holding"))
+            return
         v = step.velocity_ned
         self.world.follow_velocity(self.index, np.array([v[1], v[0], -v[2]], dtype=float))
         out.extend(step.messages)

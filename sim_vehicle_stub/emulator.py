@@ -390,7 +390,12 @@ class Emulator:
             if silent and ap.sysid in silent:
                 continue
             msg = BUILDERS[STREAMABLE[k]](ap, now)
-            if msg is not None:
+            if msg is None:
+                continue
+            if isinstance(msg, list):
+                batches[i].extend(msg)
+                built += len(msg)
+            else:
                 batches[i].append(msg)
                 built += 1
         self.stats.telemetry_messages += built

@@ -183,7 +183,8 @@ def _wrap_pi(a: float) -> float:
 
 
 def build_message(ap: Autopilot, msg_id: int, now: float) -> Any | None:
-    """The message ``msg_id`` describing vehicle ``ap`` now, or None if not emulated."""
+    """The message ``msg_id`` describing vehicle ``ap`` now (a list for MISSION_CURRENT, which
+    carries PX4's MISSION_ITEM_REACHED repeats), or None if not emulated / not available."""
     builder = BUILDERS.get(msg_id)
     return None if builder is None else builder(ap, now)
 
@@ -360,8 +361,9 @@ def _autopilot_version(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _mission_current(ap: Autopilot, now: float) -> Any:
-    return ap.mission.mission_current_message()
+def _mission_current(ap: Autopilot, now: float) -> list[Any]:
+    """MISSION_CURRENT, plus PX4's repeats of the last MISSION_ITEM_REACHED."""
+    return ap.mission.server.periodic_messages()
 
 
 BUILDERS = {

@@ -8,12 +8,15 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.clock import SimClock
+
+# MAVLink 2 for every mavutil connection. mavutil keeps the choice in os.environ and in its
+# loaded dialect module; set both together so other users of mavutil (mavwp) stay consistent.
+os.environ["MAVLINK20"] = "1"
+mavutil.set_dialect("ardupilotmega")
 
 GCS_SYSID = 255
 GCS_COMPID = 190
