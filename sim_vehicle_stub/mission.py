@@ -44,7 +44,7 @@ Protocol choices, as the real autopilots behave (and where the emulator differs,
   client asked for (MISSION_REQUEST -> MISSION_ITEM, MISSION_REQUEST_INT -> MISSION_ITEM_INT).
 - An item ahead of the expected one makes the server re-request the expected item at once;
   a stale duplicate of an earlier item is ignored (the retry timer covers losses), as PX4 does
-  (ArduPilot 4.5+ answers MAV_MISSION_INVALID_SEQUENCE instead). A repeat of the last item
+  (current ArduPilot answers MAV_MISSION_INVALID_SEQUENCE instead). A repeat of the last item
   after the final ACK (the ACK was lost) gets the ACK again.
 - An invalid item ends the upload with the matching MAV_MISSION_RESULT; the stored mission
   is replaced only when an upload completes, so a failed upload leaves the old one intact.
