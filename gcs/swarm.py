@@ -221,18 +221,25 @@ class _Commands:
 
     def __init__(self, options: FlightOptions) -> None:
         self.options = options
-        self._pending: dict[VehicleKey, CommandTransaction] = {}
+        self._pending: dict[VehicleKey, tuple[CommandTransaction, asyncio.Event]] = {}
         self._locks: dict[VehicleKey, asyncio.Lock] = {}
 
     def on_ack(self, key: VehicleKey, msg: Any) -> None:
-        tr = self._pending.get(key)
-        if tr is not None:
+        entry = self._pending.get(key)
+        if entry is not None:
+            tr, done = entry
             tr.receive(msg, time.monotonic())
+            if tr.done:
+                done.set()
 
     async def send_request(
         self, link: Link, key: VehicleKey, request: CommandRequest
     ) -> CommandOutcome:
-        """Send a COMMAND_LONG until a final ACK or the retries run out."""
+        """Send a COMMAND_LONG until a final ACK or the retries run out.
+
+        Waits on an event set by the ACK (no polling), waking only for retry deadlines, so
+        hundreds of vehicles can be brought up at once without starving the control tick.
+        """
         lock = self._locks.setdefault(key, asyncio.Lock())
         async with lock:
             tr = CommandTransaction(
@@ -242,12 +249,16 @@ class _Commands:
                 own_system=link.mav.srcSystem,
                 own_component=link.mav.srcComponent,
             )
-            self._pending[key] = tr
+            done = asyncio.Event()
+            self._pending[key] = (tr, done)
             try:
                 for m in tr.start(time.monotonic()):
                     link.send(m, key[1])
                 while not tr.done:
-                    await asyncio.sleep(0.01)
+                    wait = 0.05 if tr.deadline is None else tr.deadline - time.monotonic()
+                    if wait > 0:
+                        with contextlib.suppress(TimeoutError):
+                            await asyncio.wait_for(done.wait(), wait)
                     for m in tr.poll(time.monotonic()):
                         link.send(m, key[1])
             finally:
@@ -564,14 +575,19 @@ class SwarmFlight:
         deadline = self.clock.now() + self.options.bringup_timeout_s
         try:
             pending = set(tasks)
-            while pending and not self._stop_requested and self.clock.now() < deadline:
-                done, pending = await asyncio.wait(
-                    pending, timeout=0.05, return_when=asyncio.FIRST_EXCEPTION
-                )
-                for t in done:
-                    exc = t.exception()
-                    if exc is not None:
-                        raise exc
+            while not self._stop_requested and self.clock.now() < deadline:
+                if pending:
+                    done, pending = await asyncio.wait(
+                        pending, timeout=0.05, return_when=asyncio.FIRST_EXCEPTION
+                    )
+                    for t in done:
+                        exc = t.exception()
+                        if exc is not None:
+                            raise exc
+                elif all(ph is Phase.READY for ph in self.phase):
+                    break
+                else:
+                    await asyncio.sleep(0.02)
             if self._stop_requested:
                 return
             not_ready = [i for i in range(self.n) if self.phase[i] is not Phase.READY]
@@ -660,15 +676,8 @@ class SwarmFlight:
                 f"vehicle {self.specs[i].sysid}: autopilot is neither PX4 nor ArduPilot; "
                 "no start sequence known"
             )
+        # from here the tick loop places the vehicle on its start point and marks it READY
         self.phase[i] = Phase.CLIMBING
-        # the tick loop places the vehicle on its start point; wait for it to settle there
-        tol, vtol = self.options.settle_tolerance_m, self.options.settle_speed_mps
-        while True:
-            p, v = self._position(i), self._velocity(i)
-            if np.linalg.norm(p - self.start[i]) < tol and np.linalg.norm(v) < vtol:
-                break
-            await self.clock.sleep(0.05)
-        self.phase[i] = Phase.READY
 
     def _position(self, i: int) -> NDArray[np.float64]:
         """Latest shared-frame position (as the last tick saw it, else from the registry)."""
@@ -791,6 +800,13 @@ class SwarmFlight:
     def _tick_bringup(self, p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
         """Before t = 0: stream hold setpoints; place climbing vehicles on their start point."""
         opt = self.options
+        err = np.linalg.norm(p - self.start, axis=1)
+        settled = (err < opt.settle_tolerance_m) & (
+            np.linalg.norm(v, axis=1) < opt.settle_speed_mps
+        )
+        for i in np.flatnonzero(settled):
+            if self.phase[i] is Phase.CLIMBING:
+                self.phase[i] = Phase.READY
         for i in range(self.n):
             if self.keys[i] is None or self.status[i] == Status.LOST:
                 continue
