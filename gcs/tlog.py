@@ -304,11 +304,12 @@ def _run_times(
     """Per-vehicle sample times in run seconds, the base used, the log->run rate and the
     first log stamp (s).
 
-    The log stamps are the default. When the autopilots' own clocks (time_boot_ms) run at a
-    different rate than the stamps (a sped-up emulator logged with wall-clock stamps), the
-    autopilot clocks are the simulated time and are used instead: each vehicle's clock is
-    mapped onto the scaled log clock by its median offset, so one late packet does not shift
-    a whole track.
+    ``auto`` prefers the autopilots' own clocks (time_boot_ms): they stamp each sample when it
+    was taken, free of the GCS's receive jitter and batching, and they are the simulated time
+    when a sped-up emulator is logged with wall-clock stamps. Each vehicle's clock is mapped
+    onto the log clock, scaled by the fitted boot/log rate, through its median offset, so one
+    late packet does not shift a whole track. A vehicle whose clock jumps (a reboot) falls
+    back to the scaled log stamps.
     """
     log0 = min(float(s[0, 0]) for s in samples.values())
     rates = {}
@@ -320,7 +321,7 @@ def _run_times(
     rate = float(np.median(list(rates.values()))) if rates else 1.0
     base = time_base
     if base == "auto":
-        base = "boot" if rates and abs(rate - 1.0) > 0.05 else "log"
+        base = "boot" if rates else "log"
     if base == "boot" and not rates:
         raise TlogError("time_base 'boot' needs increasing time_boot_ms in GLOBAL_POSITION_INT")
     times = {}
@@ -334,19 +335,23 @@ def _run_times(
     return times, base, (rate if base == "boot" else 1.0), log0
 
 
-def _interp(grid: np.ndarray, t: np.ndarray, y: np.ndarray, max_gap_s: float) -> np.ndarray:
-    """Linear interpolation of y(t) (K, D) onto grid; NaN outside t and across long gaps."""
+def _interp(
+    grid: np.ndarray, t: np.ndarray, y: np.ndarray, max_gap_s: float, edge_s: float = 0.0
+) -> np.ndarray:
+    """Linear interpolation of y(t) (K, D) onto grid; NaN across long gaps and outside t
+    (widened by ``edge_s``, over which the first / last sample is held: vehicles' clocks
+    never line up to the microsecond)."""
     out = np.full((grid.size, y.shape[1]), np.nan)
     if t.size == 0:
         return out
     t, first = np.unique(t, return_index=True)
     y = y[first]
-    inside = (grid >= t[0]) & (grid <= t[-1])
+    inside = (grid >= t[0] - edge_s) & (grid <= t[-1] + edge_s)
     if t.size == 1:
         out[np.isclose(grid, t[0])] = y[0]
         return out
     idx = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
-    gap = t[idx] - t[idx - 1]
+    gap = np.where((grid < t[0]) | (grid > t[-1]), 0.0, t[idx] - t[idx - 1])
     on_sample = np.minimum(np.abs(grid - t[idx - 1]), np.abs(t[idx] - grid)) <= 1e-4
     ok = inside & ((gap <= max_gap_s) | on_sample)
     for d in range(y.shape[1]):
@@ -504,8 +509,8 @@ def read_tlog(
         s = samples[sysid]
         enu = origin.to_enu(s[:, 2] * 1e-7, s[:, 3] * 1e-7, s[:, 4] * 1e-3)
         v_enu = np.stack([s[:, 7], s[:, 6], -s[:, 8]], axis=1) * 1e-2
-        pos[:, i] = _smooth(_interp(grid, times[sysid], enu, max_gap), step, smooth_s)
-        vel[:, i] = _interp(grid, times[sysid], v_enu, max_gap)
+        pos[:, i] = _smooth(_interp(grid, times[sysid], enu, max_gap, step / 2), step, smooth_s)
+        vel[:, i] = _interp(grid, times[sysid], v_enu, max_gap, step / 2)
         home_amsl[sysid] = float(np.median(s[:, 4] - s[:, 5])) * 1e-3
         if sysid in c.battery:
             b = np.asarray(c.battery[sysid], dtype=float)
