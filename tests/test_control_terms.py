@@ -16,6 +16,7 @@ from gcs.control.flocking import (
     flock_means,
     keep_right,
     separation_unit,
+    terminal_fade,
 )
 from gcs.control.neighbors import NeighborSearch, dense_pairs
 from gcs.control.priority import (
@@ -83,6 +84,10 @@ def test_classic_separation_fades_in_at_the_radius() -> None:
     np.testing.assert_allclose(
         separation_unit(np.array([0, 0]), diff, diff[:, 0], 1, w)[0], [1.5, 0, 0]
     )
+
+
+def test_flock_pull_fades_out_on_the_target() -> None:
+    np.testing.assert_allclose(terminal_fade(np.array([0.0, 0.25, 0.5, 3.0]), 0.5), [0, 0.5, 1, 1])
 
 
 def test_priority_separation_is_inverse_square() -> None:

@@ -98,10 +98,11 @@ def test_reloaded_priority_file_changes_who_yields() -> None:
     assert rec.priority_rank.tolist() == [1, 3]
 
 
-def test_lost_vehicle_is_avoided() -> None:
+@pytest.mark.parametrize("method", ["classic", "priority"])
+def test_lost_vehicle_is_avoided(method: str) -> None:
     """A drone that stops taking commands mid-route is an obstacle the other flies around."""
     sc = head_on(battery_1=50.0, battery_2=20.0)  # drone 2 would have priority
-    rec = simulate(sc, "priority", timeout_s=60.0, events=[SimEvent(t=4.0, sysid=2, lost=True)])
+    rec = simulate(sc, method, timeout_s=60.0, events=[SimEvent(t=4.0, sysid=2, lost=True)])
     s = summarize(rec)
     assert s["vehicles"][0]["arrived"] and not s["vehicles"][1]["arrived"]
     assert s["collisions"] == 0 and s["min_separation_m"] > 0.2

@@ -71,6 +71,8 @@ class LawConfig:
     """An intermediate waypoint counts as reached within this distance [m]."""
     brake_accel: float = 0.5
     """Deceleration [m/s^2] used to slow down before the target: v <= sqrt(2 a d)."""
+    terminal_radius: float = 0.5
+    """Within this distance [m] of the target alignment and cohesion fade out linearly."""
     landing_speed: float = 0.3
     """Descent speed [m/s] commanded after arrival (targets are on the ground)."""
     return_tau: float = 1.0

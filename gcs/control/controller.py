@@ -154,9 +154,13 @@ class FlockController:
             v_avg[:, 2] = 0.0
 
         diag: dict = {}
+        terminal = flocking.terminal_fade(nav.d_target, cfg.terminal_radius)
         if planar:
-            # the unmodified law: every neighbour inside r_avoid is avoided (no near-miss test)
-            m = pairs.d < cfg.r_avoid
+            # the unmodified law: every flying neighbour inside r_avoid is avoided (no near-miss
+            # test); parked obstacles only on a near-miss course, else a drone whose target lies
+            # between two landed drones is held off it for ever by their constant pushes
+            both_fly = flying[pairs.i] & flying[pairs.j]
+            m = (pairs.d < cfg.r_avoid) & (both_fly | priority.encounter_mask(pairs, v_law, cfg))
             i, j, diff, d = pairs.i[m], pairs.j[m], pairs.diff[m], pairs.d[m]
             y = np.concatenate([i, j])
             lead = np.concatenate([j, i])
@@ -167,7 +171,7 @@ class FlockController:
             fade = flocking.edge_fade(dd, cfg.r_avoid, cfg.classic_fade)
             sep = flocking.separation_unit(y, dif, dd, n, fade)
             sep += flocking.keep_right(sep, nav.heading, cfg.keep_right, cfg.head_on_deg)
-            dv = flocking.classic_dv(p_law, v_law, v_avg, p_cm, sep, cfg, dt)
+            dv = flocking.classic_dv(p_law, v_law, v_avg, p_cm, sep, cfg, dt, terminal)
             yielding = np.zeros(n, dtype=bool)
             yielding[y] = True
         else:
@@ -177,6 +181,7 @@ class FlockController:
             yielding[y] = True
             n_close, n_far = priority.neighbour_counts(pairs, n, cfg)
             k1p, k2p, k3p = priority.dynamic_gains(n_close, n_far, cfg)
+            k1p, k2p = k1p * terminal, k2p * terminal
             fa = priority.adjustment_fa(dt, nav.d_target, n_close + n_far, cfg)
             sep = priority.separation_inverse_square(y, dif, dd, n)
             sep[:, 2] += priority.vertical_escape(y, dif, dd, p_law[:, 2], n, cfg)

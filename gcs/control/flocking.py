@@ -87,6 +87,17 @@ def separation_unit(
     return scatter_sum(yielder, unit, n)
 
 
+def terminal_fade(d_target: Array, radius: float) -> Array:
+    """Weight of alignment and cohesion: 1 far from the target, 0 on it (linear inside radius).
+
+    The flock's pull (toward a centre of mass metres away) would otherwise hold a drone a
+    few centimetres off its target for ever; separation is never faded.
+    """
+    if radius <= 0:
+        return np.ones_like(d_target)
+    return np.clip(np.asarray(d_target, float) / radius, 0.0, 1.0)
+
+
 def edge_fade(d: Array, radius: float, band: float) -> Array:
     """1 inside ``radius - band``, falling linearly to 0 at ``radius``.
 
@@ -129,9 +140,14 @@ def classic_dv(
     sep: Array,
     cfg: LawConfig,
     dt: float,
+    flock_scale: Array | float = 1.0,
 ) -> Array:
-    """Classic velocity change (paper eq. 1), horizontal only: z components are zero."""
-    dv = alignment(v_avg, v, cfg.k1, dt) + cohesion(p_cm, p, cfg.k2, dt)
+    """Classic velocity change (paper eq. 1), horizontal only: z components are zero.
+
+    ``flock_scale`` (N,) multiplies alignment and cohesion (see ``terminal_fade``).
+    """
+    scale = np.asarray(flock_scale, float)
+    dv = alignment(v_avg, v, cfg.k1 * scale, dt) + cohesion(p_cm, p, cfg.k2 * scale, dt)
     dv += cfg.k3_classic * sep * dt
     dv[:, 2] = 0.0
     return dv
