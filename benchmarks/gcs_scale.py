@@ -1,6 +1,6 @@
 """How far does the ground station scale? The GCS flies N emulated vehicles at 20 Hz, real time.
 
-The emulator runs as separate `sim-vehicle` processes (one shared-UDP link of at most 250
+The emulator runs as separate `sim-vehicle` processes (one shared-UDP link of at most 100
 vehicles each, so above 255 vehicles the GCS holds several links, each its own sysid space);
 this process runs only the ground station. For each N the swarm is brought up (OFFBOARD, arm,
 climb) and then flown for ``--duration`` seconds of a random crossing; the figures cover that
@@ -36,7 +36,7 @@ from gcs.scenario_random import random_crossing
 from gcs.swarm import FlightOptions, SwarmFlight
 from sim_vehicle_stub.clock import SimClock
 
-PER_LINK = 250
+PER_LINK = 100  # vehicles per emulator process and per GCS link
 
 
 def _free_udp_port() -> int:
