@@ -67,8 +67,8 @@ def test_report_on_a_lone_tlog_of_a_killed_run(run_dir: Path, tmp_path: Path) ->
     data = (run_dir / "priority.tlog").read_bytes()
     killed = tmp_path / "flight.tlog"
     killed.write_bytes(data[: len(data) * 2 // 3 + 5])  # cut mid-record
-    res = gcs("report", str(killed), "--out", str(tmp_path / "rep"))
-    assert res.returncode == 0, res.stderr
+    res = CliRunner().invoke(app, ["report", str(killed), "--out", str(tmp_path / "rep")])
+    assert res.exit_code == 0, res.stderr
     page = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
     assert 'id="flight_paths_3d"' in page
     assert "truncated tail" in page
@@ -81,18 +81,13 @@ def _one_line_error(stderr: str, target: Path) -> None:
     assert len(lines) == 1 and str(target) in lines[0], stderr
 
 
-def test_missing_run_exits_2_with_one_line(tmp_path: Path) -> None:
-    target = tmp_path / "nope.tlog"
-    res = gcs("report", str(target))
-    assert res.returncode == 2
-    _one_line_error(res.stderr, target)
-    assert not list(tmp_path.iterdir())  # nothing written
-
-
-@pytest.mark.parametrize("kind", ["not-a-tlog", "empty-dir", "bad-summary"])
+@pytest.mark.parametrize("kind", ["missing", "not-a-tlog", "empty-dir", "bad-summary"])
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, kind: str) -> None:
-    """In-process (same CLI code, no interpreter start-up) to keep the suite fast."""
-    if kind == "not-a-tlog":
+    """In-process (the same CLI code and exit code, no interpreter start-up: keeps the suite
+    fast); the run-directory test above goes through a real process."""
+    if kind == "missing":
+        target = culprit = tmp_path / "nope.tlog"
+    elif kind == "not-a-tlog":
         target = tmp_path / "mission.tlog"
         target.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.0\t8.0\t10\t1\n")
         culprit = target

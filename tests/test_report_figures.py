@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -45,14 +46,24 @@ def priority() -> object:
     return straight_run("priority", bumps={5: 0.8})
 
 
+@pytest.fixture(scope="module")
+def classic_figures(classic: object) -> Iterator[dict]:
+    """The classic run's figures, built once for the tests that only inspect them."""
+    figs = run_figures(classic, summarize(classic)["vehicles"], close_approach_events(classic))
+    yield figs
+    for fig in figs.values():
+        plt.close(fig)
+
+
 def _close_all() -> None:
     plt.close("all")
 
 
-def test_every_run_figure_has_its_panels_lines_and_labels(classic: object) -> None:
-    events = close_approach_events(classic)
-    assert len(events) >= 1  # the paper's crossing lines come closer than the safe distance
-    figs = run_figures(classic, summarize(classic)["vehicles"], events)
+def test_every_run_figure_has_its_panels_lines_and_labels(
+    classic: object, classic_figures: dict
+) -> None:
+    assert len(close_approach_events(classic)) >= 1  # the paper's crossing lines meet
+    figs = classic_figures
     assert set(figs) == set(PANELS)
     for key, fig in figs.items():
         titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
@@ -71,7 +82,6 @@ def test_every_run_figure_has_its_panels_lines_and_labels(classic: object) -> No
     sep = figs["separation"].axes[0]
     thresholds = [c for c in sep.collections if c.get_gid() == "thresholds"]
     assert len(thresholds) == 1 and len(thresholds[0].get_segments()) == 2
-    _close_all()
 
 
 def test_separation_figure_shows_each_drones_nearest_neighbour() -> None:
@@ -86,10 +96,12 @@ def test_separation_figure_shows_each_drones_nearest_neighbour() -> None:
     _close_all()
 
 
-def test_close_approaches_are_marked_and_named_on_every_path_plot(classic: object) -> None:
+def test_close_approaches_are_marked_and_named_on_every_path_plot(
+    classic: object, classic_figures: dict
+) -> None:
     events = close_approach_events(classic)
     pairs = {f"{a}-{b}" for a, b in (e["sysids"] for e in events)}
-    figs = run_figures(classic, summarize(classic)["vehicles"], events)
+    figs = classic_figures
     for key in PATH_FIGURES:
         for ax in figs[key].axes:
             marks = [c for c in ax.collections if c.get_gid() == "close_approaches"]
@@ -105,7 +117,6 @@ def test_close_approaches_are_marked_and_named_on_every_path_plot(classic: objec
     k = int(np.argmin(np.abs(classic.t - e["t"])))
     mid = (classic.p[k, i] + classic.p[k, j]) / 2
     np.testing.assert_allclose(mark.get_offsets()[0], mid[:2], atol=1e-6)
-    _close_all()
 
 
 def test_no_close_approach_means_no_marker() -> None:
@@ -144,8 +155,8 @@ def test_drone_colours_are_the_same_in_every_figure(classic: object, priority: o
     _close_all()
 
 
-def test_legend_names_sysid_and_mission(classic: object) -> None:
-    fig = run_figures(classic, summarize(classic)["vehicles"])["top_view"]
+def test_legend_names_sysid_and_mission(classic_figures: dict) -> None:
+    fig = classic_figures["top_view"]
     legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert legend[:5] == [
         "drone 1 · clothes",
@@ -154,7 +165,6 @@ def test_legend_names_sysid_and_mission(classic: object) -> None:
         "drone 4 · medicine",
         "drone 5 · monitoring",
     ]
-    _close_all()
 
 
 def test_comparison_figure_and_rows(classic: object, priority: object) -> None:
