@@ -3,6 +3,11 @@ timestamp followed by one raw MAVLink packet, the format pymavlink and MAVExplor
 
 The writer flushes every record to the OS, so a process killed with SIGKILL leaves a log
 that is readable up to the last packet written.
+
+The reader (``read_tlog``) turns a log from this GCS or any other MAVLink GCS into a
+``RunRecord`` from GLOBAL_POSITION_INT alone, so a flight's metrics and figures never depend on
+the controller's own bookkeeping; ``write_record_tlog`` writes a record back out as the
+telemetry a swarm would have sent (for MAVExplorer, and to test the reader on real MAVLink).
 """
 
 from __future__ import annotations
