@@ -1,4 +1,4 @@
-"""MAVSDK 4.x (real client, asyncio API) against the emulated PX4 over loopback UDP.
+"""MAVSDK 4.x (real client, asyncio API) against the emulated PX4 (UDP) and ArduPilot (TCP).
 
 Uploads a 4-item mission with ``mission_raw``, downloads it back, arms and flies it in AUTO,
 and checks what MAVSDK reports (progress, mission finished) against where the vehicle is.
@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from sim_vehicle_stub.geo import geodetic_to_enu
-from tests.netutil import free_udp_port
+from tests.netutil import free_tcp_port, free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 SPEEDUP = 4.0
@@ -185,3 +185,52 @@ def test_mavsdk_set_current_item_and_clear_mission_on_px4() -> None:
     assert r["marked"] == [0, 0, 1, 0]
     assert r["after_clear"] == []
     assert "DENIED" in r["start"]
+
+
+AP_HOME = (-35.363262, 149.165237, 584.0)
+
+
+async def _ardupilot_round_trip() -> dict:
+    port = free_tcp_port()
+    emulator = Emulator(
+        [VehicleSetup(1, *AP_HOME)], flavor="ardupilot", base_port=port, clock=SimClock(SPEEDUP)
+    )
+    lat, lon = round(AP_HOME[0] * 1e7), round(AP_HOME[1] * 1e7)
+    rel, cmd = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav
+    items = [
+        MissionItem(0, mav.MAV_FRAME_GLOBAL, cmd.MAV_CMD_NAV_WAYPOINT, 1, 1, 0, 0, 0, 0, lat, lon,
+                    AP_HOME[2], 0),
+        MissionItem(1, rel, cmd.MAV_CMD_NAV_TAKEOFF, 0, 1, 0, 0, 0, 0, 0, 0, 10.0, 0),
+        MissionItem(2, rel, cmd.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, lat + 2000, lon, 10.0, 0),
+        MissionItem(3, rel, cmd.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0),
+    ]  # fmt: skip
+    out: dict = {"uploaded": items}
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with emulator, Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
+        system = await mavsdk.first_autopilot(timeout_s=10.0)
+        assert system is not None
+        mission = MissionRawAsync(system)
+        await mission.upload_mission(items)
+        out["downloaded"] = await mission.download_mission()
+        await mission.clear_mission()  # MAVSDK clears ArduPilot by uploading one blank item
+        out["after_clear"] = await mission.download_mission()
+    return out
+
+
+@pytest.mark.timeout(60)
+def test_mavsdk_mission_raw_round_trip_and_clear_on_ardupilot() -> None:
+    r = asyncio.run(_ardupilot_round_trip())
+
+    # equal in every field but ``current``: ArduPilot marks only the item it is flying
+    def no_current(it: MissionItem) -> tuple:
+        f = _fields(it)
+        return f[:3] + f[4:]
+
+    assert [no_current(i) for i in r["downloaded"]] == [no_current(i) for i in r["uploaded"]]
+    assert [i.current for i in r["downloaded"]] == [0, 0, 0, 0]
+    # after clearing, only item 0 (home, as ArduPilot reports it) is left
+    (home,) = r["after_clear"]
+    assert (home.frame, home.command) == (mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT)
+    assert (home.x, home.y) == (round(AP_HOME[0] * 1e7), round(AP_HOME[1] * 1e7))
+    assert home.z == pytest.approx(AP_HOME[2])
