@@ -267,6 +267,11 @@ def test_config_overrides_are_checked() -> None:
         LawConfig().with_overrides({"k4": 1.0})
     with pytest.raises(ValueError, match="must be a number"):
         LawConfig().with_overrides({"k1": "fast"})
+    with pytest.raises(ValueError, match="true or false"):
+        LawConfig().with_overrides({"yield_only_closing": 1})
+    with pytest.raises(ValueError, match="flock_scope"):
+        LawConfig().with_overrides({"flock_scope": "everywhere"})
+    assert LawConfig().with_overrides({"flock_scope": "local"}).flock_scope == "local"
     with pytest.raises(ValueError, match="r_hard"):
         LawConfig(r_hard=2.0, r_avoid=1.0)
     with pytest.raises(ValueError, match="finite"):

@@ -152,7 +152,14 @@ class LawConfig:
             if name not in known:
                 raise ValueError(f"unknown law constant '{name}'")
             default = getattr(self, name)
-            if isinstance(default, bool) or not isinstance(default, int | float):
+            if isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise ValueError(f"law constant '{name}' must be true or false, got {value!r}")
+                clean[name] = value
+                continue
+            if not isinstance(default, int | float):
+                if not isinstance(value, type(default)):
+                    raise ValueError(f"law constant '{name}' must be a {type(default).__name__}")
                 clean[name] = value
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float):
