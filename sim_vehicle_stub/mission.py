@@ -595,10 +595,7 @@ class MissionServer:
         mtype = self._mission_type(msg)
         if mtype not in MISSION_TYPES:
             return [self._ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
-        if self._upload is not None:
-            up = self._upload
-            if up.partner == partner:
-                return []  # a request echoed back on a shared link; not for us to answer
+        if self._upload is not None:  # no reading while a plan is being written
             return [self._ack(partner, mav.MAV_MISSION_DENIED, mtype)]
         item = self._item_for_download(mtype, int(msg.seq))
         if item is None:

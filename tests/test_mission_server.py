@@ -497,3 +497,13 @@ def test_px4_repeats_the_last_item_reached_ten_times_with_mission_current() -> N
         assert all(k[0] == "MISSION_CURRENT" for k in sent)
         reached = sum(k.count("MISSION_ITEM_REACHED") for k in sent)
         assert reached == repeats, flavor
+
+
+def test_item_requests_are_denied_while_an_upload_runs() -> None:
+    server = MissionServer(1, 1, "px4", home=HOME)
+    client = Client(server)
+    upload(client, four_items())
+    client.send(count_msg(4), 1.0)
+    got = client.send(mav.MAVLink_mission_request_int_message(1, 1, 0, MISSION), 1.1)
+    assert kinds(got) == ["MISSION_ACK"] and got[0].type == mav.MAV_MISSION_DENIED
+    assert server.upload_in_progress  # the upload itself goes on
