@@ -234,18 +234,23 @@ def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
     html_path = out / HTML_NAME
     html_path.write_text(page, encoding="utf-8")
     (out / REPORT_SUMMARY_NAME).write_text(
-        json.dumps({"scenario": scenario, "runs": summaries}, indent=2, default=_json_default),
+        json.dumps(_plain({"scenario": scenario, "runs": summaries}), indent=2, allow_nan=False),
         encoding="utf-8",
     )
     return html_path
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+def _plain(value: Any) -> Any:
+    """Strict-JSON form: numpy -> Python, NaN / infinity -> null (unknown)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 # ------------------------------------------------------------------------------------------
