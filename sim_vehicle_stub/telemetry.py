@@ -138,9 +138,12 @@ class TelemetryScheduler:
         if not mask.any():
             return np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp)
         rows, cols = np.nonzero(mask)
-        nxt = self.next_due[rows, cols] + self.interval[rows, cols]
-        late = nxt <= now
-        nxt[late] = now + self.interval[rows[late], cols[late]]
+        interval = self.interval[rows, cols]
+        nxt = self.next_due[rows, cols] + interval
+        # a loop that was briefly late catches up on the next pass (rate kept); one that fell
+        # more than an interval behind drops what it missed instead of bursting
+        late = nxt <= now - interval
+        nxt[late] = now + interval[late]
         self.next_due[rows, cols] = nxt
         self.sent[rows, cols] += 1
         return rows, cols

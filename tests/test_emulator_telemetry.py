@@ -39,7 +39,7 @@ def _count(conn, msg_type: str, clock: SimClock, sim_seconds: float) -> int:
 @pytest.mark.timeout(60)
 def test_px4_default_rates_message_interval_request_message_and_sim_timestamps() -> None:
     port = free_udp_port()
-    clock = SimClock(4.0)
+    clock = SimClock(2.0)
     emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
     with emu.run_in_thread():
         conn = connect(f"udpin:127.0.0.1:{port}")
@@ -55,18 +55,20 @@ def test_px4_default_rates_message_interval_request_message_and_sim_timestamps()
         assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         assert hb.system_status == mavlink.MAV_STATE_STANDBY
 
-        # 20 Hz asked -> about 20 Hz seen (in simulated time); then switched off
+        # default 5 Hz; 20 Hz asked -> about 20 Hz seen (simulated time); then switched off
+        n_default = _count(conn, "GLOBAL_POSITION_INT", clock, 2.0)
+        assert 7 <= n_default <= 12
         result, _ = command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, 50_000)
         assert result == mavlink.MAV_RESULT_ACCEPTED
-        n = _count(conn, "GLOBAL_POSITION_INT", clock, 4.0)
-        assert 70 <= n <= 90
+        n = _count(conn, "GLOBAL_POSITION_INT", clock, 2.0)
+        assert 30 <= n <= 42
         assert command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, -1)[0] == 0
         assert _count(conn, "GLOBAL_POSITION_INT", clock, 1.0) <= 1
 
         # time_boot_ms follows the simulated clock, not the wall clock
         a = recv(conn, "ATTITUDE", 2.0, sysid=1)
         sim_a = clock.now()
-        sim_sleep(clock, 4.0)
+        sim_sleep(clock, 2.0)
         while conn.recv_match(blocking=False) is not None:
             pass
         b = recv(conn, "ATTITUDE", 2.0, sysid=1)
