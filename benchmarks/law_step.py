@@ -169,7 +169,7 @@ def main() -> None:
     fresh = replace(cfg, verlet_skin=0.0)  # cutoff-only search, rebuilt every tick
     print("priority-law step: ms per step (1 thread), best of 4 batch means;")
     print("  builds = neighbour-list builds / steps timed")
-    print("  dense: all-pairs numpy; verlet: cKDTree pair list reused (skin 0.4 m);")
+    print("  dense: all-pairs numpy; verlet: cKDTree pair list reused (skin 0.3 m);")
     print("  fresh: unbalanced cKDTree + ndarray pairs every tick; plain: balanced cKDTree +")
     print("  query_pairs set every tick; naive: per-pair Python loop (pair terms only)")
     head = f"{'N':>6} {'nbrs':>5} {'dense':>9} {'verlet':>8} {'builds':>8} {'fresh':>8}"

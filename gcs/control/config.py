@@ -115,7 +115,7 @@ class LawConfig:
     # --- neighbour search ---
     kdtree_threshold: int = 48
     """Above this many vehicles neighbours come from a cKDTree Verlet list, below from dense."""
-    verlet_skin: float = 0.4
+    verlet_skin: float = 0.3
     """Extra radius [m] of the cached pair list; rebuilt once anyone moved skin/2."""
 
     def __post_init__(self) -> None:

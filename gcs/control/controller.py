@@ -91,6 +91,7 @@ class FlockController:
         )
         self.u = np.zeros((self.n, 3))  # avoidance velocity (integrated flocking update)
         self._prev_cmd: Array | None = None
+        self._order_cache: tuple[Array, NDArray[np.intp], NDArray[np.intp]] | None = None
         self._sentinel = np.stack(
             [
                 1e7 + np.arange(self.n) * 10.0 * self.cfg.cutoff,
@@ -115,6 +116,26 @@ class FlockController:
     def waypoint_index(self) -> NDArray[np.intp]:
         """Index (in start-first waypoints) of the waypoint each drone is flying to."""
         return self.route.k.copy()
+
+    def _order(self, battery: Array) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Priority order, recomputed only when a rank or a battery bucket changed."""
+        b = self.cfg.battery_bucket
+        bucket = np.floor(battery / b) if b > 0 else battery.copy()
+        key = np.concatenate([self.rank.astype(float), np.where(np.isfinite(bucket), bucket, -1)])
+        if self._order_cache is None or not np.array_equal(key, self._order_cache[0]):
+            order, pos = priority.priority_order(self.rank, battery, self.sysid, b)
+            self._order_cache = (key, order, pos)
+        return self._order_cache[1], self._order_cache[2]
+
+    def _with_keep_right(self, sep: Array, movers: NDArray[np.intp], heading: Array) -> Array:
+        """``sep`` plus the keep-right sidestep, computed for the drones that are avoiding."""
+        if movers.size == 0:
+            return sep
+        rows = np.unique(movers)
+        out = sep.copy()
+        cfg = self.cfg
+        out[rows] += flocking.keep_right(sep[rows], heading[rows], cfg.keep_right, cfg.head_on_deg)
+        return out
 
     def step(
         self,
@@ -146,7 +167,7 @@ class FlockController:
         if planar:
             p_law[:, 2] = 0.0
         pairs = self.search.pairs(p_law)
-        order, pos = priority.priority_order(self.rank, battery, self.sysid, cfg.battery_bucket)
+        order, pos = self._order(battery)
         v_avg, p_cm = flocking.flock_means(p_law, v, flying, pairs, cfg)
         v_law = v.copy()
         if planar:
@@ -170,7 +191,7 @@ class FlockController:
             y, lead, dif, dd = y[keep], lead[keep], dif[keep], dd[keep]
             fade = flocking.edge_fade(dd, cfg.r_avoid, cfg.classic_fade)
             sep = flocking.separation_unit(y, dif, dd, n, fade)
-            sep += flocking.keep_right(sep, nav.heading, cfg.keep_right, cfg.head_on_deg)
+            sep = self._with_keep_right(sep, y, nav.heading)
             dv = flocking.classic_dv(p_law, v_law, v_avg, p_cm, sep, cfg, dt, terminal)
             yielding = np.zeros(n, dtype=bool)
             yielding[y] = True
@@ -185,7 +206,7 @@ class FlockController:
             fa = priority.adjustment_fa(dt, nav.d_target, n_close + n_far, cfg)
             sep = priority.separation_inverse_square(y, dif, dd, n)
             sep[:, 2] += priority.vertical_escape(y, dif, dd, p_law[:, 2], n, cfg)
-            sep += flocking.keep_right(sep, nav.heading, cfg.keep_right, cfg.head_on_deg)
+            sep = self._with_keep_right(sep, y, nav.heading)
             dv = priority.priority_dv(p_law, v_law, v_avg, p_cm, sep, k1p, k2p, k3p, fa, dt)
             dv[~yielding] = 0.0
             diag.update(n_close=n_close, n_far=n_far, k1p=k1p, k2p=k2p, k3p=k3p, fa=fa)

@@ -51,14 +51,19 @@ def encounter_mask(pairs: Pairs, v: Array, cfg: LawConfig) -> BoolArray:
     inside = pairs.d < cfg.r_avoid
     if not cfg.yield_only_closing:
         return inside
-    rel = v[pairs.i] - v[pairs.j]
-    rdotw = np.einsum("ij,ij->i", pairs.diff, rel)
+    idx = np.flatnonzero(inside)
+    rel = v[pairs.i[idx]] - v[pairs.j[idx]]
+    diff = pairs.diff[idx]
+    d = pairs.d[idx]
+    rdotw = np.einsum("ij,ij->i", diff, rel)
     w2 = np.einsum("ij,ij->i", rel, rel)
     closing = rdotw < 0.0
     # squared miss distance |r|^2 - (r.w)^2/|w|^2 of the straight-line relative motion
-    miss2 = pairs.d**2 - np.where(closing, rdotw**2 / np.maximum(w2, 1e-12), 0.0)
+    miss2 = d**2 - np.where(closing, rdotw**2 / np.maximum(w2, 1e-12), 0.0)
     near_miss = closing & (miss2 < cfg.r_miss**2)
-    return inside & (near_miss | (pairs.d < cfg.r_hold))
+    out = np.zeros(inside.shape, dtype=bool)
+    out[idx] = near_miss | (d < cfg.r_hold)
+    return out
 
 
 def yield_pairs(
