@@ -134,3 +134,53 @@ def test_tcp_port_serves_one_client_and_ack_codes() -> None:
         assert ack is not None and ack.result == 0
         assert wait_until(lambda: emu.state(1).mode == "LOITER", 2.0)
         first.close()
+
+
+@pytest.mark.timeout(60)
+def test_global_position_target_and_gcs_failsafe_rtl() -> None:
+    port = free_tcp_port()
+    clock = SimClock(8.0)
+    emu = Emulator(
+        [VehicleSetup(2, *HOME)], flavor="ardupilot", base_port=port, clock=clock, boot_time_s=0.0
+    )
+    with emu.run_in_thread():
+        conn = connect(f"tcp:127.0.0.1:{port}")
+        assert recv(conn, "HEARTBEAT", 5.0, sysid=2) is not None
+
+        def gcs_heartbeat() -> None:
+            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+        gcs_heartbeat()
+        conn.mav.param_set_send(2, 1, b"FS_GCS_ENABLE", 1, mavlink.MAV_PARAM_TYPE_INT32)
+        conn.mav.param_set_send(2, 1, b"RTL_ALT", 800, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert wait_until(lambda: emu.autopilot(2).params["RTL_ALT"] == 800, 3.0)
+        assert emu.autopilot(2).params["FS_GCS_ENABLE"] == 1  # ArduPilot ints travel as floats
+        assert command(conn, 2, mavlink.MAV_CMD_DO_SET_MODE, 1, 4)[0] == 0
+        assert command(conn, 2, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert command(conn, 2, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0)[0] == 0
+        assert wait_until(lambda: emu.state(2).position_from_home_ned[2] < -3.6, 15.0)
+
+        # a global position target 20 m north, 6 m above home (relative-altitude frame)
+        lat = int((HOME[0] + 20.0 / 111_195.0) * 1e7)
+        lon = int(HOME[1] * 1e7)
+        conn.mav.set_position_target_global_int_send(
+            0, 2, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+            lat, lon, 6.0, 0, 0, 0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+
+        def arrived() -> bool:
+            gcs_heartbeat()
+            n, e, d = emu.state(2).position_from_home_ned
+            return abs(n - 20.0) < 0.3 and abs(e) < 0.3 and abs(d + 6.0) < 0.3
+
+        assert wait_until(arrived, 20.0, period=0.2)
+
+        # the GCS goes quiet: after FS_GCS_TIMEOUT the copter returns home and lands
+        quiet_from = clock.now()
+        assert wait_until(lambda: emu.state(2).failsafe == "gcs_loss", 20.0)
+        assert clock.now() - quiet_from >= 5.0
+        assert emu.state(2).mode == "RTL"
+        assert wait_until(lambda: not emu.state(2).armed, 40.0)
+        n, e, d = emu.state(2).position_from_home_ned
+        assert math.hypot(n, e) < 0.6 and abs(d) < 0.05
+        conn.close()
