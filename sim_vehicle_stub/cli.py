@@ -81,6 +81,7 @@ def build_emulator(
     lat: float,
     lon: float,
     alt: float,
+    local_base_port: int | None = None,
 ) -> Emulator:
     """Validate the options and build the emulator (nothing is bound yet)."""
     if flavor not in FLAVORS:
@@ -97,6 +98,8 @@ def build_emulator(
         raise BadOptionError("--latency-ms and --jitter-ms must be >= 0")
     if base_port is not None and not 1 <= base_port <= 65535:
         raise BadOptionError(f"--base-port must be 1..65535, got {base_port}")
+    if local_base_port is not None and not 1 <= local_base_port <= 65535:
+        raise BadOptionError(f"--local-base-port must be 1..65535, got {local_base_port}")
     key = None
     if signing_key is not None:
         try:
@@ -145,6 +148,7 @@ def build_emulator(
             transport=transport,
             base_port=base_port,
             host=host,
+            local_base_port=local_base_port,
             clock=SimClock(speedup),
             signing_key=key,
             faults=faults,
@@ -190,6 +194,10 @@ def run(
         str | None, typer.Option(help="udp (PX4 default), tcp (ArduPilot default) or shared-udp.")
     ] = None,
     host: Annotated[str, typer.Option(help="Address to bind and send to.")] = "127.0.0.1",
+    local_base_port: Annotated[
+        int | None,
+        typer.Option(help="UDP: vehicle i sends from this+i (PX4 SITL: 14580); default any."),
+    ] = None,
     spacing: Annotated[float, typer.Option(help="Metres between vehicles on the grid.")] = 5.0,
     scenario: Annotated[
         Path | None,
@@ -247,6 +255,7 @@ def run(
             lat,
             lon,
             alt,
+            local_base_port,
         )
     except BadOptionError as exc:
         _fail(str(exc))
