@@ -17,8 +17,8 @@ from numpy.typing import NDArray
 
 from gcs.control import flocking, priority, safety
 from gcs.control.config import LawConfig
-from gcs.control.neighbors import NeighborSearch
-from gcs.control.route import RouteTracker
+from gcs.control.neighbors import NeighborSearch, Pairs
+from gcs.control.route import Nav, RouteTracker
 from gcs.scenario import VehicleSpec
 
 Array = NDArray[np.float64]
@@ -137,6 +137,69 @@ class FlockController:
         out[rows] += flocking.keep_right(sep[rows], heading[rows], cfg.keep_right, cfg.head_on_deg)
         return out
 
+    def _classic_terms(
+        self,
+        p: Array,
+        v: Array,
+        v_avg: Array,
+        p_cm: Array,
+        pairs: Pairs,
+        flying: BoolArray,
+        nav: Nav,
+        terminal: Array,
+        dt: float,
+    ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict]:
+        """Paper eq. 1 (2D): dv, directed avoidance pairs (mover, other), separation sum."""
+        cfg, n = self.cfg, self.n
+        # the unmodified law: every flying neighbour inside r_avoid is avoided (no near-miss
+        # test); parked obstacles only on a near-miss course, else a drone whose target lies
+        # between two landed drones is held off it for ever by their constant pushes
+        both_fly = flying[pairs.i] & flying[pairs.j]
+        m = (pairs.d < cfg.r_avoid) & (both_fly | priority.encounter_mask(pairs, v, cfg))
+        i, j, diff, d = pairs.i[m], pairs.j[m], pairs.diff[m], pairs.d[m]
+        y = np.concatenate([i, j])
+        lead = np.concatenate([j, i])
+        dif = np.concatenate([diff, -diff])
+        dd = np.concatenate([d, d])
+        keep = flying[y]
+        y, lead, dif, dd = y[keep], lead[keep], dif[keep], dd[keep]
+        fade = flocking.edge_fade(dd, cfg.r_avoid, cfg.classic_fade)
+        sep = flocking.separation_unit(y, dif, dd, n, fade)
+        sep = self._with_keep_right(sep, y, nav.heading)
+        dv = flocking.classic_dv(p, v, v_avg, p_cm, sep, cfg, dt, terminal)
+        return dv, y, lead, sep, {}
+
+    def _priority_terms(
+        self,
+        p: Array,
+        v: Array,
+        v_avg: Array,
+        p_cm: Array,
+        pairs: Pairs,
+        flying: BoolArray,
+        nav: Nav,
+        terminal: Array,
+        dt: float,
+        pos: NDArray[np.intp],
+    ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict]:
+        """Paper eqs. 2-3 (3D): dv of the yielding drones only, yield pairs, separation sum."""
+        cfg, n = self.cfg, self.n
+        encounter = priority.encounter_mask(pairs, v, cfg)
+        y, lead, dif, dd = priority.yield_pairs(pairs, pos, ~flying, flying, encounter)
+        n_close, n_far = priority.neighbour_counts(pairs, n, cfg)
+        k1p, k2p, k3p = priority.dynamic_gains(n_close, n_far, cfg)
+        k1p, k2p = k1p * terminal, k2p * terminal
+        fa = priority.adjustment_fa(dt, nav.d_target, n_close + n_far, cfg)
+        sep = priority.separation_inverse_square(y, dif, dd, n)
+        sep[:, 2] += priority.vertical_escape(y, dif, dd, p[:, 2], n, cfg)
+        sep = self._with_keep_right(sep, y, nav.heading)
+        dv = priority.priority_dv(p, v, v_avg, p_cm, sep, k1p, k2p, k3p, fa, dt)
+        yielding = np.zeros(n, dtype=bool)
+        yielding[y] = True
+        dv[~yielding] = 0.0
+        diag = {"n_close": n_close, "n_far": n_far, "k1p": k1p, "k2p": k2p, "k3p": k3p, "fa": fa}
+        return dv, y, lead, sep, diag
+
     def step(
         self,
         t: float,
@@ -146,7 +209,12 @@ class FlockController:
         battery: Array,
         status: Array | None = None,
     ) -> Command:
-        """Commands for this tick from positions p, velocities v (N, 3), battery % (N,)."""
+        """Commands for this tick from positions p, velocities v (N, 3), battery % (N,).
+
+        ``status`` (N,) holds ``Status`` values (default: all ACTIVE); NaN positions mean
+        "not observed" (no command, not a neighbour). ``t`` is the tick's time in seconds,
+        kept for callers' logs; the law itself only integrates over ``dt``.
+        """
         cfg, n = self.cfg, self.n
         p = np.asarray(p, float).reshape(n, 3)
         v = np.asarray(v, float).reshape(n, 3)
@@ -160,7 +228,6 @@ class FlockController:
         nav = self.route.update(p_safe, cfg, active)
         arrived = self.route.arrived.copy()
         flying = active & ~arrived
-        obstacle = ~flying
 
         planar = self.method == "classic"
         p_law = p_safe.copy()
@@ -174,42 +241,14 @@ class FlockController:
             v_law[:, 2] = 0.0
             v_avg[:, 2] = 0.0
 
-        diag: dict = {}
         terminal = flocking.terminal_fade(nav.d_target, cfg.terminal_radius)
+        args = (p_law, v_law, v_avg, p_cm, pairs, flying, nav, terminal, dt)
         if planar:
-            # the unmodified law: every flying neighbour inside r_avoid is avoided (no near-miss
-            # test); parked obstacles only on a near-miss course, else a drone whose target lies
-            # between two landed drones is held off it for ever by their constant pushes
-            both_fly = flying[pairs.i] & flying[pairs.j]
-            m = (pairs.d < cfg.r_avoid) & (both_fly | priority.encounter_mask(pairs, v_law, cfg))
-            i, j, diff, d = pairs.i[m], pairs.j[m], pairs.diff[m], pairs.d[m]
-            y = np.concatenate([i, j])
-            lead = np.concatenate([j, i])
-            dif = np.concatenate([diff, -diff])
-            dd = np.concatenate([d, d])
-            keep = flying[y]
-            y, lead, dif, dd = y[keep], lead[keep], dif[keep], dd[keep]
-            fade = flocking.edge_fade(dd, cfg.r_avoid, cfg.classic_fade)
-            sep = flocking.separation_unit(y, dif, dd, n, fade)
-            sep = self._with_keep_right(sep, y, nav.heading)
-            dv = flocking.classic_dv(p_law, v_law, v_avg, p_cm, sep, cfg, dt, terminal)
-            yielding = np.zeros(n, dtype=bool)
-            yielding[y] = True
+            dv, y, lead, sep, diag = self._classic_terms(*args)
         else:
-            encounter = priority.encounter_mask(pairs, v_law, cfg)
-            y, lead, dif, dd = priority.yield_pairs(pairs, pos, obstacle, flying, encounter)
-            yielding = np.zeros(n, dtype=bool)
-            yielding[y] = True
-            n_close, n_far = priority.neighbour_counts(pairs, n, cfg)
-            k1p, k2p, k3p = priority.dynamic_gains(n_close, n_far, cfg)
-            k1p, k2p = k1p * terminal, k2p * terminal
-            fa = priority.adjustment_fa(dt, nav.d_target, n_close + n_far, cfg)
-            sep = priority.separation_inverse_square(y, dif, dd, n)
-            sep[:, 2] += priority.vertical_escape(y, dif, dd, p_law[:, 2], n, cfg)
-            sep = self._with_keep_right(sep, y, nav.heading)
-            dv = priority.priority_dv(p_law, v_law, v_avg, p_cm, sep, k1p, k2p, k3p, fa, dt)
-            dv[~yielding] = 0.0
-            diag.update(n_close=n_close, n_far=n_far, k1p=k1p, k2p=k2p, k3p=k3p, fa=fa)
+            dv, y, lead, sep, diag = self._priority_terms(*args, pos)
+        yielding = np.zeros(n, dtype=bool)
+        yielding[y] = True
 
         decay = np.exp(-dt / cfg.return_tau)
         self.u = self.u * decay + np.where(flying[:, None], dv, 0.0)
