@@ -1,8 +1,9 @@
 """How many emulated vehicles one process keeps in real time (a measurement, not a test).
 
 For each N the emulator runs N PX4-flavour vehicles (per-vehicle UDP links on loopback, default
-telemetry rates, all on the ground, armed or not) for a while, then prints the physics
-rate and telemetry rate reached against those asked, and the process CPU share. MAVLink sysids
+telemetry rates, all armed and taking off / holding unless --on-ground) for a while, then
+prints the physics rate and telemetry rate reached against those asked, and the process CPU
+share. MAVLink sysids
 are 1..255 per network, so N > 255 runs several emulators (networks) in the same process and
 event loop. Nobody listens on the GCS ports; the kernel drops the datagrams, as it would for a
 GCS that is not running, so this measures the emulator alone.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import time
 
 from sim_vehicle_stub.emulator import Emulator, grid_setups
@@ -23,7 +25,9 @@ MAX_PER_NETWORK = 250
 PHYSICS_HZ = 100.0
 
 
-async def measure(n: int, seconds: float, warmup: float, base_port: int) -> dict[str, float]:
+async def measure(
+    n: int, seconds: float, warmup: float, base_port: int, flying: bool
+) -> dict[str, float]:
     emulators = []
     left, port = n, base_port
     while left > 0:
@@ -35,6 +39,10 @@ async def measure(n: int, seconds: float, warmup: float, base_port: int) -> dict
         left -= k
     for emu in emulators:
         await emu.start()
+        if flying:  # arm and take off every vehicle (in-process, no MAVLink) so all fly
+            for ap in emu.autopilots:
+                ap.cmd_arm(True, True, emu.clock.now(), [])
+                ap.cmd_takeoff(math.nan, emu.clock.now(), [])
     try:
         await asyncio.sleep(warmup)
         steps0 = [e.stats.physics_steps for e in emulators]  # measure from here on
@@ -69,8 +77,12 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=8.0)
     parser.add_argument("--warmup", type=float, default=2.0)
     parser.add_argument("--base-port", type=int, default=30000)
+    parser.add_argument("--on-ground", action="store_true", help="leave the vehicles disarmed")
     args = parser.parse_args()
-    rows = [asyncio.run(measure(n, args.seconds, args.warmup, args.base_port)) for n in args.counts]
+    rows = [
+        asyncio.run(measure(n, args.seconds, args.warmup, args.base_port, not args.on_ground))
+        for n in args.counts
+    ]
     print(f"{'N':>6} {'physics Hz (asked 100)':>23} {'telemetry msg/s':>16} {'asked':>8} "
           f"{'reached %':>9} {'CPU %':>6} {'sim s lost':>10}")  # fmt: skip
     for r in rows:
