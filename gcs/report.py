@@ -33,6 +33,7 @@ import numpy as np
 
 from gcs import metrics
 from gcs.metrics import RunRecord
+from gcs.report_conflicts import potential_collisions
 from gcs.report_figures import comparison_rows, fig_comparison, plt, run_figures
 from gcs.report_html import Section, Table, fmt, render
 from gcs.scenario import Scenario, ScenarioError, load_scenario
@@ -67,6 +68,8 @@ _FIGURE_CAPTIONS = {
     "speed": "Speed over time",
     "separation": "Distance to the nearest drone over time (safe and collision distance)",
     "travel_bars": "Travel vs real time and travel vs real distance per drone",
+    "potential_collisions": "Potential collision points: where the plan puts two drones "
+    "closer than the safe distance, and how they were flown past",
 }
 
 
@@ -124,6 +127,25 @@ def _approach_table(method: str, events: Sequence[Mapping[str, Any]]) -> Table:
         rows = [["–", "none", "–", "–"]]
     headers = ["time (s)", "pair", "distance (m)", "point x, y, z (m)"]
     return Table(f"{method}: close approaches below the safe distance", headers, rows)
+
+
+def _potential_table(method: str, conflicts: Sequence[Mapping[str, Any]]) -> Table:
+    rows = [
+        [
+            fmt(c["t"]),
+            f"{c['sysids'][0]}-{c['sysids'][1]}",
+            fmt(c["planned_distance_m"], 3),
+            fmt(c["flown_min_distance_m"], 3),
+            ", ".join(fmt(float(v)) for v in c["point"]),
+        ]
+        for c in conflicts
+    ] or [["–", "none", "–", "–", "–"]]
+    headers = ["planned time (s)", "pair", "planned dist (m)", "flown min (m)", "point x, y, z"]
+    return Table(
+        f"{method}: potential collision points (planned routes at cruise speed, no avoidance)",
+        headers,
+        rows,
+    )
 
 
 def _comparison_table(rows: Sequence[Mapping[str, Any]]) -> Table:
@@ -210,7 +232,11 @@ def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
         events = close_approach_events(record)
         section = Section(title=f"Method: {method}", anchor=f"method-{method}")
         section.notes = _run_notes(record, summary)
-        section.tables = [_vehicle_table(method, summary), _approach_table(method, events)]
+        section.tables = [
+            _vehicle_table(method, summary),
+            _potential_table(method, potential_collisions(record)),
+            _approach_table(method, events),
+        ]
         for key, fig in run_figures(record, summary["vehicles"], events).items():
             png = _png(fig)
             name = f"{method}_{key}.png"

@@ -28,6 +28,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from gcs.metrics import RunRecord
+from gcs.report_conflicts import potential_collisions
 
 _TAB10 = plt.get_cmap("tab10").colors
 _APPROACH_COLOUR = "black"  # no drone is black (tab10 has no black)
@@ -399,13 +400,71 @@ def fig_comparison(rows: Sequence[Mapping[str, Any]]) -> Figure:
     return fig
 
 
+_MAX_CONFLICT_PANELS = 6
+
+
+def fig_potential_collisions(record: RunRecord, conflicts: Sequence[Mapping[str, Any]]) -> Figure:
+    """One zoomed top view per potential collision point (paper figs. 5-7 and 17-19): both
+    drones' flown tracks (solid) against their planned routes (dashed), where the plan put
+    them at the critical moment (hollow) and where they really were (filled)."""
+    shown = list(conflicts)[:_MAX_CONFLICT_PANELS]
+    cols = min(3, len(shown))
+    rows = -(-len(shown) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.4 * rows), squeeze=False)
+    half = max(0.75, 2.0 * record.safe_distance_m)
+    index = {s: k for k, s in enumerate(record.sysid.tolist())}
+    for n_panel, (ax, c) in enumerate(zip(axes.flat, shown, strict=False), start=1):
+        k = int(np.argmin(np.abs(record.t - c["t"])))
+        for sysid in c["sysids"]:
+            i = index[int(sysid)]
+            colour = drone_colour(int(sysid))
+            label = drone_label(int(sysid), record.mission[i])
+            ax.plot(record.p[:, i, 0], record.p[:, i, 1], color=colour, label=label)
+            route = np.asarray(record.route[i], dtype=float)
+            ax.plot(
+                route[:, 0],
+                route[:, 1],
+                color=colour,
+                linestyle="--",
+                alpha=0.6,
+                label=f"_planned route of drone {sysid}",  # "_": not in the legend
+            )
+            ax.scatter(*record.p[k, i, :2], s=50, color=colour, zorder=4, gid="flown_at")
+        planned = np.asarray(c["point"], dtype=float)
+        ax.scatter(*planned[:2], s=120, facecolors="none", edgecolors="black", gid="planned_at")
+        flown = c.get("flown_min_distance_m")
+        flown_txt = "–" if flown is None else f"{flown:.2f} m"
+        ax.text(
+            0.02,
+            0.02,
+            f"planned {c['planned_distance_m']:.2f} m at {c['t']:.1f} s\nflown min {flown_txt}",
+            transform=ax.transAxes,
+            fontsize="small",
+            va="bottom",
+        )
+        ax.set_xlim(planned[0] - half, planned[0] + half)
+        ax.set_ylim(planned[1] - half, planned[1] + half)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x east (m)")
+        ax.set_ylabel("y north (m)")
+        a, b = c["sysids"]
+        ax.set_title(_title(f"Potential collision {n_panel}: {a}-{b}", record), fontsize="medium")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="x-small", loc="upper right")
+    for ax in list(axes.flat)[len(shown) :]:
+        ax.remove()
+    fig.tight_layout()
+    return fig
+
+
 def run_figures(
     record: RunRecord,
     vehicles: Sequence[Mapping[str, Any]],
     approaches: Sequence[Mapping[str, Any]] = (),
 ) -> dict[str, Figure]:
-    """Every per-run figure, keyed by a short name used for file names and HTML anchors."""
-    return {
+    """Every per-run figure, keyed by a short name used for file names and HTML anchors;
+    ``potential_collisions`` only when the plan has any (``gcs.report_conflicts``)."""
+    figs = {
         "paths_3d": fig_paths_3d(record, approaches),
         "top_view": fig_top_view(record, approaches),
         "side_views": fig_side_views(record, approaches),
@@ -414,3 +473,7 @@ def run_figures(
         "separation": fig_separation(record),
         "travel_bars": fig_travel_bars(record, vehicles),
     }
+    conflicts = potential_collisions(record)
+    if conflicts:
+        figs["potential_collisions"] = fig_potential_collisions(record, conflicts)
+    return figs

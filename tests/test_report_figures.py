@@ -16,6 +16,7 @@ from test_report_synth import HEAD_ON, straight_run
 
 from gcs.metrics import close_approaches, summarize
 from gcs.report import close_approach_events, write_report
+from gcs.report_conflicts import planned_positions, potential_collisions
 from gcs.report_figures import (
     comparison_rows,
     drone_colour,
@@ -64,8 +65,9 @@ def test_every_run_figure_has_its_panels_lines_and_labels(
 ) -> None:
     assert len(close_approach_events(classic)) >= 1  # the paper's crossing lines meet
     figs = classic_figures
-    assert set(figs) == set(PANELS)
-    for key, fig in figs.items():
+    assert set(figs) == set(PANELS) | {"potential_collisions"}  # the plan has conflicts
+    for key in PANELS:
+        fig = figs[key]
         titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
         assert titles == [f"{t} — classic" for t in PANELS[key]], key
         for ax in fig.axes:
@@ -145,7 +147,7 @@ def test_drone_colours_are_the_same_in_every_figure(classic: object, priority: o
         for fig in figs.values():
             for ax in fig.axes:
                 for line in ax.lines:
-                    sysid = int(re.match(r"drone (\d+)", line.get_label()).group(1))
+                    sysid = int(re.search(r"drone (\d+)", line.get_label()).group(1))
                     seen.setdefault(sysid, set()).add(tuple(np.round(to_rgb(line.get_color()), 4)))
     assert set(seen) == {1, 2, 3, 4, 5}
     for sysid, colours in seen.items():
@@ -194,6 +196,7 @@ def test_write_report_embeds_every_figure_and_table(
     assert html_path == tmp_path / "out" / "report.html"
     page = html_path.read_text(encoding="utf-8")
     expected = [f"{m}_{k}" for m in ("classic", "priority") for k in PANELS] + ["comparison"]
+    expected += [f"{m}_potential_collisions" for m in ("classic", "priority")]
     for fig_id in expected:
         png = (tmp_path / "out" / f"{fig_id}.png").read_bytes()
         assert png.startswith(b"\x89PNG")
@@ -203,8 +206,48 @@ def test_write_report_embeds_every_figure_and_table(
         assert match, fig_id
         assert base64.b64decode(match.group(1)) == png  # self-contained: the same image inline
     assert 'src="http' not in page and "<script" not in page
-    assert page.count("<table>") == 2 * 2 + 1  # per method: drones + approaches; comparison
+    assert page.count("<table>") == 2 * 3 + 1  # per method: drones, potential, close; comparison
     assert "distance saved (m)" in page and "monitoring" in page
     summary = json.loads((tmp_path / "out" / "report_summary.json").read_text())
     assert set(summary["runs"]) == {"classic", "priority"}
     assert len(summary["runs"]["classic"]["vehicles"]) == 5
+
+
+def test_potential_collision_points_come_from_the_plan() -> None:
+    """Head-on on one line at 0.5 m/s each from 4 m apart: the plan meets at t = 4 s in the
+    middle; drone 1 flies a 0.5 m sideways bump, so the flown pair never gets that close."""
+    rec = straight_run("priority", vehicles=HEAD_ON, bumps={1: 0.5})
+    plan = planned_positions(rec)
+    k = int(np.argmin(np.abs(rec.t - 4.0)))
+    np.testing.assert_allclose(plan[k], [[2.0, 0.0, 1.0], [2.0, 0.0, 1.0]], atol=1e-9)
+    np.testing.assert_allclose(plan[-1], [HEAD_ON[0][5], HEAD_ON[1][5]])  # waits at target
+    conflicts = potential_collisions(rec)
+    assert len(conflicts) == 1
+    c = conflicts[0]
+    assert c["sysids"] == [1, 2]
+    assert c["t"] == pytest.approx(4.0, abs=0.05)
+    assert c["planned_distance_m"] == pytest.approx(0.0, abs=1e-6)
+    np.testing.assert_allclose(c["point"], [2.0, 0.0, 1.0], atol=1e-6)
+    assert c["flown_min_distance_m"] == pytest.approx(0.5, abs=0.02)
+    assert potential_collisions(rec, radius=1e-3) == conflicts[:1]
+    assert potential_collisions(straight_run(vehicles=[HEAD_ON[0]])) == []
+
+
+def test_potential_collision_figure_has_one_zoomed_panel_per_point(
+    classic: object, classic_figures: dict
+) -> None:
+    conflicts = potential_collisions(classic)
+    assert len(conflicts) >= 2
+    axes = classic_figures["potential_collisions"].axes
+    assert len(axes) == len(conflicts)
+    for n, (ax, c) in enumerate(zip(axes, conflicts, strict=True), start=1):
+        a, b = c["sysids"]
+        assert ax.get_title() == f"Potential collision {n}: {a}-{b} — classic"
+        assert len(ax.lines) == 4  # flown track and planned route of each drone of the pair
+        assert {line.get_label() for line in ax.lines if not line.get_label().startswith("_")} == {
+            f"drone {a} · {classic.mission[a - 1]}",
+            f"drone {b} · {classic.mission[b - 1]}",
+        }
+        assert np.mean(ax.get_xlim()) == pytest.approx(c["point"][0])
+        assert np.mean(ax.get_ylim()) == pytest.approx(c["point"][1])
+        assert [col.get_gid() for col in ax.collections].count("flown_at") == 2

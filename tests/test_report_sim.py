@@ -23,6 +23,7 @@ RUN_FIGURES = (
     "speed",
     "separation",
     "travel_bars",
+    "potential_collisions",  # the paper scenario's plan has conflicts
 )
 
 
