@@ -47,6 +47,7 @@ async def measure(
         await asyncio.sleep(warmup)
         steps0 = [e.stats.physics_steps for e in emulators]  # measure from here on
         msgs0 = [e.stats.telemetry_messages for e in emulators]
+        skipped0 = sum(e.stats.skipped_sim_s for e in emulators)
         sim0 = emulators[0].clock.now()
         wall0, cpu0 = time.monotonic(), time.process_time()
         await asyncio.sleep(seconds)
@@ -67,7 +68,7 @@ async def measure(
         "telemetry_per_s": telemetry / sim_elapsed,
         "telemetry_asked": asked,
         "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
-        "skipped_s": sum(e.stats.skipped_sim_s for e in emulators),
+        "skipped_s": sum(e.stats.skipped_sim_s for e in emulators) - skipped0,
     }
 
 

@@ -59,7 +59,6 @@ STATUSTEXT_LEN = 50
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
 LANDED_SPEED_MPS = 0.15
-DEG = math.pi / 180.0
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -547,7 +546,9 @@ class Autopilot:
         if self.flavor == "ardupilot":
             main, sub = msg.custom_mode, 0
         result = self.cmd_set_mode(msg.base_mode, main, sub, now, out)
-        return [self.ack(mavlink.MAVLINK_MSG_ID_SET_MODE, result, src), *out]
+        # ArduPilot acknowledges the SET_MODE message id; PX4 turns it into DO_SET_MODE
+        acked = mavlink.MAVLINK_MSG_ID_SET_MODE if self.flavor == "ardupilot" else 176
+        return [self.ack(acked, result, src), *out]
 
     # parameters ----------------------------------------------------------------------
 
@@ -583,8 +584,7 @@ class Autopilot:
         return [self._param_value(self.params.index_of(name))]
 
     def on_param_changed(self, name: str) -> None:
-        if name == self.sysid_param:
-            pass  # takes effect after reboot on real autopilots
+        """Flavour hook: a parameter that changes behaviour now (the sysid needs a reboot)."""
 
     # setpoints -----------------------------------------------------------------------
 
@@ -1124,8 +1124,6 @@ class ArduPilotAutopilot(Autopilot):
             v = self.world.fleet.v[self.index]
             if float(np.linalg.norm(v)) < 0.1:
                 self.hold_here()
-        elif self.phase == Phase.TAKEOFF:
-            pass
 
     def tick(self, now: float) -> list[Message]:
         if not self.boot_reported and not self.armed and self.phase == Phase.GROUND:
