@@ -32,6 +32,7 @@ from gcs.control.neighbors import NeighborSearch, dense_pairs
 from gcs.scenario import VehicleSpec
 
 RANKS = {"water": 1, "medicine": 2, "food": 3}
+CPU_TIME = False  # --cpu: time with this process's CPU clock instead of the wall clock
 
 
 def swarm(n: int, seed: int = 0) -> tuple[list[VehicleSpec], np.ndarray, np.ndarray]:
@@ -79,12 +80,13 @@ def time_steps(
     builds0 = ctrl.search.rebuilds
     batch_means = []
     per_batch = max(1, steps // 4)
+    clock = time.process_time if CPU_TIME else time.perf_counter
     for b in range(4):  # best of 4 batches: the machine is shared, contention only adds time
         total = 0.0
         for k in range(per_batch):
-            t0 = time.perf_counter()
+            t0 = clock()
             cmd = ctrl.step((b * per_batch + k) * dt, dt, p, v, battery, status)
-            total += time.perf_counter() - t0
+            total += clock() - t0
             v = cmd.v_cmd
             p = p + v * dt
         batch_means.append(total / per_batch)
@@ -154,20 +156,27 @@ def time_naive(n: int, cfg: LawConfig, repeats: int) -> float:
     nc2, nf2, sep2 = naive_separation(p, v, pos, flying, cfg)
     assert np.array_equal(nc, nc2) and np.array_equal(nf, nf2), "neighbour counts differ"
     assert np.allclose(sep, sep2, rtol=1e-9, atol=1e-9), "separation differs"
-    t0 = time.perf_counter()
+    clock = time.process_time if CPU_TIME else time.perf_counter
+    t0 = clock()
     for _ in range(repeats):
         naive_separation(p, v, pos, flying, cfg)
-    return (time.perf_counter() - t0) / repeats
+    return (clock() - t0) / repeats
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (for a smoke run)")
+    ap.add_argument(
+        "--cpu", action="store_true", help="process CPU time, not wall (on a busy machine)"
+    )
     args = ap.parse_args()
+    global CPU_TIME
+    CPU_TIME = args.cpu
     steps = 20 if args.quick else 200
     cfg = LawConfig()
     fresh = replace(cfg, verlet_skin=0.0)  # cutoff-only search, rebuilt every tick
-    print("priority-law step: ms per step (1 thread), best of 4 batch means;")
+    clock = "process CPU" if args.cpu else "wall"
+    print(f"priority-law step: {clock} ms per step (1 thread), best of 4 batch means;")
     print("  builds = neighbour-list builds / steps timed")
     print("  dense: all-pairs numpy; verlet: cKDTree pair list reused (skin 0.3 m);")
     print("  fresh: unbalanced cKDTree + ndarray pairs every tick; plain: balanced cKDTree +")
