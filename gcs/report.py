@@ -216,9 +216,11 @@ def _run_notes(record: RunRecord, summary: Mapping[str, Any]) -> list[str]:
 def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
     """Figures (PNG) and one self-contained HTML page for runs keyed by method name.
 
-    Per method: 3D paths, top view, side views, altitude and speed over time, travel vs real
-    bars, with close approaches marked on the path plots; plus the classic-vs-priority
-    comparison when both are present. Returns the path of the HTML page.
+    Per method: 3D paths, top view, side views, altitude, speed and nearest-neighbour
+    separation over time, travel vs real bars, potential collision points of the plan, with
+    close approaches marked on the path plots; tables of drones, potential collision points
+    and close approaches; plus the classic-vs-priority comparison when both are present.
+    Returns the path of the HTML page.
     """
     if not records:
         raise ReportError("no runs to report")

@@ -6,8 +6,10 @@ summary dict (DESIGN §8 ``vehicles`` list) and the close-approach events, so th
 come out of an offline simulation, a flight, or a log from another GCS. Conventions that tests
 and readers rely on:
 
-- path axes hold exactly one line per drone; start / target markers and close approaches are
-  scatter collections with ``gid`` ``"starts"``, ``"targets"`` and ``"close_approaches"``;
+- path and time-series axes hold exactly one line per drone; start / target markers and close
+  approaches are scatter collections with ``gid`` ``"starts"``, ``"targets"`` and
+  ``"close_approaches"``; a potential-collision panel holds the pair's two flown tracks and
+  two planned routes (the routes labelled with a leading "_", so legends skip them);
 - a drone has the same colour in every figure (``drone_colour(sysid)``), and legends name
   sysid and mission.
 """
