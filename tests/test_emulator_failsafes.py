@@ -79,11 +79,19 @@ def test_low_battery_failsafe_lands_at_critical_threshold() -> None:
         assert command(conn, 1, ARM, 1)[0] == 0
         takeoff = command(conn, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, HOME[2] + 5.0)
         assert takeoff[0] == 0
-        assert wait_until(lambda: emu.state(1).failsafe == "battery", 30.0)
+        texts: list[str] = []
+
+        def failsafe_seen() -> bool:
+            # keep reading while waiting, or the socket buffer drops what the vehicle said
+            while (m := conn.recv_match(type="STATUSTEXT", blocking=False)) is not None:
+                texts.append(m.text)
+            return emu.state(1).failsafe == "battery"
+
+        assert wait_until(failsafe_seen, 30.0)
         st = emu.state(1)
         assert st.mode == "AUTO.LAND" and st.battery_pct < 7.0 and not st.landed
         text = recv(conn, "STATUSTEXT", 3.0, sysid=1, cond=lambda m: "Critical battery" in m.text)
-        assert text is not None
+        assert text is not None or any("Critical battery" in t for t in texts)
         assert wait_until(lambda: not emu.state(1).armed, 30.0)
         assert emu.state(1).landed
         conn.close()
