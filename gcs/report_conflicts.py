@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gcs.metrics import RunRecord
 
@@ -35,36 +36,70 @@ def planned_positions(record: RunRecord) -> np.ndarray:
     return out
 
 
+_DENSE_MAX_N = 300  # above this many drones, pairs come from a KD-tree per sample
+
+
+def _pairs_within(p: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+    """Every (tick, i, j, distance) with i < j closer than ``radius``; (T, N, 3) positions,
+    NaN (unknown) never pairs. Dense in time chunks for small swarms, KD-tree for big ones."""
+    t_count, n = p.shape[:2]
+    found: list[tuple[np.ndarray, ...]] = []
+    if n <= _DENSE_MAX_N:
+        ii, jj = np.triu_indices(n, k=1)
+        chunk = max(1, 2_000_000 // max(1, ii.size))
+        for a in range(0, t_count, chunk):
+            block = p[a : a + chunk]
+            d = np.linalg.norm(block[:, ii] - block[:, jj], axis=2)
+            tk, pk = np.nonzero(np.nan_to_num(d, nan=np.inf) < radius)
+            found.append((tk + a, ii[pk], jj[pk], d[tk, pk]))
+    else:
+        for k in range(t_count):
+            ok = np.flatnonzero(np.all(np.isfinite(p[k]), axis=1))
+            if ok.size < 2:
+                continue
+            pairs = cKDTree(p[k, ok]).query_pairs(radius, output_type="ndarray")
+            if pairs.size:
+                i, j = ok[pairs[:, 0]], ok[pairs[:, 1]]
+                d = np.linalg.norm(p[k, i] - p[k, j], axis=1)
+                keep = d < radius
+                found.append((np.full(int(keep.sum()), k), i[keep], j[keep], d[keep]))
+    if not found:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty, np.zeros(0)
+    tk, i, j, d = (np.concatenate(parts) for parts in zip(*found, strict=True))
+    return tk.astype(np.int64), i.astype(np.int64), j.astype(np.int64), d
+
+
 def potential_collisions(record: RunRecord, radius: float | None = None) -> list[dict[str, Any]]:
     """Pairs whose plans come closer than ``radius`` (default: the safe distance), one entry
     per spell, at its closest planned moment: ``t``, ``sysids`` [a, b],
     ``planned_distance_m``, ``point`` (the planned midpoint), and ``flown_min_distance_m``
     (the pair's closest approach in the record within the spell +- 5 s). Sorted by time."""
     radius = record.safe_distance_m if radius is None else float(radius)
-    plan = planned_positions(record)
-    n = record.n
-    if n < 2 or record.t.size == 0:
+    if record.n < 2 or record.t.size == 0:
         return []
-    ii, jj = np.triu_indices(n, k=1)
-    d_plan = np.linalg.norm(plan[:, ii] - plan[:, jj], axis=2)  # (T, P)
-    d_flown = np.linalg.norm(record.p[:, ii] - record.p[:, jj], axis=2)
-    below = np.nan_to_num(d_plan, nan=np.inf) < radius
+    plan = planned_positions(record)
+    tk, ii, jj, dd = _pairs_within(plan, radius)
+    order = np.lexsort((tk, jj, ii))
+    tk, ii, jj, dd = tk[order], ii[order], jj[order], dd[order]
+    new = np.ones(tk.size, dtype=bool)
+    new[1:] = (ii[1:] != ii[:-1]) | (jj[1:] != jj[:-1]) | (tk[1:] != tk[:-1] + 1)
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], tk.size)
     out = []
-    for k in np.flatnonzero(below.any(axis=0)):
-        edges = np.diff(np.concatenate([[0], below[:, k].astype(np.int8), [0]]))
-        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
-            m = a + int(np.argmin(d_plan[a:b, k]))
-            window = (record.t >= record.t[a] - 5.0) & (record.t <= record.t[b - 1] + 5.0)
-            flown = d_flown[window, k]
-            flown = flown[np.isfinite(flown)]
-            i, j = int(ii[k]), int(jj[k])
-            out.append(
-                {
-                    "t": float(record.t[m]),
-                    "sysids": [int(record.sysid[i]), int(record.sysid[j])],
-                    "planned_distance_m": float(d_plan[m, k]),
-                    "point": ((plan[m, i] + plan[m, j]) / 2.0).tolist(),
-                    "flown_min_distance_m": float(flown.min()) if flown.size else None,
-                }
-            )
+    for a, b in zip(starts, ends, strict=True):
+        m = a + int(np.argmin(dd[a:b]))
+        k, i, j = int(tk[m]), int(ii[m]), int(jj[m])
+        window = (record.t >= record.t[tk[a]] - 5.0) & (record.t <= record.t[tk[b - 1]] + 5.0)
+        flown = np.linalg.norm(record.p[window, i] - record.p[window, j], axis=1)
+        flown = flown[np.isfinite(flown)]
+        out.append(
+            {
+                "t": float(record.t[k]),
+                "sysids": [int(record.sysid[i]), int(record.sysid[j])],
+                "planned_distance_m": float(dd[m]),
+                "point": ((plan[k, i] + plan[k, j]) / 2.0).tolist(),
+                "flown_min_distance_m": float(flown.min()) if flown.size else None,
+            }
+        )
     return sorted(out, key=lambda c: (c["t"], c["sysids"]))

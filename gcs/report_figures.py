@@ -28,6 +28,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from scipy.spatial import cKDTree
 
 from gcs.metrics import RunRecord
 from gcs.report_conflicts import potential_collisions
@@ -35,6 +36,7 @@ from gcs.report_conflicts import potential_collisions
 _TAB10 = plt.get_cmap("tab10").colors
 _APPROACH_COLOUR = "black"  # no drone is black (tab10 has no black)
 _COLLISION_COLOUR = "dimgray"  # not a drone colour (tab10 grey is lighter)
+_NN_TREE_MIN_N = 100  # nearest neighbours from a KD-tree above this many drones
 _APPROACH_LIMIT = 40  # label at most this many close approaches per axes (the rest: markers)
 
 
@@ -223,6 +225,13 @@ def nearest_neighbour_distance(record: RunRecord) -> np.ndarray:
     t_count, n = record.p.shape[:2]
     out = np.full((t_count, n), np.nan)
     if n < 2:
+        return out
+    if n > _NN_TREE_MIN_N:  # big swarms: a KD-tree per sample instead of all pairs
+        for k in range(t_count):
+            ok = np.flatnonzero(np.all(np.isfinite(record.p[k]), axis=1))
+            if ok.size >= 2:
+                d, _ = cKDTree(record.p[k, ok]).query(record.p[k, ok], k=2)
+                out[k, ok] = d[:, 1]
         return out
     chunk = max(1, 4_000_000 // (n * n))
     eye = np.eye(n, dtype=bool)

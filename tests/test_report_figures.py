@@ -14,6 +14,7 @@ import pytest
 from matplotlib.colors import to_rgb
 from test_report_synth import HEAD_ON, straight_run
 
+from gcs import report_conflicts, report_figures
 from gcs.metrics import close_approaches, summarize
 from gcs.report import close_approach_events, write_report
 from gcs.report_conflicts import planned_positions, potential_collisions
@@ -21,6 +22,7 @@ from gcs.report_figures import (
     comparison_rows,
     drone_colour,
     fig_comparison,
+    nearest_neighbour_distance,
     plt,
     run_figures,
 )
@@ -251,3 +253,26 @@ def test_potential_collision_figure_has_one_zoomed_panel_per_point(
         assert np.mean(ax.get_xlim()) == pytest.approx(c["point"][0])
         assert np.mean(ax.get_ylim()) == pytest.approx(c["point"][1])
         assert [col.get_gid() for col in ax.collections].count("flown_at") == 2
+
+
+def test_big_swarm_paths_give_the_same_answers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The KD-tree paths used for big swarms agree with the all-pairs ones (forced here on a
+    small random swarm with one drone unobserved for a while)."""
+    rng = np.random.default_rng(7)
+    vehicles = [
+        (k + 1, "food", 3, 50.0, tuple(rng.uniform(0, 4, 3)), tuple(rng.uniform(0, 4, 3)), 0.5)
+        for k in range(12)
+    ]
+    rec = straight_run(vehicles=vehicles, dt=0.1)
+    rec.p[10:20, 3] = np.nan
+    dense_nn = nearest_neighbour_distance(rec)
+    dense_pc = potential_collisions(rec, radius=0.8)
+    assert dense_pc  # the random plan has conflicts to compare
+    monkeypatch.setattr(report_figures, "_NN_TREE_MIN_N", 1)
+    monkeypatch.setattr(report_conflicts, "_DENSE_MAX_N", 1)
+    np.testing.assert_allclose(nearest_neighbour_distance(rec), dense_nn)
+    tree_pc = potential_collisions(rec, radius=0.8)
+    assert [c["sysids"] for c in tree_pc] == [c["sysids"] for c in dense_pc]
+    for a, b in zip(tree_pc, dense_pc, strict=True):
+        assert a["t"] == b["t"]
+        assert a["planned_distance_m"] == pytest.approx(b["planned_distance_m"])
