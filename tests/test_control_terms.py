@@ -165,13 +165,16 @@ def test_yield_sets_follow_the_order_and_obstacles() -> None:
 
 
 def test_keep_right_sidestep() -> None:
-    north = np.array([[0.0, 1.0, 0.0]] * 3)
-    sep = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [-math.sqrt(0.5), -math.sqrt(0.5), 0]])
+    north = np.array([[0.0, 1.0, 0.0]] * 4)
+    r = math.sqrt(0.5)
+    sep = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [-r, -r, 0], [r, -r, 0]])
     out = keep_right(sep, north, ratio=1.0, head_on_deg=60.0)
     np.testing.assert_allclose(out[0], [1.0, 0.0, 0.0])  # straight back: full step east
     np.testing.assert_allclose(out[1], 0.0)  # push beside the route: nothing to add
-    fade = (math.sqrt(0.5) - 0.5) / 0.5  # 45 deg from straight back, faded over 60 deg
-    np.testing.assert_allclose(out[2], [fade * math.sqrt(0.5), 0.0, 0.0])
+    fade = (r - 0.5) / 0.5  # 45 deg from straight back, faded over 60 deg
+    # neighbour ahead-right (push leans west): step further west, away from it
+    np.testing.assert_allclose(out[2], [-fade * r, 0.0, 0.0])
+    np.testing.assert_allclose(out[3], [fade * r, 0.0, 0.0])  # ahead-left: step east
 
 
 def test_vertical_escape_rule() -> None:

@@ -111,13 +111,15 @@ def edge_fade(d: Array, radius: float, band: float) -> Array:
 
 
 def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 60.0) -> Array:
-    """Sidestep to the right of the route when the push points (nearly) straight back.
+    """Turn a push that points (nearly) straight back into a sidestep: the head-on rule.
 
     Two drones meeting head-on on one line push each other straight back along their routes
-    and would stall; if both also step right (rules-of-the-air convention) they pass. The
-    sidestep is ``ratio`` times the opposing part of the push, faded in linearly as the push
-    comes within ``head_on_deg`` of straight back (so a neighbour beside the route is not
-    steered toward). Returns the extra horizontal vector (N, 3) to add to ``sep``.
+    and would stall. The sidestep goes to the side the push already leans to (away from the
+    neighbour); a push with no sideways part at all (exactly head-on) steps right, the
+    rules-of-the-air convention, so both drones of a head-on pair pass left side to left
+    side. Its size is ``ratio`` times the opposing part of the push, faded in linearly as the
+    push comes within ``head_on_deg`` of straight back. Returns the extra horizontal vector
+    (N, 3) to add to ``sep``.
     """
     h = heading[:, :2]
     hn = row_norm(h)
@@ -129,7 +131,10 @@ def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 60
     cos_thr = np.cos(np.radians(head_on_deg))
     fade = np.clip((cos_back - cos_thr) / max(1.0 - cos_thr, 1e-9), 0.0, 1.0)
     right = np.stack([hu[:, 1], -hu[:, 0], np.zeros_like(hn)], axis=1)
-    return ratio * (fade * oppose)[:, None] * right
+    lateral = np.einsum("ij,ij->i", sep[:, :2], right[:, :2])
+    # within ~3 degrees of straight back counts as exactly head-on: keep right
+    side = np.where(lateral < -0.05 * oppose, -1.0, 1.0)
+    return ratio * (side * fade * oppose)[:, None] * right
 
 
 def classic_dv(
