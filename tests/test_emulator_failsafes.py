@@ -51,6 +51,22 @@ def test_rtl_climbs_returns_home_lands_and_disarms() -> None:
         away = emu.state(1).position_from_home_ned
         assert away[1] > 6.0 and away[2] < -2.0
 
+        # DO_REPOSITION (COMMAND_INT, as MAVSDK's goto_location sends it): hold mode, fly there
+        lat = int((HOME[0] + 10.0 / 111_195.0) * 1e7)
+        conn.mav.command_int_send(
+            1, 1, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+            -1, 0, 0, math.nan, lat, int(HOME[1] * 1e7), HOME[2] + 4.0,
+        )  # fmt: skip
+        ack = recv(conn, "COMMAND_ACK", 3.0, sysid=1, cond=lambda m: m.command == 192)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert emu.state(1).mode == "AUTO.LOITER"
+
+        def at_reposition() -> bool:
+            n, e, d = emu.state(1).position_from_home_ned
+            return abs(n - 10.0) < 0.3 and abs(e) < 0.3 and abs(d + 4.0) < 0.3
+
+        assert wait_until(at_reposition, 15.0)
+
         assert command(conn, 1, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)[0] == 0
         assert emu.state(1).mode == "AUTO.RTL"
         assert wait_until(lambda: emu.state(1).position_from_home_ned[2] < -5.5, 10.0)
