@@ -234,12 +234,13 @@ def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
         events = close_approach_events(record)
         section = Section(title=f"Method: {method}", anchor=f"method-{method}")
         section.notes = _run_notes(record, summary)
+        conflicts = potential_collisions(record)
         section.tables = [
             _vehicle_table(method, summary),
-            _potential_table(method, potential_collisions(record)),
+            _potential_table(method, conflicts),
             _approach_table(method, events),
         ]
-        for key, fig in run_figures(record, summary["vehicles"], events).items():
+        for key, fig in run_figures(record, summary["vehicles"], events, conflicts).items():
             png = _png(fig)
             name = f"{method}_{key}.png"
             (out / name).write_bytes(png)

@@ -54,11 +54,30 @@ def drone_label(sysid: int, mission: str) -> str:
     return f"drone {sysid} · {mission}" if mission else f"drone {sysid}"
 
 
+_LEGEND_MAX_N = 60  # above this a per-drone legend is unreadable; the tables name the drones
+
+
 def _legend(ax: Axes, n: int) -> None:
+    """Per-drone legend: inside for small swarms, beside the plot for bigger ones, left out
+    (with a note) for swarms too big to list."""
     if n <= 12:
         ax.legend(fontsize="small", loc="best")
-    else:  # big swarms: keep the legend out of the plot
-        ax.legend(fontsize="xx-small", loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=2)
+    elif n <= _LEGEND_MAX_N:
+        ax.legend(
+            fontsize="xx-small",
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            ncol=-(-n // 30),
+        )
+    else:
+        ax.figure.text(
+            0.99,
+            0.005,
+            f"{n} drones: colour by sysid, see the tables",
+            ha="right",
+            va="bottom",
+            fontsize="x-small",
+        )
 
 
 def _title(kind: str, record: RunRecord) -> str:
@@ -472,6 +491,7 @@ def run_figures(
     record: RunRecord,
     vehicles: Sequence[Mapping[str, Any]],
     approaches: Sequence[Mapping[str, Any]] = (),
+    conflicts: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Figure]:
     """Every per-run figure, keyed by a short name used for file names and HTML anchors;
     ``potential_collisions`` only when the plan has any (``gcs.report_conflicts``)."""
@@ -484,7 +504,8 @@ def run_figures(
         "separation": fig_separation(record),
         "travel_bars": fig_travel_bars(record, vehicles),
     }
-    conflicts = potential_collisions(record)
+    if conflicts is None:
+        conflicts = potential_collisions(record)
     if conflicts:
         figs["potential_collisions"] = fig_potential_collisions(record, conflicts)
     return figs
