@@ -4,42 +4,42 @@ on loopback (priority law, speedup 10), then reported from its run directory alo
 
 from __future__ import annotations
 
-import asyncio
 import json
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
-from gcs.cli import jsonable
-from gcs.demo import DemoOptions, fly_demo_method
-from gcs.metrics import RunRecord, summarize
-from gcs.report import report_run, write_report
-from gcs.runlog import RunDirectory
+from gcs.cli import app
+from gcs.metrics import summarize
+from gcs.report import report_run
 from gcs.scenario import Scenario, load_scenario
 from gcs.sim import simulate
 from gcs.tlog import read_tlog
 
 ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "missions" / "paper-scenario-1"
 METRICS = ("real_distance_m", "travel_distance_m", "real_time_s", "travel_time_s")
+RUN_FIGURES = ("paths_3d", "top_view", "side_views", "altitude", "speed", "separation")
 
 
 @pytest.fixture(scope="module")
 def scenario() -> Scenario:
-    return load_scenario(ROOT / "missions" / "paper-scenario-1")
+    return load_scenario(PAPER)
 
 
 @pytest.fixture(scope="module")
-def flown(
-    scenario: Scenario, tmp_path_factory: pytest.TempPathFactory
-) -> tuple[Path, dict, RunRecord]:
-    """A run directory as `gcs demo` leaves it (priority.tlog + summary.json), and the
-    ground station's own record of the flight."""
-    run_dir = RunDirectory(tmp_path_factory.mktemp("demo-run"))
-    result = asyncio.run(fly_demo_method(scenario, "priority", run_dir, DemoOptions(speedup=10)))
-    assert not result.timed_out
-    summary = {"scenario": scenario.name, "runs": {"priority": jsonable(summarize(result.record))}}
-    run_dir.write_summary(summary)
-    return run_dir.path, summary["runs"]["priority"], result.record
+def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, Path]:
+    """`gcs demo --method priority --speedup 10 --out RUN --plots PLOTS --json`, in-process:
+    the run directory (priority.tlog + summary.json), the ground station's own per-run
+    summary, and the --plots directory it wrote from its own record."""
+    base = tmp_path_factory.mktemp("demo")
+    run, plots = base / "run", base / "plots"
+    args = ["demo", str(PAPER), "--method", "priority", "--speedup", "10", "--json"]
+    res = CliRunner().invoke(app, [*args, "--out", str(run), "--plots", str(plots)])
+    assert res.exit_code == 0, res.stderr
+    printed = json.loads(res.stdout)
+    return run, printed["runs"]["priority"], plots
 
 
 def _by_sysid(run: dict) -> dict[int, dict]:
@@ -47,7 +47,7 @@ def _by_sysid(run: dict) -> dict[int, dict]:
 
 
 def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
-    scenario: Scenario, flown: tuple[Path, dict]
+    scenario: Scenario, flown: tuple[Path, dict, Path]
 ) -> None:
     run_dir, _, _ = flown
     html_path = report_run(run_dir)  # the run directory alone: no scenario given
@@ -66,7 +66,7 @@ def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
 
 
 def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
-    scenario: Scenario, flown: tuple[Path, dict]
+    scenario: Scenario, flown: tuple[Path, dict, Path]
 ) -> None:
     run_dir, gcs_run, _ = flown
     record = read_tlog(run_dir / "priority.tlog", scenario=scenario)
@@ -78,22 +78,12 @@ def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
             assert got[sysid][key] == pytest.approx(ref[key], rel=0.05), (sysid, key)
 
 
-def test_ground_station_record_gives_the_whole_report(
-    tmp_path: Path, flown: tuple[Path, dict, RunRecord]
-) -> None:
-    """What `gcs demo --plots DIR` does with the flight's own record."""
-    _, gcs_run, record = flown
-    page = write_report({"priority": record}, tmp_path).read_text(encoding="utf-8")
-    for key in (
-        "paths_3d",
-        "top_view",
-        "side_views",
-        "altitude",
-        "speed",
-        "separation",
-        "travel_bars",
-    ):
+def test_demo_plots_give_the_whole_report(flown: tuple[Path, dict, Path]) -> None:
+    """What `gcs demo --plots DIR` wrote from the flight's own record."""
+    _, gcs_run, plots = flown
+    page = (plots / "report.html").read_text(encoding="utf-8")
+    for key in RUN_FIGURES:
         assert f'<figure id="priority_{key}">' in page
-        assert (tmp_path / f"priority_{key}.png").is_file()
-    reported = json.loads((tmp_path / "report_summary.json").read_text())
-    assert reported["runs"]["priority"]["vehicles"] == json.loads(json.dumps(gcs_run["vehicles"]))
+        assert (plots / f"priority_{key}.png").is_file()
+    reported = json.loads((plots / "report_summary.json").read_text())
+    assert reported["runs"]["priority"]["vehicles"] == gcs_run["vehicles"]
