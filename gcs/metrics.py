@@ -199,11 +199,25 @@ def close_approaches(record: RunRecord, radius: float | None = None) -> list[Clo
     return out
 
 
+def _leg_remaining(route: NDArray[np.float64], point: NDArray[np.float64]) -> float:
+    """Distance still ahead of ``point`` along the last leg of ``route`` (0 if past it)."""
+    if route.shape[0] < 2:
+        return 0.0
+    leg = route[-1] - route[-2]
+    length = float(np.linalg.norm(leg))
+    if length == 0.0:
+        return 0.0
+    return max(0.0, float((route[-1] - point) @ leg) / length)
+
+
 def summarize(record: RunRecord) -> dict[str, Any]:
     """The per-run object of DESIGN section 8, computed from the record alone.
 
     Per vehicle: real distance = route length, travel distance = sampled path up to arrival
-    (whole run if it never arrived), real time = route length / cruise speed, travel time =
+    plus the part of the last route leg still ahead of the arrival point (a drone counted as
+    arrived inside the arrival radius still has those centimetres to fly; without them a
+    straight flight would come out shorter than its route), or the whole path if it never
+    arrived; real time = route length / cruise speed, travel time =
     time of the first sample within the arrival radius of the target (None if never), avoids =
     control ticks with the separation term active (None if the record has no such data).
     Swarm: minimum pairwise separation and the number of vehicle pairs that ever came closer
@@ -215,6 +229,9 @@ def summarize(record: RunRecord) -> dict[str, Any]:
     for i in range(record.n):
         k = int(arrive[i])
         upto = record.p[: k + 1, i] if k >= 0 else record.p[:, i]
+        travel_d = path_length(upto)
+        if k >= 0:
+            travel_d += _leg_remaining(np.asarray(record.route[i], float), record.p[k, i])
         real_d = route_length(record.route[i])
         bat = record.battery[:, i]
         bat_ok = bat[np.isfinite(bat)]
@@ -226,7 +243,7 @@ def summarize(record: RunRecord) -> dict[str, Any]:
                 "battery_start": float(bat_ok[0]) if bat_ok.size else None,
                 "battery_end": float(bat_ok[-1]) if bat_ok.size else None,
                 "real_distance_m": real_d,
-                "travel_distance_m": path_length(upto),
+                "travel_distance_m": travel_d,
                 "real_time_s": real_d / float(record.cruise_speed[i]),
                 "travel_time_s": float(record.t[k]) - t0 if k >= 0 else None,
                 "avoids": (
