@@ -213,14 +213,16 @@ def _run_notes(record: RunRecord, summary: Mapping[str, Any]) -> list[str]:
     return notes
 
 
-def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
+def write_report(
+    records: dict[str, RunRecord], out_dir: str | Path, *, notes: Sequence[str] = ()
+) -> Path:
     """Figures (PNG) and one self-contained HTML page for runs keyed by method name.
 
     Per method: 3D paths, top view, side views, altitude, speed and nearest-neighbour
     separation over time, travel vs real bars, potential collision points of the plan, with
     close approaches marked on the path plots; tables of drones, potential collision points
     and close approaches; plus the classic-vs-priority comparison when both are present.
-    Returns the path of the HTML page.
+    ``notes`` are shown at the top of the page. Returns the path of the HTML page.
     """
     if not records:
         raise ReportError("no runs to report")
@@ -259,6 +261,7 @@ def write_report(records: dict[str, RunRecord], out_dir: str | Path) -> Path:
         "methods": ", ".join(records),
         "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
     }
+    meta.update({f"note {k}": note for k, note in enumerate(notes, start=1)})
     page = render(f"Swarm GCS report — {scenario}", sections, meta)
     html_path = out / HTML_NAME
     html_path.write_text(page, encoding="utf-8")
@@ -330,8 +333,13 @@ def _scenario_from_summary(run_dir: Path, ref: str) -> Scenario | None:
     return None
 
 
-def load_run(path: str | Path, scenario: Scenario | None = None) -> dict[str, RunRecord]:
-    """RunRecords keyed by method from a run directory or a single .tlog (see module doc)."""
+def load_run(
+    path: str | Path, scenario: Scenario | None = None, skipped: list[str] | None = None
+) -> dict[str, RunRecord]:
+    """RunRecords keyed by method from a run directory or a single .tlog (see module doc).
+
+    In a directory, a log with nothing to analyse (e.g. a run killed before takeoff) is left
+    out and its one-line reason appended to ``skipped``, as long as another log is usable."""
     p = Path(path)
     if not p.exists():
         raise ReportError(f"{p}: no such file or directory")
@@ -347,6 +355,7 @@ def load_run(path: str | Path, scenario: Scenario | None = None) -> dict[str, Ru
     if scenario is None and summary.get("scenario_path"):
         scenario = _scenario_from_summary(p, str(summary["scenario_path"]))
     records = {}
+    errors = []
     for tlog in tlogs:
         method = tlog.stem
         if len(tlogs) == 1 and method not in runs and len(runs) == 1:
@@ -354,7 +363,8 @@ def load_run(path: str | Path, scenario: Scenario | None = None) -> dict[str, Ru
         try:
             record = read_tlog(tlog, scenario=scenario, method=method)
         except TlogError as e:
-            raise ReportError(str(e)) from None
+            errors.append(str(e))
+            continue
         if scenario is not None:
             record.extra["scenario_cruise"] = True
         elif summary.get("scenario"):
@@ -362,6 +372,10 @@ def load_run(path: str | Path, scenario: Scenario | None = None) -> dict[str, Ru
         if method in runs:
             _apply_summary_labels(record, runs[method])
         records[method] = record
+    if not records:
+        raise ReportError(errors[0])
+    if skipped is not None:
+        skipped.extend(f"left out: {e}" for e in errors)
     return records
 
 
@@ -369,7 +383,8 @@ def report_run(
     run: str | Path, out_dir: str | Path | None = None, scenario: Scenario | None = None
 ) -> Path:
     """``gcs report``: read a run (directory or .tlog) and write its report; HTML path back."""
-    records = load_run(run, scenario=scenario)
+    skipped: list[str] = []
+    records = load_run(run, scenario=scenario, skipped=skipped)
     p = Path(run)
     default = p / "report" if p.is_dir() else p.with_name(f"{p.stem}_report")
-    return write_report(records, out_dir if out_dir is not None else default)
+    return write_report(records, out_dir if out_dir is not None else default, notes=skipped)

@@ -103,3 +103,17 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, kind: str) -> None:
     assert res.exit_code == 2
     _one_line_error(res.stderr, culprit)
     assert not list(tmp_path.rglob("report*")) and not list(tmp_path.glob("*_report"))
+
+
+def test_run_directory_with_one_empty_log_reports_the_other(run_dir: Path, tmp_path: Path) -> None:
+    """A run killed before its second flight wrote anything: the first one is still reported,
+    and the page says what was left out."""
+    run = tmp_path / "killed-run"
+    run.mkdir()
+    (run / "classic.tlog").write_bytes((run_dir / "classic.tlog").read_bytes())
+    (run / "priority.tlog").write_bytes(b"")
+    res = CliRunner().invoke(app, ["report", str(run)])
+    assert res.exit_code == 0, res.stderr
+    page = (run / "report" / "report.html").read_text(encoding="utf-8")
+    assert 'id="classic_top_view"' in page and 'id="priority_top_view"' not in page
+    assert "left out:" in page and "priority.tlog" in page

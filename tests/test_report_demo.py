@@ -70,7 +70,7 @@ def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
 ) -> None:
     run_dir, gcs_run, _ = flown
     record = read_tlog(run_dir / "priority.tlog", scenario=scenario)
-    assert record.extra["time_base"] == "boot"  # wall-clock stamps, 10x simulated time
+    assert record.extra["time_base"] == "boot"  # autopilot clocks: simulated, not wall, time
     assert record.extra["tlog_stats"]["bad"] == 0
     got = _by_sysid(summarize(record))
     for sysid, ref in _by_sysid(gcs_run).items():
