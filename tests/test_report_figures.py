@@ -3,11 +3,8 @@ close approaches marked and named, colours constant per sysid, every figure in t
 
 from __future__ import annotations
 
-import base64
-import json
 import re
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +13,7 @@ from test_report_synth import HEAD_ON, straight_run
 
 from gcs import report_conflicts, report_figures
 from gcs.metrics import close_approaches, summarize
-from gcs.report import close_approach_events, write_report
+from gcs.report import close_approach_events
 from gcs.report_conflicts import planned_positions, potential_collisions
 from gcs.report_figures import (
     comparison_rows,
@@ -189,30 +186,6 @@ def test_comparison_figure_and_rows(classic: object, priority: object) -> None:
         assert len(ax.patches) == 2 * len(rows)
         assert {"classic", "priority"} <= {t.get_text() for t in ax.get_legend().get_texts()}
     _close_all()
-
-
-def test_write_report_embeds_every_figure_and_table(
-    tmp_path: Path, classic: object, priority: object
-) -> None:
-    html_path = write_report({"classic": classic, "priority": priority}, tmp_path / "out")
-    assert html_path == tmp_path / "out" / "report.html"
-    page = html_path.read_text(encoding="utf-8")
-    expected = [f"{m}_{k}" for m in ("classic", "priority") for k in PANELS] + ["comparison"]
-    expected += [f"{m}_potential_collisions" for m in ("classic", "priority")]
-    for fig_id in expected:
-        png = (tmp_path / "out" / f"{fig_id}.png").read_bytes()
-        assert png.startswith(b"\x89PNG")
-        match = re.search(
-            rf'<figure id="{fig_id}"><img [^>]*src="data:image/png;base64,([^"]+)"', page
-        )
-        assert match, fig_id
-        assert base64.b64decode(match.group(1)) == png  # self-contained: the same image inline
-    assert 'src="http' not in page and "<script" not in page
-    assert page.count("<table>") == 2 * 3 + 1  # per method: drones, potential, close; comparison
-    assert "distance saved (m)" in page and "monitoring" in page
-    summary = json.loads((tmp_path / "out" / "report_summary.json").read_text())
-    assert set(summary["runs"]) == {"classic", "priority"}
-    assert len(summary["runs"]["classic"]["vehicles"]) == 5
 
 
 def test_potential_collision_points_come_from_the_plan() -> None:

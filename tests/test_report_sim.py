@@ -3,6 +3,8 @@ run written as a MAVLink telemetry log reads back to the same metrics (within 5 
 
 from __future__ import annotations
 
+import base64
+import json
 import re
 from pathlib import Path
 
@@ -38,12 +40,27 @@ def runs(scenario: Scenario) -> dict[str, RunRecord]:
 
 
 def test_simulated_runs_give_the_whole_report(tmp_path: Path, runs: dict[str, RunRecord]) -> None:
-    html_path = write_report(runs, tmp_path)
+    """What `gcs simulate --method both --plots DIR` writes: every figure as a PNG file and
+    the same image inline in one self-contained page, with the tables."""
+    html_path = write_report(runs, tmp_path / "out")
+    assert html_path == tmp_path / "out" / "report.html"
     page = html_path.read_text(encoding="utf-8")
     ids = set(re.findall(r'<figure id="([^"]+)">', page))
     assert ids == {f"{m}_{k}" for m in runs for k in RUN_FIGURES} | {"comparison"}
     for fig_id in ids:
-        assert (tmp_path / f"{fig_id}.png").is_file()
+        png = (tmp_path / "out" / f"{fig_id}.png").read_bytes()
+        assert png.startswith(b"\x89PNG")
+        match = re.search(
+            rf'<figure id="{fig_id}"><img [^>]*src="data:image/png;base64,([^"]+)"', page
+        )
+        assert match, fig_id
+        assert base64.b64decode(match.group(1)) == png  # self-contained: the same image inline
+    assert 'src="http' not in page and "<script" not in page
+    assert page.count("<table>") == 2 * 3 + 1  # per method: drones, potential, close; comparison
+    assert "distance saved (m)" in page and "monitoring" in page
+    summary = json.loads((tmp_path / "out" / "report_summary.json").read_text())
+    assert set(summary["runs"]) == {"classic", "priority"}
+    assert summary["runs"]["priority"] == json.loads(json.dumps(summarize(runs["priority"])))
     # every close approach of every run is listed with its pair
     for method, record in runs.items():
         for c in close_approaches(record):
