@@ -1,5 +1,5 @@
-"""The report's figures and HTML page: expected panels, titles, labels, one line per drone,
-close approaches marked and named, colours constant per sysid, every figure in the page."""
+"""The report's figures: expected panels, titles, labels, one line per drone, close
+approaches and potential collision points marked and named, colours constant per sysid."""
 
 from __future__ import annotations
 
