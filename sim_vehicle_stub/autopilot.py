@@ -59,6 +59,7 @@ STATUSTEXT_LEN = 50
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
 LANDED_SPEED_MPS = 0.15
+BRAKE_DECEL_MPS2 = 1.4  # ArduCopter GUIDED timeout / BRAKE: ~1.5 s to stop from 2 m/s
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -970,6 +971,7 @@ class ArduPilotAutopilot(Autopilot):
         self.custom_mode = AC_STABILIZE
         self.world.set_limits(self.index, *self.cruise_limits())
         self.boot_reported = False
+        self._last_tick_s = self.boot_s
 
     @staticmethod
     def make_params() -> ParamStore:
@@ -1092,7 +1094,7 @@ class ArduPilotAutopilot(Autopilot):
             if self.armed:
                 self.start_rtl()
         elif main == AC_BRAKE:
-            self.world.follow_velocity(self.index, np.zeros(3))
+            self.world.follow_velocity(self.index, self.world.fleet.v[self.index].copy())
             self.phase = Phase.BRAKE
         elif self.phase not in (Phase.TAKEOFF,):
             self.hold_here()
@@ -1114,15 +1116,20 @@ class ArduPilotAutopilot(Autopilot):
         if not self.boot_reported and self.ready:
             self.boot_reported = True
             out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"))
+        dt = max(0.0, now - self._last_tick_s)
+        self._last_tick_s = now
         if (
             self.phase == Phase.VELOCITY
             and now - self.last_setpoint_s > self.params["GUID_TIMEOUT"]
         ):
-            self.world.follow_velocity(self.index, np.zeros(3))
-            self.phase = Phase.BRAKE
+            self.phase = Phase.BRAKE  # the velocity target now ramps down (below)
         elif self.phase == Phase.BRAKE:
+            target = self.world.v_target[self.index]
+            speed = float(np.linalg.norm(target))
+            if speed > 0.0:  # decelerate like ArduCopter does: ~1.5 s from 2 m/s
+                target *= max(0.0, 1.0 - BRAKE_DECEL_MPS2 * dt / speed)
             v = self.world.fleet.v[self.index]
-            if float(np.linalg.norm(v)) < 0.1:
+            if speed < 0.05 and float(np.linalg.norm(v)) < 0.1:
                 self.hold_here()
 
     def tick(self, now: float) -> list[Message]:

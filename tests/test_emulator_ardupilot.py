@@ -99,7 +99,7 @@ def test_guided_takeoff_velocity_and_guid_timeout_stop() -> None:
         assert emu.state(7).velocity_enu[0] == pytest.approx(2.0, abs=0.15)
         assert wait_until(lambda: speed(emu.state(7).velocity_enu) < 0.1, 10.0, period=0.01)
         stopped_after = clock.now() - last_setpoint
-        assert 3.0 <= stopped_after <= 3.0 + 2.0  # GUID_TIMEOUT, then the brake
+        assert 3.0 + 0.8 <= stopped_after <= 3.0 + 2.5  # GUID_TIMEOUT, then a ~1.5 s brake
         held = emu.state(7).position_enu
         sim_sleep(clock, 1.0)
         assert math.dist(held, emu.state(7).position_enu) < 0.2
