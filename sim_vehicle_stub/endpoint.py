@@ -117,6 +117,7 @@ class Link:
         self.dispatch = dispatch
         self.counters = LinkCounters()
         self.loop: asyncio.AbstractEventLoop | None = None
+        self.new_datagram = False  # set by datagram transports before each packet
 
     # ---- receive side
 
@@ -135,12 +136,15 @@ class Link:
             self._parse(data)
 
     def _parse(self, data: bytes) -> None:
+        if self.new_datagram:
+            # a datagram never continues the previous one: a truncated packet must not
+            # swallow the start of the next datagram
+            self._reset_parser()
         try:
             msgs = self.parser.parse_buffer(data)
         except Exception as exc:  # pymavlink raises on a few corrupt inputs even when robust
             self._count_malformed(type(exc).__name__)
-            self.parser.buf = bytearray()
-            self.parser.buf_index = 0
+            self._reset_parser()
             return
         for msg in msgs or ():
             if msg.get_type() == "BAD_DATA":
@@ -152,6 +156,14 @@ class Link:
                 continue
             self.counters.rx_messages += 1
             self.dispatch(self, msg)
+
+    def _reset_parser(self) -> None:
+        """Drop any partial packet; unparsed leftover bytes count as one malformed packet."""
+        if self.parser.buf_len() > 0:
+            self._count_malformed("truncated")
+        self.parser.buf = bytearray()
+        self.parser.buf_index = 0
+        self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def _count_malformed(self, reason: str) -> None:
         self.counters.rx_malformed += 1
@@ -203,6 +215,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.link.remote = addr  # answer whoever talks to us
+        self.link.new_datagram = True
         self.link.on_bytes(data)
 
     def error_received(self, exc: Exception) -> None:
@@ -290,8 +303,7 @@ class TcpLink(Link):
         finally:
             if served:
                 self.writer = None
-                self.parser.buf = bytearray()
-                self.parser.buf_index = 0
+                self._reset_parser()
             writer.close()
 
     def _write(self, data: bytes) -> None:

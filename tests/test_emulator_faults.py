@@ -19,7 +19,7 @@ from tests.emulator_client import (
     wait_peer,
     wait_until,
 )
-from tests.netutil import free_udp_port
+from tests.netutil import free_tcp_port, free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 PX4_LAND = (4 << 16) | (6 << 24)
@@ -137,8 +137,8 @@ def test_garbage_and_truncated_packets_counted_skipped_vehicle_keeps_flying() ->
                                              0, 0, 0, 0, 0, 0).pack(conn.mav)  # fmt: skip
         bad_crc = bytearray(valid)
         bad_crc[-1] ^= 0xFF
-        junk = [os.urandom(40), b"\x00" * 64, bytes(valid[: len(valid) // 2]), bytes(bad_crc),
-                b"\xfd\x09\x00\x00\x00\xff\xbe\xff\xff\xff" + b"\x01" * 5]  # fmt: skip
+        junk = [bytes(range(40)), b"\x00" * 64, os.urandom(40), bytes(valid[: len(valid) // 2]),
+                bytes(bad_crc), b"\xfd\x09\x00\x00\x00\xff\xbe\xff\xff\xff" + b"\x01" * 5]  # fmt: skip
         for packet in junk * 4:
             raw.sendto(packet, vehicle_addr)
         raw.close()
@@ -191,4 +191,28 @@ def test_latency_delays_replies_and_duplication_repeats_packets() -> None:
         ack = recv(conn, "COMMAND_ACK", 5.0, sysid=1)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
         assert clock.now() - sent >= 0.8
+        conn.close()
+
+
+@pytest.mark.timeout(30)
+def test_garbage_in_the_tcp_stream_is_skipped_and_parsing_resyncs() -> None:
+    port = free_tcp_port()
+    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port, boot_time_s=0.0)
+    with emu.run_in_thread():
+        conn = connect(f"tcp:127.0.0.1:{port}")
+        assert recv(conn, "HEARTBEAT", 5.0, sysid=1) is not None
+        valid = conn.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                             1, 5, 0, 0, 0, 0, 0).pack(conn.mav)  # fmt: skip
+        bad_crc = bytearray(valid)
+        bad_crc[-2] ^= 0x55
+        # noise, a packet cut short (its claimed length swallowed by padding), a corrupted
+        # packet, then the real command, all in one stream
+        noise = bytes(b for b in range(256) if b not in (0xFD, 0xFE))
+        pad = b"\x00" * 300
+        conn.write(noise + bytes(valid[:9]) + pad + bytes(bad_crc) + pad + valid)
+        ack = recv(conn, "COMMAND_ACK", 3.0, sysid=1)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert emu.state(1).mode == "LOITER"
+        assert emu.link(1).counters.rx_malformed >= 2
+        assert emu.handler_errors == 0
         conn.close()
