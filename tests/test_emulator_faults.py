@@ -137,8 +137,9 @@ def test_garbage_and_truncated_packets_counted_skipped_vehicle_keeps_flying() ->
                                              0, 0, 0, 0, 0, 0).pack(conn.mav)  # fmt: skip
         bad_crc = bytearray(valid)
         bad_crc[-1] ^= 0xFF
+        header_only = b"\xfd\x09\x00\x00\x00\xff\xbe\xff\xff\xff" + b"\x01" * 5
         junk = [bytes(range(40)), b"\x00" * 64, os.urandom(40), bytes(valid[: len(valid) // 2]),
-                bytes(bad_crc), b"\xfd\x09\x00\x00\x00\xff\xbe\xff\xff\xff" + b"\x01" * 5]  # fmt: skip
+                bytes(bad_crc), header_only]  # fmt: skip
         for packet in junk * 4:
             raw.sendto(packet, vehicle_addr)
         raw.close()
