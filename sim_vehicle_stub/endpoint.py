@@ -117,7 +117,7 @@ class Link:
         self.dispatch = dispatch
         self.counters = LinkCounters()
         self.loop: asyncio.AbstractEventLoop | None = None
-        self.new_datagram = False  # set by datagram transports before each packet
+        self.datagram_framing = False  # True: each on_bytes() call is one whole datagram
 
     # ---- receive side
 
@@ -136,7 +136,7 @@ class Link:
             self._parse(data)
 
     def _parse(self, data: bytes) -> None:
-        if self.new_datagram:
+        if self.datagram_framing:
             # a datagram never continues the previous one: a truncated packet must not
             # swallow the start of the next datagram
             self._reset_parser()
@@ -215,7 +215,6 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.link.remote = addr  # answer whoever talks to us
-        self.link.new_datagram = True
         self.link.on_bytes(data)
 
     def error_received(self, exc: Exception) -> None:
@@ -235,6 +234,7 @@ class UdpLink(Link):
         self.remote = remote
         self.transport: asyncio.DatagramTransport | None = None
         self.send_errors = 0
+        self.datagram_framing = True
 
     async def open(self) -> None:
         self.loop = asyncio.get_running_loop()
