@@ -508,19 +508,22 @@ class SwarmFlight:
 
     # ------------------------------------------------------------------ discovery
     def _match(self) -> list[int]:
-        """Fill ``keys`` for vehicles seen so far; returns indices still missing."""
+        """Fill ``keys`` for vehicles seen so far; returns indices still missing.
+
+        A scenario with any sysid above 255 numbers vehicles globally: sysid s is vehicle
+        (s-1)%255+1 on link (s-1)//255. Otherwise a scenario sysid is found on whichever link
+        carries it; the same sysid on two links is refused as ambiguous once all are seen.
+        """
         missing = []
         by_sysid: dict[int, list[VehicleKey]] = {}
         for key in self.registry.by_key:
             by_sysid.setdefault(key[1], []).append(key)
-        single = len(self.links) == 1
+        global_numbering = any(s.sysid > 255 for s in self.specs)
         for i, spec in enumerate(self.specs):
             if self.keys[i] is not None:
                 continue
             key: VehicleKey | None = None
-            if spec.sysid > 255 or (
-                not single and spec.sysid in by_sysid and len(by_sysid[spec.sysid]) > 1
-            ):
+            if global_numbering:
                 k, local = split_global_sysid(spec.sysid)
                 if k < len(self.links):
                     cand = (self.links[k].link_id, local)
@@ -533,6 +536,14 @@ class SwarmFlight:
             self.keys[i] = key
             self._index_of[key] = i
             self.rows[i] = self.registry.by_key[key].index
+        if not missing and not global_numbering:
+            twice = sorted(s for s, keys in by_sysid.items() if len(keys) > 1)
+            wanted = [s for s in twice if any(v.sysid == s for v in self.specs)]
+            if wanted:
+                raise FlightError(
+                    f"sysid(s) {', '.join(map(str, wanted))} answer on more than one link; "
+                    "number the scenario globally (link k carries sysids 255*k+1..255*k+255)"
+                )
         return missing
 
     async def _discover(self) -> None:
