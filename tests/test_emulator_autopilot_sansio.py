@@ -1,0 +1,111 @@
+"""The autopilot state machines without sockets: messages in, replies out, physics stepped here."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_vehicle_stub.autopilot import Autopilot, make_autopilot, px4_custom_mode
+from sim_vehicle_stub.params import PX4_PARAMS, ParamStore
+from sim_vehicle_stub.telemetry import TelemetryScheduler
+from sim_vehicle_stub.world import GeoRef, World
+
+HOME = (47.397742, 8.545594, 488.0)
+GCS = (255, 190)
+
+
+def _vehicle(flavor: str, boot_time_s: float = 0.0) -> tuple[Autopilot, World]:
+    world = World(GeoRef(*HOME), np.array([HOME]), np.array([100.0]), np.array([0.0]))
+    telemetry = TelemetryScheduler(1, flavor, 0.0)
+    return make_autopilot(flavor, 0, 1, world, telemetry, 0.0, boot_time_s), world
+
+
+def _cmd(ap: Autopilot, now: float, command: int, *params: float) -> tuple[int, list[str]]:
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    msg = mavlink.MAVLink_command_long_message(1, 1, command, 0, *p)
+    out = ap.handle(msg, now, GCS)
+    acks = [m for m in out if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 1 and acks[0].command == command and acks[0].target_system == 255
+    texts = [str(m.text) for m in out if m.get_type() == "STATUSTEXT"]
+    return acks[0].result, texts
+
+
+def _fly(ap: Autopilot, world: World, t0: float, seconds: float) -> float:
+    t = t0
+    for k in range(int(seconds * 100)):
+        world.step(0.01)
+        t += 0.01
+        if k % 5 == 0:
+            ap.tick(t)
+    return t
+
+
+ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+
+
+def test_px4_arming_refused_while_booting_force_flag_honoured() -> None:
+    ap, _ = _vehicle("px4", boot_time_s=8.0)
+    result, texts = _cmd(ap, 1.0, ARM, 1)
+    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and texts
+    assert not ap.armed
+    assert _cmd(ap, 1.0, ARM, 1, 21196)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert ap.armed
+    assert _cmd(ap, 9.0, ARM, 0)[0] == mavlink.MAV_RESULT_ACCEPTED and not ap.armed
+    assert _cmd(ap, 9.0, ARM, 1)[0] == mavlink.MAV_RESULT_ACCEPTED  # ready after boot
+
+
+def test_px4_mode_numbers_and_takeoff_then_loiter() -> None:
+    ap, world = _vehicle("px4")
+    assert _cmd(ap, 0.1, SET_MODE, 1, 4, 3)[0] == 0
+    assert ap.custom_mode == px4_custom_mode(4, 3) and ap.mode_name() == "AUTO.LOITER"
+    assert _cmd(ap, 0.1, SET_MODE, 1, 3)[0] == 0 and ap.mode_name() == "POSCTL"
+    assert _cmd(ap, 0.1, SET_MODE, 1, 6)[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert _cmd(ap, 0.1, SET_MODE, 1, 1)[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # no RC
+    assert _cmd(ap, 0.1, SET_MODE, 1, 4, 4)[0] != 0  # AUTO.MISSION without a mission
+    assert _cmd(ap, 0.1, 31000)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+    assert _cmd(ap, 0.1, ARM, 1)[0] == 0
+    assert _cmd(ap, 0.1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan"))[0] == 0
+    assert ap.mode_name() == "AUTO.TAKEOFF"
+    _fly(ap, world, 0.1, 8.0)
+    assert ap.mode_name() == "AUTO.LOITER"
+    assert world.fleet.p[0, 2] == pytest.approx(ap.params["MIS_TAKEOFF_ALT"], abs=0.35)
+
+
+def test_ardupilot_mode_numbers_and_guided_only_takeoff() -> None:
+    ap, world = _vehicle("ardupilot")
+    assert ap.mode_name() == "STABILIZE" and ap.custom_mode == 0
+    for number, name in ((5, "LOITER"), (17, "BRAKE"), (2, "ALT_HOLD"), (4, "GUIDED")):
+        assert _cmd(ap, 0.1, SET_MODE, 1, number)[0] == 0 and ap.mode_name() == name
+    assert _cmd(ap, 0.1, SET_MODE, 1, 42)[0] == mavlink.MAV_RESULT_FAILED
+    assert _cmd(ap, 0.1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5)[0] == 4  # disarmed
+    assert _cmd(ap, 0.1, ARM, 1)[0] == 0
+    assert _cmd(ap, 0.1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5)[0] == 0
+    t = _fly(ap, world, 0.1, 10.0)
+    assert world.fleet.p[0, 2] == pytest.approx(5.0, abs=0.35)
+    assert _cmd(ap, t, SET_MODE, 1, 9)[0] == 0  # LAND: down, then disarm by itself
+    _fly(ap, world, t, 15.0)
+    assert not ap.armed and ap.landed
+
+
+def test_param_store_bytewise_ints_for_px4() -> None:
+    store = ParamStore(PX4_PARAMS, bytewise_ints=True)
+    store.set("MAV_SYS_ID", 42)
+    name, wire, ptype = store.entry(store.index_of("MAV_SYS_ID"))
+    assert (name, ptype) == ("MAV_SYS_ID", mavlink.MAV_PARAM_TYPE_INT32)
+    assert wire != 42.0 and store.from_wire(name, wire, ptype) == 42.0
+    with pytest.raises(KeyError):
+        store.set("NO_SUCH_PARAM", 1.0)
+
+
+def test_scheduler_due_pairs_follow_intervals() -> None:
+    sched = TelemetryScheduler(3, "ardupilot", 0.0)
+    assert sched.set_interval(1, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0.1)
+    assert not sched.set_interval(1, 9999, 0.1)
+    sent = 0
+    for k in range(1, 101):  # 1 s in 10 ms steps
+        rows, cols = sched.due(k * 0.01)
+        sent += int(np.sum((rows == 1) & (cols == 4)))  # ATTITUDE column of vehicle 1
+    assert sent == 10
+    assert sched.rate_hz(0, mavlink.MAVLINK_MSG_ID_ATTITUDE) == 0.0  # ArduPilot: not asked
