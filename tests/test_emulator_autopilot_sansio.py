@@ -109,3 +109,17 @@ def test_scheduler_due_pairs_follow_intervals() -> None:
         sent += int(np.sum((rows == 1) & (cols == 4)))  # ATTITUDE column of vehicle 1
     assert sent == 10
     assert sched.rate_hz(0, mavlink.MAVLINK_MSG_ID_ATTITUDE) == 0.0  # ArduPilot: not asked
+
+
+def test_ardupilot_stream_rate_parameters_drive_telemetry() -> None:
+    ap, _ = _vehicle("ardupilot")
+    gpi = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    assert ap.telemetry.rate_hz(0, gpi) == 0.0
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"MAV1_POSITION", 5.0, 6)
+    echo = ap.handle(msg, 0.1, GCS)
+    assert echo[0].get_type() == "PARAM_VALUE" and echo[0].param_value == 5.0
+    assert ap.telemetry.rate_hz(0, gpi) == pytest.approx(5.0)
+    assert ap.telemetry.rate_hz(0, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(5.0)
+    stop = mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
+    ap.handle(stop, 0.2, GCS)
+    assert ap.telemetry.rate_hz(0, gpi) == 0.0 and ap.params["MAV1_POSITION"] == 0

@@ -120,3 +120,29 @@ async def _is_px4(system: System) -> bool:
 @pytest.mark.timeout(120)
 def test_mavsdk_connects_to_three_px4_and_flies_offboard_north() -> None:
     asyncio.run(_scenario())
+
+
+async def _shared_link_scenario() -> None:
+    port = free_port_block(1, "udp")
+    emu = Emulator(grid_setups(3, sysid_base=21), transport="shared-udp", base_port=port,
+                   boot_time_s=0.0)  # fmt: skip
+    async with emu:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+
+            async def all_seen() -> bool:
+                return await mavsdk.system_count() == 3
+
+            assert await _eventually(all_seen, 10.0)
+            systems = await mavsdk.get_systems()
+            assert sorted([await s.get_system_id() for s in systems]) == [21, 22, 23]
+            by_id = {await s.get_system_id(): s for s in systems}
+            await ActionAsync(by_id[22]).arm()  # addressed through the shared link
+            assert emu.state(22).armed
+            assert not emu.state(21).armed and not emu.state(23).armed
+
+
+@pytest.mark.timeout(60)
+def test_mavsdk_one_connection_sees_every_vehicle_of_a_shared_link() -> None:
+    asyncio.run(_shared_link_scenario())
