@@ -48,8 +48,8 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_report_on_a_run_directory(run_dir: Path) -> None:
-    res = gcs("report", str(run_dir))
-    assert res.returncode == 0, res.stderr
+    res = CliRunner().invoke(app, ["report", str(run_dir)])
+    assert res.exit_code == 0, res.stderr
     out = run_dir / "report"
     page = (out / "report.html").read_text(encoding="utf-8")
     for name in ("classic_paths_3d", "priority_top_view", "priority_travel_bars", "comparison"):
@@ -64,11 +64,13 @@ def test_report_on_a_run_directory(run_dir: Path) -> None:
 
 
 def test_report_on_a_lone_tlog_of_a_killed_run(run_dir: Path, tmp_path: Path) -> None:
+    """Through a real process, as a user types it."""
     data = (run_dir / "priority.tlog").read_bytes()
     killed = tmp_path / "flight.tlog"
     killed.write_bytes(data[: len(data) * 2 // 3 + 5])  # cut mid-record
-    res = CliRunner().invoke(app, ["report", str(killed), "--out", str(tmp_path / "rep")])
-    assert res.exit_code == 0, res.stderr
+    res = gcs("report", str(killed), "--out", str(tmp_path / "rep"))
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == f"wrote {tmp_path / 'rep' / 'report.html'}"
     page = (tmp_path / "rep" / "report.html").read_text(encoding="utf-8")
     assert 'id="flight_paths_3d"' in page
     assert "truncated tail" in page
@@ -84,7 +86,7 @@ def _one_line_error(stderr: str, target: Path) -> None:
 @pytest.mark.parametrize("kind", ["missing", "not-a-tlog", "empty-dir", "bad-summary"])
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, kind: str) -> None:
     """In-process (the same CLI code and exit code, no interpreter start-up: keeps the suite
-    fast); the run-directory test above goes through a real process."""
+    fast); the killed-run test above goes through a real process."""
     if kind == "missing":
         target = culprit = tmp_path / "nope.tlog"
     elif kind == "not-a-tlog":

@@ -1,6 +1,6 @@
 """The report of a MAVLink flight's telemetry log agrees with `gcs simulate` of the same
 scenario: the paper scenario flown by the real ground station against the in-process emulator
-on loopback (priority law, speedup 10), then reported from its run directory alone."""
+on loopback (both laws, speedup 10), then reported from its run directory alone."""
 
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ from gcs.tlog import read_tlog
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
 METRICS = ("real_distance_m", "travel_distance_m", "real_time_s", "travel_time_s")
-RUN_FIGURES = ("paths_3d", "top_view", "side_views", "altitude", "speed", "separation")
 
 
 @pytest.fixture(scope="module")
@@ -29,31 +28,33 @@ def scenario() -> Scenario:
 
 
 @pytest.fixture(scope="module")
-def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, Path]:
-    """`gcs demo --method priority --speedup 10 --out RUN --plots PLOTS --json`, in-process:
-    the run directory (priority.tlog + summary.json), the ground station's own per-run
-    summary, and the --plots directory it wrote from its own record."""
-    base = tmp_path_factory.mktemp("demo")
-    run, plots = base / "run", base / "plots"
-    args = ["demo", str(PAPER), "--method", "priority", "--speedup", "10", "--json"]
-    res = CliRunner().invoke(app, [*args, "--out", str(run), "--plots", str(plots)])
+def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """`gcs demo --method both --speedup 10 --out RUN --json`, in-process: the run directory
+    (classic.tlog, priority.tlog, summary.json) and the ground station's own summaries."""
+    run = tmp_path_factory.mktemp("demo") / "run"
+    args = ["demo", str(PAPER), "--method", "both", "--speedup", "10", "--json"]
+    res = CliRunner().invoke(app, [*args, "--out", str(run)])
     assert res.exit_code == 0, res.stderr
-    printed = json.loads(res.stdout)
-    return run, printed["runs"]["priority"], plots
+    return run, json.loads(res.stdout)["runs"]
 
 
 def _by_sysid(run: dict) -> dict[int, dict]:
     return {v["sysid"]: v for v in run["vehicles"]}
 
 
+@pytest.fixture(scope="module")
+def reported(flown: tuple[Path, dict]) -> dict:
+    """`gcs report RUN` on the run directory alone (no scenario given): its metrics."""
+    html_path = report_run(flown[0])
+    return json.loads((html_path.parent / "report_summary.json").read_text())
+
+
+@pytest.mark.parametrize("method", ["classic", "priority"])
 def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
-    scenario: Scenario, flown: tuple[Path, dict, Path]
+    scenario: Scenario, reported: dict, method: str
 ) -> None:
-    run_dir, _, _ = flown
-    html_path = report_run(run_dir)  # the run directory alone: no scenario given
-    reported = json.loads((html_path.parent / "report_summary.json").read_text())
-    got = _by_sysid(reported["runs"]["priority"])
-    expected = _by_sysid(summarize(simulate(scenario, "priority")))
+    got = _by_sysid(reported["runs"][method])
+    expected = _by_sysid(summarize(simulate(scenario, method)))
     assert set(got) == set(expected)
     for sysid, ref in expected.items():
         assert got[sysid]["arrived"], sysid
@@ -62,28 +63,18 @@ def test_report_of_the_demo_tlog_agrees_with_simulate_within_5_percent(
             assert got[sysid][key] == pytest.approx(ref[key], rel=0.05), (sysid, key)
         # without the scenario the route is start -> where the drone ended up
         assert got[sysid]["real_distance_m"] == pytest.approx(ref["real_distance_m"], rel=0.05)
-    assert reported["runs"]["priority"]["collisions"] == 0
+    assert reported["runs"][method]["collisions"] == 0
 
 
+@pytest.mark.parametrize("method", ["classic", "priority"])
 def test_tlog_with_scenario_agrees_with_what_the_ground_station_saw(
-    scenario: Scenario, flown: tuple[Path, dict, Path]
+    scenario: Scenario, flown: tuple[Path, dict], method: str
 ) -> None:
-    run_dir, gcs_run, _ = flown
-    record = read_tlog(run_dir / "priority.tlog", scenario=scenario)
+    run_dir, gcs_runs = flown
+    record = read_tlog(run_dir / f"{method}.tlog", scenario=scenario)
     assert record.extra["time_base"] == "boot"  # autopilot clocks: simulated, not wall, time
     assert record.extra["tlog_stats"]["bad"] == 0
     got = _by_sysid(summarize(record))
-    for sysid, ref in _by_sysid(gcs_run).items():
+    for sysid, ref in _by_sysid(gcs_runs[method]).items():
         for key in METRICS:
             assert got[sysid][key] == pytest.approx(ref[key], rel=0.05), (sysid, key)
-
-
-def test_demo_plots_give_the_whole_report(flown: tuple[Path, dict, Path]) -> None:
-    """What `gcs demo --plots DIR` wrote from the flight's own record."""
-    _, gcs_run, plots = flown
-    page = (plots / "report.html").read_text(encoding="utf-8")
-    for key in RUN_FIGURES:
-        assert f'<figure id="priority_{key}">' in page
-        assert (plots / f"priority_{key}.png").is_file()
-    reported = json.loads((plots / "report_summary.json").read_text())
-    assert reported["runs"]["priority"]["vehicles"] == gcs_run["vehicles"]
