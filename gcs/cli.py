@@ -156,7 +156,7 @@ def report(
     ],
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Output directory [default: RUN/report, or <tlog>_report]."),
+        typer.Option("--out", help="Output directory (default: RUN/report; <tlog>_report)."),
     ] = None,
     scenario: Annotated[
         Path | None,
