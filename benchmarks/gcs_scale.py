@@ -94,6 +94,10 @@ async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> di
             discovery_timeout_s=60.0,
             bringup_timeout_s=240.0,
             on_stop="land",
+            # the figures are about the loop, not about starting on the centimetre
+            settle_tolerance_m=0.2,
+            settle_speed_mps=0.2,
+            command_timeout_wall_s=1.5,  # hundreds of bring-ups share two cores with emulators
         )
         flight = SwarmFlight(
             scenario, "priority", links, clock, options=options, say=lambda _text: None

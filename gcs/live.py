@@ -111,19 +111,24 @@ class LiveView:
 
 def render_table(title: str, t_s: float, rows: Sequence[VehicleRow], late_ticks: int) -> Group:
     """The swarm table plus an overall arrival bar (separate so tests can render it)."""
-    table = Table(title=f"{title} — t = {t_s:6.1f} s, late ticks {late_ticks}", expand=False)
+    table = Table(
+        title=f"{title} — t = {t_s:6.1f} s, late ticks {late_ticks}",
+        expand=False,
+        padding=(0, 1),
+        pad_edge=False,
+    )
     for name, justify in (
-        ("sysid", "right"),
+        ("id", "right"),
         ("mission", "left"),
         ("status", "left"),
         ("mode", "left"),
-        ("armed", "center"),
-        ("batt %", "right"),
+        ("arm", "center"),
+        ("bat%", "right"),
         ("rank", "right"),
         ("yields to", "left"),
-        ("to target m", "right"),
-        ("speed m/s", "right"),
-        ("link %", "right"),
+        ("tgt m", "right"),
+        ("m/s", "right"),
+        ("link%", "right"),
         ("progress", "left"),
     ):
         table.add_column(name, justify=justify)  # type: ignore[arg-type]
@@ -141,7 +146,7 @@ def render_table(title: str, t_s: float, rows: Sequence[VehicleRow], late_ticks:
             _fmt(r.distance_to_target_m, ".2f"),
             _fmt(r.speed_mps, ".2f"),
             _fmt(r.link_quality_pct, ".0f"),
-            ProgressBar(total=1.0, completed=max(0.0, min(1.0, r.progress)), width=20),
+            ProgressBar(total=1.0, completed=max(0.0, min(1.0, r.progress)), width=10),
         )
     done = sum(1 for r in rows if r.status in ("arrived", "landed"))
     overall = Table.grid(padding=(0, 1))
