@@ -188,3 +188,59 @@ def test_signed_flight_completes_and_rejects_nothing_it_needs(tmp_path: Path) ->
             raw = bytes(m.get_msgbuf())
             assert raw[0] == 0xFD and raw[2] & 0x01, m  # MAVLink 2, signed
     assert sent > 100
+
+
+@pytest.mark.timeout(120)
+def test_geofence_breach_holds_the_vehicle_and_clamps_the_rest(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from gcs.scenario import Geofence
+
+    scenario = load_scenario(PAPER)
+    # vehicles 1 and 3 start at y = 0, outside this fence; the others' targets at y = 0 lie
+    # beyond its wall, so they are held back by the setpoint clamp
+    fence = Geofence(np.array([-1.0, 0.1, -1.0]), np.array([4.0, 5.0, 3.0]))
+    scenario = replace(scenario, geofence=fence)
+    kept: dict[str, object] = {}
+
+    def keep(emulator, flight):  # type: ignore[no-untyped-def]
+        kept["emulator"] = emulator
+
+    result = fly(
+        scenario,
+        "priority",
+        tmp_path,
+        boot_time_s=2.0,
+        on_emulator=keep,
+        flight=FlightOptions(flight_timeout_s=15.0, on_stop="hold"),
+    )
+    assert sorted(result.fenced) == [1, 3]
+    assert any("GEOFENCE BREACH: vehicle 3" in m for m in result.messages)
+    emulator = kept["emulator"]
+    for sysid in (1, 3):
+        assert emulator.state(sysid).mode == "AUTO.LOITER"  # type: ignore[attr-defined]
+    others = [i for i, s in enumerate(scenario.vehicles) if s.sysid not in (1, 3)]
+    y = result.record.p[:, others, 1]
+    assert np.nanmin(y) > 0.1 - 0.03  # nobody commanded through the wall
+    assert summarize(result.record)["collisions"] == 0
+
+
+@pytest.mark.timeout(120)
+def test_hold_at_target_leaves_vehicles_hovering_in_hold(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    kept: dict[str, object] = {}
+
+    def keep(emulator, flight):  # type: ignore[no-untyped-def]
+        kept["emulator"] = emulator
+
+    result = fly(
+        scenario,
+        "priority",
+        tmp_path,
+        boot_time_s=2.0,
+        on_emulator=keep,
+        flight=FlightOptions(at_target="hold"),
+    )
+    assert all(v["arrived"] for v in summarize(result.record)["vehicles"])
+    for s in kept["emulator"].states():  # type: ignore[attr-defined]
+        assert s.mode == "AUTO.LOITER" and s.armed and not s.landed, s
