@@ -303,7 +303,14 @@ def register_flight_commands(app: typer.Typer) -> None:
         from gcs.runlog import RunDirectory
         from gcs.swarm import FlightError
 
-        loaded = _load_scenario(scenario if scenario is not None else default_scenario_path())
+        if scenario is None:
+            scenario = default_scenario_path()
+            if not scenario.exists():
+                raise _bad(
+                    f"default scenario {DEFAULT_SCENARIO} not found here; run from the "
+                    "repository root or pass SCENARIO"
+                )
+        loaded = _load_scenario(scenario)
         key = _signing_key(signing_key)
         if not speedup > 0:
             raise _bad(f"--speedup must be > 0, got {speedup}")
