@@ -113,7 +113,6 @@ class FlightOptions:
     fence_gain: float = 1.0  # 1/s: allowed speed toward a fence wall per metre left
     settle_tolerance_m: float = 0.01  # on the start point within this before t = 0
     settle_speed_mps: float = 0.01
-    min_height_m: float = 0.08  # above the target until arrival (land detectors use ~5 cm)
     climb_gain: float = 1.2  # 1/s: P gain placing a vehicle on its start point
     climb_speed_mps: float = 0.5
     telemetry_slow_hz: float = 2.0  # SYS_STATUS / EXTENDED_SYS_STATE
@@ -177,28 +176,6 @@ def split_global_sysid(sysid: int) -> tuple[int, int]:
     flies over two links with the sysids each autopilot really has.
     """
     return (sysid - 1) // 255, (sysid - 1) % 255 + 1
-
-
-def keep_off_ground(
-    p: NDArray[np.float64],
-    v_cmd: NDArray[np.float64],
-    arrived: NDArray[np.bool_],
-    floor_z: NDArray[np.float64],
-    gain: float,
-) -> NDArray[np.float64]:
-    """Until it has arrived, no vehicle is commanded below ``floor_z`` (its target + a margin).
-
-    Routes that end on the ground skim it for the last half metre; an autopilot's land
-    detector (low height, low vertical speed) would disarm the vehicle short of its target.
-    Within 5 cm above the floor the descent is slowed in proportion; below it, a climb.
-    """
-    low = ~arrived & np.isfinite(p[:, 2]) & (p[:, 2] < floor_z + 0.05)
-    if not low.any():
-        return v_cmd
-    out = v_cmd.copy()
-    push = (floor_z - p[:, 2]) * gain
-    out[low, 2] = np.maximum(out[low, 2], push[low])
-    return out
 
 
 def clamp_to_fence(
@@ -897,7 +874,7 @@ class SwarmFlight:
         for a, b in cmd.yield_pairs:
             yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
         self._yield_to = yt
-        v_cmd = self._clamp_to_fence(p, self._keep_off_ground(p, cmd.v_cmd, cmd.arrived))
+        v_cmd = self._clamp_to_fence(p, cmd.v_cmd)
         mask = cmd.commanded & (self.status == Status.ACTIVE)
         self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
         self.send_mask[:] = mask
@@ -941,17 +918,6 @@ class SwarmFlight:
             per_link.setdefault(key[0], []).append((msg, key[1]))
         for link_id, items in per_link.items():
             self.link_by_id[link_id].send_many(items)
-
-    def _keep_off_ground(
-        self, p: NDArray[np.float64], v_cmd: NDArray[np.float64], arrived: NDArray[np.bool_]
-    ) -> NDArray[np.float64]:
-        return keep_off_ground(
-            p,
-            v_cmd,
-            arrived,
-            self.target[:, 2] + self.options.min_height_m,
-            self.options.climb_gain,
-        )
 
     def _clamp_to_fence(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]

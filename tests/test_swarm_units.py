@@ -1,5 +1,5 @@
-"""Pieces of the ground station that need no sockets: fence clamp, ground margin, sysid split,
-run directory, live view rendering."""
+"""Pieces of the ground station that need no sockets: fence clamp, sysid split, run directory,
+live view rendering."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from rich.console import Console
 from gcs.live import LiveView, VehicleRow, render_table
 from gcs.runlog import RunDirectory, default_run_dir
 from gcs.scenario import load_scenario
-from gcs.swarm import clamp_to_fence, keep_off_ground, priorities_path_of, split_global_sysid
+from gcs.swarm import clamp_to_fence, priorities_path_of, split_global_sysid
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,17 +31,6 @@ def test_fence_clamp_stops_motion_through_a_wall_only() -> None:
     # moving away from a wall it is touching is always allowed
     away = clamp_to_fence(np.array([[10.0, 5.0, 1.0]]), np.array([[-0.5, 0, 0]]), lo, hi, 1.0)
     assert away[0, 0] == -0.5
-
-
-def test_ground_margin_until_arrival() -> None:
-    p = np.array([[1.0, 1.0, 0.02], [1.0, 1.0, 0.02], [1.0, 1.0, 0.5]])
-    v = np.array([[0.2, 0.0, -0.1], [0.2, 0.0, -0.1], [0.2, 0.0, -0.1]])
-    arrived = np.array([False, True, False])
-    out = keep_off_ground(p, v, arrived, floor_z=np.full(3, 0.08), gain=1.0)
-    assert out[0, 2] > 0  # below the floor, not arrived: pushed up
-    assert out[1, 2] == -0.1  # arrived: free to land
-    assert out[2, 2] == -0.1  # high up: untouched
-    np.testing.assert_allclose(out[:, :2], v[:, :2])
 
 
 def test_global_sysids_map_onto_links() -> None:
