@@ -103,7 +103,7 @@ class FlightOptions:
     """How the flight is flown (the law itself is configured by ``LawConfig``)."""
 
     rate_hz: float = 20.0
-    heartbeat_timeout_s: float = 3.0  # sim seconds without HEARTBEAT -> LOST
+    heartbeat_timeout_s: float = 3.0  # sim s without HEARTBEAT (and 1 s silent) -> LOST
     discovery_timeout_s: float = 30.0  # sim seconds for every vehicle's first HEARTBEAT
     bringup_timeout_s: float = 120.0  # sim seconds for arm + climb (ArduPilot's EKF is slow)
     flight_timeout_s: float | None = None  # None: 3 x slowest planned flight + 30 s (as gcs.sim)
@@ -115,7 +115,6 @@ class FlightOptions:
     settle_speed_mps: float = 0.01
     climb_gain: float = 1.2  # 1/s: P gain placing a vehicle on its start point
     climb_speed_mps: float = 0.5
-    telemetry_slow_hz: float = 2.0  # SYS_STATUS / EXTENDED_SYS_STATE
     command_timeout_wall_s: float = 0.5  # per attempt; link latency does not scale with speedup
     command_retries: int = 6
     command_rounds: int = 3  # whole transactions tried before a sequence step fails
