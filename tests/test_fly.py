@@ -1,12 +1,14 @@
 """`gcs fly` as a separate process against an emulator: signals, bad input, the tlog after a kill.
 
-The emulator runs on its own event loop thread in the test process (so its ground truth can be
-checked); the ground station is the real console entry point in a child process, signalled the
-way an operator would (Ctrl-C = SIGINT, SIGHUP via `gcs priorities reload`, SIGKILL).
+The ground station is the real console entry point in a child process, signalled the way an
+operator would (Ctrl-C = SIGINT, SIGHUP via `gcs priorities reload`, SIGKILL). For SIGINT the
+emulator is a `sim-vehicle` process and the vehicles' own HEARTBEATs tell how they ended; for
+SIGKILL it runs on an event-loop thread of the test process.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 import socket
@@ -102,11 +104,61 @@ def _connect_args(urls: list[str]) -> list[str]:
     return out
 
 
+@pytest.fixture
+def emulator_process(scenario_dir: Path) -> Iterator[tuple[int, int]]:
+    """`sim-vehicle` in its own process: (first UDP port, vehicle count); vehicle i -> port+i."""
+    n = len(load_scenario(scenario_dir).vehicles)
+    base = free_port_block(n, "udp")
+    sim_vehicle = str(Path(sys.executable).with_name("sim-vehicle"))
+    proc = subprocess.Popen(
+        [
+            sim_vehicle,
+            "--scenario",
+            str(scenario_dir),
+            "--base-port",
+            str(base),
+            "--speedup",
+            str(SPEEDUP),
+            "--boot-time",
+            "1",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.strip() == "ready":
+                break
+        else:
+            raise AssertionError(f"sim-vehicle did not start: {proc.stderr.read()}")
+        yield base, n
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def _heartbeat_of(port: int, sysid: int, timeout_s: float = 10.0) -> object:
+    """The next HEARTBEAT vehicle ``sysid`` sends to ``port`` (read as a plain listener)."""
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if m is not None and m.get_srcSystem() == sysid:
+                return m
+        raise AssertionError(f"no HEARTBEAT from vehicle {sysid} on port {port}")
+    finally:
+        conn.close()
+
+
 @pytest.mark.timeout(120)
 def test_sigint_mid_flight_leaves_every_vehicle_holding_or_landed(
-    emulator: tuple[Emulator, list[str]], scenario_dir: Path, tmp_path: Path
+    emulator_process: tuple[int, int], scenario_dir: Path, tmp_path: Path
 ) -> None:
-    emu, urls = emulator
+    base, n = emulator_process
+    urls = [f"udpin:127.0.0.1:{base + k}" for k in range(n)]
     run = tmp_path / "run"
     gcs = GcsProcess(
         [str(scenario_dir), *_connect_args(urls), "--speedup", str(SPEEDUP), "--out", str(run)]
@@ -124,15 +176,19 @@ def test_sigint_mid_flight_leaves_every_vehicle_holding_or_landed(
     )
     assert reload.returncode == 0, reload.stderr
     gcs.wait_for("priorities reloaded")
-    airborne = [s for s in emu.states() if not s.landed]
-    assert airborne, "the interrupt must come while vehicles fly"
     gcs.proc.send_signal(signal.SIGINT)
     rc = gcs.finish()
     assert rc == 1, gcs.lines  # the mission did not complete
-    for state in emu.states():
-        assert state.landed or state.mode in ("AUTO.LOITER", "AUTO.LAND"), state
-        assert state.mode != "OFFBOARD", state
-    assert (run / "summary.json").exists()
+    assert any("told to hold, then land" in ln for ln in gcs.lines)
+    # what every vehicle itself now reports (PX4 custom mode: main << 16 | sub << 24)
+    for k, spec in enumerate(load_scenario(scenario_dir).vehicles):
+        hb = _heartbeat_of(base + k, spec.sysid)
+        main, sub = (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF  # type: ignore[attr-defined]
+        armed = bool(hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
+        holding_or_landing = main == 4 and sub in (3, 6)  # AUTO.LOITER / AUTO.LAND
+        assert holding_or_landing or not armed, (spec.sysid, main, sub, armed)
+    saved = json.loads((run / "summary.json").read_text())
+    assert saved["flights"]["priority"]["stopped"] is True
     assert (run / "priority.tlog").stat().st_size > 0
 
 
