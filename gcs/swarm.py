@@ -28,6 +28,7 @@ import signal
 import sys
 import threading
 import time
+from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
@@ -40,6 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.control import FlockController, LawConfig, Status
 from gcs.frames import enu_to_ned, ned_to_enu
+from gcs.link.driver import ROUTED_TYPES, MachineDriver
 from gcs.link.protocol.command import (
     CommandOutcome,
     CommandRequest,
@@ -58,15 +60,13 @@ from gcs.link.protocol.sequences import (
     rtl_sequence,
     start_sequence,
 )
+from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
-from gcs.link.vehicle import Flavour, VehicleKey, VehicleRegistry
+from gcs.link.vehicle import Flavour, Snapshot, VehicleKey, VehicleRegistry
 from gcs.metrics import RunRecord
 from gcs.scenario import Scenario, load_priorities
 from sim_vehicle_stub.clock import SimClock
 
-#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
-#: acceleration, yaw and yaw rate).
-VELOCITY_TYPE_MASK = 3527
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
 #: rate (float metres, see ``_precise_state``).
 FLIGHT_TELEMETRY = (*TELEMETRY_MESSAGES, (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0))
@@ -192,57 +192,6 @@ def clamp_to_fence(
     return np.clip(v_cmd, lower, upper)
 
 
-class _Commands:
-    """Async driver of the sans-IO ``CommandTransaction``: one command at a time per vehicle."""
-
-    def __init__(self, options: FlightOptions) -> None:
-        self.options = options
-        self._pending: dict[VehicleKey, tuple[CommandTransaction, asyncio.Event]] = {}
-        self._locks: dict[VehicleKey, asyncio.Lock] = {}
-
-    def on_ack(self, key: VehicleKey, msg: Any) -> None:
-        entry = self._pending.get(key)
-        if entry is not None:
-            tr, done = entry
-            tr.receive(msg, time.monotonic())
-            if tr.done:
-                done.set()
-
-    async def send_request(
-        self, link: Link, key: VehicleKey, request: CommandRequest
-    ) -> CommandOutcome:
-        """Send a COMMAND_LONG until a final ACK or the retries run out.
-
-        Waits on an event set by the ACK (no polling), waking only for retry deadlines, so
-        hundreds of vehicles can be brought up at once without starving the control tick.
-        """
-        lock = self._locks.setdefault(key, asyncio.Lock())
-        async with lock:
-            tr = CommandTransaction(
-                request,
-                timeout_s=self.options.command_timeout_wall_s,
-                retries=self.options.command_retries,
-                own_system=link.mav.srcSystem,
-                own_component=link.mav.srcComponent,
-            )
-            done = asyncio.Event()
-            self._pending[key] = (tr, done)
-            try:
-                for m in tr.start(time.monotonic()):
-                    link.send(m, key[1])
-                while not tr.done:
-                    wait = 0.05 if tr.deadline is None else tr.deadline - time.monotonic()
-                    if wait > 0:
-                        with contextlib.suppress(TimeoutError):
-                            await asyncio.wait_for(done.wait(), wait)
-                    for m in tr.poll(time.monotonic()):
-                        link.send(m, key[1])
-            finally:
-                self._pending.pop(key, None)
-            assert tr.outcome is not None
-            return tr.outcome
-
-
 def _say(text: str) -> None:
     """Loud operator messages go to stderr, so ``--json`` stdout stays clean."""
     print(f"gcs: {text}", file=sys.stderr, flush=True)
@@ -286,7 +235,9 @@ class SwarmFlight:
             capacity=max(64, self.n),
             heartbeat_timeout_s=self.options.heartbeat_timeout_s,
         )
-        self.commands = _Commands(self.options)
+        # commands are timed in wall seconds: link latency does not scale with the speedup
+        self.driver = MachineDriver(time.monotonic)
+        self._command_locks: dict[VehicleKey, asyncio.Lock] = defaultdict(asyncio.Lock)
         for ln in self.links:
             ln.on_message = self._on_message
         self.keys: list[VehicleKey | None] = [None] * self.n
@@ -328,14 +279,8 @@ class SwarmFlight:
         self._stopping: list[int] = []  # vehicles being told to hold/land at a stop
         self._hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
         self._stream_since: dict[int, float] = {}
-        self._index_of: dict[VehicleKey, int] = {}
         self._p_last = np.full((self.n, 3), np.nan)
         self._v_last = np.zeros((self.n, 3))
-        self._local_p = np.full((self.n, 3), np.nan)
-        self._local_v = np.zeros((self.n, 3))
-        self._local_t = np.full(self.n, -np.inf)
-        self._home_local = np.zeros((self.n, 3))
-        self._home_enu = np.full((self.n, 3), np.nan)
         self._local_disagree = np.zeros(self.n, dtype=bool)
         self._ground_z: dict[int, float] = {}
 
@@ -358,29 +303,34 @@ class SwarmFlight:
 
     # ------------------------------------------------------------------ telemetry in
     def _on_message(self, link: Link, msg: Any) -> None:
-        now = self.clock.now()
-        veh = self.registry.handle(link.link_id, msg, now)
-        if veh is None:
-            return
-        mtype = msg.get_type()
-        if mtype == "COMMAND_ACK":
-            self.commands.on_ack(veh.key, msg)
-        elif mtype == "LOCAL_POSITION_NED":
-            i = self._index_of.get(veh.key)
-            if i is not None:
-                self._local_p[i] = (msg.x, msg.y, msg.z)
-                self._local_v[i] = (msg.vx, msg.vy, msg.vz)
-                self._local_t[i] = now
-        elif mtype == "HOME_POSITION":
-            i = self._index_of.get(veh.key)
-            if i is not None:
-                self._home_local[i] = (msg.x, msg.y, msg.z)
-                home = self.registry.home_enu(veh)
-                if home is not None:
-                    self._home_enu[i] = home
+        veh = self.registry.handle(link.link_id, msg, self.clock.now())
+        if veh is not None and msg.get_type() in ROUTED_TYPES:
+            self.driver.deliver(veh.key, msg)
+
+    async def _send_command(
+        self, link: Link, key: VehicleKey, request: CommandRequest
+    ) -> CommandOutcome:
+        """Send a COMMAND_LONG until a final ACK or the retries run out, one at a time per
+        vehicle; the driver wakes only for the ACK and retry deadlines, so hundreds of vehicles
+        can be brought up at once without starving the control tick."""
+        async with self._command_locks[key]:
+            tr = CommandTransaction(
+                request,
+                timeout_s=self.options.command_timeout_wall_s,
+                retries=self.options.command_retries,
+                own_system=link.mav.srcSystem,
+                own_component=link.mav.srcComponent,
+            )
+            await self.driver.run(link, key, tr)
+        assert tr.outcome is not None
+        return tr.outcome
 
     def _precise_state(
-        self, now: float, p_global: NDArray[np.float64], v_global: NDArray[np.float64]
+        self,
+        now: float,
+        snap: Snapshot,
+        p_global: NDArray[np.float64],
+        v_global: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Positions in the shared frame without GLOBAL_POSITION_INT's 1e-7 degree steps.
 
@@ -391,10 +341,13 @@ class SwarmFlight:
         its quantisation is a constant offset). Where local data is stale, the home unknown,
         or the two disagree by more than ``LOCAL_AGREE_M``, GLOBAL_POSITION_INT is used.
         """
-        ok = np.isfinite(self._home_enu).all(axis=1) & (now - self._local_t < LOCAL_FRESH_S)
+        rows = self.rows
+        home_enu = snap.home_enu[rows]
+        local_t = snap.local_time[rows]
+        ok = np.isfinite(home_enu).all(axis=1) & (now - local_t < LOCAL_FRESH_S)
         if not ok.any():
             return p_global, v_global
-        p_local = self._home_enu + ned_to_enu(self._local_p - self._home_local)
+        p_local = home_enu + ned_to_enu(snap.local_p[rows] - snap.home_local[rows])
         gap = np.linalg.norm(p_local - p_global, axis=1)
         agree = np.where(np.isfinite(gap), gap < LOCAL_AGREE_M, True)
         for i in np.flatnonzero(ok & ~agree & ~self._local_disagree):
@@ -404,9 +357,9 @@ class SwarmFlight:
                 "GLOBAL_POSITION_INT; using the global position"
             )
         use = ok & agree
-        v_local = ned_to_enu(self._local_v)
+        v_local = ned_to_enu(snap.local_v[rows])
         # telemetry is up to one report old: carry it forward to the tick time
-        age = np.clip(now - self._local_t, 0.0, LOCAL_FRESH_S)[:, None]
+        age = np.clip(now - local_t, 0.0, LOCAL_FRESH_S)[:, None]
         p = np.where(use[:, None], p_local + v_local * age, p_global)
         v = np.where(use[:, None], v_local, v_global)
         return p, v
@@ -470,14 +423,7 @@ class SwarmFlight:
     async def _gcs_heartbeat(self) -> None:
         """1 Hz HEARTBEAT (MAV_TYPE_GCS) on every link, so vehicles see their GCS alive."""
         while True:
-            msg = mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GCS,
-                mavlink.MAV_AUTOPILOT_INVALID,
-                0,
-                0,
-                mavlink.MAV_STATE_ACTIVE,
-                3,
-            )
+            msg = gcs_heartbeat()
             for ln in self.links:
                 ln.send(msg, None)
             await self.clock.sleep(1.0)
@@ -510,7 +456,6 @@ class SwarmFlight:
                 missing.append(i)
                 continue
             self.keys[i] = key
-            self._index_of[key] = i
             self.rows[i] = self.registry.by_key[key].index
         if not missing and not global_numbering:
             twice = sorted(s for s, keys in by_sysid.items() if len(keys) > 1)
@@ -612,7 +557,7 @@ class SwarmFlight:
                 # a busy or lossy link may swallow every retry of one transaction: try again
                 # a few times before the sequence gives up (these commands are idempotent)
                 for _ in range(self.options.command_rounds):
-                    outcome = await self.commands.send_request(link, key, action.request)
+                    outcome = await self._send_command(link, key, action.request)
                     if outcome.status is not CommandStatus.TIMED_OUT:
                         break
                 machine.on_outcome(outcome, self.clock.now())
@@ -626,7 +571,7 @@ class SwarmFlight:
     async def _request_telemetry(self, i: int) -> None:
         link, key = self._link_of(i)
         for req in interval_requests(key[1], 0, self.options.rate_hz, FLIGHT_TELEMETRY):
-            out = await self.commands.send_request(link, key, req)
+            out = await self._send_command(link, key, req)
             if not out.ok:
                 self._note(f"telemetry interval refused: {out.describe()}")
 
@@ -747,7 +692,7 @@ class SwarmFlight:
         snap = self.registry.snapshot(now)
         rows = self.rows
         p, v = self._precise_state(
-            now, snap.p[rows], np.where(np.isfinite(snap.v[rows]), snap.v[rows], 0.0)
+            now, snap, snap.p[rows], np.where(np.isfinite(snap.v[rows]), snap.v[rows], 0.0)
         )
         battery = snap.battery[rows]
         self._p_last, self._v_last = p, v
@@ -896,24 +841,7 @@ class SwarmFlight:
             key = self.keys[i]
             if key is None:
                 continue
-            msg = mavlink.MAVLink_set_position_target_local_ned_message(
-                boot_ms,
-                key[1],
-                0,
-                mavlink.MAV_FRAME_LOCAL_NED,
-                VELOCITY_TYPE_MASK,
-                0.0,
-                0.0,
-                0.0,
-                vn,
-                ve,
-                vd,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            )
+            msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
             per_link.setdefault(key[0], []).append((msg, key[1]))
         for link_id, items in per_link.items():
             self.link_by_id[link_id].send_many(items)

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
+from gcs.link.driver import ROUTED_TYPES, Machine, MachineDriver
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
@@ -50,6 +51,7 @@ from gcs.link.protocol.sequences import (
     rtl_sequence,
     start_sequence,
 )
+from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
@@ -61,21 +63,6 @@ from gcs.link.transport import (
 from gcs.link.vehicle import Flavour, Snapshot, Vehicle, VehicleRegistry
 from gcs.mission_files import MissionItem, MissionPlan
 from sim_vehicle_stub.clock import SimClock
-
-#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
-#: acceleration, yaw and yaw rate).
-VELOCITY_ONLY_TYPE_MASK = 3527
-_ROUTED = frozenset(
-    {
-        "COMMAND_ACK",
-        "MISSION_REQUEST",
-        "MISSION_REQUEST_INT",
-        "MISSION_ACK",
-        "MISSION_COUNT",
-        "MISSION_ITEM",
-        "MISSION_ITEM_INT",
-    }
-)
 
 
 class Clock(Protocol):
@@ -102,19 +89,6 @@ class SequenceError(RuntimeError):
 
 class NoVehicleError(TimeoutError):
     """No (matching) vehicle heartbeat within the timeout."""
-
-
-class _Machine(Protocol):
-    deadline: float | None
-
-    @property
-    def done(self) -> bool: ...
-
-    def start(self, now: float) -> list[Any]: ...
-
-    def receive(self, msg: Any, now: float) -> list[Any]: ...
-
-    def poll(self, now: float) -> list[Any]: ...
 
 
 @dataclass
@@ -198,7 +172,7 @@ class LinkHub:
         #: protocol timeouts never get shorter than this in wall seconds, however fast the
         #: clock runs: latency and scheduling stalls happen in wall time
         self.min_wall_timeout_s = min_wall_timeout_s
-        self._waiters: dict[tuple[int, int], set[asyncio.Queue[Any]]] = defaultdict(set)
+        self.driver = MachineDriver(self.clock.now, self._wall)
         self._locks: dict[tuple[Any, ...], asyncio.Lock] = defaultdict(asyncio.Lock)
         self._heartbeat_task: asyncio.Task[None] | None = None
         self._boot = self.clock.now()
@@ -255,13 +229,8 @@ class LinkHub:
         """A protocol timeout in clock seconds, floored at ``min_wall_timeout_s`` wall seconds."""
         return max(clock_s, self.min_wall_timeout_s * self.clock.speedup)
 
-    def _heartbeat_msg(self) -> Any:
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
-        )
-
     def _send_heartbeat(self, link: Link) -> None:
-        link.send(self._heartbeat_msg(), None)
+        link.send(gcs_heartbeat(), None)
 
     async def _heartbeat_loop(self) -> None:
         beats = 0
@@ -275,9 +244,8 @@ class LinkHub:
 
     def _on_message(self, link: Link, msg: Any) -> None:
         veh = self.registry.handle(link.link_id, msg, self.clock.now())
-        if veh is not None and msg.get_type() in _ROUTED:
-            for q in self._waiters.get(veh.key, ()):
-                q.put_nowait(msg)
+        if veh is not None and msg.get_type() in ROUTED_TYPES:
+            self.driver.deliver(veh.key, msg)
 
     def link_of(self, vehicle: Vehicle) -> Link:
         return self.links[vehicle.link_id]
@@ -356,56 +324,16 @@ class LinkHub:
         vel = np.asarray(v_ned, dtype=np.float64).reshape(len(vehicles), 3).tolist()
         t_ms = int((self.clock.now() - self._boot) * 1000) & 0xFFFFFFFF
         per_link: dict[int, list[tuple[Any, int]]] = defaultdict(list)
-        frame = mavlink.MAV_FRAME_LOCAL_NED
-        make = mavlink.MAVLink_set_position_target_local_ned_message
         for veh, (vn, ve, vd) in zip(vehicles, vel, strict=True):
-            msg = make(
-                t_ms,
-                veh.sysid,
-                veh.component,
-                frame,
-                VELOCITY_ONLY_TYPE_MASK,
-                0.0,
-                0.0,
-                0.0,
-                vn,
-                ve,
-                vd,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            )
+            msg = velocity_setpoint(t_ms, veh.sysid, veh.component, vn, ve, vd)
             per_link[veh.link_id].append((msg, veh.sysid))
         for link_id, items in per_link.items():
             self.links[link_id].send_many(items)
         self.registry.note_setpoints([v.index for v in vehicles], self.clock.now())
 
     # ------------------------------------------------------------- machines
-    async def _run(self, vehicle: Vehicle, machine: _Machine) -> None:
-        """Drive a sans-IO machine: send what it says, feed it replies and time."""
-        q: asyncio.Queue[Any] = asyncio.Queue()
-        waiters = self._waiters[vehicle.key]
-        waiters.add(q)
-        link = self.link_of(vehicle)
-        clock = self.clock
-        try:
-            out = machine.start(clock.now())
-            while True:
-                if out:
-                    link.send_many((m, vehicle.sysid) for m in out)
-                if machine.done:
-                    return
-                dl = machine.deadline
-                wait = self._wall(dl - clock.now()) if dl is not None else 0.05
-                try:
-                    msg = await asyncio.wait_for(q.get(), wait)
-                    out = machine.receive(msg, clock.now())
-                except TimeoutError:
-                    out = machine.poll(clock.now())
-        finally:
-            waiters.discard(q)
+    async def _run(self, vehicle: Vehicle, machine: Machine) -> None:
+        await self.driver.run(self.link_of(vehicle), vehicle.key, machine)
 
     async def command_request(
         self,

@@ -4,8 +4,9 @@ A vehicle is identified by ``(link_id, sysid)``: every link is its own sysid spa
 larger than 255 work across several links. It is discovered by a HEARTBEAT from an autopilot
 (a MAV_TYPE that flies, not a GCS, companion computer, gimbal, ...).
 
-Position in the shared swarm frame comes from GLOBAL_POSITION_INT only (DESIGN §3): each
-vehicle's LOCAL_POSITION_NED is relative to its own home, which differs between vehicles.
+Position in the shared swarm frame comes from GLOBAL_POSITION_INT (DESIGN §3): each vehicle's
+LOCAL_POSITION_NED is relative to its own home, which differs between vehicles, so it is kept
+as reported, with HOME_POSITION beside it, for a user that places it through that home.
 Handlers store the raw integers per message; conversion to ENU happens once per snapshot for
 all vehicles together (vectorised), so a message costs a few array stores.
 """
@@ -192,6 +193,13 @@ class Snapshot:
     last_heartbeat: NDArray[np.float64]  # (N,)
     position_time: NDArray[np.float64]  # (N,) clock seconds of the last GLOBAL_POSITION_INT
     lost: NDArray[np.bool_]  # (N,) heartbeat timed out
+    # LOCAL_POSITION_NED as reported, relative to each vehicle's own home (NOT the shared
+    # frame); with HOME_POSITION it places a vehicle more finely than GLOBAL_POSITION_INT
+    local_p: NDArray[np.float64]  # (N, 3) NED metres; NaN until reported
+    local_v: NDArray[np.float64]  # (N, 3) NED m/s; 0 until reported
+    local_time: NDArray[np.float64]  # (N,) clock seconds of the last LOCAL_POSITION_NED
+    home_local: NDArray[np.float64]  # (N, 3) HOME_POSITION x/y/z (local NED); 0 until reported
+    home_enu: NDArray[np.float64]  # (N, 3) HOME_POSITION in the shared frame; NaN until known
 
     @property
     def n(self) -> int:
@@ -245,6 +253,11 @@ class VehicleRegistry:
         self._rel_alt = grow(getattr(self, "_rel_alt", None), (cap,), np.nan, np.float64)
         self._sp_last = grow(getattr(self, "_sp_last", None), (cap,), -np.inf, np.float64)
         self._sp_since = grow(getattr(self, "_sp_since", None), (cap,), np.inf, np.float64)
+        self._local_p = grow(getattr(self, "_local_p", None), (cap, 3), np.nan, np.float64)
+        self._local_v = grow(getattr(self, "_local_v", None), (cap, 3), 0.0, np.float64)
+        self._local_t = grow(getattr(self, "_local_t", None), (cap,), -np.inf, np.float64)
+        self._home_local = grow(getattr(self, "_home_local", None), (cap, 3), 0.0, np.float64)
+        self._home_enu = grow(getattr(self, "_home_enu", None), (cap, 3), np.nan, np.float64)
         self._cap = cap
 
     def __len__(self) -> int:
@@ -330,6 +343,10 @@ class VehicleRegistry:
 
     def _on_local_position(self, veh: Vehicle, m: Any, now: float) -> None:
         veh.local_ned = (m.x, m.y, m.z)
+        i = veh.index
+        self._local_p[i] = veh.local_ned
+        self._local_v[i] = (m.vx, m.vy, m.vz)
+        self._local_t[i] = now
 
     def _on_sys_status(self, veh: Vehicle, m: Any, now: float) -> None:
         if m.battery_remaining >= 0:
@@ -344,6 +361,8 @@ class VehicleRegistry:
 
     def _on_home_position(self, veh: Vehicle, m: Any, now: float) -> None:
         veh.home_lat_lon_alt = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+        self._home_local[veh.index] = (m.x, m.y, m.z)
+        self._home_enu[veh.index] = self.origin.to_enu(*veh.home_lat_lon_alt)
 
     def _on_statustext(self, veh: Vehicle, m: Any, now: float) -> None:
         text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else str(m.text)
@@ -423,4 +442,9 @@ class VehicleRegistry:
             last_heartbeat=last_hb,
             position_time=self._pos_t[:n].copy(),
             lost=(now - last_hb) > self.heartbeat_timeout_s,
+            local_p=self._local_p[:n].copy(),
+            local_v=self._local_v[:n].copy(),
+            local_time=self._local_t[:n].copy(),
+            home_local=self._home_local[:n].copy(),
+            home_enu=self._home_enu[:n].copy(),
         )

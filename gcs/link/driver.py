@@ -1,0 +1,115 @@
+"""Runs the sans-IO protocol machines of ``gcs.link.protocol`` over real links.
+
+One driver serves a whole ground station (``LinkHub`` and ``SwarmFlight`` each hold one).
+Replies are fed to the machines straight from the link's message callback, so nothing is
+queued and no task wakes per telemetry message; the task running a machine wakes only when a
+reply arrived or the machine's own deadline passed. That keeps hundreds of transactions in
+flight at once from starving a control loop that shares the event loop.
+
+The time base is the caller's: ``now`` gives the machines' seconds and ``wall_of`` turns a span
+of those into wall seconds to sleep (a ``SimClock`` at speedup, or plain monotonic time).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from gcs.link.transport import Link
+from gcs.link.vehicle import VehicleKey
+
+#: Message types a protocol machine may be waiting for; everything else never reaches one.
+ROUTED_TYPES = frozenset(
+    {
+        "COMMAND_ACK",
+        "MISSION_REQUEST",
+        "MISSION_REQUEST_INT",
+        "MISSION_ACK",
+        "MISSION_COUNT",
+        "MISSION_ITEM",
+        "MISSION_ITEM_INT",
+    }
+)
+#: Wall seconds between polls of a machine that has no deadline.
+IDLE_POLL_S = 0.05
+
+
+class Machine(Protocol):
+    """What the driver needs of a protocol machine (command, mission up/download)."""
+
+    deadline: float | None
+
+    @property
+    def done(self) -> bool: ...
+
+    def start(self, now: float) -> list[Any]: ...
+
+    def receive(self, msg: Any, now: float) -> list[Any]: ...
+
+    def poll(self, now: float) -> list[Any]: ...
+
+
+def _unscaled(span_s: float) -> float:
+    return span_s
+
+
+class _Running:
+    """One machine in flight: where its messages go and how its task is woken."""
+
+    __slots__ = ("link", "machine", "sysid", "wake")
+
+    def __init__(self, machine: Machine, link: Link, sysid: int) -> None:
+        self.machine = machine
+        self.link = link
+        self.sysid = sysid
+        self.wake = asyncio.Event()
+
+    def send(self, out: list[Any]) -> None:
+        if out:
+            self.link.send_many((m, self.sysid) for m in out)
+
+
+class MachineDriver:
+    """Drive protocol machines: send what they say, feed them replies and time."""
+
+    def __init__(
+        self, now: Callable[[], float], wall_of: Callable[[float], float] = _unscaled
+    ) -> None:
+        self._now = now
+        self._wall_of = wall_of
+        self._running: dict[VehicleKey, set[_Running]] = {}
+
+    def deliver(self, key: VehicleKey, msg: Any) -> None:
+        """A message from vehicle ``key`` (call for ``ROUTED_TYPES`` from ``on_message``)."""
+        running = self._running.get(key)
+        if not running:
+            return
+        now = self._now()
+        for entry in tuple(running):
+            entry.send(entry.machine.receive(msg, now))
+            entry.wake.set()
+
+    async def run(self, link: Link, key: VehicleKey, machine: Machine) -> None:
+        """Run ``machine`` against vehicle ``key`` on ``link`` until it is done."""
+        entry = _Running(machine, link, key[1])
+        self._running.setdefault(key, set()).add(entry)
+        try:
+            entry.send(machine.start(self._now()))
+            while not machine.done:
+                deadline = machine.deadline
+                wait = (
+                    self._wall_of(deadline - self._now()) if deadline is not None else IDLE_POLL_S
+                )
+                if wait > 0:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(entry.wake.wait(), wait)
+                entry.wake.clear()
+                entry.send(machine.poll(self._now()))
+        finally:
+            running = self._running.get(key)
+            if running is not None:
+                running.discard(entry)
+                if not running:
+                    del self._running[key]

@@ -1,0 +1,48 @@
+"""The messages a ground station streams on its own: velocity setpoints and its heartbeat.
+
+Both ``LinkHub`` and the swarm control loop send these, so they are built in one place.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
+#: acceleration, yaw and yaw rate).
+VELOCITY_ONLY_TYPE_MASK = 3527
+
+_SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
+_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
+
+
+def velocity_setpoint(
+    t_boot_ms: int, sysid: int, component: int, vn: float, ve: float, vd: float
+) -> Any:
+    """A velocity-only SET_POSITION_TARGET_LOCAL_NED (north/east/down m/s) for one vehicle."""
+    return _SETPOINT(
+        t_boot_ms,
+        sysid,
+        component,
+        _LOCAL_NED,
+        VELOCITY_ONLY_TYPE_MASK,
+        0.0,
+        0.0,
+        0.0,
+        vn,
+        ve,
+        vd,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )
+
+
+def gcs_heartbeat() -> Any:
+    """The HEARTBEAT of an active ground station (MAV_TYPE_GCS, no autopilot)."""
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+    )
