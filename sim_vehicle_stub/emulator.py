@@ -2,10 +2,14 @@
 
 ``Emulator`` is the library API used in-process by tests and ``gcs demo``; the ``sim-vehicle``
 console script wraps it. One asyncio task runs everything: it steps the shared ``World`` at
-``physics_hz`` simulated Hz (catching up in sub-steps, so the wall loop stays near 100 Hz
-whatever the speedup), runs each autopilot's slow state machine at ``autopilot_hz``, and sends
-the telemetry that is due, batched into one datagram per vehicle per loop. Incoming packets are
-handled as they arrive, and the replies (ACKs, parameters) leave at once.
+``physics_hz`` simulated Hz, runs each autopilot's slow state machine at ``autopilot_hz``, and
+after every physics step sends the telemetry due at that simulated instant, so message rates
+and timestamps hold in simulated time. The loop wakes once per physics step of simulated time
+(10 ms wall at speedup 1, 2 ms at speedup 5), but never more often than
+``MIN_LOOP_WALL_PERIOD_S`` of wall time; above that speedup it runs several physics steps per
+wake-up, and incoming setpoints only take effect once per wake-up (a warning says so when that
+is coarser than ``INPUT_HZ``). Incoming packets are handled as they arrive, and the replies
+(ACKs, parameters) leave at once.
 """
 
 from __future__ import annotations
@@ -40,7 +44,11 @@ DEFAULT_TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
 DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
 TCP_PORT_STEP = 10  # ArduPilot SITL instance i listens on 5760 + 10 i
 COMPID = 1
-LOOP_WALL_PERIOD_S = 0.01
+# Floor on the loop's wall period: at huge speedups the loop sub-steps instead of spinning.
+MIN_LOOP_WALL_PERIOD_S = 0.002
+# Setpoint streams run at 20-50 Hz; the loop should apply inputs at least this often (sim Hz).
+INPUT_HZ = 50.0
+# An overloaded loop simulates at most this many wake-ups' worth of steps, then gives up time.
 MAX_CATCHUP_STEPS = 50
 
 
@@ -143,6 +151,7 @@ class Emulator:
         autopilot_hz: float = 20.0,
         model: VehicleModel | None = None,
         ref: tuple[float, float, float] | None = None,
+        min_loop_wall_s: float = MIN_LOOP_WALL_PERIOD_S,
     ) -> None:
         """Build (not start) the emulator.
 
@@ -153,6 +162,7 @@ class Emulator:
         boot_time_s: seconds after start before arming is allowed (None = realistic
         default: 8 s PX4, 40 s ArduPilot). signing_key: 32 bytes enables MAVLink 2 signing.
         ref: (lat, lon, alt) anchor of the truth ENU frame (default: first vehicle's home).
+        min_loop_wall_s: the shortest wall time between two wake-ups of the main loop.
         """
         if flavor not in FLAVORS:
             raise ValueError(f"flavor must be one of {FLAVORS}, got {flavor!r}")
@@ -168,6 +178,8 @@ class Emulator:
             raise ValueError("signing_key must be 32 bytes")
         if physics_hz < 100.0:
             raise ValueError("physics_hz must be >= 100")
+        if not min_loop_wall_s > 0:
+            raise ValueError("min_loop_wall_s must be > 0")
         self.setups = list(vehicles)
         self.flavor = flavor
         self.transport = transport
@@ -183,6 +195,7 @@ class Emulator:
         self.faults = faults or FaultConfig()
         self.boot_time_s = DEFAULT_BOOT_TIME_S[flavor] if boot_time_s is None else boot_time_s
         self.physics_dt = 1.0 / physics_hz
+        self.min_loop_wall_s = min_loop_wall_s
         self.autopilot_every = max(1, round(physics_hz / autopilot_hz))
         self.model = model
         self.ref = ref
@@ -235,8 +248,29 @@ class Emulator:
         self.stats = EmulatorStats(
             started_sim_s=now, started_wall_s=time.monotonic(), started_cpu_s=time.process_time()
         )
+        self._warn_if_coarse()
         self._running = True
         self._task = asyncio.create_task(self._run(), name="sim-vehicle-loop")
+
+    def loop_sim_period_s(self) -> float:
+        """Simulated seconds between two wake-ups of the main loop at this clock's speedup."""
+        return max(self.physics_dt, self.min_loop_wall_s * self.clock.speedup)
+
+    def _warn_if_coarse(self) -> None:
+        period = self.loop_sim_period_s()
+        if period > 1.0 / INPUT_HZ + 1e-9:
+            log.warning(
+                "speedup %g: the loop wakes every %.0f ms of simulated time (wall floor %.1f ms);"
+                " physics keeps %.0f Hz in sub-steps and telemetry keeps its simulated rates,"
+                " but setpoints and commands take effect only every %.0f ms and telemetry"
+                " leaves in bursts (below %.0f Hz of input updates)",
+                self.clock.speedup,
+                period * 1e3,
+                self.min_loop_wall_s * 1e3,
+                1.0 / self.physics_dt,
+                period * 1e3,
+                INPUT_HZ,
+            )
 
     async def stop(self) -> None:
         """Stop the loop and close every socket."""
@@ -348,27 +382,30 @@ class Emulator:
     async def _run(self) -> None:
         assert self.world is not None and self.telemetry is not None
         world = self.world
+        clock = self.clock
         dt = self.physics_dt
+        steps_per_wake = math.ceil(self.loop_sim_period_s() / dt - 1e-9)
+        max_steps = max(MAX_CATCHUP_STEPS, 5 * steps_per_wake)
         steps_done = 0
         while self._running:
-            now = self.clock.now()
-            behind = now - world.time_s
-            steps = int(behind / dt)
-            if steps > MAX_CATCHUP_STEPS:
-                skipped = (steps - MAX_CATCHUP_STEPS) * dt
+            now = clock.now()
+            steps = int((now - world.time_s) / dt + 1e-9)
+            if steps > max_steps:
+                skipped = (steps - max_steps) * dt
                 world.time_s += skipped  # overloaded: give up the time we cannot simulate
                 self.stats.skipped_sim_s += skipped
-                steps = MAX_CATCHUP_STEPS
+                steps = max_steps
             for _ in range(steps):
                 world.step(dt)
                 steps_done += 1
                 if steps_done % self.autopilot_every == 0:
                     self._tick_autopilots(world.time_s)
+                self._send_telemetry(world.time_s)
             self.stats.physics_steps = steps_done
-            if steps:
-                self._send_telemetry(now)
             self.stats.loop_iterations += 1
-            await asyncio.sleep(LOOP_WALL_PERIOD_S)
+            # wake when the next physics step is due, but not sooner than the wall floor
+            wait_s = (world.time_s + dt - clock.now()) / clock.speedup
+            await asyncio.sleep(max(self.min_loop_wall_s, wait_s))
 
     def _tick_autopilots(self, now: float) -> None:
         self.stats.autopilot_ticks += 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import struct
 
 import pytest
@@ -136,3 +137,33 @@ def test_px4_params_list_encoding_and_speed_limit_changes_flight() -> None:
         vn = emu.state(4).velocity_enu[1]
         assert vn == pytest.approx(2.0, abs=0.1)
         conn.close()
+
+
+@pytest.mark.timeout(60)
+def test_asked_rate_and_spacing_hold_in_simulated_time_at_speedup_10() -> None:
+    """At --speedup 10 a 25 Hz GLOBAL_POSITION_INT arrives at 25 Hz of simulated time, each
+    message 40 simulated ms after the one before (not bunched to the loop's wake-ups)."""
+    port = free_udp_port()
+    clock = SimClock(10.0)
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        result, _ = command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, 40_000)
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        sim_sleep(clock, 1.0)
+        while conn.recv_match(blocking=False) is not None:
+            pass
+        stamps: list[int] = []
+        start = clock.now()
+        while clock.now() - start < 10.0:
+            msg = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
+            if msg is not None:
+                stamps.append(msg.time_boot_ms)
+        conn.close()
+    assert len(stamps) > 100
+    span_s = (stamps[-1] - stamps[0]) / 1000.0
+    assert (len(stamps) - 1) / span_s == pytest.approx(25.0, rel=0.05)
+    gaps = sorted(b - a for a, b in itertools.pairwise(stamps))
+    assert gaps[len(gaps) // 2] == pytest.approx(40, abs=10)
+    assert gaps[-1] <= 60  # nothing lost or bunched: no gap of two intervals
