@@ -283,3 +283,7 @@ def main() -> None:
         if getattr(exc, "exit_code", None) == 2 and hasattr(exc, "format_message"):
             _fail(" ".join(str(exc.format_message()).split()))
         raise
+
+
+if __name__ == "__main__":
+    main()

@@ -13,11 +13,14 @@ from tests.netutil import free_port_block, free_tcp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-c", "from sim_vehicle_stub.cli import main; main()"]
+# the two module entry points, `python -m sim_vehicle_stub` and `python -m sim_vehicle_stub.cli`
+AS_PACKAGE = [sys.executable, "-m", "sim_vehicle_stub"]
+AS_MODULE = [sys.executable, "-m", "sim_vehicle_stub.cli"]
 
 
-def _start(*args: str) -> subprocess.Popen[str]:
+def _start(*args: str, entry: list[str] = CLI) -> subprocess.Popen[str]:
     proc = subprocess.Popen(
-        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+        [*entry, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
     )
     assert proc.stdout is not None
     lines = []
@@ -33,7 +36,8 @@ def _start(*args: str) -> subprocess.Popen[str]:
 def test_cli_px4_vehicles_in_another_process() -> None:
     base = free_port_block(2, "udp")
     proc = _start("--count", "2", "--sysid-base", "5", "--base-port", str(base),
-                  "--boot-time", "0", "--speedup", "2", "--duration", "60")  # fmt: skip
+                  "--boot-time", "0", "--speedup", "2", "--duration", "60",
+                  entry=AS_PACKAGE)  # fmt: skip
     try:
         for k, sysid in enumerate((5, 6)):
             conn = connect(f"udpin:127.0.0.1:{base + k}")
@@ -56,7 +60,8 @@ def test_cli_px4_vehicles_in_another_process() -> None:
 def test_cli_ardupilot_scenario_over_tcp() -> None:
     port = free_tcp_port()
     proc = _start("--flavor", "ardupilot", "--scenario", str(ROOT / "missions/paper-scenario-1"),
-                  "--base-port", str(port), "--boot-time", "0", "--duration", "60")  # fmt: skip
+                  "--base-port", str(port), "--boot-time", "0", "--duration", "60",
+                  entry=AS_MODULE)  # fmt: skip
     try:
         conn = connect(f"tcp:127.0.0.1:{port}")
         hb = recv(conn, "HEARTBEAT", 5.0)
@@ -91,6 +96,16 @@ def test_cli_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> N
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "ready" not in proc.stdout
+
+
+@pytest.mark.parametrize("entry", [AS_PACKAGE, AS_MODULE], ids=["package", "module"])
+def test_module_entry_points_reject_bad_options_like_the_script(entry: list[str]) -> None:
+    proc = subprocess.run([*entry, "--count", "0"], capture_output=True, text=True, cwd=ROOT,
+                          timeout=30)  # fmt: skip
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--count" in lines[0], proc.stderr
     assert "ready" not in proc.stdout
 
 
