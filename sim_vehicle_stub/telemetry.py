@@ -177,6 +177,22 @@ def _voltage_mv(pct: float) -> int:
     return int((3.5 + 0.7 * pct / 100.0) * CELL_COUNT * 1000)
 
 
+def battery_remaining_pct(flavor: str, msg_id: int, pct: float) -> int:
+    """The integer percent each firmware puts in ``battery_remaining``.
+
+    PX4's mavlink streams round the remaining fraction up in SYS_STATUS (ceilf) and to the
+    nearest in BATTERY_STATUS (roundf), so a fresh 10 % pack reads 10 in both. ArduPilot
+    stores the percentage in a uint8_t (AP_BattMonitor capacity_remaining_pct), which
+    truncates: 9.99 % reads 9 in both messages.
+    """
+    pct = min(max(pct, 0.0), 100.0)
+    if flavor != "px4":
+        return int(pct)
+    if msg_id == SYS_STATUS:
+        return math.ceil(pct)
+    return math.floor(pct + 0.5)  # C roundf: halves away from zero (pct >= 0)
+
+
 def _current_ca(ap: Autopilot) -> int:
     return 1200 if ap.armed else 50  # centi-amperes
 
@@ -207,7 +223,19 @@ def _sys_status(ap: Autopilot, now: float) -> Any:
     pct = float(ap.world.fleet.battery[ap.index])
     health = SENSORS if ap.ready else SENSORS & ~M.MAV_SYS_STATUS_SENSOR_GPS
     return M.MAVLink_sys_status_message(
-        SENSORS, SENSORS, health, 250, _voltage_mv(pct), _current_ca(ap), int(pct), 0, 0, 0, 0, 0, 0
+        SENSORS,
+        SENSORS,
+        health,
+        250,
+        _voltage_mv(pct),
+        _current_ca(ap),
+        battery_remaining_pct(ap.flavor, SYS_STATUS, pct),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
     )
 
 
@@ -224,7 +252,7 @@ def _battery_status(ap: Autopilot, now: float) -> Any:
         _current_ca(ap),
         -1,
         -1,
-        int(pct),
+        battery_remaining_pct(ap.flavor, BATTERY_STATUS, pct),
         0,
         M.MAV_BATTERY_CHARGE_STATE_OK if pct > 15 else M.MAV_BATTERY_CHARGE_STATE_LOW,
     )

@@ -8,7 +8,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot, px4_custom_mode
 from sim_vehicle_stub.params import PX4_PARAMS, ParamStore
-from sim_vehicle_stub.telemetry import TelemetryScheduler
+from sim_vehicle_stub.telemetry import TelemetryScheduler, battery_remaining_pct, build_message
 from sim_vehicle_stub.world import GeoRef, World
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -123,3 +123,31 @@ def test_ardupilot_stream_rate_parameters_drive_telemetry() -> None:
     stop = mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
     ap.handle(stop, 0.2, GCS)
     assert ap.telemetry.rate_hz(0, gpi) == 0.0 and ap.params["MAV1_POSITION"] == 0
+
+
+@pytest.mark.parametrize(
+    ("flavor", "sys_status", "battery_status"),
+    [("px4", 10, 10), ("ardupilot", 9, 9)],
+)
+def test_battery_remaining_rounds_like_each_firmware(
+    flavor: str, sys_status: int, battery_status: int
+) -> None:
+    """A 10 % pack just after arming (9.99 % left): PX4 rounds up (SYS_STATUS ceilf) and to
+    nearest (BATTERY_STATUS roundf), ArduPilot truncates into a uint8_t."""
+    world = World(GeoRef(*HOME), np.array([HOME]), np.array([10.0]), np.array([0.0]))
+    ap = make_autopilot(flavor, 0, 1, world, TelemetryScheduler(1, flavor, 0.0), 0.0, 0.0)
+    assert _cmd(ap, 0.0, ARM, 1, 21196)[0] == mavlink.MAV_RESULT_ACCEPTED
+    t = _fly(ap, world, 0.0, 0.5)
+    assert 9.9 < world.fleet.battery[0] < 10.0
+    sys_msg = build_message(ap, mavlink.MAVLINK_MSG_ID_SYS_STATUS, t)
+    batt_msg = build_message(ap, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, t)
+    assert sys_msg.battery_remaining == sys_status
+    assert batt_msg.battery_remaining == battery_status
+
+
+def test_px4_battery_status_rounds_to_nearest_and_sys_status_up() -> None:
+    assert battery_remaining_pct("px4", mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 42.4) == 42
+    assert battery_remaining_pct("px4", mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 42.5) == 43
+    assert battery_remaining_pct("px4", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 42.01) == 43
+    assert battery_remaining_pct("px4", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 0.0) == 0
+    assert battery_remaining_pct("ardupilot", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 42.99) == 42
