@@ -13,18 +13,19 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.clock import SimClock
 
-# MAVLink 2 for every mavutil connection. mavutil keeps the choice in os.environ and in its
-# loaded dialect module; set both together so other users of mavutil (mavwp) stay consistent.
-os.environ["MAVLINK20"] = "1"
-mavutil.set_dialect("ardupilotmega")
-
 GCS_SYSID = 255
 GCS_COMPID = 190
 VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate
 
 
 def connect(url: str, key: bytes | None = None, sign: bool = True) -> Any:
-    """A pymavlink connection speaking MAVLink 2 (optionally signing with ``key``)."""
+    """A pymavlink connection speaking MAVLink 2 (optionally signing with ``key``).
+
+    MAVLink 2 is chosen for the session by tests/conftest.py (MAVLINK20=1); refuse to build a
+    MAVLink 1 connection silently if that did not happen.
+    """
+    if os.environ.get("MAVLINK20") != "1":
+        raise RuntimeError("MAVLINK20=1 is not set; tests/conftest.py sets it for the session")
     conn = mavutil.mavlink_connection(
         url, source_system=GCS_SYSID, source_component=GCS_COMPID, dialect="ardupilotmega"
     )
