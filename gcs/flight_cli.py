@@ -21,6 +21,7 @@ import typer
 if TYPE_CHECKING:
     from gcs.metrics import RunRecord
     from gcs.runlog import RunDirectory
+    from gcs.scenario import Scenario
     from gcs.swarm import FlightResult
 
 DEFAULT_SCENARIO = Path("missions/paper-scenario-1")
@@ -50,6 +51,22 @@ class LinkLayout(StrEnum):
 class AtTarget(StrEnum):
     land = "land"
     hold = "hold"
+
+
+# options `fly` and `demo` share, spelled once
+OutOption = Annotated[
+    Path | None, typer.Option("--out", help="Run directory (default: runs/<UTC time>/).")
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")]
+PlotsOption = Annotated[
+    Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
+]
+
+
+def _check_plots_dir(plots: Path | None) -> None:
+    """``--plots`` must name a directory (or nothing yet), checked before anything flies."""
+    if plots is not None and plots.exists() and not plots.is_dir():
+        raise _bad(f"{plots}: --plots must be a directory")
 
 
 def _bad(message: object) -> typer.Exit:
@@ -104,7 +121,7 @@ def flight_facts(result: FlightResult, tlog: Path) -> dict[str, Any]:
 
 
 def _finish_run(
-    scenario_name: str,
+    scenario: Scenario,
     results: dict[str, FlightResult],
     run_dir: RunDirectory,
     json_output: bool,
@@ -116,14 +133,15 @@ def _finish_run(
 
     records: dict[str, RunRecord] = {m: r.record for m, r in results.items()}
     runs = {m: jsonable(summarize(rec)) for m, rec in records.items()}
-    summary = {"scenario": scenario_name, "runs": runs}
+    summary = {"scenario": scenario.name, "runs": runs}
     run_dir.write_summary(
         {
             **summary,
             "flights": {
                 m: jsonable(flight_facts(r, run_dir.tlog_path(m))) for m, r in results.items()
             },
-        }
+        },
+        scenario_path=scenario.path,
     )
     if plots is not None:
         from gcs.report import write_report
@@ -134,7 +152,7 @@ def _finish_run(
     else:
         from gcs.tables import print_runs
 
-        print_runs(runs, scenario_name)
+        print_runs(runs, scenario.name)
         print(f"run saved in {run_dir.path}", file=sys.stderr)
     failed = runs_failed(runs) or any(r.stopped or r.timed_out for r in results.values())
     raise typer.Exit(code=1 if failed else 0)
@@ -170,12 +188,8 @@ def register_flight_commands(app: typer.Typer) -> None:
             str | None,
             typer.Option("--signing-key", help="MAVLink 2 key (64 hex): sign all, drop unsigned."),
         ] = None,
-        out: Annotated[
-            Path | None, typer.Option("--out", help="Run directory [default: runs/<UTC time>/].")
-        ] = None,
-        json_output: Annotated[
-            bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")
-        ] = False,
+        out: OutOption = None,
+        json_output: JsonOption = False,
         speedup: Annotated[
             float, typer.Option("--speedup", help="Match an emulator run S times faster.")
         ] = 1.0,
@@ -190,9 +204,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         discovery_timeout: Annotated[
             float, typer.Option("--discovery-timeout", help="Seconds to wait for every vehicle.")
         ] = 30.0,
-        plots: Annotated[
-            Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
-        ] = None,
+        plots: PlotsOption = None,
     ) -> None:
         """Fly a scenario with real (or SITL, or emulated) vehicles, matched by sysid.
 
@@ -213,8 +225,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         key = _signing_key(signing_key)
         if not speedup > 0 or not rate > 0 or not discovery_timeout > 0:
             raise _bad("--speedup, --rate and --discovery-timeout must be > 0")
-        if plots is not None and plots.exists() and not plots.is_dir():
-            raise _bad(f"{plots}: --plots must be a directory")
+        _check_plots_dir(plots)
         options = FlightOptions(
             rate_hz=rate,
             at_target=at_target.value,
@@ -256,7 +267,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         except FlightError as exc:
             print(f"error: {exc}", file=sys.stderr)
             raise typer.Exit(code=1) from None
-        _finish_run(loaded.name, {method.value: result}, run_dir, json_output, plots)
+        _finish_run(loaded, {method.value: result}, run_dir, json_output, plots)
 
     @app.command()
     def demo(
@@ -277,15 +288,9 @@ def register_flight_commands(app: typer.Typer) -> None:
             LinkLayout,
             typer.Option("--link", help="One link per vehicle, or one UDP link for all sysids."),
         ] = LinkLayout.per_vehicle,
-        json_output: Annotated[
-            bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")
-        ] = False,
-        out: Annotated[
-            Path | None, typer.Option("--out", help="Run directory [default: runs/<UTC time>/].")
-        ] = None,
-        plots: Annotated[
-            Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
-        ] = None,
+        json_output: JsonOption = False,
+        out: OutOption = None,
+        plots: PlotsOption = None,
         signing_key: Annotated[
             str | None, typer.Option("--signing-key", help="Sign every link (64 hex digits).")
         ] = None,
@@ -316,8 +321,7 @@ def register_flight_commands(app: typer.Typer) -> None:
             raise _bad(f"--speedup must be > 0, got {speedup}")
         if boot_time is not None and boot_time < 0:
             raise _bad(f"--boot-time must be >= 0, got {boot_time}")
-        if plots is not None and plots.exists() and not plots.is_dir():
-            raise _bad(f"{plots}: --plots must be a directory")
+        _check_plots_dir(plots)
         options = DemoOptions(
             speedup=speedup,
             flavor=flavor.value,
@@ -343,7 +347,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         except FlightError as exc:
             print(f"error: {exc}", file=sys.stderr)
             raise typer.Exit(code=1) from None
-        _finish_run(loaded.name, results, run_dir, json_output, plots)
+        _finish_run(loaded, results, run_dir, json_output, plots)
 
     @priorities_app.command("reload")
     def priorities_reload(

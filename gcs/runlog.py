@@ -1,9 +1,9 @@
 """Run directories: where one `gcs fly` / `gcs demo` invocation leaves its evidence.
 
 Layout: ``<out>/<method>.tlog`` (every MAVLink packet both ways, one file per method flown)
-and ``<out>/summary.json`` (the DESIGN §8 object). The default ``runs/<UTC timestamp>/`` keeps
-runs from overwriting each other; ``summary.json`` is written atomically (temp file + rename)
-so a reader never sees half an object.
+and ``<out>/summary.json`` (the DESIGN §8 object, plus "flights" and "scenario_path"). The
+default ``runs/<UTC timestamp>/`` keeps runs from overwriting each other; ``summary.json`` is
+written atomically (temp file + rename) so a reader never sees half an object.
 """
 
 from __future__ import annotations
@@ -46,8 +46,16 @@ class RunDirectory:
     def summary_path(self) -> Path:
         return self.path / SUMMARY_NAME
 
-    def write_summary(self, summary: dict[str, Any]) -> Path:
-        """Write ``summary.json`` atomically and return its path."""
+    def write_summary(
+        self, summary: dict[str, Any], scenario_path: str | Path | None = None
+    ) -> Path:
+        """Write ``summary.json`` atomically and return its path.
+
+        With ``scenario_path`` the file also names the scenario flown (absolute), so a later
+        ``gcs report`` of this run finds its origin and separation distances without being told.
+        """
+        if scenario_path is not None:
+            summary = {**summary, "scenario_path": str(Path(scenario_path).resolve())}
         text = json.dumps(summary, indent=2, sort_keys=False, default=_jsonable)
         fd, tmp = tempfile.mkstemp(prefix=".summary-", suffix=".json", dir=self.path)
         try:

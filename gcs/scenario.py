@@ -350,8 +350,10 @@ def load_scenario(path: str | Path) -> Scenario:
     base = file.parent
     origin = Origin(model.origin.lat_deg, model.origin.lon_deg, model.origin.alt_m)
 
+    priorities_path = None
     if model.priorities is not None:
-        ranks = load_priorities(base / model.priorities)
+        priorities_path = (base / model.priorities).resolve()
+        ranks = load_priorities(priorities_path)
     else:
         ranks = dict(model.ranks or {})
         if not ranks:
@@ -429,6 +431,8 @@ def load_scenario(path: str | Path) -> Scenario:
     extra: dict[str, Any] = {}
     if model.law is not None:
         extra["law"] = dict(model.law)
+    if priorities_path is not None:
+        extra["priorities_path"] = priorities_path  # re-read on an in-flight reload (SIGHUP)
     name = model.name or (file.parent.name if file.name == SCENARIO_FILE else file.stem)
     return Scenario(
         name=name,
@@ -464,7 +468,8 @@ def save_scenario(scenario: Scenario, out_dir: str | Path) -> Path:
     """Write ``scenario`` as a directory (scenario.toml + priorities.toml) that loads back equal.
 
     Routes are written out in full (route = [...]); a mission file a route came from is not kept.
-    Plain ``extra`` entries other than ``law`` (e.g. a generator's seed) become comments.
+    Plain ``extra`` entries other than ``law`` (e.g. a generator's seed) become comments; the
+    loaded ``priorities_path`` is not kept (the copy gets its own priorities.toml).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -474,7 +479,7 @@ def save_scenario(scenario: Scenario, out_dir: str | Path) -> Path:
     notes = [
         f"# {k} = {_toml_value(v)}"
         for k, v in scenario.extra.items()
-        if k != "law" and isinstance(v, int | float | str | bool)
+        if k not in ("law", "priorities_path") and isinstance(v, int | float | str | bool)
     ]
     rows = [
         *notes,

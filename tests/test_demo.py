@@ -67,6 +67,7 @@ def test_demo_both_methods_agree_with_simulate(tmp_path: Path) -> None:
     # the run directory: one tlog per method, readable by pymavlink, and the summary
     saved = json.loads((out / "summary.json").read_text())
     assert saved["runs"] == demo["runs"]
+    assert Path(saved["scenario_path"]) == (SCENARIO / "scenario.toml").resolve()
     for method in ("classic", "priority"):
         log = mavutil.mavlink_connection(str(out / f"{method}.tlog"))
         kinds: set[str] = set()

@@ -116,6 +116,7 @@ cruise_speed_mps = 1.5
     )
     s = load_scenario(f)
     assert s.name == "routes" and s.ranks == {"survey": 2, "rescue": 1}
+    assert "priorities_path" not in s.extra  # inline ranks: no file to reload
     v = s.vehicles[0]
     assert v.route.shape == (3, 3)
     assert v.real_distance_m == pytest.approx(5 + 5 + np.hypot(5, 1))
@@ -170,6 +171,9 @@ def test_save_scenario_loads_back_equal(tmp_path: Path) -> None:
     back = load_scenario(tmp_path / "copy")
     assert scenarios_equal(s, back)
     assert back.path == tmp_path / "copy" / "scenario.toml"
+    # each loaded copy names its own priority file, and the saved file does not mention the old
+    assert back.extra["priorities_path"] == (tmp_path / "copy" / "priorities.toml").resolve()
+    assert str(PAPER) not in (tmp_path / "copy" / "scenario.toml").read_text()
 
 
 def test_priorities_file() -> None:

@@ -14,7 +14,7 @@ from rich.console import Console
 from gcs.live import LiveView, VehicleRow, render_table
 from gcs.runlog import RunDirectory, default_run_dir
 from gcs.scenario import load_scenario
-from gcs.swarm import clamp_to_fence, priorities_path_of, split_global_sysid
+from gcs.swarm import clamp_to_fence, split_global_sysid
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,9 +41,11 @@ def test_global_sysids_map_onto_links() -> None:
 
 
 def test_priority_file_of_the_paper_scenario() -> None:
-    sc = load_scenario(ROOT / "missions" / "paper-scenario-1")
-    path = priorities_path_of(sc)
-    assert path is not None and path.name == "priorities.toml" and path.exists()
+    scenario_dir = ROOT / "missions" / "paper-scenario-1"
+    sc = load_scenario(scenario_dir)
+    path = sc.extra["priorities_path"]
+    assert path.name == "priorities.toml" and path.exists()
+    assert path == (scenario_dir / "priorities.toml").resolve()
 
 
 def test_run_directory_layout(tmp_path: Path) -> None:
@@ -56,6 +58,13 @@ def test_run_directory_layout(tmp_path: Path) -> None:
     assert run.tlog_path("priority") == tmp_path / "r" / "priority.tlog"
     path = run.write_summary({"scenario": "s", "runs": {"x": {"d": np.float64(1.5)}}})
     assert json.loads(path.read_text()) == {"scenario": "s", "runs": {"x": {"d": 1.5}}}
+    # naming the scenario adds its absolute path, for `gcs report` to find origin and distances
+    run.write_summary({"scenario": "s", "runs": {}}, scenario_path=tmp_path / "sc" / "a.toml")
+    assert json.loads(path.read_text()) == {
+        "scenario": "s",
+        "runs": {},
+        "scenario_path": str((tmp_path / "sc" / "a.toml").resolve()),
+    }
     assert [p.name for p in (tmp_path / "r").iterdir()] == ["summary.json"]
 
 
