@@ -41,7 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.control import FlockController, LawConfig, Status
 from gcs.frames import enu_to_ned, ned_to_enu
-from gcs.link.driver import ROUTED_TYPES, MachineDriver
+from gcs.link.driver import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     CommandOutcome,
     CommandRequest,
@@ -50,11 +50,8 @@ from gcs.link.protocol.command import (
 )
 from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
 from gcs.link.protocol.sequences import (
-    Finished,
-    IssueCommand,
     SequenceMachine,
     VehicleStatus,
-    WaitUntil,
     hold_sequence,
     land_sequence,
     rtl_sequence,
@@ -153,21 +150,6 @@ def law_config_for(scenario: Scenario, base: LawConfig | None = None) -> LawConf
     return (base or LawConfig()).with_overrides(scenario.extra.get("law"))
 
 
-def priorities_path_of(scenario: Scenario) -> Path | None:
-    """The priority file a scenario names (``priorities = "..."``), for in-flight reloads."""
-    import tomllib
-
-    stored = scenario.extra.get("priorities_path")
-    if stored:
-        return Path(stored)
-    try:
-        data = tomllib.loads(Path(scenario.path).read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError):
-        return None
-    name = data.get("priorities")
-    return Path(scenario.path).parent / name if isinstance(name, str) else None
-
-
 def split_global_sysid(sysid: int) -> tuple[int, int]:
     """Scenario sysids above 255 name vehicles on later links: (link index, sysid on it).
 
@@ -222,9 +204,9 @@ class SwarmFlight:
         self.clock = clock
         self.options = options or FlightOptions()
         self.law = law or law_config_for(scenario)
-        self.priorities_path = (
-            Path(priorities_path) if priorities_path else priorities_path_of(scenario)
-        )
+        # the priority file the scenario named (set by load_scenario), for SIGHUP reloads
+        stored = priorities_path or scenario.extra.get("priorities_path")
+        self.priorities_path = Path(stored) if stored else None
         self.view = view
         self._say = say
         self.specs = list(scenario.vehicles)
@@ -550,23 +532,26 @@ class SwarmFlight:
     async def _run_sequence(self, i: int, steps: Sequence[Any]) -> None:
         """Drive one of the link layer's sans-IO sequences against vehicle ``i``."""
         link, key = self._link_of(i)
+
+        async def issue(request: CommandRequest) -> CommandOutcome:
+            # a busy or lossy link may swallow every retry of one transaction: try again a
+            # few times before the sequence gives up (these commands are idempotent)
+            for _ in range(self.options.command_rounds):
+                outcome = await self._send_command(link, key, request)
+                if outcome.status is not CommandStatus.TIMED_OUT:
+                    break
+            return outcome
+
         machine = SequenceMachine(steps, target_system=key[1])
-        while True:
-            action = machine.next_action(self.clock.now(), self._vehicle_status(i))
-            if isinstance(action, IssueCommand):
-                # a busy or lossy link may swallow every retry of one transaction: try again
-                # a few times before the sequence gives up (these commands are idempotent)
-                for _ in range(self.options.command_rounds):
-                    outcome = await self._send_command(link, key, action.request)
-                    if outcome.status is not CommandStatus.TIMED_OUT:
-                        break
-                machine.on_outcome(outcome, self.clock.now())
-            elif isinstance(action, WaitUntil):
-                await self.clock.sleep_until(action.t)
-            elif isinstance(action, Finished):
-                return
-            else:
-                raise FlightError(action.error)
+        error = await walk_sequence(
+            machine,
+            self.clock.now,
+            lambda: self._vehicle_status(i),
+            issue,
+            self.clock.sleep_until,
+        )
+        if error is not None:
+            raise FlightError(error)
 
     async def _request_telemetry(self, i: int) -> None:
         link, key = self._link_of(i)

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.driver import ROUTED_TYPES, Machine, MachineDriver
+from gcs.link.driver import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
@@ -39,13 +39,9 @@ from gcs.link.protocol.mission import (
     compare_missions,
 )
 from gcs.link.protocol.sequences import (
-    Failed,
-    Finished,
-    IssueCommand,
     SequenceMachine,
     Step,
     VehicleStatus,
-    WaitUntil,
     hold_sequence,
     land_sequence,
     rtl_sequence,
@@ -399,10 +395,7 @@ class LinkHub:
             retries=retries,
             own_system=self.source_system,
         )
-        async with self._locks[(vehicle.key, "mission")]:
-            await self._run(vehicle, up)
-        if not up.ok:
-            raise MissionError(up.error)
+        await self._transfer(vehicle, up)
         return up
 
     async def download_mission(
@@ -421,11 +414,15 @@ class LinkHub:
             retries=retries,
             own_system=self.source_system,
         )
-        async with self._locks[(vehicle.key, "mission")]:
-            await self._run(vehicle, down)
-        if not down.ok:
-            raise MissionError(down.error)
+        await self._transfer(vehicle, down)
         return down.items
+
+    async def _transfer(self, vehicle: Vehicle, transfer: MissionUpload | MissionDownload) -> None:
+        """One mission transfer per vehicle at a time; ``MissionError`` if it failed."""
+        async with self._locks[(vehicle.key, "mission")]:
+            await self._run(vehicle, transfer)
+        if not transfer.ok:
+            raise MissionError(transfer.error)
 
     async def upload_and_verify(
         self,
@@ -459,17 +456,19 @@ class LinkHub:
     async def run_sequence(self, vehicle: Vehicle, steps: Sequence[Step]) -> list[str]:
         """Walk a sequence; returns its log, raises ``SequenceError`` with the reason."""
         machine = SequenceMachine(steps, vehicle.sysid, vehicle.component)
-        while True:
-            action = machine.next_action(self.clock.now(), self.status(vehicle))
-            if isinstance(action, IssueCommand):
-                outcome = await self.command_request(vehicle, action.request, check=False)
-                machine.on_outcome(outcome, self.clock.now())
-            elif isinstance(action, WaitUntil):
-                await asyncio.sleep(self._wall(action.t - self.clock.now()))
-            elif isinstance(action, Finished):
-                return machine.log
-            elif isinstance(action, Failed):
-                raise SequenceError(action.error)
+
+        async def issue(request: CommandRequest) -> CommandOutcome:
+            return await self.command_request(vehicle, request, check=False)
+
+        async def sleep_until(t: float) -> None:
+            await asyncio.sleep(self._wall(t - self.clock.now()))
+
+        error = await walk_sequence(
+            machine, self.clock.now, lambda: self.status(vehicle), issue, sleep_until
+        )
+        if error is not None:
+            raise SequenceError(error)
+        return machine.log
 
     async def start_flying(
         self, vehicle: Vehicle, altitude_m: float, arm_wait_s: float = 60.0

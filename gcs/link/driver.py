@@ -6,6 +6,9 @@ queued and no task wakes per telemetry message; the task running a machine wakes
 reply arrived or the machine's own deadline passed. That keeps hundreds of transactions in
 flight at once from starving a control loop that shares the event loop.
 
+``walk_sequence`` walks a mode/arm/takeoff ``SequenceMachine`` the same way for both; its
+commands go through the caller's own command path (locks, rounds of retries).
+
 The time base is the caller's: ``now`` gives the machines' seconds and ``wall_of`` turns a span
 of those into wall seconds to sleep (a ``SimClock`` at speedup, or plain monotonic time).
 """
@@ -14,9 +17,17 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 
+from gcs.link.protocol.command import CommandOutcome, CommandRequest
+from gcs.link.protocol.sequences import (
+    Finished,
+    IssueCommand,
+    SequenceMachine,
+    VehicleStatus,
+    WaitUntil,
+)
 from gcs.link.transport import Link
 from gcs.link.vehicle import VehicleKey
 
@@ -113,3 +124,28 @@ class MachineDriver:
                 running.discard(entry)
                 if not running:
                     del self._running[key]
+
+
+async def walk_sequence(
+    machine: SequenceMachine,
+    now: Callable[[], float],
+    status: Callable[[], VehicleStatus],
+    issue: Callable[[CommandRequest], Awaitable[CommandOutcome]],
+    sleep_until: Callable[[float], Awaitable[None]],
+) -> str | None:
+    """Walk ``machine`` to its end: None when it finished, else why it failed.
+
+    ``status`` is the vehicle as telemetry shows it now, ``issue`` sends one command and
+    returns its outcome (unchecked), ``sleep_until`` waits for a time on the ``now`` clock.
+    """
+    while True:
+        action = machine.next_action(now(), status())
+        if isinstance(action, IssueCommand):
+            outcome = await issue(action.request)
+            machine.on_outcome(outcome, now())
+        elif isinstance(action, WaitUntil):
+            await sleep_until(action.t)
+        elif isinstance(action, Finished):
+            return None
+        else:
+            return action.error
