@@ -2,20 +2,26 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.faults import FaultConfig
+from tests.netutil import free_udp_port
 
 GCS_SYSID = 255
 GCS_COMPID = 190
 VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate
+HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
 
 
 def connect(url: str, key: bytes | None = None, sign: bool = True) -> Any:
@@ -119,3 +125,36 @@ def sim_sleep(clock: SimClock, sim_seconds: float) -> None:
 
 def speed(v: tuple[float, float, float]) -> float:
     return math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+
+
+@contextlib.contextmanager
+def px4_on_udp(
+    vehicles: list[VehicleSetup] | None = None,
+    clock: SimClock | None = None,
+    faults: FaultConfig | None = None,
+    transport: str = "udp",
+) -> Iterator[tuple[Emulator, Any]]:
+    """PX4 vehicles (default: sysid 1 at HOME) booted and ready to arm, on a free loopback UDP
+    port, with a udpin connection that has heard them; both are closed afterwards."""
+    port = free_udp_port()
+    emu = Emulator(
+        vehicles or [VehicleSetup(1, *HOME)],
+        transport=transport,
+        base_port=port,
+        boot_time_s=0.0,
+        clock=clock,
+        faults=faults,
+    )
+    with emu.run_in_thread():
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        try:
+            assert wait_peer(conn)
+            yield emu, conn
+        finally:
+            conn.close()
+
+
+def set_px4_int_param(conn: Any, sysid: int, name: bytes, value: int) -> None:
+    """PX4 int32 parameters travel bytewise in PARAM_SET's float field."""
+    as_float = struct.unpack("<f", struct.pack("<i", value))[0]
+    conn.mav.param_set_send(sysid, 1, name, as_float, mavlink.MAV_PARAM_TYPE_INT32)

@@ -3,41 +3,29 @@
 from __future__ import annotations
 
 import math
-import struct
 
 import pytest
 
-from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
+from sim_vehicle_stub import SimClock, VehicleSetup
 from tests.emulator_client import (
+    HOME,
     command,
-    connect,
     mavlink,
+    px4_on_udp,
     recv,
     send_velocity_ned,
+    set_px4_int_param,
     sim_sleep,
-    wait_peer,
     wait_until,
 )
-from tests.netutil import free_udp_port
 
-HOME = (47.397742, 8.545594, 488.0)
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-
-
-def _set_int(conn, sysid: int, name: bytes, value: int) -> None:
-    """PX4 int32 parameters travel bytewise in PARAM_SET's float field."""
-    as_float = struct.unpack("<f", struct.pack("<i", value))[0]
-    conn.mav.param_set_send(sysid, 1, name, as_float, mavlink.MAV_PARAM_TYPE_INT32)
 
 
 @pytest.mark.timeout(60)
 def test_rtl_climbs_returns_home_lands_and_disarms() -> None:
-    port = free_udp_port()
     clock = SimClock(4.0)
-    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(clock=clock) as (emu, conn):
         conn.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 6.0, mavlink.MAV_PARAM_TYPE_REAL32)
         assert wait_until(lambda: emu.autopilot(1).params["RTL_RETURN_ALT"] == 6.0, 3.0)
         assert command(conn, 1, ARM, 1)[0] == 0
@@ -78,19 +66,15 @@ def test_rtl_climbs_returns_home_lands_and_disarms() -> None:
 
 @pytest.mark.timeout(60)
 def test_low_battery_failsafe_lands_at_critical_threshold() -> None:
-    port = free_udp_port()
     clock = SimClock(4.0)
     vehicles = [VehicleSetup(1, *HOME, battery_pct=7.6), VehicleSetup(2, *HOME, battery_pct=5.0)]
-    emu = Emulator(vehicles, transport="shared-udp", base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(vehicles, transport="shared-udp", clock=clock) as (emu, conn):
         # below BAT_CRIT_THR (7 %) arming is refused, with the reason
         result, _ = command(conn, 2, ARM, 1)
         assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         assert not emu.state(2).armed
 
-        _set_int(conn, 1, b"COM_LOW_BAT_ACT", 2)  # land at the critical level
+        set_px4_int_param(conn, 1, b"COM_LOW_BAT_ACT", 2)  # land at the critical level
         assert wait_until(lambda: emu.autopilot(1).params["COM_LOW_BAT_ACT"] == 2, 3.0)
         assert command(conn, 1, ARM, 1)[0] == 0
         takeoff = command(conn, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, HOME[2] + 5.0)

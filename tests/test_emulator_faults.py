@@ -4,36 +4,32 @@ from __future__ import annotations
 
 import os
 import socket
-import struct
 
 import pytest
 
 from sim_vehicle_stub import Emulator, FaultConfig, SimClock, VehicleSetup
 from tests.emulator_client import (
+    HOME,
     command,
     connect,
     mavlink,
+    px4_on_udp,
     recv,
     send_velocity_ned,
+    set_px4_int_param,
     sim_sleep,
-    wait_peer,
     wait_until,
 )
 from tests.netutil import free_tcp_port, free_udp_port
 
-HOME = (47.397742, 8.545594, 488.0)
 PX4_LAND = (4 << 16) | (6 << 24)
 PX4_OFFBOARD = 6 << 16
 
 
 @pytest.mark.timeout(60)
 def test_commands_acknowledged_after_retries_under_30pct_loss() -> None:
-    port = free_udp_port()
     faults = FaultConfig(loss_in_pct=30.0, loss_out_pct=30.0, seed=3)
-    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, faults=faults)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(faults=faults) as (emu, conn):
         attempts_used = []
         for k in range(12):
             interval_us = 200_000 + 10_000 * k
@@ -55,16 +51,10 @@ def test_commands_acknowledged_after_retries_under_30pct_loss() -> None:
 
 @pytest.mark.timeout(60)
 def test_link_cut_triggers_offboard_loss_failsafe_with_configured_action() -> None:
-    port = free_udp_port()
     clock = SimClock(2.0)
-    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(clock=clock) as (emu, conn):
         # COM_OBL_RC_ACT = 4: land when the offboard stream is lost (PX4 sends ints bytewise)
-        conn.mav.param_set_send(
-            1, 1, b"COM_OBL_RC_ACT", _int_as_float(4), mavlink.MAV_PARAM_TYPE_INT32
-        )
+        set_px4_int_param(conn, 1, b"COM_OBL_RC_ACT", 4)
         assert wait_until(lambda: emu.autopilot(1).params["COM_OBL_RC_ACT"] == 4, 3.0)
 
         # offboard is refused without a setpoint stream ...
@@ -119,12 +109,8 @@ def test_silent_vehicle_stops_answering_and_comes_back() -> None:
 
 @pytest.mark.timeout(40)
 def test_garbage_and_truncated_packets_counted_skipped_vehicle_keeps_flying() -> None:
-    port = free_udp_port()
     clock = SimClock(2.0)
-    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(clock=clock) as (emu, conn):
         assert command(conn, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
         takeoff = command(conn, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, HOME[2] + 4.0)
         assert takeoff[0] == 0
@@ -159,22 +145,11 @@ def test_garbage_and_truncated_packets_counted_skipped_vehicle_keeps_flying() ->
         conn.close()
 
 
-def _int_as_float(value: int) -> float:
-    """PX4 puts int32 parameter values bytewise into PARAM_SET's float field."""
-    return struct.unpack("<f", struct.pack("<i", value))[0]
-
-
 @pytest.mark.timeout(30)
 def test_latency_delays_replies_and_duplication_repeats_packets() -> None:
-    port = free_udp_port()
     clock = SimClock(2.0)
     faults = FaultConfig(latency_s=0.4, jitter_s=0.1, duplicate_pct=100.0)
-    emu = Emulator(
-        [VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock, faults=faults
-    )
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(clock=clock, faults=faults) as (_emu, conn):
         # every outgoing datagram arrives twice: the same sequence numbers show up twice
         seqs = []
         while len(seqs) < 6:

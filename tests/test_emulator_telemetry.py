@@ -7,20 +7,18 @@ import struct
 
 import pytest
 
-from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
+from sim_vehicle_stub import SimClock, VehicleSetup
 from tests.emulator_client import (
+    HOME,
     command,
-    connect,
     mavlink,
+    px4_on_udp,
     recv,
     send_velocity_ned,
     sim_sleep,
-    wait_peer,
     wait_until,
 )
-from tests.netutil import free_udp_port
 
-HOME = (47.397742, 8.545594, 488.0)
 GPI = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 
 
@@ -39,12 +37,8 @@ def _count(conn, msg_type: str, clock: SimClock, sim_seconds: float) -> int:
 
 @pytest.mark.timeout(60)
 def test_px4_default_rates_message_interval_request_message_and_sim_timestamps() -> None:
-    port = free_udp_port()
     clock = SimClock(2.0)
-    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(clock=clock) as (_emu, conn):
         # PX4 streams from boot: the listed set arrives without asking
         wanted = {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT",
                   "LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "GPS_RAW_INT",
@@ -97,12 +91,8 @@ def _drain_types(conn, seen: set[str]) -> set[str]:
 
 @pytest.mark.timeout(60)
 def test_px4_params_list_encoding_and_speed_limit_changes_flight() -> None:
-    port = free_udp_port()
     clock = SimClock(3.0)
-    emu = Emulator([VehicleSetup(4, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp([VehicleSetup(4, *HOME)], clock=clock) as (emu, conn):
         conn.mav.param_request_list_send(4, 1)
         values = {}
         total = None
@@ -143,12 +133,8 @@ def test_px4_params_list_encoding_and_speed_limit_changes_flight() -> None:
 def test_asked_rate_and_spacing_hold_in_simulated_time_at_speedup_10() -> None:
     """At --speedup 10 a 25 Hz GLOBAL_POSITION_INT arrives at 25 Hz of simulated time, each
     message 40 simulated ms after the one before (not bunched to the loop's wake-ups)."""
-    port = free_udp_port()
     clock = SimClock(10.0)
-    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0, clock=clock)
-    with emu.run_in_thread():
-        conn = connect(f"udpin:127.0.0.1:{port}")
-        assert wait_peer(conn)
+    with px4_on_udp(clock=clock) as (_emu, conn):
         result, _ = command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, 40_000)
         assert result == mavlink.MAV_RESULT_ACCEPTED
         sim_sleep(clock, 1.0)
