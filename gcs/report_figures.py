@@ -209,7 +209,10 @@ def fig_side_views(record: RunRecord, approaches: Sequence[Mapping[str, Any]] = 
     return fig
 
 
-def _time_series(record: RunRecord, values: np.ndarray, kind: str, ylabel: str) -> Figure:
+def _per_drone_lines(
+    record: RunRecord, values: np.ndarray, kind: str, ylabel: str
+) -> tuple[Figure, Axes]:
+    """One line per drone of a (T, N) quantity against time, in the drone's colour."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i, sysid in enumerate(record.sysid.tolist()):
         ax.plot(
@@ -222,6 +225,11 @@ def _time_series(record: RunRecord, values: np.ndarray, kind: str, ylabel: str) 
     ax.set_ylabel(ylabel)
     ax.set_title(_title(kind, record))
     ax.grid(True, alpha=0.3)
+    return fig, ax
+
+
+def _time_series(record: RunRecord, values: np.ndarray, kind: str, ylabel: str) -> Figure:
+    fig, ax = _per_drone_lines(record, values, kind, ylabel)
     _legend(ax, record.n)
     fig.tight_layout()
     return fig
@@ -267,15 +275,12 @@ def nearest_neighbour_distance(record: RunRecord) -> np.ndarray:
 def fig_separation(record: RunRecord) -> Figure:
     """Each drone's distance to its nearest neighbour over time, against the safe and the
     collision distance (the paper shows none; a swarm flight is judged by it)."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    nn = nearest_neighbour_distance(record)
-    for i, sysid in enumerate(record.sysid.tolist()):
-        ax.plot(
-            record.t,
-            nn[:, i],
-            color=drone_colour(sysid),
-            label=drone_label(sysid, record.mission[i]),
-        )
+    fig, ax = _per_drone_lines(
+        record,
+        nearest_neighbour_distance(record),
+        "Separation over time",
+        "distance to nearest drone (m)",
+    )
     if record.t.size:
         ax.hlines(
             [record.safe_distance_m, record.collision_distance_m],
@@ -288,11 +293,7 @@ def fig_separation(record: RunRecord) -> Figure:
                 f"safe {record.safe_distance_m:g} m, collision {record.collision_distance_m:g} m"
             ),
         )
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("distance to nearest drone (m)")
-    ax.set_title(_title("Separation over time", record))
     ax.set_ylim(bottom=0.0)
-    ax.grid(True, alpha=0.3)
     _legend(ax, record.n)
     fig.tight_layout()
     return fig
