@@ -489,18 +489,10 @@ def parse_plan(text: str, path: str | Path = "<plan>") -> MissionPlan:
         raise ScenarioError(f"{path}: line {exc.lineno}: invalid JSON ({exc.msg})") from None
     _expect(isinstance(doc, dict), f"{path}: top level must be a JSON object")
     _expect(doc.get("fileType") == "Plan", f'{path}: fileType: expected "Plan"')
-    version = doc.get("version")
-    _expect(
-        version == PLAN_FILE_VERSION,
-        f"{path}: version: expected {PLAN_FILE_VERSION}, found {json.dumps(version)}",
-    )
+    _expect_version(doc.get("version"), PLAN_FILE_VERSION, f"{path}: version")
     mission = doc.get("mission")
     _expect(isinstance(mission, dict), f"{path}: mission: missing or not an object")
-    mversion = mission.get("version")
-    _expect(
-        mversion == PLAN_MISSION_VERSION,
-        f"{path}: mission.version: expected {PLAN_MISSION_VERSION}, found {json.dumps(mversion)}",
-    )
+    _expect_version(mission.get("version"), PLAN_MISSION_VERSION, f"{path}: mission.version")
     raw_items = mission.get("items")
     _expect(isinstance(raw_items, list), f"{path}: mission.items: missing or not a list")
     items = [
@@ -530,6 +522,11 @@ def parse_plan(text: str, path: str | Path = "<plan>") -> MissionPlan:
         hover_speed_mps=hover_v,
         source=Path(str(path)),
     )
+
+
+def _expect_version(found: Any, expected: int, where: str) -> None:
+    """A format version this reader knows, or an error saying which one it found."""
+    _expect(found == expected, f"{where}: expected {expected}, found {json.dumps(found)}")
 
 
 def _plan_item(raw: Any, where: str, seq: int) -> MissionItem:
