@@ -592,12 +592,16 @@ class Autopilot:
     def accepts_setpoints(self) -> bool:
         raise NotImplementedError
 
+    def _take_setpoint(self, now: float) -> bool:
+        """Count a setpoint and feed the stream watchdogs; True if this mode may fly it."""
+        self.last_setpoint_s = now
+        self.counters["setpoints"] += 1
+        return self.accepts_setpoints()
+
     def _on_set_position_target_local_ned(
         self, msg: Message, now: float, src: tuple[int, int]
     ) -> list[Message]:
-        self.last_setpoint_s = now
-        self.counters["setpoints"] += 1
-        if not self.accepts_setpoints():
+        if not self._take_setpoint(now):
             return []
         c = mavlink
         pos = ned_to_enu((msg.x, msg.y, msg.z))
@@ -621,9 +625,7 @@ class Autopilot:
     def _on_set_position_target_global_int(
         self, msg: Message, now: float, src: tuple[int, int]
     ) -> list[Message]:
-        self.last_setpoint_s = now
-        self.counters["setpoints"] += 1
-        if not self.accepts_setpoints():
+        if not self._take_setpoint(now):
             return []
         pos = self._global_target(
             msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt, msg.coordinate_frame
