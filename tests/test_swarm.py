@@ -37,6 +37,13 @@ def fly(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[n
     )
 
 
+def fly_keeping_emulator(scenario, method, tmp_path, **demo):  # type: ignore[no-untyped-def]
+    """``fly``, and the emulator it flew against (its vehicles' end state stays readable)."""
+    kept = []
+    result = fly(scenario, method, tmp_path, on_emulator=lambda emu, _: kept.append(emu), **demo)
+    return result, kept[0]
+
+
 def assert_matches_sim(result, scenario, method) -> dict:  # type: ignore[no-untyped-def]
     flown = summarize(result.record)
     ref = summarize(simulate(scenario, method))
@@ -201,24 +208,17 @@ def test_geofence_breach_holds_the_vehicle_and_clamps_the_rest(tmp_path: Path) -
     # beyond its wall, so they are held back by the setpoint clamp
     fence = Geofence(np.array([-1.0, 0.1, -1.0]), np.array([4.0, 5.0, 3.0]))
     scenario = replace(scenario, geofence=fence)
-    kept: dict[str, object] = {}
-
-    def keep(emulator, flight):  # type: ignore[no-untyped-def]
-        kept["emulator"] = emulator
-
-    result = fly(
+    result, emulator = fly_keeping_emulator(
         scenario,
         "priority",
         tmp_path,
         boot_time_s=2.0,
-        on_emulator=keep,
         flight=FlightOptions(flight_timeout_s=15.0, on_stop="hold"),
     )
     assert sorted(result.fenced) == [1, 3]
     assert any("GEOFENCE BREACH: vehicle 3" in m for m in result.messages)
-    emulator = kept["emulator"]
     for sysid in (1, 3):
-        assert emulator.state(sysid).mode == "AUTO.LOITER"  # type: ignore[attr-defined]
+        assert emulator.state(sysid).mode == "AUTO.LOITER"
     others = [i for i, s in enumerate(scenario.vehicles) if s.sysid not in (1, 3)]
     y = result.record.p[:, others, 1]
     assert np.nanmin(y) > 0.1 - 0.03  # nobody commanded through the wall
@@ -228,19 +228,9 @@ def test_geofence_breach_holds_the_vehicle_and_clamps_the_rest(tmp_path: Path) -
 @pytest.mark.timeout(120)
 def test_hold_at_target_leaves_vehicles_hovering_in_hold(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)
-    kept: dict[str, object] = {}
-
-    def keep(emulator, flight):  # type: ignore[no-untyped-def]
-        kept["emulator"] = emulator
-
-    result = fly(
-        scenario,
-        "priority",
-        tmp_path,
-        boot_time_s=2.0,
-        on_emulator=keep,
-        flight=FlightOptions(at_target="hold"),
+    result, emulator = fly_keeping_emulator(
+        scenario, "priority", tmp_path, boot_time_s=2.0, flight=FlightOptions(at_target="hold")
     )
     assert all(v["arrived"] for v in summarize(result.record)["vehicles"])
-    for s in kept["emulator"].states():  # type: ignore[attr-defined]
+    for s in emulator.states():
         assert s.mode == "AUTO.LOITER" and s.armed and not s.landed, s
