@@ -126,6 +126,23 @@ def test_no_vehicle_exits_1_naming_the_link(listener: socket.socket) -> None:
 # --- against the emulator: the real mission protocol, verified by read-back -----------------
 
 
+async def _gcs_upload_async(*args: str) -> tuple[int, str, str]:
+    """``gcs upload ARGS`` in a subprocess while this event loop keeps an emulator running."""
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "gcs.cli",
+        "upload",
+        *args,
+        cwd=ROOT,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    out, err = await asyncio.wait_for(proc.communicate(), 60)
+    assert proc.returncode is not None
+    return proc.returncode, out.decode(), err.decode()
+
+
 async def _upload_to_emulator(
     flavor: str, mission: Path, extra: list[str]
 ) -> tuple[int, str, str, Emulator]:
@@ -135,24 +152,10 @@ async def _upload_to_emulator(
     emu = Emulator([home], flavor, transport, base_port=base, clock=SimClock(1.0))
     url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
     async with emu:
-        proc = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "gcs.cli",
-            "upload",
-            str(mission),
-            "--connect",
-            url,
-            "--timeout",
-            "20",
-            *extra,
-            cwd=ROOT,
-            stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.PIPE,
+        code, out, err = await _gcs_upload_async(
+            str(mission), "--connect", url, "--timeout", "20", *extra
         )
-        out, err = await asyncio.wait_for(proc.communicate(), 60)
-    assert proc.returncode is not None
-    return proc.returncode, out.decode(), err.decode(), emu
+    return code, out, err, emu
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -194,24 +197,12 @@ def test_signed_upload_reads_back_equal() -> None:
             signing_key=bytes.fromhex(key),
         )
         async with emu:
-            proc = await asyncio.create_subprocess_exec(
-                sys.executable,
-                "-m",
-                "gcs.cli",
-                "upload",
-                str(WAYPOINTS),
-                "--connect",
-                f"udpin:{LOOPBACK}:{base}",
-                "--signing-key",
-                key,
-                cwd=ROOT,
-                stdout=asyncio.subprocess.PIPE,
-                stderr=asyncio.subprocess.PIPE,
+            code, out, err = await _gcs_upload_async(
+                str(WAYPOINTS), "--connect", f"udpin:{LOOPBACK}:{base}", "--signing-key", key
             )
-            out, err = await asyncio.wait_for(proc.communicate(), 60)
         stored = len(emu.autopilot(1).mission.server.items(0))
         assert stored == len(load_mission(WAYPOINTS).nav_items)
-        return proc.returncode or 0, out.decode() + err.decode()
+        return code, out + err
 
     code, text = asyncio.run(run())
     assert code == 0 and "read back equal" in text
