@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import math
 import os
 import struct
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Any
 
 from pymavlink import mavutil
@@ -116,6 +117,19 @@ def wait_until(pred: Callable[[], bool], timeout: float, period: float = 0.05) -
             return True
         time.sleep(period)
     return pred()
+
+
+async def eventually(
+    pred: Callable[[], Awaitable[bool]], timeout_s: float, period_s: float = 0.05
+) -> bool:
+    """Await ``pred()`` every ``period_s`` until it holds (True) or ``timeout_s`` passes."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while loop.time() < end:
+        if await pred():
+            return True
+        await asyncio.sleep(period_s)
+    return False
 
 
 def sim_sleep(clock: SimClock, sim_seconds: float) -> None:

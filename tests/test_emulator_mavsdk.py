@@ -12,31 +12,22 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sim_vehicle_stub import Emulator, SimClock, grid_setups
+from tests.emulator_client import eventually
 from tests.netutil import free_port_block
 
 SPEEDUP = 2.0
 N = 3
 
 
-async def _eventually(pred, timeout_s: float, period_s: float = 0.05) -> bool:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while loop.time() < end:
-        if await pred():
-            return True
-        await asyncio.sleep(period_s)
-    return bool(await pred())
-
-
 async def _fly_north(emu: Emulator, clock: SimClock, system: System) -> float:
     """Arm, take off, offboard north 1 m/s for 2 s, land. Returns metres moved north."""
     sysid = await system.get_system_id()
     action, offboard, tel = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
-    assert await _eventually(lambda: _health_ok(tel), 10.0)
+    assert await eventually(lambda: _health_ok(tel), 10.0)
     await action.arm()
-    assert await _eventually(tel.armed, 5.0)
+    assert await eventually(tel.armed, 5.0)
     await action.takeoff()
-    assert await _eventually(lambda: _higher_than(tel, 2.0), 20.0)
+    assert await eventually(lambda: _higher_than(tel, 2.0), 20.0)
     await asyncio.sleep(clock.wall_of(1.0))  # settle in hold
     await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     await offboard.start()
@@ -48,7 +39,7 @@ async def _fly_north(emu: Emulator, clock: SimClock, system: System) -> float:
     await clock.sleep(1.0)
     moved = emu.state(sysid).position_from_home_ned[0] - north0
     await action.land()
-    assert await _eventually(lambda: _not(tel.armed), 30.0)  # PX4 disarms after touchdown
+    assert await eventually(lambda: _not(tel.armed), 30.0)  # PX4 disarms after touchdown
     return moved
 
 
@@ -79,7 +70,7 @@ async def _scenario() -> None:
             async def all_seen() -> bool:
                 return await mavsdk.system_count() == N
 
-            assert await _eventually(all_seen, 10.0)
+            assert await eventually(all_seen, 10.0)
             systems = await mavsdk.get_systems()
             ids = sorted([await s.get_system_id() for s in systems])
             assert ids == [1, 2, 3]
@@ -87,7 +78,7 @@ async def _scenario() -> None:
             for s in systems:
                 sysid = await s.get_system_id()
                 assert await s.has_autopilot()
-                assert await _eventually(lambda s=s: _is_px4(s), 5.0), (
+                assert await eventually(lambda s=s: _is_px4(s), 5.0), (
                     f"sysid {sysid} not seen as PX4"
                 )
                 tel = telemetry[sysid]
@@ -97,7 +88,7 @@ async def _scenario() -> None:
                     pct = (await tel.battery()).remaining_percent
                     return not (math.isnan(lat) or math.isnan(pct))
 
-                assert await _eventually(has_position_and_battery, 5.0)
+                assert await eventually(has_position_and_battery, 5.0)
                 pos = await tel.position()
                 truth = emu.state(sysid)
                 assert pos.latitude_deg == pytest.approx(truth.lat_deg, abs=1e-6)
@@ -134,7 +125,7 @@ async def _shared_link_scenario() -> None:
             async def all_seen() -> bool:
                 return await mavsdk.system_count() == 3
 
-            assert await _eventually(all_seen, 10.0)
+            assert await eventually(all_seen, 10.0)
             systems = await mavsdk.get_systems()
             assert sorted([await s.get_system_id() for s in systems]) == [21, 22, 23]
             by_id = {await s.get_system_id(): s for s in systems}

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from sim_vehicle_stub.geo import geodetic_to_enu
+from tests.emulator_client import eventually
 from tests.netutil import free_tcp_port, free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -64,16 +65,6 @@ def _enu_of_item(item: MissionItem) -> tuple[float, float, float]:
     return float(e[0]), float(e[1]), float(e[2])
 
 
-async def _wait(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while loop.time() < end:
-        if await predicate():
-            return True
-        await asyncio.sleep(period_s)
-    return False
-
-
 async def _arm_when_ready(action: ActionAsync, attempts: int = 40) -> None:
     """PX4 refuses to arm until its estimator is ready; a GCS retries."""
     for _ in range(attempts):
@@ -115,7 +106,7 @@ async def _scenario() -> dict:
             watcher = asyncio.create_task(watch())
             await _arm_when_ready(action)
             await mission.start_mission()
-            result["finished"] = await _wait(mission.is_mission_finished, timeout_s=30.0)
+            result["finished"] = await eventually(mission.is_mission_finished, timeout_s=30.0)
 
             async def settled() -> bool:  # it holds at the last item once there
                 st = emulator.state(1)
@@ -123,7 +114,7 @@ async def _scenario() -> dict:
                     math.hypot(*st.velocity_enu) < 0.2
                 )
 
-            result["settled"] = await _wait(settled, timeout_s=15.0)
+            result["settled"] = await eventually(settled, timeout_s=15.0)
             result["state"] = emulator.state(1)
             watcher.cancel()
             result["progress"] = progress
