@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
+import logging
 import struct
 
 import pytest
 
-from sim_vehicle_stub import SimClock, VehicleSetup
+from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
 from tests.emulator_client import (
     HOME,
     command,
@@ -18,6 +20,7 @@ from tests.emulator_client import (
     sim_sleep,
     wait_until,
 )
+from tests.netutil import free_udp_port
 
 GPI = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 
@@ -153,3 +156,22 @@ def test_asked_rate_and_spacing_hold_in_simulated_time_at_speedup_10() -> None:
     gaps = sorted(b - a for a, b in itertools.pairwise(stamps))
     assert gaps[len(gaps) // 2] == pytest.approx(40, abs=10)
     assert gaps[-1] <= 60  # nothing lost or bunched: no gap of two intervals
+
+
+@pytest.mark.parametrize(("speedup", "warned"), [(10.0, False), (50.0, True)])
+def test_warns_when_the_loop_floor_makes_inputs_coarser_than_50_hz(
+    speedup: float, warned: bool, caplog: pytest.LogCaptureFixture
+) -> None:
+    """At speedup 50 the 2 ms wall floor means 100 ms of simulated time between wake-ups:
+    the emulator says so at start; at speedup 10 (20 ms) it does not."""
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=free_udp_port(), clock=SimClock(speedup))
+
+    async def start_stop() -> None:
+        await emu.start()
+        await emu.stop()
+
+    with caplog.at_level(logging.WARNING, logger="sim_vehicle_stub"):
+        asyncio.run(start_stop())
+    messages = [r.getMessage() for r in caplog.records if r.name == "sim_vehicle_stub"]
+    assert any("setpoints and commands take effect only every" in m for m in messages) == warned
+    assert emu.loop_sim_period_s() == pytest.approx(max(0.01, 0.002 * speedup))
