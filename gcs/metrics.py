@@ -162,6 +162,39 @@ def min_separation(record: RunRecord) -> float:
     return _pairs_below(record, 0.0)[0]
 
 
+@dataclass(frozen=True)
+class PairSpell:
+    """Consecutive samples in which one pair stays within some distance, and its closest one."""
+
+    first_k: int  # sample index where the spell starts
+    last_k: int  # its last sample
+    k: int  # the closest sample
+    i: int  # the pair (vehicle rows, i < j)
+    j: int
+    distance: float  # at sample k
+
+
+def pair_spells(
+    ks: NDArray[np.int64], ii: NDArray[np.int64], jj: NDArray[np.int64], ds: NDArray[np.float64]
+) -> list[PairSpell]:
+    """Group pair samples (sample index, rows i < j, distance) into spells, pair by pair."""
+    if ks.size == 0:
+        return []
+    order = np.lexsort((ks, jj, ii))
+    ks, ii, jj, ds = ks[order], ii[order], jj[order], ds[order]
+    new = np.ones(ks.size, dtype=bool)
+    new[1:] = (ii[1:] != ii[:-1]) | (jj[1:] != jj[:-1]) | (ks[1:] != ks[:-1] + 1)
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], ks.size)
+    spells = []
+    for s, e in zip(starts, ends, strict=True):
+        m = s + int(np.argmin(ds[s:e]))
+        spells.append(
+            PairSpell(int(ks[s]), int(ks[e - 1]), int(ks[m]), int(ii[m]), int(jj[m]), float(ds[m]))
+        )
+    return spells
+
+
 def close_approaches(record: RunRecord, radius: float | None = None) -> list[CloseApproach]:
     """Episodes of vehicle pairs closer than ``radius`` (default: the safe distance).
 
@@ -171,28 +204,19 @@ def close_approaches(record: RunRecord, radius: float | None = None) -> list[Clo
     """
     r = record.safe_distance_m if radius is None else float(radius)
     _, ks, ii, jj, ds = _pairs_below(record, r)
-    if ks.size == 0:
-        return []
-    order = np.lexsort((ks, jj, ii))
-    ks, ii, jj, ds = ks[order], ii[order], jj[order], ds[order]
-    new = np.ones(ks.size, dtype=bool)
-    new[1:] = (ii[1:] != ii[:-1]) | (jj[1:] != jj[:-1]) | (ks[1:] != ks[:-1] + 1)
-    starts = np.flatnonzero(new)
-    ends = np.append(starts[1:], ks.size)
     out: list[CloseApproach] = []
-    for s, e in zip(starts, ends, strict=True):
-        m = s + int(np.argmin(ds[s:e]))
-        k, i, j = int(ks[m]), int(ii[m]), int(jj[m])
+    for spell in pair_spells(ks, ii, jj, ds):
+        k, i, j = spell.k, spell.i, spell.j
         mid = 0.5 * (record.p[k, i] + record.p[k, j])
         out.append(
             CloseApproach(
                 t=float(record.t[k]),
                 sysid_a=int(record.sysid[i]),
                 sysid_b=int(record.sysid[j]),
-                distance_m=float(ds[m]),
+                distance_m=spell.distance,
                 point=(float(mid[0]), float(mid[1]), float(mid[2])),
-                start_t=float(record.t[ks[s]]),
-                end_t=float(record.t[ks[e - 1]]),
+                start_t=float(record.t[spell.first_k]),
+                end_t=float(record.t[spell.last_k]),
             )
         )
     out.sort(key=lambda c: (c.t, c.sysid_a, c.sysid_b))

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gcs.metrics import RunRecord
+from gcs.metrics import RunRecord, pair_spells
 
 
 def planned_positions(record: RunRecord) -> np.ndarray:
@@ -79,25 +79,19 @@ def potential_collisions(record: RunRecord, radius: float | None = None) -> list
     if record.n < 2 or record.t.size == 0:
         return []
     plan = planned_positions(record)
-    tk, ii, jj, dd = _pairs_within(plan, radius)
-    order = np.lexsort((tk, jj, ii))
-    tk, ii, jj, dd = tk[order], ii[order], jj[order], dd[order]
-    new = np.ones(tk.size, dtype=bool)
-    new[1:] = (ii[1:] != ii[:-1]) | (jj[1:] != jj[:-1]) | (tk[1:] != tk[:-1] + 1)
-    starts = np.flatnonzero(new)
-    ends = np.append(starts[1:], tk.size)
     out = []
-    for a, b in zip(starts, ends, strict=True):
-        m = a + int(np.argmin(dd[a:b]))
-        k, i, j = int(tk[m]), int(ii[m]), int(jj[m])
-        window = (record.t >= record.t[tk[a]] - 5.0) & (record.t <= record.t[tk[b - 1]] + 5.0)
+    for spell in pair_spells(*_pairs_within(plan, radius)):
+        k, i, j = spell.k, spell.i, spell.j
+        window = (record.t >= record.t[spell.first_k] - 5.0) & (
+            record.t <= record.t[spell.last_k] + 5.0
+        )
         flown = np.linalg.norm(record.p[window, i] - record.p[window, j], axis=1)
         flown = flown[np.isfinite(flown)]
         out.append(
             {
                 "t": float(record.t[k]),
                 "sysids": [int(record.sysid[i]), int(record.sysid[j])],
-                "planned_distance_m": float(dd[m]),
+                "planned_distance_m": spell.distance,
                 "point": ((plan[k, i] + plan[k, j]) / 2.0).tolist(),
                 "flown_min_distance_m": float(flown.min()) if flown.size else None,
             }
