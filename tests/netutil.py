@@ -24,6 +24,16 @@ def free_tcp_port() -> int:
     return _free_port(socket.SOCK_STREAM)
 
 
+def udp_socket_on_loopback(timeout_s: float | None = None) -> socket.socket:
+    """An open UDP socket on an OS-chosen loopback port: a stand-in vehicle, router or listener
+    (the caller closes it; ``timeout_s`` None leaves it blocking)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((LOOPBACK, 0))
+    if timeout_s is not None:
+        sock.settimeout(timeout_s)
+    return sock
+
+
 def free_port_block(n: int, kind: str = "udp") -> int:
     """First port of n consecutive free ports (kind "udp" or "tcp"); for base-port style options.
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,7 +25,7 @@ from gcs.demo import emulator_setups
 from gcs.scenario import load_scenario
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
-from tests.netutil import free_port_block, free_udp_port
+from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
@@ -245,8 +244,7 @@ def test_missing_vehicle_exits_2(tmp_path: Path) -> None:
     "url", ["udpin:127.0.0.1", "carrier-pigeon:1.2.3.4:5", "tcp:127.0.0.1:99999"]
 )
 def test_malformed_connection_string_exits_2_and_sends_nothing(url: str, tmp_path: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
-        listener.bind(("127.0.0.1", 0))
+    with udp_socket_on_loopback() as listener:
         port = listener.getsockname()[1]
         # a valid link first: if the GCS opened links before checking all of them, its
         # heartbeat would reach this socket

@@ -14,7 +14,7 @@ from gcs.link.connection import LinkHub
 from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK
 from sim_vehicle_stub.clock import SimClock
 from tests.linkutil import VehicleSide, heartbeat
-from tests.netutil import LOOPBACK, free_udp_port
+from tests.netutil import LOOPBACK, free_udp_port, udp_socket_on_loopback
 
 
 def _drain(sock: socket.socket) -> list:
@@ -34,8 +34,7 @@ def test_one_tick_sends_one_velocity_setpoint_per_vehicle_in_ned() -> None:
 
     async def run() -> list:
         port = free_udp_port()
-        router = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # many sysids, one address
-        router.bind((LOOPBACK, 0))
+        router = udp_socket_on_loopback()  # many sysids, one address
         router.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         async with LinkHub(Origin(47.4, 8.5, 488.0), clock=SimClock(1.0)) as hub:
             await hub.add_link(f"udpin:{LOOPBACK}:{port}")
@@ -66,8 +65,7 @@ def test_gcs_heartbeat_goes_out_on_every_link_at_1_hz_clock_time() -> None:
         socks = []
         async with LinkHub(clock=SimClock(10.0)) as hub:
             for _ in range(2):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.bind((LOOPBACK, 0))
+                s = udp_socket_on_loopback()
                 socks.append(s)
                 await hub.add_link(f"udpout:{LOOPBACK}:{s.getsockname()[1]}")
             t0 = hub.now()
@@ -89,8 +87,7 @@ def test_telemetry_request_falls_back_to_request_data_stream_when_intervals_are_
     """A scripted vehicle (real MAVLink on a socket) that refuses SET_MESSAGE_INTERVAL."""
 
     async def run() -> tuple[bool, set[int], list[int]]:
-        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        vehicle.bind((LOOPBACK, 0))
+        vehicle = udp_socket_on_loopback()
         vehicle.setblocking(False)
         side = VehicleSide(sysid=1)
         parser = mavlink.MAVLink(None)

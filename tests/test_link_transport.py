@@ -21,16 +21,13 @@ from gcs.link.transport import (
 )
 from gcs.tlog import TlogWriter
 from tests.linkutil import VehicleSide, heartbeat
-from tests.netutil import LOOPBACK, free_tcp_port, free_udp_port
+from tests.netutil import LOOPBACK, free_tcp_port, free_udp_port, udp_socket_on_loopback
 
 KEY = bytes(range(32))
 
 
 def _udp_sender() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((LOOPBACK, 0))
-    s.settimeout(2.0)
-    return s
+    return udp_socket_on_loopback(timeout_s=2.0)
 
 
 async def _until(cond: object, timeout_s: float = 3.0) -> None:

@@ -19,7 +19,7 @@ from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
-from tests.netutil import LOOPBACK, free_port_block, free_tcp_port
+from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
@@ -59,9 +59,7 @@ MALFORMED = [
 @pytest.fixture
 def listener() -> socket.socket:
     """A UDP socket standing in for a vehicle: it records whatever the GCS sends it."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((LOOPBACK, 0))
-    s.settimeout(0.3)
+    s = udp_socket_on_loopback(timeout_s=0.3)
     yield s
     s.close()
 
