@@ -46,7 +46,6 @@ from gcs.link.protocol.command import (
     CommandOutcome,
     CommandRequest,
     CommandStatus,
-    CommandTransaction,
 )
 from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
 from gcs.link.protocol.sequences import (
@@ -296,16 +295,15 @@ class SwarmFlight:
         vehicle; the driver wakes only for the ACK and retry deadlines, so hundreds of vehicles
         can be brought up at once without starving the control tick."""
         async with self._command_locks[key]:
-            tr = CommandTransaction(
+            return await self.driver.command(
+                link,
+                key,
                 request,
                 timeout_s=self.options.command_timeout_wall_s,
                 retries=self.options.command_retries,
                 own_system=link.mav.srcSystem,
                 own_component=link.mav.srcComponent,
             )
-            await self.driver.run(link, key, tr)
-        assert tr.outcome is not None
-        return tr.outcome
 
     def _precise_state(
         self,

@@ -30,7 +30,6 @@ from gcs.link.protocol.command import (
     DEFAULT_TIMEOUT_S,
     CommandOutcome,
     CommandRequest,
-    CommandTransaction,
 )
 from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
 from gcs.link.protocol.mission import (
@@ -341,19 +340,19 @@ class LinkHub:
         check: bool = True,
     ) -> CommandOutcome:
         """Send a command until ACKed; raise ``CommandError`` on refusal/timeout if ``check``."""
-        tx = CommandTransaction(
-            request,
-            timeout_s=self._timeout(timeout_s),
-            retries=retries,
-            own_system=self.source_system,
-            own_component=self.source_component,
-        )
         async with self._locks[(vehicle.key, "cmd", request.command)]:
-            await self._run(vehicle, tx)
-        assert tx.outcome is not None
-        if check and not tx.outcome.ok:
-            raise CommandError(tx.outcome)
-        return tx.outcome
+            outcome = await self.driver.command(
+                self.link_of(vehicle),
+                vehicle.key,
+                request,
+                timeout_s=self._timeout(timeout_s),
+                retries=retries,
+                own_system=self.source_system,
+                own_component=self.source_component,
+            )
+        if check and not outcome.ok:
+            raise CommandError(outcome)
+        return outcome
 
     async def command(
         self,

@@ -20,7 +20,7 @@ import contextlib
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 
-from gcs.link.protocol.command import CommandOutcome, CommandRequest
+from gcs.link.protocol.command import CommandOutcome, CommandRequest, CommandTransaction
 from gcs.link.protocol.sequences import (
     Finished,
     IssueCommand,
@@ -101,6 +101,31 @@ class MachineDriver:
         for entry in tuple(running):
             entry.send(entry.machine.receive(msg, now))
             entry.wake.set()
+
+    async def command(
+        self,
+        link: Link,
+        key: VehicleKey,
+        request: CommandRequest,
+        *,
+        timeout_s: float,
+        retries: int,
+        own_system: int,
+        own_component: int,
+    ) -> CommandOutcome:
+        """Send ``request`` until a final COMMAND_ACK or the retries run out; its outcome.
+
+        ``timeout_s`` is per attempt, on the driver's clock; callers serialise as they need."""
+        tx = CommandTransaction(
+            request,
+            timeout_s=timeout_s,
+            retries=retries,
+            own_system=own_system,
+            own_component=own_component,
+        )
+        await self.run(link, key, tx)
+        assert tx.outcome is not None
+        return tx.outcome
 
     async def run(self, link: Link, key: VehicleKey, machine: Machine) -> None:
         """Run ``machine`` against vehicle ``key`` on ``link`` until it is done."""
