@@ -3,8 +3,9 @@
 ``Emulator`` is the library API used in-process by tests and ``gcs demo``; the ``sim-vehicle``
 console script wraps it. One asyncio task runs everything: it steps the shared ``World`` at
 ``physics_hz`` simulated Hz, runs each autopilot's slow state machine at ``autopilot_hz``, and
-after every physics step sends the telemetry due at that simulated instant, so message rates
-and timestamps hold in simulated time. The loop wakes once per physics step of simulated time
+after every physics step builds the telemetry due at that simulated instant, so message rates
+and timestamps hold in simulated time; what a vehicle says during one wake-up leaves as one
+batch (one datagram while it fits). The loop wakes once per physics step of simulated time
 (10 ms wall at speedup 1, 2 ms at speedup 5), but never more often than
 ``MIN_LOOP_WALL_PERIOD_S`` of wall time; above that speedup it runs several physics steps per
 wake-up, and incoming setpoints only take effect once per wake-up (a warning says so when that
@@ -48,8 +49,10 @@ COMPID = 1
 MIN_LOOP_WALL_PERIOD_S = 0.002
 # Setpoint streams run at 20-50 Hz; the loop should apply inputs at least this often (sim Hz).
 INPUT_HZ = 50.0
-# An overloaded loop simulates at most this many wake-ups' worth of steps, then gives up time.
+# An overloaded loop simulates at most this many steps in one wake-up, then gives up time.
 MAX_CATCHUP_STEPS = 50
+# A wake-up with more than this many times its usual steps is overloaded: telemetry is thinned.
+OVERLOAD_FACTOR = 4
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,7 @@ class EmulatorStats:
     telemetry_messages: int = 0
     loop_iterations: int = 0
     skipped_sim_s: float = 0.0
+    thinned_wakeups: int = 0  # overloaded wake-ups that built telemetry once, not every step
     started_sim_s: float = 0.0
     started_wall_s: float = 0.0
     started_cpu_s: float = 0.0
@@ -395,32 +399,52 @@ class Emulator:
                 world.time_s += skipped  # overloaded: give up the time we cannot simulate
                 self.stats.skipped_sim_s += skipped
                 steps = max_steps
-            for _ in range(steps):
+            # overloaded (far behind): physics still runs every step, but telemetry is built once
+            # for the whole wake-up (what fell due twice is dropped), which sheds the load
+            thin = steps > OVERLOAD_FACTOR * steps_per_wake
+            if thin:
+                self._note_overload(steps)
+            # what the vehicles say during this wake-up's steps, in order, one batch each
+            outbox: dict[int, list[Any]] = defaultdict(list)
+            for k in range(steps):
                 world.step(dt)
                 steps_done += 1
                 if steps_done % self.autopilot_every == 0:
-                    self._tick_autopilots(world.time_s)
-                self._send_telemetry(world.time_s)
+                    self._tick_autopilots(world.time_s, outbox)
+                if not thin or k == steps - 1:
+                    self._collect_telemetry(world.time_s, outbox)
+            for i, msgs in outbox.items():
+                self._send(self.autopilots[i], msgs)
             self.stats.physics_steps = steps_done
             self.stats.loop_iterations += 1
             # wake when the next physics step is due, but not sooner than the wall floor
             wait_s = (world.time_s + dt - clock.now()) / clock.speedup
             await asyncio.sleep(max(self.min_loop_wall_s, wait_s))
 
-    def _tick_autopilots(self, now: float) -> None:
+    def _note_overload(self, steps: int) -> None:
+        self.stats.thinned_wakeups += 1
+        if self.stats.thinned_wakeups == 1:
+            log.warning(
+                "the loop fell %d physics steps behind (CPU overloaded at speedup %g):"
+                " telemetry is thinned below the asked rates while it catches up",
+                steps,
+                self.clock.speedup,
+            )
+
+    def _tick_autopilots(self, now: float, outbox: dict[int, list[Any]]) -> None:
         self.stats.autopilot_ticks += 1
         for ap in self.autopilots:
             out = ap.tick(now)
             if out:
-                self._send(ap, out)
+                outbox[ap.index].extend(out)
 
-    def _send_telemetry(self, now: float) -> None:
+    def _collect_telemetry(self, now: float, batches: dict[int, list[Any]]) -> None:
+        """Build the messages due at simulated time ``now`` into each vehicle's batch."""
         assert self.telemetry is not None
         rows, cols = self.telemetry.due(now)
         if rows.size == 0:
             return
         silent = self.faults.silent_sysids
-        batches: dict[int, list[Any]] = defaultdict(list)
         built = 0
         for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
             ap = self.autopilots[i]
@@ -436,8 +460,6 @@ class Emulator:
                 batches[i].append(msg)
                 built += 1
         self.stats.telemetry_messages += built
-        for i, msgs in batches.items():
-            self._send(self.autopilots[i], msgs)
 
     # ------------------------------------------------------------------ inspection
 
