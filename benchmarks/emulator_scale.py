@@ -13,7 +13,8 @@ GCS that is not running, so this measures the emulator alone.
 With ``--speedup S`` the emulators run S times faster than real time and ``--position-hz R``
 asks every vehicle for GLOBAL_POSITION_INT at R Hz (as a GCS would with
 MAV_CMD_SET_MESSAGE_INTERVAL); the table then also shows the position rate each vehicle
-reached, in simulated seconds, over all vehicles (slowest / mean).
+reached, in simulated seconds, over all vehicles (slowest / mean). "thinned %" is the share of
+loop wake-ups so far behind that the emulator built telemetry once instead of every step.
 
     python benchmarks/emulator_scale.py --counts 5 50 --speedup 10 --position-hz 25
 """
@@ -75,6 +76,7 @@ async def measure(
         steps0 = [e.stats.physics_steps for e in emulators]  # measure from here on
         msgs0 = [e.stats.telemetry_messages for e in emulators]
         skipped0 = sum(e.stats.skipped_sim_s for e in emulators)
+        wakes0 = [(e.stats.loop_iterations, e.stats.thinned_wakeups) for e in emulators]
         pos0 = [e.telemetry.sent[:, pos_col].copy() for e in emulators if e.telemetry]
         sim0 = clock.now()
         wall0, cpu0 = time.monotonic(), time.process_time()
@@ -82,6 +84,12 @@ async def measure(
         sim1 = clock.now()
         wall1, cpu1 = time.monotonic(), time.process_time()
         pos1 = [e.telemetry.sent[:, pos_col].copy() for e in emulators if e.telemetry]
+        wakes = sum(
+            e.stats.loop_iterations - w0 for e, (w0, _) in zip(emulators, wakes0, strict=True)
+        )
+        thinned = sum(
+            e.stats.thinned_wakeups - t0 for e, (_, t0) in zip(emulators, wakes0, strict=True)
+        )
     finally:
         for emu in emulators:
             await emu.stop()
@@ -102,6 +110,7 @@ async def measure(
         "telemetry_asked": asked,
         "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
         "skipped_s": sum(e.stats.skipped_sim_s for e in emulators) - skipped0,
+        "thinned_pct": 100.0 * thinned / max(1, wakes),
     }
 
 
@@ -133,14 +142,14 @@ def main() -> None:
     print(f"speedup {args.speedup:g}; rates per simulated second; position asked {pos_asked:g} Hz")
     print(f"{'N':>6} {'physics Hz (asked 100)':>23} {'telemetry msg/s':>16} {'asked':>8} "
           f"{'reached %':>9} {'position Hz min/mean':>21} {'CPU %':>6} "
-          f"{'sim s lost':>10}")  # fmt: skip
+          f"{'sim s lost':>10} {'thinned %':>9}")  # fmt: skip
     for r in rows:
         reached = 100 * r["telemetry_per_s"] / r["telemetry_asked"]
         pos = f"{r['pos_hz_min']:.1f}/{r['pos_hz_mean']:.1f}"
         print(
             f"{r['n']:>6} {r['physics_hz']:>23.1f} {r['telemetry_per_s']:>16.0f} "
             f"{r['telemetry_asked']:>8.0f} {reached:>9.1f} {pos:>21} "
-            f"{r['cpu_pct']:>6.0f} {r['skipped_s']:>10.2f}"
+            f"{r['cpu_pct']:>6.0f} {r['skipped_s']:>10.2f} {r['thinned_pct']:>9.1f}"
         )
 
 
