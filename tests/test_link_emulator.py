@@ -293,14 +293,19 @@ def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -
             await hub.add_link(url)
             (v,) = await hub.wait_for_vehicles(1, timeout_s=20)
             items = items_for_vehicle(plan, v.flavour)
-            report = await hub.upload_and_verify(v, items)
-            assert report.equal, report.differences
-            stored = emu.autopilot(1).mission.server.items(0)
             skip = 1 if flavor == "ardupilot" else 0  # ArduPilot's home slot
-            assert [(it.command, it.x, it.y) for it in stored[skip:]] == [
-                (it.command, it.x, it.y) for it in items[skip:]
-            ]
-            faults_hit = emu.counters()
+            # A short mission is only a few dozen packets, so 10 % loss may spare one round:
+            # repeat the round trip (each must read back equal) until loss has hit both ways.
+            for _ in range(8):
+                report = await hub.upload_and_verify(v, items)
+                assert report.equal, report.differences
+                stored = emu.autopilot(1).mission.server.items(0)
+                assert [(it.command, it.x, it.y) for it in stored[skip:]] == [
+                    (it.command, it.x, it.y) for it in items[skip:]
+                ]
+                faults_hit = emu.counters()
+                if faults_hit["rx_dropped_fault"] > 0 and faults_hit["tx_dropped_fault"] > 0:
+                    break
             assert faults_hit["rx_dropped_fault"] > 0 and faults_hit["tx_dropped_fault"] > 0
 
     asyncio.run(run())
