@@ -33,7 +33,7 @@ from gcs.demo import close_links
 from gcs.link.transport import open_link
 from gcs.scenario import Scenario, save_scenario
 from gcs.scenario_random import random_crossing
-from gcs.swarm import FlightOptions, SwarmFlight
+from gcs.swarm import FlightError, FlightOptions, SwarmFlight
 from sim_vehicle_stub.clock import SimClock
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
@@ -147,7 +147,11 @@ def main() -> None:
     )
     print(header)
     for n in args.sizes:
-        f = run_size(n, args.duration, args.seed)
+        try:
+            f = run_size(n, args.duration, args.seed)
+        except FlightError as exc:  # a size this machine cannot bring up is a figure too
+            print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
+            continue
         print(
             f"{f['n']:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
             f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
