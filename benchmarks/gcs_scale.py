@@ -152,6 +152,10 @@ def main() -> None:
         except FlightError as exc:  # a size this machine cannot bring up is a figure too
             print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
             continue
+        missing = [k for k in ("setpoint_hz_per_vehicle", "tick_ms_p50", "cpu_pct") if f[k] is None]
+        if missing:
+            print(f"{n:>5} not measured: no flight-phase ticks ({', '.join(missing)})", flush=True)
+            continue
         print(
             f"{f['n']:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
             f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
