@@ -93,11 +93,11 @@ def simulate(
     except ScenarioError as exc:
         raise exit_bad_input(exc) from None
 
-    from gcs.control.config import LawConfig
     from gcs.metrics import summarize
+    from gcs.scenario import law_config
     from gcs.sim import simulate as run_simulation
 
-    cfg = LawConfig().with_overrides(loaded.extra.get("law"))  # validated by the loader
+    cfg = law_config(loaded)  # validated by the loader
     methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
     records = {m: run_simulation(loaded, m, cfg=cfg, seed=seed) for m in methods}
     runs = {m: jsonable(summarize(r)) for m, r in records.items()}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import signal
 import sys
@@ -51,6 +52,11 @@ class LinkLayout(StrEnum):
 class AtTarget(StrEnum):
     land = "land"
     hold = "hold"
+
+
+class AltitudeRef(StrEnum):
+    ground = "ground"
+    amsl = "amsl"
 
 
 # options `fly` and `demo` share, spelled once
@@ -133,6 +139,11 @@ def _finish_run(
 
     records: dict[str, RunRecord] = {m: r.record for m, r in results.items()}
     runs = {m: jsonable(summarize(rec)) for m, rec in records.items()}
+    for m, result in results.items():
+        ends = {e["sysid"]: e for e in result.end_states}
+        for row in runs[m]["vehicles"]:
+            if row["sysid"] in ends:
+                row["end"] = ends[row["sysid"]]
     summary = {"scenario": scenario.name, "runs": runs}
     run_dir.write_summary(
         {
@@ -154,7 +165,14 @@ def _finish_run(
 
         print_runs(runs, scenario.name)
         print(f"run saved in {run_dir.path}", file=sys.stderr)
-    failed = runs_failed(runs) or any(r.stopped or r.timed_out for r in results.values())
+    left_armed = any(
+        e["phase"] == "landing" and e["armed"] for r in results.values() for e in r.end_states
+    )
+    failed = (
+        runs_failed(runs)
+        or left_armed
+        or any(r.stopped or r.timed_out for r in results.values())
+    )
     raise typer.Exit(code=1 if failed else 0)
 
 
@@ -204,6 +222,40 @@ def register_flight_commands(app: typer.Typer) -> None:
         discovery_timeout: Annotated[
             float, typer.Option("--discovery-timeout", help="Seconds to wait for every vehicle.")
         ] = 30.0,
+        altitude_ref: Annotated[
+            AltitudeRef,
+            typer.Option(
+                "--altitude-ref",
+                help="Heights above each vehicle's own home (ground), or AMSL minus the "
+                "scenario origin's altitude (amsl).",
+            ),
+        ] = AltitudeRef.ground,
+        arm_wait: Annotated[
+            float,
+            typer.Option("--arm-wait", help="Seconds a booting autopilot may refuse to arm."),
+        ] = 90.0,
+        bringup_timeout: Annotated[
+            float,
+            typer.Option(
+                "--bringup-timeout", help="Seconds from arming to hovering on the start point."
+            ),
+        ] = 90.0,
+        settle_tolerance: Annotated[
+            float | None,
+            typer.Option(
+                "--settle-tolerance",
+                help="Metres from the start point that count as on it [default: 5 % of the "
+                "scenario's safe distance, at least 0.02].",
+            ),
+        ] = None,
+        settle_speed: Annotated[
+            float | None,
+            typer.Option(
+                "--settle-speed",
+                help="Speed (m/s) below which a vehicle counts as settled [default: 5 % of the "
+                "fastest cruise speed, at least 0.05].",
+            ),
+        ] = None,
         plots: PlotsOption = None,
     ) -> None:
         """Fly a scenario with real (or SITL, or emulated) vehicles, matched by sysid.
@@ -223,15 +275,23 @@ def register_flight_commands(app: typer.Typer) -> None:
         except ConnectionStringError as exc:
             raise _bad(exc) from None
         key = _signing_key(signing_key)
-        if not speedup > 0 or not rate > 0 or not discovery_timeout > 0:
-            raise _bad("--speedup, --rate and --discovery-timeout must be > 0")
         _check_plots_dir(plots)
-        options = FlightOptions(
-            rate_hz=rate,
-            at_target=at_target.value,
-            on_stop=on_stop.value,
-            discovery_timeout_s=discovery_timeout,
-        )
+        try:
+            options = FlightOptions(
+                rate_hz=rate,
+                at_target=at_target.value,
+                on_stop=on_stop.value,
+                discovery_timeout_s=discovery_timeout,
+                altitude_ref=altitude_ref.value,
+                arm_wait_s=arm_wait,
+                bringup_timeout_s=bringup_timeout,
+                settle_tolerance_m=settle_tolerance,
+                settle_speed_mps=settle_speed,
+            )
+        except ValueError as exc:
+            raise _bad(exc) from None
+        if not (math.isfinite(speedup) and speedup > 0):
+            raise _bad(f"--speedup must be finite and > 0, got {speedup}")
         run_dir = RunDirectory(out)
         print(
             f"gcs fly: pid {os.getpid()}; `gcs priorities reload --pid {os.getpid()}` reloads "

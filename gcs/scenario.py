@@ -13,13 +13,16 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gcs.frames import Origin
+
+if TYPE_CHECKING:
+    from gcs.control.config import LawConfig, VehicleLimits
 
 
 class ScenarioError(ValueError):
@@ -310,8 +313,44 @@ def load_priorities(path: str | Path) -> dict[str, int]:
     return dict(model.ranks)
 
 
-def _check_law(law: dict[str, Any], file: Path, text: str) -> None:
-    """Each [law] entry must be a known, valid constant of the control law (typos are errors)."""
+def scaled_law(
+    safe_distance_m: float,
+    cruise_speeds: Any,
+    limits: VehicleLimits | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> LawConfig:
+    """The law for an arena: the paper-tuned defaults scaled to this safe distance (lengths)
+    and fastest cruise speed (speeds), capped to what the airframe allows (``limits``, a
+    ``VehicleLimits``; a stock quad's by default), then the scenario's ``[law]`` overrides,
+    checked as one set."""
+    from gcs.control.config import (
+        REFERENCE_CRUISE_MPS,
+        REFERENCE_SAFE_DISTANCE_M,
+        LawConfig,
+        VehicleLimits,
+    )
+
+    length = safe_distance_m / REFERENCE_SAFE_DISTANCE_M
+    speed = float(np.max(cruise_speeds)) / REFERENCE_CRUISE_MPS
+    base = LawConfig().scaled(length, speed).within(limits or VehicleLimits())
+    return base.with_overrides(overrides)
+
+
+def law_config(scenario: Scenario, limits: VehicleLimits | None = None) -> LawConfig:
+    """The ``LawConfig`` a scenario is flown with (offline and live alike)."""
+    return scaled_law(
+        scenario.safe_distance_m,
+        [v.cruise_speed_mps for v in scenario.vehicles],
+        limits,
+        scenario.extra.get("law"),
+    )
+
+
+def _check_law(
+    law: dict[str, Any], file: Path, text: str, safe_distance_m: float, cruise: list[float]
+) -> None:
+    """Each [law] entry must be a known constant of the right type (typos are errors); the
+    whole set, applied on top of the scenario's scaled defaults, must make a valid law."""
     from gcs.control.config import LawConfig
 
     base = LawConfig()
@@ -320,13 +359,16 @@ def _check_law(law: dict[str, Any], file: Path, text: str) -> None:
         if bad or not isinstance(value, int | float | bool | str):
             raise _error(file, text, ("law", key), "must be a finite number, bool or string")
         try:
-            base.with_overrides({key: value})
+            base.with_overrides({key: value}, check=False)
         except (ValueError, TypeError) as exc:
             raise _error(file, text, ("law", key), str(exc)) from None
     try:
-        base.with_overrides(law)
+        scaled_law(safe_distance_m, cruise, None, law)
     except (ValueError, TypeError) as exc:
-        raise _error(file, text, ("law",), str(exc)) from None
+        # point at the one overridden key the broken rule names, else at the table
+        named = [k for k in law if re.search(rf"\b{re.escape(k)}\b", str(exc))]
+        loc: tuple[str, ...] = ("law", named[0]) if len(named) == 1 else ("law",)
+        raise _error(file, text, loc, str(exc)) from None
 
 
 def _resolve_scenario_path(path: Path) -> Path:
@@ -373,7 +415,8 @@ def load_scenario(path: str | Path) -> Scenario:
             geofence = Geofence(np.array(g.min, dtype=float), np.array(g.max, dtype=float))
 
     if model.law is not None:
-        _check_law(model.law, file, text)
+        cruise = [v.cruise_speed_mps for v in model.vehicles]
+        _check_law(model.law, file, text, model.separation.safe_distance_m, cruise)
 
     vehicles: list[VehicleSpec] = []
     seen: dict[int, int] = {}

@@ -14,7 +14,7 @@ import numpy as np
 
 from gcs.control import FlockController, LawConfig, Status
 from gcs.metrics import RunRecord
-from gcs.scenario import Scenario
+from gcs.scenario import Scenario, law_config
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
 
@@ -62,7 +62,7 @@ def simulate(
     if control_hz <= 0 or physics_hz <= 0:
         raise ValueError("control_hz and physics_hz must be > 0")
     if cfg is None:
-        cfg = LawConfig().with_overrides(scenario.extra.get("law"))
+        cfg = law_config(scenario)
     specs = scenario.vehicles
     n = len(specs)
     rng = np.random.default_rng(seed)

@@ -39,8 +39,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.control import FlockController, LawConfig, Status
+from gcs.control import FlockController, LawConfig, Status, VehicleLimits
 from gcs.frames import enu_to_ned, ned_to_enu
+from gcs.link.airframe import limit_param_names, limits_from_params
 from gcs.link.driver import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     CommandOutcome,
@@ -48,6 +49,7 @@ from gcs.link.protocol.command import (
     CommandStatus,
 )
 from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
+from gcs.link.protocol.params import ParamRead
 from gcs.link.protocol.sequences import (
     SequenceMachine,
     VehicleStatus,
@@ -60,7 +62,7 @@ from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
 from gcs.link.vehicle import Flavour, Snapshot, VehicleKey, VehicleRegistry
 from gcs.metrics import RunRecord
-from gcs.scenario import Scenario, load_priorities
+from gcs.scenario import Scenario, law_config, load_priorities
 from sim_vehicle_stub.clock import SimClock
 
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
@@ -68,8 +70,6 @@ from sim_vehicle_stub.clock import SimClock
 FLIGHT_TELEMETRY = (*TELEMETRY_MESSAGES, (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0))
 LOCAL_FRESH_S = 0.5  # LOCAL_POSITION_NED older than this (sim s) is not used
 LOCAL_AGREE_M = 1.0  # local+home must agree with GLOBAL_POSITION_INT within this
-LANDED_HEIGHT_M = 0.05  # above the target: counts as touched down
-LANDED_VZ_MPS = 0.15
 
 
 class FlightError(RuntimeError):
@@ -87,8 +87,9 @@ class Phase(StrEnum):
     CLIMBING = "climbing"  # armed, being placed on its start point
     READY = "ready"  # hovering on its start, waiting for the others
     FLYING = "flying"
-    ARRIVED = "arrived"  # inside the arrival radius, descending / holding
-    LANDED = "landed"
+    ARRIVED = "arrived"  # inside the arrival radius, holding there
+    LANDING = "landing"  # told to land (the autopilot's own landing), not yet disarmed
+    LANDED = "landed"  # disarmed on the ground
     LOST = "lost"
     FENCED = "fenced"  # left the geofence: taken out of the flight
     STOPPED = "stopped"  # operator stop: told to hold / land
@@ -101,29 +102,58 @@ class FlightOptions:
     rate_hz: float = 20.0
     heartbeat_timeout_s: float = 3.0  # sim s without HEARTBEAT (and 1 s silent) -> LOST
     discovery_timeout_s: float = 30.0  # sim seconds for every vehicle's first HEARTBEAT
-    bringup_timeout_s: float = 120.0  # sim seconds for arm + climb (ArduPilot's EKF is slow)
+    #: sim seconds from a vehicle's arming to hovering on its start point; the boot wait
+    #: before arming (``arm_wait_s``) is not part of it
+    bringup_timeout_s: float = 90.0
     flight_timeout_s: float | None = None  # None: 3 x slowest planned flight + 30 s (as gcs.sim)
     at_target: str = "land"  # "land" | "hold"
     on_stop: str = "land"  # after hold on Ctrl-C/SIGTERM: "land" | "hold"
     fence_action: str = "hold"  # vehicle outside the geofence: "hold" | "rtl"
     fence_gain: float = 1.0  # 1/s: allowed speed toward a fence wall per metre left
-    settle_tolerance_m: float = 0.01  # on the start point within this before t = 0
-    settle_speed_mps: float = 0.01
+    #: on the start point within this (m, m/s) before t = 0; None: from the scenario's scale
+    #: (5 % of the safe distance, 5 % of the fastest cruise), never below what a real
+    #: vehicle's estimate noise allows (2 cm, 5 cm/s)
+    settle_tolerance_m: float | None = None
+    settle_speed_mps: float | None = None
     climb_gain: float = 1.2  # 1/s: P gain placing a vehicle on its start point
-    climb_speed_mps: float = 0.5
+    climb_speed_mps: float | None = None  # None: 80 % of the law's vertical speed limit
+    #: a vehicle being placed that ends up this much farther from its start than it has been
+    #: is held and the flight refused (None: the scenario's safe distance, at least 2 m)
+    runaway_m: float | None = None
+    altitude_ref: str = "ground"  # "ground": heights above each vehicle's home; "amsl"
+    altitude_tolerance_m: float = 5.0  # home AMSL this far from the origin's: say so
     command_timeout_wall_s: float = 0.5  # per attempt; link latency does not scale with speedup
     command_retries: int = 6
     command_rounds: int = 3  # whole transactions tried before a sequence step fails
     arm_wait_s: float = 90.0  # sim seconds an autopilot may keep refusing to arm while booting
+    hold_before_land_s: float = 2.0  # on a stop: hold this long (sim s) before landing
+    disarm_wait_s: float = 90.0  # at the end: sim seconds for every vehicle to disarm
+    read_limits: bool = True  # read each vehicle's acceleration/speed limits at bring-up
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
             raise ValueError("rate_hz must be > 0")
+        for name in (
+            "heartbeat_timeout_s",
+            "discovery_timeout_s",
+            "bringup_timeout_s",
+            "arm_wait_s",
+            "disarm_wait_s",
+            "altitude_tolerance_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        for name in ("settle_tolerance_m", "settle_speed_mps", "climb_speed_mps", "runaway_m"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
         for name, allowed in (
             ("at_target", ("land", "hold")),
             ("on_stop", ("land", "hold")),
             ("fence_action", ("hold", "rtl")),
+            ("altitude_ref", ("ground", "amsl")),
         ):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}")
@@ -142,11 +172,7 @@ class FlightResult:
     stopped: bool  # an operator stop ended the flight
     timed_out: bool
     messages: list[str] = field(default_factory=list)  # loud events, in order
-
-
-def law_config_for(scenario: Scenario, base: LawConfig | None = None) -> LawConfig:
-    """The law constants of a scenario: defaults plus its ``[law]`` table."""
-    return (base or LawConfig()).with_overrides(scenario.extra.get("law"))
+    end_states: list[dict[str, Any]] = field(default_factory=list)  # per vehicle, at the end
 
 
 def split_global_sysid(sysid: int) -> tuple[int, int]:
@@ -202,7 +228,7 @@ class SwarmFlight:
         self.link_by_id = {ln.link_id: ln for ln in self.links}
         self.clock = clock
         self.options = options or FlightOptions()
-        self.law = law or law_config_for(scenario)
+        self.law = law or law_config(scenario)
         # the priority file the scenario named (set by load_scenario), for SIGHUP reloads
         stored = priorities_path or scenario.extra.get("priorities_path")
         self.priorities_path = Path(stored) if stored else None
@@ -210,12 +236,21 @@ class SwarmFlight:
         self._say = say
         self.specs = list(scenario.vehicles)
         self.n = len(self.specs)
+        self._law_given = law is not None
         self.controller = FlockController(method, self.specs, scenario.ranks, self.law)
         self.registry = VehicleRegistry(
             scenario.origin,
             capacity=max(64, self.n),
             heartbeat_timeout_s=self.options.heartbeat_timeout_s,
+            altitude_ref=self.options.altitude_ref,
         )
+        opt = self.options
+        cruise = max(s.cruise_speed_mps for s in self.specs)
+        self.settle_tolerance_m = opt.settle_tolerance_m or max(
+            0.02, 0.05 * scenario.safe_distance_m
+        )
+        self.settle_speed_mps = opt.settle_speed_mps or max(0.05, 0.05 * cruise)
+        self.runaway_m = opt.runaway_m or max(2.0, scenario.safe_distance_m)
         # commands are timed in wall seconds: link latency does not scale with the speedup
         self.driver = MachineDriver(time.monotonic)
         self._command_locks: dict[VehicleKey, asyncio.Lock] = defaultdict(asyncio.Lock)
@@ -264,6 +299,13 @@ class SwarmFlight:
         self._v_last = np.zeros((self.n, 3))
         self._local_disagree = np.zeros(self.n, dtype=bool)
         self._ground_z: dict[int, float] = {}
+        self._climb_since: dict[int, float] = {}  # vehicle -> clock time it was armed
+        self._closest = np.full(self.n, np.inf)  # nearest it has come to its start (placing)
+        self._armed_by_us: set[int] = set()
+        self._limits: dict[int, dict[str, float]] = {}  # what each vehicle's parameters allow
+        self._aborted = False  # bring-up failed: every armed vehicle lands
+        self._runaway: str | None = None  # why placing a vehicle was given up
+        self.end_states: list[dict[str, Any]] = []
 
     # ------------------------------------------------------------------ operator controls
     def request_stop(self) -> None:
@@ -353,10 +395,19 @@ class SwarmFlight:
         try:
             await self._discover()
             ticker = asyncio.create_task(self._tick_loop(), name="swarm-ticks")
-            await self._bring_up_all()
-            if not self._stop_requested:
-                self._begin_flight()
-                await self._wait_flight_end()
+            try:
+                await self._bring_up_all()
+                if not self._stop_requested:
+                    self._apply_vehicle_limits()
+                    self._begin_flight()
+                    await self._wait_flight_end()
+            except Exception as exc:
+                # no exit path leaves a vehicle flying on: hold, land, wait for the disarm
+                self._aborted = True
+                where = "flight" if self._flying else "bring-up"
+                self._note(f"{where} failed: {exc}; every armed vehicle holds, then lands")
+                await self._finish()
+                raise
             await self._finish()
         finally:
             self._stop.set()
@@ -484,10 +535,10 @@ class SwarmFlight:
         if self.view is not None:
             self.view.message("bringing vehicles up")
         tasks = [asyncio.create_task(self._bring_up(i)) for i in range(self.n)]
-        deadline = self.clock.now() + self.options.bringup_timeout_s
+        budget = self.options.bringup_timeout_s
         try:
             pending = set(tasks)
-            while not self._stop_requested and self.clock.now() < deadline:
+            while not self._stop_requested:
                 if pending:
                     done, pending = await asyncio.wait(
                         pending, timeout=0.05, return_when=asyncio.FIRST_EXCEPTION
@@ -500,18 +551,31 @@ class SwarmFlight:
                     break
                 else:
                     await asyncio.sleep(0.02)
-            if self._stop_requested:
-                return
-            not_ready = [i for i in range(self.n) if self.phase[i] is not Phase.READY]
-            if not_ready:
-                names = ", ".join(str(self.specs[i].sysid) for i in not_ready[:8])
-                raise FlightError(
-                    f"vehicle(s) {names} not on their start point within "
-                    f"{self.options.bringup_timeout_s:g} s (bring-up timed out)"
-                )
+                if self._runaway is not None:
+                    raise FlightError(self._runaway + "; bring-up refused")
+                # each vehicle's budget starts once it is armed (the EKF boot is not in it)
+                now = self.clock.now()
+                late = [
+                    i
+                    for i, t0 in self._climb_since.items()
+                    if self.phase[i] is Phase.CLIMBING and now - t0 > budget
+                ]
+                if late:
+                    names = ", ".join(self._placing_report(i) for i in late[:8])
+                    raise FlightError(
+                        f"vehicle(s) {names} not on their start point within {budget:g} s "
+                        "of arming (bring-up timed out)"
+                    )
         finally:
             for t in tasks:
                 t.cancel()
+
+    def _placing_report(self, i: int) -> str:
+        """'3 (2.41 m from its start, 0.31 m/s)': why a vehicle is not READY."""
+        p, v = self._position(i), self._velocity(i)
+        err = float(np.linalg.norm(p - self.start[i]))
+        speed = float(np.linalg.norm(v))
+        return f"{self.specs[i].sysid} ({err:.2f} m from its start, {speed:.2f} m/s)"
 
     def _vehicle_status(self, i: int) -> VehicleStatus:
         """What the link layer's sequence machines look at, from live telemetry."""
@@ -564,14 +628,60 @@ class SwarmFlight:
         while not (self.registry.has_position(veh) and math.isfinite(self.registry.battery(veh))):
             await self.clock.sleep(0.05)
 
+    async def _read_limits(self, i: int) -> None:
+        """The airframe limits vehicle ``i``'s autopilot enforces (its own parameters)."""
+        flavour = self._flavour(i)
+        names = limit_param_names(flavour)
+        if not names or not self.options.read_limits:
+            return
+        link, key = self._link_of(i)
+        read = ParamRead(names, key[1], timeout_s=self.options.command_timeout_wall_s)
+        await self.driver.run(link, key, read)
+        self._limits[i] = limits_from_params(flavour, read.values)
+        if read.missing:
+            self._note(
+                f"vehicle {self.specs[i].sysid}: no answer for parameter(s) "
+                f"{', '.join(read.missing)}; the law keeps a stock quad's limits for them"
+            )
+
+    def _check_altitude_frame(self, i: int) -> None:
+        """Say so when a vehicle's home AMSL altitude and the origin's disagree, and refuse a
+        start no climb within the law's ceiling can reach."""
+        veh = self.registry.vehicles[self.rows[i]]
+        offset = self.registry.home_offset_m(veh)
+        sysid = self.specs[i].sysid
+        if offset is not None and abs(offset) > self.options.altitude_tolerance_m:
+            assert veh.home_lat_lon_alt is not None
+            ref = self.options.altitude_ref
+            rule = (
+                "heights are flown above each vehicle's own home (--altitude-ref ground)"
+                if ref == "ground"
+                else "heights are AMSL minus the origin's altitude (--altitude-ref amsl)"
+            )
+            self._note(
+                f"vehicle {sysid}: home is {offset:+.1f} m from the scenario origin's altitude "
+                f"({veh.home_lat_lon_alt[2]:.1f} vs {self.scenario.origin.alt_m:.1f} m AMSL); "
+                + rule
+            )
+        climb = float(self.start[i, 2] - self._ground_z[i])
+        if climb > self.law.alt_max or self.start[i, 2] > self.law.alt_max:
+            raise FlightError(
+                f"vehicle {sysid}: its start is {climb:.1f} m above its ground, over the "
+                f"law's ceiling alt_max = {self.law.alt_max:g} m (check --altitude-ref and the "
+                "scenario's origin altitude)"
+            )
+
     async def _bring_up(self, i: int) -> None:
         await self._request_telemetry(i)
+        await self._read_limits(i)
         await self._wait_state(i)
         veh = self.registry.vehicles[self.rows[i]]
         home = self.registry.home_enu(veh)
         self._ground_z[i] = float(home[2]) if home is not None else float(self._position(i)[2])
+        self._check_altitude_frame(i)
         flavour = self._flavour(i)
         climb = float(self.start[i, 2] - self._ground_z[i])
+        self._armed_by_us.add(i)
         if flavour is Flavour.PX4:
             # setpoints stream (zero velocity) before OFFBOARD; the loop then does the climb
             self._hold_start[i] = True
@@ -580,7 +690,7 @@ class SwarmFlight:
             self._hold_start[i] = False
         elif flavour is Flavour.ARDUPILOT:
             p = self._position(i)
-            if self.start[i, 2] - p[2] > self.options.settle_tolerance_m:
+            if self.start[i, 2] - p[2] > self.settle_tolerance_m:
                 await self._run_sequence(i, start_sequence(flavour, climb, self.options.arm_wait_s))
             else:  # already airborne at the start height: GUIDED and armed is enough
                 await self._run_sequence(
@@ -592,6 +702,7 @@ class SwarmFlight:
                 "no start sequence known"
             )
         # from here the tick loop places the vehicle on its start point and marks it READY
+        self._climb_since[i] = self.clock.now()
         self.phase[i] = Phase.CLIMBING
 
     def _position(self, i: int) -> NDArray[np.float64]:
@@ -713,15 +824,26 @@ class SwarmFlight:
             )
 
     def _tick_bringup(self, p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
-        """Before t = 0: stream hold setpoints; place climbing vehicles on their start point."""
+        """Before t = 0: stream hold setpoints; place climbing vehicles on their start point.
+
+        Placing is bounded: the aim point lies under the law's ceiling, the setpoint is
+        clamped to the geofence and the climb speed, and a vehicle that ends up farther from
+        its start than it has been by ``runaway_m`` is held and the flight refused."""
+        if self._stopping:
+            self.v_sp[self._stopping] = 0.0
+            self.send_mask[self._stopping] = True
+            return
         opt = self.options
         err = np.linalg.norm(p - self.start, axis=1)
-        settled = (err < opt.settle_tolerance_m) & (
-            np.linalg.norm(v, axis=1) < opt.settle_speed_mps
+        settled = (err < self.settle_tolerance_m) & (
+            np.linalg.norm(v, axis=1) < self.settle_speed_mps
         )
         for i in np.flatnonzero(settled):
             if self.phase[i] is Phase.CLIMBING:
                 self.phase[i] = Phase.READY
+        climb_speed = opt.climb_speed_mps or 0.8 * self.law.vz_max
+        aim = self.start.copy()
+        aim[:, 2] = np.minimum(aim[:, 2], self.law.alt_max)
         for i in range(self.n):
             if self.keys[i] is None or self.status[i] == Status.LOST:
                 continue
@@ -730,13 +852,31 @@ class SwarmFlight:
                 self.v_sp[i] = 0.0
                 self.send_mask[i] = True
             elif ph in (Phase.CLIMBING, Phase.READY) and np.isfinite(p[i]).all():
-                err = self.start[i] - p[i]
-                cmd = err * opt.climb_gain
+                if self._ran_away(i, float(err[i])):
+                    continue
+                cmd = (aim[i] - p[i]) * opt.climb_gain
                 speed = float(np.linalg.norm(cmd))
-                if speed > opt.climb_speed_mps:
-                    cmd *= opt.climb_speed_mps / speed
+                if speed > climb_speed:
+                    cmd *= climb_speed / speed
                 self.v_sp[i] = cmd
                 self.send_mask[i] = True
+        self.v_sp[:] = self._clamp_to_fence(p, self.v_sp)
+
+    def _ran_away(self, i: int, err: float) -> bool:
+        """A vehicle moving away from where it is being sent is held, loudly, and the
+        bring-up fails (whatever the cause: a wrong frame, a bad estimate, a mode change)."""
+        self._closest[i] = min(self._closest[i], err)
+        if err - self._closest[i] <= self.runaway_m or self.status[i] != Status.ACTIVE:
+            return False
+        self.status[i] = Status.FAILSAFE
+        self.phase[i] = Phase.STOPPED
+        self._note(
+            f"vehicle {self.specs[i].sysid} is moving away from its start point ({err:.1f} m "
+            f"off, it had come within {self._closest[i]:.1f} m); holding it"
+        )
+        self._spawn(self._hold(i))
+        self._runaway = f"vehicle {self.specs[i].sysid} moved away from its start point"
+        return True
 
     def _tick_flight(
         self,
@@ -750,23 +890,18 @@ class SwarmFlight:
     ) -> None:
         t = now - self._t_start
         ctrl = self.controller
-        # touchdown of arrived vehicles: out of the flight, told to land
+        # arrived vehicles leave the flight: the autopilot's own landing (gentle touchdown,
+        # auto-disarm) or hold; they are obstacles from here
         arrived = ctrl.arrived
-        near_ground = (p[:, 2] - self.target[:, 2] <= LANDED_HEIGHT_M) & (
-            np.abs(v[:, 2]) < LANDED_VZ_MPS
-        )
-        on_ground = (landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND) | near_ground
         for i in np.flatnonzero(arrived & (self.status == Status.ACTIVE)):
+            self.status[i] = Status.LANDED
             if self.options.at_target == "hold":
-                self.status[i] = Status.LANDED
                 self.phase[i] = Phase.ARRIVED
                 self._spawn(self._hold(i))
-            elif on_ground[i]:
-                self.status[i] = Status.LANDED
-                self.phase[i] = Phase.LANDED
-                self._spawn(self._land(i))
             else:
-                self.phase[i] = Phase.ARRIVED
+                self.phase[i] = Phase.LANDING
+                self._spawn(self._land(i))
+        self._mark_touchdowns(armed)
         for i in np.flatnonzero(~arrived & ~armed & (self.status == Status.ACTIVE)):
             self.status[i] = Status.LANDED
             self.phase[i] = Phase.LANDED
@@ -888,30 +1023,114 @@ class SwarmFlight:
             self._flight_cpu_s = time.process_time() - self._flight_cpu0
             self._flight_ticks = len(self._tick_ms) - self._flight_tick0
             self._flight_late = self.late_ticks - self._flight_late0
-        if self._stop_requested or self._timed_out:
-            self._note(
-                "stopping: every vehicle told to hold"
-                + (", then land" if self.options.on_stop == "land" else "")
-            )
+        if self._stop_requested or self._timed_out or self._aborted:
+            land = self._aborted or self.options.on_stop == "land"
+            snap = self.registry.snapshot(self.clock.now())
             targets = [
                 i
                 for i in range(self.n)
                 if self.keys[i] is not None
-                and self.status[i] not in (Status.LOST,)
-                and self.phase[i] is not Phase.LANDED
+                and self.status[i] != Status.LOST
+                and self.phase[i] not in (Phase.LANDING, Phase.LANDED)
+                and (bool(snap.armed[self.rows[i]]) or i in self._armed_by_us)
             ]
+            if targets:
+                self._note(
+                    f"stopping: vehicle(s) {', '.join(str(self.specs[i].sysid) for i in targets)}"
+                    " told to hold" + (", then land" if land else "")
+                )
             for i in targets:
                 if self.status[i] == Status.ACTIVE:
                     self.status[i] = Status.LANDED
             # the tick loop streams zero velocity to these while the mode changes go out
             self._stopping = targets
             await asyncio.gather(*(self._hold(i) for i in targets), return_exceptions=True)
-            if self.options.on_stop == "land":
+            if land and targets:
+                await self.clock.sleep(self.options.hold_before_land_s)
                 await asyncio.gather(*(self._land(i) for i in targets), return_exceptions=True)
             for i in targets:
-                self.phase[i] = Phase.STOPPED
+                self.phase[i] = Phase.LANDING if land else Phase.STOPPED
         if self._background:
             await asyncio.wait(list(self._background), timeout=self.clock.wall_of(10.0) + 5.0)
+        await self._wait_disarmed()
+        self._record_end_states()
+
+    def _mark_touchdowns(self, armed: NDArray[np.bool_]) -> None:
+        """A landing vehicle is LANDED once its autopilot disarmed it (landed and idle)."""
+        for i in range(self.n):
+            if self.phase[i] is Phase.LANDING and not armed[i]:
+                self.phase[i] = Phase.LANDED
+
+    async def _wait_disarmed(self) -> None:
+        """Bounded wait until every vehicle told to land has disarmed (autopilots disarm a few
+        seconds after touchdown); whoever does not is named."""
+        deadline = self.clock.now() + self.options.disarm_wait_s
+        while True:
+            snap = self.registry.snapshot(self.clock.now())
+            armed = snap.armed[self.rows]
+            self._mark_touchdowns(armed)
+            waiting = [
+                i
+                for i in range(self.n)
+                if self.phase[i] is Phase.LANDING and self.status[i] != Status.LOST
+            ]
+            if not waiting:
+                return
+            if self.clock.now() > deadline:
+                self._note(
+                    f"vehicle(s) {', '.join(str(self.specs[i].sysid) for i in waiting)} still "
+                    f"armed {self.options.disarm_wait_s:g} s after being told to land"
+                )
+                return
+            await self.clock.sleep(0.2)
+
+    def _record_end_states(self) -> None:
+        """Each vehicle's mode, armed state and position as the flight leaves it."""
+        snap = self.registry.snapshot(self.clock.now())
+        self.end_states = []
+        for i, spec in enumerate(self.specs):
+            key = self.keys[i]
+            veh = self.registry.by_key.get(key) if key is not None else None
+            row = self.rows[i]
+            p = snap.p[row] if veh is not None else np.full(3, np.nan)
+            state = {
+                "sysid": int(spec.sysid),
+                "mode": veh.mode if veh is not None else None,
+                "armed": bool(snap.armed[row]) if veh is not None else None,
+                "position_m": [round(float(x), 3) for x in p] if np.isfinite(p).all() else None,
+                "phase": self.phase[i].value,
+                "lost": bool(self.status[i] == Status.LOST),
+            }
+            self.end_states.append(state)
+            where = state["position_m"] if state["position_m"] is not None else "unknown"
+            self._say(
+                f"end: vehicle {spec.sysid} {state['phase']}, mode {state['mode']}, "
+                f"{'ARMED' if state['armed'] else 'disarmed'}, at {where}"
+            )
+
+    def _apply_vehicle_limits(self) -> None:
+        """Cap the law to the tightest airframe limits the vehicles reported (before t = 0)."""
+        if not self._limits:
+            return
+        tight = VehicleLimits()
+        for values in self._limits.values():
+            tight = tight.tightest(VehicleLimits(**{**asdict(VehicleLimits()), **values}))
+        capped = self.law.within(tight)
+        if capped == self.law:
+            return
+        changed = {
+            k: (getattr(self.law, k), getattr(capped, k))
+            for k in ("a_max", "brake_accel", "vz_max", "landing_speed")
+            if getattr(self.law, k) != getattr(capped, k)
+        }
+        self._note(
+            "law capped to the vehicles' own limits: "
+            + ", ".join(f"{k} {a:g} -> {b:g}" for k, (a, b) in changed.items())
+        )
+        self.law = capped
+        ranks = self.controller.rank
+        self.controller = FlockController(self.method, self.specs, self.scenario.ranks, capped)
+        self.controller.rank = ranks  # as reloaded in flight, if it was
 
     # ------------------------------------------------------------------ priorities
     def _reload_priorities(self) -> None:
@@ -1021,6 +1240,7 @@ class SwarmFlight:
                 "fenced": list(self._fenced_ever),
                 "stopped": self._stop_requested,
                 "timed_out": self._timed_out,
+                "end_states": list(self.end_states),
                 "link_stats": link_stats,
                 "options": asdict(self.options),
             },
@@ -1035,4 +1255,5 @@ class SwarmFlight:
             stopped=self._stop_requested,
             timed_out=self._timed_out,
             messages=list(self.messages),
+            end_states=list(self.end_states),
         )

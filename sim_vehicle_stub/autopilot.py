@@ -58,6 +58,7 @@ AC_LAND, AC_POSHOLD, AC_BRAKE = 9, 16, 17
 STATUSTEXT_LEN = 50
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
+HOME_SHARE_OF_BOOT = 0.5  # share of the boot time after which home is set
 LANDED_SPEED_MPS = 0.15
 BRAKE_DECEL_MPS2 = 1.4  # ArduCopter GUIDED timeout / BRAKE: ~1.5 s to stop from 2 m/s
 
@@ -117,6 +118,9 @@ class Autopilot:
         self.params.set(self.sysid_param, sysid)
         self.boot_s = now
         self.ready_at_s = now + boot_time_s
+        # home is set once the GPS has a fix, well before the EKF lets the vehicle arm
+        # (ArduCopter SITL: home ~20 s, arming ~40 s after boot)
+        self.home_at_s = now + HOME_SHARE_OF_BOOT * boot_time_s
         self.armed = False
         self.armed_at_s = 0.0
         self.has_taken_off = False
@@ -139,6 +143,11 @@ class Autopilot:
         self.unsupported_commands: dict[int, int] = {}
 
     # ------------------------------------------------------------------ state queries
+
+    @property
+    def home_set(self) -> bool:
+        """The autopilot has a home position (HOME_POSITION is sent from then on)."""
+        return self._now >= self.home_at_s
 
     @property
     def ready(self) -> bool:
@@ -420,7 +429,7 @@ class Autopilot:
     def _request_message(
         self, msg_id: int, command: int, now: float, src: tuple[int, int]
     ) -> list[Message]:
-        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not self.ready:
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not self.home_set:
             return [self.ack(command, TEMP_REJECTED, src)]
         reply = build_message(self, msg_id, now)
         if reply is None:

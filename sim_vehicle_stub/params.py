@@ -43,6 +43,7 @@ PX4_PARAMS: tuple[ParamDef, ...] = (
     _i("NAV_DLL_ACT", 0),  # GCS data-link loss action: 0 disabled, 1 Hold, 2 Return, 3 Land
     _f("COM_DL_LOSS_T", 10.0),  # s without GCS heartbeat before the data-link loss action
     _f("MPC_XY_VEL_MAX", 12.0),
+    _f("MPC_ACC_HOR", 3.0),  # m/s^2, horizontal acceleration in velocity control
     _f("MPC_XY_CRUISE", 5.0),
     _f("MPC_Z_VEL_MAX_UP", 3.0),
     _f("MPC_Z_VEL_MAX_DN", 1.5),
@@ -64,6 +65,7 @@ ARDUPILOT_PARAMS: tuple[ParamDef, ...] = (
     _i("MAV_GCS_SYSID", 255),
     _f("GUID_TIMEOUT", 3.0),  # s a guided velocity setpoint is held before braking
     _f("WPNAV_SPEED", 1000.0),  # cm/s
+    _f("WPNAV_ACCEL", 250.0),  # cm/s^2, horizontal acceleration (GUIDED velocity too)
     _f("WPNAV_SPEED_UP", 250.0),  # cm/s
     _f("WPNAV_SPEED_DN", 150.0),  # cm/s
     _f("WPNAV_RADIUS", 200.0),  # cm, waypoint acceptance radius

@@ -343,7 +343,7 @@ def _vfr_hud(ap: Autopilot, now: float) -> Any:
 
 
 def _home_position(ap: Autopilot, now: float) -> Any | None:
-    if not ap.ready:
+    if not ap.home_set:
         return None
     lat, lon, alt = ap.world.home_geodetic[ap.index]
     return M.MAVLink_home_position_message(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
@@ -24,6 +25,23 @@ def gpi(enu: tuple[float, float, float], vel_enu=(0.0, 0.0, 0.0)) -> mavlink.MAV
         round(vn * 100),
         round(ve * 100),
         round(-vu * 100),
+        0,
+    )
+
+
+def home_at(enu: tuple[float, float, float], amsl_offset_m: float = 0.0) -> mavlink.MAVLink_message:
+    """HOME_POSITION at a shared-frame point, its AMSL altitude ``amsl_offset_m`` off."""
+    lat, lon, alt = ORIGIN.to_geodetic(np.array(enu))
+    return mavlink.MAVLink_home_position_message(
+        round(float(lat) * 1e7),
+        round(float(lon) * 1e7),
+        round((float(alt) + amsl_offset_m) * 1000),
+        0,
+        0,
+        0,
+        [1, 0, 0, 0],
+        0,
+        0,
         0,
     )
 
@@ -57,6 +75,8 @@ def test_position_comes_from_global_position_in_the_shared_frame() -> None:
     a, b = VehicleSide(sysid=1), VehicleSide(sysid=2)
     for v in (a, b):
         reg.handle(0, v.recv(heartbeat()), 0.0)
+    reg.handle(0, a.recv(home_at((10.0, -20.0, 0.0))), 0.0)
+    reg.handle(0, b.recv(home_at((-3.0, 4.0, 0.0))), 0.0)
     # each vehicle's LOCAL_POSITION_NED is relative to its own home: (0, 0, 0) for both
     for v in (a, b):
         reg.handle(0, v.recv(mavlink.MAVLink_local_position_ned_message(0, 0, 0, 0, 0, 0, 0)), 0.1)
@@ -69,6 +89,42 @@ def test_position_comes_from_global_position_in_the_shared_frame() -> None:
     # the snapshot is a copy: later telemetry does not change it
     reg.handle(0, a.recv(gpi((50.0, 0.0, 5.0))), 0.4)
     assert abs(snap.p[0, 0] - 10.0) < 0.02
+
+
+def test_a_zero_fix_or_an_unknown_home_is_no_position() -> None:
+    """Before the GPS fix ArduPilot sends GLOBAL_POSITION_INT with lat = lon = alt = 0;
+    taken as a position it put the ground 488 m down. Heights above home need the home."""
+    reg = VehicleRegistry(ORIGIN)
+    a = VehicleSide(sysid=1)
+    reg.handle(0, a.recv(heartbeat()), 0.0)
+    veh = reg.vehicles[0]
+    zero = mavlink.MAVLink_global_position_int_message(1000, 0, 0, 0, 0, 0, 0, 0, 0)
+    reg.handle(0, a.recv(zero), 0.1)
+    assert not reg.has_position(veh) and veh.no_fix_positions == 1
+    reg.handle(0, a.recv(gpi((1.0, 2.0, 0.1))), 0.2)
+    assert not reg.has_position(veh)  # a fix, but no home yet
+    assert np.isnan(reg.snapshot(0.2).p).all()
+    reg.handle(0, a.recv(home_at((1.0, 2.0, 0.0))), 0.3)
+    assert reg.has_position(veh)
+    np.testing.assert_allclose(reg.position(veh), [1.0, 2.0, 0.1], atol=0.02)
+
+
+def test_heights_are_above_home_unless_amsl_is_asked() -> None:
+    """A home 30 m above the origin's altitude (real GPS is off by that much): ground-relative
+    heights stay right, AMSL heights carry the offset and the registry says how large it is."""
+    for ref, z in (("ground", 5.0), ("amsl", 35.0)):
+        reg = VehicleRegistry(ORIGIN, altitude_ref=ref)
+        a = VehicleSide(sysid=1)
+        reg.handle(0, a.recv(heartbeat()), 0.0)
+        reg.handle(0, a.recv(home_at((0.0, 0.0, 0.0), amsl_offset_m=30.0)), 0.0)
+        msg = gpi((4.0, 3.0, 35.0))
+        msg.relative_alt = 5000  # 5 m above its home
+        reg.handle(0, a.recv(msg), 0.1)
+        veh = reg.vehicles[0]
+        np.testing.assert_allclose(reg.position(veh), [4.0, 3.0, z], atol=0.02)
+        np.testing.assert_allclose(reg.snapshot(0.1).p[0], [4.0, 3.0, z], atol=0.02)
+        assert reg.home_offset_m(veh) == pytest.approx(30.0, abs=0.01)
+        assert reg.home_enu(veh)[2] == pytest.approx(0.0 if ref == "ground" else 30.0, abs=0.01)
 
 
 def test_modes_armed_battery_landed_home_and_statustext() -> None:

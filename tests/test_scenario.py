@@ -334,6 +334,8 @@ def test_real_console_script_exit_2(paper_copy: Path) -> None:
         ('k1 = "fast"', "law.k1", "must be a number"),
         ("v_max = nan", "law.v_max", "must be a finite number"),
         ("r_hard = 5.0", "law.r_hard", "r_hard <= r_avoid"),
+        ("v_max = 0", "law.v_max", "v_max must be > 0"),
+        ("a_max = -1", "law.a_max", "a_max must be > 0"),
         ("r_close = 1.0\nr_far = 0.8", "law", "r_close <= r_far"),  # fine alone, not together
     ],
 )
@@ -363,3 +365,28 @@ def test_save_scenario_keeps_routes_geofence_and_law(tmp_path: Path) -> None:
     # and the comparison is not vacuous: a changed battery is noticed
     edit(tmp_path / "out" / "scenario.toml", "battery_pct = 90.0", "battery_pct = 91.0")
     assert not scenarios_equal(original, load_scenario(tmp_path / "out"))
+
+
+def test_law_scales_with_the_scenario_and_overrides_are_one_set(paper_copy: Path) -> None:
+    """A x10 arena gets x10 distances and speeds; an override set that is only valid as a
+    whole (r_close above the default r_far, with r_far raised too) is accepted."""
+    from gcs.control.config import LawConfig
+    from gcs.scenario import law_config, load_scenario
+
+    scn = paper_copy / "scenario.toml"
+    edit(scn, "safe_distance_m = 0.5", "safe_distance_m = 5.0")
+    text = scn.read_text()
+    for line in [ln for ln in text.splitlines() if ln.startswith("cruise_speed_mps")]:
+        value = float(line.split("=")[1].split("#")[0])
+        text = text.replace(line, f"cruise_speed_mps = {value * 10:.6f}")
+    scn.write_text(text)
+    base = LawConfig()
+    cfg = law_config(load_scenario(paper_copy))
+    assert cfg.r_avoid == pytest.approx(10 * base.r_avoid)
+    assert cfg.arrival_radius == pytest.approx(10 * base.arrival_radius)
+    assert cfg.v_max == pytest.approx(10 * base.v_max, rel=1e-3)
+    # accelerations would scale x10 too, but no stock quad brakes at 5 m/s^2
+    assert cfg.brake_accel < 2.5 and cfg.a_max <= 2.5
+    edit(scn, "[separation]", "[law]\nr_close = 6.0\nr_far = 14.0\n\n[separation]")
+    cfg = law_config(load_scenario(paper_copy))
+    assert (cfg.r_close, cfg.r_far) == (6.0, 14.0)

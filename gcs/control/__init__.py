@@ -4,7 +4,7 @@ Public entry points: ``LawConfig`` (every constant), ``FlockController`` (the st
 offline simulator and the live swarm both call), ``Command`` and ``Status``.
 """
 
-from gcs.control.config import LawConfig
+from gcs.control.config import LawConfig, VehicleLimits
 from gcs.control.controller import METHODS, Command, FlockController, Status
 
-__all__ = ["METHODS", "Command", "FlockController", "LawConfig", "Status"]
+__all__ = ["METHODS", "Command", "FlockController", "LawConfig", "Status", "VehicleLimits"]

@@ -12,6 +12,41 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+#: The arena the defaults are tuned for (the paper's): its safe distance and fastest cruise.
+REFERENCE_SAFE_DISTANCE_M = 0.5
+REFERENCE_CRUISE_MPS = 0.318371
+#: Shares of the airframe's acceleration the law may use: the autopilot's velocity loop
+#: lags the setpoint, so the law plans with headroom (braking with the most).
+ACCEL_SHARE = 0.8
+BRAKE_SHARE = 0.5
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """What a multicopter's autopilot lets a velocity setpoint do (SI units).
+
+    Defaults are a stock quad's: ArduCopter's WPNAV_ACCEL 250 cm/s^2, WPNAV_SPEED_UP 250 and
+    WPNAV_SPEED_DN 150 cm/s, LAND_SPEED 50 cm/s (PX4's MPC_ACC_HOR 3 m/s^2, MPC_Z_VEL_MAX_DN
+    1.5 m/s are no tighter). ``gcs.link`` reads the real ones from each vehicle at bring-up.
+    """
+
+    accel_mps2: float = 2.5
+    speed_up_mps: float = 2.5
+    speed_down_mps: float = 1.5
+    land_speed_mps: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"VehicleLimits.{f.name} must be finite and > 0, got {val}")
+
+    def tightest(self, other: VehicleLimits) -> VehicleLimits:
+        """The limits both airframes meet (a swarm flies one law)."""
+        return VehicleLimits(
+            *(min(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+        )
+
 
 @dataclass(frozen=True)
 class LawConfig:
@@ -123,6 +158,12 @@ class LawConfig:
             val = getattr(self, f.name)
             if isinstance(val, float) and not math.isfinite(val):
                 raise ValueError(f"LawConfig.{f.name} must be finite, got {val}")
+        for name in _POSITIVE:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"LawConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in _NON_NEGATIVE:
+            if getattr(self, name) < 0:
+                raise ValueError(f"LawConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.r_hard <= self.r_avoid:
             raise ValueError("LawConfig: need 0 < r_hard <= r_avoid")
         if not 0 < self.r_close <= self.r_far:
@@ -134,15 +175,52 @@ class LawConfig:
         if self.arrival_radius <= 0 or self.return_tau <= 0:
             raise ValueError("LawConfig: arrival_radius and return_tau must be > 0")
 
+    def scaled(self, length: float, speed: float) -> LawConfig:
+        """The same law for an arena ``length`` times larger flown ``speed`` times faster.
+
+        Every constant keeps its meaning: distances scale with ``length``, speeds with
+        ``speed``, rates with ``speed / length``, accelerations with ``speed**2 / length``;
+        ratios and angles stay. ``scaled(1, 1)`` returns an equal config.
+        """
+        if not (length > 0 and speed > 0 and math.isfinite(length) and math.isfinite(speed)):
+            raise ValueError("scale factors must be finite and > 0")
+        if length == 1.0 and speed == 1.0:
+            return self
+        rate = speed / length
+        factor = {
+            **dict.fromkeys(_LENGTHS, length),
+            **dict.fromkeys(_SPEEDS, speed),
+            **dict.fromkeys(_ACCELS, speed * rate),
+            **dict.fromkeys(_RATES, rate),
+            "k2": rate * rate,
+            "return_tau": 1.0 / rate,
+            "fa_steep": 1.0 / length,
+            "k3": length * speed * speed,
+        }
+        return replace(self, **{k: getattr(self, k) * f for k, f in factor.items()})
+
+    def within(self, limits: VehicleLimits) -> LawConfig:
+        """Never ask more of the airframe than it gives: commanded acceleration, braking and
+        vertical speeds capped to (a share of) what the autopilot's own limits allow."""
+        return replace(
+            self,
+            a_max=min(self.a_max, ACCEL_SHARE * limits.accel_mps2),
+            brake_accel=min(self.brake_accel, BRAKE_SHARE * limits.accel_mps2),
+            vz_max=min(self.vz_max, limits.speed_up_mps, limits.speed_down_mps),
+            landing_speed=min(self.landing_speed, limits.land_speed_mps),
+        )
+
     @property
     def cutoff(self) -> float:
         """Largest interaction radius: the neighbour search must find every pair below it."""
         return max(self.r_far, self.r_avoid, self.r_hard)
 
-    def with_overrides(self, overrides: dict[str, Any] | None) -> LawConfig:
+    def with_overrides(self, overrides: dict[str, Any] | None, check: bool = True) -> LawConfig:
         """A copy with the given fields replaced (e.g. a scenario's ``[law]`` table).
 
-        Unknown names raise ``ValueError`` naming the field, so a typo is never ignored.
+        Unknown names or wrong types raise ``ValueError`` naming the field, so a typo is never
+        ignored. ``check=False`` checks names and types only, not the constraints between
+        constants (those hold for a whole set, not for one key on top of other defaults).
         """
         if not overrides:
             return self
@@ -165,4 +243,70 @@ class LawConfig:
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"law constant '{name}' must be a number, got {value!r}")
             clean[name] = type(default)(value)
-        return replace(self, **clean)
+        return replace(self, **clean) if check else self
+
+
+_LENGTHS = (
+    "r_close",
+    "r_far",
+    "r_avoid",
+    "classic_fade",
+    "r_hold",
+    "r_miss",
+    "fa_mid",
+    "arrival_radius",
+    "waypoint_radius",
+    "terminal_radius",
+    "level_eps",
+    "climb_margin",
+    "r_hard",
+    "alt_min",
+    "route_dip",
+    "target_clearance",
+    "verlet_skin",
+)
+_SPEEDS = ("v_max", "vz_max", "hard_gain", "landing_speed")
+_ACCELS = ("a_max", "brake_accel", "k3_classic")
+_RATES = ("k1", "cross_track_gain", "alt_gain", "fa_lambda")
+_POSITIVE = (
+    "v_max",
+    "vz_max",
+    "a_max",
+    "brake_accel",
+    "landing_speed",
+    "hard_gain",
+    "r_avoid",
+    "r_far",
+    "r_close",
+    "waypoint_radius",
+    "terminal_radius",
+    "verlet_skin",
+)
+_NON_NEGATIVE = (
+    "k1",
+    "k2",
+    "k3",
+    "k3_classic",
+    "a1",
+    "a2",
+    "a3",
+    "classic_fade",
+    "r_hold",
+    "r_miss",
+    "fa_lambda",
+    "fa_amp",
+    "fa_steep",
+    "fa_mid",
+    "fa_density",
+    "cross_track_gain",
+    "keep_right",
+    "vertical_ratio",
+    "level_eps",
+    "climb_margin",
+    "alt_min",
+    "route_dip",
+    "target_clearance",
+    "alt_gain",
+    "battery_bucket",
+    "head_on_deg",
+)

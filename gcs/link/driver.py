@@ -41,6 +41,7 @@ ROUTED_TYPES = frozenset(
         "MISSION_COUNT",
         "MISSION_ITEM",
         "MISSION_ITEM_INT",
+        "PARAM_VALUE",
     }
 )
 #: Wall seconds between polls of a machine that has no deadline.

@@ -5,8 +5,16 @@ larger than 255 work across several links. It is discovered by a HEARTBEAT from 
 (a MAV_TYPE that flies, not a GCS, companion computer, gimbal, ...).
 
 Position in the shared swarm frame comes from GLOBAL_POSITION_INT (DESIGN §3): each vehicle's
-LOCAL_POSITION_NED is relative to its own home, which differs between vehicles, so it is kept
-as reported, with HOME_POSITION beside it, for a user that places it through that home.
+LOCAL_POSITION_NED is relative to its own EKF origin, which differs between vehicles, so it is
+kept as reported, with HOME_POSITION beside it, for a user that places it through that home.
+
+Heights: with ``altitude_ref="ground"`` (the default) a vehicle's height is taken above its own
+home (GLOBAL_POSITION_INT.relative_alt), its home standing on the scenario's ground (z = 0):
+GPS/baro altitudes of real vehicles are off by metres to tens of metres from any surveyed
+origin altitude, while the height above home is what the autopilot itself flies by. With
+``"amsl"`` heights are AMSL altitude minus the origin's altitude (for homes on a roof, say).
+A vehicle has a position only after a real fix (an all-zero GLOBAL_POSITION_INT, sent before
+the GPS fix, is no position) and once its home is known.
 Handlers store the raw integers per message; conversion to ENU happens once per snapshot for
 all vehicles together (vectorised), so a message costs a few array stores.
 """
@@ -152,6 +160,7 @@ class Vehicle:
     system_status: int = 0
     mode: str = ""
     home_lat_lon_alt: tuple[float, float, float] | None = None
+    no_fix_positions: int = 0  # GLOBAL_POSITION_INT with lat = lon = 0 (before the GPS fix)
     local_ned: tuple[float, float, float] | None = None  # as reported; NOT the shared frame
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
     packets: int = 0
@@ -206,13 +215,23 @@ class Snapshot:
         return len(self.keys)
 
 
+ALTITUDE_REFS = ("ground", "amsl")
+
+
 class VehicleRegistry:
     """All vehicles seen on all links; ``handle`` updates it, ``snapshot`` reads it."""
 
     def __init__(
-        self, origin: Origin, capacity: int = 64, heartbeat_timeout_s: float = 3.0
+        self,
+        origin: Origin,
+        capacity: int = 64,
+        heartbeat_timeout_s: float = 3.0,
+        altitude_ref: str = "ground",
     ) -> None:
+        if altitude_ref not in ALTITUDE_REFS:
+            raise ValueError(f"altitude_ref must be one of {ALTITUDE_REFS}")
         self.origin = origin
+        self.altitude_ref = altitude_ref
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.vehicles: list[Vehicle] = []
         self.by_key: dict[VehicleKey, Vehicle] = {}
@@ -329,6 +348,9 @@ class VehicleRegistry:
         veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
 
     def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:
+        if m.lat == 0 and m.lon == 0:
+            veh.no_fix_positions += 1  # sent before the GPS fix: no position at all
+            return
         i = veh.index
         raw = self._raw_pos[i]
         raw[0] = m.lat * 1e-7
@@ -360,9 +382,24 @@ class VehicleRegistry:
         self._landed[veh.index] = m.landed_state
 
     def _on_home_position(self, veh: Vehicle, m: Any, now: float) -> None:
+        if m.latitude == 0 and m.longitude == 0:
+            return  # no home yet
         veh.home_lat_lon_alt = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         self._home_local[veh.index] = (m.x, m.y, m.z)
-        self._home_enu[veh.index] = self.origin.to_enu(*veh.home_lat_lon_alt)
+        self._home_enu[veh.index] = self._home_in_frame(veh.home_lat_lon_alt)
+
+    def _home_in_frame(self, lat_lon_alt: tuple[float, float, float]) -> NDArray[np.float64]:
+        enu = np.asarray(self.origin.to_enu(*lat_lon_alt), dtype=np.float64)
+        if self.altitude_ref == "ground":
+            enu[2] = 0.0  # a home stands on the scenario's ground
+        return enu
+
+    def home_offset_m(self, veh: Vehicle) -> float | None:
+        """How far a vehicle's home AMSL altitude is above the origin's (None before home):
+        what ground-relative heights set aside."""
+        if veh.home_lat_lon_alt is None:
+            return None
+        return veh.home_lat_lon_alt[2] - self.origin.alt_m
 
     def _on_statustext(self, veh: Vehicle, m: Any, now: float) -> None:
         text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else str(m.text)
@@ -371,10 +408,21 @@ class VehicleRegistry:
     # ------------------------------------------------------------------- read
     def position(self, veh: Vehicle) -> NDArray[np.float64]:
         """One vehicle's shared-frame ENU position (NaN until known)."""
-        lat, lon, alt = self._raw_pos[veh.index]
-        if math.isnan(lat):
+        i = veh.index
+        lat, lon, alt = self._raw_pos[i]
+        if math.isnan(lat) or not self._positioned(i):
             return np.full(3, np.nan)
-        return self.origin.to_enu(lat, lon, alt)
+        p = np.asarray(self.origin.to_enu(lat, lon, alt), dtype=np.float64)
+        if self.altitude_ref == "ground":
+            p[2] = self._rel_alt[i]
+        return p
+
+    def _positioned(self, i: int | slice) -> Any:
+        """A real fix arrived, and (heights above home) the home is known."""
+        fixed = np.isfinite(self._pos_t[i])
+        if self.altitude_ref == "ground":
+            fixed = fixed & np.isfinite(self._home_enu[i, 0])
+        return fixed
 
     def velocity(self, veh: Vehicle) -> NDArray[np.float64]:
         return self._vel[veh.index].copy()
@@ -392,12 +440,12 @@ class VehicleRegistry:
         return float(self._last_seen[veh.index])
 
     def has_position(self, veh: Vehicle) -> bool:
-        return bool(np.isfinite(self._pos_t[veh.index]))
+        return bool(self._positioned(veh.index))
 
     def home_enu(self, veh: Vehicle) -> NDArray[np.float64] | None:
         if veh.home_lat_lon_alt is None:
             return None
-        return self.origin.to_enu(*veh.home_lat_lon_alt)
+        return self._home_in_frame(veh.home_lat_lon_alt)
 
     def altitude_above_home(self, veh: Vehicle) -> float:
         """GLOBAL_POSITION_INT.relative_alt in metres (NaN until known)."""
@@ -428,12 +476,16 @@ class VehicleRegistry:
         n = len(self.vehicles)
         raw = self._raw_pos[:n]
         p = self.origin.to_enu(raw[:, 0], raw[:, 1], raw[:, 2]) if n else np.zeros((0, 3))
+        p = np.array(p, dtype=np.float64).reshape(n, 3)
+        if self.altitude_ref == "ground":
+            p[:, 2] = self._rel_alt[:n]
+        p[~self._positioned(slice(0, n))] = np.nan
         last_hb = self._last_hb[:n].copy()
         return Snapshot(
             t=now,
             keys=[v.key for v in self.vehicles],
             sysid=self._sysid[:n].copy(),
-            p=np.asarray(p, dtype=np.float64).reshape(n, 3),
+            p=p,
             v=self._vel[:n].copy(),
             battery=self._battery[:n].copy(),
             armed=self._armed[:n].copy(),

@@ -1,0 +1,98 @@
+"""Parameter protocol, client side, sans-IO: PARAM_REQUEST_READ -> PARAM_VALUE.
+
+One ``ParamRead`` reads a set of parameters of one vehicle by name: it asks for each, retries
+the ones whose PARAM_VALUE is late, and ends with the values it got (a name the autopilot does
+not have simply stays missing after the retries). The ground station reads the airframe's
+acceleration and speed limits this way at bring-up, so the law never asks for more.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+DEFAULT_TIMEOUT_S = 1.0
+DEFAULT_RETRIES = 3
+
+
+def _param_id(raw: Any) -> str:
+    text = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\x00", 1)[0]
+
+
+class ParamRead:
+    """Read parameters ``names`` of vehicle ``target_system``; ``values`` holds what came."""
+
+    def __init__(
+        self,
+        names: Iterable[str],
+        target_system: int,
+        target_component: int = 0,
+        *,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        self.names = list(dict.fromkeys(names))
+        for name in self.names:
+            if not 0 < len(name) <= 16:
+                raise ValueError(f"parameter name {name!r} must be 1-16 characters")
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.values: dict[str, float] = {}
+        self.attempts = 0
+        self.deadline: float | None = None
+        self._finished = False
+
+    @property
+    def done(self) -> bool:
+        return self._finished
+
+    @property
+    def missing(self) -> list[str]:
+        return [n for n in self.names if n not in self.values]
+
+    def _requests(self, now: float) -> list[Any]:
+        self.attempts += 1
+        self.deadline = now + self.timeout_s
+        return [
+            mavlink.MAVLink_param_request_read_message(
+                self.target_system, self.target_component, name.encode(), -1
+            )
+            for name in self.missing
+        ]
+
+    def start(self, now: float) -> list[Any]:
+        if self.attempts:
+            raise RuntimeError("read already started")
+        if not self.names:
+            self._finish()
+            return []
+        return self._requests(now)
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        if self.done or msg.get_type() != "PARAM_VALUE":
+            return []
+        if self.target_system and msg.get_srcSystem() != self.target_system:
+            return []
+        name = _param_id(msg.param_id)
+        if name in self.names:
+            self.values[name] = float(msg.param_value)
+            if not self.missing:
+                self._finish()
+        return []
+
+    def poll(self, now: float) -> list[Any]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if self.attempts > self.retries:
+            self._finish()
+            return []
+        return self._requests(now)
+
+    def _finish(self) -> None:
+        self._finished = True
+        self.deadline = None
