@@ -1,0 +1,81 @@
+"""`gcs fly` against real ArduCopter SITL: the x10 paper scenario on five instances.
+
+Real autopilots are the judge of bring-up, flight and landing: the EKF's boot wait, zero
+positions before the GPS fix, estimate noise, a copter's own acceleration limits and its
+landing and auto-disarm. Homes are the start points on the ground, as a field user would set
+them up. SITL runs faster than real time (the GCS's ``--speedup`` matches it); every check is
+on what the vehicles did, never on wall-clock time. Skips where SITL is absent (see
+``tests/sitl.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.metrics import summarize
+from gcs.scenario import Scenario, load_scenario
+from gcs.sim import simulate
+from tests.sitl import ardupilot_sitl, require_ardupilot
+
+ROOT = Path(__file__).resolve().parent.parent
+X10 = ROOT / "missions" / "paper-scenario-1-x10"
+SPEEDUP = 3.0
+
+
+def homes_at_starts(scenario: Scenario, amsl_offsets: dict[int, float] | None = None) -> list:
+    """Each vehicle's home on the ground below its start (lat, lon, alt AMSL, heading)."""
+    homes = []
+    for v in scenario.vehicles:
+        lat, lon, alt = scenario.origin.to_geodetic(np.array([v.start[0], v.start[1], 0.0]))
+        alt = float(alt) + (amsl_offsets or {}).get(v.sysid, 0.0)
+        homes.append((float(lat), float(lon), alt, 0.0))
+    return homes
+
+
+def run_gcs_fly(args: list[str], timeout_s: float = 600.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "fly", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+
+
+def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
+    tmp_path: Path,
+) -> None:
+    require_ardupilot()
+    scenario = load_scenario(X10)
+    with ardupilot_sitl(5, homes=homes_at_starts(scenario), speedup=SPEEDUP) as sitl:
+        args = [str(X10), "--method", "priority", "--speedup", str(SPEEDUP), "--json"]
+        args += ["--out", str(tmp_path / "run")]
+        for url in sitl.connect:
+            args += ["--connect", url]
+        proc = run_gcs_fly(args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = json.loads(proc.stdout)["runs"]["priority"]
+    assert run["collisions"] == 0
+    assert run["min_separation_m"] > scenario.collision_distance_m
+    offline = {v["sysid"]: v for v in summarize(simulate(scenario, "priority"))["vehicles"]}
+    for v in run["vehicles"]:
+        assert v["arrived"], v
+        # every vehicle landed itself and disarmed, near its target
+        end = v["end"]
+        assert end["armed"] is False and end["phase"] == "landed", end
+        target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
+        assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
+        assert abs(end["position_m"][2]) < 0.5, end
+        # the real autopilot flies the law as the offline simulator predicts
+        sim_t = offline[v["sysid"]]["travel_time_s"]
+        assert abs(v["travel_time_s"] - sim_t) <= 0.10 * sim_t, (v, sim_t)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert all(
+        "end" in v and v["end"]["armed"] is False for v in summary["runs"]["priority"]["vehicles"]
+    )
+    assert "law capped" not in proc.stderr  # SITL's limits are a stock quad's, as the sim's
