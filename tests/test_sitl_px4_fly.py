@@ -1,0 +1,50 @@
+"""`gcs fly` against real PX4 SITL (SIH physics): the x10 paper scenario on five instances,
+one of them with its home 30 m higher AMSL than the scenario's origin (real GPS altitudes are
+off by that much). Heights are flown above each vehicle's own home, so it flies like the
+others, and the ground station says once how far off its home is.
+
+What is not asserted here, and why: PX4's offboard velocity loop reaches a commanded speed
+only over several seconds (measured: 2.35 m/s commanded, 1.8 m/s after 3 s, 2.3 m/s after
+9 s), so its travel times run 0-30 % over the offline simulator's quick-tracking vehicle
+model; the ArduCopter SITL test holds the 10 % agreement. Skips where PX4 SITL is absent.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gcs.scenario import load_scenario
+from tests.sitl import px4_sitl, require_px4
+from tests.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
+
+#: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
+FIRST_INSTANCE = 0
+
+
+def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Path) -> None:
+    require_px4()
+    scenario = load_scenario(X10)
+    homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
+    with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
+        args = [str(X10), "--method", "priority", "--json", "--out", str(tmp_path / "run")]
+        for url in sitl.connect:
+            args += ["--connect", url]
+        proc = run_gcs_fly(args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    offset_lines = [ln for ln in proc.stderr.splitlines() if "origin's altitude" in ln]
+    assert len(offset_lines) == 1 and "vehicle 1:" in offset_lines[0], proc.stderr[-3000:]
+    print(offset_lines[0])
+    run = json.loads(proc.stdout)["runs"]["priority"]
+    assert run["collisions"] == 0
+    assert run["min_separation_m"] > scenario.collision_distance_m
+    for v in run["vehicles"]:
+        assert v["arrived"], v
+        end = v["end"]
+        assert end["armed"] is False and end["phase"] == "landed", end
+        target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
+        assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
+        # never placed 30 m (or 456 m) off: every vehicle ends on the ground
+        assert abs(end["position_m"][2]) < 1.0, end
