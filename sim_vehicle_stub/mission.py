@@ -49,9 +49,11 @@ Protocol choices, as the real autopilots behave (and where the emulator differs,
 - An invalid item ends the upload with the matching MAV_MISSION_RESULT; the stored mission
   is replaced only when an upload completes, so a failed upload leaves the old one intact.
 - ArduPilot: item 0 is home. A download of seq 0 returns the current home (MAV_FRAME_GLOBAL,
-  altitude AMSL), the count always includes home, AUTO starts at item 1, and the *_INT frames
-  come back as their plain equivalents (5 -> 0, 6 -> 3), as ArduPilot stores them. PX4: item 0
-  is the first mission item.
+  altitude AMSL), the count always includes home, AUTO starts at item 1, and items are stored
+  the way ArduCopter stores them (``ardupilot_stored``: unused params 0, hold times as whole
+  seconds, altitudes in whole centimetres, *_INT frames plain, no position on DO items, NaN
+  refused except in param4 of WAYPOINT/LAND/TAKEOFF). PX4: item 0 is the first mission item,
+  and items are kept as sent.
 """
 
 from __future__ import annotations
@@ -94,10 +96,6 @@ _GLOBAL_ABS = frozenset({mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT})
 _GLOBAL_REL = frozenset({mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 _GLOBAL = _GLOBAL_ABS | _GLOBAL_REL
 _NO_POSITION_FRAMES = _GLOBAL | {mav.MAV_FRAME_MISSION}
-_ARDUPILOT_FRAME_STORE = {
-    mav.MAV_FRAME_GLOBAL_INT: mav.MAV_FRAME_GLOBAL,
-    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-}
 
 # Commands
 CMD_WAYPOINT = mav.MAV_CMD_NAV_WAYPOINT
@@ -262,6 +260,89 @@ def validate_item(item: MissionItem, mission_type: int) -> int:
     ):
         return mav.MAV_MISSION_INVALID_PARAM1
     return mav.MAV_MISSION_ACCEPTED
+
+
+# --- ArduPilot's storage -------------------------------------------------------------------
+# ArduCopter packs every item into its own storage format (AP_Mission) and rebuilds the item
+# from that on download; what a client reads back is that, not what it sent. Seen on a real
+# ArduCopter 4.7 SITL: only the params a command uses are kept, in ArduPilot's types (hold
+# times as uint16: 2.7 -> 2), all others read 0; NaN is refused except in param4 of
+# WAYPOINT / LAND / TAKEOFF; altitudes are whole centimetres (truncated); commands without a
+# position come back in frame 0 with x = y = z = 0; autocontinue is 1 for mission items and 0
+# for fence and rally items; fence items keep only x/y and param1; rally points keep x/y and
+# whole metres of altitude.
+
+_AP_NAN_PARAM4_OK = frozenset({CMD_WAYPOINT, CMD_LAND, CMD_TAKEOFF})
+_AP_PLAIN_FRAME = {
+    mav.MAV_FRAME_MISSION: mav.MAV_FRAME_GLOBAL,
+    mav.MAV_FRAME_GLOBAL_INT: mav.MAV_FRAME_GLOBAL,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+}
+
+
+def _c_int(v: float) -> int:
+    """A C float -> integer conversion (toward zero); NaN as 0."""
+    return int(v) if math.isfinite(v) else 0
+
+
+def _uint16(v: float) -> float:
+    return float(_c_int(v) & 0xFFFF)
+
+
+def _ap_centimetres(z: float) -> float:
+    return float(np.float32(_c_int(float(np.float32(z) * np.float32(100.0)))) / np.float32(100.0))
+
+
+def ardupilot_nan_result(item: MissionItem) -> int:
+    """ArduPilot's check of a mission item's params: NaN only where it means "unset"."""
+    if item.mission_type != MISSION:
+        return mav.MAV_MISSION_ACCEPTED
+    params = (item.param1, item.param2, item.param3, item.param4)
+    for index, value in enumerate(params):
+        if math.isnan(value) and not (index == 3 and item.command in _AP_NAN_PARAM4_OK):
+            return _INVALID_PARAM[index]
+    return mav.MAV_MISSION_ACCEPTED
+
+
+def ardupilot_stored(item: MissionItem) -> MissionItem:
+    """The item as ArduCopter reports it after storing it (see the comment above)."""
+    if item.mission_type == FENCE:
+        circle = item.command in (
+            mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+            mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+        )
+        p1 = float(np.float32(item.param1)) if circle else float(_c_int(item.param1) & 0xFF)
+        return replace(
+            item, frame=mav.MAV_FRAME_GLOBAL, autocontinue=0, z=0.0,
+            param1=p1, param2=0.0, param3=0.0, param4=0.0,
+        )  # fmt: skip
+    if item.mission_type == RALLY:
+        return replace(
+            item, frame=_AP_PLAIN_FRAME.get(item.frame, item.frame), autocontinue=0,
+            z=float(_c_int(item.z)), param1=0.0, param2=0.0, param3=0.0, param4=0.0,
+        )  # fmt: skip
+    p1, p2, p3, p4 = item.param1, item.param2, item.param3, item.param4
+    cmd = item.command
+    if cmd in (CMD_WAYPOINT, CMD_TAKEOFF):
+        params = (_uint16(p1), 0.0, 0.0, 0.0)
+    elif cmd == CMD_LOITER_UNLIM:
+        radius = _uint16(abs(p3)) if math.isfinite(p3) else 0.0
+        params = (0.0, 0.0, -radius if p3 < 0 else radius, 0.0)
+    elif cmd == CMD_LOITER_TIME:
+        params = (_uint16(p1), 0.0, -1.0 if p3 < 0 else 1.0, 1.0 if p4 > 0 else 0.0)
+    elif cmd == CMD_LAND:
+        params = (_uint16(p1), 0.0, 0.0, -1.0 if p4 < 0 else 1.0)
+    elif cmd == CMD_CHANGE_SPEED:
+        params = (float(_c_int(p1) & 0xFF), float(np.float32(p2)), float(np.float32(p3)), 0.0)
+    else:  # RTL and anything else without stored params
+        params = (0.0, 0.0, 0.0, 0.0)
+    out = replace(item, autocontinue=1, param1=params[0], param2=params[1],
+                  param3=params[2], param4=params[3])  # fmt: skip
+    if cmd in _POSITION_COMMANDS:
+        return replace(
+            out, frame=_AP_PLAIN_FRAME.get(item.frame, item.frame), z=_ap_centimetres(item.z)
+        )
+    return replace(out, frame=mav.MAV_FRAME_GLOBAL, x=0, y=0, z=0.0)
 
 
 @dataclass
@@ -524,12 +605,14 @@ class MissionServer:
         if msg.get_type() == "MISSION_ITEM":
             up.use_int = False
         result = malformed if malformed is not None else validate_item(item, up.mission_type)
+        if result == mav.MAV_MISSION_ACCEPTED and self.flavor == ARDUPILOT:
+            result = ardupilot_nan_result(item)
         if result != mav.MAV_MISSION_ACCEPTED:
             self._upload = None
             self.counters["uploads_failed"] += 1
             return [self._ack(partner, result, up.mission_type)]
         if self.flavor == ARDUPILOT:
-            item = replace(item, frame=_ARDUPILOT_FRAME_STORE.get(item.frame, item.frame))
+            item = ardupilot_stored(item)
         up.items.append(item)
         if up.expected < up.count:
             return [self._request(up, now)]

@@ -218,7 +218,13 @@ def test_mavsdk_mission_raw_round_trip_and_clear_on_ardupilot() -> None:
         f = _fields(it)
         return f[:3] + f[4:]
 
-    assert [no_current(i) for i in r["downloaded"]] == [no_current(i) for i in r["uploaded"]]
+    # equal, except that RTL has no position in ArduPilot's storage: it reads back in frame 0
+    rtl = r["uploaded"][3]
+    expected = [*r["uploaded"][:3], MissionItem(
+        rtl.seq, mav.MAV_FRAME_GLOBAL, rtl.command, rtl.current, rtl.autocontinue,
+        0, 0, 0, 0, 0, 0, 0.0, 0,
+    )]  # fmt: skip
+    assert [no_current(i) for i in r["downloaded"]] == [no_current(i) for i in expected]
     assert [i.current for i in r["downloaded"]] == [0, 0, 0, 0]
     # after clearing, only item 0 (home, as ArduPilot reports it) is left
     (home,) = r["after_clear"]

@@ -128,7 +128,10 @@ def test_mavwp_upload_download_equal_and_auto_flight_on_ardupilot(tmp_path: Path
                     want.command, want.frame, want.autocontinue,
                 )  # fmt: skip
                 for name in ("param1", "param2", "param3", "param4", "z"):
-                    assert getattr(got, name) == pytest.approx(getattr(want, name), abs=1e-4)
+                    expected = getattr(want, name)
+                    if got.command == mavlink.MAV_CMD_NAV_LAND and name == "param4":
+                        expected = 1.0  # ArduCopter reports LAND's yaw direction flag as +1
+                    assert getattr(got, name) == pytest.approx(expected, abs=1e-4)
                 # degrees travel as float32 in MISSION_ITEM: ~1e-5 deg
                 assert got.x == pytest.approx(want.x, abs=2e-5)
                 assert got.y == pytest.approx(want.y, abs=2e-5)

@@ -448,7 +448,7 @@ def test_ardupilot_item_zero_is_home_and_int_frames_come_back_plain() -> None:
         waypoint(0, 0.0, 0.0, 0.0, frame=mav.MAV_FRAME_GLOBAL),  # placeholder home
         waypoint(1, lat, lon, 10.0, cmd=mav.MAV_CMD_NAV_TAKEOFF, current=0),
         waypoint(2, lat + 0.0002, lon, 10.0, current=0),
-        waypoint(3, lat, lon, 0.0, cmd=mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, current=0),
+        waypoint(3, lat, lon, 0.0, cmd=mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, current=0, param4=0.0),
     ]
     assert upload(client, items)[0].type == mav.MAV_MISSION_ACCEPTED
     back = download(client)
@@ -456,7 +456,10 @@ def test_ardupilot_item_zero_is_home_and_int_frames_come_back_plain() -> None:
     home = back[0]
     assert (home.x, home.y) == (round(lat * 1e7), round(lon * 1e7))
     assert home.z == pytest.approx(alt) and home.frame == mav.MAV_FRAME_GLOBAL
-    assert [b.frame for b in back[1:]] == [mav.MAV_FRAME_GLOBAL_RELATIVE_ALT] * 3
+    # RTL has no position in ArduPilot's storage: frame 0, x = y = 0 (as SITL reports it)
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    assert [b.frame for b in back[1:]] == [rel, rel, mav.MAV_FRAME_GLOBAL]
+    assert (back[3].x, back[3].y) == (0, 0)
     assert [b.command for b in back[1:]] == [22, 16, 20]
     # MISSION_CURRENT total excludes home; setting current to 0 restarts at 1
     assert server.mission_current_message().total == 3

@@ -33,9 +33,9 @@ from gcs.link.protocol.command import (
 )
 from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
 from gcs.link.protocol.mission import (
+    MISSION_TYPE_NAMES,
     MissionDownload,
     MissionUpload,
-    compare_missions,
 )
 from gcs.link.protocol.sequences import (
     SequenceMachine,
@@ -46,6 +46,7 @@ from gcs.link.protocol.sequences import (
     rtl_sequence,
     start_sequence,
 )
+from gcs.link.protocol.storage import compare_stored, rules_for
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import (
     GCS_COMPONENT_ID,
@@ -430,12 +431,30 @@ class LinkHub:
         *,
         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
     ) -> UploadReport:
-        """Upload, download back, compare field by field (seq 0 skipped on ArduPilot)."""
-        up = await self.upload_mission(vehicle, items, mission_type=mission_type)
+        """Upload, download back, compare field by field under the vehicle's storage rules
+        (``gcs.link.protocol.storage``: e.g. ArduPilot's home in seq 0, its integer params)."""
+        rules = rules_for(vehicle.flavour)
+        sent = [rules.prepare(it) for it in items]
+        up = await self.upload_mission(vehicle, sent, mission_type=mission_type)
         back = await self.download_mission(vehicle, mission_type=mission_type)
-        skip_home = vehicle.flavour is Flavour.ARDUPILOT and mission_type == 0
-        diffs = compare_missions(items, back, skip_home=skip_home)
+        diffs = compare_stored(items, back, rules)
         return UploadReport(list(items), back, diffs, up.resends)
+
+    async def wait_until_booted(self, vehicle: Vehicle, timeout_s: float = 30.0) -> None:
+        """Wait while the vehicle's HEARTBEAT says MAV_STATE_BOOT.
+
+        ArduPilot already sends heartbeats while it initialises (SITL: the first ~1.5 s after
+        a client connects) and answers a MISSION_COUNT then with MAV_MISSION_NO_SPACE ("Only 0
+        items are supported"): its mission storage is not set up yet.
+        """
+        deadline = self.clock.now() + timeout_s
+        while vehicle.system_status == mavlink.MAV_STATE_BOOT:
+            if self.clock.now() >= deadline:
+                raise MissionError(
+                    f"{vehicle} still reports MAV_STATE_BOOT after {timeout_s:g} s; "
+                    "its mission storage is not ready"
+                )
+            await asyncio.sleep(0.05)
 
     async def request_telemetry(self, vehicle: Vehicle, rate_hz: float) -> bool:
         """Ask for position at ``rate_hz`` and status at 1 Hz; False if only legacy worked."""
@@ -487,16 +506,13 @@ class LinkHub:
         return await self.run_sequence(vehicle, rtl_sequence(vehicle.flavour))
 
 
-MISSION_TYPE_NAMES = {
-    mavlink.MAV_MISSION_TYPE_MISSION: "mission",
-    mavlink.MAV_MISSION_TYPE_FENCE: "fence",
-    mavlink.MAV_MISSION_TYPE_RALLY: "rally",
-}
-
-
-async def upload_plan(hub: LinkHub, vehicle: Vehicle, plan: MissionPlan) -> dict[str, UploadReport]:
+async def upload_plan(
+    hub: LinkHub, vehicle: Vehicle, plan: MissionPlan, boot_timeout_s: float = 30.0
+) -> dict[str, UploadReport]:
     """Upload a mission file's mission (and its fence and rally points when it has any),
-    each read back and compared; keyed "mission" / "fence" / "rally"."""
+    each read back and compared; keyed "mission" / "fence" / "rally". Waits first for a
+    vehicle that is still booting (its storage would refuse the upload)."""
+    await hub.wait_until_booted(vehicle, boot_timeout_s)
     reports: dict[str, UploadReport] = {}
     parts = [
         (mavlink.MAV_MISSION_TYPE_MISSION, items_for_vehicle(plan, vehicle.flavour)),

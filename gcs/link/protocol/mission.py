@@ -14,26 +14,26 @@ Both machines take received messages and the time, return messages to send, and 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import fields
+from dataclasses import replace
 from typing import Any
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link.protocol.storage import FRAME_CANON, GENERIC_RULES, StorageRules, compare_stored
 from gcs.mission_files import MissionItem
 
 DEFAULT_ITEM_TIMEOUT_S = 1.5
 DEFAULT_RETRIES = 5
 
-#: INT and float frame variants mean the same; autopilots report either on read-back.
-_FRAME_CANON = {
-    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
-    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+_GLOBAL_FLOAT_FRAMES = frozenset(FRAME_CANON.values())
+
+
+MISSION_TYPE_NAMES = {
+    mavlink.MAV_MISSION_TYPE_MISSION: "mission",
+    mavlink.MAV_MISSION_TYPE_FENCE: "fence",
+    mavlink.MAV_MISSION_TYPE_RALLY: "rally",
 }
-_GLOBAL_FLOAT_FRAMES = frozenset(_FRAME_CANON.values())
 
 
 def mission_result_name(result: int) -> str:
@@ -181,6 +181,7 @@ class MissionUpload(_Transfer):
         self.requested: set[int] = set()
         self.duplicate_requests = 0
         self.bad_requests = 0
+        self.last_seq: int | None = None  # the item last asked for (a rejection names it)
 
     def start(self, now: float) -> list[Any]:
         count = mavlink.MAVLink_mission_count_message(
@@ -219,6 +220,7 @@ class MissionUpload(_Transfer):
             if seq in self.requested:
                 self.duplicate_requests += 1
             self.requested.add(seq)
+            self.last_seq = seq
             item = item_message(self.items[seq], self.target_system, self.target_component)
             return self._send([item], now)
         if mtype == "MISSION_ACK":
@@ -233,12 +235,23 @@ class MissionUpload(_Transfer):
                 self.ok = True
                 self.deadline = None
             else:
-                self._fail(
-                    f"vehicle {self.target_system} rejected the mission upload: "
-                    f"{mission_result_name(msg.type)} (after {len(self.requested)} of "
-                    f"{len(self.items)} items)"
-                )
+                self._fail(self._rejection(int(msg.type)))
         return []
+
+    def _rejection(self, result: int) -> str:
+        """One line naming the plan part, the vehicle's reason and how far the upload got."""
+        part = MISSION_TYPE_NAMES.get(self.mission_type, f"mission type {self.mission_type}")
+        where = f"(after {len(self.requested)} of {len(self.items)} items)"
+        if result == mavlink.MAV_MISSION_NO_SPACE:
+            return (
+                f"vehicle {self.target_system} has no room for {len(self.items)} {part} "
+                f"item(s): {mission_result_name(result)} {where}"
+            )
+        at = "" if self.last_seq is None else f" at item {self.last_seq}"
+        return (
+            f"vehicle {self.target_system} rejected the {part} upload{at}: "
+            f"{mission_result_name(result)} {where}"
+        )
 
     def _timeout_message(self) -> str:
         what = "MISSION_ACK" if len(self.requested) == len(self.items) else "a MISSION_REQUEST"
@@ -323,43 +336,21 @@ class MissionDownload(_Transfer):
         )
 
 
-def _same_float(a: float, b: float) -> bool:
-    fa, fb = float(np.float32(a)), float(np.float32(b))
-    return fa == fb or (math.isnan(fa) and math.isnan(fb))
-
-
-#: Fields that describe vehicle state rather than mission content: not compared.
-_IGNORED_FIELDS = frozenset({"current"})
-
-
 def compare_missions(
     uploaded: Sequence[MissionItem],
     downloaded: Sequence[MissionItem],
     *,
     skip_home: bool = False,
+    rules: StorageRules | None = None,
 ) -> list[str]:
     """Differences between what was sent and what was read back ([] = equal).
 
-    ``skip_home``: ArduPilot keeps its home position in seq 0 and reports its own home there,
-    so item 0 is not compared. INT/float frame variants count as equal; params and z compare
+    ``rules``: the vehicle's storage rules (``gcs.link.protocol.storage``); without them items
+    must come back as sent. ``skip_home``: item 0 is the vehicle's home and is not compared
+    (ArduPilot's rules imply it). INT/float frame variants count as equal; params and z compare
     as float32 with NaN == NaN; ``current`` (which item is active) is not mission content.
     """
-    diffs: list[str] = []
-    if len(uploaded) != len(downloaded):
-        diffs.append(f"item count: uploaded {len(uploaded)}, read back {len(downloaded)}")
-    for up, down in zip(uploaded, downloaded, strict=False):
-        if skip_home and up.seq == 0:
-            continue
-        for f in fields(MissionItem):
-            if f.name in _IGNORED_FIELDS:
-                continue
-            a, b = getattr(up, f.name), getattr(down, f.name)
-            if f.name == "frame":
-                same = _FRAME_CANON.get(a, a) == _FRAME_CANON.get(b, b)
-            elif isinstance(a, float) or isinstance(b, float):
-                same = _same_float(a, b)
-            else:
-                same = a == b
-            if not same:
-                diffs.append(f"item {up.seq} {f.name}: uploaded {a!r}, read back {b!r}")
-    return diffs
+    base = rules or GENERIC_RULES
+    if skip_home and not base.home_in_seq0:
+        base = replace(base, home_in_seq0=True)
+    return compare_stored(uploaded, downloaded, base)
