@@ -151,6 +151,26 @@ PLAN_FILE_VERSION = 1
 PLAN_MISSION_VERSION = 2
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+_FLOAT32_ROUNDS_TO_INF = 2.0**128 - 2.0**103  # the smallest double float32 rounds to inf
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+
+
+def _check_f32(where: str, name: str, value: float) -> None:
+    """MISSION_ITEM_INT carries params and z as float32: a larger value would arrive as inf."""
+    if math.isfinite(value) and abs(value) >= _FLOAT32_ROUNDS_TO_INF:
+        raise ScenarioError(f"{where}: {name} {value:g} is beyond the float32 range")
+
+
+def _check_xy_range(where: str, frame: int, x: int, y: int) -> None:
+    """x/y travel as int32 (degE7, or metres x 1e4 in local frames)."""
+    for name, v in (("param5/x", x), ("param6/y", y)):
+        if not INT32_MIN <= v <= INT32_MAX:
+            raise ScenarioError(
+                f"{where}: {name} does not fit MISSION_ITEM_INT's int32 (frame {frame})"
+            )
+
+
 def _f32(value: float) -> float:
     """Round to float32 as MISSION_ITEM_INT carries params and z (NaN stays NaN)."""
     return float(np.float32(value))
@@ -311,22 +331,28 @@ def _xy_text(item: MissionItem) -> tuple[str, str]:
     return str(item.x), str(item.y)
 
 
+def _clip_int(value: int) -> str:
+    """An integer for an error line: a huge one is not printed in full."""
+    return str(value) if abs(value) < 10**12 else "(a huge integer)"
+
+
 def _check_item(where: str, command: int, frame: int, p5: float, p6: float) -> None:
-    """Reject unknown commands/frames and navigation items without coordinates."""
+    """Reject unknown commands/frames, navigation items without coordinates and coordinates
+    that are not a place (|lat| > 90, |lon| > 180) wherever a global frame gives them."""
     if command not in MAV_CMD_NAMES:
-        raise ScenarioError(f"{where}: unknown MAV_CMD {command}")
+        raise ScenarioError(f"{where}: unknown MAV_CMD {_clip_int(command)}")
     if frame not in KNOWN_FRAMES:
-        raise ScenarioError(f"{where}: unknown MAV_FRAME {frame}")
+        raise ScenarioError(f"{where}: unknown MAV_FRAME {_clip_int(frame)}")
     needs_position = command in POSITION_COMMANDS or command in FENCE_COMMANDS
     if command == MAV_CMD_NAV_RALLY_POINT:
         needs_position = True
-    if needs_position:
-        if math.isnan(p5) or math.isnan(p6):
-            raise ScenarioError(f"{where}: {MAV_CMD_NAMES[command]} has no coordinates")
-        if frame in GLOBAL_FRAMES and (abs(p5) > 90.0 or abs(p6) > 180.0):
-            raise ScenarioError(f"{where}: latitude/longitude {p5}, {p6} out of range")
-        if frame in GLOBAL_FRAMES and p5 == 0.0 and p6 == 0.0:
-            raise ScenarioError(f"{where}: {MAV_CMD_NAMES[command]} has no coordinates (0, 0)")
+    if needs_position and (math.isnan(p5) or math.isnan(p6)):
+        raise ScenarioError(f"{where}: {MAV_CMD_NAMES[command]} has no coordinates")
+    # any latitude/longitude given in a global frame must be one (take-off and landing too)
+    if frame in GLOBAL_FRAMES and (abs(p5) > 90.0 or abs(p6) > 180.0):
+        raise ScenarioError(f"{where}: latitude/longitude {p5:g}, {p6:g} out of range")
+    if needs_position and frame in GLOBAL_FRAMES and p5 == 0.0 and p6 == 0.0:
+        raise ScenarioError(f"{where}: {MAV_CMD_NAMES[command]} has no coordinates (0, 0)")
 
 
 def load_mission(path: str | Path) -> MissionPlan:
@@ -389,12 +415,15 @@ def parse_waypoints(text: str, path: str | Path = "<waypoints>") -> MissionPlan:
             raise ScenarioError(f"{where}: params and coordinates must be numbers") from None
         if any(math.isinf(v) for v in p):
             raise ScenarioError(f"{where}: infinite value")
+        for k, v in enumerate(p):
+            _check_f32(where, f"param{k + 1}", v)
         if seq != len(items):
             raise ScenarioError(f"{where}: seq {seq}, expected {len(items)}")
         if current not in (0, 1) or autocontinue not in (0, 1):
             raise ScenarioError(f"{where}: current and autocontinue must be 0 or 1")
         _check_item(where, command, frame, p[4], p[5])
         x, y = _params_to_xy(frame, p[4], p[5])
+        _check_xy_range(where, frame, x, y)
         items.append(
             MissionItem(
                 seq=seq,
@@ -475,18 +504,49 @@ def _number(value: Any, where: str, *, allow_null: bool = False) -> float:
     if value is None and allow_null:
         return math.nan
     ok = isinstance(value, int | float) and not isinstance(value, bool)
-    _expect(ok, f"{where}: expected a number, found {json.dumps(value)[:40]}")
-    if math.isinf(float(value)) or (math.isnan(float(value)) and not allow_null):
+    _expect(ok, f"{where}: expected a number, found {_json_snippet(value)}")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer with hundreds of digits
+        raise ScenarioError(f"{where}: number out of range") from None
+    if math.isinf(number) or (math.isnan(number) and not allow_null):
         raise ScenarioError(f"{where}: not a finite number")
-    return float(value)
+    return number
+
+
+def _json_snippet(value: Any) -> str:
+    """The start of a JSON value for an error line (never fails, whatever the value)."""
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**40:
+        return "a huge integer"
+    return json.dumps(value)[:40]
+
+
+#: Longer integers than any field needs become inf, so the field's own check names it.
+_JSON_INT_MAX_DIGITS = 400
+
+
+def _json_int(digits: str) -> int | float:
+    """JSON integer literal -> int; an absurdly long one -> +-inf (Python would refuse
+    more than 4300 digits with a ValueError that cannot say which field it was)."""
+    if len(digits.lstrip("-")) > _JSON_INT_MAX_DIGITS:
+        return -math.inf if digits.startswith("-") else math.inf
+    return int(digits)
 
 
 def parse_plan(text: str, path: str | Path = "<plan>") -> MissionPlan:
     """Parse a QGroundControl ``.plan`` (JSON, fileType "Plan", version 1, mission version 2)."""
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, parse_int=_json_int)
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{path}: line {exc.lineno}: invalid JSON ({exc.msg})") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: JSON nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer beyond Python's digit limit
+        raise ScenarioError(f"{path}: invalid JSON ({' '.join(str(exc).split())[:80]})") from None
     _expect(isinstance(doc, dict), f"{path}: top level must be a JSON object")
     _expect(doc.get("fileType") == "Plan", f'{path}: fileType: expected "Plan"')
     _expect_version(doc.get("version"), PLAN_FILE_VERSION, f"{path}: version")
@@ -506,6 +566,11 @@ def parse_plan(text: str, path: str | Path = "<plan>") -> MissionPlan:
             isinstance(home_raw, list) and len(home_raw) == 3, f"{where}: expected [lat, lon, alt]"
         )
         lat, lon, alt = (_number(v, where) for v in home_raw)
+        _expect(
+            abs(lat) <= 90.0 and abs(lon) <= 180.0,
+            f"{where}: latitude/longitude {lat:g}, {lon:g} out of range",
+        )
+        _check_f32(where, "altitude", alt)
         home = (lat, lon, alt)
     cruise = mission.get("cruiseSpeed")
     hover = mission.get("hoverSpeed")
@@ -526,7 +591,7 @@ def parse_plan(text: str, path: str | Path = "<plan>") -> MissionPlan:
 
 def _expect_version(found: Any, expected: int, where: str) -> None:
     """A format version this reader knows, or an error saying which one it found."""
-    _expect(found == expected, f"{where}: expected {expected}, found {json.dumps(found)}")
+    _expect(found == expected, f"{where}: expected {expected}, found {_json_snippet(found)}")
 
 
 def _plan_item(raw: Any, where: str, seq: int) -> MissionItem:
@@ -534,11 +599,14 @@ def _plan_item(raw: Any, where: str, seq: int) -> MissionItem:
     kind = raw.get("type")
     if kind == "ComplexItem":
         pattern = raw.get("complexItemType", "?")
+        pattern = pattern[:40] if isinstance(pattern, str) else _json_snippet(pattern)
         raise ScenarioError(
             f"{where}: ComplexItem '{pattern}' is not supported; "
             "convert it to simple waypoints in QGroundControl first"
         )
-    _expect(kind == "SimpleItem", f'{where}: type: expected "SimpleItem", found {kind!r}')
+    _expect(
+        kind == "SimpleItem", f'{where}: type: expected "SimpleItem", found {_json_snippet(kind)}'
+    )
     for key in ("command", "frame", "params"):
         _expect(key in raw, f"{where}: {key}: missing")
     command = raw["command"]
@@ -556,10 +624,13 @@ def _plan_item(raw: Any, where: str, seq: int) -> MissionItem:
         f"{where}: params: expected a list of 7 values",
     )
     p = [_number(v, f"{where}: params[{k}]", allow_null=True) for k, v in enumerate(params)]
+    for k, v in enumerate(p):
+        _check_f32(where, f"params[{k}]", v)
     _check_item(where, command, frame, p[4], p[5])
     auto = raw.get("autoContinue", True)
     _expect(isinstance(auto, bool), f"{where}: autoContinue: expected true or false")
     x, y = _params_to_xy(frame, p[4], p[5])
+    _check_xy_range(where, frame, x, y)
     z = p[6]
     return MissionItem(
         seq=seq,
@@ -626,6 +697,7 @@ def _plan_fence(raw: Any, where: str) -> list[MissionItem]:
         _expect(isinstance(body, dict), f"{w}.circle: expected an object")
         lat, lon = _latlon(body.get("center"), f"{w}.circle.center")
         radius = _number(body.get("radius"), f"{w}.circle.radius")
+        _check_f32(f"{w}.circle", "radius", radius)
         _expect(radius > 0, f"{w}.circle.radius: must be > 0")
         inclusion = circ.get("inclusion", True)
         _expect(isinstance(inclusion, bool), f"{w}.inclusion: expected true or false")
@@ -658,6 +730,7 @@ def _plan_rally(raw: Any, where: str) -> list[MissionItem]:
         _expect(isinstance(pt, list) and len(pt) == 3, f"{w}: expected [lat, lon, alt]")
         lat, lon = _latlon(pt, w)
         alt = _number(pt[2], w)
+        _check_f32(w, "altitude", alt)
         out.append(
             MissionItem(
                 seq=i,

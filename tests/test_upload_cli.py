@@ -48,11 +48,50 @@ def _plan_without_coordinates() -> str:
     return json.dumps(doc)
 
 
+def _plan_with(edit) -> str:
+    """The example .plan, changed by ``edit(doc)``, as JSON text."""
+    doc = json.loads(PLAN.read_text())
+    edit(doc)
+    return json.dumps(doc)
+
+
+def _set(path: tuple, value: object):
+    def edit(doc: dict) -> None:
+        node = doc
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+
+    return edit
+
+
+TAKEOFF_LAT = ("mission", "items", 0, "params", 4)
+WPL_LAND = "1\t0\t3\t21\t0\t0\t0\t0\t91.5\t8.5457\t0\t1\n"
+HUGE = "9" * 5000
+
 MALFORMED = [
     ("bad.plan", "{ this is not json", "bad.plan"),
     ("version.waypoints", "QGC WPL 100\n" + WPL_ROW, "expected 'QGC WPL 110'"),
     ("cmd.waypoints", WPL_OK + WPL_ROW.replace("\t16\t", "\t999\t"), "unknown MAV_CMD 999"),
     ("nocoord.plan", _plan_without_coordinates(), "has no coordinates"),
+    ("deep.plan", "[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    (
+        "digits.plan",
+        _plan_with(_set(("mission", "cruiseSpeed"), 0)).replace(
+            '"cruiseSpeed": 0', f'"cruiseSpeed": {HUGE}'
+        ),
+        "mission.cruiseSpeed: not a finite number",
+    ),
+    ("digits.waypoints", WPL_OK + WPL_ROW.replace("\t10\t1", f"\t{HUGE}\t1"), "line 3"),
+    ("takeoff.plan", _plan_with(_set(TAKEOFF_LAT, 95.0)), "mission.items[0]: latitude/longitude"),
+    ("land.waypoints", WPL_OK + WPL_LAND, "line 3: latitude/longitude 91.5"),
+    (
+        "home.plan",
+        _plan_with(_set(("mission", "plannedHomePosition"), [47.4, 181.0, 488.0])),
+        "plannedHomePosition: latitude/longitude",
+    ),
+    ("f32.plan", _plan_with(_set(("mission", "items", 1, "params", 1), 1e39)), "float32"),
+    ("f32.waypoints", WPL_OK + WPL_ROW.replace("\t0\t0\t0\t0\t", "\t5e38\t0\t0\t0\t"), "float32"),
 ]
 
 
