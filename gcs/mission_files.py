@@ -336,7 +336,9 @@ def _clip_int(value: int) -> str:
     return str(value) if abs(value) < 10**12 else "(a huge integer)"
 
 
-def _check_item(where: str, command: int, frame: int, p5: float, p6: float) -> None:
+def _check_item(
+    where: str, command: int, frame: int, p5: float, p6: float, home_row: bool = False
+) -> None:
     """Reject unknown commands/frames, navigation items without coordinates and coordinates
     that are not a place (|lat| > 90, |lon| > 180) wherever a global frame gives them."""
     if command not in MAV_CMD_NAMES:
@@ -346,6 +348,8 @@ def _check_item(where: str, command: int, frame: int, p5: float, p6: float) -> N
     needs_position = command in POSITION_COMMANDS or command in FENCE_COMMANDS
     if command == MAV_CMD_NAV_RALLY_POINT:
         needs_position = True
+    if home_row:  # a .waypoints home row: (0, 0) is how QGC writes "home not known yet"
+        needs_position = False
     if needs_position and (math.isnan(p5) or math.isnan(p6)):
         raise ScenarioError(f"{where}: {MAV_CMD_NAMES[command]} has no coordinates")
     # any latitude/longitude given in a global frame must be one (take-off and landing too)
@@ -418,10 +422,11 @@ def parse_waypoints(text: str, path: str | Path = "<waypoints>") -> MissionPlan:
         for k, v in enumerate(p):
             _check_f32(where, f"param{k + 1}", v)
         if seq != len(items):
-            raise ScenarioError(f"{where}: seq {seq}, expected {len(items)}")
+            raise ScenarioError(f"{where}: seq {_clip_int(seq)}, expected {len(items)}")
         if current not in (0, 1) or autocontinue not in (0, 1):
             raise ScenarioError(f"{where}: current and autocontinue must be 0 or 1")
-        _check_item(where, command, frame, p[4], p[5])
+        home_row = seq == 0 and command == MAV_CMD_NAV_WAYPOINT
+        _check_item(where, command, frame, p[4], p[5], home_row=home_row)
         x, y = _params_to_xy(frame, p[4], p[5])
         _check_xy_range(where, frame, x, y)
         items.append(
@@ -445,7 +450,7 @@ def parse_waypoints(text: str, path: str | Path = "<waypoints>") -> MissionPlan:
     home = None
     first = items[0]
     home_is_item0 = first.seq == 0 and first.command == MAV_CMD_NAV_WAYPOINT and first.is_global
-    if home_is_item0:
+    if home_is_item0 and (first.x, first.y) != (0, 0):  # (0, 0): home not known
         home = (first.lat_deg, first.lon_deg, first.z)
     return MissionPlan(items=items, home=home, home_is_item0=home_is_item0, source=Path(str(path)))
 
