@@ -947,6 +947,10 @@ class Px4Autopilot(Autopilot):
             )
 
 
+#: Seconds ArduCopter spends initialising (HEARTBEAT system_status BOOT), seen on SITL.
+AP_INIT_S = 1.5
+
+
 class ArduPilotAutopilot(Autopilot):
     """ArduCopter 4.7: numbered modes, GUIDED velocity timeout, slow EKF start."""
 
@@ -974,6 +978,15 @@ class ArduPilotAutopilot(Autopilot):
         self.world.set_limits(self.index, *self.cruise_limits())
         self.boot_reported = False
         self._last_tick_s = self.boot_s
+        # ArduCopter heartbeats with MAV_STATE_BOOT while it initialises (SITL: ~1.5 s after
+        # its first client connects); its mission storage holds 0 items until then.
+        self.init_done_s = self.boot_s + min(AP_INIT_S, self.ready_at_s - self.boot_s)
+        self.mission.server.storage_ready_at_s = self.init_done_s
+
+    def system_status(self) -> int:
+        if self._now < self.init_done_s:
+            return mavlink.MAV_STATE_BOOT
+        return super().system_status()
 
     @staticmethod
     def make_params() -> ParamStore:
@@ -1137,7 +1150,9 @@ class ArduPilotAutopilot(Autopilot):
     def tick(self, now: float) -> list[Message]:
         if not self.boot_reported and not self.armed and self.phase == Phase.GROUND:
             self._now = now
-            out: list[Message] = []
+            # the mission protocol's timers run while the EKF still waits for GPS: ArduPilot
+            # accepts uploads then and re-requests lost items as always
+            out: list[Message] = self.mission.poll(now)
             self._tick_flavor(now, out)
             return out
         return super().tick(now)

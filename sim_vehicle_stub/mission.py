@@ -392,6 +392,8 @@ class MissionServer:
         self.flavor = flavor
         self.timeouts = timeouts or MissionTimeouts.for_flavor(flavor)
         self.max_items = max_items or (2000 if flavor == PX4 else 700)
+        #: before this time a MISSION_COUNT finds no room (ArduPilot while it initialises)
+        self.storage_ready_at_s = -math.inf
         self.home = home
         self._store: dict[int, list[MissionItem]] = {t: [] for t in MISSION_TYPES}
         self.current_seq = 0
@@ -558,11 +560,13 @@ class MissionServer:
             return [self._ack(partner, mav.MAV_MISSION_DENIED, mtype)]
         self._upload = None  # the same client may restart its upload
         count = int(msg.count)
-        if count > self.max_items:
+        # ArduPilot's mission storage has room for nothing until it has initialised
+        capacity = self.max_items if now >= self.storage_ready_at_s else 0
+        if count > capacity:
             self.counters["uploads_failed"] += 1
             return [
                 self._ack(partner, mav.MAV_MISSION_NO_SPACE, mtype),
-                _statustext(mav.MAV_SEVERITY_WARNING, f"Only {self.max_items} items are supported"),
+                _statustext(mav.MAV_SEVERITY_WARNING, f"Only {capacity} items are supported"),
             ]
         if count == 0:
             self._commit(mtype, [], partner, now)

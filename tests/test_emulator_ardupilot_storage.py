@@ -84,3 +84,27 @@ def test_px4_flavour_keeps_items_as_sent() -> None:
     assert [it.frame for it in back] == [3, 3, 2, 2]
     assert math.isnan(back[0].param4) and math.isnan(back[1].param4)
     assert back[1].param1 == pytest.approx(2.7) and back[0].z == pytest.approx(10.456)
+
+
+@pytest.mark.timeout(60)
+def test_ardupilot_flavour_refuses_uploads_while_booting_like_sitl() -> None:
+    """SITL heartbeats MAV_STATE_BOOT for ~1.5 s after its first client connects and answers
+    MISSION_COUNT then with NO_SPACE and "Only 0 items are supported"; so does the emulator."""
+    port = free_tcp_port()
+    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port,
+                   clock=SimClock(1.0), boot_time_s=5.0)  # fmt: skip
+    mission = mc.items([row for row, _ in mc.ODD_MISSION[:3]])
+    with emu.run_in_thread():
+        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255)
+        try:
+            ack, _ = mc.upload(conn, mission)
+            booting = emu.autopilot(1).system_status()
+            said = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=2.0)  # after the ACK
+            mc.wait_booted(conn, 1)
+            ack_after, _ = mc.upload(conn, mission)
+        finally:
+            conn.close()
+    assert ack == mavutil.mavlink.MAV_MISSION_NO_SPACE
+    assert said is not None and said.text == "Only 0 items are supported"
+    assert booting == mavutil.mavlink.MAV_STATE_BOOT
+    assert ack_after == mavutil.mavlink.MAV_MISSION_ACCEPTED

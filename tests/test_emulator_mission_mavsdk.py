@@ -202,6 +202,9 @@ async def _ardupilot_round_trip() -> dict:
         system = await mavsdk.first_autopilot(timeout_s=10.0)
         assert system is not None
         mission = MissionRawAsync(system)
+        # ArduPilot refuses uploads while it boots (HEARTBEAT MAV_STATE_BOOT), as SITL does
+        while emulator.autopilot(1).system_status() == mav.MAV_STATE_BOOT:
+            await asyncio.sleep(0.05)
         await mission.upload_mission(items)
         out["downloaded"] = await mission.download_mission()
         await mission.clear_mission()  # MAVSDK clears ArduPilot by uploading one blank item

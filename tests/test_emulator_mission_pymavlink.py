@@ -16,6 +16,7 @@ from pymavlink import mavutil, mavwp
 
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from tests import mission_client
 from tests.netutil import free_tcp_port
 
 HOME = (-35.363262, 149.165237, 584.0)
@@ -119,6 +120,7 @@ def test_mavwp_upload_download_equal_and_auto_flight_on_ardupilot(tmp_path: Path
         try:
             hb = conn.wait_heartbeat(timeout=10)
             assert hb is not None and hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+            mission_client.wait_booted(conn, 1)  # ArduPilot refuses uploads while booting
             assert _upload(conn, loader) == mavlink.MAV_MISSION_ACCEPTED
             back = _download(conn)
             assert len(back) == loader.count()

@@ -385,7 +385,10 @@ class LinkHub:
         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
         timeout_s: float = 1.5,
         retries: int = 5,
+        boot_timeout_s: float = 30.0,
     ) -> MissionUpload:
+        """Upload ``items``; first waits while the vehicle still boots (it would refuse)."""
+        await self.wait_until_booted(vehicle, boot_timeout_s)
         up = MissionUpload(
             items,
             vehicle.sysid,
@@ -435,7 +438,19 @@ class LinkHub:
         (``gcs.link.protocol.storage``: e.g. ArduPilot's home in seq 0, its integer params)."""
         rules = rules_for(vehicle.flavour)
         sent = [rules.prepare(it) for it in items]
-        up = await self.upload_mission(vehicle, sent, mission_type=mission_type)
+        started = self.clock.now()
+        try:
+            up = await self.upload_mission(vehicle, sent, mission_type=mission_type)
+        except MissionError as exc:  # add what the vehicle said why (ArduPilot explains)
+            said = [
+                text
+                for t, severity, text in vehicle.statustext
+                if t >= started and severity <= mavlink.MAV_SEVERITY_WARNING
+            ]
+            if not said:
+                raise
+            quoted = "; ".join(f'"{text}"' for text in dict.fromkeys(said))
+            raise MissionError(f"{exc}; vehicle says {quoted}") from None
         back = await self.download_mission(vehicle, mission_type=mission_type)
         diffs = compare_stored(items, back, rules)
         return UploadReport(list(items), back, diffs, up.resends)
@@ -506,13 +521,9 @@ class LinkHub:
         return await self.run_sequence(vehicle, rtl_sequence(vehicle.flavour))
 
 
-async def upload_plan(
-    hub: LinkHub, vehicle: Vehicle, plan: MissionPlan, boot_timeout_s: float = 30.0
-) -> dict[str, UploadReport]:
+async def upload_plan(hub: LinkHub, vehicle: Vehicle, plan: MissionPlan) -> dict[str, UploadReport]:
     """Upload a mission file's mission (and its fence and rally points when it has any),
-    each read back and compared; keyed "mission" / "fence" / "rally". Waits first for a
-    vehicle that is still booting (its storage would refuse the upload)."""
-    await hub.wait_until_booted(vehicle, boot_timeout_s)
+    each read back and compared; keyed "mission" / "fence" / "rally"."""
     reports: dict[str, UploadReport] = {}
     parts = [
         (mavlink.MAV_MISSION_TYPE_MISSION, items_for_vehicle(plan, vehicle.flavour)),
