@@ -30,7 +30,8 @@ seen on real SITL, see ``tests/test_upload_sitl.py``):
 - Rally points keep x/y and the altitude in whole metres (truncated); frame is GLOBAL or
   RELATIVE_ALT (the INT variant comes back plain); params read back 0.
 
-PX4 keeps what it is sent apart from the INT/float frame variant, which either may report.
+PX4 (and any other autopilot) is compared as sent, the INT and float frame variants counting
+as equal; that is the earlier check unchanged, not yet measured against PX4 SITL.
 """
 
 from __future__ import annotations
