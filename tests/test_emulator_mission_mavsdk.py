@@ -202,6 +202,9 @@ async def _ardupilot_round_trip() -> dict:
         system = await mavsdk.first_autopilot(timeout_s=10.0)
         assert system is not None
         mission = MissionRawAsync(system)
+        # ArduPilot refuses uploads while it boots (HEARTBEAT MAV_STATE_BOOT), as SITL does
+        while emulator.autopilot(1).system_status() == mav.MAV_STATE_BOOT:
+            await asyncio.sleep(0.05)
         await mission.upload_mission(items)
         out["downloaded"] = await mission.download_mission()
         await mission.clear_mission()  # MAVSDK clears ArduPilot by uploading one blank item
@@ -218,7 +221,13 @@ def test_mavsdk_mission_raw_round_trip_and_clear_on_ardupilot() -> None:
         f = _fields(it)
         return f[:3] + f[4:]
 
-    assert [no_current(i) for i in r["downloaded"]] == [no_current(i) for i in r["uploaded"]]
+    # equal, except that RTL has no position in ArduPilot's storage: it reads back in frame 0
+    rtl = r["uploaded"][3]
+    expected = [*r["uploaded"][:3], MissionItem(
+        rtl.seq, mav.MAV_FRAME_GLOBAL, rtl.command, rtl.current, rtl.autocontinue,
+        0, 0, 0, 0, 0, 0, 0.0, 0,
+    )]  # fmt: skip
+    assert [no_current(i) for i in r["downloaded"]] == [no_current(i) for i in expected]
     assert [i.current for i in r["downloaded"]] == [0, 0, 0, 0]
     # after clearing, only item 0 (home, as ArduPilot reports it) is left
     (home,) = r["after_clear"]
