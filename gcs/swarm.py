@@ -127,6 +127,9 @@ class FlightOptions:
     command_rounds: int = 3  # whole transactions tried before a sequence step fails
     arm_wait_s: float = 90.0  # sim seconds an autopilot may keep refusing to arm while booting
     hold_before_land_s: float = 2.0  # on a stop: hold this long (sim s) before landing
+    #: a flying vehicle whose battery falls to this % is landed where it is (0: never);
+    #: PX4's own emergency level (BAT_EMERGEN_THR) is 5 %
+    battery_land_pct: float = 5.0
     disarm_wait_s: float = 90.0  # at the end: sim seconds for every vehicle to disarm
     read_limits: bool = True  # read each vehicle's acceleration/speed limits at bring-up
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
@@ -145,6 +148,8 @@ class FlightOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not 0 <= self.battery_land_pct < 100:
+            raise ValueError(f"battery_land_pct must be in [0, 100), got {self.battery_land_pct}")
         for name in ("settle_tolerance_m", "settle_speed_mps", "climb_speed_mps", "runaway_m"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
@@ -902,6 +907,7 @@ class SwarmFlight:
                 self.phase[i] = Phase.LANDING
                 self._spawn(self._land(i))
         self._mark_touchdowns(armed)
+        self._land_empty_batteries(battery)
         for i in np.flatnonzero(~arrived & ~armed & (self.status == Status.ACTIVE)):
             self.status[i] = Status.LANDED
             self.phase[i] = Phase.LANDED
@@ -1054,6 +1060,22 @@ class SwarmFlight:
             await asyncio.wait(list(self._background), timeout=self.clock.wall_of(10.0) + 5.0)
         await self._wait_disarmed()
         self._record_end_states()
+
+    def _land_empty_batteries(self, battery: NDArray[np.float64]) -> None:
+        """A drone about to run out of energy lands where it is and becomes an obstacle: its
+        mission is lost either way, falling out of the sky is worse."""
+        floor = self.options.battery_land_pct
+        if floor <= 0:
+            return
+        empty = np.isfinite(battery) & (battery <= floor) & (self.status == Status.ACTIVE)
+        for i in np.flatnonzero(empty):
+            self.status[i] = Status.FAILSAFE
+            self.phase[i] = Phase.LANDING
+            self._note(
+                f"LOW BATTERY: vehicle {self.specs[i].sysid} at {battery[i]:.0f} % "
+                f"(<= {floor:g} %); landing it where it is, an obstacle from now on"
+            )
+            self._spawn(self._land(i))
 
     def _mark_touchdowns(self, armed: NDArray[np.bool_]) -> None:
         """A landing vehicle is LANDED once its autopilot disarmed it (landed and idle)."""

@@ -234,3 +234,28 @@ def test_hold_at_target_leaves_vehicles_hovering_in_hold(tmp_path: Path) -> None
     assert all(v["arrived"] for v in summarize(result.record)["vehicles"])
     for s in emulator.states():
         assert s.mode == "AUTO.LOITER" and s.armed and not s.landed, s
+
+
+@pytest.mark.timeout(120)
+def test_a_vehicle_running_out_of_battery_is_landed_and_the_rest_fly_on(tmp_path: Path) -> None:
+    """Below the battery floor (5 %) a vehicle is landed where it is, loudly; it ends on the
+    ground disarmed, the others still arrive and avoid it."""
+    from dataclasses import replace
+
+    scenario = load_scenario(PAPER)
+    low = [replace(v, battery_pct=5.4) if v.sysid == 1 else v for v in scenario.vehicles]
+    scenario = replace(scenario, vehicles=low)
+    # ArduCopter's battery failsafe is off by default, so the ground station's floor acts
+    result, emu = fly_keeping_emulator(
+        scenario, "priority", tmp_path, flavor="ardupilot", boot_time_s=2.0
+    )
+    assert any("LOW BATTERY: vehicle 1" in m for m in result.messages), result.messages
+    flown = summarize(result.record)
+    by_sysid = {v["sysid"]: v for v in flown["vehicles"]}
+    assert not by_sysid[1]["arrived"]
+    assert all(by_sysid[s]["arrived"] for s in (2, 3, 4, 5))
+    assert flown["collisions"] == 0
+    end = {e["sysid"]: e for e in result.end_states}
+    assert end[1]["phase"] == "landed" and end[1]["armed"] is False
+    truth = emu.state(1)
+    assert not truth.armed and truth.landed
