@@ -70,6 +70,7 @@ from sim_vehicle_stub.clock import SimClock
 FLIGHT_TELEMETRY = (*TELEMETRY_MESSAGES, (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0))
 LOCAL_FRESH_S = 0.5  # LOCAL_POSITION_NED older than this (sim s) is not used
 LOCAL_AGREE_M = 1.0  # local+home must agree with GLOBAL_POSITION_INT within this
+STILL_S = 2.0  # a vehicle's position estimate must hold this still (sim s) before it flies
 
 
 class FlightError(RuntimeError):
@@ -256,6 +257,8 @@ class SwarmFlight:
         )
         self.settle_speed_mps = opt.settle_speed_mps or max(0.05, 0.05 * cruise)
         self.runaway_m = opt.runaway_m or max(2.0, scenario.safe_distance_m)
+        # "still" before flying: within this of where the estimate was (noise allowed)
+        self.still_m = max(0.1, 0.25 * self.runaway_m)
         # commands are timed in wall seconds: link latency does not scale with the speedup
         self.driver = MachineDriver(time.monotonic)
         self._command_locks: dict[VehicleKey, asyncio.Lock] = defaultdict(asyncio.Lock)
@@ -628,10 +631,26 @@ class SwarmFlight:
                 self._note(f"telemetry interval refused: {out.describe()}")
 
     async def _wait_state(self, i: int) -> None:
-        """Until position and battery of vehicle ``i`` are known."""
+        """Until position and battery of vehicle ``i`` are known, and its position estimate
+        has held still for ``STILL_S`` (an estimator settling after its first fix can jump by
+        metres; placing a vehicle from a position that is about to jump sends it astray)."""
         veh = self.registry.vehicles[self.rows[i]]
         while not (self.registry.has_position(veh) and math.isfinite(self.registry.battery(veh))):
             await self.clock.sleep(0.05)
+        deadline = self.clock.now() + self.options.arm_wait_s
+        still_since = self.clock.now()
+        ref = self.registry.position(veh)
+        while self.clock.now() - still_since < STILL_S:
+            await self.clock.sleep(0.1)
+            p = self.registry.position(veh)
+            if not np.isfinite(p).all() or np.linalg.norm(p - ref) > self.still_m:
+                still_since, ref = self.clock.now(), p
+            if self.clock.now() > deadline:
+                raise FlightError(
+                    f"vehicle {self.specs[i].sysid}: position estimate still moving after "
+                    f"{self.options.arm_wait_s:g} s (not placing a vehicle that does not know "
+                    "where it is)"
+                )
 
     async def _read_limits(self, i: int) -> None:
         """The airframe limits vehicle ``i``'s autopilot enforces (its own parameters)."""
