@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.faults import LinkFaults
+from sim_vehicle_stub.signing import SignatureVerifier
 
 SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
 UNSIGNED_ALLOWED = frozenset(
@@ -29,6 +30,7 @@ MAX_DATAGRAM = 1400  # keep batched telemetry datagrams under a typical MTU
 
 Message = Any
 Dispatch = Callable[["Link", Message], None]
+Address = tuple[str, int]
 
 
 def signing_timestamp_now() -> int:
@@ -77,6 +79,8 @@ class LinkCounters:
     rx_messages: int = 0
     rx_malformed: int = 0  # bad CRC, bad prefix, truncated, unknown id
     rx_rejected_signature: int = 0  # unsigned or wrongly signed, with a key configured
+    rx_untrusted_source: int = 0  # valid datagrams that may not re-point where we send
+    remote_moves: int = 0  # times a GCS packet from a new address re-pointed ``remote``
     rx_dropped_fault: int = 0
     tx_packets: int = 0
     tx_bytes: int = 0
@@ -86,13 +90,19 @@ class LinkCounters:
 
 
 def _make_parser(key: bytes | None) -> Any:
+    """A pymavlink parser; with a key it checks signatures HMAC first (``SignatureVerifier``),
+    so a forged packet cannot lock the genuine ground station out."""
     mav = mavlink.MAVLink(None, srcSystem=0, srcComponent=0)
     mav.robust_parsing = True
     if key is not None:
-        mav.signing.secret_key = key
+        SignatureVerifier(key).install(mav)
         mav.signing.timestamp = signing_timestamp_now()
         mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED
     return mav
+
+
+#: messages a ground station sends to a vehicle, with the field naming the target
+_TARGETED = "target_system"
 
 
 class Link:
@@ -114,6 +124,7 @@ class Link:
         self.clock = clock
         self.faults = faults
         self.parser = _make_parser(key)
+        self.verifier: SignatureVerifier | None = getattr(self.parser, "signature_verifier", None)
         self.dispatch = dispatch
         self.counters = LinkCounters()
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -121,8 +132,8 @@ class Link:
 
     # ---- receive side
 
-    def on_bytes(self, data: bytes) -> None:
-        """Bytes from the peer: apply incoming faults, then parse."""
+    def on_bytes(self, data: bytes, addr: Address | None = None) -> None:
+        """Bytes from the peer (``addr``: a datagram's source): apply incoming faults, parse."""
         now = self.clock.now()
         self.counters.rx_bytes += len(data)
         self.counters.rx_packets += 1
@@ -131,11 +142,11 @@ class Link:
             return
         delay = self.faults.delay_s()
         if delay > 0 and self.loop is not None:
-            self.loop.call_later(self.clock.wall_of(delay), self._parse, data)
+            self.loop.call_later(self.clock.wall_of(delay), self._parse, data, addr)
         else:
-            self._parse(data)
+            self._parse(data, addr)
 
-    def _parse(self, data: bytes) -> None:
+    def _parse(self, data: bytes, addr: Address | None = None) -> None:
         if self.datagram_framing:
             # a datagram never continues the previous one: a truncated packet must not
             # swallow the start of the next datagram
@@ -151,11 +162,32 @@ class Link:
                 reason = str(getattr(msg, "reason", "bad data"))
                 if "signature" in reason.lower():
                     self.counters.rx_rejected_signature += 1
+                    if self.verifier is not None:
+                        self.verifier.note_unsigned(bytes(getattr(msg, "data", b"")))
                 else:
                     self._count_malformed(reason.split(" ")[0] if reason else "bad")
                 continue
             self.counters.rx_messages += 1
+            if addr is not None:
+                self._note_source(msg, addr)
             self.dispatch(self, msg)
+
+    def from_ground_station(self, msg: Message) -> bool:
+        """Whether a parsed message may speak for the ground station: sent by something other
+        than our own vehicles, authenticated when a key is set (an unsigned HEARTBEAT is still
+        accepted, like PX4, but proves nothing), and a GCS HEARTBEAT or addressed to one of
+        our vehicles (or to all)."""
+        if msg.get_srcSystem() in self.sysids:
+            return False
+        if self.verifier is not None and not msg.get_signed():
+            return False
+        if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return msg.type == mavlink.MAV_TYPE_GCS
+        target = getattr(msg, _TARGETED, None)
+        return target is not None and (target == 0 or target in self.sysids)
+
+    def _note_source(self, msg: Message, addr: Address) -> None:
+        """Datagram links: where a trusted message came from (UdpLink re-points ``remote``)."""
 
     def _reset_parser(self) -> None:
         """Drop any partial packet; unparsed leftover bytes count as one malformed packet."""
@@ -214,15 +246,17 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.link = link
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.link.remote = addr  # answer whoever talks to us
-        self.link.on_bytes(data)
+        # only a valid ground-station packet may move where we send (see UdpLink._note_source)
+        self.link.on_bytes(data, addr)
 
     def error_received(self, exc: Exception) -> None:
         self.link.send_errors += 1  # e.g. ICMP port unreachable while nobody listens yet
 
 
 class UdpLink(Link):
-    """UDP socket bound to ``bind``; sends to ``remote`` until someone else talks to it."""
+    """UDP socket bound to ``bind``; sends to ``remote`` until a ground station talks to it
+    from elsewhere. Garbage, other vehicles' traffic and (with a key) anything not signed with
+    it never move ``remote``, so a fuzzer at the port cannot steal the telemetry."""
 
     kind = "udp"
 
@@ -241,6 +275,15 @@ class UdpLink(Link):
         self.transport, _ = await self.loop.create_datagram_endpoint(
             lambda: _UdpProtocol(self), local_addr=self.bind
         )
+
+    def _note_source(self, msg: Message, addr: Address) -> None:
+        if addr == self.remote:
+            return
+        if not self.from_ground_station(msg):
+            self.counters.rx_untrusted_source += 1
+            return
+        self.remote = addr  # answer the ground station where it talks from
+        self.counters.remote_moves += 1
 
     def _write(self, data: bytes) -> None:
         if self.transport is None or self.transport.is_closing():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,8 @@ if str(ROOT) not in sys.path:
 def pytest_configure(config: pytest.Config) -> None:
     """Every mavutil connection in this session (and in child processes) speaks MAVLink 2."""
     os.environ["MAVLINK20"] = "1"
+    # signed links persist their timestamp per user; tests keep theirs out of the user's home
+    os.environ.setdefault("SWARM_GCS_STATE_DIR", tempfile.mkdtemp(prefix="gcs-state-"))
     from pymavlink import mavutil
 
     mavutil.set_dialect("ardupilotmega")

@@ -19,10 +19,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ipaddress
+import logging
 import queue
 import re
 import socket
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,7 +32,16 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.signing import enable_signing, save_timestamp
+from gcs.link.signing import (
+    enable_signing,
+    save_timestamp,
+    signing_trouble,
+    state_path_for,
+    timestamp_now,
+)
+from sim_vehicle_stub.signing import SignatureVerifier, packet_header
+
+log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MessageHandler = Callable[["Link", Any], None]
@@ -41,6 +52,11 @@ UDP_RCVBUF_BYTES = 4 * 1024 * 1024
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 TCP_RECONNECT_S = 0.5
+#: wall seconds between saves of the signing timestamp while a link sends
+SIGNING_SAVE_PERIOD_S = 2.0
+#: wall seconds a sysid's address must be silent before an unauthenticated packet from another
+#: address may take over (a vehicle that restarted on a new port); until then it is ignored
+PEER_STALE_S = 5.0
 _HOST_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?$")
 _KINDS = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpout": "tcp"}
 
@@ -162,6 +178,7 @@ class LinkStats:
     bad_signature: int = 0
     other_errors: int = 0
     handler_errors: int = 0  # exceptions raised by the on_message callback (counted, skipped)
+    foreign_source: int = 0  # a known sysid from a second address, unauthenticated: ignored
     connects: int = 0
     connect_failures: int = 0
     rcvbuf_bytes: int = 0
@@ -208,12 +225,36 @@ class Link:
         self.tlog = tlog
         self.on_message = on_message
         self.signing_state_path = Path(signing_state_path) if signing_state_path else None
-        self.signed = signing_key is not None
+        self.signed = False
+        self.verifier: SignatureVerifier | None = None
+        #: signed heartbeats per sysid heard while this link has no key (it cannot check them)
+        self.signed_unverified: dict[int, int] = {}
+        self._last_signing_save = 0.0
         if signing_key is not None:
-            enable_signing(self.mav, signing_key, link_id, self.signing_state_path)
-        #: sysid -> address it last sent from (datagram links route replies with this)
+            self.enable_signing(signing_key, self.signing_state_path)
+        #: sysid -> address its packets are taken from (datagram links route replies with this)
         self.peers: dict[int, Address] = {}
+        self._peer_seen: dict[int, float] = {}
+        #: (sysid, address) pairs refused as a second source, each warned about once
+        self.foreign_sources: dict[tuple[int, Address], int] = {}
         self.closed = False
+
+    # ------------------------------------------------------------------ signing
+    def enable_signing(self, key: bytes, state_path: str | Path | None = None) -> None:
+        """Sign all we send with ``key`` and accept only packets signed with it, from now on.
+
+        The timestamp continues above the one persisted at ``state_path`` (default: the
+        per-user state file of this key and link id), and is saved there while we send.
+        """
+        path = Path(state_path) if state_path else state_path_for(key, self.link_id)
+        self.signing_state_path = path
+        self.verifier = enable_signing(self.mav, key, self.link_id, path)
+        self.signed = True
+        self.persist_signing_state()
+
+    def signing_trouble(self, sysids: Iterable[int] | None = None) -> list[str]:
+        """Phrases naming vehicles whose packets this link refused for their signatures."""
+        return signing_trouble(self.verifier, self.signed_unverified, sysids)
 
     # ------------------------------------------------------------------ receive
     #: how often one datagram is re-scanned after a packet that failed to frame (bad CRC or
@@ -295,17 +336,54 @@ class Link:
             else:
                 self._count_bad(m)
             return 0
+        if addr is not None and not self._from_peer(m, addr):
+            return 0
         st.rx_packets += 1
         if self.tlog is not None:
             self.tlog.write(bytes(m.get_msgbuf()))
-        if addr is not None:
-            self.peers[m.get_srcSystem()] = addr
+        if not self.signed and mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            head = packet_header(m.get_msgbuf())
+            if head is not None and head.signed:
+                sysid = m.get_srcSystem()
+                self.signed_unverified[sysid] = self.signed_unverified.get(sysid, 0) + 1
         if self.on_message is not None:
             try:
                 self.on_message(self, m)
             except Exception:  # a handler bug must not close the socket (asyncio would)
                 st.handler_errors += 1
         return 1
+
+    def _from_peer(self, m: Any, addr: Address) -> bool:
+        """Whether a datagram's source may speak for its sysid. The first address heard for a
+        sysid is its; another address is ignored (with one warning) unless the packet is
+        authenticated with our key, or the known address has been silent ``PEER_STALE_S``."""
+        sysid = m.get_srcSystem()
+        known = self.peers.get(sysid)
+        now = time.monotonic()
+        if known is None or known == addr:
+            self.peers[sysid] = addr
+            self._peer_seen[sysid] = now
+            return True
+        authenticated = self.signed and m.get_signed()
+        if authenticated or now - self._peer_seen.get(sysid, 0.0) > PEER_STALE_S:
+            log.info("%s: sysid %d now at %s:%d (was %s:%d)", self, sysid, *addr, *known)
+            self.peers[sysid] = addr
+            self._peer_seen[sysid] = now
+            return True
+        self.stats.foreign_source += 1
+        pair = (sysid, addr)
+        if pair not in self.foreign_sources:
+            log.warning(
+                "%s: ignoring unauthenticated packets claiming sysid %d from %s:%d "
+                "(sysid %d is at %s:%d)",
+                self,
+                sysid,
+                *addr,
+                sysid,
+                *known,
+            )
+        self.foreign_sources[pair] = self.foreign_sources.get(pair, 0) + 1
+        return False
 
     def _count_bad(self, m: Any) -> None:
         st = self.stats
@@ -321,6 +399,8 @@ class Link:
                 st.bad_signature += 1
             else:
                 st.unsigned_rejected += 1
+                if self.verifier is not None:
+                    self.verifier.note_unsigned(data)
         elif "length" in reason:
             st.bad_length += 1
         else:
@@ -336,8 +416,14 @@ class Link:
     def encode(self, msg: Any) -> bytes:
         """Pack one message with this link's ids, sequence number and signing."""
         mav = self.mav
+        if self.signed:  # the timestamp follows real time (never back), as the spec asks
+            mav.signing.timestamp = max(mav.signing.timestamp, timestamp_now())
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
+        if self.signed and self.signing_state_path is not None:
+            now = time.monotonic()
+            if now - self._last_signing_save >= SIGNING_SAVE_PERIOD_S:
+                self.persist_signing_state()
         self.stats.tx_packets += 1
         self.stats.tx_bytes += len(buf)
         if self.tlog is not None:
@@ -364,9 +450,15 @@ class Link:
         self.persist_signing_state()
 
     def persist_signing_state(self) -> None:
-        """Save the signing timestamp so a restarted GCS keeps it strictly rising."""
+        """Save the signing timestamp so a restarted GCS keeps it strictly rising (a full
+        disk or a read-only home is counted, never fatal: the link must keep flying)."""
         if self.signed and self.signing_state_path is not None:
-            save_timestamp(self.signing_state_path, self.mav.signing.timestamp)
+            self._last_signing_save = time.monotonic()
+            try:
+                save_timestamp(self.signing_state_path, self.mav.signing.timestamp)
+            except OSError as exc:
+                self.stats.other_errors += 1
+                log.warning("%s: cannot save the signing timestamp: %s", self, exc)
 
     @property
     def connected(self) -> bool:
