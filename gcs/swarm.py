@@ -466,6 +466,7 @@ class SwarmFlight:
                 raise VehicleMissingError(
                     f"scenario vehicle(s) {names}{more} sent no HEARTBEAT within "
                     f"{self.options.discovery_timeout_s:g} s on {where}"
+                    + "".join(f"; {why}" for ln in self.links for why in ln.signing_trouble())
                 )
             await self.clock.sleep(0.1)
 
@@ -556,7 +557,8 @@ class SwarmFlight:
         for req in interval_requests(key[1], 0, self.options.rate_hz, FLIGHT_TELEMETRY):
             out = await self._send_command(link, key, req)
             if not out.ok:
-                self._note(f"telemetry interval refused: {out.describe()}")
+                why = "".join(f"; {w}" for w in link.signing_trouble([key[1]]))
+                self._note(f"telemetry interval refused: {out.describe()}{why}")
 
     async def _wait_state(self, i: int) -> None:
         """Until position and battery of vehicle ``i`` are known."""

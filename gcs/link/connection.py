@@ -69,8 +69,8 @@ class Clock(Protocol):
 class CommandError(RuntimeError):
     """A command the vehicle refused or never acknowledged (message says which and why)."""
 
-    def __init__(self, outcome: CommandOutcome) -> None:
-        super().__init__(outcome.describe())
+    def __init__(self, outcome: CommandOutcome, cause: str = "") -> None:
+        super().__init__(outcome.describe() + (f"; {cause}" if cause else ""))
         self.outcome = outcome
 
 
@@ -228,13 +228,9 @@ class LinkHub:
         link.send(gcs_heartbeat(), None)
 
     async def _heartbeat_loop(self) -> None:
-        beats = 0
-        while True:
+        while True:  # each signed link saves its own signing timestamp while it sends
             for link in self.links:
                 self._send_heartbeat(link)
-                if beats % 10 == 0:
-                    link.persist_signing_state()
-            beats += 1
             await asyncio.sleep(self._wall(self.heartbeat_period_s))
 
     def _on_message(self, link: Link, msg: Any) -> None:
@@ -244,6 +240,13 @@ class LinkHub:
 
     def link_of(self, vehicle: Vehicle) -> Link:
         return self.links[vehicle.link_id]
+
+    def signing_trouble(self, sysids: Iterable[int] | None = None, link: Link | None = None) -> str:
+        """For every vehicle whose packets a link refused for their signature, "; vehicle 3
+        answers, but its packets are unsigned ..." ("" when none), so a timeout names its
+        real cause."""
+        phrases = [p for ln in ([link] if link else self.links) for p in ln.signing_trouble(sysids)]
+        return "".join(f"; {p}" for p in phrases)
 
     # ------------------------------------------------------------- vehicles
     @property
@@ -291,7 +294,10 @@ class LinkHub:
                 raise NoVehicleError(
                     f"no heartbeat from {need} on {links} within {timeout_s:g} s "
                     f"(found {len(found)}; ignored {self.registry.ignored_heartbeats} "
-                    "non-vehicle heartbeat(s)" + "".join(f"; {text}" for text in never) + ")"
+                    "non-vehicle heartbeat(s)"
+                    + "".join(f"; {text}" for text in never)
+                    + self.signing_trouble(wanted)
+                    + ")"
                 )
             await asyncio.sleep(0.02)
 
@@ -351,7 +357,8 @@ class LinkHub:
                 own_component=self.source_component,
             )
         if check and not outcome.ok:
-            raise CommandError(outcome)
+            link = self.link_of(vehicle)
+            raise CommandError(outcome, self.signing_trouble([vehicle.sysid], link).lstrip("; "))
         return outcome
 
     async def command(
@@ -421,7 +428,9 @@ class LinkHub:
         async with self._locks[(vehicle.key, "mission")]:
             await self._run(vehicle, transfer)
         if not transfer.ok:
-            raise MissionError(transfer.error)
+            raise MissionError(
+                f"{transfer.error}{self.signing_trouble([vehicle.sysid], self.link_of(vehicle))}"
+            )
 
     async def upload_and_verify(
         self,

@@ -187,11 +187,11 @@ __all__ = [
     "default_state_dir",
     "enable_signing",
     "key_fingerprint",
-    "signing_trouble",
-    "state_path_for",
     "load_timestamp",
     "parse_signing_key",
     "save_timestamp",
     "signing_counters",
+    "signing_trouble",
+    "state_path_for",
     "timestamp_now",
 ]
