@@ -1,0 +1,77 @@
+"""`gcs upload --signing-key` against an emulator with another key, or with a key on one side
+only: the error names the signing trouble, not just a timeout (console entry point in a
+subprocess, emulator on loopback)."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_vehicle_stub.clock import SimClock
+from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from tests.netutil import LOOPBACK, free_port_block
+
+ROOT = Path(__file__).resolve().parent.parent
+WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
+KEY_A = "ab" * 32
+KEY_B = "cd" * 32
+
+
+async def _upload(vehicle_key: str | None, gcs_key: str | None, flavor: str) -> tuple[int, str]:
+    transport = "udp" if flavor == "px4" else "tcp"
+    base = free_port_block(1, transport)
+    emu = Emulator(
+        [VehicleSetup(3, 47.3977420, 8.5455940, 488.0)],
+        flavor,
+        transport,
+        base_port=base,
+        clock=SimClock(1.0),
+        signing_key=bytes.fromhex(vehicle_key) if vehicle_key else None,
+    )
+    url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
+    args = [str(WAYPOINTS), "--connect", url, "--timeout", "3"]
+    if gcs_key:
+        args += ["--signing-key", gcs_key]
+    async with emu:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "gcs.cli",
+            "upload",
+            *args,
+            cwd=ROOT,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
+        _, err = await asyncio.wait_for(proc.communicate(), 90)
+        stored = len(emu.autopilot(3).mission.server.items(0))
+    assert proc.returncode is not None
+    assert stored == 0  # nothing got through
+    return proc.returncode, err.decode()
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_another_key_on_the_vehicle_is_named(flavor: str) -> None:
+    code, err = asyncio.run(_upload(KEY_B, KEY_A, flavor))
+    assert code == 1
+    (line,) = err.strip().splitlines()
+    assert "no heartbeat" in line
+    assert "vehicle 3 answers, but its packets are signed with another key" in line
+
+
+def test_vehicle_without_a_key_is_named() -> None:
+    code, err = asyncio.run(_upload(None, KEY_A, "px4"))
+    assert code == 1
+    (line,) = err.strip().splitlines()
+    assert "vehicle 3 answers, but its packets are unsigned" in line
+
+
+def test_gcs_without_a_key_is_named_when_the_vehicle_ignores_it() -> None:
+    code, err = asyncio.run(_upload(KEY_A, None, "px4"))
+    assert code == 1
+    (line,) = err.strip().splitlines()
+    assert "timed out waiting for a MISSION_REQUEST" in line  # the transfer timed out ...
+    assert "vehicle 3 signs its packets" in line and "no signing key" in line  # ... and why
