@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.clock import SimClock
@@ -358,6 +359,12 @@ class Emulator:
             if sysid in self.faults.silent_sysids:
                 continue
             ap = self.by_sysid[sysid]
+            if (
+                msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
+                and self.flavor == "ardupilot"
+            ):
+                self._send(ap, self._setup_signing(ap, link, msg))
+                continue
             try:
                 replies = ap.handle(msg, now, src)
             except Exception:  # a message we cannot digest must not stop the vehicle
@@ -366,6 +373,23 @@ class Emulator:
                 continue
             if replies:
                 self._send(ap, replies)
+
+    def _setup_signing(self, ap: Autopilot, link: Link, msg: Any) -> list[Any]:
+        """ArduPilot's SETUP_SIGNING: refused while armed; otherwise the key and timestamp are
+        stored and used at once (signing starts one minute above the given timestamp, against
+        replays of packets sent since the last save); an all-zero key and timestamp turn signing
+        off. No acknowledgement: the GCS sees the vehicle's packets arrive signed. On a shared
+        link the key applies to the whole link's incoming check."""
+        if ap.armed:
+            return [
+                ap.statustext(mavlink.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")
+            ]
+        key = bytes(msg.secret_key)
+        off = not any(key) and msg.initial_timestamp == 0
+        new_key = None if off else key
+        self.encoders[ap.index].set_key(new_key, msg.initial_timestamp + 60 * 100_000)
+        link.set_signing_key(new_key)
+        return []
 
     def _send(self, ap: Autopilot, msgs: list[Any]) -> None:
         if ap.sysid in self.faults.silent_sysids:

@@ -61,6 +61,13 @@ class Encoder:
             self.mav.signing.link_id = 0
             self.mav.signing.timestamp = signing_timestamp_now()
 
+    def set_key(self, key: bytes | None, timestamp: int = 0) -> None:
+        """Sign from now on with ``key`` (None: stop signing), starting at ``timestamp``."""
+        sig = self.mav.signing
+        sig.secret_key = key
+        sig.sign_outgoing = key is not None
+        sig.timestamp = max(sig.timestamp, int(timestamp))
+
     def pack(self, msg: Message) -> bytes:
         mav = self.mav
         if mav.signing.sign_outgoing:
@@ -129,6 +136,17 @@ class Link:
         self.counters = LinkCounters()
         self.loop: asyncio.AbstractEventLoop | None = None
         self.datagram_framing = False  # True: each on_bytes() call is one whole datagram
+
+    def set_signing_key(self, key: bytes | None) -> None:
+        """Check incoming signatures with ``key`` from now on (None: accept anything), as a
+        vehicle does after SETUP_SIGNING; the streams' last timestamps are kept (ArduPilot
+        keeps its stream table), so old packets stay replays under the new key too."""
+        streams = dict(self.verifier.streams) if self.verifier is not None else {}
+        self._reset_parser()
+        self.parser = _make_parser(key)
+        self.verifier = getattr(self.parser, "signature_verifier", None)
+        if self.verifier is not None:
+            self.verifier.streams.update(streams)
 
     # ---- receive side
 
