@@ -196,7 +196,7 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                 assert await _heartbeat_mode(hub, veh, ALT_HOLD)
                 assert (await hub.command(veh, SET_MODE, CUSTOM, STABILIZE)).ok
                 v = link.verifier
-                assert v is not None and v.peers[1].good > 10
+                assert v is not None and v.peers[1].good >= 3  # heartbeats, PARAM_VALUE, ACKs
                 assert v.peers[1].bad_signature == 0 and link.stats.unsigned_rejected == 0
             # unsigned on SERIAL1: refused (no ACK, no PARAM_VALUE), and the error says why
             async with LinkHub(Origin(*HOME)) as hub:
