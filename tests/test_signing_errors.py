@@ -1,21 +1,25 @@
-"""`gcs upload --signing-key` against an emulator with another key, or with a key on one side
-only: the error names the signing trouble, not just a timeout (console entry point in a
-subprocess, emulator on loopback)."""
+"""`gcs upload --signing-key` (and `gcs fly`) against an emulator with another key, or with a
+key on one side only: the error names the signing trouble, not just a timeout (console entry
+point in a subprocess, emulator on loopback)."""
 
 from __future__ import annotations
 
 import asyncio
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from gcs.demo import emulator_setups
+from gcs.scenario import load_scenario
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
+PAPER = ROOT / "missions" / "paper-scenario-1"
 KEY_A = "ab" * 32
 KEY_B = "cd" * 32
 
@@ -75,3 +79,46 @@ def test_gcs_without_a_key_is_named_when_the_vehicle_ignores_it() -> None:
     (line,) = err.strip().splitlines()
     assert "timed out waiting for a MISSION_REQUEST" in line  # the transfer timed out ...
     assert "vehicle 3 signs its packets" in line and "no signing key" in line  # ... and why
+
+
+def test_gcs_fly_with_another_key_says_so_instead_of_only_no_heartbeat(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER)
+    base = free_port_block(1, "udp")
+    emu = Emulator(
+        emulator_setups(scenario),
+        "px4",
+        "shared-udp",
+        base_port=base,
+        clock=SimClock(1.0),
+        signing_key=bytes.fromhex(KEY_B),
+        boot_time_s=0.0,
+    )
+    with emu.run_in_thread():
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "gcs.cli",
+                "fly",
+                str(PAPER),
+                "--connect",
+                f"udpin:{LOOPBACK}:{base}",
+                "--signing-key",
+                KEY_A,
+                "--discovery-timeout",
+                "3",
+                "--out",
+                str(tmp_path / "run"),
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=ROOT,
+        )
+    assert proc.returncode == 2
+    assert "sent no HEARTBEAT" in proc.stderr
+    for sysid in (1, 2, 3, 4, 5):
+        assert f"vehicle {sysid} answers, but its packets are signed with another key" in (
+            proc.stderr
+        )
