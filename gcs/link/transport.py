@@ -57,6 +57,8 @@ SIGNING_SAVE_PERIOD_S = 2.0
 #: wall seconds a sysid's address must be silent before an unauthenticated packet from another
 #: address may take over (a vehicle that restarted on a new port); until then it is ignored
 PEER_STALE_S = 5.0
+#: at most this many (sysid, address) second sources are listed (and warned about) per link
+MAX_FOREIGN_SOURCES = 256
 _HOST_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?$")
 _KINDS = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpout": "tcp"}
 
@@ -373,6 +375,8 @@ class Link:
         self.stats.foreign_source += 1
         pair = (sysid, addr)
         if pair not in self.foreign_sources:
+            if len(self.foreign_sources) >= MAX_FOREIGN_SOURCES:
+                return False  # a spray from many ports: counted, no longer listed or logged
             log.warning(
                 "%s: ignoring unauthenticated packets claiming sysid %d from %s:%d "
                 "(sysid %d is at %s:%d)",
