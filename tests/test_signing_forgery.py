@@ -58,6 +58,16 @@ def gcs_heartbeat_packet(mav: Any) -> bytes:
     return bytes(msg.pack(mav))
 
 
+async def until(pred: Any, timeout_s: float = 5.0) -> bool:
+    """Await until ``pred()`` holds (True) or ``timeout_s`` wall seconds pass (False)."""
+    end = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > end:
+            return False
+        await asyncio.sleep(0.01)
+    return True
+
+
 def attacker_socket() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((LOOPBACK, 0))
@@ -217,8 +227,7 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
                         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3
                     )
                     attacker.sendto(bytes(hb.pack(forged)), (LOOPBACK, gcs_port))
-                await asyncio.sleep(0.1)
-                assert verifier.peers[3].bad_signature >= 5
+                assert await until(lambda: verifier.peers[3].bad_signature >= 5)
                 assert verifier.peers[3].heartbeats_bad_signature >= 5
                 assert verifier.streams[vehicle_stream] < timestamp_now() + FUTURE // 2
                 await genuine_still_works()
@@ -229,8 +238,7 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
                 before = verifier.peers[3].replayed
                 for data in old_packets:
                     relay_tr.sendto(data, (LOOPBACK, gcs_port))
-                await asyncio.sleep(0.1)
-                assert verifier.peers[3].replayed >= before + len(old_packets)
+                assert await until(lambda: verifier.peers[3].replayed >= before + len(old_packets))
                 await genuine_still_works()
 
                 # 3. the right key, a new stream (link id 9), two minutes old
@@ -239,8 +247,7 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
                     mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3
                 )
                 relay_tr.sendto(bytes(hb.pack(stale)), (LOOPBACK, gcs_port))
-                await asyncio.sleep(0.1)
-                assert verifier.peers[3].stale_new_stream == 1
+                assert await until(lambda: verifier.peers[3].stale_new_stream == 1)
                 assert (9, 3, 1) not in verifier.streams
                 await genuine_still_works()
                 assert link.stats.foreign_source == 0  # the forger was refused by signature

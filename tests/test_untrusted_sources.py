@@ -135,9 +135,9 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
                 try:
                     for _ in range(3):
                         before = dict(positions)
-                        await asyncio.sleep(0.4)
+                        await _until(lambda b=before: all(positions[s] > b[s] + 5 for s in sysids))
                         for s in sysids:
-                            assert positions[s] > before[s], f"vehicle {s}'s telemetry stopped"
+                            assert positions[s] > before[s] + 5, f"vehicle {s}'s telemetry stopped"
                 finally:
                     task.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
@@ -183,7 +183,7 @@ def _sock() -> socket.socket:
     return s
 
 
-async def _until(pred: Any, timeout_s: float = 3.0) -> bool:
+async def _until(pred: Any, timeout_s: float = 5.0) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if pred():
