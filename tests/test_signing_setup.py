@@ -195,6 +195,24 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                 assert (await hub.command(veh, SET_MODE, CUSTOM, ALT_HOLD)).ok
                 assert await _heartbeat_mode(hub, veh, ALT_HOLD)
                 assert (await hub.command(veh, SET_MODE, CUSTOM, STABILIZE)).ok
+                # telemetry asked for with signed SET_MESSAGE_INTERVAL arrives, signed
+                positions: list[Any] = []
+                dispatch = link.on_message
+                assert dispatch is not None
+
+                def observe(ln: Any, m: Any) -> None:
+                    if m.get_type() == "GLOBAL_POSITION_INT":
+                        positions.append(m)
+                    dispatch(ln, m)
+
+                link.on_message = observe
+                assert await hub.request_telemetry(veh, 5.0)
+                for _ in range(200):
+                    if len(positions) >= 5:
+                        break
+                    await asyncio.sleep(0.05)
+                link.on_message = dispatch
+                assert len(positions) >= 5 and all(m.get_signed() for m in positions)
                 v = link.verifier
                 assert v is not None and v.peers[1].good >= 3  # heartbeats, PARAM_VALUE, ACKs
                 assert v.peers[1].bad_signature == 0 and link.stats.unsigned_rejected == 0
