@@ -108,10 +108,6 @@ def _make_parser(key: bytes | None) -> Any:
     return mav
 
 
-#: messages a ground station sends to a vehicle, with the field naming the target
-_TARGETED = "target_system"
-
-
 class Link:
     """A transport carrying the vehicles ``sysids``; subclasses do the socket part."""
 
@@ -201,7 +197,7 @@ class Link:
             return False
         if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return msg.type == mavlink.MAV_TYPE_GCS
-        target = getattr(msg, _TARGETED, None)
+        target = getattr(msg, "target_system", None)
         return target is not None and (target == 0 or target in self.sysids)
 
     def _note_source(self, msg: Message, addr: Address) -> None:
