@@ -78,3 +78,54 @@ def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
         "end" in v and v["end"]["armed"] is False for v in summary["runs"]["priority"]["vehicles"]
     )
     assert "law capped" not in proc.stderr  # SITL's limits are a stock quad's, as the sim's
+
+
+def test_signed_flight_on_sitl_keyed_through_setup_signing(tmp_path: Path) -> None:
+    """Two crossing drones of the x10 scenario: each SITL gets a key with `gcs signing setup`
+    (SETUP_SIGNING), then `gcs fly --signing-key` flies them over SERIAL1, where ArduPilot
+    refuses unsigned packets: the flight can only work signed, and it must arrive and land."""
+    require_ardupilot()
+    from dataclasses import replace
+
+    from gcs.scenario import save_scenario
+
+    full = load_scenario(X10)
+    pair = [replace(v, sysid=k + 1) for k, v in enumerate(full.vehicles[3:5])]  # 4 and 5 cross
+    scenario_dir = save_scenario(replace(full, name="x10-pair", vehicles=pair), tmp_path / "pair")
+    scenario = load_scenario(scenario_dir)
+    key = "5a" * 32
+    with ardupilot_sitl(2, homes=homes_at_starts(scenario), speedup=SPEEDUP) as sitl:
+        for sysid, url in zip(sitl.sysids, sitl.connect, strict=True):
+            cli = [sys.executable, "-m", "gcs.cli", "signing", "setup", "--connect", url]
+            setup = subprocess.run(
+                [*cli, "--key", key, "--sysid", str(sysid), "--timeout", "60"],
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+            assert setup.returncode == 0, setup.stderr
+        args = [str(scenario_dir), "--method", "priority", "--speedup", str(SPEEDUP), "--json"]
+        args += ["--signing-key", key, "--out", str(tmp_path / "run")]
+        for url in sitl.connect:
+            host, port = url.rsplit(":", 1)
+            args += ["--connect", f"{host}:{int(port) + 2}"]  # SERIAL1: signed packets only
+        proc = run_gcs_fly(args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = json.loads(proc.stdout)["runs"]["priority"]
+    assert run["collisions"] == 0
+    for v in run["vehicles"]:
+        assert v["arrived"] and v["end"]["armed"] is False, v
+    # what the vehicles sent was signed: MAVLink 2 frames with the signed flag, in the tlog
+    raw = (tmp_path / "run" / "priority.tlog").read_bytes()
+    signed = unsigned = 0
+    i = 0
+    while i + 8 + 10 <= len(raw):
+        frame = raw[i + 8 :]
+        if frame[0] != 0xFD:
+            break
+        length, flags, sysid = frame[1], frame[2], frame[5]
+        size = 12 + length + (13 if flags & 1 else 0)
+        if sysid in (1, 2):
+            signed, unsigned = signed + bool(flags & 1), unsigned + (not flags & 1)
+        i += 8 + size
+    assert signed > 100 and unsigned == 0, (signed, unsigned)
