@@ -54,6 +54,11 @@ class AtTarget(StrEnum):
     hold = "hold"
 
 
+class BringupFailure(StrEnum):
+    fly_others = "fly-others"
+    land_all = "land-all"
+
+
 class AltitudeRef(StrEnum):
     ground = "ground"
     amsl = "amsl"
@@ -256,6 +261,14 @@ def register_flight_commands(app: typer.Typer) -> None:
                 "fastest cruise speed, at least 0.05].",
             ),
         ] = None,
+        on_bringup_failure: Annotated[
+            BringupFailure,
+            typer.Option(
+                "--on-bringup-failure",
+                help="A vehicle that cannot be brought up (it will not arm): it stays on the "
+                "ground as an obstacle and the others fly, or every vehicle lands.",
+            ),
+        ] = BringupFailure.fly_others,
         plots: PlotsOption = None,
     ) -> None:
         """Fly a scenario with real (or SITL, or emulated) vehicles, matched by sysid.
@@ -287,6 +300,7 @@ def register_flight_commands(app: typer.Typer) -> None:
                 bringup_timeout_s=bringup_timeout,
                 settle_tolerance_m=settle_tolerance,
                 settle_speed_mps=settle_speed,
+                on_bringup_failure=on_bringup_failure.value,
             )
         except ValueError as exc:
             raise _bad(exc) from None

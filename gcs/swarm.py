@@ -31,7 +31,6 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +39,9 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.control import FlockController, LawConfig, Status, VehicleLimits
+from gcs.flight_state import Event, FleetState, Phase
 from gcs.frames import enu_to_ned, ned_to_enu
-from gcs.link.airframe import limit_param_names, limits_from_params
+from gcs.link.airframe import FAILSAFE_PARAMS, limit_param_names, limits_from_params
 from gcs.link.driver import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     CommandOutcome,
@@ -49,12 +49,15 @@ from gcs.link.protocol.command import (
     CommandStatus,
 )
 from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
-from gcs.link.protocol.params import ParamRead
+from gcs.link.protocol.params import ParamRead, ParamWrite
 from gcs.link.protocol.sequences import (
+    CONTROL_MODE,
+    LANDING_MODES,
     SequenceMachine,
     VehicleStatus,
     hold_sequence,
     land_sequence,
+    resume_sequence,
     rtl_sequence,
     start_sequence,
 )
@@ -79,21 +82,6 @@ class FlightError(RuntimeError):
 
 class VehicleMissingError(FlightError):
     """A scenario vehicle never showed up on any link (CLI exit code 2)."""
-
-
-class Phase(StrEnum):
-    """Where one vehicle is in the flight (what the live view shows as status)."""
-
-    WAITING = "waiting"  # discovered, bring-up not finished
-    CLIMBING = "climbing"  # armed, being placed on its start point
-    READY = "ready"  # hovering on its start, waiting for the others
-    FLYING = "flying"
-    ARRIVED = "arrived"  # inside the arrival radius, holding there
-    LANDING = "landing"  # told to land (the autopilot's own landing), not yet disarmed
-    LANDED = "landed"  # disarmed on the ground
-    LOST = "lost"
-    FENCED = "fenced"  # left the geofence: taken out of the flight
-    STOPPED = "stopped"  # operator stop: told to hold / land
 
 
 @dataclass(frozen=True)
@@ -133,6 +121,10 @@ class FlightOptions:
     battery_land_pct: float = 5.0
     disarm_wait_s: float = 90.0  # at the end: sim seconds for every vehicle to disarm
     read_limits: bool = True  # read each vehicle's acceleration/speed limits at bring-up
+    set_failsafes: bool = True  # vehicles land by themselves if this GCS dies (restored after)
+    #: a vehicle that cannot be brought up while still on the ground (it will not arm):
+    #: "fly-others" keeps it there as an obstacle, "land-all" ends the flight for everyone
+    on_bringup_failure: str = "fly-others"
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
 
     def __post_init__(self) -> None:
@@ -160,6 +152,7 @@ class FlightOptions:
             ("on_stop", ("land", "hold")),
             ("fence_action", ("hold", "rtl")),
             ("altitude_ref", ("ground", "amsl")),
+            ("on_bringup_failure", ("fly-others", "land-all")),
         ):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}")
@@ -266,8 +259,10 @@ class SwarmFlight:
             ln.on_message = self._on_message
         self.keys: list[VehicleKey | None] = [None] * self.n
         self.rows = np.zeros(self.n, dtype=np.intp)  # registry row of each scenario vehicle
-        self.phase = [Phase.WAITING] * self.n
-        self.status = np.full(self.n, int(Status.ACTIVE), dtype=np.int64)
+        self.state = FleetState(self.n)
+        # views of the state machine (its list and array, changed only through _fire)
+        self.phase = self.state.phase
+        self.status = self.state.status
         self.v_sp = np.zeros((self.n, 3))  # ENU setpoint sent this tick
         self.send_mask = np.zeros(self.n, dtype=bool)
         self.start = np.array([s.start for s in self.specs], dtype=float)
@@ -311,6 +306,7 @@ class SwarmFlight:
         self._closest = np.full(self.n, np.inf)  # nearest it has come to its start (placing)
         self._armed_by_us: set[int] = set()
         self._limits: dict[int, dict[str, float]] = {}  # what each vehicle's parameters allow
+        self._failsafe_saved: dict[int, dict[str, tuple[float, int]]] = {}  # to restore
         self._aborted = False  # bring-up failed: every armed vehicle lands
         self._runaway: str | None = None  # why placing a vehicle was given up
         self.end_states: list[dict[str, Any]] = []
@@ -555,8 +551,10 @@ class SwarmFlight:
                     for t in done:
                         exc = t.exception()
                         if exc is not None:
-                            raise exc
-                elif all(ph is Phase.READY for ph in self.phase):
+                            self._bring_up_failed(tasks.index(t), exc)
+                elif all(ph in (Phase.READY, Phase.LANDED) for ph in self.phase):
+                    if all(ph is Phase.LANDED for ph in self.phase):
+                        raise FlightError("no vehicle could be brought up")
                     break
                 else:
                     await asyncio.sleep(0.02)
@@ -578,6 +576,22 @@ class SwarmFlight:
         finally:
             for t in tasks:
                 t.cancel()
+
+    def _bring_up_failed(self, i: int, exc: BaseException) -> None:
+        """One vehicle's bring-up failed. Still disarmed on the ground (it would not arm,
+        say) and ``on_bringup_failure = "fly-others"``: it stays there as an obstacle and the
+        others fly. Otherwise (or once it was armed) the whole bring-up fails."""
+        veh = self.registry.vehicles[self.rows[i]]
+        grounded = self.phase[i] is Phase.WAITING and not self.registry.armed(veh)
+        if not grounded or self.options.on_bringup_failure != "fly-others":
+            raise exc
+        self.state.fire(i, Event.DISARMED)
+        self._armed_by_us.discard(i)
+        self._hold_start[i] = False
+        self._note(
+            f"vehicle {self.specs[i].sysid} cannot fly ({exc}); it stays on the ground as an "
+            "obstacle, the others fly (--on-bringup-failure land-all to land them all instead)"
+        )
 
     def _placing_report(self, i: int) -> str:
         """'3 (2.41 m from its start, 0.31 m/s)': why a vehicle is not READY."""
@@ -654,21 +668,59 @@ class SwarmFlight:
                     "where it is)"
                 )
 
-    async def _read_limits(self, i: int) -> None:
-        """The airframe limits vehicle ``i``'s autopilot enforces (its own parameters)."""
+    async def _read_params(self, i: int) -> None:
+        """Vehicle ``i``'s airframe limits (its autopilot's own parameters), and its
+        ground-station-loss failsafes set to land (the old values kept for the end)."""
         flavour = self._flavour(i)
-        names = limit_param_names(flavour)
-        if not names or not self.options.read_limits:
+        limits = limit_param_names(flavour) if self.options.read_limits else []
+        failsafe = FAILSAFE_PARAMS.get(flavour, {}) if self.options.set_failsafes else {}
+        if not limits and not failsafe:
             return
         link, key = self._link_of(i)
-        read = ParamRead(names, key[1], timeout_s=self.options.command_timeout_wall_s)
+        timeout = self.options.command_timeout_wall_s
+        read = ParamRead([*limits, *failsafe], key[1], timeout_s=timeout)
         await self.driver.run(link, key, read)
+        sysid = self.specs[i].sysid
         self._limits[i] = limits_from_params(flavour, read.values)
         if read.missing:
-            self._note(
-                f"vehicle {self.specs[i].sysid}: no answer for parameter(s) "
-                f"{', '.join(read.missing)}; the law keeps a stock quad's limits for them"
+            keeps = (
+                "; the law keeps a stock quad's limits" if set(read.missing) & set(limits) else ""
             )
+            self._note(
+                f"vehicle {sysid}: no answer for parameter(s) {', '.join(read.missing)}{keeps}"
+            )
+        change = {
+            name: (value, read.types[name])
+            for name, value in failsafe.items()
+            if name in read.values and read.values[name] != value
+        }
+        self._failsafe_saved[i] = {name: (read.values[name], t) for name, (_, t) in change.items()}
+        if change:
+            write = ParamWrite(change, key[1], timeout_s=timeout)
+            await self.driver.run(link, key, write)
+            if write.missing:
+                self._note(
+                    f"vehicle {sysid}: could not set {', '.join(write.missing)}; if this ground "
+                    "station dies the vehicle follows its own settings"
+                )
+            for name in write.missing:
+                self._failsafe_saved[i].pop(name, None)
+
+    async def _restore_failsafes(self) -> None:
+        """Put back the failsafe parameters changed at bring-up (vehicles still in touch)."""
+        jobs = []
+        for i, saved in self._failsafe_saved.items():
+            if saved and self.phase[i] is not Phase.LOST:
+                link, key = self._link_of(i)
+                write = ParamWrite(saved, key[1], timeout_s=self.options.command_timeout_wall_s)
+                jobs.append((i, write, self.driver.run(link, key, write)))
+        await asyncio.gather(*(job for _, _, job in jobs), return_exceptions=True)
+        for i, write, _ in jobs:
+            if write.missing:
+                self._note(
+                    f"vehicle {self.specs[i].sysid}: could not restore "
+                    f"{', '.join(write.missing)}; it still lands on ground-station loss"
+                )
 
     def _check_altitude_frame(self, i: int) -> None:
         """Say so when a vehicle's home AMSL altitude and the origin's disagree, and refuse a
@@ -699,7 +751,7 @@ class SwarmFlight:
 
     async def _bring_up(self, i: int) -> None:
         await self._request_telemetry(i)
-        await self._read_limits(i)
+        await self._read_params(i)
         await self._wait_state(i)
         veh = self.registry.vehicles[self.rows[i]]
         home = self.registry.home_enu(veh)
@@ -729,7 +781,7 @@ class SwarmFlight:
             )
         # from here the tick loop places the vehicle on its start point and marks it READY
         self._climb_since[i] = self.clock.now()
-        self.phase[i] = Phase.CLIMBING
+        self.state.fire(i, Event.ARMED)
 
     def _position(self, i: int) -> NDArray[np.float64]:
         """Latest shared-frame position (as the last tick saw it, else from the registry)."""
@@ -752,8 +804,7 @@ class SwarmFlight:
         self._flight_wall0 = time.monotonic()
         self._flight_cpu0 = time.process_time()
         self.setpoints_sent = 0
-        for i in range(self.n):
-            self.phase[i] = Phase.FLYING
+        self.state.fire_all(Event.GO)
         self._say(f"all {self.n} vehicles on their start points: flying {self.method}")
         if self.view is not None:
             self.view.message("flying")
@@ -838,16 +889,48 @@ class SwarmFlight:
         return (no_heartbeat & silent) | (now - last_heartbeat > 3.0 * t)
 
     def _update_lost(self, lost: NDArray[np.bool_]) -> None:
-        for i in np.flatnonzero(lost & (self.status != Status.LOST)):
-            if self.phase[i] in (Phase.LANDED, Phase.STOPPED):
-                continue
-            self.status[i] = Status.LOST
-            self.phase[i] = Phase.LOST
-            self._lost_ever.append(int(self.specs[i].sysid))
-            self._note(
-                f"LINK LOST: vehicle {self.specs[i].sysid} sent no heartbeat for "
-                f"{self.options.heartbeat_timeout_s:g} s; now an obstacle at its last position"
-            )
+        for i in np.flatnonzero(lost):
+            if self.phase[i] is not Phase.LOST and self.state.fire(i, Event.LINK_LOST):
+                self._lost_ever.append(int(self.specs[i].sysid))
+                self._note(
+                    f"LINK LOST: vehicle {self.specs[i].sysid} sent no heartbeat for "
+                    f"{self.options.heartbeat_timeout_s:g} s; now an obstacle at its last "
+                    "position"
+                )
+        for i in np.flatnonzero(~lost):
+            if self.phase[i] is Phase.LOST and self._flying:
+                self.state.fire(i, Event.LINK_BACK)
+                self._note(f"LINK BACK: vehicle {self.specs[i].sysid}; taking it back")
+                self._spawn(self._reacquire(i))
+
+    async def _reacquire(self, i: int) -> None:
+        """A vehicle whose link came back: flown again if it was flown when it went silent
+        (our mode set again: PX4 needs a setpoint stream first), else landed."""
+        sysid = self.specs[i].sysid
+        veh = self.registry.vehicles[self.rows[i]]
+        if not self.registry.armed(veh):
+            self.state.fire(i, Event.DISARMED)
+            self._note(f"vehicle {sysid} came back disarmed; it is an obstacle on the ground")
+            return
+        if self.state.before_lost[i] is not Phase.FLYING:
+            self.state.fire(i, Event.LAND)
+            self._note(f"vehicle {sysid} came back; it was out of the flight, so it lands")
+            await self._land(i)
+            return
+        flavour = self._flavour(i)
+        self._hold_start[i] = True  # zero-velocity stream while the mode is set
+        try:
+            if flavour is Flavour.PX4:
+                await self.clock.sleep(1.0)  # PX4 takes OFFBOARD only after a stream
+            ok = await self._mode_sequence(i, "RE-ACQUIRE", resume_sequence(flavour))
+        finally:
+            self._hold_start[i] = False
+        if ok and self.phase[i] is Phase.REACQUIRING:
+            self.state.fire(i, Event.REACQUIRED)
+            self._note(f"vehicle {sysid} re-acquired in {veh.mode}; flying on")
+        elif self.phase[i] is Phase.REACQUIRING:
+            self.state.fire(i, Event.LAND)
+            await self._land(i)
 
     def _tick_bringup(self, p: NDArray[np.float64], v: NDArray[np.float64]) -> None:
         """Before t = 0: stream hold setpoints; place climbing vehicles on their start point.
@@ -865,8 +948,7 @@ class SwarmFlight:
             np.linalg.norm(v, axis=1) < self.settle_speed_mps
         )
         for i in np.flatnonzero(settled):
-            if self.phase[i] is Phase.CLIMBING:
-                self.phase[i] = Phase.READY
+            self.state.fire(i, Event.PLACED)
         climb_speed = opt.climb_speed_mps or 0.8 * self.law.vz_max
         aim = self.start.copy()
         aim[:, 2] = np.minimum(aim[:, 2], self.law.alt_max)
@@ -894,8 +976,7 @@ class SwarmFlight:
         self._closest[i] = min(self._closest[i], err)
         if err - self._closest[i] <= self.runaway_m or self.status[i] != Status.ACTIVE:
             return False
-        self.status[i] = Status.FAILSAFE
-        self.phase[i] = Phase.STOPPED
+        self.state.fire(i, Event.HOLD)
         self._note(
             f"vehicle {self.specs[i].sysid} is moving away from its start point ({err:.1f} m "
             f"off, it had come within {self._closest[i]:.1f} m); holding it"
@@ -920,18 +1001,17 @@ class SwarmFlight:
         # auto-disarm) or hold; they are obstacles from here
         arrived = ctrl.arrived
         for i in np.flatnonzero(arrived & (self.status == Status.ACTIVE)):
-            self.status[i] = Status.LANDED
             if self.options.at_target == "hold":
-                self.phase[i] = Phase.ARRIVED
+                self.state.fire(i, Event.ARRIVED_HOLD)
                 self._spawn(self._hold(i))
             else:
-                self.phase[i] = Phase.LANDING
+                self.state.fire(i, Event.ARRIVED_LAND)
                 self._spawn(self._land(i))
         self._mark_touchdowns(armed)
         self._land_empty_batteries(battery)
+        self._check_modes()
         for i in np.flatnonzero(~arrived & ~armed & (self.status == Status.ACTIVE)):
-            self.status[i] = Status.LANDED
-            self.phase[i] = Phase.LANDED
+            self.state.fire(i, Event.DISARMED)
             self._note(
                 f"vehicle {self.specs[i].sysid} disarmed before reaching its target "
                 f"(at {np.round(p[i], 2).tolist()}); it is now an obstacle"
@@ -1009,8 +1089,7 @@ class SwarmFlight:
             np.any(p < fence.min_xyz - tol, axis=1) | np.any(p > fence.max_xyz + tol, axis=1)
         )
         for i in np.flatnonzero(outside & (self.status == Status.ACTIVE)):
-            self.status[i] = Status.FAILSAFE
-            self.phase[i] = Phase.FENCED
+            self.state.fire(i, Event.FENCE)
             self._fenced_ever.append(int(self.specs[i].sysid))
             action = self.options.fence_action
             self._note(
@@ -1057,9 +1136,9 @@ class SwarmFlight:
                 i
                 for i in range(self.n)
                 if self.keys[i] is not None
-                and self.status[i] != Status.LOST
-                and self.phase[i] not in (Phase.LANDING, Phase.LANDED)
+                and self.phase[i] not in (Phase.LANDING, Phase.LANDED, Phase.LOST)
                 and (bool(snap.armed[self.rows[i]]) or i in self._armed_by_us)
+                and not self._landing_by_itself(i)
             ]
             if targets:
                 self._note(
@@ -1067,19 +1146,20 @@ class SwarmFlight:
                     " told to hold" + (", then land" if land else "")
                 )
             for i in targets:
-                if self.status[i] == Status.ACTIVE:
-                    self.status[i] = Status.LANDED
+                self.state.fire(i, Event.HOLD)  # out of the law from here
             # the tick loop streams zero velocity to these while the mode changes go out
             self._stopping = targets
             await asyncio.gather(*(self._hold(i) for i in targets), return_exceptions=True)
             if land and targets:
                 await self.clock.sleep(self.options.hold_before_land_s)
                 await asyncio.gather(*(self._land(i) for i in targets), return_exceptions=True)
-            for i in targets:
-                self.phase[i] = Phase.LANDING if land else Phase.STOPPED
+            if land:
+                for i in targets:
+                    self.state.fire(i, Event.LAND)
         if self._background:
             await asyncio.wait(list(self._background), timeout=self.clock.wall_of(10.0) + 5.0)
         await self._wait_disarmed()
+        await self._restore_failsafes()
         self._record_end_states()
 
     def _land_empty_batteries(self, battery: NDArray[np.float64]) -> None:
@@ -1090,19 +1170,47 @@ class SwarmFlight:
             return
         empty = np.isfinite(battery) & (battery <= floor) & (self.status == Status.ACTIVE)
         for i in np.flatnonzero(empty):
-            self.status[i] = Status.FAILSAFE
-            self.phase[i] = Phase.LANDING
+            self.state.fire(i, Event.LAND)
             self._note(
                 f"LOW BATTERY: vehicle {self.specs[i].sysid} at {battery[i]:.0f} % "
                 f"(<= {floor:g} %); landing it where it is, an obstacle from now on"
             )
             self._spawn(self._land(i))
 
+    def _check_modes(self) -> None:
+        """A flown vehicle seen in another mode than ours (a pilot took it, or its own
+        failsafe) is no longer commanded: an obstacle, said once; back in our mode it is
+        flown again. Modes are debounced by the registry, so one odd packet changes nothing."""
+        for i in self.state.where(Phase.FLYING, Phase.UNCOMMANDED):
+            veh = self.registry.vehicles[self.rows[i]]
+            ours = CONTROL_MODE.get(veh.flavour)
+            if ours is None or not veh.mode:
+                continue
+            sysid = self.specs[i].sysid
+            if self.phase[i] is Phase.FLYING and veh.mode != ours:
+                self.state.fire(i, Event.MODE_LEFT)
+                self._note(
+                    f"vehicle {sysid} left {ours} (now {veh.mode}: its pilot or its own "
+                    "failsafe); no longer commanded, avoided as an obstacle"
+                )
+            elif (
+                self.phase[i] is Phase.UNCOMMANDED and veh.mode == ours and self.registry.armed(veh)
+            ):
+                self.state.fire(i, Event.REACQUIRED)
+                self._note(f"vehicle {sysid} is back in {ours}; flying it again")
+
+    def _landing_by_itself(self, i: int) -> bool:
+        """An uncommanded vehicle already landing or returning on its own is left to it."""
+        key = self.keys[i]
+        veh = self.registry.by_key.get(key) if key is not None else None
+        return self.phase[i] is Phase.UNCOMMANDED and veh is not None and veh.mode in LANDING_MODES
+
     def _mark_touchdowns(self, armed: NDArray[np.bool_]) -> None:
         """A landing vehicle is LANDED once its autopilot disarmed it (landed and idle)."""
-        for i in range(self.n):
-            if self.phase[i] is Phase.LANDING and not armed[i]:
-                self.phase[i] = Phase.LANDED
+        for i in np.flatnonzero(~armed):
+            # (a flying one is named by the caller; a waiting one was never armed)
+            if self.phase[i] not in (Phase.FLYING, Phase.WAITING):
+                self.state.fire(int(i), Event.DISARMED)
 
     async def _wait_disarmed(self) -> None:
         """Bounded wait until every vehicle told to land has disarmed (autopilots disarm a few
@@ -1112,11 +1220,7 @@ class SwarmFlight:
             snap = self.registry.snapshot(self.clock.now())
             armed = snap.armed[self.rows]
             self._mark_touchdowns(armed)
-            waiting = [
-                i
-                for i in range(self.n)
-                if self.phase[i] is Phase.LANDING and self.status[i] != Status.LOST
-            ]
+            waiting = [i for i in range(self.n) if self.phase[i] is Phase.LANDING]
             if not waiting:
                 return
             if self.clock.now() > deadline:

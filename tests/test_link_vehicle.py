@@ -137,8 +137,11 @@ def test_modes_armed_battery_landed_home_and_statustext() -> None:
     v1, v2 = reg.vehicles
     assert (v1.mode, reg.armed(v1)) == ("OFFBOARD", True)
     assert (v2.mode, reg.armed(v2)) == ("GUIDED", False)
-    reg.handle(0, px4.recv(heartbeat(base_mode=custom, custom_mode=(4 << 16) | (3 << 24))), 1.0)
-    assert v1.mode == "AUTO.LOITER"
+    loiter = heartbeat(base_mode=custom, custom_mode=(4 << 16) | (3 << 24))
+    reg.handle(0, px4.recv(loiter), 1.0)
+    assert (v1.mode, reg.armed(v1)) == ("OFFBOARD", True)  # one heartbeat is not enough
+    reg.handle(0, px4.recv(loiter), 2.0)
+    assert (v1.mode, reg.armed(v1)) == ("AUTO.LOITER", False)
     sys_status = mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 12000, -1, 73, 0, 0, 0, 0, 0, 0)
     reg.handle(0, px4.recv(sys_status), 1.0)
     assert reg.battery(v1) == 73.0
@@ -156,6 +159,24 @@ def test_modes_armed_battery_landed_home_and_statustext() -> None:
     np.testing.assert_allclose(reg.home_enu(v1), [0.0, 0.0, 0.0], atol=0.02)
     reg.handle(0, apm.recv(mavlink.MAVLink_statustext_message(4, b"AHRS: waiting for home")), 1)
     assert v2.statustext[-1][2] == "AHRS: waiting for home"
+
+
+def test_one_odd_heartbeat_changes_neither_armed_state_nor_mode() -> None:
+    """A single disarmed heartbeat among armed ones (a stray sender reusing the sysid) used
+    to drop a vehicle from the flight for good; now a change needs two in a row."""
+    reg = VehicleRegistry(ORIGIN)
+    v = VehicleSide(sysid=3)
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    armed = heartbeat(base_mode=custom | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, custom_mode=6 << 16)
+    disarmed = heartbeat(base_mode=custom, custom_mode=3 << 16)
+    reg.handle(0, v.recv(armed), 0.0)
+    veh = reg.vehicles[0]
+    for t, hb in ((1.0, disarmed), (2.0, armed), (3.0, disarmed), (4.0, armed)):
+        reg.handle(0, v.recv(hb), t)
+        assert (reg.armed(veh), veh.mode) == (True, "OFFBOARD"), t
+    reg.handle(0, v.recv(disarmed), 5.0)
+    reg.handle(0, v.recv(disarmed), 6.0)
+    assert (reg.armed(veh), veh.mode) == (False, "POSCTL")
 
 
 def test_lost_packets_counted_from_sequence_gaps_and_heartbeat_timeout() -> None:

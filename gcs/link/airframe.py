@@ -1,7 +1,8 @@
-"""What each autopilot calls its airframe limits, so the law can be capped to the real ones.
+"""Per-autopilot parameters the ground station reads or sets at bring-up.
 
-At bring-up the ground station reads these parameters from every vehicle (``ParamRead``);
-the tightest values over the swarm cap the law's acceleration, braking and vertical speeds.
+Airframe limits: read from every vehicle (``ParamRead``); the tightest values over the swarm
+cap the law's acceleration, braking and vertical speeds. Failsafes: set for the flight so a
+vehicle that loses its ground station lands by itself, and restored afterwards.
 """
 
 from __future__ import annotations
@@ -24,6 +25,16 @@ LIMIT_PARAMS: dict[Flavour, tuple[tuple[str, str, float], ...]] = {
         ("speed_down_mps", "MPC_Z_VEL_MAX_DN", 1.0),
         ("land_speed_mps", "MPC_LAND_SPEED", 1.0),
     ),
+}
+
+
+#: The vehicle's own reaction to losing its ground station, set for the flight and restored
+#: after it: land where it is (in a swarm a return-to-launch would cross the others' paths).
+#: PX4: offboard stream lost (COM_OBL_RC_ACT 4 = Land), GCS link lost (NAV_DLL_ACT 3 = Land);
+#: ArduCopter: GCS heartbeat lost (FS_GCS_ENABLE 5 = always Land).
+FAILSAFE_PARAMS: dict[Flavour, dict[str, float]] = {
+    Flavour.PX4: {"COM_OBL_RC_ACT": 4.0, "NAV_DLL_ACT": 3.0},
+    Flavour.ARDUPILOT: {"FS_GCS_ENABLE": 5.0},
 }
 
 

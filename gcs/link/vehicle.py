@@ -161,6 +161,8 @@ class Vehicle:
     mode: str = ""
     home_lat_lon_alt: tuple[float, float, float] | None = None
     no_fix_positions: int = 0  # GLOBAL_POSITION_INT with lat = lon = 0 (before the GPS fix)
+    heartbeats: int = 0
+    pending: tuple[int, int] | None = None  # (base_mode, custom_mode) seen once, unconfirmed
     local_ned: tuple[float, float, float] | None = None  # as reported; NOT the shared frame
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
     packets: int = 0
@@ -339,12 +341,21 @@ class VehicleRegistry:
         veh._last_seq = seq
 
     def _on_heartbeat(self, veh: Vehicle, hb: Any, now: float) -> None:
+        """Armed state and mode change only when two heartbeats in a row say so: one odd
+        packet (a stray sender, a corrupted frame that passed the CRC) changes nothing."""
         i = veh.index
         self._last_hb[i] = now
+        veh.system_status = hb.system_status
+        state = (hb.base_mode, hb.custom_mode)
+        first = veh.heartbeats == 0
+        veh.heartbeats += 1
+        if not first and state != (veh.base_mode, veh.custom_mode) and state != veh.pending:
+            veh.pending = state  # seen once: wait for the next heartbeat to confirm it
+            return
+        veh.pending = None
         self._armed[i] = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         veh.base_mode = hb.base_mode
         veh.custom_mode = hb.custom_mode
-        veh.system_status = hb.system_status
         veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
 
     def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:

@@ -43,6 +43,7 @@ class ParamRead:
         self.timeout_s = timeout_s
         self.retries = retries
         self.values: dict[str, float] = {}
+        self.types: dict[str, int] = {}  # MAV_PARAM_TYPE as the autopilot reported it
         self.attempts = 0
         self.deadline: float | None = None
         self._finished = False
@@ -81,6 +82,7 @@ class ParamRead:
         name = _param_id(msg.param_id)
         if name in self.names:
             self.values[name] = float(msg.param_value)
+            self.types[name] = int(msg.param_type)
             if not self.missing:
                 self._finish()
         return []
@@ -96,3 +98,83 @@ class ParamRead:
     def _finish(self) -> None:
         self._finished = True
         self.deadline = None
+
+
+class ParamWrite:
+    """Set parameters of one vehicle: PARAM_SET for each until its PARAM_VALUE echoes the new
+    value (the autopilot's confirmation), retried when late; ``confirmed`` lists what took.
+
+    ``values`` maps name -> (value, MAV_PARAM_TYPE); the type must be the one the autopilot
+    reported (PX4 refuses a PARAM_SET of the wrong type)."""
+
+    def __init__(
+        self,
+        values: dict[str, tuple[float, int]],
+        target_system: int,
+        target_component: int = 0,
+        *,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        retries: int = DEFAULT_RETRIES,
+    ) -> None:
+        self.values = dict(values)
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.confirmed: dict[str, float] = {}
+        self.attempts = 0
+        self.deadline: float | None = None
+        self._finished = False
+
+    @property
+    def done(self) -> bool:
+        return self._finished
+
+    @property
+    def missing(self) -> list[str]:
+        return [n for n in self.values if n not in self.confirmed]
+
+    def _sets(self, now: float) -> list[Any]:
+        self.attempts += 1
+        self.deadline = now + self.timeout_s
+        return [
+            mavlink.MAVLink_param_set_message(
+                self.target_system,
+                self.target_component,
+                name.encode(),
+                float(self.values[name][0]),
+                int(self.values[name][1]),
+            )
+            for name in self.missing
+        ]
+
+    def start(self, now: float) -> list[Any]:
+        if self.attempts:
+            raise RuntimeError("write already started")
+        if not self.values:
+            self._finished = True
+            return []
+        return self._sets(now)
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        if self.done or msg.get_type() != "PARAM_VALUE":
+            return []
+        if self.target_system and msg.get_srcSystem() != self.target_system:
+            return []
+        name = _param_id(msg.param_id)
+        wanted = self.values.get(name)
+        if wanted is not None and abs(float(msg.param_value) - wanted[0]) < 1e-6:
+            self.confirmed[name] = float(msg.param_value)
+            if not self.missing:
+                self._finished = True
+                self.deadline = None
+        return []
+
+    def poll(self, now: float) -> list[Any]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if self.attempts > self.retries:
+            self._finished = True
+            self.deadline = None
+            return []
+        return self._sets(now)

@@ -247,6 +247,24 @@ def start_sequence(flavour: Flavour, altitude_m: float, arm_wait_s: float = 60.0
     raise ValueError(f"no start sequence for a {flavour} vehicle")
 
 
+#: The mode a vehicle flies in under GCS velocity control, per autopilot.
+CONTROL_MODE = {Flavour.PX4: "OFFBOARD", Flavour.ARDUPILOT: "GUIDED"}
+#: Modes in which a vehicle is landing or returning on its own (its failsafe, or a pilot).
+LANDING_MODES = frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.PRECLAND", "LAND", "RTL", "SMART_RTL"})
+
+
+def resume_sequence(flavour: Flavour, timeout_s: float = 10.0) -> list[Step]:
+    """Take an armed, airborne vehicle back under velocity control (after a link loss).
+    PX4 accepts OFFBOARD only while setpoints stream: the caller streams first."""
+    mode = CONTROL_MODE.get(flavour)
+    if mode is None:
+        raise ValueError(f"no control mode known for a {flavour} vehicle")
+    return [
+        set_mode_step(flavour, mode, retry_refused_for_s=3.0),
+        WaitStep(f"in {mode}", lambda s: s.mode == mode, timeout_s),
+    ]
+
+
 def land_sequence(flavour: Flavour) -> list[Step]:
     if flavour is Flavour.GENERIC:
         return [CommandStep("land", mavlink.MAV_CMD_NAV_LAND)]
