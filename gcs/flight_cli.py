@@ -127,6 +127,8 @@ def flight_facts(result: FlightResult, tlog: Path) -> dict[str, Any]:
         "fenced": result.fenced,
         "stopped": result.stopped,
         "timed_out": result.timed_out,
+        "error": result.error,
+        "end_states": result.end_states,
         "events": result.messages,
     }
 
@@ -173,10 +175,13 @@ def _finish_run(
     left_armed = any(
         e["phase"] == "landing" and e["armed"] for r in results.values() for e in r.end_states
     )
+    for r in results.values():
+        if r.error:
+            print(f"error: {r.error}", file=sys.stderr)
     failed = (
         runs_failed(runs)
         or left_armed
-        or any(r.stopped or r.timed_out for r in results.values())
+        or any(r.stopped or r.timed_out or r.error for r in results.values())
     )
     raise typer.Exit(code=1 if failed else 0)
 
@@ -412,7 +417,7 @@ def register_flight_commands(app: typer.Typer) -> None:
                 view = _make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
                 with view:
                     results[m] = await fly_demo_method(loaded, m, run_dir, options, view=view)
-                if results[m].stopped:
+                if results[m].stopped or results[m].error:
                     break
             return results
 

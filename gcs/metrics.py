@@ -55,6 +55,8 @@ def _finite_or_none(x: float) -> float | None:
 
 def arrival_index(record: RunRecord) -> NDArray[np.int64]:
     """First sample index at which each vehicle is within the arrival radius (-1: never)."""
+    if record.t.size == 0:  # stopped before the flight began: nobody arrived
+        return np.full(record.n, -1, dtype=np.int64)
     targets = np.array([np.asarray(r, float)[-1] for r in record.route])  # (N, 3)
     dist = np.linalg.norm(record.p - targets[None, :, :], axis=2)  # (T, N), NaN stays NaN
     inside = np.where(np.isfinite(dist), dist <= record.arrival_radius_m, False)

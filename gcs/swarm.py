@@ -172,6 +172,7 @@ class FlightResult:
     timed_out: bool
     messages: list[str] = field(default_factory=list)  # loud events, in order
     end_states: list[dict[str, Any]] = field(default_factory=list)  # per vehicle, at the end
+    error: str | None = None  # the bring-up or the flight failed (every vehicle was landed)
 
 
 def split_global_sysid(sysid: int) -> tuple[int, int]:
@@ -308,6 +309,7 @@ class SwarmFlight:
         self._limits: dict[int, dict[str, float]] = {}  # what each vehicle's parameters allow
         self._failsafe_saved: dict[int, dict[str, tuple[float, int]]] = {}  # to restore
         self._aborted = False  # bring-up failed: every armed vehicle lands
+        self.error: str | None = None  # why the run failed, if it did
         self._runaway: str | None = None  # why placing a vehicle was given up
         self.end_states: list[dict[str, Any]] = []
 
@@ -392,7 +394,9 @@ class SwarmFlight:
 
     # ------------------------------------------------------------------ entry point
     async def run(self) -> FlightResult:
-        """Discover, bring up, fly, stop. Raises ``FlightError`` if the flight cannot start."""
+        """Discover, bring up, fly, stop. Raises ``VehicleMissingError`` when a vehicle never
+        shows up (nothing was armed then); any later failure lands every vehicle and is in the
+        result's ``error``."""
         installed = self._install_signals()
         heartbeat = asyncio.create_task(self._gcs_heartbeat(), name="gcs-heartbeat")
         ticker: asyncio.Task[None] | None = None
@@ -406,12 +410,15 @@ class SwarmFlight:
                     self._begin_flight()
                     await self._wait_flight_end()
             except Exception as exc:
-                # no exit path leaves a vehicle flying on: hold, land, wait for the disarm
+                # no exit path leaves a vehicle flying on: hold, land, wait for the disarm;
+                # the run still ends with its record and end states (the error in it)
                 self._aborted = True
                 where = "flight" if self._flying else "bring-up"
-                self._note(f"{where} failed: {exc}; every armed vehicle holds, then lands")
+                kind = "" if isinstance(exc, FlightError) else f"internal error {type(exc).__name__}: "
+                self.error = f"{where} failed: {kind}{exc}"
+                self._note(f"{self.error}; every armed vehicle holds, then lands")
                 await self._finish()
-                raise
+                return self._result()
             await self._finish()
         finally:
             self._stop.set()
@@ -1403,4 +1410,5 @@ class SwarmFlight:
             timed_out=self._timed_out,
             messages=list(self.messages),
             end_states=list(self.end_states),
+            error=self.error,
         )
