@@ -56,6 +56,24 @@ AC_STABILIZE, AC_ALT_HOLD, AC_AUTO, AC_GUIDED, AC_LOITER, AC_RTL = 0, 2, 3, 4, 5
 AC_LAND, AC_POSHOLD, AC_BRAKE = 9, 16, 17
 
 STATUSTEXT_LEN = 50
+
+# SYS_STATUS sensor words (present, enabled, health) as read with pymavlink from PX4 1.15 SITL
+# (SIH): before the estimator has a position, then once it has. PX4's mavlink SYS_STATUS stream
+# sets MAV_SYS_STATUS_PREARM_CHECK only in the health word (while the current mode could arm),
+# never in present/enabled; MAVSDK's health().is_armable reads exactly that health bit.
+PX4_SENSORS_BOOT = (0x0220000D, 0x0221000D, 0x2200803F)
+PX4_SENSORS_READY = (0x0220002D, 0x0221002D, 0x2220803F)
+# ArduCopter 4.7 SITL: PREARM_CHECK present and enabled from boot, healthy once the pre-arm
+# checks pass; GPS joins at the fix, AHRS is enabled and healthy once the EKF origin is set.
+AP_SENSORS_BOOT = (0x5371FC0F, 0x52419C0F, 0x47519C0F)
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+SENSOR_AHRS = mavlink.MAV_SYS_STATUS_AHRS
+# ArduCopter 4.7 SITL boot, as fractions of the time until arming is allowed (41 s there):
+# GPS fix (GLOBAL_POSITION_INT stops carrying zeros) at 10 s, home / EKF origin at 20 s.
+AP_GPS_FIX_FRACTION = 0.245
+AP_HOME_FRACTION = 0.48
+AP_PREARM_REPORT_S = 30.0  # ArduPilot repeats failing pre-arm checks every 30 s
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
 LANDED_SPEED_MPS = 0.15
@@ -117,6 +135,9 @@ class Autopilot:
         self.params.set(self.sysid_param, sysid)
         self.boot_s = now
         self.ready_at_s = now + boot_time_s
+        # when the position (GPS fix) and home become known; flavours move these earlier
+        self.gps_fix_at_s = now
+        self.home_set_at_s = self.ready_at_s
         self.armed = False
         self.armed_at_s = 0.0
         self.has_taken_off = False
@@ -144,6 +165,20 @@ class Autopilot:
     def ready(self) -> bool:
         """Estimator has a position: arming and position modes are possible."""
         return self._now >= self.ready_at_s
+
+    @property
+    def has_gps_fix(self) -> bool:
+        """Telemetry carries a position (before this, ArduPilot sends zeros)."""
+        return self._now >= self.gps_fix_at_s
+
+    @property
+    def home_set(self) -> bool:
+        """Home is known: HOME_POSITION is sent from now on."""
+        return self._now >= self.home_set_at_s
+
+    def sys_status_sensors(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) sensor words as the real autopilot fills them."""
+        raise NotImplementedError
 
     @property
     def landed(self) -> bool:
@@ -420,7 +455,7 @@ class Autopilot:
     def _request_message(
         self, msg_id: int, command: int, now: float, src: tuple[int, int]
     ) -> list[Message]:
-        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not self.ready:
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not self.home_set:
             return [self.ack(command, TEMP_REJECTED, src)]
         reply = build_message(self, msg_id, now)
         if reply is None:
@@ -784,6 +819,12 @@ class Px4Autopilot(Autopilot):
         out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Armed by external command"))
         return ACCEPTED
 
+    def sys_status_sensors(self) -> tuple[int, int, int]:
+        present, enabled, health = PX4_SENSORS_READY if self.ready else PX4_SENSORS_BOOT
+        if self.armed or not self._arm_blocker():
+            health |= PREARM_CHECK
+        return present, enabled, health
+
     def _arm_blocker(self) -> str:
         if not self.ready:
             return "Resolve system health failures first"
@@ -973,7 +1014,30 @@ class ArduPilotAutopilot(Autopilot):
         self.custom_mode = AC_STABILIZE
         self.world.set_limits(self.index, *self.cruise_limits())
         self.boot_reported = False
+        self.origin_reported = False
         self._last_tick_s = self.boot_s
+        boot_time = self.ready_at_s - self.boot_s
+        self.gps_fix_at_s = self.boot_s + AP_GPS_FIX_FRACTION * boot_time
+        self.home_set_at_s = self.boot_s + AP_HOME_FRACTION * boot_time
+        self._next_prearm_report_s = self.boot_s + AP_PREARM_REPORT_S
+
+    def sys_status_sensors(self) -> tuple[int, int, int]:
+        present, enabled, health = AP_SENSORS_BOOT
+        if self.has_gps_fix:
+            present, enabled, health = (w | SENSOR_GPS for w in (present, enabled, health))
+        if self.home_set:
+            enabled, health = enabled | SENSOR_AHRS, health | SENSOR_AHRS
+        if self.ready or self.armed:
+            health |= PREARM_CHECK
+        return present, enabled, health
+
+    def _prearm_failure(self) -> str:
+        """The pre-arm check that fails now (ArduCopter's wording), or ''."""
+        if not self.home_set:
+            return "AHRS: waiting for home"
+        if not self.ready:
+            return "Need Position Estimate"
+        return ""
 
     @staticmethod
     def make_params() -> ParamStore:
@@ -1059,13 +1123,9 @@ class ArduPilotAutopilot(Autopilot):
         if self.armed:
             return ACCEPTED
         if not force:
-            if not self.ready:
-                out.append(
-                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: AHRS: waiting for home")
-                )
-                out.append(
-                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
-                )
+            reason = self._prearm_failure()
+            if reason:  # SITL answers an arm command with "Arm: <reason>"
+                out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Arm: {reason}"))
                 return FAILED
             if self.custom_mode in (AC_RTL, AC_LAND, AC_BRAKE):
                 out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable"))
@@ -1076,7 +1136,8 @@ class ArduPilotAutopilot(Autopilot):
     def cmd_set_mode(self, base: int, main: int, sub: int, now: float, out: list[Message]) -> int:
         if main not in self.MODES:
             return FAILED
-        if main in self.NEEDS_POSITION and not self.ready:
+        # disarmed, ArduCopter switches to any mode (GUIDED before the EKF has a position too)
+        if main in self.NEEDS_POSITION and self.armed and not self.ready:
             out.append(
                 self.statustext(
                     mavlink.MAV_SEVERITY_WARNING,
@@ -1115,9 +1176,17 @@ class ArduPilotAutopilot(Autopilot):
         return self.cmd_set_mode(1, AC_LAND if what == "land" else AC_RTL, 0, now, out)
 
     def _tick_flavor(self, now: float, out: list[Message]) -> None:
+        if not self.origin_reported and self.home_set:
+            self.origin_reported = True
+            out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set"))
         if not self.boot_reported and self.ready:
             self.boot_reported = True
             out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"))
+        if not self.armed and now >= self._next_prearm_report_s:
+            self._next_prearm_report_s = now + AP_PREARM_REPORT_S
+            reason = self._prearm_failure()
+            if reason:
+                out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"PreArm: {reason}"))
         dt = max(0.0, now - self._last_tick_s)
         self._last_tick_s = now
         if (

@@ -82,6 +82,8 @@ def build_emulator(
     lon: float,
     alt: float,
     local_base_port: int | None = None,
+    noise: bool = True,
+    seed: int = 0,
 ) -> Emulator:
     """Validate the options and build the emulator (nothing is bound yet)."""
     if flavor not in FLAVORS:
@@ -154,6 +156,8 @@ def build_emulator(
             faults=faults,
             boot_time_s=boot_time,
             ref=ref,
+            estimate_noise=noise,
+            seed=seed,
         )
     except ValueError as exc:
         raise BadOptionError(str(exc)) from None
@@ -229,6 +233,14 @@ def run(
     duration: Annotated[
         float | None, typer.Option(help="Stop after this many simulated seconds.")
     ] = None,
+    noise: Annotated[
+        bool,
+        typer.Option(
+            "--noise/--no-noise",
+            help="Report estimates with a real EKF's noise and offsets (ArduPilot; PX4 exact).",
+        ),
+    ] = True,
+    seed: Annotated[int, typer.Option(help="Seed of the estimate noise.")] = 0,
 ) -> None:
     """Run emulated vehicles until interrupted (or for --duration)."""
     try:
@@ -256,6 +268,8 @@ def run(
             lon,
             alt,
             local_base_port,
+            noise,
+            seed,
         )
     except BadOptionError as exc:
         _fail(str(exc))

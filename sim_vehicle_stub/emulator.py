@@ -31,6 +31,7 @@ from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.endpoint import MAX_DATAGRAM, Encoder, Link, TcpLink, UdpLink
+from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel
 from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
 from sim_vehicle_stub.telemetry import BUILDERS, STREAMABLE, TelemetryScheduler
 from sim_vehicle_stub.world import GeoRef, World
@@ -43,6 +44,9 @@ DEFAULT_BASE_PORT = {"udp": 14540, "tcp": 5760, "shared-udp": 14550}
 DEFAULT_TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
 # Realistic time from power-on until arming is allowed (EKF has a GPS position).
 DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
+# Estimate errors each flavour reports when noise is on (sim_vehicle_stub.estimate); PX4's were
+# not modelled (its SITL was only checked for SYS_STATUS), so PX4 telemetry stays exact.
+ESTIMATE_MODELS: dict[str, EstimateModel] = {"px4": EXACT_ESTIMATE, "ardupilot": ARDUPILOT_ESTIMATE}
 TCP_PORT_STEP = 10  # ArduPilot SITL instance i listens on 5760 + 10 i
 COMPID = 1
 # Floor on the loop's wall period: at huge speedups the loop sub-steps instead of spinning.
@@ -156,6 +160,8 @@ class Emulator:
         model: VehicleModel | None = None,
         ref: tuple[float, float, float] | None = None,
         min_loop_wall_s: float = MIN_LOOP_WALL_PERIOD_S,
+        estimate_noise: bool = True,
+        seed: int = 0,
     ) -> None:
         """Build (not start) the emulator.
 
@@ -167,6 +173,9 @@ class Emulator:
         default: 8 s PX4, 40 s ArduPilot). signing_key: 32 bytes enables MAVLink 2 signing.
         ref: (lat, lon, alt) anchor of the truth ENU frame (default: first vehicle's home).
         min_loop_wall_s: the shortest wall time between two wake-ups of the main loop.
+        estimate_noise: report the state as a real EKF does (ArduPilot: velocity noise of
+        ~2.4 cm/s, a few cm of position wander, AMSL altitude +0.1 m; PX4: exact either way);
+        False gives exact telemetry for tests that need it. seed: makes that noise repeatable.
         """
         if flavor not in FLAVORS:
             raise ValueError(f"flavor must be one of {FLAVORS}, got {flavor!r}")
@@ -203,6 +212,8 @@ class Emulator:
         self.autopilot_every = max(1, round(physics_hz / autopilot_hz))
         self.model = model
         self.ref = ref
+        self.estimate_model = ESTIMATE_MODELS[flavor] if estimate_noise else EXACT_ESTIMATE
+        self.seed = seed
         self.world: World | None = None
         self.autopilots: list[Autopilot] = []
         self.by_sysid: dict[int, Autopilot] = {}
@@ -230,6 +241,8 @@ class Emulator:
             np.array([v.battery_pct for v in self.setups]),
             np.radians([v.heading_deg for v in self.setups]),
             self.model,
+            estimate=self.estimate_model,
+            seed=self.seed,
         )
         self.world.time_s = now
         n = len(self.setups)

@@ -151,20 +151,6 @@ class TelemetryScheduler:
 
 # ---------------------------------------------------------------------- message builders
 
-SENSORS = (
-    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | M.MAV_SYS_STATUS_SENSOR_GPS
-    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | M.MAV_SYS_STATUS_SENSOR_BATTERY
-)
 GRAVITY = 9.81
 CELL_COUNT = 4
 
@@ -221,10 +207,10 @@ def _heartbeat(ap: Autopilot, now: float) -> Any:
 
 def _sys_status(ap: Autopilot, now: float) -> Any:
     pct = float(ap.world.fleet.battery[ap.index])
-    health = SENSORS if ap.ready else SENSORS & ~M.MAV_SYS_STATUS_SENSOR_GPS
+    present, enabled, health = ap.sys_status_sensors()
     return M.MAVLink_sys_status_message(
-        SENSORS,
-        SENSORS,
+        present,
+        enabled,
         health,
         250,
         _voltage_mv(pct),
@@ -259,7 +245,8 @@ def _battery_status(ap: Autopilot, now: float) -> Any:
 
 
 def _geo(ap: Autopilot) -> tuple[float, float, float]:
-    lat, lon, alt = ap.world.geodetic_cached()
+    """Where the autopilot estimates it is (lat, lon, alt AMSL)."""
+    lat, lon, alt = ap.world.estimated_geodetic_cached()
     i = ap.index
     return float(lat[i]), float(lon[i]), float(alt[i])
 
@@ -269,9 +256,13 @@ def _heading_cdeg(ap: Autopilot) -> int:
 
 
 def _global_position_int(ap: Autopilot, now: float) -> Any:
+    if not ap.has_gps_fix:  # ArduPilot before its GPS fix: a message, but no position in it
+        return M.MAVLink_global_position_int_message(
+            _boot_ms(ap, now), 0, 0, 0, 0, 0, 0, 0, _heading_cdeg(ap)
+        )
     lat, lon, alt = _geo(ap)
-    v = ap.world.fleet.v[ap.index]
-    rel = alt - ap.world.home_geodetic[ap.index, 2]
+    _, v = ap.world.estimated_state(ap.index)
+    rel = alt - ap.world.reported_home_alt(ap.index)
     return M.MAVLink_global_position_int_message(
         _boot_ms(ap, now),
         round(lat * 1e7),
@@ -285,10 +276,13 @@ def _global_position_int(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _local_position_ned(ap: Autopilot, now: float) -> Any:
+def _local_position_ned(ap: Autopilot, now: float) -> Any | None:
+    if ap.flavor == "ardupilot" and not ap.ready:
+        return None  # ArduCopter sends none until the EKF uses GPS
     i = ap.index
-    d = ap.world.fleet.p[i] - ap.world.home_enu[i]
-    v = ap.world.fleet.v[i]
+    p, v = ap.world.estimated_state(i)
+    d = p - ap.world.home_enu[i]
+    d[2] -= ap.world.reported_home_alt(i) - ap.world.home_geodetic[i, 2]
     return M.MAVLink_local_position_ned_message(
         _boot_ms(ap, now),
         float(d[1]),
@@ -314,11 +308,17 @@ def _attitude(ap: Autopilot, now: float) -> Any:
 
 
 def _gps_raw_int(ap: Autopilot, now: float) -> Any:
+    if not ap.has_gps_fix:
+        return M.MAVLink_gps_raw_int_message(
+            int(now * 1e6), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0
+        )
     lat, lon, alt = _geo(ap)
-    v = ap.world.fleet.v[ap.index]
+    _, v = ap.world.estimated_state(ap.index)
     speed = math.hypot(v[0], v[1])
     cog = int(math.degrees(math.atan2(v[0], v[1])) * 100) % 36000 if speed > 0.2 else 65535
     fix, sats = (M.GPS_FIX_TYPE_3D_FIX, 12) if ap.ready else (M.GPS_FIX_TYPE_2D_FIX, 5)
+    if ap.flavor == "ardupilot":
+        fix = M.GPS_FIX_TYPE_3D_FIX  # ArduPilot: a 3D fix well before the EKF uses it
     return M.MAVLink_gps_raw_int_message(
         int(now * 1e6),
         fix,
@@ -334,8 +334,8 @@ def _gps_raw_int(ap: Autopilot, now: float) -> Any:
 
 
 def _vfr_hud(ap: Autopilot, now: float) -> Any:
-    _, _, alt = _geo(ap)
-    v = ap.world.fleet.v[ap.index]
+    _, _, alt = _geo(ap) if ap.has_gps_fix else (0.0, 0.0, 0.0)
+    _, v = ap.world.estimated_state(ap.index)
     speed = float(math.hypot(v[0], v[1]))
     throttle = 50 if ap.armed and not ap.landed else 0
     heading = _heading_cdeg(ap) // 100
@@ -343,9 +343,10 @@ def _vfr_hud(ap: Autopilot, now: float) -> Any:
 
 
 def _home_position(ap: Autopilot, now: float) -> Any | None:
-    if not ap.ready:
+    if not ap.home_set:
         return None
-    lat, lon, alt = ap.world.home_geodetic[ap.index]
+    lat, lon, _ = ap.world.home_geodetic[ap.index]
+    alt = ap.world.reported_home_alt(ap.index)
     return M.MAVLink_home_position_message(
         round(lat * 1e7),
         round(lon * 1e7),

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
+from sim_vehicle_stub.estimate import EXACT_ESTIMATE, EstimateModel, EstimateNoise
 from sim_vehicle_stub.geo import enu_to_geodetic, geodetic_to_enu
 
 POSITION_GAIN_XY = 0.95  # 1/s, like PX4's MPC_XY_P
@@ -40,6 +41,8 @@ class World:
         battery_pct: NDArray[np.float64],
         heading_rad: NDArray[np.float64],
         model: VehicleModel | None = None,
+        estimate: EstimateModel = EXACT_ESTIMATE,
+        seed: int = 0,
     ) -> None:
         self.ref = ref
         h = np.asarray(homes_geodetic, dtype=float).reshape(-1, 3)
@@ -62,6 +65,10 @@ class World:
         self.steps = 0
         self._geo: tuple[NDArray, NDArray, NDArray] | None = None
         self._geo_step = -1
+        # what the autopilots report (truth + estimate errors), see sim_vehicle_stub.estimate
+        self.estimate = EstimateNoise(n, estimate, seed)
+        self._est_geo: tuple[NDArray, NDArray, NDArray] | None = None
+        self._est_geo_step = -1
 
     @property
     def n(self) -> int:
@@ -85,6 +92,7 @@ class World:
         """Advance every vehicle by ``dt`` simulated seconds."""
         self.fleet.set_velocity(self.velocity_commands())
         self.fleet.step(dt)
+        self.estimate.step(dt)
         self.time_s += dt
         self.steps += 1
 
@@ -99,6 +107,29 @@ class World:
             self._geo = self.geodetic()
             self._geo_step = self.steps
         return self._geo
+
+    def estimated_geodetic_cached(self) -> tuple[NDArray, NDArray, NDArray]:
+        """(lat, lon, alt AMSL) as the autopilots estimate them, once per physics step."""
+        if not self.estimate.enabled:
+            return self.geodetic_cached()
+        if self._est_geo_step != self.steps or self._est_geo is None:
+            r = self.ref
+            p = self.fleet.p + self.estimate.p_offset
+            self._est_geo = enu_to_geodetic(r.lat_deg, r.lon_deg, r.alt_m, p)
+            self._est_geo_step = self.steps
+        return self._est_geo
+
+    def estimated_state(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(position, velocity) ENU of vehicle ``i`` as its autopilot reports them."""
+        p, v = self.fleet.p[i], self.fleet.v[i]
+        if not self.estimate.enabled:
+            return p.copy(), v.copy()
+        return p + self.estimate.p_offset[i], v + self.estimate.v_offset[i]
+
+    def reported_home_alt(self, i: int) -> float:
+        """Home altitude AMSL as vehicle ``i`` reports it (HOME_POSITION, relative_alt)."""
+        bias = self.estimate.home_alt_offset[i] if self.estimate.enabled else 0.0
+        return float(self.home_geodetic[i, 2] + bias)
 
     def enu_of(self, lat_deg: float, lon_deg: float, alt_m: float) -> NDArray[np.float64]:
         """A geodetic point in the emulator's ENU frame."""

@@ -49,7 +49,11 @@ def test_guided_takeoff_velocity_and_guid_timeout_stop() -> None:
         result, _ = command(conn, 7, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert result == mavlink.MAV_RESULT_FAILED
         text = recv(conn, "STATUSTEXT", 2.0, sysid=7)
-        assert text is not None and "PreArm" in text.text
+        # ArduCopter 4.7 SITL answers an arm command with "Arm: <failing check>"
+        assert text is not None and text.text in (
+            "Arm: AHRS: waiting for home",
+            "Arm: Need Position Estimate",
+        )
         assert not emu.state(7).armed
 
         # the 4.7 parameter names, with their values
