@@ -70,10 +70,16 @@ PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
 SENSOR_AHRS = mavlink.MAV_SYS_STATUS_AHRS
 # ArduCopter 4.7 SITL boot, as fractions of the time until arming is allowed (41 s there):
-# GPS fix (GLOBAL_POSITION_INT stops carrying zeros) at 10 s, home / EKF origin at 20 s.
+# firmware up ("ArduPilot Ready", streams start) at 2.45 s, GPS fix (GLOBAL_POSITION_INT stops
+# carrying zeros) at 10 s, home / EKF origin at 20 s.
+AP_INIT_FRACTION = 0.06
 AP_GPS_FIX_FRACTION = 0.245
 AP_HOME_FRACTION = 0.48
-AP_PREARM_REPORT_S = 30.0  # ArduPilot repeats failing pre-arm checks every 30 s
+AP_PREARM_REPORT_S = 30.0
+# NAV_TAKEOFF in GUIDED on SITL: 0.5 m up 4.3 s after the ACK, 4.7 m (of 5) after 7.5 s, i.e. a
+# spool-up of about 3.4 s on the ground, then a climb of about 1.4 m/s.
+AP_TAKEOFF_SPOOL_S = 3.4
+AP_TAKEOFF_CLIMB_MPS = 1.5  # ArduPilot repeats failing pre-arm checks every 30 s
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
 LANDED_SPEED_MPS = 0.15
@@ -116,6 +122,7 @@ class Autopilot:
     sysid_param = "MAV_SYS_ID"
     mission_mode = 0
     mode_rejected = DENIED
+    landed_disarm_text = "Landing detected"
 
     def __init__(
         self,
@@ -134,10 +141,12 @@ class Autopilot:
         self.params = params
         self.params.set(self.sysid_param, sysid)
         self.boot_s = now
+        self._now = now
         self.ready_at_s = now + boot_time_s
         # when the position (GPS fix) and home become known; flavours move these earlier
         self.gps_fix_at_s = now
         self.home_set_at_s = self.ready_at_s
+        self.init_at_s = now  # before this only HEARTBEAT leaves (ArduPilot's MAV_STATE_BOOT)
         self.armed = False
         self.armed_at_s = 0.0
         self.has_taken_off = False
@@ -165,6 +174,11 @@ class Autopilot:
     def ready(self) -> bool:
         """Estimator has a position: arming and position modes are possible."""
         return self._now >= self.ready_at_s
+
+    @property
+    def initialised(self) -> bool:
+        """Firmware start-up done: telemetry streams may flow."""
+        return self._now >= self.init_at_s
 
     @property
     def has_gps_fix(self) -> bool:
@@ -197,6 +211,8 @@ class Autopilot:
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def system_status(self) -> int:
+        if not self.initialised:
+            return mavlink.MAV_STATE_BOOT
         if self.failsafe:
             return mavlink.MAV_STATE_CRITICAL
         return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -368,7 +384,7 @@ class Autopilot:
             if self.touchdown_s is None:
                 self.touchdown_s = now
             elif now - self.touchdown_s >= self.landed_disarm_delay():
-                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Landing detected"))
+                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, self.landed_disarm_text))
                 self.disarm()
                 self.on_landed()
         elif 0 < self.auto_disarm_delay() <= now - self.armed_at_s:
@@ -996,6 +1012,7 @@ class ArduPilotAutopilot(Autopilot):
     sysid_param = "MAV_SYSID"
     mission_mode = AC_AUTO
     mode_rejected = FAILED
+    landed_disarm_text = "Disarming motors"
     MODES: ClassVar[dict[int, str]] = {
         AC_STABILIZE: "STABILIZE",
         AC_ALT_HOLD: "ALT_HOLD",
@@ -1015,8 +1032,10 @@ class ArduPilotAutopilot(Autopilot):
         self.world.set_limits(self.index, *self.cruise_limits())
         self.boot_reported = False
         self.origin_reported = False
+        self.spool_until_s = -math.inf
         self._last_tick_s = self.boot_s
         boot_time = self.ready_at_s - self.boot_s
+        self.init_at_s = self.boot_s + AP_INIT_FRACTION * boot_time
         self.gps_fix_at_s = self.boot_s + AP_GPS_FIX_FRACTION * boot_time
         self.home_set_at_s = self.boot_s + AP_HOME_FRACTION * boot_time
         self._next_prearm_report_s = self.boot_s + AP_PREARM_REPORT_S
@@ -1095,7 +1114,7 @@ class ArduPilotAutopilot(Autopilot):
         return []
 
     def landed_disarm_delay(self) -> float:
-        return 1.0
+        return 2.0  # SITL: "SIM Hit ground" to "Disarming motors" 2.1 s in LAND
 
     def accepts_setpoints(self) -> bool:
         # GUIDED ignores setpoints until the vehicle has taken off
@@ -1119,6 +1138,7 @@ class ArduPilotAutopilot(Autopilot):
                 return FAILED
             if self.armed:
                 self.disarm()
+                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Disarming motors"))
             return ACCEPTED
         if self.armed:
             return ACCEPTED
@@ -1131,6 +1151,7 @@ class ArduPilotAutopilot(Autopilot):
                 out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable"))
                 return FAILED
         self.arm(now)
+        out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Arming motors"))
         return ACCEPTED
 
     def cmd_set_mode(self, base: int, main: int, sub: int, now: float, out: list[Message]) -> int:
@@ -1168,14 +1189,24 @@ class ArduPilotAutopilot(Autopilot):
             return FAILED
         alt = alt_param if math.isfinite(alt_param) and alt_param > 0 else 1.0
         xy, _, down = self.cruise_limits()
-        self.world.set_limits(self.index, xy, 1.0, down)  # ArduCopter's takeoff climbs gently
+        self.world.set_limits(self.index, xy, AP_TAKEOFF_CLIMB_MPS, down)
         self.start_takeoff(alt)
+        # the motors spool up first: the target stays on the ground until that is done
+        self.world.p_target[self.index, 2] = self._position()[2]
+        self.spool_until_s = now + AP_TAKEOFF_SPOOL_S
         return ACCEPTED
+
+    def landed_state(self) -> int:
+        if self.phase == Phase.TAKEOFF and self._now < self.spool_until_s:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND  # still spooling up: land_complete holds
+        return super().landed_state()
 
     def cmd_simple_mode(self, what: str, now: float, out: list[Message]) -> int:
         return self.cmd_set_mode(1, AC_LAND if what == "land" else AC_RTL, 0, now, out)
 
     def _tick_flavor(self, now: float, out: list[Message]) -> None:
+        if self.phase == Phase.TAKEOFF and now >= self.spool_until_s:
+            self.world.p_target[self.index, 2] = self.takeoff_alt_enu
         if not self.origin_reported and self.home_set:
             self.origin_reported = True
             out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set"))

@@ -33,10 +33,11 @@ from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.endpoint import MAX_DATAGRAM, Encoder, Link, TcpLink, UdpLink
 from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel
 from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
-from sim_vehicle_stub.telemetry import BUILDERS, STREAMABLE, TelemetryScheduler
+from sim_vehicle_stub.telemetry import BUILDERS, HEARTBEAT, STREAMABLE, TelemetryScheduler
 from sim_vehicle_stub.world import GeoRef, World
 
 log = logging.getLogger("sim_vehicle_stub")
+HEARTBEAT_COLUMN = STREAMABLE.index(HEARTBEAT)
 
 FLAVORS = ("px4", "ardupilot")
 TRANSPORTS = ("udp", "tcp", "shared-udp")
@@ -463,6 +464,8 @@ class Emulator:
             ap = self.autopilots[i]
             if silent and ap.sysid in silent:
                 continue
+            if k != HEARTBEAT_COLUMN and not ap.initialised:
+                continue  # still booting: ArduPilot sends only HEARTBEAT (MAV_STATE_BOOT)
             msg = BUILDERS[STREAMABLE[k]](ap, now)
             if msg is None:
                 continue

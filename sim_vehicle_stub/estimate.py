@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)
@@ -50,12 +49,12 @@ ARDUPILOT_ESTIMATE = EstimateModel(
     alt_bias_spread_m=0.01,
     rel_alt_bias_m=-0.01,
     hvel_mean_mps=0.024,
-    hvel_spread_mps=0.005,
+    hvel_spread_mps=0.006,
     hvel_floor_mps=0.012,
     hvel_turn_rad_per_sqrt_s=0.8,
     vz_sigma_mps=0.006,
     pos_sigma_xy_m=0.005,
-    pos_sigma_z_m=0.005,
+    pos_sigma_z_m=0.008,
     tau_s=1.5,
 )
 EXACT_ESTIMATE = EstimateModel()

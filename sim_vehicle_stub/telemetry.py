@@ -263,15 +263,18 @@ def _global_position_int(ap: Autopilot, now: float) -> Any:
     lat, lon, alt = _geo(ap)
     _, v = ap.world.estimated_state(ap.index)
     rel = alt - ap.world.reported_home_alt(ap.index)
+    # ArduPilot converts the float cm/s to int16 by C truncation (SITL at rest reads 1-2 cm/s
+    # where LOCAL_POSITION_NED says 2-3); PX4 kept as it was (not measured)
+    cms: Any = int if ap.flavor == "ardupilot" else round
     return M.MAVLink_global_position_int_message(
         _boot_ms(ap, now),
         round(lat * 1e7),
         round(lon * 1e7),
         round(alt * 1000),
         round(rel * 1000),
-        round(v[1] * 100),
-        round(v[0] * 100),
-        round(-v[2] * 100),
+        cms(v[1] * 100),
+        cms(v[0] * 100),
+        cms(-v[2] * 100),
         _heading_cdeg(ap),
     )
 
