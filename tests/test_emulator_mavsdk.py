@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 
 import pytest
@@ -137,3 +138,42 @@ async def _shared_link_scenario() -> None:
 @pytest.mark.timeout(60)
 def test_mavsdk_one_connection_sees_every_vehicle_of_a_shared_link() -> None:
     asyncio.run(_shared_link_scenario())
+
+
+async def _armable_scenario() -> None:
+    boot_s = 4.0
+    port = free_port_block(1, "udp")
+    clock = SimClock(2.0)
+    emu = Emulator(grid_setups(1), flavor="px4", base_port=port, clock=clock, boot_time_s=boot_s)
+    async with emu:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+
+            async def seen() -> bool:
+                return await mavsdk.system_count() == 1
+
+            assert await eventually(seen, 10.0)
+            system = (await mavsdk.get_systems())[0]
+            tel, action = TelemetryAsync(system), ActionAsync(system)
+            # (simulated time, is_armable) once SYS_STATUS has been read (gyro flag comes from it)
+            samples: list[tuple[float, bool]] = []
+            while clock.now() < boot_s + 3.0:
+                h = await tel.health()
+                if h.is_gyrometer_calibration_ok:
+                    samples.append((clock.now(), bool(h.is_armable)))
+                await asyncio.sleep(0.05)
+            flips = [t2 for (_, a), (t2, b) in itertools.pairwise(samples) if a != b]
+            assert samples and samples[0][1] is False  # booting: pre-arm checks not passed
+            assert samples[-1][1] is True  # booted: MAVSDK says the vehicle can arm
+            assert len(flips) == 1 and flips[0] < boot_s + 1.0
+            assert all(not armable for t, armable in samples if t < boot_s - 0.2)
+            h = await tel.health()
+            assert h.is_global_position_ok and h.is_home_position_ok
+            await action.arm()  # what is_armable promised
+            assert await eventually(tel.armed, 5.0)
+
+
+@pytest.mark.timeout(60)
+def test_mavsdk_is_armable_goes_false_to_true_as_px4_boots() -> None:
+    asyncio.run(_armable_scenario())
