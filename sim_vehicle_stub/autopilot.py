@@ -75,11 +75,11 @@ SENSOR_AHRS = mavlink.MAV_SYS_STATUS_AHRS
 AP_INIT_FRACTION = 0.06
 AP_GPS_FIX_FRACTION = 0.245
 AP_HOME_FRACTION = 0.48
-AP_PREARM_REPORT_S = 30.0
+AP_PREARM_REPORT_S = 30.0  # ArduPilot repeats failing pre-arm checks every 30 s
 # NAV_TAKEOFF in GUIDED on SITL: 0.5 m up 4.3 s after the ACK, 4.7 m (of 5) after 7.5 s, i.e. a
 # spool-up of about 3.4 s on the ground, then a climb of about 1.4 m/s.
 AP_TAKEOFF_SPOOL_S = 3.4
-AP_TAKEOFF_CLIMB_MPS = 1.5  # ArduPilot repeats failing pre-arm checks every 30 s
+AP_TAKEOFF_CLIMB_MPS = 1.5
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
 LANDED_SPEED_MPS = 0.15
