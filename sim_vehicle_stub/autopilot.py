@@ -63,6 +63,7 @@ STATUSTEXT_LEN = 50
 # never in present/enabled; MAVSDK's health().is_armable reads exactly that health bit.
 PX4_SENSORS_BOOT = (0x0220000D, 0x0221000D, 0x2200803F)
 PX4_SENSORS_READY = (0x0220002D, 0x0221002D, 0x2220803F)
+PX4_POSITION_FRACTION = 0.5
 # ArduCopter 4.7 SITL: PREARM_CHECK present and enabled from boot, healthy once the pre-arm
 # checks pass; GPS joins at the fix, AHRS is enabled and healthy once the EKF origin is set.
 AP_SENSORS_BOOT = (0x5371FC0F, 0x52419C0F, 0x47519C0F)
@@ -739,6 +740,11 @@ class Px4Autopilot(Autopilot):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        # PX4 1.15 SITL: HOME_POSITION at 2.2 s and the first GLOBAL_POSITION_INT at 2.3 s,
+        # pre-arm checks pass at 4.2 s: position and home come half way through the boot
+        self.gps_fix_at_s = self.home_set_at_s = self.boot_s + PX4_POSITION_FRACTION * (
+            self.ready_at_s - self.boot_s
+        )
         self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
         self._apply_speed_params()
 

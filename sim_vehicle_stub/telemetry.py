@@ -256,6 +256,8 @@ def _heading_cdeg(ap: Autopilot) -> int:
 
 
 def _global_position_int(ap: Autopilot, now: float) -> Any:
+    if not ap.has_gps_fix and ap.flavor == "px4":
+        return None  # PX4 sends none until its global position is valid
     if not ap.has_gps_fix:  # ArduPilot before its GPS fix: a message, but no position in it
         return M.MAVLink_global_position_int_message(
             _boot_ms(ap, now), 0, 0, 0, 0, 0, 0, 0, _heading_cdeg(ap)
