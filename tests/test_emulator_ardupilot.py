@@ -162,7 +162,12 @@ def test_global_position_target_and_gcs_failsafe_rtl() -> None:
         assert command(conn, 2, mavlink.MAV_CMD_DO_SET_MODE, 1, 4)[0] == 0
         assert command(conn, 2, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
         assert command(conn, 2, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0)[0] == 0
-        assert wait_until(lambda: emu.state(2).position_from_home_ned[2] < -3.6, 15.0)
+
+        def climbed() -> bool:
+            gcs_heartbeat()  # a GCS keeps its heartbeat going through the spool-up and climb
+            return emu.state(2).position_from_home_ned[2] < -3.6
+
+        assert wait_until(climbed, 15.0, period=0.2)
 
         # a global position target 20 m north, 6 m above home (relative-altitude frame)
         lat = int((HOME[0] + 20.0 / 111_195.0) * 1e7)
