@@ -187,9 +187,14 @@ def _boot_and_streams(s: Session, obs: Observation, home: tuple[float, float, fl
     # a few seconds of listening: nothing but HEARTBEAT, what we asked for, and texts
     t0 = s.t
     s.pump(3.0)
-    unasked = {
-        m.get_type() for t, m in s.log if t >= t0
-    } - {"HEARTBEAT", "GLOBAL_POSITION_INT", "STATUSTEXT", "COMMAND_ACK", "TIMESYNC", "PARAM_VALUE"}
+    unasked = {m.get_type() for t, m in s.log if t >= t0} - {
+        "HEARTBEAT",
+        "GLOBAL_POSITION_INT",
+        "STATUSTEXT",
+        "COMMAND_ACK",
+        "TIMESYNC",
+        "PARAM_VALUE",
+    }
     obs["unasked_types"] = sorted(unasked)
     obs["gpi_rate_hz"] = _rate(s, "GLOBAL_POSITION_INT", t0, s.t)
     obs["hb_rate_hz"] = _rate(s, "HEARTBEAT", t0, s.t)

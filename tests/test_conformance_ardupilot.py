@@ -99,8 +99,8 @@ def _rel(tol: float) -> Check:
 
 def _factor(f: float) -> Check:
     """Both present and within a factor ``f`` of each other (times)."""
-    return lambda a, b: a is not None and b is not None and a > 0 and b > 0 and (
-        max(a, b) / min(a, b) <= f
+    return lambda a, b: (
+        a is not None and b is not None and a > 0 and b > 0 and (max(a, b) / min(a, b) <= f)
     )
 
 
