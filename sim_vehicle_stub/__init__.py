@@ -10,6 +10,8 @@ Library API (see ``Emulator`` for every option)::
         emu.state(1).position_enu        # ground truth for assertions
         emu.cut_link(3.0, sysid=1)       # run-time faults: cut_link, set_loss, set_silent
 
+    Emulator(..., flavor="ardupilot", estimate_noise=False)   # exact telemetry, no EKF noise
+
     runner = emu.run_in_thread()         # or in its own thread (own event loop) ...
     runner.stop()
 
