@@ -414,7 +414,8 @@ class SwarmFlight:
                 # the run still ends with its record and end states (the error in it)
                 self._aborted = True
                 where = "flight" if self._flying else "bring-up"
-                kind = "" if isinstance(exc, FlightError) else f"internal error {type(exc).__name__}: "
+                internal = not isinstance(exc, FlightError)
+                kind = f"internal error {type(exc).__name__}: " if internal else ""
                 self.error = f"{where} failed: {kind}{exc}"
                 self._note(f"{self.error}; every armed vehicle holds, then lands")
                 await self._finish()

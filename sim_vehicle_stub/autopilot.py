@@ -56,9 +56,33 @@ AC_STABILIZE, AC_ALT_HOLD, AC_AUTO, AC_GUIDED, AC_LOITER, AC_RTL = 0, 2, 3, 4, 5
 AC_LAND, AC_POSHOLD, AC_BRAKE = 9, 16, 17
 
 STATUSTEXT_LEN = 50
+
+# SYS_STATUS sensor words (present, enabled, health) as read with pymavlink from PX4 1.15 SITL
+# (SIH): before the estimator has a position, then once it has. PX4's mavlink SYS_STATUS stream
+# sets MAV_SYS_STATUS_PREARM_CHECK only in the health word (while the current mode could arm),
+# never in present/enabled; MAVSDK's health().is_armable reads exactly that health bit.
+PX4_SENSORS_BOOT = (0x0220000D, 0x0221000D, 0x2200803F)
+PX4_SENSORS_READY = (0x0220002D, 0x0221002D, 0x2220803F)
+PX4_POSITION_FRACTION = 0.5
+# ArduCopter 4.7 SITL: PREARM_CHECK present and enabled from boot, healthy once the pre-arm
+# checks pass; GPS joins at the fix, AHRS is enabled and healthy once the EKF origin is set.
+AP_SENSORS_BOOT = (0x5371FC0F, 0x52419C0F, 0x47519C0F)
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+SENSOR_AHRS = mavlink.MAV_SYS_STATUS_AHRS
+# ArduCopter 4.7 SITL boot, as fractions of the time until arming is allowed (41 s there):
+# firmware up ("ArduPilot Ready", streams start) at 2.45 s, GPS fix (GLOBAL_POSITION_INT stops
+# carrying zeros) at 10 s, home / EKF origin at 20 s.
+AP_INIT_FRACTION = 0.06
+AP_GPS_FIX_FRACTION = 0.245
+AP_HOME_FRACTION = 0.48
+AP_PREARM_REPORT_S = 30.0  # ArduPilot repeats failing pre-arm checks every 30 s
+# NAV_TAKEOFF in GUIDED on SITL: 0.5 m up 4.3 s after the ACK, 4.7 m (of 5) after 7.5 s, i.e. a
+# spool-up of about 3.4 s on the ground, then a climb of about 1.4 m/s.
+AP_TAKEOFF_SPOOL_S = 3.4
+AP_TAKEOFF_CLIMB_MPS = 1.5
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 TAKEOFF_REACHED_M = 0.3
-HOME_SHARE_OF_BOOT = 0.5  # share of the boot time after which home is set
 LANDED_SPEED_MPS = 0.15
 BRAKE_DECEL_MPS2 = 1.4  # ArduCopter GUIDED timeout / BRAKE: ~1.5 s to stop from 2 m/s
 
@@ -99,6 +123,7 @@ class Autopilot:
     sysid_param = "MAV_SYS_ID"
     mission_mode = 0
     mode_rejected = DENIED
+    landed_disarm_text = "Landing detected"
 
     def __init__(
         self,
@@ -117,10 +142,12 @@ class Autopilot:
         self.params = params
         self.params.set(self.sysid_param, sysid)
         self.boot_s = now
+        self._now = now
         self.ready_at_s = now + boot_time_s
-        # home is set once the GPS has a fix, well before the EKF lets the vehicle arm
-        # (ArduCopter SITL: home ~20 s, arming ~40 s after boot)
-        self.home_at_s = now + HOME_SHARE_OF_BOOT * boot_time_s
+        # when the position (GPS fix) and home become known; flavours move these earlier
+        self.gps_fix_at_s = now
+        self.home_set_at_s = self.ready_at_s
+        self.init_at_s = now  # before this only HEARTBEAT leaves (ArduPilot's MAV_STATE_BOOT)
         self.armed = False
         self.armed_at_s = 0.0
         self.has_taken_off = False
@@ -145,14 +172,28 @@ class Autopilot:
     # ------------------------------------------------------------------ state queries
 
     @property
-    def home_set(self) -> bool:
-        """The autopilot has a home position (HOME_POSITION is sent from then on)."""
-        return self._now >= self.home_at_s
-
-    @property
     def ready(self) -> bool:
         """Estimator has a position: arming and position modes are possible."""
         return self._now >= self.ready_at_s
+
+    @property
+    def initialised(self) -> bool:
+        """Firmware start-up done: telemetry streams may flow."""
+        return self._now >= self.init_at_s
+
+    @property
+    def has_gps_fix(self) -> bool:
+        """Telemetry carries a position (before this, ArduPilot sends zeros)."""
+        return self._now >= self.gps_fix_at_s
+
+    @property
+    def home_set(self) -> bool:
+        """Home is known: HOME_POSITION is sent from now on."""
+        return self._now >= self.home_set_at_s
+
+    def sys_status_sensors(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) sensor words as the real autopilot fills them."""
+        raise NotImplementedError
 
     @property
     def landed(self) -> bool:
@@ -171,6 +212,8 @@ class Autopilot:
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def system_status(self) -> int:
+        if not self.initialised:
+            return mavlink.MAV_STATE_BOOT
         if self.failsafe:
             return mavlink.MAV_STATE_CRITICAL
         return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -342,7 +385,7 @@ class Autopilot:
             if self.touchdown_s is None:
                 self.touchdown_s = now
             elif now - self.touchdown_s >= self.landed_disarm_delay():
-                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Landing detected"))
+                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, self.landed_disarm_text))
                 self.disarm()
                 self.on_landed()
         elif 0 < self.auto_disarm_delay() <= now - self.armed_at_s:
@@ -697,6 +740,11 @@ class Px4Autopilot(Autopilot):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        # PX4 1.15 SITL: HOME_POSITION at 2.2 s and the first GLOBAL_POSITION_INT at 2.3 s,
+        # pre-arm checks pass at 4.2 s: position and home come half way through the boot
+        self.gps_fix_at_s = self.home_set_at_s = self.boot_s + PX4_POSITION_FRACTION * (
+            self.ready_at_s - self.boot_s
+        )
         self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
         self._apply_speed_params()
 
@@ -792,6 +840,12 @@ class Px4Autopilot(Autopilot):
         self.arm(now)
         out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Armed by external command"))
         return ACCEPTED
+
+    def sys_status_sensors(self) -> tuple[int, int, int]:
+        present, enabled, health = PX4_SENSORS_READY if self.ready else PX4_SENSORS_BOOT
+        if self.armed or not self._arm_blocker():
+            health |= PREARM_CHECK
+        return present, enabled, health
 
     def _arm_blocker(self) -> str:
         if not self.ready:
@@ -956,10 +1010,6 @@ class Px4Autopilot(Autopilot):
             )
 
 
-#: Seconds ArduCopter spends initialising (HEARTBEAT system_status BOOT), seen on SITL.
-AP_INIT_S = 1.5
-
-
 class ArduPilotAutopilot(Autopilot):
     """ArduCopter 4.7: numbered modes, GUIDED velocity timeout, slow EKF start."""
 
@@ -968,6 +1018,7 @@ class ArduPilotAutopilot(Autopilot):
     sysid_param = "MAV_SYSID"
     mission_mode = AC_AUTO
     mode_rejected = FAILED
+    landed_disarm_text = "Disarming motors"
     MODES: ClassVar[dict[int, str]] = {
         AC_STABILIZE: "STABILIZE",
         AC_ALT_HOLD: "ALT_HOLD",
@@ -986,16 +1037,35 @@ class ArduPilotAutopilot(Autopilot):
         self.custom_mode = AC_STABILIZE
         self.world.set_limits(self.index, *self.cruise_limits())
         self.boot_reported = False
+        self.origin_reported = False
+        self.spool_until_s = -math.inf
         self._last_tick_s = self.boot_s
-        # ArduCopter heartbeats with MAV_STATE_BOOT while it initialises (SITL: ~1.5 s after
-        # its first client connects); its mission storage holds 0 items until then.
-        self.init_done_s = self.boot_s + min(AP_INIT_S, self.ready_at_s - self.boot_s)
-        self.mission.server.storage_ready_at_s = self.init_done_s
+        boot_time = self.ready_at_s - self.boot_s
+        # ArduCopter heartbeats with MAV_STATE_BOOT while it initialises (SITL: ~1.5-2.5 s
+        # after its first client connects); its mission storage holds 0 items until then
+        self.init_at_s = self.boot_s + AP_INIT_FRACTION * boot_time
+        self.mission.server.storage_ready_at_s = self.init_at_s
+        self.gps_fix_at_s = self.boot_s + AP_GPS_FIX_FRACTION * boot_time
+        self.home_set_at_s = self.boot_s + AP_HOME_FRACTION * boot_time
+        self._next_prearm_report_s = self.boot_s + AP_PREARM_REPORT_S
 
-    def system_status(self) -> int:
-        if self._now < self.init_done_s:
-            return mavlink.MAV_STATE_BOOT
-        return super().system_status()
+    def sys_status_sensors(self) -> tuple[int, int, int]:
+        present, enabled, health = AP_SENSORS_BOOT
+        if self.has_gps_fix:
+            present, enabled, health = (w | SENSOR_GPS for w in (present, enabled, health))
+        if self.home_set:
+            enabled, health = enabled | SENSOR_AHRS, health | SENSOR_AHRS
+        if self.ready or self.armed:
+            health |= PREARM_CHECK
+        return present, enabled, health
+
+    def _prearm_failure(self) -> str:
+        """The pre-arm check that fails now (ArduCopter's wording), or ''."""
+        if not self.home_set:
+            return "AHRS: waiting for home"
+        if not self.ready:
+            return "Need Position Estimate"
+        return ""
 
     @staticmethod
     def make_params() -> ParamStore:
@@ -1053,7 +1123,7 @@ class ArduPilotAutopilot(Autopilot):
         return []
 
     def landed_disarm_delay(self) -> float:
-        return 1.0
+        return 2.0  # SITL: "SIM Hit ground" to "Disarming motors" 2.1 s in LAND
 
     def accepts_setpoints(self) -> bool:
         # GUIDED ignores setpoints until the vehicle has taken off
@@ -1077,28 +1147,27 @@ class ArduPilotAutopilot(Autopilot):
                 return FAILED
             if self.armed:
                 self.disarm()
+                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Disarming motors"))
             return ACCEPTED
         if self.armed:
             return ACCEPTED
         if not force:
-            if not self.ready:
-                out.append(
-                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: AHRS: waiting for home")
-                )
-                out.append(
-                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
-                )
+            reason = self._prearm_failure()
+            if reason:  # SITL answers an arm command with "Arm: <reason>"
+                out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Arm: {reason}"))
                 return FAILED
             if self.custom_mode in (AC_RTL, AC_LAND, AC_BRAKE):
                 out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable"))
                 return FAILED
         self.arm(now)
+        out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Arming motors"))
         return ACCEPTED
 
     def cmd_set_mode(self, base: int, main: int, sub: int, now: float, out: list[Message]) -> int:
         if main not in self.MODES:
             return FAILED
-        if main in self.NEEDS_POSITION and not self.ready:
+        # disarmed, ArduCopter switches to any mode (GUIDED before the EKF has a position too)
+        if main in self.NEEDS_POSITION and self.armed and not self.ready:
             out.append(
                 self.statustext(
                     mavlink.MAV_SEVERITY_WARNING,
@@ -1129,17 +1198,35 @@ class ArduPilotAutopilot(Autopilot):
             return FAILED
         alt = alt_param if math.isfinite(alt_param) and alt_param > 0 else 1.0
         xy, _, down = self.cruise_limits()
-        self.world.set_limits(self.index, xy, 1.0, down)  # ArduCopter's takeoff climbs gently
+        self.world.set_limits(self.index, xy, AP_TAKEOFF_CLIMB_MPS, down)
         self.start_takeoff(alt)
+        # the motors spool up first: the target stays on the ground until that is done
+        self.world.p_target[self.index, 2] = self._position()[2]
+        self.spool_until_s = now + AP_TAKEOFF_SPOOL_S
         return ACCEPTED
+
+    def landed_state(self) -> int:
+        if self.phase == Phase.TAKEOFF and self._now < self.spool_until_s:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND  # still spooling up: land_complete holds
+        return super().landed_state()
 
     def cmd_simple_mode(self, what: str, now: float, out: list[Message]) -> int:
         return self.cmd_set_mode(1, AC_LAND if what == "land" else AC_RTL, 0, now, out)
 
     def _tick_flavor(self, now: float, out: list[Message]) -> None:
+        if self.phase == Phase.TAKEOFF and now >= self.spool_until_s:
+            self.world.p_target[self.index, 2] = self.takeoff_alt_enu
+        if not self.origin_reported and self.home_set:
+            self.origin_reported = True
+            out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set"))
         if not self.boot_reported and self.ready:
             self.boot_reported = True
             out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"))
+        if not self.armed and now >= self._next_prearm_report_s:
+            self._next_prearm_report_s = now + AP_PREARM_REPORT_S
+            reason = self._prearm_failure()
+            if reason:
+                out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"PreArm: {reason}"))
         dt = max(0.0, now - self._last_tick_s)
         self._last_tick_s = now
         if (

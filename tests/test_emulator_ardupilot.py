@@ -49,7 +49,11 @@ def test_guided_takeoff_velocity_and_guid_timeout_stop() -> None:
         result, _ = command(conn, 7, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert result == mavlink.MAV_RESULT_FAILED
         text = recv(conn, "STATUSTEXT", 2.0, sysid=7)
-        assert text is not None and "PreArm" in text.text
+        # ArduCopter 4.7 SITL answers an arm command with "Arm: <failing check>"
+        assert text is not None and text.text in (
+            "Arm: AHRS: waiting for home",
+            "Arm: Need Position Estimate",
+        )
         assert not emu.state(7).armed
 
         # the 4.7 parameter names, with their values
@@ -158,7 +162,12 @@ def test_global_position_target_and_gcs_failsafe_rtl() -> None:
         assert command(conn, 2, mavlink.MAV_CMD_DO_SET_MODE, 1, 4)[0] == 0
         assert command(conn, 2, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
         assert command(conn, 2, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0)[0] == 0
-        assert wait_until(lambda: emu.state(2).position_from_home_ned[2] < -3.6, 15.0)
+
+        def climbed() -> bool:
+            gcs_heartbeat()  # a GCS keeps its heartbeat going through the spool-up and climb
+            return emu.state(2).position_from_home_ned[2] < -3.6
+
+        assert wait_until(climbed, 15.0, period=0.2)
 
         # a global position target 20 m north, 6 m above home (relative-altitude frame)
         lat = int((HOME[0] + 20.0 / 111_195.0) * 1e7)
