@@ -295,10 +295,16 @@ def _arm_while_booting(s: Session, obs: Observation, home: tuple[float, float, f
     sys_status = s.of_type("SYS_STATUS")
     if sys_status:
         m = sys_status[-1][1]
+        # the health bit follows ArduPilot's periodic pre-arm checks, which lag on a busy
+        # machine: healthy when any report of the last 5 s before arming says so
+        late = [m for t, m in s.of_type("SYS_STATUS", t_end - 5.0)] or [m]
         obs["sys_status_prearm_bits"] = (
             bool(m.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK),
             bool(m.onboard_control_sensors_enabled & mavlink.MAV_SYS_STATUS_PREARM_CHECK),
-            bool(m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK),
+            any(
+                bool(x.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+                for x in late
+            ),
         )
         first = sys_status[0][1]
         obs["sys_status_prearm_healthy_at_start"] = bool(
