@@ -92,7 +92,14 @@ TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
     },
     **{
         (p, Event.HOLD): Phase.STOPPED
-        for p in (Phase.WAITING, Phase.CLIMBING, Phase.READY, Phase.FLYING, Phase.REACQUIRING)
+        for p in (
+            Phase.WAITING,
+            Phase.CLIMBING,
+            Phase.READY,
+            Phase.FLYING,
+            Phase.REACQUIRING,
+            Phase.UNCOMMANDED,
+        )
     },
 }
 

@@ -41,7 +41,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.control import FlockController, LawConfig, Status, VehicleLimits
 from gcs.flight_state import Event, FleetState, Phase
 from gcs.frames import enu_to_ned, ned_to_enu
-from gcs.link.airframe import FAILSAFE_PARAMS, limit_param_names, limits_from_params
+from gcs.link.airframe import (
+    BYTEWISE_PARAMS,
+    FAILSAFE_PARAMS,
+    limit_param_names,
+    limits_from_params,
+)
 from gcs.link.driver import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     CommandOutcome,
@@ -686,7 +691,8 @@ class SwarmFlight:
             return
         link, key = self._link_of(i)
         timeout = self.options.command_timeout_wall_s
-        read = ParamRead([*limits, *failsafe], key[1], timeout_s=timeout)
+        bytewise = flavour in BYTEWISE_PARAMS
+        read = ParamRead([*limits, *failsafe], key[1], timeout_s=timeout, bytewise=bytewise)
         await self.driver.run(link, key, read)
         sysid = self.specs[i].sysid
         self._limits[i] = limits_from_params(flavour, read.values)
@@ -704,7 +710,7 @@ class SwarmFlight:
         }
         self._failsafe_saved[i] = {name: (read.values[name], t) for name, (_, t) in change.items()}
         if change:
-            write = ParamWrite(change, key[1], timeout_s=timeout)
+            write = ParamWrite(change, key[1], timeout_s=timeout, bytewise=bytewise)
             await self.driver.run(link, key, write)
             if write.missing:
                 self._note(
@@ -720,7 +726,12 @@ class SwarmFlight:
         for i, saved in self._failsafe_saved.items():
             if saved and self.phase[i] is not Phase.LOST:
                 link, key = self._link_of(i)
-                write = ParamWrite(saved, key[1], timeout_s=self.options.command_timeout_wall_s)
+                write = ParamWrite(
+                    saved,
+                    key[1],
+                    timeout_s=self.options.command_timeout_wall_s,
+                    bytewise=self._flavour(i) in BYTEWISE_PARAMS,
+                )
                 jobs.append((i, write, self.driver.run(link, key, write)))
         await asyncio.gather(*(job for _, _, job in jobs), return_exceptions=True)
         for i, write, _ in jobs:
@@ -879,6 +890,11 @@ class SwarmFlight:
         self.send_mask[:] = False
         if self._flying:
             self._tick_flight(now, dt, p, v, battery, snap.landed_state[rows], snap.armed[rows])
+            # vehicles being taken back (PX4 enters OFFBOARD only on a running stream)
+            for i, on in self._hold_start.items():
+                if on:
+                    self.v_sp[i] = 0.0
+                    self.send_mask[i] = True
         else:
             self._tick_bringup(p, v)
         self._send_setpoints(now)
@@ -1137,33 +1153,43 @@ class SwarmFlight:
             self._flight_cpu_s = time.process_time() - self._flight_cpu0
             self._flight_ticks = len(self._tick_ms) - self._flight_tick0
             self._flight_late = self.late_ticks - self._flight_late0
-        if self._stop_requested or self._timed_out or self._aborted:
+        stop = self._stop_requested or self._timed_out or self._aborted
+        snap = self.registry.snapshot(self.clock.now())
+        armed = snap.armed[self.rows]
+        if stop:
             land = self._aborted or self.options.on_stop == "land"
-            snap = self.registry.snapshot(self.clock.now())
             targets = [
                 i
                 for i in range(self.n)
                 if self.keys[i] is not None
                 and self.phase[i] not in (Phase.LANDING, Phase.LANDED, Phase.LOST)
-                and (bool(snap.armed[self.rows[i]]) or i in self._armed_by_us)
+                and (bool(armed[i]) or i in self._armed_by_us)
                 and not self._landing_by_itself(i)
             ]
-            if targets:
-                self._note(
-                    f"stopping: vehicle(s) {', '.join(str(self.specs[i].sysid) for i in targets)}"
-                    " told to hold" + (", then land" if land else "")
-                )
+        else:
+            # the end: one still up outside our mode (taken by a pilot, or never taken back)
+            # is not left flying on either
+            land = True
+            targets = [
+                i
+                for i in self.state.where(Phase.UNCOMMANDED, Phase.REACQUIRING)
+                if armed[i] and not self._landing_by_itself(i)
+            ]
+        if targets:
+            self._note(
+                f"stopping: vehicle(s) {', '.join(str(self.specs[i].sysid) for i in targets)}"
+                " told to hold" + (", then land" if land else "")
+            )
+        for i in targets:
+            self.state.fire(i, Event.HOLD)  # out of the law from here
+        # the tick loop streams zero velocity to these while the mode changes go out
+        self._stopping = targets
+        await asyncio.gather(*(self._hold(i) for i in targets), return_exceptions=True)
+        if land and targets:
+            await self.clock.sleep(self.options.hold_before_land_s)
+            await asyncio.gather(*(self._land(i) for i in targets), return_exceptions=True)
             for i in targets:
-                self.state.fire(i, Event.HOLD)  # out of the law from here
-            # the tick loop streams zero velocity to these while the mode changes go out
-            self._stopping = targets
-            await asyncio.gather(*(self._hold(i) for i in targets), return_exceptions=True)
-            if land and targets:
-                await self.clock.sleep(self.options.hold_before_land_s)
-                await asyncio.gather(*(self._land(i) for i in targets), return_exceptions=True)
-            if land:
-                for i in targets:
-                    self.state.fire(i, Event.LAND)
+                self.state.fire(i, Event.LAND)
         if self._background:
             await asyncio.wait(list(self._background), timeout=self.clock.wall_of(10.0) + 5.0)
         await self._wait_disarmed()

@@ -37,10 +37,16 @@ def fly(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[n
     )
 
 
-def fly_keeping_emulator(scenario, method, tmp_path, **demo):  # type: ignore[no-untyped-def]
-    """``fly``, and the emulator it flew against (its vehicles' end state stays readable)."""
+def fly_keeping_emulator(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[no-untyped-def]
+    """``fly``, and the emulator it flew against (its vehicles' end state stays readable);
+    ``on_emulator`` is still called (and its coroutine run) as ``fly`` would."""
     kept = []
-    result = fly(scenario, method, tmp_path, on_emulator=lambda emu, _: kept.append(emu), **demo)
+
+    def keep(emu, flight):  # type: ignore[no-untyped-def]
+        kept.append(emu)
+        return on_emulator(emu, flight) if on_emulator is not None else None
+
+    result = fly(scenario, method, tmp_path, on_emulator=keep, **demo)
     return result, kept[0]
 
 

@@ -29,13 +29,20 @@ LIMIT_PARAMS: dict[Flavour, tuple[tuple[str, str, float], ...]] = {
 
 
 #: The vehicle's own reaction to losing its ground station, set for the flight and restored
-#: after it: land where it is (in a swarm a return-to-launch would cross the others' paths).
-#: PX4: offboard stream lost (COM_OBL_RC_ACT 4 = Land), GCS link lost (NAV_DLL_ACT 3 = Land);
-#: ArduCopter: GCS heartbeat lost (FS_GCS_ENABLE 5 = always Land).
+#: after it. A short gap holds it in place (the link may come back: the GCS then takes it
+#: back); a lost ground station lands it where it is (in a swarm a return-to-launch would
+#: cross the others' paths). PX4: offboard stream lost for COM_OF_LOSS_T -> COM_OBL_RC_ACT
+#: 5 = Hold, GCS heartbeat lost for COM_DL_LOSS_T (10 s) -> NAV_DLL_ACT 3 = Land. ArduCopter:
+#: GUIDED stops by itself 3 s after the last setpoint (GUID_TIMEOUT), GCS heartbeat lost for
+#: FS_GCS_TIMEOUT (5 s) -> FS_GCS_ENABLE 5 = always Land.
 FAILSAFE_PARAMS: dict[Flavour, dict[str, float]] = {
-    Flavour.PX4: {"COM_OBL_RC_ACT": 4.0, "NAV_DLL_ACT": 3.0},
+    Flavour.PX4: {"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 3.0},
     Flavour.ARDUPILOT: {"FS_GCS_ENABLE": 5.0},
 }
+
+
+#: Autopilots that put integer parameters bytewise into PARAM_VALUE's float (PX4).
+BYTEWISE_PARAMS = frozenset({Flavour.PX4})
 
 
 def limit_param_names(flavour: Flavour) -> list[str]:

@@ -8,6 +8,7 @@ acceleration and speed limits this way at bring-up, so the law never asks for mo
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable
 from typing import Any
 
@@ -17,13 +18,42 @@ DEFAULT_TIMEOUT_S = 1.0
 DEFAULT_RETRIES = 3
 
 
+#: MAV_PARAM_TYPEs that hold integers
+INT_TYPES = frozenset(
+    {
+        mavlink.MAV_PARAM_TYPE_UINT8,
+        mavlink.MAV_PARAM_TYPE_INT8,
+        mavlink.MAV_PARAM_TYPE_UINT16,
+        mavlink.MAV_PARAM_TYPE_INT16,
+        mavlink.MAV_PARAM_TYPE_UINT32,
+        mavlink.MAV_PARAM_TYPE_INT32,
+    }
+)
+
+
+def decode_value(raw: float, param_type: int, bytewise: bool) -> float:
+    """A PARAM_VALUE's value. PX4 sends integer parameters bytewise (the int32's bytes in the
+    float field); ArduPilot converts them to float."""
+    if bytewise and param_type in INT_TYPES:
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+def encode_value(value: float, param_type: int, bytewise: bool) -> float:
+    """The float field of a PARAM_SET for ``value`` (the inverse of ``decode_value``)."""
+    if bytewise and param_type in INT_TYPES:
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+    return float(value)
+
+
 def _param_id(raw: Any) -> str:
     text = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
     return text.split("\x00", 1)[0]
 
 
 class ParamRead:
-    """Read parameters ``names`` of vehicle ``target_system``; ``values`` holds what came."""
+    """Read parameters ``names`` of vehicle ``target_system``; ``values`` holds what came
+    (``bytewise``: the autopilot encodes integers bytewise, as PX4 does)."""
 
     def __init__(
         self,
@@ -33,8 +63,10 @@ class ParamRead:
         *,
         timeout_s: float = DEFAULT_TIMEOUT_S,
         retries: int = DEFAULT_RETRIES,
+        bytewise: bool = False,
     ) -> None:
         self.names = list(dict.fromkeys(names))
+        self.bytewise = bytewise
         for name in self.names:
             if not 0 < len(name) <= 16:
                 raise ValueError(f"parameter name {name!r} must be 1-16 characters")
@@ -81,8 +113,8 @@ class ParamRead:
             return []
         name = _param_id(msg.param_id)
         if name in self.names:
-            self.values[name] = float(msg.param_value)
             self.types[name] = int(msg.param_type)
+            self.values[name] = decode_value(msg.param_value, msg.param_type, self.bytewise)
             if not self.missing:
                 self._finish()
         return []
@@ -115,8 +147,10 @@ class ParamWrite:
         *,
         timeout_s: float = DEFAULT_TIMEOUT_S,
         retries: int = DEFAULT_RETRIES,
+        bytewise: bool = False,
     ) -> None:
         self.values = dict(values)
+        self.bytewise = bytewise
         self.target_system = target_system
         self.target_component = target_component
         self.timeout_s = timeout_s
@@ -142,7 +176,7 @@ class ParamWrite:
                 self.target_system,
                 self.target_component,
                 name.encode(),
-                float(self.values[name][0]),
+                encode_value(self.values[name][0], self.values[name][1], self.bytewise),
                 int(self.values[name][1]),
             )
             for name in self.missing
@@ -163,8 +197,9 @@ class ParamWrite:
             return []
         name = _param_id(msg.param_id)
         wanted = self.values.get(name)
-        if wanted is not None and abs(float(msg.param_value) - wanted[0]) < 1e-6:
-            self.confirmed[name] = float(msg.param_value)
+        got = decode_value(msg.param_value, msg.param_type, self.bytewise)
+        if wanted is not None and abs(got - wanted[0]) < 1e-6:
+            self.confirmed[name] = got
             if not self.missing:
                 self._finished = True
                 self.deadline = None
