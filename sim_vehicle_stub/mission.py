@@ -617,6 +617,8 @@ class MissionServer:
             return [self._ack(partner, result, up.mission_type)]
         if self.flavor == ARDUPILOT:
             item = ardupilot_stored(item)
+        elif up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+            item = replace(item, autocontinue=0)  # PX4 1.15 SITL reads fence items back so
         up.items.append(item)
         if up.expected < up.count:
             return [self._request(up, now)]

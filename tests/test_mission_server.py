@@ -308,7 +308,10 @@ def test_plan_types_are_stored_separately() -> None:
     assert final[0].type == mav.MAV_MISSION_ACCEPTED and final[0].mission_type == FENCE
     assert len(server.items(FENCE)) == 4 and len(server.items(MISSION)) == 4
     back = download(client, FENCE)
-    assert all(same_item(b, w) for b, w in zip(back, fence, strict=True))
+    # as PX4 1.15 SITL does, fence items come back with autocontinue 0
+    assert all(b.autocontinue == 0 for b in back)
+    kept = [dict(w, autocontinue=0) for w in fence]
+    assert all(same_item(b, w) for b, w in zip(back, kept, strict=True))
     # a waypoint is not a fence item
     bad = upload(client, [dict(fence[0], command=16)])
     assert bad[0].type == mav.MAV_MISSION_UNSUPPORTED

@@ -149,3 +149,31 @@ def test_real_difference_in_sitl_read_back_is_reported(sitl: SitlSwarm) -> None:
     assert compare_stored(other, back, ARDUPILOT_RULES) == [
         "item 4 command: uploaded 82, read back 16"
     ]
+
+
+def test_plan_with_fence_and_rally_on_px4_sitl() -> None:
+    """The same .plan against real PX4 1.15 SITL: accepted and read back equal under PX4's
+    rules (fence items come back with autocontinue 0), and the .waypoints file too."""
+    from tests.sitl import px4_sitl, require_px4
+
+    require_px4()
+    with px4_sitl(1, first_instance=8) as px4:
+        url, sysid = px4.connect[0], px4.sysids[0]
+
+        def upload(path: Path) -> subprocess.CompletedProcess[str]:
+            return subprocess.run(
+                [sys.executable, "-m", "gcs.cli", "upload", str(path), "--connect", url,
+                 "--sysid", str(sysid), "--timeout", "30"],
+                capture_output=True, text=True, timeout=90, cwd=ROOT,
+            )  # fmt: skip
+
+        res = upload(PLAN)
+        assert res.returncode == 0, res.stdout + res.stderr
+        plan = load_mission(PLAN)
+        n_mission = len(items_for_vehicle(plan, Flavour.PX4))
+        assert f"uploaded {n_mission} mission item(s); read back equal" in res.stdout
+        assert f"uploaded {len(plan.fence)} fence item(s); read back equal" in res.stdout
+        assert f"uploaded {len(plan.rally)} rally item(s); read back equal" in res.stdout
+        res = upload(WAYPOINTS)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "read back equal" in res.stdout

@@ -30,8 +30,9 @@ seen on real SITL, see ``tests/test_upload_sitl.py``):
 - Rally points keep x/y and the altitude in whole metres (truncated); frame is GLOBAL or
   RELATIVE_ALT (the INT variant comes back plain); params read back 0.
 
-PX4 (and any other autopilot) is compared as sent, the INT and float frame variants counting
-as equal; that is the earlier check unchanged, not yet measured against PX4 SITL.
+PX4 (measured on PX4 1.15 SITL with the example .plan and .waypoints): items are kept as sent,
+the INT and float frame variants counting as equal, except that fence items read back with
+autocontinue 0. Any other autopilot is compared as PX4.
 """
 
 from __future__ import annotations
@@ -200,7 +201,8 @@ def _identity(item: MissionItem) -> MissionItem:
 
 
 def _px4_stored(item: MissionItem) -> MissionItem:
-    return replace(item, frame=FRAME_CANON.get(item.frame, item.frame))
+    autocontinue = 0 if item.mission_type == FENCE else item.autocontinue
+    return replace(item, frame=FRAME_CANON.get(item.frame, item.frame), autocontinue=autocontinue)
 
 
 def _ardupilot_prepare(item: MissionItem) -> MissionItem:
