@@ -48,3 +48,59 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
         assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
         # never placed 30 m (or 456 m) off: every vehicle ends on the ground
         assert abs(end["position_m"][2]) < 1.0, end
+
+
+def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) -> None:
+    """After SIGKILL of the ground station, the failsafes it set act on the real PX4: the lost
+    offboard stream holds the vehicle (COM_OBL_RC_ACT = Hold), the lost GCS heartbeat lands
+    it (NAV_DLL_ACT = Land after COM_DL_LOSS_T) and PX4 disarms it on the ground."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from dataclasses import replace
+
+    from pymavlink import mavutil
+
+    from gcs.scenario import save_scenario
+
+    require_px4()
+    full = load_scenario(X10)
+    instance = 7
+    one = [replace(full.vehicles[3], sysid=instance + 1)]
+    scenario_dir = save_scenario(replace(full, name="x10-one", vehicles=one), tmp_path / "one")
+    scenario = load_scenario(scenario_dir)
+    homes = [h[:3] for h in homes_at_starts(scenario)]
+    with px4_sitl(1, first_instance=instance, homes=homes) as sitl:
+        fly = [sys.executable, "-m", "gcs.cli", "fly", str(scenario_dir)]
+        gcs = subprocess.Popen(
+            [*fly, "--connect", sitl.connect[0], "--out", str(tmp_path / "run")],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert gcs.stderr is not None
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and "flying priority" not in gcs.stderr.readline():
+            pass
+        time.sleep(3.0)
+        gcs.send_signal(signal.SIGKILL)
+        gcs.wait(timeout=10)
+        # watch what the vehicle does on its own, as a second ground station would
+        watch = mavutil.mavlink_connection(sitl.connect[0], source_system=201)
+        modes: list[str] = []
+        disarmed = False
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and not disarmed:
+            hb = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+            if hb is None or hb.get_srcSystem() != instance + 1:
+                continue
+            main, sub = (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+            name = f"{main}.{sub}"
+            if not modes or modes[-1] != name:
+                modes.append(name)
+            disarmed = not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        watch.close()
+    assert "4.3" in modes, modes  # AUTO.LOITER: held on the lost stream
+    assert "4.6" in modes, modes  # AUTO.LAND: landed on the lost ground station
+    assert disarmed, modes
