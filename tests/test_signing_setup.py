@@ -160,13 +160,33 @@ async def _param(hub: LinkHub, veh: Any, name: str, timeout_s: float = 5.0) -> A
         link.on_message = dispatch
 
 
-async def _heartbeat_mode(hub: LinkHub, veh: Any, mode: int, timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if veh.custom_mode == mode:
-            return True
-        await asyncio.sleep(0.05)
-    return False
+async def _mode_change_seen(hub: LinkHub, veh: Any, mode: int, timeout_s: float = 5.0) -> bool:
+    """Command ``mode``; whether it is ACKed and a HEARTBEAT of ``veh`` then reports it. Raw
+    heartbeats, watched from before the command: a disarmed SITL leaves ALT_HOLD again within
+    half a second (its immediate heartbeat shows the change), faster than the registry, which
+    believes a mode only after two heartbeats in a row."""
+    link = hub.link_of(veh)
+    dispatch = link.on_message
+    assert dispatch is not None
+    seen: list[int] = []
+
+    def observe(ln: Any, m: Any) -> None:
+        if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == veh.sysid:
+            seen.append(int(m.custom_mode))
+        dispatch(ln, m)
+
+    link.on_message = observe
+    try:
+        if not (await hub.command(veh, SET_MODE, CUSTOM, mode)).ok:
+            return False
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if mode in seen:
+                return True
+            await asyncio.sleep(0.05)
+        return False
+    finally:
+        link.on_message = dispatch
 
 
 @pytest.mark.timeout(240)
@@ -192,8 +212,7 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                 (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=30)
                 value = await _param(hub, veh, "MAV_SYSID")
                 assert value is not None and value.param_value == 1 and value.get_signed()
-                assert (await hub.command(veh, SET_MODE, CUSTOM, ALT_HOLD)).ok
-                assert await _heartbeat_mode(hub, veh, ALT_HOLD)
+                assert await _mode_change_seen(hub, veh, ALT_HOLD)
                 assert (await hub.command(veh, SET_MODE, CUSTOM, STABILIZE)).ok
                 # telemetry asked for with signed SET_MESSAGE_INTERVAL arrives, signed
                 positions: list[Any] = []
