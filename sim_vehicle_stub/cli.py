@@ -8,6 +8,7 @@ before any socket is opened.
 from __future__ import annotations
 
 import asyncio
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -34,6 +35,10 @@ app = typer.Typer(
 )
 
 
+# Far beyond any useful run (the loop sub-steps physics at high speedups); infinity would hang.
+MAX_SPEEDUP = 1000.0
+
+
 class BadOptionError(Exception):
     """An option value that cannot be used; the message is the one-line error."""
 
@@ -47,13 +52,41 @@ def _parse_cut(text: str) -> LinkCut:
         sysid = int(parts[2]) if len(parts) == 3 else None
     except ValueError:
         raise BadOptionError(f"--cut {text!r}: T and D must be numbers, SYSID an integer") from None
-    if start < 0 or duration <= 0:
-        raise BadOptionError(f"--cut {text!r}: need T >= 0 and D > 0")
+    if not (math.isfinite(start) and math.isfinite(duration)) or start < 0 or duration <= 0:
+        raise BadOptionError(f"--cut {text!r}: need finite T >= 0 and D > 0")
+    if sysid is not None and not 1 <= sysid <= 255:
+        raise BadOptionError(f"--cut {text!r}: SYSID must be 1..255")
     return LinkCut(start, duration, sysid)
 
 
+def _finite(
+    name: str,
+    value: float,
+    *,
+    low: float | None = None,
+    above: float | None = None,
+    high: float | None = None,
+) -> float:
+    """A number option that must be finite and (optionally) >= low, > above, <= high; NaN and
+    infinity never mean anything useful here and would only fail later, after 'ready'."""
+    ok = math.isfinite(value)
+    ok = ok and (low is None or value >= low) and (above is None or value > above)
+    ok = ok and (high is None or value <= high)
+    if not ok:
+        bounds = [
+            f">= {low:g}" if low is not None else "",
+            f"> {above:g}" if above is not None else "",
+            f"<= {high:g}" if high is not None else "",
+        ]
+        wanted = " and ".join(b for b in bounds if b)
+        raise BadOptionError(
+            f"{name} must be a finite number{' ' + wanted if wanted else ''}, got {value}"
+        )
+    return value
+
+
 def _pct(name: str, value: float) -> float:
-    if not 0.0 <= value <= 100.0:
+    if not 0.0 <= value <= 100.0:  # also refuses nan
         raise BadOptionError(f"{name} must be within 0..100, got {value}")
     return value
 
@@ -90,12 +123,14 @@ def build_emulator(
         raise BadOptionError(
             f"--transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}"
         )
-    if not speedup > 0:
-        raise BadOptionError(f"--speedup must be > 0, got {speedup}")
-    if boot_time is not None and boot_time < 0:
-        raise BadOptionError(f"--boot-time must be >= 0, got {boot_time}")
-    if latency_ms < 0 or jitter_ms < 0:
-        raise BadOptionError("--latency-ms and --jitter-ms must be >= 0")
+    _finite("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
+    if boot_time is not None:
+        _finite("--boot-time", boot_time, low=0.0)
+    _finite("--latency-ms", latency_ms, low=0.0)
+    _finite("--jitter-ms", jitter_ms, low=0.0)
+    _finite("--lat", lat, low=-90.0, high=90.0)
+    _finite("--lon", lon, low=-180.0, high=180.0)
+    _finite("--alt", alt, low=-500.0, high=10_000.0)
     if base_port is not None and not 1 <= base_port <= 65535:
         raise BadOptionError(f"--base-port must be 1..65535, got {base_port}")
     if local_base_port is not None and not 1 <= local_base_port <= 65535:
@@ -121,8 +156,7 @@ def build_emulator(
         n = 1 if count is None else count
         if n < 1:
             raise BadOptionError(f"--count must be >= 1, got {n}")
-        if not spacing > 0:
-            raise BadOptionError(f"--spacing must be > 0, got {spacing}")
+        _finite("--spacing", spacing, above=0.0, high=10_000.0)
         if sysid_base < 1 or sysid_base + n - 1 > 255:
             raise BadOptionError(
                 f"--sysid-base {sysid_base} with --count {n} gives sysids beyond 1..255 "
@@ -132,6 +166,7 @@ def build_emulator(
             setups = grid_setups(n, lat, lon, alt, spacing, sysid_base)
         except ValueError as exc:
             raise BadOptionError(str(exc)) from None
+    _pct("--loss", loss)
     faults = FaultConfig(
         loss_in_pct=_pct("--loss-in", loss if loss_in is None else loss_in),
         loss_out_pct=_pct("--loss-out", loss if loss_out is None else loss_out),
@@ -257,6 +292,8 @@ def run(
             alt,
             local_base_port,
         )
+        if duration is not None:
+            _finite("--duration", duration, above=0.0)
     except BadOptionError as exc:
         _fail(str(exc))
     try:

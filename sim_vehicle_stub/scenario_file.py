@@ -18,6 +18,10 @@ import numpy as np
 from sim_vehicle_stub.emulator import VehicleSetup
 from sim_vehicle_stub.geo import enu_to_geodetic
 
+# The ground station's arena limit (gcs.scenario): a start beyond it is a typo, and NaN/inf
+# would only turn into an invalid latitude deep inside the emulator.
+MAX_START_OFFSET_M = 50_000.0
+
 
 class ScenarioFileError(ValueError):
     """A scenario file that cannot be used; the message names the file and the field."""
@@ -72,6 +76,11 @@ def load_scenario_vehicles(
             or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in start)
         ):
             raise ScenarioFileError(f"{where}: 'start' must be [x, y, z] metres, got {start!r}")
+        if not all(math.isfinite(c) and abs(c) <= MAX_START_OFFSET_M for c in start):
+            raise ScenarioFileError(
+                f"{where}: 'start' must be finite and within {MAX_START_OFFSET_M:g} m of the "
+                f"origin on each axis, got {start!r}"
+            )
         battery = _number(v, "battery_pct", where) if "battery_pct" in v else 100.0
         if not 0 <= battery <= 100:
             raise ScenarioFileError(f"{where}: 'battery_pct' must be 0..100, got {battery}")
