@@ -223,6 +223,8 @@ def upload(
     from gcs.mission_files import load_mission
     from gcs.scenario import ScenarioError
 
+    if not (math.isfinite(timeout) and timeout <= 3600.0):
+        raise exit_bad_input(f"--timeout must be a finite number of seconds <= 3600, got {timeout}")
     try:  # every input is checked before anything is sent
         plan = load_mission(mission_file)
         parse_connection_string(connect)
@@ -276,8 +278,24 @@ register_flight_commands(app)
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: a usage error (bad option value, unknown option) is one
+    line on stderr and exit code 2, like every other bad input; not click's framed box."""
+    try:
+        code = app(standalone_mode=False)
+    except typer.Abort:
+        raise SystemExit(130) from None
+    except Exception as exc:
+        # typer's (vendored click) usage errors carry exit_code 2 and format_message()
+        if getattr(exc, "exit_code", None) != 2 or not hasattr(exc, "format_message"):
+            raise
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:  # bare `gcs`: help
+            print(ctx.get_help(), file=sys.stderr)
+            raise SystemExit(2) from None
+        command = ctx.command_path if ctx is not None else "gcs"
+        print(f"error: {command}: {' '.join(str(exc.format_message()).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
+    raise SystemExit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

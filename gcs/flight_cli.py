@@ -75,6 +75,50 @@ def _check_plots_dir(plots: Path | None) -> None:
         raise _bad(f"{plots}: --plots must be a directory")
 
 
+# Limits on number options: NaN, infinity and absurd sizes are typos, and some would make a run
+# that never ends (an infinite speedup never lets discovery time out).
+MAX_SPEEDUP = 1000.0  # the emulator's own ceiling (sim-vehicle --speedup)
+MAX_RATE_HZ = 200.0  # beyond what a MAVLink link carries as setpoints
+MAX_WAIT_S = 3600.0  # discovery / arming / bring-up waits
+
+
+def check_number(
+    option: str,
+    value: float | None,
+    *,
+    low: float | None = None,
+    above: float | None = None,
+    high: float | None = None,
+) -> None:
+    """Exit 2 naming ``option`` unless ``value`` is None or finite and within the bounds."""
+    if value is None:
+        return
+    ok = math.isfinite(value)
+    ok = ok and (low is None or value >= low) and (above is None or value > above)
+    ok = ok and (high is None or value <= high)
+    if not ok:
+        parts = [
+            f">= {low:g}" if low is not None else "",
+            f"> {above:g}" if above is not None else "",
+        ]
+        parts.append(f"<= {high:g}" if high is not None else "")
+        wanted = " and ".join(p for p in parts if p)
+        raise _bad(f"{option} must be a finite number {wanted}, got {value}")
+
+
+def _run_directory(out: Path | None) -> RunDirectory:
+    """The run directory, created before anything flies; ``--out`` naming a file is bad input."""
+    from gcs.runlog import RunDirectory
+
+    if out is not None and out.exists() and not out.is_dir():
+        raise _bad(f"{out}: --out must be a directory (a file of that name exists)")
+    try:
+        return RunDirectory(out)
+    except OSError as exc:
+        where = out if out is not None else "runs/"
+        raise _bad(f"{where}: cannot create the run directory ({exc.strerror or exc})") from None
+
+
 def _bad(message: object) -> typer.Exit:
     from gcs.cli import exit_bad_input
 
@@ -264,7 +308,6 @@ def register_flight_commands(app: typer.Typer) -> None:
         --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
         """
         from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
-        from gcs.runlog import RunDirectory
         from gcs.swarm import FlightError, FlightOptions, SwarmFlight, VehicleMissingError
         from gcs.tlog import TlogWriter
         from sim_vehicle_stub.clock import SimClock
@@ -276,6 +319,13 @@ def register_flight_commands(app: typer.Typer) -> None:
             raise _bad(exc) from None
         key = _signing_key(signing_key)
         _check_plots_dir(plots)
+        check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
+        check_number("--rate", rate, above=0.0, high=MAX_RATE_HZ)
+        check_number("--discovery-timeout", discovery_timeout, above=0.0, high=MAX_WAIT_S)
+        check_number("--arm-wait", arm_wait, above=0.0, high=MAX_WAIT_S)
+        check_number("--bringup-timeout", bringup_timeout, above=0.0, high=MAX_WAIT_S)
+        check_number("--settle-tolerance", settle_tolerance, above=0.0, high=1000.0)
+        check_number("--settle-speed", settle_speed, above=0.0, high=100.0)
         try:
             options = FlightOptions(
                 rate_hz=rate,
@@ -290,9 +340,7 @@ def register_flight_commands(app: typer.Typer) -> None:
             )
         except ValueError as exc:
             raise _bad(exc) from None
-        if not (math.isfinite(speedup) and speedup > 0):
-            raise _bad(f"--speedup must be finite and > 0, got {speedup}")
-        run_dir = RunDirectory(out)
+        run_dir = _run_directory(out)
         print(
             f"gcs fly: pid {os.getpid()}; `gcs priorities reload --pid {os.getpid()}` reloads "
             "the priority file",
@@ -365,7 +413,6 @@ def register_flight_commands(app: typer.Typer) -> None:
         comparison, and saves <method>.tlog files and summary.json in the run directory.
         """
         from gcs.demo import DemoOptions, fly_demo_method
-        from gcs.runlog import RunDirectory
         from gcs.swarm import FlightError
 
         if scenario is None:
@@ -377,10 +424,8 @@ def register_flight_commands(app: typer.Typer) -> None:
                 )
         loaded = _load_scenario(scenario)
         key = _signing_key(signing_key)
-        if not speedup > 0:
-            raise _bad(f"--speedup must be > 0, got {speedup}")
-        if boot_time is not None and boot_time < 0:
-            raise _bad(f"--boot-time must be >= 0, got {boot_time}")
+        check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
+        check_number("--boot-time", boot_time, low=0.0, high=MAX_WAIT_S)
         _check_plots_dir(plots)
         options = DemoOptions(
             speedup=speedup,
@@ -390,7 +435,7 @@ def register_flight_commands(app: typer.Typer) -> None:
             boot_time_s=boot_time,
         )
         methods = ["classic", "priority"] if method is DemoMethod.both else [method.value]
-        run_dir = RunDirectory(out)
+        run_dir = _run_directory(out)
 
         async def go() -> dict[str, FlightResult]:
             results: dict[str, FlightResult] = {}
