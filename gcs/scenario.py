@@ -17,7 +17,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from gcs.frames import Origin
 
@@ -91,18 +98,44 @@ PRIORITIES_FILE = "priorities.toml"
 _STRICT = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
+# What a multicopter swarm can physically do. Beyond these a value is a typo, and it would give
+# a run that never ends (a 1e-9 m/s cruise, a target 1e300 m away) rather than a flight.
+ARENA_XY_M = 50_000.0  # |x|, |y| of any start or route point (a 50 km radio/airspace range)
+ARENA_Z_M = (-1_000.0, 10_000.0)  # heights; below 0 for a home in a valley (--altitude-ref amsl)
+CRUISE_MPS = (0.01, 30.0)  # a crawl to a racing quad's top speed
+MAX_ROUTE_POINTS = 1_000  # per vehicle (the MAVLink mission protocol uses 16-bit indices)
+MAX_FLIGHT_S = 1_800.0  # planned flight (route length / cruise): a multicopter battery's 30 min
+SEPARATION_M = (0.01, 1_000.0)  # collision/safe distances: 1 cm ... 1 km
+MAX_RANK = 1_000_000  # ranks only order missions; a bound keeps them in int64 arithmetic
+
+
+def _check_points(points: list[list[float]]) -> list[list[float]]:
+    """Every point within the arena (field validator: the error names the field)."""
+    lo_z, hi_z = ARENA_Z_M
+    for k, (x, y, z) in enumerate(points):
+        where = f"point {k} " if len(points) > 1 else ""
+        if abs(x) > ARENA_XY_M or abs(y) > ARENA_XY_M:
+            raise ValueError(
+                f"{where}[{x:g}, {y:g}, {z:g}] lies beyond the arena (|x|, |y| <= {ARENA_XY_M:g} m)"
+            )
+        if not lo_z <= z <= hi_z:
+            raise ValueError(
+                f"{where}[{x:g}, {y:g}, {z:g}]: height must be within {lo_z:g}..{hi_z:g} m"
+            )
+    return points
+
 
 class _OriginModel(BaseModel):
     model_config = _STRICT
     lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)]
     lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)]
-    alt_m: float
+    alt_m: Annotated[float, Field(ge=-500.0, le=10_000.0)]  # AMSL: Dead Sea ... high plateau
 
 
 class _SeparationModel(BaseModel):
     model_config = _STRICT
-    collision_distance_m: Annotated[float, Field(gt=0.0)]
-    safe_distance_m: Annotated[float, Field(gt=0.0)]
+    collision_distance_m: Annotated[float, Field(ge=SEPARATION_M[0], le=SEPARATION_M[1])]
+    safe_distance_m: Annotated[float, Field(ge=SEPARATION_M[0], le=SEPARATION_M[1])]
 
     @model_validator(mode="after")
     def _safe_beyond_collision(self) -> _SeparationModel:
@@ -151,9 +184,19 @@ class _VehicleModel(BaseModel):
     battery_pct: Annotated[float, Field(ge=0.0, le=100.0)]
     start: Vec3
     target: Vec3 | None = None
-    route: Annotated[list[Vec3], Field(min_length=1)] | None = None
+    route: Annotated[list[Vec3], Field(min_length=1, max_length=MAX_ROUTE_POINTS)] | None = None
     route_file: Annotated[str, Field(min_length=1)] | None = None
-    cruise_speed_mps: Annotated[float, Field(gt=0.0)]
+    cruise_speed_mps: Annotated[float, Field(ge=CRUISE_MPS[0], le=CRUISE_MPS[1])]
+
+    @field_validator("start", "target")
+    @classmethod
+    def _in_arena(cls, value: list[float] | None) -> list[float] | None:
+        return None if value is None else _check_points([value])[0]
+
+    @field_validator("route")
+    @classmethod
+    def _route_in_arena(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+        return None if value is None else _check_points(value)
 
     @model_validator(mode="after")
     def _one_route(self) -> _VehicleModel:
@@ -167,7 +210,7 @@ class _ScenarioModel(BaseModel):
     model_config = _STRICT
     name: Annotated[str, Field(min_length=1)] | None = None
     priorities: Annotated[str, Field(min_length=1)] | None = None
-    ranks: dict[str, Annotated[int, Field(ge=1)]] | None = None
+    ranks: dict[str, Annotated[int, Field(ge=1, le=MAX_RANK)]] | None = None
     origin: _OriginModel
     separation: _SeparationModel
     geofence: _GeofenceModel | None = None
@@ -184,7 +227,7 @@ class _ScenarioModel(BaseModel):
 class _PrioritiesModel(BaseModel):
     model_config = _STRICT
     ranks: Annotated[
-        dict[Annotated[str, Field(min_length=1)], Annotated[int, Field(ge=1)]],
+        dict[Annotated[str, Field(min_length=1)], Annotated[int, Field(ge=1, le=MAX_RANK)]],
         Field(min_length=1),
     ]
 
@@ -441,6 +484,16 @@ def load_scenario(path: str | Path) -> Scenario:
         if v.route_file is not None:
             mission_path = base / v.route_file
             route = mission_route_enu(load_mission(mission_path), origin, start, str(mission_path))
+            try:
+                if len(route) > MAX_ROUTE_POINTS:
+                    raise ValueError(f"{len(route)} route points, at most {MAX_ROUTE_POINTS}")
+                if not np.isfinite(route).all():
+                    raise ValueError("route has a non-finite point")
+                _check_points(route.tolist())
+            except ValueError as exc:
+                raise _error(
+                    file, text, ("vehicles", i, "route_file"), f"{mission_path}: {exc}"
+                ) from None
         elif v.route is not None:
             route = np.array(v.route, dtype=float)
         else:
@@ -456,6 +509,15 @@ def load_scenario(path: str | Path) -> Scenario:
             )
             raise _error(
                 file, text, ("vehicles", i, key), "route has zero length (target equals start)"
+            )
+        if spec.real_time_s > MAX_FLIGHT_S:
+            raise _error(
+                file,
+                text,
+                ("vehicles", i, "cruise_speed_mps"),
+                f"the planned flight ({spec.real_distance_m:.6g} m at {spec.cruise_speed_mps:g}"
+                f" m/s) takes {spec.real_time_s:.6g} s, more than the {MAX_FLIGHT_S:g} s a"
+                " multicopter battery lasts",
             )
         if geofence is not None:
             pts = spec.waypoints

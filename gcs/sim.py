@@ -7,6 +7,7 @@ metrics of an offline run and of a telemetry log come from the same code.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
@@ -34,9 +35,18 @@ class SimEvent:
     lost: bool = False
 
 
+# Absolute ceilings of one run, whatever the scenario or the caller asks: simulated seconds
+# (a validated scenario's default limit is at most 3 x 1800 s + 30 s, below this) and recorded
+# samples (each holds positions, velocities and batteries of every vehicle, so this bounds
+# memory at about MAX_SAMPLES x vehicles x 64 bytes even at a high control rate).
+MAX_RUN_S = 6_000.0
+MAX_SAMPLES = 120_000
+
+
 def default_timeout(scenario: Scenario) -> float:
-    """Generous limit: three times the slowest planned flight plus half a minute."""
-    return 3.0 * max(v.real_time_s for v in scenario.vehicles) + 30.0
+    """Generous limit: three times the slowest planned flight plus half a minute, capped at
+    ``MAX_RUN_S`` so that no scenario (a hand-built one skips the loader's checks) runs on."""
+    return min(MAX_RUN_S, 3.0 * max(v.real_time_s for v in scenario.vehicles) + 30.0)
 
 
 def simulate(
@@ -57,10 +67,15 @@ def simulate(
     Drones start airborne at their start points with motors on; after arrival the controller
     descends them and the motors stop on ground contact. ``noise_m`` adds Gaussian position
     noise (seeded by ``seed``) to what the controller sees; 0 gives an exactly repeatable run.
-    Without ``cfg`` the defaults plus the scenario's ``[law]`` overrides are used.
+    Without ``cfg`` the defaults plus the scenario's ``[law]`` overrides are used. The run
+    stops (``timed_out``) at the timeout, ``MAX_RUN_S`` or ``MAX_SAMPLES``, whichever is first.
     """
+    if not (math.isfinite(control_hz) and math.isfinite(physics_hz)):
+        raise ValueError("control_hz and physics_hz must be finite")
     if control_hz <= 0 or physics_hz <= 0:
         raise ValueError("control_hz and physics_hz must be > 0")
+    if timeout_s is not None and not timeout_s > 0:  # also refuses nan
+        raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
     if cfg is None:
         cfg = law_config(scenario)
     specs = scenario.vehicles
@@ -81,7 +96,7 @@ def simulate(
 
     dt = 1.0 / control_hz
     n_sub = max(1, round(physics_hz / control_hz))
-    limit = default_timeout(scenario) if timeout_s is None else float(timeout_s)
+    limit = min(MAX_RUN_S, default_timeout(scenario) if timeout_s is None else float(timeout_s))
     status = np.full(n, int(Status.ACTIVE), dtype=np.int64)
     ts: list[float] = []
     ps: list[np.ndarray] = []
@@ -112,7 +127,7 @@ def simulate(
         if not (status == Status.ACTIVE).any():
             ys.append(np.zeros(n, dtype=bool))
             break
-        if t >= limit:
+        if t >= limit or len(ts) >= MAX_SAMPLES:
             timed_out = True
             ys.append(np.zeros(n, dtype=bool))
             break
