@@ -4,7 +4,8 @@ For each method a fresh ``sim_vehicle_stub.Emulator`` boots one vehicle per scen
 its start point (on the ground below it) with its battery, on OS-chosen free loopback ports; the
 ground station connects through the same link code a real flight uses (``gcs.link.transport``),
 flies the scenario with ``SwarmFlight`` and writes ``<method>.tlog``. Emulator and ground station
-share one ``SimClock``, so ``--speedup`` makes both run faster together.
+share one ``SimClock``, so ``--speedup`` makes both run faster together. ``gcs demo`` runs on a
+``VirtualTimeLoop`` (``run_on_virtual_time``) so that CPU load does not change the flight.
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from gcs.tlog import TlogWriter
 from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
+from sim_vehicle_stub.virtual_time import new_virtual_time_loop
+
+T = TypeVar("T")
 
 FLAVORS = ("px4", "ardupilot")
 LINK_LAYOUTS = ("per-vehicle", "shared")
@@ -106,6 +110,13 @@ def connection_plan(n: int, flavor: str, layout: str) -> tuple[str, int, list[st
     return "udp", base, [f"udpin:{LOOPBACK}:{base + k}" for k in range(n)]
 
 
+def run_on_virtual_time(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(main)`` on a ``VirtualTimeLoop``: the in-process demo then flies the same
+    on an idle or a loaded machine (wall-clock scheduling no longer shifts simulated time)."""
+    with asyncio.Runner(loop_factory=new_virtual_time_loop) as runner:
+        return runner.run(main)
+
+
 async def open_links(
     urls: Sequence[str], tlog: TlogWriter | None, signing_key: bytes | None
 ) -> list[Link]:
@@ -140,7 +151,8 @@ async def fly_demo_method(
     ``on_emulator(emulator, flight)`` is called once both run (tests inject faults with it);
     if it returns a coroutine, it runs alongside the flight.
     """
-    clock = SimClock(options.speedup)
+    # the loop's own clock: virtual time under run_demo_loop, time.monotonic on a standard loop
+    clock = SimClock(options.speedup, time_source=asyncio.get_running_loop().time)
     transport, base, urls = connection_plan(len(scenario.vehicles), options.flavor, options.link)
     emulator = Emulator(
         emulator_setups(scenario),

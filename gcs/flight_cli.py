@@ -412,7 +412,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         Each method gets a fresh emulator; prints the paper's tables and the classic-vs-priority
         comparison, and saves <method>.tlog files and summary.json in the run directory.
         """
-        from gcs.demo import DemoOptions, fly_demo_method
+        from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
         from gcs.swarm import FlightError
 
         if scenario is None:
@@ -448,7 +448,7 @@ def register_flight_commands(app: typer.Typer) -> None:
             return results
 
         try:
-            results = asyncio.run(go())
+            results = run_on_virtual_time(go())
         except FlightError as exc:
             print(f"error: {exc}", file=sys.stderr)
             raise typer.Exit(code=1) from None

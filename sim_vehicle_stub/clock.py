@@ -8,21 +8,30 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 
 
 class SimClock:
     """Simulated time = speedup x (wall time since start), starting at ``t0`` seconds."""
 
-    def __init__(self, speedup: float = 1.0, t0: float = 0.0) -> None:
+    def __init__(
+        self,
+        speedup: float = 1.0,
+        t0: float = 0.0,
+        time_source: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """``time_source`` is the clock that ``sleep`` waits on: the event loop's ``loop.time``
+        (``time.monotonic`` on a standard loop, virtual time on a ``VirtualTimeLoop``)."""
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.speedup = float(speedup)
         self._t0 = float(t0)
-        self._wall0 = time.monotonic()
+        self._source = time_source
+        self._wall0 = time_source()
 
     def now(self) -> float:
         """Simulated seconds since the clock started (plus t0)."""
-        return self._t0 + (time.monotonic() - self._wall0) * self.speedup
+        return self._t0 + (self._source() - self._wall0) * self.speedup
 
     def wall_of(self, sim_seconds: float) -> float:
         """Wall-clock duration of a simulated interval."""
