@@ -35,6 +35,13 @@ if TYPE_CHECKING:
 class ScenarioError(ValueError):
     """A malformed scenario, priority or mission file (one-line message; CLI exit code 2)."""
 
+    def __init__(self, message: object = "") -> None:
+        # one line whatever a file or field name holds: control characters are escaped
+        text = str(message)
+        super().__init__(
+            "".join(c if c.isprintable() else repr(c)[1:-1] for c in text) if text else text
+        )
+
 
 @dataclass(frozen=True)
 class VehicleSpec:
@@ -109,6 +116,13 @@ SEPARATION_M = (0.01, 1_000.0)  # collision/safe distances: 1 cm ... 1 km
 MAX_RANK = 1_000_000  # ranks only order missions; a bound keeps them in int64 arithmetic
 
 
+def _file_name(value: str | None) -> str | None:
+    """A file named in the scenario: the OS cannot open a name with a NUL character in it."""
+    if value is not None and "\x00" in value:
+        raise ValueError("file name must not contain a NUL character")
+    return value
+
+
 def _check_points(points: list[list[float]]) -> list[list[float]]:
     """Every point within the arena (field validator: the error names the field)."""
     lo_z, hi_z = ARENA_Z_M
@@ -154,6 +168,8 @@ class _GeofenceModel(BaseModel):
     min_z: float | None = None
     max_z: float | None = None
 
+    _plan_name = field_validator("plan")(classmethod(lambda cls, v: _file_name(v)))
+
     @model_validator(mode="after")
     def _one_form(self) -> _GeofenceModel:
         box = self.min is not None or self.max is not None
@@ -188,6 +204,8 @@ class _VehicleModel(BaseModel):
     route_file: Annotated[str, Field(min_length=1)] | None = None
     cruise_speed_mps: Annotated[float, Field(ge=CRUISE_MPS[0], le=CRUISE_MPS[1])]
 
+    _route_file_name = field_validator("route_file")(classmethod(lambda cls, v: _file_name(v)))
+
     @field_validator("start", "target")
     @classmethod
     def _in_arena(cls, value: list[float] | None) -> list[float] | None:
@@ -216,6 +234,8 @@ class _ScenarioModel(BaseModel):
     geofence: _GeofenceModel | None = None
     law: dict[str, Any] | None = None
     vehicles: Annotated[list[_VehicleModel], Field(min_length=1)]
+
+    _priorities_name = field_validator("priorities")(classmethod(lambda cls, v: _file_name(v)))
 
     @model_validator(mode="after")
     def _one_priority_source(self) -> _ScenarioModel:
