@@ -58,6 +58,8 @@ def arrival_index(record: RunRecord) -> NDArray[np.int64]:
     targets = np.array([np.asarray(r, float)[-1] for r in record.route])  # (N, 3)
     dist = np.linalg.norm(record.p - targets[None, :, :], axis=2)  # (T, N), NaN stays NaN
     inside = np.where(np.isfinite(dist), dist <= record.arrival_radius_m, False)
+    if inside.shape[0] == 0:  # no sample at all (a run stopped before its flight phase)
+        return np.full(record.n, -1, dtype=np.int64)
     first = np.argmax(inside, axis=0)
     return np.where(inside.any(axis=0), first, -1).astype(np.int64)
 

@@ -7,6 +7,7 @@ real UDP socket on loopback standing where the vehicle would be.
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
@@ -354,3 +355,34 @@ def test_sim_vehicle_scenario_start_not_finite_exit_2(paper_copy: Path, value: s
     edit(scn, "start = [1.5, 0.0, 0.5]", f"start = [{value}, 0.0, 0.5]")
     msg = one_line_exit_2([*SIM_VEHICLE, "--scenario", str(paper_copy), "--duration", "5"])
     assert str(scn) in msg and "'start'" in msg and "#1" in msg
+
+
+# --- no traceback on a stop either ---------------------------------------------------------------
+
+
+@pytest.mark.timeout(120)
+def test_demo_stopped_before_the_flight_phase_ends_cleanly(tmp_path: Path) -> None:
+    """SIGTERM while the vehicles are still booting: the (empty) run is summarised, exit 1."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [*GCS_PROC, "demo", str(PAPER), "--method", "classic", "--boot-time", "600",
+         "--out", str(out), "--json"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        while not (out / "classic.tlog").exists() and proc.poll() is None:
+            time.sleep(0.05)  # wait until the flight is under way (its log is open)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr and "Error" not in stderr, stderr
+    run = json.loads(stdout)["runs"]["classic"]
+    assert not any(v["arrived"] for v in run["vehicles"])
+    assert (out / "summary.json").exists()
