@@ -76,7 +76,7 @@ def simulate(
     json_output: Annotated[
         bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) and nothing else.")
     ] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed for the simulator.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed for the simulator.")] = 0,
     plots: Annotated[
         Path | None,
         typer.Option("--plots", help="Also write figures and an HTML report into this directory."),
@@ -128,7 +128,7 @@ def scenario_random(
         int, typer.Option("--vehicles", "-n", min=1, max=255, help="Number of drones.")
     ],
     out: Annotated[Path, typer.Option("--out", help="Directory to write the scenario into.")],
-    seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Random seed (>= 0).")] = 0,
     force: Annotated[
         bool, typer.Option("--force", help="Overwrite an existing scenario in --out.")
     ] = False,

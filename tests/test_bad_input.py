@@ -146,6 +146,9 @@ CONSOLE_CASES = [
     ([*GCS_PROC, "upload", str(PAPER / "scenario.toml"), "--connect", "udpout:127.0.0.1:9",
       "--timeout", "nan"], "--timeout"),
     ([*GCS_PROC, "no-such-command"], "no-such-command"),
+    ([*GCS_PROC, "simulate", str(PAPER), "--seed", "-1"], "--seed"),
+    ([*GCS_PROC, "scenario", "random", "-n", "3", "--out", "/nonexistent/x", "--seed", "-5"],
+     "--seed"),
     ([*SIM_VEHICLE_PROC, "--speedup", "inf"], "--speedup"),
     ([*SIM_VEHICLE_PROC, "--alt", "nan"], "--alt"),
 ]  # fmt: skip
