@@ -459,7 +459,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         pid: Annotated[int, typer.Option("--pid", help="Process id of the running `gcs fly`.")],
     ) -> None:
         """Make a running `gcs fly` re-read its priority file (sends it SIGHUP)."""
-        if pid <= 0:
+        if not 0 < pid < 2**31:  # os.kill takes a C int
             raise _bad(f"--pid must be a positive process id, got {pid}")
         try:
             os.kill(pid, signal.SIGHUP)

@@ -167,13 +167,18 @@ def build_emulator(
         except ValueError as exc:
             raise BadOptionError(str(exc)) from None
     _pct("--loss", loss)
+    cuts = [_parse_cut(c) for c in cut]
+    known = {s.sysid for s in setups}
+    for sysid, option in [(c.sysid, "--cut") for c in cuts] + [(s, "--silent") for s in silent]:
+        if sysid is not None and sysid not in known:
+            raise BadOptionError(f"{option}: no vehicle has sysid {sysid}")
     faults = FaultConfig(
         loss_in_pct=_pct("--loss-in", loss if loss_in is None else loss_in),
         loss_out_pct=_pct("--loss-out", loss if loss_out is None else loss_out),
         latency_s=latency_ms / 1000.0,
         jitter_s=jitter_ms / 1000.0,
         duplicate_pct=_pct("--duplicate", duplicate),
-        cuts=[_parse_cut(c) for c in cut],
+        cuts=cuts,
         silent_sysids=set(silent),
     )
     try:

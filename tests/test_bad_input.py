@@ -160,6 +160,10 @@ def test_console_entry_points_one_line_exit_2(cmd: list[str], needle: str) -> No
     assert needle in one_line_exit_2(cmd)
 
 
+def test_priorities_reload_pid_too_large_exit_2() -> None:
+    assert "--pid" in one_line_exit_2([*GCS, "priorities", "reload", "--pid", str(10**20)])
+
+
 @pytest.mark.parametrize("sub", ["", "below"])
 def test_demo_out_is_a_file_or_under_one_exit_2(tmp_path: Path, sub: str) -> None:
     blocker = tmp_path / "a-file"
@@ -342,6 +346,8 @@ SIM_VEHICLE_BAD = [
     (["--duplicate", "nan"], "--duplicate"),
     (["--spacing", "inf"], "--spacing"),
     (["--duration", "nan"], "--duration"),
+    (["--silent", "7"], "--silent"),  # one vehicle (sysid 1): no vehicle 7 to silence
+    (["--cut", "1:2:9"], "--cut"),
 ]
 
 
