@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from gcs.link.driver import MachineDriver
 from gcs.link.transport import Link, open_link
 from gcs.runlog import RunDirectory
 from gcs.scenario import Scenario
@@ -180,6 +181,10 @@ async def fly_demo_method(
             options=options.flight,
             view=view,
         )
+        # Command timeouts run on wall seconds: here, the loop's clock (the same as
+        # time.monotonic on a standard loop; on a VirtualTimeLoop the run's own paced wall
+        # clock, so a retry never depends on how much CPU the process got).
+        flight.driver = MachineDriver(asyncio.get_running_loop().time)
         if on_emulator is not None:
             maybe = on_emulator(emulator, flight)
             if asyncio.iscoroutine(maybe):
