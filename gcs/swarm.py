@@ -224,6 +224,7 @@ class SwarmFlight:
         priorities_path: str | Path | None = None,
         view: Any = None,
         say: Callable[[str], None] = _say,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not links:
             raise ValueError("SwarmFlight needs at least one link")
@@ -259,7 +260,7 @@ class SwarmFlight:
         # "still" before flying: within this of where the estimate was (noise allowed)
         self.still_m = max(0.1, 0.25 * self.runaway_m)
         # commands are timed in wall seconds: link latency does not scale with the speedup
-        self.driver = MachineDriver(time.monotonic)
+        self.driver = MachineDriver(wall_clock)
         self._command_locks: dict[VehicleKey, asyncio.Lock] = defaultdict(asyncio.Lock)
         for ln in self.links:
             ln.on_message = self._on_message
