@@ -36,6 +36,18 @@ from tests.test_swarm import PAPER, _spec, fly, fly_keeping_emulator
 POSCTL, AUTO, AUTO_LAND = 3, 4, 6
 
 
+def _report(name: str, result) -> dict:  # type: ignore[no-untyped-def]
+    """The run's summary, and one line for the campaign table (seen with ``pytest -s``)."""
+    summary = summarize(result.record)
+    sep = summary["min_separation_m"]
+    arrived = sum(bool(v["arrived"]) for v in summary["vehicles"])
+    print(
+        f"campaign: {name}: {arrived}/{len(summary['vehicles'])} arrived, collisions "
+        f"{summary['collisions']}, min separation {sep if sep is None else round(sep, 3)} m"
+    )
+    return summary
+
+
 def _with_battery(scenario, sysid: int, pct: float):  # type: ignore[no-untyped-def]
     low = [replace(v, battery_pct=pct) if v.sysid == sysid else v for v in scenario.vehicles]
     return replace(scenario, vehicles=low)
@@ -55,9 +67,10 @@ def test_a_vehicle_that_cannot_arm_stays_down_and_the_others_fly_around_it(
     result, emu = fly_keeping_emulator(scenario, "priority", tmp_path, boot_time_s=2.0)
     assert result.error is None
     assert any("vehicle 1 cannot fly" in m for m in result.messages), result.messages
-    flown = {v["sysid"]: v for v in summarize(result.record)["vehicles"]}
+    summary = _report("cannot arm, fly-others", result)
+    flown = {v["sysid"]: v for v in summary["vehicles"]}
     assert not flown[1]["arrived"] and all(flown[s]["arrived"] for s in (2, 3, 4, 5))
-    assert summarize(result.record)["collisions"] == 0
+    assert summary["collisions"] == 0
     for s in range(1, 6):
         assert not emu.state(s).armed and emu.state(s).landed, s
 
@@ -75,6 +88,7 @@ def test_a_vehicle_that_cannot_arm_lands_everyone_when_asked(tmp_path: Path) -> 
         flight=FlightOptions(on_bringup_failure="land-all"),
     )
     assert result.error is not None and "bring-up failed" in result.error
+    _report("cannot arm, land-all", result)
     assert all(e["armed"] is False for e in result.end_states), result.end_states
     for s in range(1, 6):
         assert not emu.state(s).armed and emu.state(s).landed, s
@@ -100,7 +114,7 @@ def test_a_link_cut_that_ends_gets_the_vehicle_back_and_it_arrives(tmp_path: Pat
     )
     assert seen.get("lost") and result.lost == [victim]
     assert any(f"vehicle {victim} re-acquired" in m for m in result.messages), result.messages
-    flown = summarize(result.record)
+    flown = _report("5 s link cut", result)
     assert flown["collisions"] == 0
     assert all(v["arrived"] for v in flown["vehicles"]), flown["vehicles"]
     assert not emu.state(victim).armed and emu.state(victim).landed
@@ -126,7 +140,7 @@ def test_a_stray_disarmed_heartbeat_with_the_same_sysid_changes_nothing(tmp_path
                 await asyncio.sleep(0.05)
 
     result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, on_emulator=stray)
-    flown = summarize(result.record)
+    flown = _report("stray disarmed heartbeat", result)
     assert all(v["arrived"] for v in flown["vehicles"]), flown["vehicles"]
     assert not any(f"vehicle {victim} disarmed before" in m for m in result.messages)
 
@@ -159,7 +173,7 @@ def test_a_vehicle_taken_out_of_offboard_gets_no_more_setpoints(tmp_path: Path) 
     assert any(f"vehicle {failsafe} left OFFBOARD (now AUTO.LAND" in m for m in result.messages)
     assert counts["pilot_later"] == counts["pilot"]
     assert counts["failsafe_later"] == counts["failsafe"]
-    flown = {v["sysid"]: v for v in summarize(result.record)["vehicles"]}
+    flown = {v["sysid"]: v for v in _report("POSCTL + AUTO.LAND", result)["vehicles"]}
     assert all(flown[s]["arrived"] for s in (1, 3, 4))
     # the end: the uncommanded one in POSCTL was held and landed too; the failsafe one landed
     for s in range(1, 6):
@@ -287,4 +301,4 @@ def test_failsafe_parameters_are_set_for_the_flight_and_restored_after(tmp_path:
     for s in range(1, 6):
         params = emu.autopilot(s).params
         assert (params["COM_OBL_RC_ACT"], params["NAV_DLL_ACT"]) == (0, 0), s
-    assert all(v["arrived"] for v in summarize(result.record)["vehicles"])
+    assert all(v["arrived"] for v in _report("failsafes restored", result)["vehicles"])
