@@ -51,7 +51,89 @@ def _param_id(raw: Any) -> str:
     return text.split("\x00", 1)[0]
 
 
-class ParamRead:
+class _ParamExchange:
+    """What reading and writing share: one message per parameter still missing, re-sent
+    every ``timeout_s`` up to ``retries`` times, answered by PARAM_VALUEs of the vehicle."""
+
+    def __init__(
+        self,
+        names: Iterable[str],
+        target_system: int,
+        target_component: int,
+        timeout_s: float,
+        retries: int,
+        bytewise: bool,
+    ) -> None:
+        self.names = list(dict.fromkeys(names))
+        for name in self.names:
+            if not 0 < len(name) <= 16:
+                raise ValueError(f"parameter name {name!r} must be 1-16 characters")
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.bytewise = bytewise
+        self.got: dict[str, float] = {}  # name -> value the vehicle answered with
+        self.attempts = 0
+        self.deadline: float | None = None
+        self._finished = False
+
+    @property
+    def done(self) -> bool:
+        return self._finished
+
+    @property
+    def missing(self) -> list[str]:
+        return [n for n in self.names if n not in self.got]
+
+    def _message(self, name: str) -> Any:
+        raise NotImplementedError
+
+    def _accept(self, name: str, value: float, param_type: int) -> bool:
+        """Whether this PARAM_VALUE completes ``name``."""
+        raise NotImplementedError
+
+    def _send(self, now: float) -> list[Any]:
+        self.attempts += 1
+        self.deadline = now + self.timeout_s
+        return [self._message(name) for name in self.missing]
+
+    def start(self, now: float) -> list[Any]:
+        if self.attempts:
+            raise RuntimeError("parameter exchange already started")
+        if not self.names:
+            self._finish()
+            return []
+        return self._send(now)
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        if self.done or msg.get_type() != "PARAM_VALUE":
+            return []
+        if self.target_system and msg.get_srcSystem() != self.target_system:
+            return []
+        name = _param_id(msg.param_id)
+        if name in self.names:
+            value = decode_value(msg.param_value, msg.param_type, self.bytewise)
+            if self._accept(name, value, int(msg.param_type)):
+                self.got[name] = value
+                if not self.missing:
+                    self._finish()
+        return []
+
+    def poll(self, now: float) -> list[Any]:
+        if self.done or self.deadline is None or now < self.deadline:
+            return []
+        if self.attempts > self.retries:
+            self._finish()
+            return []
+        return self._send(now)
+
+    def _finish(self) -> None:
+        self._finished = True
+        self.deadline = None
+
+
+class ParamRead(_ParamExchange):
     """Read parameters ``names`` of vehicle ``target_system``; ``values`` holds what came
     (``bytewise``: the autopilot encodes integers bytewise, as PX4 does)."""
 
@@ -65,74 +147,24 @@ class ParamRead:
         retries: int = DEFAULT_RETRIES,
         bytewise: bool = False,
     ) -> None:
-        self.names = list(dict.fromkeys(names))
-        self.bytewise = bytewise
-        for name in self.names:
-            if not 0 < len(name) <= 16:
-                raise ValueError(f"parameter name {name!r} must be 1-16 characters")
-        self.target_system = target_system
-        self.target_component = target_component
-        self.timeout_s = timeout_s
-        self.retries = retries
-        self.values: dict[str, float] = {}
+        super().__init__(names, target_system, target_component, timeout_s, retries, bytewise)
         self.types: dict[str, int] = {}  # MAV_PARAM_TYPE as the autopilot reported it
-        self.attempts = 0
-        self.deadline: float | None = None
-        self._finished = False
 
     @property
-    def done(self) -> bool:
-        return self._finished
+    def values(self) -> dict[str, float]:
+        return self.got
 
-    @property
-    def missing(self) -> list[str]:
-        return [n for n in self.names if n not in self.values]
+    def _message(self, name: str) -> Any:
+        return mavlink.MAVLink_param_request_read_message(
+            self.target_system, self.target_component, name.encode(), -1
+        )
 
-    def _requests(self, now: float) -> list[Any]:
-        self.attempts += 1
-        self.deadline = now + self.timeout_s
-        return [
-            mavlink.MAVLink_param_request_read_message(
-                self.target_system, self.target_component, name.encode(), -1
-            )
-            for name in self.missing
-        ]
-
-    def start(self, now: float) -> list[Any]:
-        if self.attempts:
-            raise RuntimeError("read already started")
-        if not self.names:
-            self._finish()
-            return []
-        return self._requests(now)
-
-    def receive(self, msg: Any, now: float) -> list[Any]:
-        if self.done or msg.get_type() != "PARAM_VALUE":
-            return []
-        if self.target_system and msg.get_srcSystem() != self.target_system:
-            return []
-        name = _param_id(msg.param_id)
-        if name in self.names:
-            self.types[name] = int(msg.param_type)
-            self.values[name] = decode_value(msg.param_value, msg.param_type, self.bytewise)
-            if not self.missing:
-                self._finish()
-        return []
-
-    def poll(self, now: float) -> list[Any]:
-        if self.done or self.deadline is None or now < self.deadline:
-            return []
-        if self.attempts > self.retries:
-            self._finish()
-            return []
-        return self._requests(now)
-
-    def _finish(self) -> None:
-        self._finished = True
-        self.deadline = None
+    def _accept(self, name: str, value: float, param_type: int) -> bool:
+        self.types[name] = param_type
+        return True
 
 
-class ParamWrite:
+class ParamWrite(_ParamExchange):
     """Set parameters of one vehicle: PARAM_SET for each until its PARAM_VALUE echoes the new
     value (the autopilot's confirmation), retried when late; ``confirmed`` lists what took.
 
@@ -149,67 +181,22 @@ class ParamWrite:
         retries: int = DEFAULT_RETRIES,
         bytewise: bool = False,
     ) -> None:
+        super().__init__(values, target_system, target_component, timeout_s, retries, bytewise)
         self.values = dict(values)
-        self.bytewise = bytewise
-        self.target_system = target_system
-        self.target_component = target_component
-        self.timeout_s = timeout_s
-        self.retries = retries
-        self.confirmed: dict[str, float] = {}
-        self.attempts = 0
-        self.deadline: float | None = None
-        self._finished = False
 
     @property
-    def done(self) -> bool:
-        return self._finished
+    def confirmed(self) -> dict[str, float]:
+        return self.got
 
-    @property
-    def missing(self) -> list[str]:
-        return [n for n in self.values if n not in self.confirmed]
+    def _message(self, name: str) -> Any:
+        value, param_type = self.values[name]
+        return mavlink.MAVLink_param_set_message(
+            self.target_system,
+            self.target_component,
+            name.encode(),
+            encode_value(value, param_type, self.bytewise),
+            int(param_type),
+        )
 
-    def _sets(self, now: float) -> list[Any]:
-        self.attempts += 1
-        self.deadline = now + self.timeout_s
-        return [
-            mavlink.MAVLink_param_set_message(
-                self.target_system,
-                self.target_component,
-                name.encode(),
-                encode_value(self.values[name][0], self.values[name][1], self.bytewise),
-                int(self.values[name][1]),
-            )
-            for name in self.missing
-        ]
-
-    def start(self, now: float) -> list[Any]:
-        if self.attempts:
-            raise RuntimeError("write already started")
-        if not self.values:
-            self._finished = True
-            return []
-        return self._sets(now)
-
-    def receive(self, msg: Any, now: float) -> list[Any]:
-        if self.done or msg.get_type() != "PARAM_VALUE":
-            return []
-        if self.target_system and msg.get_srcSystem() != self.target_system:
-            return []
-        name = _param_id(msg.param_id)
-        wanted = self.values.get(name)
-        got = decode_value(msg.param_value, msg.param_type, self.bytewise)
-        if wanted is not None and abs(got - wanted[0]) < 1e-6:
-            self.confirmed[name] = got
-            if not self.missing:
-                self._finished = True
-                self.deadline = None
-        return []
-
-    def poll(self, now: float) -> list[Any]:
-        if self.done or self.deadline is None or now < self.deadline:
-            return []
-        if self.attempts > self.retries:
-            self._finished = True
-            self.deadline = None
-            return []
-        return self._sets(now)
+    def _accept(self, name: str, value: float, param_type: int) -> bool:
+        return abs(value - self.values[name][0]) < 1e-6
