@@ -574,6 +574,10 @@ class SwarmFlight:
                     await asyncio.sleep(0.02)
                 if self._runaway is not None:
                     raise FlightError(self._runaway + "; bring-up refused")
+                lost = self.state.where(Phase.LOST)
+                if lost:
+                    names = ", ".join(str(self.specs[i].sysid) for i in lost)
+                    raise FlightError(f"vehicle(s) {names} went silent during bring-up")
                 # each vehicle's budget starts once it is armed (the EKF boot is not in it)
                 now = self.clock.now()
                 late = [
@@ -665,9 +669,19 @@ class SwarmFlight:
         has held still for ``STILL_S`` (an estimator settling after its first fix can jump by
         metres; placing a vehicle from a position that is about to jump sends it astray)."""
         veh = self.registry.vehicles[self.rows[i]]
-        while not (self.registry.has_position(veh) and math.isfinite(self.registry.battery(veh))):
-            await self.clock.sleep(0.05)
         deadline = self.clock.now() + self.options.arm_wait_s
+        while not (self.registry.has_position(veh) and math.isfinite(self.registry.battery(veh))):
+            if self.clock.now() > deadline:
+                what = (
+                    "a position (GPS fix and home)"
+                    if not self.registry.has_position(veh)
+                    else "its battery"
+                )
+                raise FlightError(
+                    f"vehicle {self.specs[i].sysid} reported no {what} within "
+                    f"{self.options.arm_wait_s:g} s"
+                )
+            await self.clock.sleep(0.05)
         still_since = self.clock.now()
         ref = self.registry.position(veh)
         while self.clock.now() - still_since < STILL_S:

@@ -131,7 +131,7 @@ def test_ardupilot_streams_only_after_interval_requests_then_guided_takeoff() ->
             base_port=base,
             clock=clock,
             ref=ORIGIN_TUPLE,
-            boot_time_s=4.0,  # arming refused until then, as on a real ArduCopter
+            boot_time_s=12.0,  # arming refused until then, as on a real ArduCopter
         )
         async with emu, LinkHub(ORIGIN, clock=clock) as hub:
             for i in range(2):

@@ -3,6 +3,9 @@ one of them with its home 30 m higher AMSL than the scenario's origin (real GPS 
 off by that much). Heights are flown above each vehicle's own home, so it flies like the
 others, and the ground station says once how far off its home is.
 
+A run in which a PX4 reports its own estimator failed (SIH's EKF sometimes does: "High Gyro
+Bias") is flown once more on fresh instances; any other failure fails the test at once.
+
 What is not asserted here, and why: PX4's offboard velocity loop reaches a commanded speed
 only over several seconds (measured: 2.35 m/s commanded, 1.8 m/s after 3 s, 2.3 m/s after
 9 s), so its travel times run 0-30 % over the offline simulator's quick-tracking vehicle
@@ -24,15 +27,44 @@ from tests.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 FIRST_INSTANCE = 0
 
 
+#: What PX4 itself says when its estimator has failed (SIH runs sometimes end so: a vehicle
+#: then drifts off in HOLD, which the ground station's runaway check catches and refuses).
+ESTIMATOR_FAILURE = (
+    "High Gyro Bias",
+    "High Accelerometer Bias",
+    "Navigation failure",
+    "Attitude failure",
+)
+
+
+def estimator_failures(tlog: Path) -> list[str]:
+    """The STATUSTEXTs in a flight's tlog in which a PX4 reported its own estimator failed."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog))
+    found = []
+    while (msg := log.recv_match(type="STATUSTEXT")) is not None:
+        if any(text in msg.text for text in ESTIMATOR_FAILURE):
+            found.append(f"vehicle {msg.get_srcSystem()}: {msg.text}")
+    return found
+
+
 def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Path) -> None:
     require_px4()
     scenario = load_scenario(X10)
     homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
-    with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
-        args = [str(X10), "--method", "priority", "--json", "--out", str(tmp_path / "run")]
-        for url in sitl.connect:
-            args += ["--connect", url]
-        proc = run_gcs_fly(args)
+    for attempt in range(2):
+        out = tmp_path / f"run{attempt}"
+        with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
+            args = [str(X10), "--method", "priority", "--json", "--out", str(out)]
+            for url in sitl.connect:
+                args += ["--connect", url]
+            proc = run_gcs_fly(args)
+        failures = estimator_failures(out / "priority.tlog")
+        if proc.returncode == 0 or not failures:
+            break
+        # the simulated vehicle, not the ground station, failed: fly once more on fresh SITL
+        print(f"attempt {attempt + 1}: PX4's own estimator failed ({failures[0]}); again")
     assert proc.returncode == 0, proc.stderr[-3000:]
     offset_lines = [ln for ln in proc.stderr.splitlines() if "origin's altitude" in ln]
     assert len(offset_lines) == 1 and "vehicle 1:" in offset_lines[0], proc.stderr[-3000:]
