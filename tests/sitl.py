@@ -219,24 +219,33 @@ def px4_sitl(
     *,
     first_instance: int = 0,
     homes: Sequence[Sequence[float]] | None = None,
+    stagger_s: float = 3.0,
 ) -> Iterator[SitlSwarm]:
     """Start ``n`` PX4 SIH SITL instances through ``start-px4-sitl`` (instance i: sysid i+1,
-    API link to UDP 14540+i); stopped on exit. Skips the test where PX4 SITL is absent."""
+    API link to UDP 14540+i); stopped on exit. Skips the test where PX4 SITL is absent.
+
+    Instances start ``stagger_s`` apart: five booting at once on two cores starve each
+    other's simulated sensors while EKF2 aligns, and an instance then flies on with a wrong
+    heading or bias ("Compass needs calibration", "High Gyro Bias")."""
     launcher = require_px4()
     if first_instance + n > 10:
         raise ValueError("PX4 instances above 9 share UDP 14549; keep first_instance + n <= 10")
     workdir = Path(tempfile.mkdtemp(prefix="px4-sitl-"))
-    args = [str(launcher), str(n), "--first-instance", str(first_instance), "--dir", str(workdir)]
-    if homes is not None:
-        hfile = workdir / "homes.txt"
-        hfile.write_text("".join(f"{h[0]:.7f},{h[1]:.7f},{h[2]:.2f}\n" for h in homes))
-        args += ["--homes", str(hfile)]
     swarm = SitlSwarm(connect=[], sysids=[], workdir=workdir)
     try:
-        subprocess.run(args, check=True, capture_output=True, timeout=60)
-        swarm.pids = [int(x) for x in (workdir / "pids").read_text().split()]
         for k in range(n):
             i = first_instance + k
+            sub = workdir / f"i{i}"
+            args = [str(launcher), "1", "--first-instance", str(i), "--dir", str(sub)]
+            if homes is not None:
+                sub.mkdir()
+                h = homes[k]
+                (sub / "home.txt").write_text(f"{h[0]:.7f},{h[1]:.7f},{h[2]:.2f}\n")
+                args += ["--homes", str(sub / "home.txt")]
+            if k:
+                time.sleep(stagger_s)
+            subprocess.run(args, check=True, capture_output=True, timeout=60)
+            swarm.pids += [int(x) for x in (sub / "pids").read_text().split()]
             swarm.connect.append(f"udpin:127.0.0.1:{14540 + i}")
             swarm.sysids.append(i + 1)
         yield swarm

@@ -4,7 +4,8 @@ off by that much). Heights are flown above each vehicle's own home, so it flies 
 others, and the ground station says once how far off its home is.
 
 A run in which a PX4 reports its own estimator failed (SIH's EKF sometimes does: "High Gyro
-Bias") is flown once more on fresh instances; any other failure fails the test at once.
+Bias", "Compass needs calibration"; the vehicle then drifts off in HOLD) is flown again on
+fresh instances, up to three times; any other failure fails the test at once.
 
 What is not asserted here, and why: PX4's offboard velocity loop reaches a commanded speed
 only over several seconds (measured: 2.35 m/s commanded, 1.8 m/s after 3 s, 2.3 m/s after
@@ -34,6 +35,7 @@ ESTIMATOR_FAILURE = (
     "High Accelerometer Bias",
     "Navigation failure",
     "Attitude failure",
+    "Compass needs calibration",
 )
 
 
@@ -53,7 +55,7 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
     require_px4()
     scenario = load_scenario(X10)
     homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
-    for attempt in range(2):
+    for attempt in range(3):
         out = tmp_path / f"run{attempt}"
         with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
             args = [str(X10), "--method", "priority", "--json", "--out", str(out)]
