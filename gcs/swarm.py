@@ -904,7 +904,7 @@ class SwarmFlight:
         self._update_lost(self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows]))
         self.send_mask[:] = False
         if self._flying:
-            self._tick_flight(now, dt, p, v, battery, snap.landed_state[rows], snap.armed[rows])
+            self._tick_flight(now, dt, p, v, battery, snap.armed[rows])
             # vehicles being taken back (PX4 enters OFFBOARD only on a running stream)
             for i, on in self._hold_start.items():
                 if on:
@@ -1031,7 +1031,6 @@ class SwarmFlight:
         p: NDArray[np.float64],
         v: NDArray[np.float64],
         battery: NDArray[np.float64],
-        landed_state: NDArray[np.int8],
         armed: NDArray[np.bool_],
     ) -> None:
         t = now - self._t_start
