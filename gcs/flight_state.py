@@ -66,6 +66,7 @@ _AIRBORNE = (
 #: (phase, event) -> next phase. Anything not listed is ignored.
 TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
     (Phase.WAITING, Event.ARMED): Phase.CLIMBING,
+    (Phase.CLIMBING, Event.ARMED): Phase.CLIMBING,  # armed again after an auto-disarm
     (Phase.WAITING, Event.DISARMED): Phase.LANDED,  # could not be brought up: stays down
     (Phase.CLIMBING, Event.PLACED): Phase.READY,
     (Phase.READY, Event.GO): Phase.FLYING,

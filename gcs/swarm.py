@@ -79,6 +79,7 @@ FLIGHT_TELEMETRY = (*TELEMETRY_MESSAGES, (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_
 LOCAL_FRESH_S = 0.5  # LOCAL_POSITION_NED older than this (sim s) is not used
 LOCAL_AGREE_M = 1.0  # local+home must agree with GLOBAL_POSITION_INT within this
 STILL_S = 2.0  # a vehicle's position estimate must hold this still (sim s) before it flies
+START_REPEATS = 1  # a vehicle disarmed by its autopilot before it was placed is started again
 
 
 class FlightError(RuntimeError):
@@ -794,28 +795,45 @@ class SwarmFlight:
         flavour = self._flavour(i)
         climb = float(self.start[i, 2] - self._ground_z[i])
         self._armed_by_us.add(i)
+        veh = self.registry.vehicles[self.rows[i]]
+        for attempt in range(1 + START_REPEATS):
+            await self._start(i, flavour, climb)
+            # from here the tick loop places the vehicle on its start point (READY)
+            self._climb_since[i] = self.clock.now()
+            self.state.fire(i, Event.ARMED)
+            # an autopilot disarms a vehicle that does not take off soon after arming (PX4's
+            # COM_DISARM_PRELAND): a lost ACK and its retries can take that long; arm again
+            while self.phase[i] is Phase.CLIMBING and self.registry.armed(veh):
+                await self.clock.sleep(0.1)
+            if self.phase[i] is not Phase.CLIMBING or attempt == START_REPEATS:
+                return
+            self._note(
+                f"vehicle {self.specs[i].sysid} disarmed before it was placed (its autopilot "
+                "disarms one that does not take off in time); starting it again"
+            )
+
+    async def _start(self, i: int, flavour: Flavour, climb: float) -> None:
+        """The autopilot's start sequence: armed, in our mode, climbing (ArduPilot)."""
+        steps = start_sequence(flavour, climb, self.options.arm_wait_s)
         if flavour is Flavour.PX4:
             # setpoints stream (zero velocity) before OFFBOARD; the loop then does the climb
             self._hold_start[i] = True
             self._stream_since[i] = self.clock.now()
-            await self._run_sequence(i, start_sequence(flavour, climb, self.options.arm_wait_s))
-            self._hold_start[i] = False
+            try:
+                await self._run_sequence(i, steps)
+            finally:
+                self._hold_start[i] = False
         elif flavour is Flavour.ARDUPILOT:
             p = self._position(i)
             if self.start[i, 2] - p[2] > self.settle_tolerance_m:
-                await self._run_sequence(i, start_sequence(flavour, climb, self.options.arm_wait_s))
+                await self._run_sequence(i, steps)
             else:  # already airborne at the start height: GUIDED and armed is enough
-                await self._run_sequence(
-                    i, start_sequence(flavour, climb, self.options.arm_wait_s)[:2]
-                )
+                await self._run_sequence(i, steps[:2])
         else:
             raise FlightError(
                 f"vehicle {self.specs[i].sysid}: autopilot is neither PX4 nor ArduPilot; "
                 "no start sequence known"
             )
-        # from here the tick loop places the vehicle on its start point and marks it READY
-        self._climb_since[i] = self.clock.now()
-        self.state.fire(i, Event.ARMED)
 
     def _position(self, i: int) -> NDArray[np.float64]:
         """Latest shared-frame position (as the last tick saw it, else from the registry)."""
