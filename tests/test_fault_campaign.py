@@ -31,6 +31,7 @@ from gcs.metrics import summarize
 from gcs.scenario import load_scenario
 from sim_vehicle_stub.autopilot import px4_custom_mode
 from tests.netutil import free_port_block
+from tests.test_fly import GcsProcess
 from tests.test_swarm import PAPER, _spec, fly, fly_keeping_emulator
 
 POSCTL, AUTO, AUTO_LAND = 3, 4, 6
@@ -258,20 +259,11 @@ def test_gcs_killed_in_flight_the_vehicles_land_by_themselves(tmp_path: Path) ->
         args = [str(PAPER), "--speedup", "4", "--out", str(tmp_path / "run")]
         for k in range(5):
             args += ["--connect", f"udpin:127.0.0.1:{base + k}"]
-        gcs = subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", "fly", *args],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        assert gcs.stderr is not None
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if "flying priority" in gcs.stderr.readline():
-                break
+        gcs = GcsProcess(args)
+        gcs.wait_for("flying priority")
         time.sleep(0.5)
-        gcs.kill()  # no stop sequence at all: only the vehicles' own failsafes act
-        gcs.wait(timeout=10)
+        gcs.proc.kill()  # no stop sequence at all: only the vehicles' own failsafes act
+        gcs.proc.wait(timeout=10)
         # offboard loss holds them (COM_OBL_RC_ACT = Hold), the lost GCS heartbeat lands them
         # (NAV_DLL_ACT = Land after COM_DL_LOSS_T), as the GCS set it
         deadline = time.monotonic() + 40
