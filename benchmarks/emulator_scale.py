@@ -26,7 +26,7 @@ import asyncio
 import math
 import time
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, grid_setups
 from sim_vehicle_stub.telemetry import COLUMN, GLOBAL_POSITION_INT, PX4_DEFAULT_HZ
 

@@ -29,12 +29,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from gcs.clock import SimClock
 from gcs.demo import close_links
 from gcs.link.transport import open_link
 from gcs.scenario import Scenario, save_scenario
 from gcs.scenario_random import random_crossing
 from gcs.swarm import FlightError, FlightOptions, SwarmFlight
-from sim_vehicle_stub.clock import SimClock
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
 

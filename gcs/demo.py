@@ -19,15 +19,15 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from gcs.clock import SimClock
 from gcs.link.transport import Link, open_link
 from gcs.runlog import RunDirectory
 from gcs.scenario import Scenario
 from gcs.swarm import FlightOptions, FlightResult, SwarmFlight
 from gcs.tlog import TlogWriter
-from sim_vehicle_stub.clock import SimClock
+from gcs.virtual_time import new_virtual_time_loop
 from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
-from sim_vehicle_stub.virtual_time import new_virtual_time_loop
 
 T = TypeVar("T")
 

@@ -325,10 +325,10 @@ def register_flight_commands(app: typer.Typer) -> None:
         SIGINT/SIGTERM: every vehicle holds, then lands. SIGHUP (or `gcs priorities reload
         --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
         """
+        from gcs.clock import SimClock
         from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
         from gcs.swarm import FlightError, FlightOptions, SwarmFlight, VehicleMissingError
         from gcs.tlog import TlogWriter
-        from sim_vehicle_stub.clock import SimClock
 
         loaded = _load_scenario(scenario)
         try:

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.clock import SimClock
 from gcs.control import FlockController, LawConfig, Status, VehicleLimits
 from gcs.flight_state import Event, FleetState, Phase
 from gcs.frames import enu_to_ned, ned_to_enu
@@ -71,7 +72,6 @@ from gcs.link.transport import Link
 from gcs.link.vehicle import Flavour, Snapshot, VehicleKey, VehicleRegistry
 from gcs.metrics import RunRecord
 from gcs.scenario import Scenario, law_config, load_priorities
-from sim_vehicle_stub.clock import SimClock
 
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
 #: rate (float metres, see ``_precise_state``).

@@ -18,7 +18,7 @@ Library API (see ``Emulator`` for every option)::
 or as a process: ``sim-vehicle --count 3 --flavor px4`` (see ``sim_vehicle_stub.cli``).
 """
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import (
     DEFAULT_BOOT_TIME_S,
     Emulator,

@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import (
     DEFAULT_BOOT_TIME_S,
     FLAVORS,

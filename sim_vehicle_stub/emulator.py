@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.clock import SimClock
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
-from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.endpoint import MAX_DATAGRAM, Encoder, Link, TcpLink, UdpLink
 from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel

@@ -18,9 +18,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
+from gcs.link.signature import SignatureVerifier
 from sim_vehicle_stub.faults import LinkFaults
-from sim_vehicle_stub.signing import SignatureVerifier
 
 SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
 UNSIGNED_ALLOWED = frozenset(

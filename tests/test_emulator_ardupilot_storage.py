@@ -9,7 +9,7 @@ import math
 import pytest
 from pymavlink import mavutil
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests import mission_client as mc
 from tests.netutil import free_port_block, free_tcp_port

@@ -16,7 +16,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.plugins.mission_raw import MissionItem
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from sim_vehicle_stub.geo import geodetic_to_enu
 from tests.emulator_client import eventually

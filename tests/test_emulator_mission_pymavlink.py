@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil, mavwp
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests import mission_client
 from tests.netutil import free_tcp_port

@@ -21,9 +21,9 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from gcs.clock import SimClock
 from gcs.demo import emulator_setups
 from gcs.scenario import load_scenario
-from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 

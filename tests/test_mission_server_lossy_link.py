@@ -14,7 +14,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from sim_vehicle_stub.clock import SimClock
+from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
 from tests.netutil import free_udp_port

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from gcs.clock import SimClock
 from gcs.demo import emulator_setups
 from gcs.scenario import load_scenario
-from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 

@@ -15,11 +15,11 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.connection import CommandError, LinkHub
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
-from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 from tests.sitl import ardupilot_sitl

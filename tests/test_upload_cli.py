@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.clock import SimClock
 from gcs.link.connection import items_for_vehicle
 from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
-from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 

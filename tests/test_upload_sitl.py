@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from gcs.clock import SimClock
 from gcs.link.connection import items_for_vehicle
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
 from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
-from sim_vehicle_stub.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests import mission_client as mc
 from tests.netutil import free_tcp_port

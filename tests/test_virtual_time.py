@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.clock import SimClock
 from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
 from gcs.metrics import summarize
 from gcs.runlog import RunDirectory
 from gcs.scenario import load_scenario
-from sim_vehicle_stub.clock import SimClock
-from sim_vehicle_stub.virtual_time import VirtualTimeLoop
+from gcs.virtual_time import VirtualTimeLoop
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

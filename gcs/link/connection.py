@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.driver import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
@@ -58,7 +59,6 @@ from gcs.link.transport import (
 )
 from gcs.link.vehicle import Flavour, Snapshot, Vehicle, VehicleRegistry
 from gcs.mission_files import MissionItem, MissionPlan
-from sim_vehicle_stub.clock import SimClock
 
 
 class Clock(Protocol):

@@ -32,6 +32,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link.signature import SignatureVerifier, packet_header
 from gcs.link.signing import (
     enable_signing,
     save_timestamp,
@@ -39,7 +40,6 @@ from gcs.link.signing import (
     state_path_for,
     timestamp_now,
 )
-from sim_vehicle_stub.signing import SignatureVerifier, packet_header
 
 log = logging.getLogger(__name__)
 
