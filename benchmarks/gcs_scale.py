@@ -32,9 +32,9 @@ from pathlib import Path
 from gcs.clock import SimClock
 from gcs.demo import close_links
 from gcs.link.transport import open_link
-from gcs.scenario import Scenario, save_scenario
-from gcs.scenario_random import random_crossing
-from gcs.swarm import FlightError, FlightOptions, SwarmFlight
+from gcs.scenario.model import Scenario, save_scenario
+from gcs.scenario.random_crossings import random_crossing
+from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
 

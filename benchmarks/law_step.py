@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 
 from gcs.control import FlockController, LawConfig
 from gcs.control.neighbors import NeighborSearch, dense_pairs
-from gcs.scenario import VehicleSpec
+from gcs.scenario.model import VehicleSpec
 
 RANKS = {"water": 1, "medicine": 2, "food": 3}
 CPU_TIME = False  # --cpu: time with this process's CPU clock instead of the wall clock

@@ -24,9 +24,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from gcs.metrics import summarize  # noqa: E402
-from gcs.scenario import load_scenario  # noqa: E402
-from gcs.sim import simulate  # noqa: E402
+from gcs.offline import simulate  # noqa: E402
+from gcs.results.metrics import summarize  # noqa: E402
+from gcs.scenario.model import load_scenario  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 from tests.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 
@@ -34,7 +34,7 @@ from tests.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 def _gcs(args: list[str]) -> tuple[dict[str, Any], float]:
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True, timeout=1800
+        [sys.executable, "-m", "gcs.cli.app", *args], capture_output=True, text=True, timeout=1800
     )
     wall = time.monotonic() - t0
     if not proc.stdout.strip():

@@ -21,10 +21,10 @@ import numpy as np
 
 from gcs.clock import SimClock
 from gcs.link.transport import Link, open_link
-from gcs.runlog import RunDirectory
-from gcs.scenario import Scenario
-from gcs.swarm import FlightOptions, FlightResult, SwarmFlight
-from gcs.tlog import TlogWriter
+from gcs.results.run_directory import RunDirectory
+from gcs.results.tlog import TlogWriter
+from gcs.scenario.model import Scenario
+from gcs.swarm.flight import FlightOptions, FlightResult, SwarmFlight
 from gcs.virtual_time import new_virtual_time_loop
 from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig

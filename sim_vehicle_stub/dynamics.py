@@ -1,7 +1,7 @@
 """Multicopter point-mass model and battery model, vectorised over a fleet.
 
 Shared by the emulator (each emulated autopilot feeds it velocity setpoints) and by the
-offline simulator ``gcs.sim`` so that a MAVLink run and an offline run fly the same physics.
+offline simulator ``gcs.offline`` so that a MAVLink run and an offline run fly the same physics.
 Frame: local ENU metres (x east, y north, z up). Velocity setpoints are tracked through a
 first-order lag, then limited in acceleration and speed; the ground stops descent.
 """

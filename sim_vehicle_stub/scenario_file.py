@@ -18,7 +18,7 @@ import numpy as np
 from sim_vehicle_stub.emulator import VehicleSetup
 from sim_vehicle_stub.geo import enu_to_geodetic
 
-# The ground station's arena limit (gcs.scenario): a start beyond it is a typo, and NaN/inf
+# The ground station's arena limit (gcs.scenario.model): a start beyond it is a typo, and NaN/inf
 # would only turn into an invalid latitude deep inside the emulator.
 MAX_START_OFFSET_M = 50_000.0
 

@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import gcs.sim
-from gcs.scenario import MAX_FLIGHT_S, Scenario, VehicleSpec, load_scenario
-from gcs.sim import MAX_RUN_S, default_timeout, simulate
+import gcs.offline
+from gcs.offline import MAX_RUN_S, default_timeout, simulate
+from gcs.scenario.model import MAX_FLIGHT_S, Scenario, VehicleSpec, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
-GCS_PROC = [sys.executable, "-m", "gcs.cli"]  # the console entry point, as a process
+GCS_PROC = [sys.executable, "-m", "gcs"]  # the console entry point, as a process
 SIM_VEHICLE_PROC = [sys.executable, "-m", "sim_vehicle_stub"]
 GCS = ["gcs"]  # the same typer apps in-process (see one_line_exit_2)
 SIM_VEHICLE = ["sim-vehicle"]
@@ -56,7 +56,7 @@ def one_line_exit_2(cmd: list[str], timeout: float = 60) -> str:
     The console entry points run as processes; for speed, most cases run the same typer app
     in-process (``gcs ...`` / ``sim-vehicle ...`` as the first word)."""
     if cmd[0] in ("gcs", "sim-vehicle"):
-        from gcs.cli import app as gcs_app
+        from gcs.cli.app import app as gcs_app
         from sim_vehicle_stub.cli import app as sim_app
 
         app = gcs_app if cmd[0] == "gcs" else sim_app
@@ -307,11 +307,11 @@ def test_default_timeout_has_an_absolute_ceiling() -> None:
 def test_simulate_stops_at_the_ceilings(monkeypatch: pytest.MonkeyPatch) -> None:
     """A run that would never arrive stops at the (here lowered) caps, with bounded samples."""
     scenario = _hand_built(1e-6, 100.0)
-    monkeypatch.setattr(gcs.sim, "MAX_SAMPLES", 300)
+    monkeypatch.setattr(gcs.offline, "MAX_SAMPLES", 300)
     rec = simulate(scenario, "priority", timeout_s=1e9)
     assert rec.extra["timed_out"] and len(rec.t) == 300 and rec.p.shape[0] == 300
-    monkeypatch.setattr(gcs.sim, "MAX_SAMPLES", 10**9)
-    monkeypatch.setattr(gcs.sim, "MAX_RUN_S", 4.0)
+    monkeypatch.setattr(gcs.offline, "MAX_SAMPLES", 10**9)
+    monkeypatch.setattr(gcs.offline, "MAX_RUN_S", 4.0)
     rec = simulate(scenario, "classic")
     assert rec.extra["timed_out"] and rec.t[-1] <= 4.0 + 1e-9 and len(rec.t) <= 4 * 20 + 1
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from gcs.cli import app
-from gcs.scenario import load_scenario
+from gcs.cli.app import app
+from gcs.scenario.model import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
@@ -35,7 +35,7 @@ RUN_KEYS = {"vehicles", "min_separation_m", "collisions", "duration_s"}
 def gcs_command() -> list[str]:
     """The installed console script next to this interpreter, else the module."""
     script = Path(sys.executable).parent / "gcs"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "gcs.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "gcs"]
 
 
 @pytest.fixture(scope="module")
@@ -172,8 +172,8 @@ def test_law_table_reaches_the_simulator(tmp_path: Path) -> None:
 
 
 def test_scenario_random_loads_back_equal_and_flies(tmp_path: Path) -> None:
-    from gcs.scenario import scenarios_equal
-    from gcs.scenario_random import random_crossing
+    from gcs.scenario.model import scenarios_equal
+    from gcs.scenario.random_crossings import random_crossing
 
     out = tmp_path / "rand"
     runner = CliRunner()

@@ -7,7 +7,7 @@ from typing import Any
 import pytest
 from rich.console import Console
 
-from gcs.tables import comparison_rows, print_runs
+from gcs.report.tables import comparison_rows, print_runs
 
 
 def vehicle(sysid: int, dist: float, time: float | None, arrived: bool = True) -> dict[str, Any]:

@@ -21,7 +21,7 @@ TOLERANCE = 0.05
 
 def _run_json(args: list[str], cwd: Path, timeout: float = 150) -> tuple[int, dict, str]:
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", *args],
+        [sys.executable, "-m", "gcs", *args],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -83,7 +83,16 @@ def test_demo_bad_input_exits_2_without_flying(tmp_path: Path) -> None:
     bad.mkdir()
     (bad / "scenario.toml").write_text("name = 'x'\n[origin]\nlat_deg = 'north'\n")
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "demo", str(bad), "--json", "--out", str(tmp_path / "r")],
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "demo",
+            str(bad),
+            "--json",
+            "--out",
+            str(tmp_path / "r"),
+        ],
         capture_output=True,
         text=True,
         timeout=60,

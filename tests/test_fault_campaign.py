@@ -26,9 +26,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.flight_state import Phase
-from gcs.metrics import summarize
-from gcs.scenario import load_scenario
+from gcs.results.metrics import summarize
+from gcs.scenario.model import load_scenario
+from gcs.swarm.states import Phase
 from sim_vehicle_stub.autopilot import px4_custom_mode
 from tests.netutil import free_port_block
 from tests.test_fly import GcsProcess
@@ -78,7 +78,7 @@ def test_a_vehicle_that_cannot_arm_stays_down_and_the_others_fly_around_it(
 
 @pytest.mark.timeout(120)
 def test_a_vehicle_that_cannot_arm_lands_everyone_when_asked(tmp_path: Path) -> None:
-    from gcs.swarm import FlightOptions
+    from gcs.swarm.flight import FlightOptions
 
     scenario = _with_battery(load_scenario(PAPER), 1, 4.0)
     result, emu = fly_keeping_emulator(
@@ -231,7 +231,7 @@ def test_ctrl_c_during_bring_up_exits_cleanly_with_the_json_and_nobody_armed(
         for k in range(5):
             args += ["--connect", f"udpin:127.0.0.1:{base + k}"]
         gcs = subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", "fly", *args],
+            [sys.executable, "-m", "gcs", "fly", *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -4,7 +4,7 @@ controller status never disagree."""
 from __future__ import annotations
 
 from gcs.control import Status
-from gcs.flight_state import STATUS_OF, TRANSITIONS, Event, FleetState, Phase
+from gcs.swarm.states import STATUS_OF, TRANSITIONS, Event, FleetState, Phase
 
 
 def test_a_normal_flight_walks_the_table_and_only_flying_is_flown() -> None:

@@ -23,14 +23,14 @@ from pymavlink import mavutil
 
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
-from gcs.scenario import load_scenario
+from gcs.scenario.model import load_scenario
 from sim_vehicle_stub.emulator import Emulator
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
 SPEEDUP = 4.0
-GCS_FLY = [sys.executable, "-m", "gcs.cli", "fly"]
+GCS_FLY = [sys.executable, "-m", "gcs", "fly"]
 
 
 class GcsProcess:
@@ -38,7 +38,7 @@ class GcsProcess:
 
     def __init__(self, args: list[str]) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", "fly", *args],
+            [sys.executable, "-m", "gcs", "fly", *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -168,7 +168,7 @@ def test_sigint_mid_flight_leaves_every_vehicle_holding_or_landed(
         "[ranks]\nwater = 3\nmedicine = 3\nfood = 1\nclothes = 2\nmonitoring = 2\n"
     )
     reload = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "priorities", "reload", "--pid", str(gcs.proc.pid)],
+        [sys.executable, "-m", "gcs", "priorities", "reload", "--pid", str(gcs.proc.pid)],
         capture_output=True,
         text=True,
         timeout=30,
@@ -220,7 +220,7 @@ def test_missing_vehicle_exits_2(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "gcs.cli",
+            "gcs",
             "fly",
             str(PAPER),
             "--connect",
@@ -276,7 +276,7 @@ def test_priorities_reload_unknown_pid_exits_2() -> None:
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "priorities", "reload", "--pid", str(dead.pid)],
+        [sys.executable, "-m", "gcs", "priorities", "reload", "--pid", str(dead.pid)],
         capture_output=True,
         text=True,
         timeout=30,

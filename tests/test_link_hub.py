@@ -11,8 +11,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.connection import LinkHub
 from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK
+from gcs.link.station import LinkHub
 from tests.linkutil import VehicleSide, heartbeat
 from tests.netutil import LOOPBACK, free_udp_port, udp_socket_on_loopback
 

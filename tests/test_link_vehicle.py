@@ -7,7 +7,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.vehicle import Flavour, VehicleRegistry
+from gcs.link.registry import Flavour, VehicleRegistry
 from tests.linkutil import VehicleSide, heartbeat
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)

@@ -21,8 +21,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from gcs.scenario import ScenarioError, law_config, load_priorities, load_scenario
-from gcs.sim import MAX_RUN_S, default_timeout
+from gcs.offline import MAX_RUN_S, default_timeout
+from gcs.scenario.model import ScenarioError, law_config, load_priorities, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

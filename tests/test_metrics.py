@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import pdist
 
-from gcs.metrics import RunRecord, close_approaches, min_separation, summarize
+from gcs.results.metrics import RunRecord, close_approaches, min_separation, summarize
 
 
 def record(p: np.ndarray, *, yielding=None, battery=None, dt: float = 1.0) -> RunRecord:

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.mission_files import (
+from gcs.scenario.mission_files import (
     FENCE_COMMANDS,
     FLOAT32_MAX,
     GLOBAL_FRAMES,
@@ -26,7 +26,7 @@ from gcs.mission_files import (
     parse_plan,
     parse_waypoints,
 )
-from gcs.scenario import ScenarioError
+from gcs.scenario.model import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_DOC = json.loads((ROOT / "missions" / "examples" / "survey-square.plan").read_text())

@@ -6,15 +6,15 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.connection import items_for_vehicle
 from gcs.link.protocol.mission import (
     MissionDownload,
     MissionUpload,
     compare_missions,
     item_message,
 )
-from gcs.link.vehicle import Flavour
-from gcs.mission_files import MissionItem, load_mission
+from gcs.link.registry import Flavour
+from gcs.link.station import items_for_vehicle
+from gcs.scenario.mission_files import MissionItem, load_mission
 from tests.linkutil import VehicleSide
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -19,7 +19,7 @@ from gcs.link.protocol.sequences import (
     land_sequence,
     px4_offboard_start,
 )
-from gcs.link.vehicle import Flavour
+from gcs.link.registry import Flavour
 
 
 def status(**kw: object) -> VehicleStatus:

@@ -11,7 +11,7 @@ import pytest
 
 from gcs.link.protocol.mission import compare_missions
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored, rules_for
-from gcs.link.vehicle import Flavour
+from gcs.link.registry import Flavour
 from tests import mission_client as mc
 
 CASES = [(0, mc.ODD_MISSION), (1, mc.ODD_FENCE), (2, mc.ODD_RALLY)]

@@ -12,15 +12,15 @@ import pytest
 from test_report_synth import HEAD_ON, ORIGIN, straight_run
 from typer.testing import CliRunner
 
-from gcs.cli import app
-from gcs.tlog import write_record_tlog
+from gcs.cli.app import app
+from gcs.results.tlog import write_record_tlog
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def gcs(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", *args],
+        [sys.executable, "-m", "gcs", *args],
         capture_output=True,
         text=True,
         timeout=120,

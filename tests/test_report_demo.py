@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from gcs.cli import app
-from gcs.metrics import summarize
-from gcs.report import report_run
-from gcs.scenario import Scenario, load_scenario
-from gcs.sim import simulate
-from gcs.tlog import read_tlog
+from gcs.cli.app import app
+from gcs.offline import simulate
+from gcs.report.build import report_run
+from gcs.results.metrics import summarize
+from gcs.results.tlog import read_tlog
+from gcs.scenario.model import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

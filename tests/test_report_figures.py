@@ -11,11 +11,11 @@ import pytest
 from matplotlib.colors import to_rgb
 from test_report_synth import HEAD_ON, straight_run
 
-from gcs import report_conflicts, report_figures
-from gcs.metrics import close_approaches, summarize
-from gcs.report import close_approach_events
-from gcs.report_conflicts import planned_positions, potential_collisions
-from gcs.report_figures import (
+from gcs.report import conflicts as report_conflicts
+from gcs.report import figures as report_figures
+from gcs.report.build import close_approach_events
+from gcs.report.conflicts import planned_positions, potential_collisions
+from gcs.report.figures import (
     comparison_rows,
     drone_colour,
     fig_comparison,
@@ -23,6 +23,7 @@ from gcs.report_figures import (
     plt,
     run_figures,
 )
+from gcs.results.metrics import close_approaches, summarize
 
 PANELS = {  # figure -> titles of its axes (method appended), in order
     "paths_3d": ["3D paths"],

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from gcs.metrics import RunRecord, close_approaches, summarize
-from gcs.report import write_report
-from gcs.scenario import Scenario, load_scenario
-from gcs.sim import simulate
-from gcs.tlog import read_tlog, write_record_tlog
+from gcs.offline import simulate
+from gcs.report.build import write_report
+from gcs.results.metrics import RunRecord, close_approaches, summarize
+from gcs.results.tlog import read_tlog, write_record_tlog
+from gcs.scenario.model import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN_FIGURES = (

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.frames import Origin
-from gcs.metrics import RunRecord
+from gcs.results.metrics import RunRecord
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 PAPER_VEHICLES = [  # sysid, mission, rank, battery %, start, target, cruise speed (m/s)

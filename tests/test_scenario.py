@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from gcs.cli import app
-from gcs.mission_files import load_mission, mission_route_enu
-from gcs.scenario import (
+from gcs.cli.app import app
+from gcs.scenario.mission_files import load_mission, mission_route_enu
+from gcs.scenario.model import (
     ScenarioError,
     load_priorities,
     load_scenario,
@@ -318,7 +318,7 @@ def test_real_console_script_exit_2(paper_copy: Path) -> None:
     """The installed `gcs` entry point (not only the typer app) behaves the same."""
     edit(paper_copy / "scenario.toml", 'mission = "food"', 'mission = "fuel"')
     gcs = Path(sys.executable).parent / "gcs"
-    cmd = [str(gcs)] if gcs.exists() else [sys.executable, "-m", "gcs.cli"]
+    cmd = [str(gcs)] if gcs.exists() else [sys.executable, "-m", "gcs"]
     proc = subprocess.run(
         [*cmd, "simulate", str(paper_copy), "--json"], capture_output=True, text=True, timeout=60
     )
@@ -371,7 +371,7 @@ def test_law_scales_with_the_scenario_and_overrides_are_one_set(paper_copy: Path
     """A x10 arena gets x10 distances and speeds; an override set that is only valid as a
     whole (r_close above the default r_far, with r_far raised too) is accepted."""
     from gcs.control.config import LawConfig
-    from gcs.scenario import law_config, load_scenario
+    from gcs.scenario.model import law_config, load_scenario
 
     scn = paper_copy / "scenario.toml"
     edit(scn, "safe_distance_m = 0.5", "safe_distance_m = 5.0")

@@ -13,7 +13,7 @@ import pytest
 
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
-from gcs.scenario import load_scenario
+from gcs.scenario.model import load_scenario
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 
@@ -43,7 +43,7 @@ async def _upload(vehicle_key: str | None, gcs_key: str | None, flavor: str) -> 
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
-            "gcs.cli",
+            "gcs",
             "upload",
             *args,
             cwd=ROOT,
@@ -98,7 +98,7 @@ def test_gcs_fly_with_another_key_says_so_instead_of_only_no_heartbeat(tmp_path:
             [
                 sys.executable,
                 "-m",
-                "gcs.cli",
+                "gcs",
                 "fly",
                 str(PAPER),
                 "--connect",

@@ -21,8 +21,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.connection import LinkHub
 from gcs.link.signing import timestamp_now
+from gcs.link.station import LinkHub
 from sim_vehicle_stub import Emulator, VehicleSetup
 from tests.emulator_client import command, connect, recv
 from tests.netutil import LOOPBACK, free_udp_port

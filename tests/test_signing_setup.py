@@ -17,9 +17,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.connection import CommandError, LinkHub
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
+from gcs.link.station import CommandError, LinkHub
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 from tests.sitl import ardupilot_sitl
@@ -48,7 +48,7 @@ async def _run_cli(*args: str) -> tuple[int, str, str]:
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
-        "gcs.cli",
+        "gcs",
         "signing",
         "setup",
         *args,
@@ -119,7 +119,7 @@ def test_cli_rejects_bad_input_with_exit_2() -> None:
         (["--connect", "nowhere", "--key", KEY.hex()], "connection"),
     ):
         res = subprocess.run(
-            [sys.executable, "-m", "gcs.cli", "signing", "setup", *args],
+            [sys.executable, "-m", "gcs", "signing", "setup", *args],
             capture_output=True,
             text=True,
             timeout=30,

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from gcs.frames import Origin
-from gcs.metrics import arrival_index, summarize
-from gcs.scenario import Scenario, VehicleSpec
-from gcs.sim import SimEvent, simulate
+from gcs.offline import SimEvent, simulate
+from gcs.results.metrics import arrival_index, summarize
+from gcs.scenario.model import Scenario, VehicleSpec
 
 ALT = 1.0
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.metrics import summarize
-from gcs.scenario_random import random_crossing
-from gcs.sim import simulate
+from gcs.offline import simulate
+from gcs.results.metrics import summarize
+from gcs.scenario.random_crossings import random_crossing
 
 
 def test_fifty_drone_crossing_priority() -> None:

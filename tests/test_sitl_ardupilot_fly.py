@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.metrics import summarize
-from gcs.scenario import Scenario, load_scenario
-from gcs.sim import simulate
+from gcs.offline import simulate
+from gcs.results.metrics import summarize
+from gcs.scenario.model import Scenario, load_scenario
 from tests.sitl import ardupilot_sitl, require_ardupilot
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -39,7 +39,7 @@ def homes_at_starts(scenario: Scenario, amsl_offsets: dict[int, float] | None = 
 
 def run_gcs_fly(args: list[str], timeout_s: float = 600.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "fly", *args],
+        [sys.executable, "-m", "gcs", "fly", *args],
         capture_output=True,
         text=True,
         timeout=timeout_s,
@@ -87,7 +87,7 @@ def test_signed_flight_on_sitl_keyed_through_setup_signing(tmp_path: Path) -> No
     require_ardupilot()
     from dataclasses import replace
 
-    from gcs.scenario import save_scenario
+    from gcs.scenario.model import save_scenario
 
     full = load_scenario(X10)
     pair = [replace(v, sysid=k + 1) for k, v in enumerate(full.vehicles[3:5])]  # 4 and 5 cross
@@ -96,7 +96,7 @@ def test_signed_flight_on_sitl_keyed_through_setup_signing(tmp_path: Path) -> No
     key = "5a" * 32
     with ardupilot_sitl(2, homes=homes_at_starts(scenario), speedup=SPEEDUP) as sitl:
         for sysid, url in zip(sitl.sysids, sitl.connect, strict=True):
-            cli = [sys.executable, "-m", "gcs.cli", "signing", "setup", "--connect", url]
+            cli = [sys.executable, "-m", "gcs", "signing", "setup", "--connect", url]
             setup = subprocess.run(
                 [*cli, "--key", key, "--sysid", str(sysid), "--timeout", "60"],
                 capture_output=True,

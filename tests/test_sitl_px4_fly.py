@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.scenario import load_scenario
+from gcs.scenario.model import load_scenario
 from tests.sitl import px4_sitl, require_px4
 from tests.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
@@ -96,7 +96,7 @@ def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) ->
 
     from pymavlink import mavutil
 
-    from gcs.scenario import save_scenario
+    from gcs.scenario.model import save_scenario
 
     require_px4()
     full = load_scenario(X10)
@@ -106,7 +106,7 @@ def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) ->
     scenario = load_scenario(scenario_dir)
     homes = [h[:3] for h in homes_at_starts(scenario)]
     with px4_sitl(1, first_instance=instance, homes=homes) as sitl:
-        fly = [sys.executable, "-m", "gcs.cli", "fly", str(scenario_dir)]
+        fly = [sys.executable, "-m", "gcs", "fly", str(scenario_dir)]
         gcs = subprocess.Popen(
             [*fly, "--connect", sitl.connect[0], "--out", str(tmp_path / "run")],
             stdout=subprocess.DEVNULL,

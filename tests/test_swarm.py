@@ -2,7 +2,7 @@
 
 Each test boots a fresh ``sim_vehicle_stub.Emulator`` on OS-chosen ports and flies it with
 ``SwarmFlight`` through the real link layer; results are judged from the recorded trajectories
-(``gcs.metrics.summarize``) and from the emulator's ground truth.
+(``gcs.results.metrics.summarize``) and from the emulator's ground truth.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from gcs.demo import DemoOptions, fly_demo_method
-from gcs.metrics import summarize
-from gcs.runlog import RunDirectory
-from gcs.scenario import load_scenario
-from gcs.scenario_random import random_crossing
-from gcs.sim import simulate
-from gcs.swarm import FlightOptions, Phase
+from gcs.offline import simulate
+from gcs.results.metrics import summarize
+from gcs.results.run_directory import RunDirectory
+from gcs.scenario.model import load_scenario
+from gcs.scenario.random_crossings import random_crossing
+from gcs.swarm.flight import FlightOptions, Phase
 from sim_vehicle_stub.faults import FaultConfig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -207,7 +207,7 @@ def test_signed_flight_completes_and_rejects_nothing_it_needs(tmp_path: Path) ->
 def test_geofence_breach_holds_the_vehicle_and_clamps_the_rest(tmp_path: Path) -> None:
     from dataclasses import replace
 
-    from gcs.scenario import Geofence
+    from gcs.scenario.model import Geofence
 
     scenario = load_scenario(PAPER)
     # vehicles 1 and 3 start at y = 0, outside this fence; the others' targets at y = 0 lie

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from gcs.live import LiveView, VehicleRow, render_table
-from gcs.runlog import RunDirectory, default_run_dir
-from gcs.scenario import load_scenario
-from gcs.swarm import clamp_to_fence, split_global_sysid
+from gcs.cli.live_view import LiveView, VehicleRow, render_table
+from gcs.results.run_directory import RunDirectory, default_run_dir
+from gcs.scenario.model import load_scenario
+from gcs.swarm.flight import clamp_to_fence, split_global_sysid
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -11,9 +11,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_report_synth import ORIGIN, straight_run
 
-from gcs.metrics import summarize
-from gcs.scenario import load_scenario
-from gcs.tlog import TlogError, TlogWriter, read_tlog, scan_tlog, write_record_tlog
+from gcs.results.metrics import summarize
+from gcs.results.tlog import TlogError, TlogWriter, read_tlog, scan_tlog, write_record_tlog
+from gcs.scenario.model import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 BUMPS = {1: 0.3, 2: 0.2, 5: 0.5}  # sideways detours (m) so travel and real distance differ
@@ -164,7 +164,7 @@ def test_mavlink1_and_signed_packets_are_read(tmp_path: Path) -> None:
     """Logs of other GCSs: MAVLink 1 framing, and MAVLink 2 signed packets (no key needed to
     read them); a vehicle silent for 3 s is NaN over the gap, not interpolated across it."""
     record = straight_run()
-    path = tmp_path / "other-gcs.tlog"
+    path = tmp_path / "other-gcs.results.tlog"
     v1 = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
     signed = mavlink.MAVLink(None, srcSystem=8, srcComponent=1)
     signed.signing.secret_key = bytes(range(32))

@@ -23,8 +23,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 import gcs.link.transport as transport
 from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.connection import LinkHub
 from gcs.link.signing import timestamp_now
+from gcs.link.station import LinkHub
 from gcs.link.transport import open_link
 from sim_vehicle_stub import Emulator, VehicleSetup
 from tests.linkutil import heartbeat

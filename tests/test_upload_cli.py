@@ -15,9 +15,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
-from gcs.link.connection import items_for_vehicle
-from gcs.link.vehicle import Flavour
-from gcs.mission_files import load_mission
+from gcs.link.registry import Flavour
+from gcs.link.station import items_for_vehicle
+from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 
@@ -31,7 +31,7 @@ WPL_ROW = "1\t0\t3\t16\t0\t0\t0\t0\t47.3978\t8.5457\t10\t1\n"
 
 def gcs_upload(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "upload", *args],
+        [sys.executable, "-m", "gcs", "upload", *args],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -168,7 +168,7 @@ async def _gcs_upload_async(*args: str) -> tuple[int, str, str]:
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
-        "gcs.cli",
+        "gcs",
         "upload",
         *args,
         cwd=ROOT,

@@ -19,10 +19,10 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.clock import SimClock
-from gcs.link.connection import items_for_vehicle
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
-from gcs.link.vehicle import Flavour
-from gcs.mission_files import load_mission
+from gcs.link.registry import Flavour
+from gcs.link.station import items_for_vehicle
+from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests import mission_client as mc
 from tests.netutil import free_tcp_port
@@ -43,7 +43,7 @@ def sitl() -> Iterator[SitlSwarm]:
 
 def gcs_upload(path: Path, url: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "upload", str(path), "--connect", url,
+        [sys.executable, "-m", "gcs", "upload", str(path), "--connect", url,
          "--sysid", "1", "--timeout", "30"],
         capture_output=True, text=True, timeout=90, cwd=ROOT,
     )  # fmt: skip
@@ -162,7 +162,7 @@ def test_plan_with_fence_and_rally_on_px4_sitl() -> None:
 
         def upload(path: Path) -> subprocess.CompletedProcess[str]:
             return subprocess.run(
-                [sys.executable, "-m", "gcs.cli", "upload", str(path), "--connect", url,
+                [sys.executable, "-m", "gcs", "upload", str(path), "--connect", url,
                  "--sysid", str(sysid), "--timeout", "30"],
                 capture_output=True, text=True, timeout=90, cwd=ROOT,
             )  # fmt: skip

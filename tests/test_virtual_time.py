@@ -12,9 +12,9 @@ import pytest
 
 from gcs.clock import SimClock
 from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
-from gcs.metrics import summarize
-from gcs.runlog import RunDirectory
-from gcs.scenario import load_scenario
+from gcs.results.metrics import summarize
+from gcs.results.run_directory import RunDirectory
+from gcs.scenario.model import load_scenario
 from gcs.virtual_time import VirtualTimeLoop
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -19,7 +19,7 @@ from gcs.control import flocking, priority, safety
 from gcs.control.config import LawConfig
 from gcs.control.neighbors import NeighborSearch, Pairs
 from gcs.control.route import Nav, RouteTracker
-from gcs.scenario import VehicleSpec
+from gcs.scenario.model import VehicleSpec
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

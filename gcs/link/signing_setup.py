@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.connection import LinkHub, NoVehicleError
+from gcs.link.registry import Vehicle
 from gcs.link.signing import KEY_LEN, key_fingerprint, timestamp_now
+from gcs.link.station import LinkHub, NoVehicleError
 from gcs.link.transport import Link
-from gcs.link.vehicle import Vehicle
 
 RESEND_S = 1.0  # wall seconds between SETUP_SIGNING resends while waiting for signed packets
 

@@ -72,7 +72,7 @@ class LinkOpenError(OSError):
 
 
 class TlogSink(Protocol):
-    """Anything with ``write(packet_bytes)``, e.g. ``gcs.tlog.TlogWriter``."""
+    """Anything with ``write(packet_bytes)``, e.g. ``gcs.results.tlog.TlogWriter``."""
 
     def write(self, packet: bytes, t_us: int | None = None) -> None: ...
 

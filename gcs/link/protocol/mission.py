@@ -6,7 +6,7 @@ request is answered, and when the vehicle goes quiet the last message is sent ag
 ``retries`` times in a row; after that the upload starts over with a new MISSION_COUNT (a
 vehicle whose request went missing may otherwise wait for an item we never knew it wanted).
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> request each item in turn -> MISSION_ACK.
-Items are ``gcs.mission_files.MissionItem`` both ways.
+Items are ``gcs.scenario.mission_files.MissionItem`` both ways.
 
 Both machines take received messages and the time, return messages to send, and end with
 ``ok`` True or an ``error`` line naming what failed.
@@ -21,7 +21,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.protocol.storage import FRAME_CANON, GENERIC_RULES, StorageRules, compare_stored
-from gcs.mission_files import MissionItem
+from gcs.scenario.mission_files import MissionItem
 
 DEFAULT_ITEM_TIMEOUT_S = 1.5
 DEFAULT_RETRIES = 5

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.protocol.command import CommandOutcome, CommandRequest, CommandStatus
-from gcs.link.vehicle import Flavour
+from gcs.link.registry import Flavour
 
 CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 PX4_MAIN_AUTO = 4

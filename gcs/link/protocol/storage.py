@@ -44,8 +44,8 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.vehicle import Flavour
-from gcs.mission_files import MissionItem
+from gcs.link.registry import Flavour
+from gcs.scenario.mission_files import MissionItem
 
 #: INT and float frame variants mean the same; autopilots report either on read-back.
 FRAME_CANON = {

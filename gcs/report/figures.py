@@ -30,8 +30,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from scipy.spatial import cKDTree
 
-from gcs.metrics import RunRecord
-from gcs.report_conflicts import potential_collisions
+from gcs.report.conflicts import potential_collisions
+from gcs.results.metrics import RunRecord
 
 _TAB10 = plt.get_cmap("tab10").colors
 _APPROACH_COLOUR = "black"  # no drone is black (tab10 has no black)
@@ -495,7 +495,7 @@ def run_figures(
     conflicts: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Figure]:
     """Every per-run figure, keyed by a short name used for file names and HTML anchors;
-    ``potential_collisions`` only when the plan has any (``gcs.report_conflicts``)."""
+    ``potential_collisions`` only when the plan has any (``gcs.report.conflicts``)."""
     figs = {
         "paths_3d": fig_paths_3d(record, approaches),
         "top_view": fig_top_view(record, approaches),

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.frames import Origin
-from gcs.scenario import Scenario, VehicleSpec
+from gcs.scenario.model import Scenario, VehicleSpec
 
 #: mission type -> rank of the paper's priority file (1 = most urgent)
 PAPER_RANKS: dict[str, int] = {

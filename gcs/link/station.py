@@ -25,7 +25,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.driver import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
@@ -48,6 +47,8 @@ from gcs.link.protocol.sequences import (
     start_sequence,
 )
 from gcs.link.protocol.storage import compare_stored, rules_for
+from gcs.link.registry import Flavour, Snapshot, Vehicle, VehicleRegistry
+from gcs.link.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import (
     GCS_COMPONENT_ID,
@@ -57,8 +58,7 @@ from gcs.link.transport import (
     TlogSink,
     make_link,
 )
-from gcs.link.vehicle import Flavour, Snapshot, Vehicle, VehicleRegistry
-from gcs.mission_files import MissionItem, MissionPlan
+from gcs.scenario.mission_files import MissionItem, MissionPlan
 
 
 class Clock(Protocol):

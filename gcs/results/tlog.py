@@ -24,10 +24,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from scipy.signal import savgol_filter
 
 from gcs.frames import Origin
-from gcs.metrics import RunRecord
+from gcs.results.metrics import RunRecord
 
 if TYPE_CHECKING:
-    from gcs.scenario import Scenario
+    from gcs.scenario.model import Scenario
 
 _STAMP = struct.Struct(">Q")
 

@@ -15,7 +15,7 @@ GCS or any other MAVLink GCS) or a run directory laid out as::
 
 A run directory holding a single ``.tlog`` of another name is labelled with the one method in
 ``summary.json`` if there is exactly one, else with the file's stem. Metrics always come from
-the logs' GLOBAL_POSITION_INT (``gcs.tlog.read_tlog``), never from the flight's bookkeeping.
+the logs' GLOBAL_POSITION_INT (``gcs.results.tlog.read_tlog``), never from the flight's bookkeeping.
 The report directory gets ``<method>_<figure>.png``, ``comparison.png`` (both methods present),
 ``report.html`` and ``report_summary.json`` (the metrics shown).
 """
@@ -31,13 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from gcs import metrics
-from gcs.metrics import RunRecord
-from gcs.report_conflicts import potential_collisions
-from gcs.report_figures import comparison_rows, fig_comparison, plt, run_figures
-from gcs.report_html import Section, Table, fmt, render
-from gcs.scenario import Scenario, ScenarioError, load_scenario
-from gcs.tlog import TlogError, read_tlog
+from gcs.report.conflicts import potential_collisions
+from gcs.report.figures import comparison_rows, fig_comparison, plt, run_figures
+from gcs.report.html import Section, Table, fmt, render
+from gcs.results import metrics
+from gcs.results.metrics import RunRecord
+from gcs.results.tlog import TlogError, read_tlog
+from gcs.scenario.model import Scenario, ScenarioError, load_scenario
 
 HTML_NAME = "report.html"
 # the metrics behind the page; not "summary.json", which is the flight's own record when
@@ -51,7 +51,7 @@ class ReportError(ValueError):
 
 
 def close_approach_events(record: RunRecord) -> list[dict[str, Any]]:
-    """Episodes below the safe distance (``gcs.metrics.close_approaches``) as dicts: ``t``,
+    """Episodes below the safe distance (``gcs.results.metrics.close_approaches``) as dicts: ``t``,
     ``sysids`` [a, b], ``distance_m``, ``point`` [x, y, z] at the closest moment."""
     return [c.as_dict() for c in metrics.close_approaches(record)]
 
@@ -202,7 +202,7 @@ def _run_notes(record: RunRecord, summary: Mapping[str, Any]) -> list[str]:
         f"(closer than {record.collision_distance_m:g} m): {summary.get('collisions')}; safe "
         f"distance {record.safe_distance_m:g} m."
     ]
-    tlog = record.extra.get("tlog_stats")  # set by gcs.tlog.read_tlog
+    tlog = record.extra.get("tlog_stats")  # set by gcs.results.tlog.read_tlog
     if isinstance(tlog, dict):
         notes.append(
             f"from telemetry log {record.extra.get('source')}: {tlog['records']} records, "

@@ -1,7 +1,7 @@
 """The control loop that flies a swarm over MAVLink: telemetry -> arrays -> law -> setpoints.
 
 One ``SwarmFlight`` drives every vehicle of a scenario through the same ``FlockController``
-the offline simulator (``gcs.sim``) steps, at a fixed rate on a ``SimClock`` (so ``--speedup``
+the offline simulator (``gcs.offline``) steps, at a fixed rate on a ``SimClock`` (so ``--speedup``
 works and the law integrates in simulated seconds). Phases:
 
 1. discovery: every scenario vehicle (matched by sysid) must send a HEARTBEAT;
@@ -40,15 +40,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.control import FlockController, LawConfig, Status, VehicleLimits
-from gcs.flight_state import Event, FleetState, Phase
 from gcs.frames import enu_to_ned, ned_to_enu
-from gcs.link.airframe import (
+from gcs.link.flavours import (
     BYTEWISE_PARAMS,
     FAILSAFE_PARAMS,
     limit_param_names,
     limits_from_params,
 )
-from gcs.link.driver import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.protocol.command import (
     CommandOutcome,
     CommandRequest,
@@ -67,11 +65,13 @@ from gcs.link.protocol.sequences import (
     rtl_sequence,
     start_sequence,
 )
+from gcs.link.registry import Flavour, Snapshot, VehicleKey, VehicleRegistry
+from gcs.link.runner import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
-from gcs.link.vehicle import Flavour, Snapshot, VehicleKey, VehicleRegistry
-from gcs.metrics import RunRecord
-from gcs.scenario import Scenario, law_config, load_priorities
+from gcs.results.metrics import RunRecord
+from gcs.scenario.model import Scenario, law_config, load_priorities
+from gcs.swarm.states import Event, FleetState, Phase
 
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
 #: rate (float metres, see ``_precise_state``).
@@ -100,7 +100,7 @@ class FlightOptions:
     #: sim seconds from a vehicle's arming to hovering on its start point; the boot wait
     #: before arming (``arm_wait_s``) is not part of it
     bringup_timeout_s: float = 90.0
-    flight_timeout_s: float | None = None  # None: 3 x slowest planned flight + 30 s (as gcs.sim)
+    flight_timeout_s: float | None = None  # None: 3 x slowest planned flight + 30 s
     at_target: str = "land"  # "land" | "hold"
     on_stop: str = "land"  # after hold on Ctrl-C/SIGTERM: "land" | "hold"
     fence_action: str = "hold"  # vehicle outside the geofence: "hold" | "rtl"
@@ -1360,7 +1360,7 @@ class SwarmFlight:
 
     # ------------------------------------------------------------------ live view
     def _draw(self, now: float, p: NDArray, v: NDArray, battery: NDArray, snap: Any) -> None:
-        from gcs.live import VehicleRow
+        from gcs.cli.live_view import VehicleRow
 
         if hasattr(self.view, "due") and not self.view.due():
             return

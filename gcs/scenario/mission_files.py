@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.frames import Origin
-from gcs.scenario import ScenarioError
+from gcs.scenario.model import ScenarioError
 
 # --- MAVLink numbers -----------------------------------------------------------------------
 

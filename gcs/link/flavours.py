@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from gcs.link.vehicle import Flavour
+from gcs.link.registry import Flavour
 
 #: (limit name, parameter, factor to SI) per autopilot.
 LIMIT_PARAMS: dict[Flavour, tuple[tuple[str, str, float], ...]] = {

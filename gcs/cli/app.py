@@ -88,16 +88,16 @@ def simulate(
 
     Exit code 0 when every vehicle arrived without collision, 1 otherwise, 2 on bad input.
     """
-    from gcs.scenario import ScenarioError, load_scenario
+    from gcs.scenario.model import ScenarioError, load_scenario
 
     try:
         loaded = load_scenario(scenario)
     except ScenarioError as exc:
         raise exit_bad_input(exc) from None
 
-    from gcs.metrics import summarize
-    from gcs.scenario import law_config
-    from gcs.sim import simulate as run_simulation
+    from gcs.offline import simulate as run_simulation
+    from gcs.results.metrics import summarize
+    from gcs.scenario.model import law_config
 
     cfg = law_config(loaded)  # validated by the loader
     methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
@@ -109,14 +109,14 @@ def simulate(
             raise exit_bad_input(f"{plots}: --plots must be a directory")
         from contextlib import redirect_stdout
 
-        from gcs.report import write_report
+        from gcs.report.build import write_report
 
         with redirect_stdout(sys.stderr):  # keep stdout for the tables / the one JSON object
             report_path = write_report(records, plots)
     if json_output:
         print(json.dumps({"scenario": loaded.name, "runs": runs}))
     else:
-        from gcs.tables import print_runs
+        from gcs.report.tables import print_runs
 
         print_runs(runs, loaded.name)
     if report_path is not None:
@@ -136,8 +136,8 @@ def scenario_random(
     ] = False,
 ) -> None:
     """Write a random crossing scenario (scenario.toml + priorities.toml) for tests and sweeps."""
-    from gcs.scenario import SCENARIO_FILE, save_scenario
-    from gcs.scenario_random import random_crossing
+    from gcs.scenario.model import SCENARIO_FILE, save_scenario
+    from gcs.scenario.random_crossings import random_crossing
 
     if (out / SCENARIO_FILE).exists() and not force:
         raise exit_bad_input(f"{out / SCENARIO_FILE}: already exists (use --force to overwrite)")
@@ -169,11 +169,11 @@ def report(
 
     Works on logs of any MAVLink GCS: metrics come from GLOBAL_POSITION_INT alone.
     """
-    from gcs.report import ReportError, report_run
+    from gcs.report.build import ReportError, report_run
 
     loaded = None
     if scenario is not None:
-        from gcs.scenario import ScenarioError, load_scenario
+        from gcs.scenario.model import ScenarioError, load_scenario
 
         try:
             loaded = load_scenario(scenario)
@@ -222,8 +222,8 @@ def upload(
 
     from gcs.link.signing import SigningKeyError, parse_signing_key
     from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
-    from gcs.mission_files import load_mission
-    from gcs.scenario import ScenarioError
+    from gcs.scenario.mission_files import load_mission
+    from gcs.scenario.model import ScenarioError
 
     if not (math.isfinite(timeout) and timeout <= 3600.0):
         raise exit_bad_input(f"--timeout must be a finite number of seconds <= 3600, got {timeout}")
@@ -234,7 +234,7 @@ def upload(
     except (ScenarioError, ConnectionStringError, SigningKeyError) as exc:
         raise exit_bad_input(exc) from None
 
-    from gcs.link.connection import (
+    from gcs.link.station import (
         CommandError,
         LinkHub,
         MissionError,
@@ -322,9 +322,9 @@ def signing_setup(
     print(report.describe(connect))
 
 
-# --- gcs fly / gcs demo / gcs priorities reload (defined in gcs/flight_cli.py) ---------------
+# --- gcs fly / gcs demo / gcs priorities reload (defined in gcs/cli/flight.py) ---------------
 
-from gcs.flight_cli import register_flight_commands  # noqa: E402
+from gcs.cli.flight import register_flight_commands  # noqa: E402
 
 register_flight_commands(app)
 

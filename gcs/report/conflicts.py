@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gcs.metrics import RunRecord, pair_spells
+from gcs.results.metrics import RunRecord, pair_spells
 
 
 def planned_positions(record: RunRecord) -> np.ndarray:

@@ -1,6 +1,6 @@
-"""`gcs fly`, `gcs demo` and `gcs priorities reload`: argument parsing around ``gcs.swarm``.
+"""`gcs fly`, `gcs demo` and `gcs priorities reload`: argument parsing around ``gcs.swarm.flight``.
 
-Registered on the main typer app by ``gcs.cli``. Everything that can be checked before a link
+Registered on the main typer app by ``gcs.cli.app``. Everything that can be checked before a link
 opens (scenario, connection strings, signing key) is checked first, so bad input exits 2 with
 one line on stderr and nothing is ever sent to a vehicle.
 """
@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 if TYPE_CHECKING:
-    from gcs.metrics import RunRecord
-    from gcs.runlog import RunDirectory
-    from gcs.scenario import Scenario
-    from gcs.swarm import FlightResult
+    from gcs.results.metrics import RunRecord
+    from gcs.results.run_directory import RunDirectory
+    from gcs.scenario.model import Scenario
+    from gcs.swarm.flight import FlightResult
 
 DEFAULT_SCENARIO = Path("missions/paper-scenario-1")
 
@@ -113,7 +113,7 @@ def check_number(
 
 def _run_directory(out: Path | None) -> RunDirectory:
     """The run directory, created before anything flies; ``--out`` naming a file is bad input."""
-    from gcs.runlog import RunDirectory
+    from gcs.results.run_directory import RunDirectory
 
     if out is not None and out.exists() and not out.is_dir():
         raise _bad(f"{out}: --out must be a directory (a file of that name exists)")
@@ -125,13 +125,13 @@ def _run_directory(out: Path | None) -> RunDirectory:
 
 
 def _bad(message: object) -> typer.Exit:
-    from gcs.cli import exit_bad_input
+    from gcs.cli.app import exit_bad_input
 
     return exit_bad_input(message)
 
 
 def _load_scenario(path: Path) -> Any:
-    from gcs.scenario import ScenarioError, load_scenario
+    from gcs.scenario.model import ScenarioError, load_scenario
 
     try:
         return load_scenario(path)
@@ -185,8 +185,8 @@ def _finish_run(
     plots: Path | None,
 ) -> None:
     """Summaries -> summary.json, stdout (JSON or tables), optional figures, exit code."""
-    from gcs.cli import jsonable, runs_failed
-    from gcs.metrics import summarize
+    from gcs.cli.app import jsonable, runs_failed
+    from gcs.results.metrics import summarize
 
     records: dict[str, RunRecord] = {m: r.record for m, r in results.items()}
     runs = {m: jsonable(summarize(rec)) for m, rec in records.items()}
@@ -206,13 +206,13 @@ def _finish_run(
         scenario_path=scenario.path,
     )
     if plots is not None:
-        from gcs.report import write_report
+        from gcs.report.build import write_report
 
         write_report(records, plots)
     if json_output:
         print(json.dumps(summary))
     else:
-        from gcs.tables import print_runs
+        from gcs.report.tables import print_runs
 
         print_runs(runs, scenario.name)
         print(f"run saved in {run_dir.path}", file=sys.stderr)
@@ -231,7 +231,7 @@ def _finish_run(
 
 
 def _make_view(title: str, json_output: bool) -> Any:
-    from gcs.live import LiveView
+    from gcs.cli.live_view import LiveView
 
     return LiveView(title, enabled=(not json_output) and sys.stdout.isatty())
 
@@ -327,8 +327,8 @@ def register_flight_commands(app: typer.Typer) -> None:
         """
         from gcs.clock import SimClock
         from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
-        from gcs.swarm import FlightError, FlightOptions, SwarmFlight, VehicleMissingError
-        from gcs.tlog import TlogWriter
+        from gcs.results.tlog import TlogWriter
+        from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight, VehicleMissingError
 
         loaded = _load_scenario(scenario)
         try:
@@ -432,7 +432,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         comparison, and saves <method>.tlog files and summary.json in the run directory.
         """
         from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
-        from gcs.swarm import FlightError
+        from gcs.swarm.flight import FlightError
 
         if scenario is None:
             scenario = default_scenario_path()

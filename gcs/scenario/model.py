@@ -447,7 +447,7 @@ def _resolve_scenario_path(path: Path) -> Path:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario directory (holding scenario.toml) or a scenario .toml file."""
-    from gcs.mission_files import fence_bounds_enu, load_mission, mission_route_enu
+    from gcs.scenario.mission_files import fence_bounds_enu, load_mission, mission_route_enu
 
     file = _resolve_scenario_path(Path(path))
     text, data = _read_toml(file, "scenario file")

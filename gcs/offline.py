@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from gcs.control import FlockController, LawConfig, Status
-from gcs.metrics import RunRecord
-from gcs.scenario import Scenario, law_config
+from gcs.results.metrics import RunRecord
+from gcs.scenario.model import Scenario, law_config
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
 
