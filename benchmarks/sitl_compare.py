@@ -34,7 +34,7 @@ from tests.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 def _gcs(args: list[str]) -> tuple[dict[str, Any], float]:
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli.app", *args], capture_output=True, text=True, timeout=1800
+        [sys.executable, "-m", "gcs", *args], capture_output=True, text=True, timeout=1800
     )
     wall = time.monotonic() - t0
     if not proc.stdout.strip():
