@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from gcs.cli.app import app
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

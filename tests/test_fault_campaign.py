@@ -27,7 +27,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.results.metrics import summarize
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from gcs.swarm.states import Phase
 from sim_vehicle_stub.autopilot import px4_custom_mode
 from tests.netutil import free_port_block

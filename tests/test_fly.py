@@ -23,7 +23,7 @@ from pymavlink import mavutil
 
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from sim_vehicle_stub.emulator import Emulator
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 

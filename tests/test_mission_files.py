@@ -22,7 +22,7 @@ from gcs.scenario.mission_files import (
     parse_waypoints,
     save_mission,
 )
-from gcs.scenario.model import ScenarioError
+from gcs.scenario.errors import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "missions" / "examples"

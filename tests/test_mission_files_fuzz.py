@@ -26,7 +26,7 @@ from gcs.scenario.mission_files import (
     parse_plan,
     parse_waypoints,
 )
-from gcs.scenario.model import ScenarioError
+from gcs.scenario.errors import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_DOC = json.loads((ROOT / "missions" / "examples" / "survey-square.plan").read_text())

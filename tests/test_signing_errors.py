@@ -13,7 +13,7 @@ import pytest
 
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 

@@ -15,7 +15,7 @@ from gcs.demo import DemoOptions, fly_demo_method
 from gcs.link.signing import load_timestamp, state_path_for
 from gcs.link.transport import open_link
 from gcs.results.run_directory import RunDirectory
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from tests.netutil import LOOPBACK, free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -10,7 +10,7 @@ import pytest
 from gcs.control import LawConfig
 from gcs.offline import simulate
 from gcs.results.metrics import RunRecord, arrival_index, close_approaches, summarize
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = load_scenario(ROOT / "missions" / "paper-scenario-1")

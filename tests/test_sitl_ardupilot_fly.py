@@ -19,7 +19,8 @@ import numpy as np
 
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
-from gcs.scenario.model import Scenario, load_scenario
+from gcs.scenario.model import Scenario
+from gcs.scenario.loading import load_scenario
 from tests.sitl import ardupilot_sitl, require_ardupilot
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -87,7 +88,7 @@ def test_signed_flight_on_sitl_keyed_through_setup_signing(tmp_path: Path) -> No
     require_ardupilot()
     from dataclasses import replace
 
-    from gcs.scenario.model import save_scenario
+    from gcs.scenario.loading import save_scenario
 
     full = load_scenario(X10)
     pair = [replace(v, sysid=k + 1) for k, v in enumerate(full.vehicles[3:5])]  # 4 and 5 cross

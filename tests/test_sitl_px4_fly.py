@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from tests.sitl import px4_sitl, require_px4
 from tests.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
@@ -96,7 +96,7 @@ def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) ->
 
     from pymavlink import mavutil
 
-    from gcs.scenario.model import save_scenario
+    from gcs.scenario.loading import save_scenario
 
     require_px4()
     full = load_scenario(X10)

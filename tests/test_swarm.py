@@ -18,7 +18,7 @@ from gcs.demo import DemoOptions, fly_demo_method
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.results.run_directory import RunDirectory
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.swarm.flight import FlightOptions, Phase
 from sim_vehicle_stub.faults import FaultConfig

@@ -13,7 +13,7 @@ from rich.console import Console
 
 from gcs.cli.live_view import LiveView, VehicleRow, render_table
 from gcs.results.run_directory import RunDirectory, default_run_dir
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from gcs.swarm.flight import clamp_to_fence, split_global_sysid
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,7 +13,7 @@ from test_report_synth import ORIGIN, straight_run
 
 from gcs.results.metrics import summarize
 from gcs.results.tlog import TlogError, TlogWriter, read_tlog, scan_tlog, write_record_tlog
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 BUMPS = {1: 0.3, 2: 0.2, 5: 0.5}  # sideways detours (m) so travel and real distance differ

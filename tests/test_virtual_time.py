@@ -14,7 +14,7 @@ from gcs.clock import SimClock
 from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
 from gcs.results.metrics import summarize
 from gcs.results.run_directory import RunDirectory
-from gcs.scenario.model import load_scenario
+from gcs.scenario.loading import load_scenario
 from gcs.virtual_time import VirtualTimeLoop
 
 ROOT = Path(__file__).resolve().parent.parent

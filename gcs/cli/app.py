@@ -88,7 +88,8 @@ def simulate(
 
     Exit code 0 when every vehicle arrived without collision, 1 otherwise, 2 on bad input.
     """
-    from gcs.scenario.model import ScenarioError, load_scenario
+    from gcs.scenario.loading import load_scenario
+    from gcs.scenario.errors import ScenarioError
 
     try:
         loaded = load_scenario(scenario)
@@ -97,7 +98,7 @@ def simulate(
 
     from gcs.offline import simulate as run_simulation
     from gcs.results.metrics import summarize
-    from gcs.scenario.model import law_config
+    from gcs.scenario.law import law_config
 
     cfg = law_config(loaded)  # validated by the loader
     methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
@@ -136,7 +137,8 @@ def scenario_random(
     ] = False,
 ) -> None:
     """Write a random crossing scenario (scenario.toml + priorities.toml) for tests and sweeps."""
-    from gcs.scenario.model import SCENARIO_FILE, save_scenario
+    from gcs.scenario.model import SCENARIO_FILE
+    from gcs.scenario.loading import save_scenario
     from gcs.scenario.random_crossings import random_crossing
 
     if (out / SCENARIO_FILE).exists() and not force:
@@ -173,7 +175,8 @@ def report(
 
     loaded = None
     if scenario is not None:
-        from gcs.scenario.model import ScenarioError, load_scenario
+        from gcs.scenario.loading import load_scenario
+        from gcs.scenario.errors import ScenarioError
 
         try:
             loaded = load_scenario(scenario)
@@ -223,7 +226,7 @@ def upload(
     from gcs.link.signing import SigningKeyError, parse_signing_key
     from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
     from gcs.scenario.mission_files import load_mission
-    from gcs.scenario.model import ScenarioError
+    from gcs.scenario.errors import ScenarioError
 
     if not (math.isfinite(timeout) and timeout <= 3600.0):
         raise exit_bad_input(f"--timeout must be a finite number of seconds <= 3600, got {timeout}")

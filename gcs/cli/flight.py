@@ -131,7 +131,8 @@ def _bad(message: object) -> typer.Exit:
 
 
 def _load_scenario(path: Path) -> Any:
-    from gcs.scenario.model import ScenarioError, load_scenario
+    from gcs.scenario.loading import load_scenario
+    from gcs.scenario.errors import ScenarioError
 
     try:
         return load_scenario(path)

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.frames import Origin
-from gcs.scenario.model import ScenarioError
+from gcs.scenario.errors import ScenarioError
 
 # --- MAVLink numbers -----------------------------------------------------------------------
 

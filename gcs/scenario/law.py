@@ -1,0 +1,43 @@
+"""The law a scenario is flown with: the paper's defaults scaled to its arena, capped by the
+airframe, then its ``[law]`` table."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from gcs.control.config import (
+    REFERENCE_CRUISE_MPS,
+    REFERENCE_SAFE_DISTANCE_M,
+    LawConfig,
+    VehicleLimits,
+)
+from gcs.scenario.model import Scenario
+
+
+def scaled_law(
+    safe_distance_m: float,
+    cruise_speeds: Any,
+    limits: VehicleLimits | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> LawConfig:
+    """The law for an arena: the paper-tuned defaults scaled to this safe distance (lengths)
+    and fastest cruise speed (speeds), capped to what the airframe allows (``limits``, a
+    ``VehicleLimits``; a stock quad's by default), then the scenario's ``[law]`` overrides,
+    checked as one set."""
+
+    length = safe_distance_m / REFERENCE_SAFE_DISTANCE_M
+    speed = float(np.max(cruise_speeds)) / REFERENCE_CRUISE_MPS
+    base = LawConfig().scaled(length, speed).within(limits or VehicleLimits())
+    return base.with_overrides(overrides)
+
+
+def law_config(scenario: Scenario, limits: VehicleLimits | None = None) -> LawConfig:
+    """The ``LawConfig`` a scenario is flown with (offline and live alike)."""
+    return scaled_law(
+        scenario.safe_distance_m,
+        [v.cruise_speed_mps for v in scenario.vehicles],
+        limits,
+        scenario.extra.get("law"),
+    )
