@@ -32,8 +32,8 @@ from pathlib import Path
 from gcs.clock import SimClock
 from gcs.demo import close_links
 from gcs.link.transport import open_link
-from gcs.scenario.model import Scenario
 from gcs.scenario.loading import save_scenario
+from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight
 

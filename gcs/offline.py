@@ -15,8 +15,8 @@ import numpy as np
 
 from gcs.control import FlockController, LawConfig, Status
 from gcs.results.metrics import RunRecord
-from gcs.scenario.model import Scenario
 from gcs.scenario.law import law_config
+from gcs.scenario.model import Scenario
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
 

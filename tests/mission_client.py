@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from gcs.link.protocol.mission import item_from_message
-from gcs.scenario.mission_files import MissionItem
+from gcs.scenario.mission_items import MissionItem
 
 REQUESTS = ("MISSION_REQUEST", "MISSION_REQUEST_INT")
 

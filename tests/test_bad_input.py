@@ -20,8 +20,8 @@ from typer.testing import CliRunner
 
 import gcs.offline
 from gcs.offline import MAX_RUN_S, default_timeout, simulate
-from gcs.scenario.model import MAX_FLIGHT_S, Scenario, VehicleSpec
 from gcs.scenario.loading import load_scenario
+from gcs.scenario.model import MAX_FLIGHT_S, Scenario, VehicleSpec
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

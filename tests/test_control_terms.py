@@ -29,8 +29,8 @@ from gcs.control.priority import (
     yield_pairs,
 )
 from gcs.frames import Origin
-from gcs.scenario.model import Scenario, VehicleSpec
 from gcs.scenario.loading import load_scenario
+from gcs.scenario.model import Scenario, VehicleSpec
 
 ROOT = Path(__file__).resolve().parent.parent
 CFG = LawConfig()

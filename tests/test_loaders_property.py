@@ -22,9 +22,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from gcs.offline import MAX_RUN_S, default_timeout
-from gcs.scenario.loading import load_priorities, load_scenario
-from gcs.scenario.law import law_config
 from gcs.scenario.errors import ScenarioError
+from gcs.scenario.law import law_config
+from gcs.scenario.loading import load_priorities, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

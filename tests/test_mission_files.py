@@ -12,17 +12,12 @@ from typer.testing import CliRunner
 
 from gcs.cli.app import app
 from gcs.frames import Origin
-from gcs.scenario.mission_files import (
-    MissionItem,
-    format_plan,
-    format_waypoints,
-    load_mission,
-    mission_route_enu,
-    parse_plan,
-    parse_waypoints,
-    save_mission,
-)
 from gcs.scenario.errors import ScenarioError
+from gcs.scenario.mission_files import load_mission, save_mission
+from gcs.scenario.mission_items import MissionItem
+from gcs.scenario.plan_format import format_plan, parse_plan
+from gcs.scenario.routes import mission_route_enu
+from gcs.scenario.waypoints_format import format_waypoints, parse_waypoints
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "missions" / "examples"
@@ -96,7 +91,7 @@ def test_round_trip_keeps_odd_values_exact() -> None:
         MissionItem(seq=4, frame=1, command=16, x=123456, y=-7890, z=-3.5),
         MissionItem(seq=5, frame=3, command=21, autocontinue=0),
     ]
-    from gcs.scenario.mission_files import MissionPlan
+    from gcs.scenario.mission_items import MissionPlan
 
     plan = MissionPlan(items=items, home=(-33.8567123, 151.2137456, 12.3), home_is_item0=True)
     wp = parse_waypoints(format_waypoints(plan), "x.waypoints")
@@ -117,7 +112,7 @@ def test_relative_vs_amsl_frames_in_route() -> None:
     x, y = 473978319, 85457269
     rel = MissionItem(seq=0, frame=3, command=16, x=x, y=y, z=10.0)
     amsl = MissionItem(seq=1, frame=0, command=16, x=x + 900, y=y, z=498.0)
-    from gcs.scenario.mission_files import MissionPlan
+    from gcs.scenario.mission_items import MissionPlan
 
     plan = MissionPlan(items=[rel, amsl], home=(47.397742, 8.545594, 488.0))
     route = mission_route_enu(plan, Origin(47.397742, 8.545594, 480.0), np.zeros(3))
@@ -280,7 +275,7 @@ def test_malformed_route_file_exits_2_through_cli(
 
 
 def test_route_refuses_terrain_frames_and_fence_refuses_exclusions(tmp_path: Path) -> None:
-    from gcs.scenario.mission_files import fence_bounds_enu
+    from gcs.scenario.routes import fence_bounds_enu
 
     doc = _plan_doc()
     doc["mission"]["items"][2]["frame"] = 10  # GLOBAL_TERRAIN_ALT: needs a terrain model

@@ -13,7 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.scenario.mission_files import (
+from gcs.scenario.errors import ScenarioError
+from gcs.scenario.mission_items import (
     FENCE_COMMANDS,
     FLOAT32_MAX,
     GLOBAL_FRAMES,
@@ -22,11 +23,9 @@ from gcs.scenario.mission_files import (
     KNOWN_FRAMES,
     MAV_CMD_NAMES,
     MissionPlan,
-    format_waypoints,
-    parse_plan,
-    parse_waypoints,
 )
-from gcs.scenario.errors import ScenarioError
+from gcs.scenario.plan_format import parse_plan
+from gcs.scenario.waypoints_format import format_waypoints, parse_waypoints
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_DOC = json.loads((ROOT / "missions" / "examples" / "survey-square.plan").read_text())

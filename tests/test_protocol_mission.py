@@ -14,7 +14,8 @@ from gcs.link.protocol.mission import (
 )
 from gcs.link.registry import Flavour
 from gcs.link.station import items_for_vehicle
-from gcs.scenario.mission_files import MissionItem, load_mission
+from gcs.scenario.mission_files import load_mission
+from gcs.scenario.mission_items import MissionItem
 from tests.linkutil import VehicleSide
 
 ROOT = Path(__file__).resolve().parent.parent

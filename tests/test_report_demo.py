@@ -15,8 +15,8 @@ from gcs.offline import simulate
 from gcs.report.build import report_run
 from gcs.results.metrics import summarize
 from gcs.results.tlog import read_tlog
-from gcs.scenario.model import Scenario
 from gcs.scenario.loading import load_scenario
+from gcs.scenario.model import Scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"

@@ -14,8 +14,8 @@ from gcs.offline import simulate
 from gcs.report.build import write_report
 from gcs.results.metrics import RunRecord, close_approaches, summarize
 from gcs.results.tlog import read_tlog, write_record_tlog
-from gcs.scenario.model import Scenario
 from gcs.scenario.loading import load_scenario
+from gcs.scenario.model import Scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN_FIGURES = (

@@ -12,10 +12,11 @@ import pytest
 from typer.testing import CliRunner
 
 from gcs.cli.app import app
-from gcs.scenario.mission_files import load_mission, mission_route_enu
-from gcs.scenario.model import scenarios_equal
-from gcs.scenario.loading import load_priorities, load_scenario, save_scenario
 from gcs.scenario.errors import ScenarioError
+from gcs.scenario.loading import load_priorities, load_scenario, save_scenario
+from gcs.scenario.mission_files import load_mission
+from gcs.scenario.model import scenarios_equal
+from gcs.scenario.routes import mission_route_enu
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
@@ -367,8 +368,8 @@ def test_law_scales_with_the_scenario_and_overrides_are_one_set(paper_copy: Path
     """A x10 arena gets x10 distances and speeds; an override set that is only valid as a
     whole (r_close above the default r_far, with r_far raised too) is accepted."""
     from gcs.control.config import LawConfig
-    from gcs.scenario.loading import load_scenario
     from gcs.scenario.law import law_config
+    from gcs.scenario.loading import load_scenario
 
     scn = paper_copy / "scenario.toml"
     edit(scn, "safe_distance_m = 0.5", "safe_distance_m = 5.0")

@@ -19,8 +19,8 @@ import numpy as np
 
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
-from gcs.scenario.model import Scenario
 from gcs.scenario.loading import load_scenario
+from gcs.scenario.model import Scenario
 from tests.sitl import ardupilot_sitl, require_ardupilot
 
 ROOT = Path(__file__).resolve().parent.parent

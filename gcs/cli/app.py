@@ -88,8 +88,8 @@ def simulate(
 
     Exit code 0 when every vehicle arrived without collision, 1 otherwise, 2 on bad input.
     """
-    from gcs.scenario.loading import load_scenario
     from gcs.scenario.errors import ScenarioError
+    from gcs.scenario.loading import load_scenario
 
     try:
         loaded = load_scenario(scenario)
@@ -137,8 +137,8 @@ def scenario_random(
     ] = False,
 ) -> None:
     """Write a random crossing scenario (scenario.toml + priorities.toml) for tests and sweeps."""
-    from gcs.scenario.model import SCENARIO_FILE
     from gcs.scenario.loading import save_scenario
+    from gcs.scenario.model import SCENARIO_FILE
     from gcs.scenario.random_crossings import random_crossing
 
     if (out / SCENARIO_FILE).exists() and not force:
@@ -175,8 +175,8 @@ def report(
 
     loaded = None
     if scenario is not None:
-        from gcs.scenario.loading import load_scenario
         from gcs.scenario.errors import ScenarioError
+        from gcs.scenario.loading import load_scenario
 
         try:
             loaded = load_scenario(scenario)
@@ -225,8 +225,8 @@ def upload(
 
     from gcs.link.signing import SigningKeyError, parse_signing_key
     from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
-    from gcs.scenario.mission_files import load_mission
     from gcs.scenario.errors import ScenarioError
+    from gcs.scenario.mission_files import load_mission
 
     if not (math.isfinite(timeout) and timeout <= 3600.0):
         raise exit_bad_input(f"--timeout must be a finite number of seconds <= 3600, got {timeout}")

@@ -131,8 +131,8 @@ def _bad(message: object) -> typer.Exit:
 
 
 def _load_scenario(path: Path) -> Any:
-    from gcs.scenario.loading import load_scenario
     from gcs.scenario.errors import ScenarioError
+    from gcs.scenario.loading import load_scenario
 
     try:
         return load_scenario(path)

@@ -58,7 +58,7 @@ from gcs.link.transport import (
     TlogSink,
     make_link,
 )
-from gcs.scenario.mission_files import MissionItem, MissionPlan
+from gcs.scenario.mission_items import MissionItem, MissionPlan
 
 
 class Clock(Protocol):

@@ -37,9 +37,9 @@ from gcs.report.html import Section, Table, fmt, render
 from gcs.results import metrics
 from gcs.results.metrics import RunRecord
 from gcs.results.tlog import TlogError, read_tlog
-from gcs.scenario.model import Scenario
-from gcs.scenario.loading import load_scenario
 from gcs.scenario.errors import ScenarioError
+from gcs.scenario.loading import load_scenario
+from gcs.scenario.model import Scenario
 
 HTML_NAME = "report.html"
 # the metrics behind the page; not "summary.json", which is the flight's own record when

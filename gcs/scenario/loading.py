@@ -357,7 +357,8 @@ def _load_ranks(model: _ScenarioModel, file: Path, text: str) -> tuple[dict[str,
 
 def _load_geofence(model: _ScenarioModel, base: Path, origin: Origin) -> Geofence | None:
     """The [geofence] box, given directly or as the bounds of a .plan file's fence."""
-    from gcs.scenario.mission_files import fence_bounds_enu, load_mission
+    from gcs.scenario.mission_files import load_mission
+    from gcs.scenario.routes import fence_bounds_enu
 
     g = model.geofence
     if g is None:
@@ -391,7 +392,8 @@ def _route(
     v: _VehicleModel, i: int, start: NDArray[np.float64], ctx: _Context
 ) -> NDArray[np.float64]:
     """A vehicle's waypoints after its start: its route file, route or single target."""
-    from gcs.scenario.mission_files import load_mission, mission_route_enu
+    from gcs.scenario.mission_files import load_mission
+    from gcs.scenario.routes import mission_route_enu
 
     if v.route_file is None:
         return np.array(v.route if v.route is not None else [v.target], dtype=float)

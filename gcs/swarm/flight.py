@@ -70,9 +70,9 @@ from gcs.link.runner import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
 from gcs.results.metrics import RunRecord
-from gcs.scenario.model import Scenario
-from gcs.scenario.loading import load_priorities
 from gcs.scenario.law import law_config
+from gcs.scenario.loading import load_priorities
+from gcs.scenario.model import Scenario
 from gcs.swarm.states import Event, FleetState, Phase
 
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control

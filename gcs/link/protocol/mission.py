@@ -21,7 +21,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.protocol.storage import FRAME_CANON, GENERIC_RULES, StorageRules, compare_stored
-from gcs.scenario.mission_files import MissionItem
+from gcs.scenario.mission_items import MissionItem
 
 DEFAULT_ITEM_TIMEOUT_S = 1.5
 DEFAULT_RETRIES = 5

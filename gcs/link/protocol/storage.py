@@ -45,7 +45,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.registry import Flavour
-from gcs.scenario.mission_files import MissionItem
+from gcs.scenario.mission_items import MissionItem
 
 #: INT and float frame variants mean the same; autopilots report either on read-back.
 FRAME_CANON = {
