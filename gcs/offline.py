@@ -15,6 +15,7 @@ import numpy as np
 
 from gcs.control import FlockController, LawConfig, Status
 from gcs.results.metrics import RunRecord
+from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import law_config
 from gcs.scenario.model import Scenario
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
@@ -99,12 +100,7 @@ def simulate(
     n_sub = max(1, round(physics_hz / control_hz))
     limit = min(MAX_RUN_S, default_timeout(scenario) if timeout_s is None else float(timeout_s))
     status = np.full(n, int(Status.ACTIVE), dtype=np.int64)
-    ts: list[float] = []
-    ps: list[np.ndarray] = []
-    vs: list[np.ndarray] = []
-    bs: list[np.ndarray] = []
-    ys: list[np.ndarray] = []
-    ypairs: list[np.ndarray] = []
+    rec = RunRecorder(n)
     k = 0
     timed_out = False
     while True:
@@ -121,48 +117,29 @@ def simulate(
         landed_now = ctrl.route.arrived & fleet.on_ground & (status == Status.ACTIVE)
         fleet.motors_on[landed_now] = False
         status[landed_now] = Status.LANDED
-        ts.append(t)
-        ps.append(fleet.p.copy())
-        vs.append(fleet.v.copy())
-        bs.append(fleet.battery.copy())
+        rec.sample(t, fleet.p, fleet.v, fleet.battery)
         if not (status == Status.ACTIVE).any():
-            ys.append(np.zeros(n, dtype=bool))
+            rec.yields(None, None)
             break
-        if t >= limit or len(ts) >= MAX_SAMPLES:
+        if t >= limit or len(rec) >= MAX_SAMPLES:
             timed_out = True
-            ys.append(np.zeros(n, dtype=bool))
+            rec.yields(None, None)
             break
         seen = fleet.p + (rng.normal(0.0, noise_m, fleet.p.shape) if noise_m > 0 else 0.0)
         cmd = ctrl.step(t, dt, seen, fleet.v.copy(), fleet.battery.copy(), status)
-        ys.append(cmd.yielding.copy())
-        if cmd.yield_pairs.size:
-            ypairs.append(np.column_stack([np.full(cmd.yield_pairs.shape[0], k), cmd.yield_pairs]))
+        rec.yields(cmd.yielding, cmd.yield_pairs)
         v_set = np.where(cmd.commanded[:, None], cmd.v_cmd, 0.0)
         fleet.set_velocity(v_set)
         for _ in range(n_sub):
             fleet.step(dt / n_sub)
         k += 1
 
-    return RunRecord(
-        scenario=scenario.name,
-        method=method,
-        sysid=np.array([s.sysid for s in specs], dtype=np.int64),
-        mission=[s.mission for s in specs],
-        priority_rank=ctrl.rank.copy(),
-        route=[s.waypoints for s in specs],
-        cruise_speed=np.array([s.cruise_speed_mps for s in specs]),
-        t=np.array(ts),
-        p=np.array(ps),
-        v=np.array(vs),
-        battery=np.array(bs),
-        yielding=np.array(ys),
-        arrival_radius_m=cfg.arrival_radius,
-        collision_distance_m=scenario.collision_distance_m,
-        safe_distance_m=scenario.safe_distance_m,
-        extra={
-            "yield_pairs": (
-                np.concatenate(ypairs) if ypairs else np.zeros((0, 3), dtype=np.int64)
-            ),  # rows (tick, i, j): drone i yielded to drone j at sample ``tick``
+    return rec.record(
+        scenario,
+        method,
+        ctrl.rank,
+        cfg.arrival_radius,
+        {
             "control_hz": control_hz,
             "physics_hz": physics_hz,
             "seed": seed,

@@ -44,19 +44,6 @@ def exit_bad_input(message: object) -> typer.Exit:
     return typer.Exit(code=2)
 
 
-def jsonable(value: Any) -> Any:
-    """Numpy scalars/arrays -> plain Python; non-finite floats -> null (strict JSON)."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if hasattr(value, "tolist"):  # numpy array or scalar
-        return jsonable(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def runs_failed(runs: dict[str, dict[str, Any]]) -> bool:
     """True when any vehicle of any run did not arrive or any run had a collision."""
     for run in runs.values():
@@ -97,6 +84,7 @@ def simulate(
         raise exit_bad_input(exc) from None
 
     from gcs.offline import simulate as run_simulation
+    from gcs.results.jsonable import jsonable
     from gcs.results.metrics import summarize
     from gcs.scenario.law import law_config
 

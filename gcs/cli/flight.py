@@ -186,7 +186,8 @@ def _finish_run(
     plots: Path | None,
 ) -> None:
     """Summaries -> summary.json, stdout (JSON or tables), optional figures, exit code."""
-    from gcs.cli.app import jsonable, runs_failed
+    from gcs.cli.app import runs_failed
+    from gcs.results.jsonable import jsonable
     from gcs.results.metrics import summarize
 
     records: dict[str, RunRecord] = {m: r.record for m, r in results.items()}

@@ -29,12 +29,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gcs.report.conflicts import potential_collisions
 from gcs.report.figures import comparison_rows, fig_comparison, plt, run_figures
 from gcs.report.html import Section, Table, fmt, render
 from gcs.results import metrics
+from gcs.results.jsonable import jsonable
 from gcs.results.metrics import RunRecord
 from gcs.results.tlog import TlogError, read_tlog
 from gcs.scenario.errors import ScenarioError
@@ -268,23 +267,10 @@ def write_report(
     html_path = out / HTML_NAME
     html_path.write_text(page, encoding="utf-8")
     (out / REPORT_SUMMARY_NAME).write_text(
-        json.dumps(_plain({"scenario": scenario, "runs": summaries}), indent=2, allow_nan=False),
+        json.dumps(jsonable({"scenario": scenario, "runs": summaries}), indent=2, allow_nan=False),
         encoding="utf-8",
     )
     return html_path
-
-
-def _plain(value: Any) -> Any:
-    """Strict-JSON form: numpy -> Python, NaN / infinity -> null (unknown)."""
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
 
 
 # ------------------------------------------------------------------------------------------

@@ -15,6 +15,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from gcs.results.jsonable import jsonable
+
 SUMMARY_NAME = "summary.json"
 
 
@@ -56,7 +58,7 @@ class RunDirectory:
         """
         if scenario_path is not None:
             summary = {**summary, "scenario_path": str(Path(scenario_path).resolve())}
-        text = json.dumps(summary, indent=2, sort_keys=False, default=_jsonable)
+        text = json.dumps(jsonable(summary), indent=2, allow_nan=False)
         fd, tmp = tempfile.mkstemp(prefix=".summary-", suffix=".json", dir=self.path)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -66,12 +68,3 @@ class RunDirectory:
             Path(tmp).unlink(missing_ok=True)
             raise
         return self.summary_path
-
-
-def _jsonable(value: Any) -> Any:
-    """numpy scalars and arrays -> plain Python for ``json.dumps``."""
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if hasattr(value, "item"):
-        return value.item()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

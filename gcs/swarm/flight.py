@@ -70,6 +70,7 @@ from gcs.link.runner import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
 from gcs.results.metrics import RunRecord
+from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import law_config
 from gcs.scenario.loading import load_priorities
 from gcs.scenario.model import Scenario
@@ -286,8 +287,7 @@ class SwarmFlight:
         self._t_start = 0.0
         self._yield_to: list[tuple[int, ...]] = [()] * self.n
         self._background: set[asyncio.Task[Any]] = set()
-        self._rec: dict[str, list[Any]] = {"t": [], "p": [], "v": [], "b": [], "y": []}
-        self._yield_pairs: list[NDArray[np.int64]] = []
+        self._rec = RunRecorder(self.n)
         self.ticks = 0
         self.late_ticks = 0
         self._tick_ms: list[float] = []
@@ -1083,20 +1083,12 @@ class SwarmFlight:
         active_any = (self.status == Status.ACTIVE).any()
         cmd = ctrl.step(t, dt, p, v, battery, self.status) if active_any else None
         # record one sample per tick (the sim records before stepping, so do we)
-        rec = self._rec
-        rec["t"].append(t)
-        rec["p"].append(p.copy())
-        rec["v"].append(v.copy())
-        rec["b"].append(battery.copy())
+        self._rec.sample(t, p, v, battery)
+        self._rec.yields(
+            None if cmd is None else cmd.yielding, None if cmd is None else cmd.yield_pairs
+        )
         if cmd is None:
-            rec["y"].append(np.zeros(self.n, dtype=bool))
             return
-        rec["y"].append(cmd.yielding.copy())
-        if cmd.yield_pairs.size:
-            k = len(rec["t"]) - 1
-            self._yield_pairs.append(
-                np.column_stack([np.full(cmd.yield_pairs.shape[0], k), cmd.yield_pairs])
-            )
         yt: list[tuple[int, ...]] = [()] * self.n
         for a, b in cmd.yield_pairs:
             yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
@@ -1394,17 +1386,6 @@ class SwarmFlight:
 
     # ------------------------------------------------------------------ result
     def _result(self) -> FlightResult:
-        rec = self._rec
-        n = self.n
-        if rec["t"]:
-            t = np.array(rec["t"])
-            p = np.array(rec["p"])
-            v = np.array(rec["v"])
-            b = np.array(rec["b"])
-            y = np.array(rec["y"])
-        else:
-            t, p, v = np.zeros(0), np.zeros((0, n, 3)), np.zeros((0, n, 3))
-            b, y = np.zeros((0, n)), np.zeros((0, n), dtype=bool)
         tick_ms = np.array(self._tick_ms)
         flight_ms = tick_ms[self._flight_tick0 : self._flight_tick0 + self._flight_ticks]
         flight = {
@@ -1422,29 +1403,13 @@ class SwarmFlight:
             ),
         }
         link_stats = {str(ln.endpoint): ln.stats.as_dict() for ln in self.links}
-        record = RunRecord(
-            scenario=self.scenario.name,
-            method=self.method,
-            sysid=np.array([s.sysid for s in self.specs], dtype=np.int64),
-            mission=[s.mission for s in self.specs],
-            priority_rank=self.controller.rank.copy(),
-            route=[s.waypoints for s in self.specs],
-            cruise_speed=np.array([s.cruise_speed_mps for s in self.specs]),
-            t=t,
-            p=p,
-            v=v,
-            battery=b,
-            yielding=y,
-            arrival_radius_m=self.law.arrival_radius,
-            collision_distance_m=self.scenario.collision_distance_m,
-            safe_distance_m=self.scenario.safe_distance_m,
-            extra={
+        record = self._rec.record(
+            self.scenario,
+            self.method,
+            self.controller.rank,
+            self.law.arrival_radius,
+            {
                 "source": "mavlink",
-                "yield_pairs": (
-                    np.concatenate(self._yield_pairs)
-                    if self._yield_pairs
-                    else np.zeros((0, 3), dtype=np.int64)
-                ),
                 "control_hz": self.options.rate_hz,
                 "ticks": self.ticks,
                 "late_ticks": self.late_ticks,
