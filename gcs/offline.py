@@ -17,7 +17,7 @@ from gcs.control import FlockController, LawConfig, Status
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import law_config
-from gcs.scenario.model import Scenario
+from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
 
@@ -37,18 +37,9 @@ class SimEvent:
     lost: bool = False
 
 
-# Absolute ceilings of one run, whatever the scenario or the caller asks: simulated seconds
-# (a validated scenario's default limit is at most 3 x 1800 s + 30 s, below this) and recorded
-# samples (each holds positions, velocities and batteries of every vehicle, so this bounds
-# memory at about MAX_SAMPLES x vehicles x 64 bytes even at a high control rate).
-MAX_RUN_S = 6_000.0
+# Recorded samples: each holds positions, velocities and batteries of every vehicle, so this
+# bounds memory at about MAX_SAMPLES x vehicles x 64 bytes even at a high control rate.
 MAX_SAMPLES = 120_000
-
-
-def default_timeout(scenario: Scenario) -> float:
-    """Generous limit: three times the slowest planned flight plus half a minute, capped at
-    ``MAX_RUN_S`` so that no scenario (a hand-built one skips the loader's checks) runs on."""
-    return min(MAX_RUN_S, 3.0 * max(v.real_time_s for v in scenario.vehicles) + 30.0)
 
 
 def simulate(
@@ -98,7 +89,7 @@ def simulate(
 
     dt = 1.0 / control_hz
     n_sub = max(1, round(physics_hz / control_hz))
-    limit = min(MAX_RUN_S, default_timeout(scenario) if timeout_s is None else float(timeout_s))
+    limit = min(MAX_RUN_S, time_budget_s(scenario) if timeout_s is None else float(timeout_s))
     status = np.full(n, int(Status.ACTIVE), dtype=np.int64)
     rec = RunRecorder(n)
     k = 0

@@ -19,9 +19,9 @@ import pytest
 from typer.testing import CliRunner
 
 import gcs.offline
-from gcs.offline import MAX_RUN_S, default_timeout, simulate
+from gcs.offline import simulate
 from gcs.scenario.loading import load_scenario
-from gcs.scenario.model import MAX_FLIGHT_S, Scenario, VehicleSpec
+from gcs.scenario.model import MAX_FLIGHT_S, MAX_RUN_S, Scenario, VehicleSpec, time_budget_s
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
@@ -281,7 +281,7 @@ def test_route_file_beyond_the_arena_names_the_route_file(paper_copy: Path) -> N
 
 def test_the_limits_keep_the_paper_scenario() -> None:
     s = load_scenario(PAPER)
-    assert len(s.vehicles) == 5 and default_timeout(s) < 120.0
+    assert len(s.vehicles) == 5 and time_budget_s(s) < 120.0
 
 
 # --- every offline run is bounded --------------------------------------------------------------
@@ -300,9 +300,9 @@ def _hand_built(cruise: float, target_x: float) -> Scenario:
 
 
 def test_default_timeout_has_an_absolute_ceiling() -> None:
-    assert default_timeout(_hand_built(1e-9, 10.0)) == MAX_RUN_S
-    assert default_timeout(_hand_built(1.0, 1e150)) == MAX_RUN_S
-    assert default_timeout(_hand_built(1.0, 10.0)) < MAX_RUN_S
+    assert time_budget_s(_hand_built(1e-9, 10.0)) == MAX_RUN_S
+    assert time_budget_s(_hand_built(1.0, 1e150)) == MAX_RUN_S
+    assert time_budget_s(_hand_built(1.0, 10.0)) < MAX_RUN_S
 
 
 def test_simulate_stops_at_the_ceilings(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -7,7 +7,8 @@ from typing import Any
 import pytest
 from rich.console import Console
 
-from gcs.report.tables import comparison_rows, print_runs
+from gcs.report.compare import comparison_rows
+from gcs.report.tables import print_runs
 
 
 def vehicle(sysid: int, dist: float, time: float | None, arrived: bool = True) -> dict[str, Any]:
@@ -36,7 +37,7 @@ def render(runs: dict[str, dict[str, Any]]) -> str:
 def test_comparison_rows_are_classic_minus_priority_matched_by_sysid() -> None:
     classic = run([vehicle(1, 4.6412, 21.5), vehicle(2, 3.5622, 14.8)])
     priority = run([vehicle(2, 3.4022, 12.9), vehicle(1, 4.4212, 17.5)])  # other order
-    rows = comparison_rows(classic, priority)
+    rows = comparison_rows(classic["vehicles"], priority["vehicles"])
     assert [r["sysid"] for r in rows] == [1, 2]
     assert rows[0]["distance_saved_m"] == pytest.approx(0.22)
     assert rows[0]["time_saved_s"] == pytest.approx(4.0)

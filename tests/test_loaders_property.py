@@ -21,10 +21,10 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from gcs.offline import MAX_RUN_S, default_timeout
 from gcs.scenario.errors import ScenarioError
 from gcs.scenario.law import law_config
 from gcs.scenario.loading import load_priorities, load_scenario
+from gcs.scenario.model import MAX_RUN_S, time_budget_s
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "missions" / "paper-scenario-1"
@@ -106,7 +106,7 @@ def assert_loads_or_one_line_error(directory: Path) -> None:
         return
     event("loaded")
     law_config(scenario)  # a loaded scenario is flyable: its law is valid ...
-    assert 0 < default_timeout(scenario) <= MAX_RUN_S  # ... and its offline run is bounded
+    assert 0 < time_budget_s(scenario) <= MAX_RUN_S  # ... and its offline run is bounded
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,9 @@ from test_report_synth import HEAD_ON, straight_run
 from gcs.report import conflicts as report_conflicts
 from gcs.report import figures as report_figures
 from gcs.report.build import close_approach_events
+from gcs.report.compare import comparison_rows
 from gcs.report.conflicts import planned_positions, potential_collisions
 from gcs.report.figures import (
-    comparison_rows,
     drone_colour,
     fig_comparison,
     nearest_neighbour_distance,

@@ -29,8 +29,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from gcs.report.compare import comparison_rows
 from gcs.report.conflicts import potential_collisions
-from gcs.report.figures import comparison_rows, fig_comparison, plt, run_figures
+from gcs.report.figures import fig_comparison, plt, run_figures
 from gcs.report.html import Section, Table, fmt, render
 from gcs.results import metrics
 from gcs.results.jsonable import jsonable

@@ -364,36 +364,6 @@ def fig_travel_bars(record: RunRecord, vehicles: Sequence[Mapping[str, Any]]) ->
     return fig
 
 
-def comparison_rows(
-    classic: Sequence[Mapping[str, Any]], priority: Sequence[Mapping[str, Any]]
-) -> list[dict[str, Any]]:
-    """Drones present in both runs, matched by sysid, with what priority saved over classic
-    (the paper's Tables 7 and 8: positive = priority shorter / faster)."""
-    by_sysid = {int(v["sysid"]): v for v in priority}
-    rows = []
-    for c in classic:
-        p = by_sysid.get(int(c["sysid"]))
-        if p is None:
-            continue
-        row = {
-            "sysid": int(c["sysid"]),
-            "mission": c.get("mission") or p.get("mission") or "",
-            "real_distance_m": c.get("real_distance_m"),
-            "classic_distance_m": c.get("travel_distance_m"),
-            "priority_distance_m": p.get("travel_distance_m"),
-            "classic_time_s": c.get("travel_time_s"),
-            "priority_time_s": p.get("travel_time_s"),
-        }
-        row["distance_saved_m"] = _diff(row["classic_distance_m"], row["priority_distance_m"])
-        row["time_saved_s"] = _diff(row["classic_time_s"], row["priority_time_s"])
-        rows.append(row)
-    return rows
-
-
-def _diff(a: float | None, b: float | None) -> float | None:
-    return None if a is None or b is None else float(a) - float(b)
-
-
 def fig_comparison(rows: Sequence[Mapping[str, Any]]) -> Figure:
     """Classic vs priority per drone: travel distance and travel time (paper figs. 25-26)."""
     sysids = [int(r["sysid"]) for r in rows]

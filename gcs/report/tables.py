@@ -16,6 +16,8 @@ from rich.console import Console, Group
 from rich.table import Table
 from rich.text import Text
 
+from gcs.report.compare import comparison_rows
+
 METHOD_TITLES = {"classic": "Classic flocking", "priority": "Priority flocking"}
 
 
@@ -28,14 +30,6 @@ def _num(value: Any, digits: int) -> str:
     except (TypeError, ValueError):
         return str(value)
     return f"{x:.{digits}f}" if math.isfinite(x) else "—"
-
-
-def _finite(value: Any) -> float | None:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
 
 
 def run_table(method: str, run: Mapping[str, Any], scenario: str | None = None) -> Table:
@@ -85,36 +79,6 @@ def run_table(method: str, run: Mapping[str, Any], scenario: str | None = None) 
     return table
 
 
-def comparison_rows(
-    classic: Mapping[str, Any], priority: Mapping[str, Any]
-) -> list[dict[str, float | int | None]]:
-    """Per drone (matched by sysid): travel distance/time of both runs and what priority saved.
-
-    Saved = classic minus priority (positive = priority was shorter / faster); None where a
-    run has no finite value (e.g. the drone did not arrive).
-    """
-    by_sysid = {v["sysid"]: v for v in priority.get("vehicles", [])}
-    rows: list[dict[str, float | int | None]] = []
-    for c in classic.get("vehicles", []):
-        p = by_sysid.get(c["sysid"])
-        if p is None:
-            continue
-        cd, pd = _finite(c.get("travel_distance_m")), _finite(p.get("travel_distance_m"))
-        ct, pt = _finite(c.get("travel_time_s")), _finite(p.get("travel_time_s"))
-        rows.append(
-            {
-                "sysid": c["sysid"],
-                "classic_distance_m": cd,
-                "priority_distance_m": pd,
-                "distance_saved_m": None if cd is None or pd is None else cd - pd,
-                "classic_time_s": ct,
-                "priority_time_s": pt,
-                "time_saved_s": None if ct is None or pt is None else ct - pt,
-            }
-        )
-    return rows
-
-
 def _total(rows: list[dict[str, Any]], key: str) -> float | None:
     values = [r[key] for r in rows]
     return None if any(v is None for v in values) else float(sum(values))
@@ -129,7 +93,7 @@ def _saved(value: float | None, digits: int) -> Text:
 
 def comparison_table(classic: Mapping[str, Any], priority: Mapping[str, Any]) -> Table:
     """Side-by-side travel distance and time, classic vs priority, with the savings and totals."""
-    rows = comparison_rows(classic, priority)
+    rows = comparison_rows(classic.get("vehicles", []), priority.get("vehicles", []))
     table = Table(
         title="Classic vs priority (saved = classic − priority)",
         title_justify="left",

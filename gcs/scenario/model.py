@@ -119,3 +119,14 @@ def scenarios_equal(a: Scenario, b: Scenario) -> bool:
         if not (np.array_equal(va.start, vb.start) and np.array_equal(va.route, vb.route)):
             return False
     return True
+
+
+# Absolute ceiling of one run in simulated seconds, whatever the scenario or the caller asks
+# (a validated scenario's budget is at most 3 x 1800 s + 30 s, below this).
+MAX_RUN_S = 6_000.0
+
+
+def time_budget_s(scenario: Scenario) -> float:
+    """Generous limit: three times the slowest planned flight plus half a minute, capped at
+    ``MAX_RUN_S`` so that no scenario (a hand-built one skips the loader's checks) runs on."""
+    return min(MAX_RUN_S, 3.0 * max(v.real_time_s for v in scenario.vehicles) + 30.0)

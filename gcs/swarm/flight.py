@@ -73,7 +73,7 @@ from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import law_config
 from gcs.scenario.loading import load_priorities
-from gcs.scenario.model import Scenario
+from gcs.scenario.model import Scenario, time_budget_s
 from gcs.swarm.states import Event, FleetState, Phase
 
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
@@ -866,7 +866,7 @@ class SwarmFlight:
     def _flight_limit(self) -> float:
         if self.options.flight_timeout_s is not None:
             return self.options.flight_timeout_s
-        return 3.0 * max(v.real_time_s for v in self.specs) + 30.0
+        return time_budget_s(self.scenario)
 
     async def _wait_flight_end(self) -> None:
         limit = self._flight_limit()
