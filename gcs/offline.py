@@ -13,10 +13,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gcs.control import FlockController, LawConfig, Status
+from gcs.control import LawConfig, Status
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
-from gcs.scenario.law import law_config
+from gcs.scenario.law import flock_controller, law_config
 from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
@@ -74,7 +74,7 @@ def simulate(
     specs = scenario.vehicles
     n = len(specs)
     rng = np.random.default_rng(seed)
-    ctrl = FlockController(method, specs, scenario.ranks, cfg)
+    ctrl = flock_controller(scenario, method, cfg)
     fleet = Fleet(
         np.array([s.start for s in specs]),
         battery_pct=np.array([s.battery_pct for s in specs]),

@@ -17,9 +17,10 @@ from numpy.typing import NDArray
 
 from gcs.control import flocking, priority, safety
 from gcs.control.config import LawConfig
+from gcs.control.fence import clamp_to_fence
 from gcs.control.neighbors import NeighborSearch, Pairs
+from gcs.control.plan import VehiclePlan
 from gcs.control.route import Nav, RouteTracker
-from gcs.scenario.model import VehicleSpec
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -66,10 +67,12 @@ class FlockController:
     def __init__(
         self,
         method: str,
-        specs: Sequence[VehicleSpec],
+        specs: Sequence[VehiclePlan],
         ranks: Mapping[str, int],
         cfg: LawConfig | None = None,
         neighbor_mode: str = "auto",
+        fence: tuple[Array, Array] | None = None,
+        fence_gain: float = 1.0,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r} (expected one of {METHODS})")
@@ -90,6 +93,9 @@ class FlockController:
             self.cfg.cutoff, self.cfg.verlet_skin, self.cfg.kdtree_threshold, neighbor_mode
         )
         self.u = np.zeros((self.n, 3))  # avoidance velocity (integrated flocking update)
+        # geofence box (lo, hi) ENU metres: no command carries a vehicle through a wall
+        self.fence = None if fence is None else (np.asarray(fence[0]), np.asarray(fence[1]))
+        self.fence_gain = float(fence_gain)
         self._prev_cmd: Array | None = None
         self._order_cache: tuple[Array, NDArray[np.intp], NDArray[np.intp]] | None = None
         self._sentinel = np.stack(
@@ -267,6 +273,8 @@ class FlockController:
         floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
         limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
         cmd = np.where(flying[:, None], limited, cmd)
+        if self.fence is not None:
+            cmd = clamp_to_fence(p_safe, cmd, self.fence[0], self.fence[1], self.fence_gain)
         cmd[~commanded] = 0.0
         self._prev_cmd = cmd.copy()
 

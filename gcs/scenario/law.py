@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.control import FlockController
 from gcs.control.config import (
     REFERENCE_CRUISE_MPS,
     REFERENCE_SAFE_DISTANCE_M,
@@ -40,4 +41,15 @@ def law_config(scenario: Scenario, limits: VehicleLimits | None = None) -> LawCo
         [v.cruise_speed_mps for v in scenario.vehicles],
         limits,
         scenario.extra.get("law"),
+    )
+
+
+def flock_controller(
+    scenario: Scenario, method: str, cfg: LawConfig, fence_gain: float = 1.0
+) -> FlockController:
+    """The controller a scenario is flown with, its geofence included, offline and live alike."""
+    fence = scenario.geofence
+    box = None if fence is None else (fence.min_xyz, fence.max_xyz)
+    return FlockController(
+        method, scenario.vehicles, scenario.ranks, cfg, fence=box, fence_gain=fence_gain
     )

@@ -39,7 +39,8 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
-from gcs.control import FlockController, LawConfig, Status, VehicleLimits
+from gcs.control import LawConfig, Status, VehicleLimits
+from gcs.control.fence import clamp_to_fence
 from gcs.frames import enu_to_ned, ned_to_enu
 from gcs.link.flavours import (
     BYTEWISE_PARAMS,
@@ -71,7 +72,7 @@ from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
-from gcs.scenario.law import law_config
+from gcs.scenario.law import flock_controller, law_config
 from gcs.scenario.loading import load_priorities
 from gcs.scenario.model import Scenario, time_budget_s
 from gcs.swarm.states import Event, FleetState, Phase
@@ -193,21 +194,6 @@ def split_global_sysid(sysid: int) -> tuple[int, int]:
     return (sysid - 1) // 255, (sysid - 1) % 255 + 1
 
 
-def clamp_to_fence(
-    p: NDArray[np.float64],
-    v_cmd: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    gain: float,
-) -> NDArray[np.float64]:
-    """Slow every velocity toward a fence wall to ``gain`` x the distance left: no setpoint
-    can carry a vehicle through the box [lo, hi]; motion away from a wall is untouched."""
-    pp = np.where(np.isfinite(p), p, 0.0)
-    upper = np.maximum(0.0, (hi - pp) * gain)
-    lower = np.minimum(0.0, (lo - pp) * gain)
-    return np.clip(v_cmd, lower, upper)
-
-
 def _say(text: str) -> None:
     """Loud operator messages go to stderr, so ``--json`` stdout stays clean."""
     print(f"gcs: {text}", file=sys.stderr, flush=True)
@@ -247,7 +233,7 @@ class SwarmFlight:
         self.specs = list(scenario.vehicles)
         self.n = len(self.specs)
         self._law_given = law is not None
-        self.controller = FlockController(method, self.specs, scenario.ranks, self.law)
+        self.controller = flock_controller(scenario, method, self.law, self.options.fence_gain)
         self.registry = VehicleRegistry(
             scenario.origin,
             capacity=max(64, self.n),
@@ -1093,7 +1079,7 @@ class SwarmFlight:
         for a, b in cmd.yield_pairs:
             yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
         self._yield_to = yt
-        v_cmd = self._clamp_to_fence(p, cmd.v_cmd)
+        v_cmd = cmd.v_cmd  # the law clamps to the geofence itself
         mask = cmd.commanded & (self.status == Status.ACTIVE)
         self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
         self.send_mask[:] = mask
@@ -1336,7 +1322,9 @@ class SwarmFlight:
         )
         self.law = capped
         ranks = self.controller.rank
-        self.controller = FlockController(self.method, self.specs, self.scenario.ranks, capped)
+        self.controller = flock_controller(
+            self.scenario, self.method, capped, self.options.fence_gain
+        )
         self.controller.rank = ranks  # as reloaded in flight, if it was
 
     # ------------------------------------------------------------------ priorities
