@@ -14,7 +14,7 @@ from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as
 from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.protocol.command import CommandStatus
-from gcs.link.registry import Flavour
+from gcs.link.protocol.modes import Flavour
 from gcs.link.station import LinkHub, NoVehicleError, SequenceError, items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup

@@ -12,7 +12,7 @@ from gcs.link.protocol.mission import (
     compare_missions,
     item_message,
 )
-from gcs.link.registry import Flavour
+from gcs.link.protocol.modes import Flavour
 from gcs.link.station import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from gcs.scenario.mission_items import MissionItem

@@ -6,8 +6,10 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link.flavours import profile
 from gcs.link.protocol.command import CommandOutcome, CommandStatus
 from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
+from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.sequences import (
     Failed,
     Finished,
@@ -16,10 +18,8 @@ from gcs.link.protocol.sequences import (
     VehicleStatus,
     WaitUntil,
     ardupilot_guided_takeoff,
-    land_sequence,
     px4_offboard_start,
 )
-from gcs.link.registry import Flavour
 
 
 def status(**kw: object) -> VehicleStatus:
@@ -124,8 +124,8 @@ def test_px4_without_setpoints_fails_instead_of_switching() -> None:
 
 
 def test_land_per_flavour() -> None:
-    (px4,) = land_sequence(Flavour.PX4)
-    (apm,) = land_sequence(Flavour.ARDUPILOT)
+    (px4,) = profile(Flavour.PX4).land()
+    (apm,) = profile(Flavour.ARDUPILOT).land()
     assert px4.params == (1.0, 4, 6)  # AUTO.LAND
     assert apm.params == (1.0, 9)  # LAND
 

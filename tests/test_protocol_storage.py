@@ -9,9 +9,10 @@ from dataclasses import replace
 
 import pytest
 
+from gcs.link.flavours import profile
 from gcs.link.protocol.mission import compare_missions
-from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored, rules_for
-from gcs.link.registry import Flavour
+from gcs.link.protocol.modes import Flavour
+from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
 from tests import mission_client as mc
 
 CASES = [(0, mc.ODD_MISSION), (1, mc.ODD_FENCE), (2, mc.ODD_RALLY)]
@@ -58,8 +59,8 @@ def test_prepare_replaces_nan_only_where_ardupilot_refuses_it() -> None:
 
 
 def test_home_and_flavour_lookup() -> None:
-    assert rules_for(Flavour.ARDUPILOT) is ARDUPILOT_RULES and ARDUPILOT_RULES.home_in_seq0
-    assert rules_for(Flavour.PX4) is PX4_RULES and not PX4_RULES.home_in_seq0
+    assert profile(Flavour.ARDUPILOT).storage is ARDUPILOT_RULES and ARDUPILOT_RULES.home_in_seq0
+    assert profile(Flavour.PX4).storage is PX4_RULES and not PX4_RULES.home_in_seq0
     sent = mc.items([row for row, _ in mc.ODD_MISSION[:2]])
     moved_home = [replace(sent[0], x=0, y=0), sent[1]]
     assert compare_missions(sent, moved_home, rules=PX4_RULES) != []

@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
-from gcs.link.registry import Flavour
+from gcs.link.protocol.modes import Flavour
 from gcs.link.station import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup

@@ -19,8 +19,8 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.clock import SimClock
+from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
-from gcs.link.registry import Flavour
 from gcs.link.station import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup

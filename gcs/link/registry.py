@@ -25,7 +25,6 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -33,16 +32,9 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
+from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
 
 VehicleKey = tuple[int, int]  # (link_id, sysid)
-
-
-class Flavour(StrEnum):
-    """Which autopilot a vehicle runs; it decides modes and command sequences."""
-
-    PX4 = "px4"
-    ARDUPILOT = "ardupilot"
-    GENERIC = "generic"
 
 
 #: MAV_TYPEs that are not vehicles: heartbeats from these are counted and ignored.
@@ -67,82 +59,6 @@ NON_VEHICLE_TYPES = frozenset(
         mavlink.MAV_TYPE_WINCH,
     }
 )
-
-PX4_MAIN_MODES = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-}
-PX4_AUTO_SUB_MODES = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-}
-ARDUCOPTER_MODES = {
-    0: "STABILIZE",
-    1: "ACRO",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    5: "LOITER",
-    6: "RTL",
-    7: "CIRCLE",
-    9: "LAND",
-    11: "DRIFT",
-    13: "SPORT",
-    14: "FLIP",
-    15: "AUTOTUNE",
-    16: "POSHOLD",
-    17: "BRAKE",
-    18: "THROW",
-    19: "AVOID_ADSB",
-    20: "GUIDED_NOGPS",
-    21: "SMART_RTL",
-    22: "FLOWHOLD",
-    23: "FOLLOW",
-    24: "ZIGZAG",
-    25: "SYSTEMID",
-    26: "AUTOROTATE",
-    27: "AUTO_RTL",
-}
-
-
-def px4_mode_parts(custom_mode: int) -> tuple[int, int]:
-    """PX4 packs (main mode, sub mode) into bits 16-23 and 24-31 of custom_mode."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-
-
-def mode_name(flavour: Flavour, base_mode: int, custom_mode: int) -> str:
-    """Human mode name: ``OFFBOARD``, ``AUTO.LOITER`` (PX4), ``GUIDED`` (ArduCopter)."""
-    if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return f"BASE({base_mode})"
-    if flavour is Flavour.PX4:
-        main, sub = px4_mode_parts(custom_mode)
-        name = PX4_MAIN_MODES.get(main, f"MAIN{main}")
-        if main == 4:
-            name += "." + PX4_AUTO_SUB_MODES.get(sub, f"SUB{sub}")
-        return name
-    if flavour is Flavour.ARDUPILOT:
-        return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
-    return f"CUSTOM({custom_mode})"
-
-
-def flavour_of(autopilot: int) -> Flavour:
-    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
-        return Flavour.PX4
-    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return Flavour.ARDUPILOT
-    return Flavour.GENERIC
 
 
 @dataclass

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.frames import Origin
+from gcs.link.flavours import profile
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
@@ -37,17 +38,14 @@ from gcs.link.protocol.mission import (
     MissionDownload,
     MissionUpload,
 )
+from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.sequences import (
     SequenceMachine,
     Step,
     VehicleStatus,
-    hold_sequence,
-    land_sequence,
-    rtl_sequence,
-    start_sequence,
 )
-from gcs.link.protocol.storage import compare_stored, rules_for
-from gcs.link.registry import Flavour, Snapshot, Vehicle, VehicleRegistry
+from gcs.link.protocol.storage import compare_stored
+from gcs.link.registry import Snapshot, Vehicle, VehicleRegistry
 from gcs.link.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import (
@@ -445,7 +443,7 @@ class LinkHub:
     ) -> UploadReport:
         """Upload, download back, compare field by field under the vehicle's storage rules
         (``gcs.link.protocol.storage``: e.g. ArduPilot's home in seq 0, its integer params)."""
-        rules = rules_for(vehicle.flavour)
+        rules = profile(vehicle.flavour).storage
         sent = [rules.prepare(it) for it in items]
         started = self.clock.now()
         try:
@@ -497,7 +495,12 @@ class LinkHub:
 
     async def run_sequence(self, vehicle: Vehicle, steps: Sequence[Step]) -> list[str]:
         """Walk a sequence; returns its log, raises ``SequenceError`` with the reason."""
-        machine = SequenceMachine(steps, vehicle.sysid, vehicle.component)
+        machine = SequenceMachine(
+            steps,
+            vehicle.sysid,
+            vehicle.component,
+            retry_refusals=profile(vehicle.flavour).retry_refusals,
+        )
 
         async def issue(request: CommandRequest) -> CommandOutcome:
             return await self.command_request(vehicle, request, check=False)
@@ -517,17 +520,17 @@ class LinkHub:
     ) -> list[str]:
         """PX4: OFFBOARD + arm (setpoints must stream already); ArduPilot: GUIDED, arm, takeoff."""
         return await self.run_sequence(
-            vehicle, start_sequence(vehicle.flavour, altitude_m, arm_wait_s)
+            vehicle, profile(vehicle.flavour).start(altitude_m, arm_wait_s)
         )
 
     async def land(self, vehicle: Vehicle) -> list[str]:
-        return await self.run_sequence(vehicle, land_sequence(vehicle.flavour))
+        return await self.run_sequence(vehicle, profile(vehicle.flavour).land())
 
     async def hold(self, vehicle: Vehicle) -> list[str]:
-        return await self.run_sequence(vehicle, hold_sequence(vehicle.flavour))
+        return await self.run_sequence(vehicle, profile(vehicle.flavour).hold())
 
     async def return_to_launch(self, vehicle: Vehicle) -> list[str]:
-        return await self.run_sequence(vehicle, rtl_sequence(vehicle.flavour))
+        return await self.run_sequence(vehicle, profile(vehicle.flavour).rtl())
 
 
 async def upload_plan(hub: LinkHub, vehicle: Vehicle, plan: MissionPlan) -> dict[str, UploadReport]:

@@ -42,31 +42,20 @@ from gcs.clock import SimClock
 from gcs.control import LawConfig, Status, VehicleLimits
 from gcs.control.fence import clamp_to_fence
 from gcs.frames import enu_to_ned, ned_to_enu
-from gcs.link.flavours import (
-    BYTEWISE_PARAMS,
-    FAILSAFE_PARAMS,
-    limit_param_names,
-    limits_from_params,
-)
+from gcs.link.flavours import AutopilotProfile, profile
 from gcs.link.protocol.command import (
     CommandOutcome,
     CommandRequest,
     CommandStatus,
 )
 from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, interval_requests
+from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.params import ParamRead, ParamWrite
 from gcs.link.protocol.sequences import (
-    CONTROL_MODE,
-    LANDING_MODES,
     SequenceMachine,
     VehicleStatus,
-    hold_sequence,
-    land_sequence,
-    resume_sequence,
-    rtl_sequence,
-    start_sequence,
 )
-from gcs.link.registry import Flavour, Snapshot, VehicleKey, VehicleRegistry
+from gcs.link.registry import Snapshot, VehicleKey, VehicleRegistry
 from gcs.link.runner import ROUTED_TYPES, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import Link
@@ -539,6 +528,9 @@ class SwarmFlight:
         assert key is not None
         return self.registry.by_key[key].flavour
 
+    def _profile(self, i: int) -> AutopilotProfile:
+        return profile(self._flavour(i))
+
     async def _bring_up_all(self) -> None:
         if self.view is not None:
             self.view.message("bringing vehicles up")
@@ -634,7 +626,9 @@ class SwarmFlight:
                     break
             return outcome
 
-        machine = SequenceMachine(steps, target_system=key[1])
+        machine = SequenceMachine(
+            steps, target_system=key[1], retry_refusals=self._profile(i).retry_refusals
+        )
         error = await walk_sequence(
             machine,
             self.clock.now,
@@ -688,18 +682,18 @@ class SwarmFlight:
     async def _read_params(self, i: int) -> None:
         """Vehicle ``i``'s airframe limits (its autopilot's own parameters), and its
         ground-station-loss failsafes set to land (the old values kept for the end)."""
-        flavour = self._flavour(i)
-        limits = limit_param_names(flavour) if self.options.read_limits else []
-        failsafe = FAILSAFE_PARAMS.get(flavour, {}) if self.options.set_failsafes else {}
+        prof = self._profile(i)
+        limits = prof.limit_param_names() if self.options.read_limits else []
+        failsafe = dict(prof.failsafe_params) if self.options.set_failsafes else {}
         if not limits and not failsafe:
             return
         link, key = self._link_of(i)
         timeout = self.options.command_timeout_wall_s
-        bytewise = flavour in BYTEWISE_PARAMS
+        bytewise = prof.bytewise_params
         read = ParamRead([*limits, *failsafe], key[1], timeout_s=timeout, bytewise=bytewise)
         await self.driver.run(link, key, read)
         sysid = self.specs[i].sysid
-        self._limits[i] = limits_from_params(flavour, read.values)
+        self._limits[i] = prof.limits_from_params(read.values)
         if read.missing:
             keeps = (
                 "; the law keeps a stock quad's limits" if set(read.missing) & set(limits) else ""
@@ -734,7 +728,7 @@ class SwarmFlight:
                     saved,
                     key[1],
                     timeout_s=self.options.command_timeout_wall_s,
-                    bytewise=self._flavour(i) in BYTEWISE_PARAMS,
+                    bytewise=self._profile(i).bytewise_params,
                 )
                 jobs.append((i, write, self.driver.run(link, key, write)))
         await asyncio.gather(*(job for _, _, job in jobs), return_exceptions=True)
@@ -780,12 +774,11 @@ class SwarmFlight:
         home = self.registry.home_enu(veh)
         self._ground_z[i] = float(home[2]) if home is not None else float(self._position(i)[2])
         self._check_altitude_frame(i)
-        flavour = self._flavour(i)
         climb = float(self.start[i, 2] - self._ground_z[i])
         self._armed_by_us.add(i)
         veh = self.registry.vehicles[self.rows[i]]
         for attempt in range(1 + START_REPEATS):
-            await self._start(i, flavour, climb)
+            await self._start(i, climb)
             # from here the tick loop places the vehicle on its start point (READY)
             self._climb_since[i] = self.clock.now()
             self.state.fire(i, Event.ARMED)
@@ -800,28 +793,28 @@ class SwarmFlight:
                 "disarms one that does not take off in time); starting it again"
             )
 
-    async def _start(self, i: int, flavour: Flavour, climb: float) -> None:
-        """The autopilot's start sequence: armed, in our mode, climbing (ArduPilot)."""
-        steps = start_sequence(flavour, climb, self.options.arm_wait_s)
-        if flavour is Flavour.PX4:
-            # setpoints stream (zero velocity) before OFFBOARD; the loop then does the climb
+    async def _start(self, i: int, climb: float) -> None:
+        """The autopilot's start sequence: armed, in our mode (and climbing, where the
+        autopilot takes off by itself)."""
+        prof = self._profile(i)
+        try:
+            steps = prof.start(climb, self.options.arm_wait_s)
+        except ValueError as exc:
+            raise FlightError(f"vehicle {self.specs[i].sysid}: {exc}") from None
+        if prof.stream_before_control:
+            # setpoints stream (zero velocity) before the mode switch; the loop then climbs
             self._hold_start[i] = True
             self._stream_since[i] = self.clock.now()
             try:
                 await self._run_sequence(i, steps)
             finally:
                 self._hold_start[i] = False
-        elif flavour is Flavour.ARDUPILOT:
-            p = self._position(i)
-            if self.start[i, 2] - p[2] > self.settle_tolerance_m:
-                await self._run_sequence(i, steps)
-            else:  # already airborne at the start height: GUIDED and armed is enough
-                await self._run_sequence(i, steps[:2])
+        elif prof.takeoff_by_command and self.start[i, 2] - self._position(i)[2] <= (
+            self.settle_tolerance_m
+        ):
+            await self._run_sequence(i, steps[:2])  # already at the start height: mode, arm
         else:
-            raise FlightError(
-                f"vehicle {self.specs[i].sysid}: autopilot is neither PX4 nor ArduPilot; "
-                "no start sequence known"
-            )
+            await self._run_sequence(i, steps)
 
     def _position(self, i: int) -> NDArray[np.float64]:
         """Latest shared-frame position (as the last tick saw it, else from the registry)."""
@@ -962,12 +955,12 @@ class SwarmFlight:
             self._note(f"vehicle {sysid} came back; it was out of the flight, so it lands")
             await self._land(i)
             return
-        flavour = self._flavour(i)
+        prof = self._profile(i)
         self._hold_start[i] = True  # zero-velocity stream while the mode is set
         try:
-            if flavour is Flavour.PX4:
+            if prof.stream_before_control:
                 await self.clock.sleep(1.0)  # PX4 takes OFFBOARD only after a stream
-            ok = await self._mode_sequence(i, "RE-ACQUIRE", resume_sequence(flavour))
+            ok = await self._mode_sequence(i, "RE-ACQUIRE", prof.resume())
         finally:
             self._hold_start[i] = False
         if ok and self.phase[i] is Phase.REACQUIRING:
@@ -1149,13 +1142,13 @@ class SwarmFlight:
             return False
 
     async def _hold(self, i: int) -> bool:
-        return await self._mode_sequence(i, "HOLD", hold_sequence(self._flavour(i)))
+        return await self._mode_sequence(i, "HOLD", self._profile(i).hold())
 
     async def _land(self, i: int) -> bool:
-        return await self._mode_sequence(i, "LAND", land_sequence(self._flavour(i)))
+        return await self._mode_sequence(i, "LAND", self._profile(i).land())
 
     async def _rtl(self, i: int) -> bool:
-        return await self._mode_sequence(i, "RTL", rtl_sequence(self._flavour(i)))
+        return await self._mode_sequence(i, "RTL", self._profile(i).rtl())
 
     # ------------------------------------------------------------------ stop
     async def _finish(self) -> None:
@@ -1229,7 +1222,7 @@ class SwarmFlight:
         flown again. Modes are debounced by the registry, so one odd packet changes nothing."""
         for i in self.state.where(Phase.FLYING, Phase.UNCOMMANDED):
             veh = self.registry.vehicles[self.rows[i]]
-            ours = CONTROL_MODE.get(veh.flavour)
+            ours = profile(veh.flavour).control_mode
             if ours is None or not veh.mode:
                 continue
             sysid = self.specs[i].sysid
@@ -1249,7 +1242,9 @@ class SwarmFlight:
         """An uncommanded vehicle already landing or returning on its own is left to it."""
         key = self.keys[i]
         veh = self.registry.by_key.get(key) if key is not None else None
-        return self.phase[i] is Phase.UNCOMMANDED and veh is not None and veh.mode in LANDING_MODES
+        if self.phase[i] is not Phase.UNCOMMANDED or veh is None:
+            return False
+        return profile(veh.flavour).landing_by_itself(veh.mode)
 
     def _mark_touchdowns(self, armed: NDArray[np.bool_]) -> None:
         """A landing vehicle is LANDED once its autopilot disarmed it (landed and idle)."""

@@ -14,18 +14,8 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.protocol.command import CommandOutcome, CommandRequest, CommandStatus
-from gcs.link.registry import Flavour
+from gcs.link.protocol.modes import ROLE_MODES, Flavour, mode_params
 
-CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-PX4_MAIN_AUTO = 4
-PX4_MAIN_OFFBOARD = 6
-PX4_SUB_LOITER = 3
-PX4_SUB_RTL = 5
-PX4_SUB_LAND = 6
-APM_GUIDED = 4
-APM_LOITER = 5
-APM_RTL = 6
-APM_LAND = 9
 #: Results that mean "not now" rather than "never": worth retrying during boot.
 RETRYABLE_REFUSALS = frozenset({mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED})
 
@@ -92,6 +82,8 @@ class SequenceMachine:
     steps: Sequence[Step]
     target_system: int
     target_component: int = 0
+    #: refusals that mean "not now" for this autopilot (the profile's ``retry_refusals``)
+    retry_refusals: frozenset[int] = RETRYABLE_REFUSALS
     index: int = 0
     log: list[str] = field(default_factory=list)
     _step_started: float | None = None
@@ -148,7 +140,9 @@ class SequenceMachine:
         if outcome.ok:
             self._advance(now, f"{step.name}: {outcome.describe()}")
             return
-        retryable = outcome.status is CommandStatus.REFUSED and outcome.result in RETRYABLE_REFUSALS
+        retryable = (
+            outcome.status is CommandStatus.REFUSED and outcome.result in self.retry_refusals
+        )
         if retryable and now - self._step_started < step.retry_refused_for_s:
             self.log.append(f"{step.name}: {outcome.describe()}; retrying")
             self._retry_at = now + step.retry_interval_s
@@ -160,25 +154,12 @@ class SequenceMachine:
 
 
 def set_mode_step(flavour: Flavour, mode: str, retry_refused_for_s: float = 0.0) -> CommandStep:
-    """MAV_CMD_DO_SET_MODE for a named mode (OFFBOARD, GUIDED, LAND, HOLD, RTL)."""
-    table: dict[tuple[Flavour, str], tuple[float, ...]] = {
-        (Flavour.PX4, "OFFBOARD"): (CUSTOM, PX4_MAIN_OFFBOARD, 0),
-        (Flavour.PX4, "HOLD"): (CUSTOM, PX4_MAIN_AUTO, PX4_SUB_LOITER),
-        (Flavour.PX4, "LAND"): (CUSTOM, PX4_MAIN_AUTO, PX4_SUB_LAND),
-        (Flavour.PX4, "RTL"): (CUSTOM, PX4_MAIN_AUTO, PX4_SUB_RTL),
-        (Flavour.ARDUPILOT, "GUIDED"): (CUSTOM, APM_GUIDED),
-        (Flavour.ARDUPILOT, "HOLD"): (CUSTOM, APM_LOITER),
-        (Flavour.ARDUPILOT, "LAND"): (CUSTOM, APM_LAND),
-        (Flavour.ARDUPILOT, "RTL"): (CUSTOM, APM_RTL),
-    }
-    try:
-        params = table[(flavour, mode)]
-    except KeyError:
-        raise ValueError(f"no {mode} mode known for a {flavour} vehicle") from None
+    """MAV_CMD_DO_SET_MODE for a mode named by role (CONTROL, HOLD, LAND, RTL) or as the
+    autopilot names it (OFFBOARD, GUIDED, AUTO.LOITER, ...)."""
     return CommandStep(
         f"set mode {mode}",
         mavlink.MAV_CMD_DO_SET_MODE,
-        params,
+        mode_params(flavour, mode),
         retry_refused_for_s=retry_refused_for_s,
     )
 
@@ -209,7 +190,7 @@ def px4_offboard_start(
             lambda s: s.setpoint_stream_s >= min_stream_s,
             timeout_s,
         ),
-        set_mode_step(Flavour.PX4, "OFFBOARD", retry_refused_for_s=arm_wait_s),
+        set_mode_step(Flavour.PX4, "CONTROL", retry_refused_for_s=arm_wait_s),
         arm_step(arm_wait_s),
         WaitStep("armed in OFFBOARD", lambda s: s.armed and s.mode == "OFFBOARD", timeout_s),
     ]
@@ -221,7 +202,7 @@ def ardupilot_guided_takeoff(
     """ArduCopter: GUIDED, arm (retried through the EKF wait after boot), NAV_TAKEOFF, climb."""
     reached = max(0.9 * altitude_m, altitude_m - 0.5)
     return [
-        set_mode_step(Flavour.ARDUPILOT, "GUIDED", retry_refused_for_s=arm_wait_s),
+        set_mode_step(Flavour.ARDUPILOT, "CONTROL", retry_refused_for_s=arm_wait_s),
         arm_step(arm_wait_s),
         CommandStep(
             "takeoff",
@@ -238,44 +219,13 @@ def ardupilot_guided_takeoff(
     ]
 
 
-def start_sequence(flavour: Flavour, altitude_m: float, arm_wait_s: float = 60.0) -> list[Step]:
-    """What makes a vehicle fly under GCS velocity control, per flavour."""
-    if flavour is Flavour.PX4:
-        return px4_offboard_start(arm_wait_s=arm_wait_s)
-    if flavour is Flavour.ARDUPILOT:
-        return ardupilot_guided_takeoff(altitude_m, arm_wait_s=arm_wait_s)
-    raise ValueError(f"no start sequence for a {flavour} vehicle")
-
-
-#: The mode a vehicle flies in under GCS velocity control, per autopilot.
-CONTROL_MODE = {Flavour.PX4: "OFFBOARD", Flavour.ARDUPILOT: "GUIDED"}
-#: Modes in which a vehicle is landing or returning on its own (its failsafe, or a pilot).
-LANDING_MODES = frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.PRECLAND", "LAND", "RTL", "SMART_RTL"})
-
-
 def resume_sequence(flavour: Flavour, timeout_s: float = 10.0) -> list[Step]:
     """Take an armed, airborne vehicle back under velocity control (after a link loss).
     PX4 accepts OFFBOARD only while setpoints stream: the caller streams first."""
-    mode = CONTROL_MODE.get(flavour)
+    mode = ROLE_MODES.get(flavour, {}).get("CONTROL")
     if mode is None:
         raise ValueError(f"no control mode known for a {flavour} vehicle")
     return [
-        set_mode_step(flavour, mode, retry_refused_for_s=3.0),
+        set_mode_step(flavour, "CONTROL", retry_refused_for_s=3.0),
         WaitStep(f"in {mode}", lambda s: s.mode == mode, timeout_s),
     ]
-
-
-def land_sequence(flavour: Flavour) -> list[Step]:
-    if flavour is Flavour.GENERIC:
-        return [CommandStep("land", mavlink.MAV_CMD_NAV_LAND)]
-    return [set_mode_step(flavour, "LAND")]
-
-
-def hold_sequence(flavour: Flavour) -> list[Step]:
-    return [set_mode_step(flavour, "HOLD")]
-
-
-def rtl_sequence(flavour: Flavour) -> list[Step]:
-    if flavour is Flavour.GENERIC:
-        return [CommandStep("return to launch", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
-    return [set_mode_step(flavour, "RTL")]

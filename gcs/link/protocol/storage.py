@@ -44,7 +44,6 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.registry import Flavour
 from gcs.scenario.mission_items import MissionItem
 
 #: INT and float frame variants mean the same; autopilots report either on read-back.
@@ -242,15 +241,6 @@ ARDUPILOT_RULES = StorageRules(
     "ardupilot", prepare=_ardupilot_prepare, stored=_ardupilot_stored, home_in_seq0=True
 )
 GENERIC_RULES = StorageRules("generic", prepare=_identity, stored=_px4_stored)
-
-
-def rules_for(flavour: Flavour) -> StorageRules:
-    """The storage rules of a vehicle's autopilot (PX4's, i.e. "kept as sent", by default)."""
-    if flavour is Flavour.ARDUPILOT:
-        return ARDUPILOT_RULES
-    if flavour is Flavour.PX4:
-        return PX4_RULES
-    return GENERIC_RULES
 
 
 def _same_float(a: float, b: float) -> bool:
