@@ -30,12 +30,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from gcs.clock import SimClock
-from gcs.demo import close_links
-from gcs.link.transport import open_link
 from gcs.scenario.loading import save_scenario
 from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
-from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight
+from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight, flight_station
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
 
@@ -86,26 +84,25 @@ def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
 
 
 async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> dict:
-    clock = SimClock(1.0)
-    links = [await open_link(f"udpin:127.0.0.1:{p}", k) for k, p in enumerate(ports)]
+    options = FlightOptions(
+        rate_hz=20.0,
+        flight_timeout_s=duration_s,
+        discovery_timeout_s=60.0,
+        bringup_timeout_s=240.0,
+        on_stop="land",
+        # the figures are about the loop, not about starting on the centimetre
+        settle_tolerance_m=0.2,
+        settle_speed_mps=0.2,
+        command_timeout_wall_s=1.5,  # hundreds of bring-ups share two cores with emulators
+    )
+    station = flight_station(scenario, SimClock(1.0), options)
     try:
-        options = FlightOptions(
-            rate_hz=20.0,
-            flight_timeout_s=duration_s,
-            discovery_timeout_s=60.0,
-            bringup_timeout_s=240.0,
-            on_stop="land",
-            # the figures are about the loop, not about starting on the centimetre
-            settle_tolerance_m=0.2,
-            settle_speed_mps=0.2,
-            command_timeout_wall_s=1.5,  # hundreds of bring-ups share two cores with emulators
-        )
-        flight = SwarmFlight(
-            scenario, "priority", links, clock, options=options, say=lambda _text: None
-        )
+        for p in ports:
+            await station.add_link(f"udpin:127.0.0.1:{p}")
+        flight = SwarmFlight(scenario, "priority", station, options=options, say=lambda _text: None)
         result = await flight.run()
     finally:
-        await close_links(links)
+        await station.close()
     return result.record.extra["flight_phase"]
 
 

@@ -13,18 +13,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
-from collections.abc import Callable, Coroutine, Sequence
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
 
 from gcs.clock import SimClock
-from gcs.link.transport import Link, open_link
 from gcs.results.run_directory import RunDirectory
 from gcs.results.tlog import TlogWriter
 from gcs.scenario.model import Scenario
-from gcs.swarm.flight import FlightOptions, FlightResult, SwarmFlight
+from gcs.swarm.flight import FlightOptions, FlightResult, SwarmFlight, flight_station
 from gcs.virtual_time import new_virtual_time_loop
 from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
@@ -117,26 +116,6 @@ def run_on_virtual_time(main: Coroutine[Any, Any, T]) -> T:
         return runner.run(main)
 
 
-async def open_links(
-    urls: Sequence[str], tlog: TlogWriter | None, signing_key: bytes | None
-) -> list[Link]:
-    """Open one GCS link per connection string (closing the opened ones if one fails)."""
-    links: list[Link] = []
-    try:
-        for k, url in enumerate(urls):
-            links.append(await open_link(url, k, tlog=tlog, signing_key=signing_key))
-    except BaseException:
-        await close_links(links)
-        raise
-    return links
-
-
-async def close_links(links: Sequence[Link]) -> None:
-    for ln in links:
-        with contextlib.suppress(Exception):
-            await ln.close()
-
-
 async def fly_demo_method(
     scenario: Scenario,
     method: str,
@@ -167,22 +146,22 @@ async def fly_demo_method(
         ref=(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m),
     )
     tlog = TlogWriter(run_dir.tlog_path(method))
-    links: list[Link] = []
     side: asyncio.Task[Any] | None = None
+    station = flight_station(
+        scenario,
+        clock,
+        options.flight,
+        tlog=tlog,
+        signing_key=options.signing_key,
+        # command timeouts in the loop's own wall seconds: on a VirtualTimeLoop a retry then
+        # never depends on how much CPU the process got
+        wall_clock=asyncio.get_running_loop().time,
+    )
     try:
-        links = await open_links(urls, tlog, options.signing_key)
+        for url in urls:
+            await station.add_link(url)
         await emulator.start()
-        flight = SwarmFlight(
-            scenario,
-            method,
-            links,
-            clock,
-            options=options.flight,
-            view=view,
-            # command timeouts in the loop's own wall seconds: on a VirtualTimeLoop a retry
-            # then never depends on how much CPU the process got
-            wall_clock=asyncio.get_running_loop().time,
-        )
+        flight = SwarmFlight(scenario, method, station, options=options.flight, view=view)
         if on_emulator is not None:
             maybe = on_emulator(emulator, flight)
             if asyncio.iscoroutine(maybe):
@@ -197,6 +176,6 @@ async def fly_demo_method(
             side.cancel()
             with contextlib.suppress(BaseException):
                 await side
-        await close_links(links)
+        await station.close()
         await emulator.stop()
         tlog.close()

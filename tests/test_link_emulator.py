@@ -13,9 +13,10 @@ from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as
 
 from gcs.clock import SimClock
 from gcs.frames import Origin
+from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.protocol.modes import Flavour
-from gcs.link.station import LinkHub, NoVehicleError, SequenceError, items_for_vehicle
+from gcs.link.station import GroundStation, NoVehicleError, SequenceError
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
@@ -42,7 +43,7 @@ def truth_enu(emu: Emulator, sysid: int) -> np.ndarray:
     return ORIGIN.to_enu(st.lat_deg, st.lon_deg, st.alt_m)
 
 
-async def _positions_settle(hub: LinkHub, emu: Emulator, tol: float) -> np.ndarray:
+async def _positions_settle(hub: GroundStation, emu: Emulator, tol: float) -> np.ndarray:
     """Shared-frame positions once they track the emulator's truth (or the last try)."""
     err = np.inf
     for _ in range(100):
@@ -63,7 +64,7 @@ def test_one_link_per_vehicle_discovery_and_shared_frame_positions() -> None:
         emu = Emulator(
             setups(n), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE, boot_time_s=1
         )
-        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             for i in range(n):
                 await hub.add_link(f"udpin:{LOOPBACK}:{base + i}")
             found = await hub.wait_for_vehicles(n, timeout_s=20, with_position=True)
@@ -96,7 +97,7 @@ def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> N
             ref=ORIGIN_TUPLE,
             boot_time_s=0.5,
         )
-        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             link = await hub.add_link(f"udpin:{LOOPBACK}:{port}")
             found = await hub.wait_for_vehicles(n, timeout_s=20, with_position=True)
             assert sorted(v.sysid for v in found) == list(range(1, n + 1))
@@ -133,7 +134,7 @@ def test_ardupilot_streams_only_after_interval_requests_then_guided_takeoff() ->
             ref=ORIGIN_TUPLE,
             boot_time_s=12.0,  # arming refused until then, as on a real ArduCopter
         )
-        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             for i in range(2):
                 await hub.add_link(f"tcp:{LOOPBACK}:{base + 10 * i}")
             found = await hub.wait_for_vehicles(2, timeout_s=20)
@@ -162,7 +163,7 @@ def test_px4_offboard_needs_the_setpoint_stream_then_flies_on_velocity() -> None
         emu = Emulator(
             setups(1), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE, boot_time_s=1
         )
-        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             await hub.add_link(f"udpin:{LOOPBACK}:{base}")
             (v,) = await hub.wait_for_vehicles(1, timeout_s=20, with_position=True)
             with pytest.raises(SequenceError, match="setpoint stream"):
@@ -211,20 +212,20 @@ def test_signing_with_the_emulator_right_key_works_unsigned_and_wrong_key_do_not
         url = f"udpin:{LOOPBACK}:{base}"
         async with emu:
             # wrong key: every vehicle packet fails the signature check, nobody is discovered
-            async with LinkHub(ORIGIN, clock=clock, signing_key=bytes(32)) as hub:
+            async with GroundStation(ORIGIN, clock=clock, signing_key=bytes(32)) as hub:
                 link = await hub.add_link(url)
                 with pytest.raises(NoVehicleError):
                     await hub.wait_for_vehicles(1, timeout_s=1.0)
                 assert link.stats.bad_signature > 0 and link.stats.rx_packets == 0
             # no key: telemetry is readable, but the vehicle ignores our unsigned command
-            async with LinkHub(ORIGIN, clock=clock) as hub:
+            async with GroundStation(ORIGIN, clock=clock) as hub:
                 await hub.add_link(url)
                 (v,) = await hub.wait_for_vehicles(1, timeout_s=10)
                 out = await hub.command(v, ARM, 1, timeout_s=0.5, retries=1, check=False)
                 assert out.status is CommandStatus.TIMED_OUT
                 assert not emu.state(1).armed
             # the right key: the same command is accepted
-            async with LinkHub(ORIGIN, clock=clock, signing_key=key) as hub:
+            async with GroundStation(ORIGIN, clock=clock, signing_key=key) as hub:
                 link = await hub.add_link(url)
                 (v,) = await hub.wait_for_vehicles(1, timeout_s=10)
                 out = await hub.command(v, ARM, 1)
@@ -250,7 +251,7 @@ def test_two_links_with_the_same_sysids_are_separate_vehicles_and_silence_marks_
             )
             for port in ports
         ]
-        async with emus[0], emus[1], LinkHub(ORIGIN, clock=clock) as hub:
+        async with emus[0], emus[1], GroundStation(ORIGIN, clock=clock) as hub:
             for port in ports:
                 await hub.add_link(f"udpin:{LOOPBACK}:{port}")
             found = await hub.wait_for_vehicles(6, timeout_s=20)
@@ -289,7 +290,7 @@ def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -
             faults=faults,
         )
         url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
-        async with emu, LinkHub(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             await hub.add_link(url)
             (v,) = await hub.wait_for_vehicles(1, timeout_s=20)
             items = items_for_vehicle(plan, v.flavour)

@@ -1,4 +1,4 @@
-"""LinkHub on a real loopback socket: one tick of setpoints for many vehicles behind one link,
+"""GroundStation on a real loopback socket: one tick of setpoints for many vehicles behind one link,
 and the GCS heartbeat on every link."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK
-from gcs.link.station import LinkHub
+from gcs.link.station import GroundStation
 from tests.linkutil import VehicleSide, heartbeat
 from tests.netutil import LOOPBACK, free_udp_port, udp_socket_on_loopback
 
@@ -36,7 +36,7 @@ def test_one_tick_sends_one_velocity_setpoint_per_vehicle_in_ned() -> None:
         port = free_udp_port()
         router = udp_socket_on_loopback()  # many sysids, one address
         router.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        async with LinkHub(Origin(47.4, 8.5, 488.0), clock=SimClock(1.0)) as hub:
+        async with GroundStation(Origin(47.4, 8.5, 488.0), clock=SimClock(1.0)) as hub:
             await hub.add_link(f"udpin:{LOOPBACK}:{port}")
             for sysid in range(1, n + 1):
                 router.sendto(VehicleSide(sysid=sysid).pack(heartbeat()), (LOOPBACK, port))
@@ -63,7 +63,7 @@ def test_one_tick_sends_one_velocity_setpoint_per_vehicle_in_ned() -> None:
 def test_gcs_heartbeat_goes_out_on_every_link_at_1_hz_clock_time() -> None:
     async def run() -> list[list]:
         socks = []
-        async with LinkHub(clock=SimClock(10.0)) as hub:
+        async with GroundStation(clock=SimClock(10.0)) as hub:
             for _ in range(2):
                 s = udp_socket_on_loopback()
                 socks.append(s)
@@ -94,7 +94,7 @@ def test_telemetry_request_falls_back_to_request_data_stream_when_intervals_are_
         streams: set[int] = set()
         refused: list[int] = []
         loop = asyncio.get_running_loop()
-        async with LinkHub(clock=SimClock(1.0)) as hub:
+        async with GroundStation(clock=SimClock(1.0)) as hub:
             port = free_udp_port()
             await hub.add_link(f"udpin:{LOOPBACK}:{port}")
             vehicle.sendto(

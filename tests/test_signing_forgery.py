@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.signing import timestamp_now
-from gcs.link.station import LinkHub
+from gcs.link.station import GroundStation
 from sim_vehicle_stub import Emulator, VehicleSetup
 from tests.emulator_client import command, connect, recv
 from tests.netutil import LOOPBACK, free_udp_port
@@ -189,7 +189,7 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
         )
         attacker = attacker_socket()
         try:
-            async with emu, LinkHub(Origin(*HOME), clock=clock, signing_key=KEY) as hub:
+            async with emu, GroundStation(Origin(*HOME), clock=clock, signing_key=KEY) as hub:
                 link = await hub.add_link(f"udpin:{LOOPBACK}:{gcs_port}")
                 beats: list[float] = []
                 dispatch = link.on_message

@@ -19,7 +19,7 @@ from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
-from gcs.link.station import CommandError, LinkHub
+from gcs.link.station import CommandError, GroundStation
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 from tests.sitl import ardupilot_sitl
@@ -72,7 +72,7 @@ def test_cli_gives_the_emulated_ardupilot_a_key_then_only_signed_commands_work()
             assert "vehicle 1" in out and "now signs with key" in out
             assert KEY.hex() not in out  # the key itself is never printed
             # signed with the key: obeyed, and what the vehicle sends passes our check
-            async with LinkHub(Origin(*HOME), signing_key=KEY) as hub:
+            async with GroundStation(Origin(*HOME), signing_key=KEY) as hub:
                 link = await hub.add_link(url)
                 (veh,) = await hub.wait_for_vehicles(1, timeout_s=10)
                 assert (await hub.command(veh, SET_MODE, CUSTOM, LOITER)).ok
@@ -80,7 +80,7 @@ def test_cli_gives_the_emulated_ardupilot_a_key_then_only_signed_commands_work()
                 assert link.verifier is not None and link.verifier.peers[1].good > 0
                 assert link.stats.bad_signature == 0
             # unsigned: ignored, and the error says why
-            async with LinkHub(Origin(*HOME)) as hub:
+            async with GroundStation(Origin(*HOME)) as hub:
                 await hub.add_link(url)
                 (veh,) = await hub.wait_for_vehicles(1, timeout_s=10)
                 with pytest.raises(CommandError, match="vehicle 1 signs its packets"):
@@ -94,7 +94,7 @@ def test_an_armed_vehicle_is_refused_by_the_gcs_and_by_the_emulated_ardupilot() 
     async def run() -> None:
         base = free_port_block(1, "tcp")
         emu = ardupilot_emulator(base)
-        async with emu, LinkHub(Origin(*HOME)) as hub:
+        async with emu, GroundStation(Origin(*HOME)) as hub:
             link = await hub.add_link(f"tcp:{LOOPBACK}:{base}")
             (veh,) = await hub.wait_for_vehicles(1, timeout_s=10)
             await hub.command(veh, ARM, 1)
@@ -131,7 +131,7 @@ def test_cli_rejects_bad_input_with_exit_2() -> None:
 # --- real ArduCopter SITL ---------------------------------------------------------------------
 
 
-async def _param(hub: LinkHub, veh: Any, name: str, timeout_s: float = 5.0) -> Any | None:
+async def _param(hub: GroundStation, veh: Any, name: str, timeout_s: float = 5.0) -> Any | None:
     """PARAM_REQUEST_READ by name; the PARAM_VALUE that answers it (None if none came)."""
     link = hub.link_of(veh)
     got: list[Any] = []
@@ -160,7 +160,9 @@ async def _param(hub: LinkHub, veh: Any, name: str, timeout_s: float = 5.0) -> A
         link.on_message = dispatch
 
 
-async def _mode_change_seen(hub: LinkHub, veh: Any, mode: int, timeout_s: float = 5.0) -> bool:
+async def _mode_change_seen(
+    hub: GroundStation, veh: Any, mode: int, timeout_s: float = 5.0
+) -> bool:
     """Command ``mode``; whether it is ACKed and a HEARTBEAT of ``veh`` then reports it. Raw
     heartbeats, watched from before the command: a disarmed SITL leaves ALT_HOLD again within
     half a second (its immediate heartbeat shows the change), faster than the registry, which
@@ -198,7 +200,7 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
 
         async def run() -> None:
             # provision over SERIAL0 (ArduPilot's trusted port), from Python
-            async with LinkHub(Origin(*HOME)) as hub:
+            async with GroundStation(Origin(*HOME)) as hub:
                 link = await hub.add_link(serial0)
                 (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=60)
                 report = await setup_signing(hub, veh, KEY, timeout_s=15)
@@ -207,7 +209,7 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                 assert link.verifier.peers[1].bad_signature == 0
             # signed on SERIAL1: a parameter read and a mode change are obeyed, and SITL's
             # signed telemetry passes our signature check
-            async with LinkHub(Origin(*HOME), signing_key=KEY) as hub:
+            async with GroundStation(Origin(*HOME), signing_key=KEY) as hub:
                 link = await hub.add_link(serial1)
                 (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=30)
                 value = await _param(hub, veh, "MAV_SYSID")
@@ -236,7 +238,7 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                 assert v is not None and v.peers[1].good >= 3  # heartbeats, PARAM_VALUE, ACKs
                 assert v.peers[1].bad_signature == 0 and link.stats.unsigned_rejected == 0
             # unsigned on SERIAL1: refused (no ACK, no PARAM_VALUE), and the error says why
-            async with LinkHub(Origin(*HOME)) as hub:
+            async with GroundStation(Origin(*HOME)) as hub:
                 link = await hub.add_link(serial1)
                 (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=30)
                 out = await hub.command(

@@ -1,5 +1,5 @@
 """The signing timestamp is persisted by the link while it sends, so a flight (``SwarmFlight``,
-used by fly/demo) keeps it as well as ``LinkHub`` (upload) does, even if the process is killed
+used by fly/demo) keeps it as well as ``GroundStation`` (upload) does, even if the process is killed
 before it closes its links; one state file per key and link id."""
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ import gcs.link.transport as transport
 from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.signing import timestamp_now
-from gcs.link.station import LinkHub
+from gcs.link.station import GroundStation
 from gcs.link.transport import open_link
 from sim_vehicle_stub import Emulator, VehicleSetup
 from tests.linkutil import heartbeat
@@ -105,7 +105,7 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
         fuzzer.setblocking(False)
         positions: dict[int, int] = {1: 0, 2: 0}
         try:
-            async with emu, LinkHub(Origin(*HOME), clock=clock, signing_key=key) as hub:
+            async with emu, GroundStation(Origin(*HOME), clock=clock, signing_key=key) as hub:
                 links = [await hub.add_link(f"udpin:{LOOPBACK}:{base + i}") for i in range(2)]
                 for ln in links:
                     dispatch = ln.on_message

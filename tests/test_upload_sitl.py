@@ -19,9 +19,9 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.clock import SimClock
+from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
-from gcs.link.station import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests import mission_client as mc

@@ -225,16 +225,11 @@ def upload(
     except (ScenarioError, ConnectionStringError, SigningKeyError) as exc:
         raise exit_bad_input(exc) from None
 
-    from gcs.link.station import (
-        CommandError,
-        LinkHub,
-        MissionError,
-        NoVehicleError,
-        upload_plan,
-    )
+    from gcs.link.mission_upload import upload_plan
+    from gcs.link.station import CommandError, GroundStation, MissionError, NoVehicleError
 
     async def run() -> int:
-        async with LinkHub(signing_key=key) as hub:
+        async with GroundStation(signing_key=key) as hub:
             await hub.add_link(connect)
             found = await hub.wait_for_vehicles(
                 1, sysids=None if sysid is None else [sysid], timeout_s=timeout

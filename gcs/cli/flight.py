@@ -330,7 +330,13 @@ def register_flight_commands(app: typer.Typer) -> None:
         from gcs.clock import SimClock
         from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
         from gcs.results.tlog import TlogWriter
-        from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight, VehicleMissingError
+        from gcs.swarm.flight import (
+            FlightError,
+            FlightOptions,
+            SwarmFlight,
+            VehicleMissingError,
+            flight_station,
+        )
 
         loaded = _load_scenario(scenario)
         try:
@@ -370,23 +376,17 @@ def register_flight_commands(app: typer.Typer) -> None:
         )
 
         async def go() -> FlightResult:
-            from gcs.demo import close_links
-            from gcs.link.transport import open_link
-
-            clock = SimClock(speedup)
             tlog = TlogWriter(run_dir.tlog_path(method.value))
-            links = []
+            station = flight_station(loaded, SimClock(speedup), options, tlog=tlog, signing_key=key)
             try:
-                for k, ep in enumerate(endpoints):
-                    links.append(await open_link(ep, k, tlog=tlog, signing_key=key))
+                for ep in endpoints:
+                    await station.add_link(ep)
                 view = _make_view(f"gcs fly {loaded.name} ({method.value})", json_output)
                 with view:
-                    flight = SwarmFlight(
-                        loaded, method.value, links, clock, options=options, view=view
-                    )
+                    flight = SwarmFlight(loaded, method.value, station, options=options, view=view)
                     return await flight.run()
             finally:
-                await close_links(links)
+                await station.close()
                 tlog.close()
 
         try:

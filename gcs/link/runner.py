@@ -1,6 +1,6 @@
 """Runs the sans-IO protocol machines of ``gcs.link.protocol`` over real links.
 
-One driver serves a whole ground station (``LinkHub`` and ``SwarmFlight`` each hold one).
+One driver serves a whole ground station (``GroundStation`` and ``SwarmFlight`` each hold one).
 Replies are fed to the machines straight from the link's message callback, so nothing is
 queued and no task wakes per telemetry message; the task running a machine wakes only when a
 reply arrived or the machine's own deadline passed. That keeps hundreds of transactions in

@@ -1,6 +1,6 @@
 """The messages a ground station streams on its own: velocity setpoints and its heartbeat.
 
-Both ``LinkHub`` and the swarm control loop send these, so they are built in one place.
+Both ``GroundStation`` and the swarm control loop send these, so they are built in one place.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ is the vehicle's packets arriving signed with it. So ``setup_signing_on_link`` s
 SETUP_SIGNING, switches the link to signing with the same key, and waits until packets from the
 vehicle pass our signature check, resending now and then in case one was lost.
 
-From Python: ``await setup_signing(hub, vehicle, key)`` on a ``LinkHub``, or
+From Python: ``await setup_signing(hub, vehicle, key)`` on a ``GroundStation``, or
 ``await setup_signing_on_link(link, sysid, key)`` on any open ``Link`` (e.g. those a
 ``SwarmFlight`` flies over), or ``await provision(url, key)`` which opens and closes its own
 connection. ``gcs signing setup`` is the command-line form.
@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.registry import Vehicle
 from gcs.link.signing import KEY_LEN, key_fingerprint, timestamp_now
-from gcs.link.station import LinkHub, NoVehicleError
+from gcs.link.station import GroundStation, NoVehicleError
 from gcs.link.transport import Link
 
 RESEND_S = 1.0  # wall seconds between SETUP_SIGNING resends while waiting for signed packets
@@ -115,7 +115,7 @@ async def setup_signing_on_link(
 
 
 async def setup_signing(
-    hub: LinkHub, vehicle: Vehicle, key: bytes, *, timeout_s: float = 10.0
+    hub: GroundStation, vehicle: Vehicle, key: bytes, *, timeout_s: float = 10.0
 ) -> SigningSetupReport:
     """``setup_signing_on_link`` for a vehicle of ``hub``; refused up front while it is armed
     (as ArduPilot would), and later links of the hub sign with ``key`` too."""
@@ -143,7 +143,7 @@ async def provision(
     """Open ``connection``, wait (``wait_s``) for vehicle ``sysid`` (default: the first heard),
     give it ``key`` and close again. The vehicle is awaited without a key, so it is found
     whether it signs already (its packets are then read unchecked) or not."""
-    async with LinkHub() as hub:
+    async with GroundStation() as hub:
         await hub.add_link(connection)
         try:
             found = await hub.wait_for_vehicles(

@@ -1,20 +1,25 @@
-"""The ground station's MAVLink side: links, vehicle registry, GCS heartbeat, request drivers.
+"""One ground-station session: links, registry, heartbeat, command runner, locks, signing.
 
-``LinkHub`` owns every link, feeds their messages into one ``VehicleRegistry``, sends the GCS
-heartbeat at 1 Hz on every link, and runs the sans-IO protocol machines (commands, missions,
-sequences) over the links. The control loop uses ``snapshot()`` and ``send_velocity_ned()``;
-everything else is ``await hub.<request>(vehicle, ...)``.
+``GroundStation`` owns every link and feeds their messages into one ``VehicleRegistry``; it
+sends the GCS heartbeat at 1 Hz (clock time) on every link and runs the sans-IO protocol
+machines (commands, parameters, missions, sequences) over the links, one command transaction
+at a time per vehicle. ``gcs upload``, ``gcs fly`` and ``gcs demo`` are all its clients, the
+way MAVSDK's plugins sit on one system: the control loop reads ``snapshot()`` and sends with
+``send_velocity_ned()``; everything else is ``await station.<request>(vehicle, ...)``.
 
-All times are the clock's seconds (``SimClock``: simulated seconds), so timeouts and rates
-scale with the emulator's speedup like everything else.
+Two clocks: telemetry, heartbeats and sequence waits run on the ``clock`` (``SimClock``:
+simulated seconds, so they scale with an emulator's speedup); protocol timeouts run on
+``wall_clock`` in wall seconds, because link latency and scheduling stalls do not scale, and
+never get shorter than ``min_wall_timeout_s``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -34,18 +39,16 @@ from gcs.link.protocol.command import (
 )
 from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
 from gcs.link.protocol.mission import (
-    MISSION_TYPE_NAMES,
     MissionDownload,
     MissionUpload,
 )
-from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.sequences import (
     SequenceMachine,
     Step,
     VehicleStatus,
 )
 from gcs.link.protocol.storage import compare_stored
-from gcs.link.registry import Snapshot, Vehicle, VehicleRegistry
+from gcs.link.registry import Snapshot, Vehicle, VehicleKey, VehicleRegistry
 from gcs.link.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
 from gcs.link.transport import (
@@ -56,7 +59,7 @@ from gcs.link.transport import (
     TlogSink,
     make_link,
 )
-from gcs.scenario.mission_items import MissionItem, MissionPlan
+from gcs.scenario.mission_items import MissionItem
 
 
 class Clock(Protocol):
@@ -99,43 +102,7 @@ class UploadReport:
         return not self.differences
 
 
-def items_for_vehicle(plan: MissionPlan, flavour: Flavour) -> list[MissionItem]:
-    """The mission items to upload to a vehicle of ``flavour``, numbered from 0.
-
-    ArduPilot keeps home in seq 0, so it gets the file's home item (``.waypoints``) or one made
-    from the plan's planned home (``.plan``); PX4 and others get the navigation items only.
-    """
-    nav = plan.nav_items
-    if flavour is Flavour.ARDUPILOT:
-        if plan.home_is_item0:
-            home = plan.items[0]
-        else:
-            lat, lon, alt = plan.home if plan.home is not None else (0.0, 0.0, 0.0)
-            home = MissionItem(
-                seq=0,
-                frame=mavlink.MAV_FRAME_GLOBAL,
-                command=mavlink.MAV_CMD_NAV_WAYPOINT,
-                current=0,
-                autocontinue=1,
-                x=round(lat * 1e7),
-                y=round(lon * 1e7),
-                z=alt,
-            )
-        seqd = [home, *nav]
-    else:
-        seqd = nav
-    return [_with_seq(it, i) for i, it in enumerate(seqd)]
-
-
-def _with_seq(item: MissionItem, seq: int) -> MissionItem:
-    if item.seq == seq:
-        return item
-    values = {name: getattr(item, name) for name in item.__dataclass_fields__}
-    values["seq"] = seq
-    return MissionItem(**values)
-
-
-class LinkHub:
+class GroundStation:
     """Every link of one ground station and the vehicles behind them."""
 
     def __init__(
@@ -151,10 +118,16 @@ class LinkHub:
         heartbeat_timeout_s: float = 3.0,
         heartbeat_period_s: float = 1.0,
         min_wall_timeout_s: float = 0.3,
+        altitude_ref: str = "ground",
+        capacity: int = 64,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.clock: Clock = clock if clock is not None else SimClock(1.0)
         self.registry = VehicleRegistry(
-            origin or Origin(0.0, 0.0, 0.0), heartbeat_timeout_s=heartbeat_timeout_s
+            origin or Origin(0.0, 0.0, 0.0),
+            capacity=capacity,
+            heartbeat_timeout_s=heartbeat_timeout_s,
+            altitude_ref=altitude_ref,
         )
         self.links: list[Link] = []
         self.signing_key = signing_key
@@ -166,7 +139,8 @@ class LinkHub:
         #: protocol timeouts never get shorter than this in wall seconds, however fast the
         #: clock runs: latency and scheduling stalls happen in wall time
         self.min_wall_timeout_s = min_wall_timeout_s
-        self.driver = MachineDriver(self.clock.now, self._wall)
+        self.wall_clock = wall_clock
+        self.driver = MachineDriver(wall_clock)
         self._locks: dict[tuple[Any, ...], asyncio.Lock] = defaultdict(asyncio.Lock)
         self._heartbeat_task: asyncio.Task[None] | None = None
         self._boot = self.clock.now()
@@ -207,7 +181,7 @@ class LinkHub:
         for link in self.links:
             await link.close()
 
-    async def __aenter__(self) -> LinkHub:
+    async def __aenter__(self) -> GroundStation:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -220,8 +194,9 @@ class LinkHub:
         return max(0.0, sim_s) / self.clock.speedup
 
     def _timeout(self, clock_s: float) -> float:
-        """A protocol timeout in clock seconds, floored at ``min_wall_timeout_s`` wall seconds."""
-        return max(clock_s, self.min_wall_timeout_s * self.clock.speedup)
+        """A protocol timeout given in clock seconds, in wall seconds for the machine runner
+        (floored at ``min_wall_timeout_s``)."""
+        return max(self._wall(clock_s), self.min_wall_timeout_s)
 
     def _send_heartbeat(self, link: Link) -> None:
         link.send(gcs_heartbeat(), None)
@@ -335,6 +310,27 @@ class LinkHub:
     async def _run(self, vehicle: Vehicle, machine: Machine) -> None:
         await self.driver.run(self.link_of(vehicle), vehicle.key, machine)
 
+    async def run_machine(self, key: VehicleKey, machine: Machine) -> None:
+        """Run any sans-IO machine (parameters, missions ...) against vehicle ``key``."""
+        await self.driver.run(self.links[key[0]], key, machine)
+
+    async def send_command(
+        self, key: VehicleKey, request: CommandRequest, *, timeout_wall_s: float, retries: int
+    ) -> CommandOutcome:
+        """One COMMAND_LONG transaction until a final ACK or the retries run out; one at a
+        time per vehicle. The runner wakes only for the ACK and the retry deadlines, so
+        hundreds of vehicles can be brought up at once without starving a control tick."""
+        async with self._locks[(key, "cmd")]:
+            return await self.driver.command(
+                self.links[key[0]],
+                key,
+                request,
+                timeout_s=timeout_wall_s,
+                retries=retries,
+                own_system=self.source_system,
+                own_component=self.source_component,
+            )
+
     async def command_request(
         self,
         vehicle: Vehicle,
@@ -345,16 +341,9 @@ class LinkHub:
         check: bool = True,
     ) -> CommandOutcome:
         """Send a command until ACKed; raise ``CommandError`` on refusal/timeout if ``check``."""
-        async with self._locks[(vehicle.key, "cmd", request.command)]:
-            outcome = await self.driver.command(
-                self.link_of(vehicle),
-                vehicle.key,
-                request,
-                timeout_s=self._timeout(timeout_s),
-                retries=retries,
-                own_system=self.source_system,
-                own_component=self.source_component,
-            )
+        outcome = await self.send_command(
+            vehicle.key, request, timeout_wall_s=self._timeout(timeout_s), retries=retries
+        )
         if check and not outcome.ok:
             link = self.link_of(vehicle)
             raise CommandError(outcome, self.signing_trouble([vehicle.sysid], link).lstrip("; "))
@@ -531,21 +520,3 @@ class LinkHub:
 
     async def return_to_launch(self, vehicle: Vehicle) -> list[str]:
         return await self.run_sequence(vehicle, profile(vehicle.flavour).rtl())
-
-
-async def upload_plan(hub: LinkHub, vehicle: Vehicle, plan: MissionPlan) -> dict[str, UploadReport]:
-    """Upload a mission file's mission (and its fence and rally points when it has any),
-    each read back and compared; keyed "mission" / "fence" / "rally"."""
-    reports: dict[str, UploadReport] = {}
-    parts = [
-        (mavlink.MAV_MISSION_TYPE_MISSION, items_for_vehicle(plan, vehicle.flavour)),
-        (mavlink.MAV_MISSION_TYPE_FENCE, [_with_seq(it, i) for i, it in enumerate(plan.fence)]),
-        (mavlink.MAV_MISSION_TYPE_RALLY, [_with_seq(it, i) for i, it in enumerate(plan.rally)]),
-    ]
-    for mission_type, items in parts:
-        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION and not items:
-            continue
-        reports[MISSION_TYPE_NAMES[mission_type]] = await hub.upload_and_verify(
-            vehicle, items, mission_type=mission_type
-        )
-    return reports

@@ -28,7 +28,6 @@ import signal
 import sys
 import threading
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -55,10 +54,11 @@ from gcs.link.protocol.sequences import (
     SequenceMachine,
     VehicleStatus,
 )
-from gcs.link.registry import Snapshot, VehicleKey, VehicleRegistry
-from gcs.link.runner import ROUTED_TYPES, MachineDriver, walk_sequence
-from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
-from gcs.link.transport import Link
+from gcs.link.registry import Snapshot, VehicleKey
+from gcs.link.runner import walk_sequence
+from gcs.link.setpoints import velocity_setpoint
+from gcs.link.station import GroundStation
+from gcs.link.transport import Link, TlogSink
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import flock_controller, law_config
@@ -188,6 +188,33 @@ def _say(text: str) -> None:
     print(f"gcs: {text}", file=sys.stderr, flush=True)
 
 
+def flight_station(
+    scenario: Scenario,
+    clock: SimClock,
+    options: FlightOptions | None = None,
+    *,
+    tlog: TlogSink | None = None,
+    signing_key: bytes | None = None,
+    signing_state_dir: str | Path | None = None,
+    wall_clock: Callable[[], float] = time.monotonic,
+) -> GroundStation:
+    """The ground station a flight of ``scenario`` runs on: its registry in the scenario's
+    frame with the flight's heartbeat timeout and altitude reference. Open links on it with
+    ``await station.add_link(url)``, then hand it to ``SwarmFlight``."""
+    opt = options or FlightOptions()
+    return GroundStation(
+        scenario.origin,
+        clock=clock,
+        signing_key=signing_key,
+        signing_state_dir=signing_state_dir,
+        tlog=tlog,
+        heartbeat_timeout_s=opt.heartbeat_timeout_s,
+        altitude_ref=opt.altitude_ref,
+        capacity=max(64, len(scenario.vehicles)),
+        wall_clock=wall_clock,
+    )
+
+
 class SwarmFlight:
     """Fly one scenario with one method over already opened links."""
 
@@ -195,23 +222,21 @@ class SwarmFlight:
         self,
         scenario: Scenario,
         method: str,
-        links: Sequence[Link],
-        clock: SimClock,
+        station: GroundStation,
         *,
         options: FlightOptions | None = None,
         law: LawConfig | None = None,
         priorities_path: str | Path | None = None,
         view: Any = None,
         say: Callable[[str], None] = _say,
-        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if not links:
-            raise ValueError("SwarmFlight needs at least one link")
+        if not station.links:
+            raise ValueError("SwarmFlight needs a ground station with at least one link")
         self.scenario = scenario
         self.method = method
-        self.links = list(links)
-        self.link_by_id = {ln.link_id: ln for ln in self.links}
-        self.clock = clock
+        self.station = station
+        self.links = station.links
+        self.clock = station.clock
         self.options = options or FlightOptions()
         self.law = law or law_config(scenario)
         # the priority file the scenario named (set by load_scenario), for SIGHUP reloads
@@ -223,12 +248,7 @@ class SwarmFlight:
         self.n = len(self.specs)
         self._law_given = law is not None
         self.controller = flock_controller(scenario, method, self.law, self.options.fence_gain)
-        self.registry = VehicleRegistry(
-            scenario.origin,
-            capacity=max(64, self.n),
-            heartbeat_timeout_s=self.options.heartbeat_timeout_s,
-            altitude_ref=self.options.altitude_ref,
-        )
+        self.registry = station.registry
         opt = self.options
         cruise = max(s.cruise_speed_mps for s in self.specs)
         self.settle_tolerance_m = opt.settle_tolerance_m or max(
@@ -238,11 +258,6 @@ class SwarmFlight:
         self.runaway_m = opt.runaway_m or max(2.0, scenario.safe_distance_m)
         # "still" before flying: within this of where the estimate was (noise allowed)
         self.still_m = max(0.1, 0.25 * self.runaway_m)
-        # commands are timed in wall seconds: link latency does not scale with the speedup
-        self.driver = MachineDriver(wall_clock)
-        self._command_locks: dict[VehicleKey, asyncio.Lock] = defaultdict(asyncio.Lock)
-        for ln in self.links:
-            ln.on_message = self._on_message
         self.keys: list[VehicleKey | None] = [None] * self.n
         self.rows = np.zeros(self.n, dtype=np.intp)  # registry row of each scenario vehicle
         self.state = FleetState(self.n)
@@ -314,28 +329,16 @@ class SwarmFlight:
         self.messages.append(text)
         self._say(text)
 
-    # ------------------------------------------------------------------ telemetry in
-    def _on_message(self, link: Link, msg: Any) -> None:
-        veh = self.registry.handle(link.link_id, msg, self.clock.now())
-        if veh is not None and msg.get_type() in ROUTED_TYPES:
-            self.driver.deliver(veh.key, msg)
-
-    async def _send_command(
-        self, link: Link, key: VehicleKey, request: CommandRequest
-    ) -> CommandOutcome:
-        """Send a COMMAND_LONG until a final ACK or the retries run out, one at a time per
-        vehicle; the driver wakes only for the ACK and retry deadlines, so hundreds of vehicles
-        can be brought up at once without starving the control tick."""
-        async with self._command_locks[key]:
-            return await self.driver.command(
-                link,
-                key,
-                request,
-                timeout_s=self.options.command_timeout_wall_s,
-                retries=self.options.command_retries,
-                own_system=link.mav.srcSystem,
-                own_component=link.mav.srcComponent,
-            )
+    # ------------------------------------------------------------------ commands out
+    async def _send_command(self, key: VehicleKey, request: CommandRequest) -> CommandOutcome:
+        """One command transaction on the station (wall-second timeouts, one at a time per
+        vehicle)."""
+        return await self.station.send_command(
+            key,
+            request,
+            timeout_wall_s=self.options.command_timeout_wall_s,
+            retries=self.options.command_retries,
+        )
 
     def _precise_state(
         self,
@@ -382,7 +385,6 @@ class SwarmFlight:
         shows up (nothing was armed then); any later failure lands every vehicle and is in the
         result's ``error``."""
         installed = self._install_signals()
-        heartbeat = asyncio.create_task(self._gcs_heartbeat(), name="gcs-heartbeat")
         ticker: asyncio.Task[None] | None = None
         try:
             await self._discover()
@@ -410,9 +412,6 @@ class SwarmFlight:
             if ticker is not None:
                 with contextlib.suppress(asyncio.CancelledError):
                     await ticker
-            heartbeat.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await heartbeat
             for task in list(self._background):
                 task.cancel()
             self._remove_signals(installed)
@@ -445,15 +444,6 @@ class SwarmFlight:
         for sig in installed:
             with contextlib.suppress(Exception):
                 loop.remove_signal_handler(sig)
-
-    # ------------------------------------------------------------------ GCS heartbeat
-    async def _gcs_heartbeat(self) -> None:
-        """1 Hz HEARTBEAT (MAV_TYPE_GCS) on every link, so vehicles see their GCS alive."""
-        while True:
-            msg = gcs_heartbeat()
-            for ln in self.links:
-                ln.send(msg, None)
-            await self.clock.sleep(1.0)
 
     # ------------------------------------------------------------------ discovery
     def _match(self) -> list[int]:
@@ -518,10 +508,15 @@ class SwarmFlight:
             await self.clock.sleep(0.1)
 
     # ------------------------------------------------------------------ bring-up
+    def _key(self, i: int) -> VehicleKey:
+        key = self.keys[i]
+        assert key is not None
+        return key
+
     def _link_of(self, i: int) -> tuple[Link, VehicleKey]:
         key = self.keys[i]
         assert key is not None
-        return self.link_by_id[key[0]], key
+        return self.links[key[0]], key
 
     def _flavour(self, i: int) -> Flavour:
         key = self.keys[i]
@@ -615,13 +610,13 @@ class SwarmFlight:
 
     async def _run_sequence(self, i: int, steps: Sequence[Any]) -> None:
         """Drive one of the link layer's sans-IO sequences against vehicle ``i``."""
-        link, key = self._link_of(i)
+        key = self._key(i)
 
         async def issue(request: CommandRequest) -> CommandOutcome:
             # a busy or lossy link may swallow every retry of one transaction: try again a
             # few times before the sequence gives up (these commands are idempotent)
             for _ in range(self.options.command_rounds):
-                outcome = await self._send_command(link, key, request)
+                outcome = await self._send_command(key, request)
                 if outcome.status is not CommandStatus.TIMED_OUT:
                     break
             return outcome
@@ -642,7 +637,7 @@ class SwarmFlight:
     async def _request_telemetry(self, i: int) -> None:
         link, key = self._link_of(i)
         for req in interval_requests(key[1], 0, self.options.rate_hz, FLIGHT_TELEMETRY):
-            out = await self._send_command(link, key, req)
+            out = await self._send_command(key, req)
             if not out.ok:
                 why = "".join(f"; {w}" for w in link.signing_trouble([key[1]]))
                 self._note(f"telemetry interval refused: {out.describe()}{why}")
@@ -687,11 +682,11 @@ class SwarmFlight:
         failsafe = dict(prof.failsafe_params) if self.options.set_failsafes else {}
         if not limits and not failsafe:
             return
-        link, key = self._link_of(i)
+        key = self._key(i)
         timeout = self.options.command_timeout_wall_s
         bytewise = prof.bytewise_params
         read = ParamRead([*limits, *failsafe], key[1], timeout_s=timeout, bytewise=bytewise)
-        await self.driver.run(link, key, read)
+        await self.station.run_machine(key, read)
         sysid = self.specs[i].sysid
         self._limits[i] = prof.limits_from_params(read.values)
         if read.missing:
@@ -709,7 +704,7 @@ class SwarmFlight:
         self._failsafe_saved[i] = {name: (read.values[name], t) for name, (_, t) in change.items()}
         if change:
             write = ParamWrite(change, key[1], timeout_s=timeout, bytewise=bytewise)
-            await self.driver.run(link, key, write)
+            await self.station.run_machine(key, write)
             if write.missing:
                 self._note(
                     f"vehicle {sysid}: could not set {', '.join(write.missing)}; if this ground "
@@ -723,14 +718,14 @@ class SwarmFlight:
         jobs = []
         for i, saved in self._failsafe_saved.items():
             if saved and self.phase[i] is not Phase.LOST:
-                link, key = self._link_of(i)
+                key = self._key(i)
                 write = ParamWrite(
                     saved,
                     key[1],
                     timeout_s=self.options.command_timeout_wall_s,
                     bytewise=self._profile(i).bytewise_params,
                 )
-                jobs.append((i, write, self.driver.run(link, key, write)))
+                jobs.append((i, write, self.station.run_machine(key, write)))
         await asyncio.gather(*(job for _, _, job in jobs), return_exceptions=True)
         for i, write, _ in jobs:
             if write.missing:
@@ -1098,7 +1093,7 @@ class SwarmFlight:
             msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
             per_link.setdefault(key[0], []).append((msg, key[1]))
         for link_id, items in per_link.items():
-            self.link_by_id[link_id].send_many(items)
+            self.links[link_id].send_many(items)
 
     def _clamp_to_fence(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]
