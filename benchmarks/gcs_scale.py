@@ -33,7 +33,8 @@ from gcs.clock import SimClock
 from gcs.scenario.loading import save_scenario
 from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
-from gcs.swarm.flight import FlightError, FlightOptions, SwarmFlight, flight_station
+from gcs.swarm.flight import SwarmFlight, flight_station
+from gcs.swarm.options import FlightError, FlightOptions
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
 

@@ -23,7 +23,8 @@ from gcs.clock import SimClock
 from gcs.results.run_directory import RunDirectory
 from gcs.results.tlog import TlogWriter
 from gcs.scenario.model import Scenario
-from gcs.swarm.flight import FlightOptions, FlightResult, SwarmFlight, flight_station
+from gcs.swarm.flight import SwarmFlight, flight_station
+from gcs.swarm.options import FlightOptions, FlightResult
 from gcs.virtual_time import new_virtual_time_loop
 from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig

@@ -78,7 +78,7 @@ def test_a_vehicle_that_cannot_arm_stays_down_and_the_others_fly_around_it(
 
 @pytest.mark.timeout(120)
 def test_a_vehicle_that_cannot_arm_lands_everyone_when_asked(tmp_path: Path) -> None:
-    from gcs.swarm.flight import FlightOptions
+    from gcs.swarm.options import FlightOptions
 
     scenario = _with_battery(load_scenario(PAPER), 1, 4.0)
     result, emu = fly_keeping_emulator(

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from gcs.results.metrics import RunRecord
     from gcs.results.run_directory import RunDirectory
     from gcs.scenario.model import Scenario
-    from gcs.swarm.flight import FlightResult
+    from gcs.swarm.options import FlightResult
 
 DEFAULT_SCENARIO = Path("missions/paper-scenario-1")
 
@@ -330,13 +330,8 @@ def register_flight_commands(app: typer.Typer) -> None:
         from gcs.clock import SimClock
         from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
         from gcs.results.tlog import TlogWriter
-        from gcs.swarm.flight import (
-            FlightError,
-            FlightOptions,
-            SwarmFlight,
-            VehicleMissingError,
-            flight_station,
-        )
+        from gcs.swarm.flight import SwarmFlight, flight_station
+        from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError
 
         loaded = _load_scenario(scenario)
         try:
@@ -434,7 +429,7 @@ def register_flight_commands(app: typer.Typer) -> None:
         comparison, and saves <method>.tlog files and summary.json in the run directory.
         """
         from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
-        from gcs.swarm.flight import FlightError
+        from gcs.swarm.options import FlightError
 
         if scenario is None:
             scenario = default_scenario_path()

@@ -1,0 +1,70 @@
+"""A flight's result: its run record (the shared recorder's samples) and the loop's own figures."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from gcs.swarm.options import (
+    FlightResult,
+)
+
+
+class Outcome:
+    """The result part of ``SwarmFlight``."""
+
+    # ------------------------------------------------------------------ result
+    def _result(self) -> FlightResult:
+        tick_ms = np.array(self._tick_ms)
+        flight_ms = tick_ms[self._flight_tick0 : self._flight_tick0 + self._flight_ticks]
+        flight = {
+            "ticks": int(flight_ms.size),
+            "late_ticks": self._flight_late,
+            "tick_ms_p50": float(np.percentile(flight_ms, 50)) if flight_ms.size else None,
+            "tick_ms_p99": float(np.percentile(flight_ms, 99)) if flight_ms.size else None,
+            "tick_ms_max": float(flight_ms.max()) if flight_ms.size else None,
+            "wall_s": self._flight_wall_s,
+            "cpu_pct": 100.0 * self._flight_cpu_s / self._flight_wall_s
+            if self._flight_wall_s
+            else None,
+            "setpoint_hz_per_vehicle": (
+                self.setpoints_sent / self._active_vehicle_s if self._active_vehicle_s else None
+            ),
+        }
+        link_stats = {str(ln.endpoint): ln.stats.as_dict() for ln in self.links}
+        record = self._rec.record(
+            self.scenario,
+            self.method,
+            self.controller.rank,
+            self.law.arrival_radius,
+            {
+                "source": "mavlink",
+                "control_hz": self.options.rate_hz,
+                "ticks": self.ticks,
+                "late_ticks": self.late_ticks,
+                "tick_ms_p50": float(np.percentile(tick_ms, 50)) if tick_ms.size else None,
+                "tick_ms_p99": float(np.percentile(tick_ms, 99)) if tick_ms.size else None,
+                "flight_phase": flight,
+                "lost": list(self._lost_ever),
+                "fenced": list(self._fenced_ever),
+                "stopped": self._stop_requested,
+                "timed_out": self._timed_out,
+                "end_states": list(self.end_states),
+                "link_stats": link_stats,
+                "options": asdict(self.options),
+            },
+        )
+        return FlightResult(
+            record=record,
+            ticks=self.ticks,
+            late_ticks=self.late_ticks,
+            tick_ms=tick_ms,
+            lost=list(self._lost_ever),
+            fenced=list(self._fenced_ever),
+            stopped=self._stop_requested,
+            timed_out=self._timed_out,
+            messages=list(self.messages),
+            end_states=list(self.end_states),
+            error=self.error,
+        )

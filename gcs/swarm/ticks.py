@@ -1,0 +1,237 @@
+"""The control tick of a swarm flight: telemetry snapshot -> law -> geofence -> setpoints.
+
+Each tick snapshots every vehicle in the shared frame, detects lost links (heartbeat timeout
+confirmed by silence), runs the law for the flying vehicles (or places the climbing ones during
+bring-up), checks the geofence and sends one velocity setpoint per commanded vehicle."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.control import Status
+from gcs.control.fence import clamp_to_fence
+from gcs.frames import enu_to_ned
+from gcs.link.setpoints import velocity_setpoint
+from gcs.swarm.states import Event, Phase
+
+
+class Ticks:
+    """The tick part of ``SwarmFlight`` (a mixin: it works on the flight's state)."""
+
+    # ------------------------------------------------------------------ the tick
+    async def _tick_loop(self) -> None:
+        dt = 1.0 / self.options.rate_hz
+        clock = self.clock
+        t0 = clock.now()
+        k = 0
+        while not self._stop.is_set():
+            await clock.sleep_until(t0 + k * dt)
+            w0 = time.perf_counter()
+            now = clock.now()
+            try:
+                self._tick(now, dt)
+            except Exception as exc:  # never let one bad tick silence the setpoint stream
+                self._note(f"tick failed: {type(exc).__name__}: {exc}")
+            self._tick_ms.append((time.perf_counter() - w0) * 1e3)
+            self.ticks += 1
+            k += 1
+            behind = clock.now() - (t0 + k * dt)
+            if behind > 0:  # the work of this tick ran into the next one
+                self.late_ticks += 1
+                k += int(behind // dt) + 1  # skip the ticks we can no longer make
+
+    def _tick(self, now: float, dt: float) -> None:
+        if self._reload_requested:
+            self._reload_requested = False
+            self._reload_priorities()
+        if self._pending_ranks is not None:
+            ranks, self._pending_ranks = self._pending_ranks, None
+            try:
+                self.controller.set_ranks(ranks)
+                self._note(f"priorities now {dict(sorted(ranks.items(), key=lambda kv: kv[1]))}")
+            except ValueError as exc:
+                self._note(f"priority change refused: {exc}")
+        snap = self.registry.snapshot(now)
+        rows = self.rows
+        p, v = self._precise_state(
+            now, snap, snap.p[rows], np.where(np.isfinite(snap.v[rows]), snap.v[rows], 0.0)
+        )
+        battery = snap.battery[rows]
+        self._p_last, self._v_last = p, v
+        self._update_lost(self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows]))
+        self.send_mask[:] = False
+        if self._flying:
+            self._tick_flight(now, dt, p, v, battery, snap.armed[rows])
+            # vehicles being taken back (PX4 enters OFFBOARD only on a running stream)
+            for i, on in self._hold_start.items():
+                if on:
+                    self.v_sp[i] = 0.0
+                    self.send_mask[i] = True
+        else:
+            self._tick_bringup(p, v)
+        self._send_setpoints(now)
+        if self.view is not None and getattr(self.view, "enabled", False):
+            self._draw(now, p, v, battery, snap)
+
+    def _link_lost(
+        self, now: float, last_heartbeat: NDArray[np.float64], last_seen: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Heartbeat timeout, confirmed by silence: a lossy link that still delivers telemetry
+        (20 Hz) is not lost because three 1 Hz heartbeats in a row were dropped; a vehicle that
+        sends telemetry but no heartbeat at all for three timeouts is lost regardless."""
+        t = self.options.heartbeat_timeout_s
+        no_heartbeat = now - last_heartbeat > t
+        silent = now - last_seen > min(1.0, t)
+        return (no_heartbeat & silent) | (now - last_heartbeat > 3.0 * t)
+
+    def _update_lost(self, lost: NDArray[np.bool_]) -> None:
+        for i in np.flatnonzero(lost):
+            if self.phase[i] is not Phase.LOST and self.state.fire(i, Event.LINK_LOST):
+                self._lost_ever.append(int(self.specs[i].sysid))
+                self._note(
+                    f"LINK LOST: vehicle {self.specs[i].sysid} sent no heartbeat for "
+                    f"{self.options.heartbeat_timeout_s:g} s; now an obstacle at its last "
+                    "position"
+                )
+        for i in np.flatnonzero(~lost):
+            if self.phase[i] is Phase.LOST and self._flying:
+                self.state.fire(i, Event.LINK_BACK)
+                self._note(f"LINK BACK: vehicle {self.specs[i].sysid}; taking it back")
+                self._spawn(self._reacquire(i))
+
+    async def _reacquire(self, i: int) -> None:
+        """A vehicle whose link came back: flown again if it was flown when it went silent
+        (our mode set again: PX4 needs a setpoint stream first), else landed."""
+        sysid = self.specs[i].sysid
+        veh = self.registry.vehicles[self.rows[i]]
+        if not self.registry.armed(veh):
+            self.state.fire(i, Event.DISARMED)
+            self._note(f"vehicle {sysid} came back disarmed; it is an obstacle on the ground")
+            return
+        if self.state.before_lost[i] is not Phase.FLYING:
+            self.state.fire(i, Event.LAND)
+            self._note(f"vehicle {sysid} came back; it was out of the flight, so it lands")
+            await self._land(i)
+            return
+        prof = self._profile(i)
+        self._hold_start[i] = True  # zero-velocity stream while the mode is set
+        try:
+            if prof.stream_before_control:
+                await self.clock.sleep(1.0)  # PX4 takes OFFBOARD only after a stream
+            ok = await self._mode_sequence(i, "RE-ACQUIRE", prof.resume())
+        finally:
+            self._hold_start[i] = False
+        if ok and self.phase[i] is Phase.REACQUIRING:
+            self.state.fire(i, Event.REACQUIRED)
+            self._note(f"vehicle {sysid} re-acquired in {veh.mode}; flying on")
+        elif self.phase[i] is Phase.REACQUIRING:
+            self.state.fire(i, Event.LAND)
+            await self._land(i)
+
+    def _tick_flight(
+        self,
+        now: float,
+        dt: float,
+        p: NDArray[np.float64],
+        v: NDArray[np.float64],
+        battery: NDArray[np.float64],
+        armed: NDArray[np.bool_],
+    ) -> None:
+        t = now - self._t_start
+        ctrl = self.controller
+        # arrived vehicles leave the flight: the autopilot's own landing (gentle touchdown,
+        # auto-disarm) or hold; they are obstacles from here
+        arrived = ctrl.arrived
+        for i in np.flatnonzero(arrived & (self.status == Status.ACTIVE)):
+            if self.options.at_target == "hold":
+                self.state.fire(i, Event.ARRIVED_HOLD)
+                self._spawn(self._hold(i))
+            else:
+                self.state.fire(i, Event.ARRIVED_LAND)
+                self._spawn(self._land(i))
+        self._mark_touchdowns(armed)
+        self._land_empty_batteries(battery)
+        self._check_modes()
+        for i in np.flatnonzero(~arrived & ~armed & (self.status == Status.ACTIVE)):
+            self.state.fire(i, Event.DISARMED)
+            self._note(
+                f"vehicle {self.specs[i].sysid} disarmed before reaching its target "
+                f"(at {np.round(p[i], 2).tolist()}); it is now an obstacle"
+            )
+        self._check_fence(p)
+        if self._stopping:
+            # hold/land commands are on their way: keep the stream alive with zero velocity
+            self.v_sp[:] = 0.0
+            self.send_mask[self._stopping] = True
+            return
+        active_any = (self.status == Status.ACTIVE).any()
+        cmd = ctrl.step(t, dt, p, v, battery, self.status) if active_any else None
+        # record one sample per tick (the sim records before stepping, so do we)
+        self._rec.sample(t, p, v, battery)
+        self._rec.yields(
+            None if cmd is None else cmd.yielding, None if cmd is None else cmd.yield_pairs
+        )
+        if cmd is None:
+            return
+        yt: list[tuple[int, ...]] = [()] * self.n
+        for a, b in cmd.yield_pairs:
+            yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
+        self._yield_to = yt
+        v_cmd = cmd.v_cmd  # the law clamps to the geofence itself
+        mask = cmd.commanded & (self.status == Status.ACTIVE)
+        self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
+        self.send_mask[:] = mask
+
+    def _send_setpoints(self, now: float) -> None:
+        idx = np.flatnonzero(self.send_mask)
+        if self._flying:
+            # vehicle-seconds under control, to express the setpoint rate each one received
+            active = int(np.count_nonzero(self.status == Status.ACTIVE))
+            if self._last_send_t is not None:
+                self._active_vehicle_s += active * (now - self._last_send_t)
+            self._last_send_t = now
+            self.setpoints_sent += int(idx.size)
+        if idx.size == 0:
+            return
+        ned = enu_to_ned(self.v_sp[idx])
+        boot_ms = int(now * 1000) & 0xFFFFFFFF
+        per_link: dict[int, list[tuple[Any, int | None]]] = {}
+        for i, (vn, ve, vd) in zip(idx, ned.tolist(), strict=True):
+            key = self.keys[i]
+            if key is None:
+                continue
+            msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
+            per_link.setdefault(key[0], []).append((msg, key[1]))
+        for link_id, items in per_link.items():
+            self.links[link_id].send_many(items)
+
+    def _clamp_to_fence(
+        self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        fence = self.scenario.geofence
+        if fence is None:
+            return v_cmd
+        return clamp_to_fence(p, v_cmd, fence.min_xyz, fence.max_xyz, self.options.fence_gain)
+
+    def _check_fence(self, p: NDArray[np.float64]) -> None:
+        fence = self.scenario.geofence
+        if fence is None:
+            return
+        tol = 0.05
+        known = np.isfinite(p).all(axis=1)
+        outside = known & (
+            np.any(p < fence.min_xyz - tol, axis=1) | np.any(p > fence.max_xyz + tol, axis=1)
+        )
+        for i in np.flatnonzero(outside & (self.status == Status.ACTIVE)):
+            self.state.fire(i, Event.FENCE)
+            self._fenced_ever.append(int(self.specs[i].sysid))
+            action = self.options.fence_action
+            self._note(
+                f"GEOFENCE BREACH: vehicle {self.specs[i].sysid} at {np.round(p[i], 2).tolist()} "
+                f"is outside the fence; commanding {action.upper()}"
+            )
+            self._spawn(self._hold(i) if action == "hold" else self._rtl(i))
