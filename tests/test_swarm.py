@@ -20,8 +20,8 @@ from gcs.results.metrics import summarize
 from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.random_crossings import random_crossing
-from gcs.swarm.flight import Phase
 from gcs.swarm.options import FlightOptions
+from gcs.swarm.states import Phase
 from sim_vehicle_stub.faults import FaultConfig
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -12,10 +12,10 @@ import numpy as np
 from rich.console import Console
 
 from gcs.cli.live_view import LiveView, VehicleRow, render_table
+from gcs.control.fence import clamp_to_fence
 from gcs.results.run_directory import RunDirectory, default_run_dir
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.discovery import split_global_sysid
-from gcs.swarm.flight import clamp_to_fence
 
 ROOT = Path(__file__).resolve().parent.parent
 
