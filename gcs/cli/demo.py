@@ -1,0 +1,106 @@
+"""`gcs demo`: fly a scenario against the built-in emulator over real MAVLink on loopback."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from gcs.cli.common import (
+    DEFAULT_SCENARIO,
+    MAX_SPEEDUP,
+    MAX_WAIT_S,
+    DemoMethod,
+    Flavor,
+    JsonOption,
+    LinkLayout,
+    OutOption,
+    PlotsOption,
+    check_number,
+    check_plots_dir,
+    default_scenario_path,
+    exit_bad_input,
+    finish_run,
+    load_scenario_arg,
+    make_view,
+    run_directory,
+    signing_key_arg,
+)
+
+if TYPE_CHECKING:
+    from gcs.swarm.options import FlightResult
+
+
+def demo(
+    scenario: Annotated[
+        Path | None,
+        typer.Argument(help="Scenario directory or .toml (default: missions/paper-scenario-1)."),
+    ] = None,
+    method: Annotated[DemoMethod, typer.Option("--method", "-m")] = DemoMethod.both,
+    speedup: Annotated[
+        float, typer.Option("--speedup", help="Emulator and GCS run S times faster.")
+    ] = 1.0,
+    flavor: Annotated[Flavor, typer.Option("--flavor", help="Emulated autopilot.")] = Flavor.px4,
+    link: Annotated[
+        LinkLayout,
+        typer.Option("--link", help="One link per vehicle, or one UDP link for all sysids."),
+    ] = LinkLayout.per_vehicle,
+    json_output: JsonOption = False,
+    out: OutOption = None,
+    plots: PlotsOption = None,
+    signing_key: Annotated[
+        str | None, typer.Option("--signing-key", help="Sign every link (64 hex digits).")
+    ] = None,
+    boot_time: Annotated[
+        float | None,
+        typer.Option("--boot-time", help="Emulated seconds until arming is allowed."),
+    ] = None,
+) -> None:
+    """Fly a scenario against the built-in emulator over real MAVLink on loopback.
+
+    Each method gets a fresh emulator; prints the paper's tables and the classic-vs-priority
+    comparison, and saves <method>.tlog files and summary.json in the run directory.
+    """
+    from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
+    from gcs.swarm.options import FlightError
+
+    if scenario is None:
+        scenario = default_scenario_path()
+        if not scenario.exists():
+            raise exit_bad_input(
+                f"default scenario {DEFAULT_SCENARIO} not found here; run from the "
+                "repository root or pass SCENARIO"
+            )
+    loaded = load_scenario_arg(scenario)
+    key = signing_key_arg(signing_key)
+    check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
+    check_number("--boot-time", boot_time, low=0.0, high=MAX_WAIT_S)
+    check_plots_dir(plots)
+    options = DemoOptions(
+        speedup=speedup,
+        flavor=flavor.value,
+        link=link.value,
+        signing_key=key,
+        boot_time_s=boot_time,
+    )
+    methods = ["classic", "priority"] if method is DemoMethod.both else [method.value]
+    run_dir = run_directory(out)
+
+    async def go() -> dict[str, FlightResult]:
+        results: dict[str, FlightResult] = {}
+        for m in methods:
+            view = make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
+            with view:
+                results[m] = await fly_demo_method(loaded, m, run_dir, options, view=view)
+            if results[m].stopped or results[m].error:
+                break
+        return results
+
+    try:
+        results = run_on_virtual_time(go())
+    except FlightError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(code=1) from None
+    finish_run(loaded, results, run_dir, json_output, plots)

@@ -1,0 +1,185 @@
+"""`gcs fly`: fly a scenario with real, SITL or emulated vehicles, matched by sysid."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from gcs.cli.common import (
+    MAX_RATE_HZ,
+    MAX_SPEEDUP,
+    MAX_WAIT_S,
+    AltitudeRef,
+    AtTarget,
+    BringupFailure,
+    FlyMethod,
+    JsonOption,
+    OutOption,
+    PlotsOption,
+    check_number,
+    check_plots_dir,
+    exit_bad_input,
+    finish_run,
+    load_scenario_arg,
+    make_view,
+    run_directory,
+    signing_key_arg,
+)
+
+if TYPE_CHECKING:
+    from gcs.swarm.options import FlightResult
+
+
+def fly(
+    scenario: Annotated[
+        Path, typer.Argument(help="Scenario directory (holding scenario.toml) or .toml file.")
+    ],
+    connect: Annotated[
+        list[str],
+        typer.Option(
+            "--connect",
+            "-c",
+            help="Connection string (udpin:HOST:PORT, udpout:..., tcp:..., serial:DEV:BAUD);"
+            " repeat for several links.",
+        ),
+    ],
+    method: Annotated[FlyMethod, typer.Option("--method", "-m")] = FlyMethod.priority,
+    signing_key: Annotated[
+        str | None,
+        typer.Option("--signing-key", help="MAVLink 2 key (64 hex): sign all, drop unsigned."),
+    ] = None,
+    out: OutOption = None,
+    json_output: JsonOption = False,
+    speedup: Annotated[
+        float, typer.Option("--speedup", help="Match an emulator run S times faster.")
+    ] = 1.0,
+    rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 20.0,
+    at_target: Annotated[
+        AtTarget, typer.Option("--at-target", help="At the target: land or hold.")
+    ] = AtTarget.land,
+    on_stop: Annotated[
+        AtTarget,
+        typer.Option("--on-stop", help="After Ctrl-C/SIGTERM every vehicle holds, then this."),
+    ] = AtTarget.land,
+    discovery_timeout: Annotated[
+        float, typer.Option("--discovery-timeout", help="Seconds to wait for every vehicle.")
+    ] = 30.0,
+    altitude_ref: Annotated[
+        AltitudeRef,
+        typer.Option(
+            "--altitude-ref",
+            help="Heights above each vehicle's own home (ground), or AMSL minus the "
+            "scenario origin's altitude (amsl).",
+        ),
+    ] = AltitudeRef.ground,
+    arm_wait: Annotated[
+        float,
+        typer.Option("--arm-wait", help="Seconds a booting autopilot may refuse to arm."),
+    ] = 90.0,
+    bringup_timeout: Annotated[
+        float,
+        typer.Option(
+            "--bringup-timeout", help="Seconds from arming to hovering on the start point."
+        ),
+    ] = 90.0,
+    settle_tolerance: Annotated[
+        float | None,
+        typer.Option(
+            "--settle-tolerance",
+            help="Metres from the start point that count as on it (default: 5 % of the "
+            "scenario's safe distance, at least 0.02).",
+        ),
+    ] = None,
+    settle_speed: Annotated[
+        float | None,
+        typer.Option(
+            "--settle-speed",
+            help="Speed (m/s) below which a vehicle counts as settled (default: 5 % of "
+            "the fastest cruise speed, at least 0.05).",
+        ),
+    ] = None,
+    on_bringup_failure: Annotated[
+        BringupFailure,
+        typer.Option(
+            "--on-bringup-failure",
+            help="A vehicle that cannot be brought up (it will not arm): it stays on the "
+            "ground as an obstacle and the others fly, or every vehicle lands.",
+        ),
+    ] = BringupFailure.fly_others,
+    plots: PlotsOption = None,
+) -> None:
+    """Fly a scenario with real (or SITL, or emulated) vehicles, matched by sysid.
+
+    SIGINT/SIGTERM: every vehicle holds, then lands. SIGHUP (or `gcs priorities reload
+    --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
+    """
+    from gcs.clock import SimClock
+    from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
+    from gcs.results.tlog import TlogWriter
+    from gcs.swarm.flight import SwarmFlight, flight_station
+    from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError
+
+    loaded = load_scenario_arg(scenario)
+    try:
+        endpoints = [parse_connection_string(url) for url in connect]
+    except ConnectionStringError as exc:
+        raise exit_bad_input(exc) from None
+    key = signing_key_arg(signing_key)
+    check_plots_dir(plots)
+    check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
+    check_number("--rate", rate, above=0.0, high=MAX_RATE_HZ)
+    check_number("--discovery-timeout", discovery_timeout, above=0.0, high=MAX_WAIT_S)
+    check_number("--arm-wait", arm_wait, above=0.0, high=MAX_WAIT_S)
+    check_number("--bringup-timeout", bringup_timeout, above=0.0, high=MAX_WAIT_S)
+    check_number("--settle-tolerance", settle_tolerance, above=0.0, high=1000.0)
+    check_number("--settle-speed", settle_speed, above=0.0, high=100.0)
+    try:
+        options = FlightOptions(
+            rate_hz=rate,
+            at_target=at_target.value,
+            on_stop=on_stop.value,
+            discovery_timeout_s=discovery_timeout,
+            altitude_ref=altitude_ref.value,
+            arm_wait_s=arm_wait,
+            bringup_timeout_s=bringup_timeout,
+            settle_tolerance_m=settle_tolerance,
+            settle_speed_mps=settle_speed,
+            on_bringup_failure=on_bringup_failure.value,
+        )
+    except ValueError as exc:
+        raise exit_bad_input(exc) from None
+    run_dir = run_directory(out)
+    print(
+        f"gcs fly: pid {os.getpid()}; `gcs priorities reload --pid {os.getpid()}` reloads "
+        "the priority file",
+        file=sys.stderr,
+        flush=True,
+    )
+
+    async def go() -> FlightResult:
+        tlog = TlogWriter(run_dir.tlog_path(method.value))
+        station = flight_station(loaded, SimClock(speedup), options, tlog=tlog, signing_key=key)
+        try:
+            for ep in endpoints:
+                await station.add_link(ep)
+            view = make_view(f"gcs fly {loaded.name} ({method.value})", json_output)
+            with view:
+                flight = SwarmFlight(loaded, method.value, station, options=options, view=view)
+                return await flight.run()
+        finally:
+            await station.close()
+            tlog.close()
+
+    try:
+        result = asyncio.run(go())
+    except (LinkOpenError, VehicleMissingError) as exc:
+        raise exit_bad_input(exc) from None
+    except FlightError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise typer.Exit(code=1) from None
+    finish_run(loaded, {method.value: result}, run_dir, json_output, plots)

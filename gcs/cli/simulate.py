@@ -1,0 +1,82 @@
+"""`gcs simulate`: fly a scenario in the offline lockstep simulator and print the paper's tables."""
+
+from __future__ import annotations
+
+import json
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from gcs.cli.common import (
+    exit_bad_input,
+    runs_failed,
+)
+
+
+class SimMethod(StrEnum):
+    """Which law(s) `gcs simulate` runs."""
+
+    classic = "classic"
+    priority = "priority"
+    both = "both"
+
+
+def simulate(
+    scenario: Annotated[
+        Path, typer.Argument(help="Scenario directory (holding scenario.toml) or a .toml file.")
+    ],
+    method: Annotated[
+        SimMethod, typer.Option("--method", "-m", help="Law to run; both = classic then priority.")
+    ] = SimMethod.both,
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) and nothing else.")
+    ] = False,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed for the simulator.")] = 0,
+    plots: Annotated[
+        Path | None,
+        typer.Option("--plots", help="Also write figures and an HTML report into this directory."),
+    ] = None,
+) -> None:
+    """Fly a scenario in the offline lockstep simulator and print the paper's tables.
+
+    Exit code 0 when every vehicle arrived without collision, 1 otherwise, 2 on bad input.
+    """
+    from gcs.scenario.errors import ScenarioError
+    from gcs.scenario.loading import load_scenario
+
+    try:
+        loaded = load_scenario(scenario)
+    except ScenarioError as exc:
+        raise exit_bad_input(exc) from None
+
+    from gcs.offline import simulate as run_simulation
+    from gcs.results.jsonable import jsonable
+    from gcs.results.metrics import summarize
+    from gcs.scenario.law import law_config
+
+    cfg = law_config(loaded)  # validated by the loader
+    methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
+    records = {m: run_simulation(loaded, m, cfg=cfg, seed=seed) for m in methods}
+    runs = {m: jsonable(summarize(r)) for m, r in records.items()}
+    report_path = None
+    if plots is not None:
+        if plots.exists() and not plots.is_dir():
+            raise exit_bad_input(f"{plots}: --plots must be a directory")
+        from contextlib import redirect_stdout
+
+        from gcs.report.build import write_report
+
+        with redirect_stdout(sys.stderr):  # keep stdout for the tables / the one JSON object
+            report_path = write_report(records, plots)
+    if json_output:
+        print(json.dumps({"scenario": loaded.name, "runs": runs}))
+    else:
+        from gcs.report.tables import print_runs
+
+        print_runs(runs, loaded.name)
+    if report_path is not None:
+        print(f"report: {report_path}", file=sys.stderr if json_output else sys.stdout)
+    raise typer.Exit(code=1 if runs_failed(runs) else 0)
