@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs.clock import SimClock
 from gcs.results.run_directory import RunDirectory
-from gcs.results.tlog import TlogWriter
+from gcs.results.tlog_writer import TlogWriter
 from gcs.scenario.model import Scenario
 from gcs.swarm.flight import SwarmFlight, flight_station
 from gcs.swarm.options import FlightOptions, FlightResult

@@ -19,7 +19,7 @@ from gcs.link.transport import (
     open_link,
     parse_connection_string,
 )
-from gcs.results.tlog import TlogWriter
+from gcs.results.tlog_writer import TlogWriter
 from tests.linkutil import VehicleSide, heartbeat
 from tests.netutil import LOOPBACK, free_tcp_port, free_udp_port, udp_socket_on_loopback
 

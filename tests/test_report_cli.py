@@ -13,7 +13,7 @@ from test_report_synth import HEAD_ON, ORIGIN, straight_run
 from typer.testing import CliRunner
 
 from gcs.cli.app import app
-from gcs.results.tlog import write_record_tlog
+from gcs.results.tlog_writer import write_record_tlog
 
 ROOT = Path(__file__).resolve().parent.parent
 

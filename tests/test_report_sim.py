@@ -13,7 +13,8 @@ import pytest
 from gcs.offline import simulate
 from gcs.report.build import write_report
 from gcs.results.metrics import RunRecord, close_approaches, summarize
-from gcs.results.tlog import read_tlog, write_record_tlog
+from gcs.results.tlog import read_tlog
+from gcs.results.tlog_writer import write_record_tlog
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
 

@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_report_synth import ORIGIN, straight_run
 
 from gcs.results.metrics import summarize
-from gcs.results.tlog import TlogError, TlogWriter, read_tlog, scan_tlog, write_record_tlog
+from gcs.results.tlog import TlogError, read_tlog, scan_tlog
+from gcs.results.tlog_writer import TlogWriter, write_record_tlog
 from gcs.scenario.loading import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

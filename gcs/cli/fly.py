@@ -120,7 +120,7 @@ def fly(
     """
     from gcs.clock import SimClock
     from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
-    from gcs.results.tlog import TlogWriter
+    from gcs.results.tlog_writer import TlogWriter
     from gcs.swarm.flight import SwarmFlight, flight_station
     from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError
 

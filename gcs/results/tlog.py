@@ -13,10 +13,8 @@ telemetry a swarm would have sent (for MAVExplorer, and to test the reader on re
 from __future__ import annotations
 
 import struct
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -27,41 +25,9 @@ from gcs.frames import Origin
 from gcs.results.metrics import RunRecord
 
 if TYPE_CHECKING:
-    from gcs.scenario.model import Scenario
+    from gcs.scenario.model import Scenario, VehicleSpec
 
 _STAMP = struct.Struct(">Q")
-
-
-class TlogWriter:
-    """Append raw MAVLink packets (either direction) to a .tlog file."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "ab", buffering=0)  # noqa: SIM115 - lives as long as the run
-        self.packets = 0
-
-    def write(self, packet: bytes, t_us: int | None = None) -> None:
-        """Log one packet, stamped ``t_us`` (microseconds since the UNIX epoch; now if None)."""
-        if t_us is None:
-            t_us = int(time.time() * 1e6)
-        self._f.write(_STAMP.pack(t_us) + bytes(packet))
-        self.packets += 1
-
-    def close(self) -> None:
-        if not self._f.closed:
-            self._f.close()
-
-    def __enter__(self) -> TlogWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -495,6 +461,69 @@ def read_tlog(
         lat, lon, alt = samples[first][0, 2:5]
         origin = Origin(lat * 1e-7, lon * 1e-7, alt * 1e-3)
 
+    grid, pos, vel, batt, home_amsl, step = _resample(
+        c, sysids, samples, times, origin, resample_hz, smooth_s, rate, log0
+    )
+    speed_h = np.hypot(vel[:, :, 0], vel[:, :, 1])
+    cruise = _estimate_cruise(np.linalg.norm(vel, axis=2))
+    spec = {v.sysid: v for v in scenario.vehicles} if scenario is not None else {}
+    for i, sysid in enumerate(sysids):
+        if sysid in spec:
+            cruise[i] = spec[sysid].cruise_speed_mps
+    k0 = _departure_index(speed_h, cruise) if trim_start else 0
+    grid, pos, vel, batt = grid[k0:] - grid[k0], pos[k0:], vel[k0:], batt[k0:]
+    routes = _routes(c, sysids, origin, home_amsl, pos, spec)
+    missions = [spec[s].mission if s in spec else "" for s in sysids]
+    ranks = [scenario.ranks.get(m, 0) if scenario is not None else 0 for m in missions]
+    extra_sep = {}
+    if scenario is not None:
+        extra_sep = {
+            "collision_distance_m": scenario.collision_distance_m,
+            "safe_distance_m": scenario.safe_distance_m,
+        }
+    return RunRecord(
+        scenario=scenario.name if scenario is not None else p.stem,
+        method=method or p.stem,
+        sysid=np.asarray(sysids, dtype=np.int64),
+        mission=missions,
+        priority_rank=np.asarray(ranks, dtype=np.int64),
+        route=routes,
+        cruise_speed=cruise,
+        t=grid,
+        p=pos,
+        v=vel,
+        battery=batt,
+        **extra_sep,
+        extra={
+            "source": str(p),
+            "origin": (origin.lat_deg, origin.lon_deg, origin.alt_m),
+            "time_base": base,
+            "log_start_s": log0,
+            "trimmed_s": float(k0 * step),
+            "autopilot": _autopilots(c, sysids),
+            "tlog_stats": {
+                "records": c.records,
+                "decoded": c.decoded,
+                "bad": c.bad,
+                "truncated_tail_bytes": c.truncated_tail_bytes,
+            },
+        },
+    )
+
+
+def _resample(
+    c: TlogContents,
+    sysids: list[int],
+    samples: dict[int, np.ndarray],
+    times: dict[int, np.ndarray],
+    origin: Origin,
+    resample_hz: float | None,
+    smooth_s: float,
+    rate: float,
+    log0: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[int, float], float]:
+    """Every vehicle on one time grid: (grid, positions, velocities, batteries, home AMSL per
+    sysid, grid step); NaN where a vehicle was not observed."""
     dts = [np.median(np.diff(t)) for t in times.values() if t.size > 1]
     if resample_hz is None:
         med = float(np.median(dts)) if dts else 1.0
@@ -528,15 +557,19 @@ def read_tlog(
         if moved and not np.nanmax(np.abs(vel[:, i]), initial=0.0) > 0 and grid.size > 1:
             vel[:, i] = np.gradient(pos[:, i], grid, axis=0)
 
-    speed_h = np.hypot(vel[:, :, 0], vel[:, :, 1])
-    cruise = _estimate_cruise(np.linalg.norm(vel, axis=2))
-    spec = {v.sysid: v for v in scenario.vehicles} if scenario is not None else {}
-    for i, sysid in enumerate(sysids):
-        if sysid in spec:
-            cruise[i] = spec[sysid].cruise_speed_mps
-    k0 = _departure_index(speed_h, cruise) if trim_start else 0
-    grid, pos, vel, batt = grid[k0:] - grid[k0], pos[k0:], vel[k0:], batt[k0:]
+    return grid, pos, vel, batt, home_amsl, step
 
+
+def _routes(
+    c: TlogContents,
+    sysids: list[int],
+    origin: Origin,
+    home_amsl: dict[int, float],
+    pos: np.ndarray,
+    spec: dict[int, VehicleSpec],
+) -> list[np.ndarray]:
+    """Each vehicle's route: the scenario's, else the mission items seen in the log, else
+    start -> final position."""
     log_routes = _mission_routes(c, sysids, origin, home_amsl)
     routes = []
     for i, sysid in enumerate(sysids):
@@ -549,126 +582,13 @@ def read_tlog(
             routes.append(np.vstack([start[None, :], log_routes[sysid]]))
         else:
             routes.append(np.vstack([start, final]))
+    return routes
 
+
+def _autopilots(c: TlogContents, sysids: list[int]) -> dict[int, str]:
+    """Which autopilot each vehicle's HEARTBEAT names."""
     autopilot = {}
     for (sysid, _), (mav_type, ap) in c.heartbeat.items():
         if sysid in sysids and mav_type != _MAV_TYPE_GCS and ap != _MAV_AUTOPILOT_INVALID:
             autopilot[sysid] = {12: "px4", 3: "ardupilot"}.get(ap, f"autopilot-{ap}")
-    missions = [spec[s].mission if s in spec else "" for s in sysids]
-    ranks = [scenario.ranks.get(m, 0) if scenario is not None else 0 for m in missions]
-    extra_sep = {}
-    if scenario is not None:
-        extra_sep = {
-            "collision_distance_m": scenario.collision_distance_m,
-            "safe_distance_m": scenario.safe_distance_m,
-        }
-    return RunRecord(
-        scenario=scenario.name if scenario is not None else p.stem,
-        method=method or p.stem,
-        sysid=np.asarray(sysids, dtype=np.int64),
-        mission=missions,
-        priority_rank=np.asarray(ranks, dtype=np.int64),
-        route=routes,
-        cruise_speed=cruise,
-        t=grid,
-        p=pos,
-        v=vel,
-        battery=batt,
-        **extra_sep,
-        extra={
-            "source": str(p),
-            "origin": (origin.lat_deg, origin.lon_deg, origin.alt_m),
-            "time_base": base,
-            "log_start_s": log0,
-            "trimmed_s": float(k0 * step),
-            "autopilot": autopilot,
-            "tlog_stats": {
-                "records": c.records,
-                "decoded": c.decoded,
-                "bad": c.bad,
-                "truncated_tail_bytes": c.truncated_tail_bytes,
-            },
-        },
-    )
-
-
-def write_record_tlog(
-    record: RunRecord,
-    path: str | Path,
-    origin: Origin,
-    *,
-    rate_hz: float | None = None,
-    epoch_s: float = 1_700_000_000.0,
-    gcs_sysid: int = 255,
-    log_speedup: float = 1.0,
-) -> int:
-    """Write a run as the telemetry a swarm would have sent: per vehicle GLOBAL_POSITION_INT
-    at ``rate_hz`` (default: the record's own rate), HEARTBEAT and SYS_STATUS at 1 Hz, plus the
-    GCS heartbeat. Lets an offline run be opened in MAVExplorer and checks the reader against
-    real MAVLink. ``log_speedup`` S stamps records with a wall clock S times slower than the
-    autopilots' time_boot_ms, as a GCS logging a sped-up emulator would. Returns the number of
-    packets written."""
-    t = np.asarray(record.t, dtype=float)
-    if rate_hz is not None and t.size > 1:
-        idx = np.unique(np.searchsorted(t, np.arange(t[0], t[-1] + 1e-9, 1.0 / rate_hz)))
-        idx = idx[idx < t.size]
-    else:
-        idx = np.arange(t.size)
-    vel = np.where(np.isfinite(record.v), record.v, 0.0)
-    lat, lon, alt = origin.to_geodetic(record.p)
-    out: list[tuple[float, int, bytes]] = []  # (time, order, packet)
-
-    def packer(sysid: int, compid: int) -> tuple:
-        mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        return mav, (lambda msg: _pack(mav, msg))
-
-    gcs_mav, gcs_pack = packer(gcs_sysid, 190)
-    for second in np.arange(t[0], t[-1] + 1e-9, 1.0):
-        hb = gcs_mav.heartbeat_encode(_MAV_TYPE_GCS, _MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        out.append((float(second), 0, gcs_pack(hb)))
-    for i, sysid in enumerate(record.sysid.tolist()):
-        mav, pack = packer(int(sysid), 1)
-        boot0_ms = 5_000 + 370 * int(sysid)  # autopilots booted at different moments
-        seen = np.flatnonzero(np.all(np.isfinite(record.p[:, i]), axis=1))
-        if seen.size == 0:
-            continue
-        home_alt = alt[seen[0], i]
-        next_second = t[0]
-        for k in idx:
-            if not np.all(np.isfinite(record.p[k, i])):
-                continue
-            tk = float(t[k])
-            boot_ms = boot0_ms + round((tk - t[0]) * 1000)
-            if tk >= next_second:
-                next_second = tk + 1.0
-                hb = mav.heartbeat_encode(2, 12, 0x81, 6 << 16, 4)  # quadrotor, PX4, armed
-                out.append((tk, 1, pack(hb)))
-                b = record.battery[k, i]
-                pct = round(float(b)) if np.isfinite(b) else -1
-                sys_status = mav.sys_status_encode(0, 0, 0, 0, 16000, -1, pct, 0, 0, 0, 0, 0, 0)
-                out.append((tk, 2, pack(sys_status)))
-            gpi = mav.global_position_int_encode(
-                boot_ms,
-                round(float(lat[k, i]) * 1e7),
-                round(float(lon[k, i]) * 1e7),
-                round(float(alt[k, i]) * 1e3),
-                round(float(alt[k, i] - home_alt) * 1e3),
-                round(float(vel[k, i, 1]) * 100),
-                round(float(vel[k, i, 0]) * 100),
-                round(float(-vel[k, i, 2]) * 100),
-                65535,
-            )
-            out.append((tk, 3, pack(gpi)))
-    out.sort(key=lambda r: (r[0], r[1]))
-    Path(path).unlink(missing_ok=True)  # TlogWriter appends; this log is one run
-    with TlogWriter(path) as w:
-        for tk, _, pkt in out:
-            w.write(pkt, t_us=round((epoch_s + tk / log_speedup) * 1e6))
-        return w.packets
-
-
-def _pack(mav: object, msg: object) -> bytes:
-    """Encode with the sender's own rising sequence number."""
-    packet = msg.pack(mav)
-    mav.seq = (mav.seq + 1) % 256
-    return packet
+    return autopilot
