@@ -28,7 +28,7 @@ from gcs.offline import simulate  # noqa: E402
 from gcs.results.metrics import summarize  # noqa: E402
 from gcs.scenario.loading import load_scenario  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
-from tests.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
+from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 
 
 def _gcs(args: list[str]) -> tuple[dict[str, Any], float]:

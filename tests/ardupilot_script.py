@@ -1,7 +1,7 @@
 """One script of MAVLink exchanges a GCS runs against an ArduCopter, recording what it sees.
 
 The same ``run_script`` drives real ArduCopter SITL and the emulator's ArduPilot flavour, so
-tests/test_conformance_ardupilot.py can compare the two observations. Everything is timed in
+tests/system/test_conformance_ardupilot.py can compare the two observations. Everything is timed in
 the vehicle's own simulated time (``time_boot_ms`` of its telemetry), so the script works at
 any SITL/emulator speedup; wall time only bounds how long a wait may take.
 """

@@ -9,7 +9,7 @@ will report after storing it); the check compares ``stored(prepare(item))`` with
 field by field, and everything the vehicle does keep must match exactly.
 
 ArduPilot (``AP_Mission`` and the fence / rally loaders, ArduCopter 4.7; every rule below was
-seen on real SITL, see ``tests/test_upload_sitl.py``):
+seen on real SITL, see ``tests/system/test_upload_sitl.py``):
 
 - seq 0 of the mission is home: the vehicle reports its own home there (all zeros before it
   has one), so it is not compared.

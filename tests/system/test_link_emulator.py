@@ -22,7 +22,7 @@ from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 ORIGIN_TUPLE = (ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)
 SPEEDUP = 10.0

@@ -32,7 +32,7 @@ from gcs.frames import Origin
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario, VehicleSpec
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CFG = LawConfig()
 
 

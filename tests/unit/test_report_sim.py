@@ -18,7 +18,7 @@ from gcs.results.tlog_writer import write_record_tlog
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 RUN_FIGURES = (
     "paths_3d",
     "top_view",

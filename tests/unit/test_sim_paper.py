@@ -12,7 +12,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import RunRecord, arrival_index, close_approaches, summarize
 from gcs.scenario.loading import load_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = load_scenario(ROOT / "missions" / "paper-scenario-1")
 
 

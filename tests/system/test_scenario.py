@@ -18,7 +18,7 @@ from gcs.scenario.mission_files import load_mission
 from gcs.scenario.model import scenarios_equal
 from gcs.scenario.routes import mission_route_enu
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 EXAMPLES = ROOT / "missions" / "examples"
 

@@ -16,7 +16,7 @@ from gcs.results.tlog import TlogError, read_tlog, scan_tlog
 from gcs.results.tlog_writer import TlogWriter, write_record_tlog
 from gcs.scenario.loading import load_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 BUMPS = {1: 0.3, 2: 0.2, 5: 0.5}  # sideways detours (m) so travel and real distance differ
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "missions" / "paper-scenario-1"
 TOLERANCE = 0.05
 

@@ -26,7 +26,7 @@ from gcs.scenario.law import law_config
 from gcs.scenario.loading import load_priorities, load_scenario
 from gcs.scenario.model import MAX_RUN_S, time_budget_s
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 PAPER_SCENARIO = tomllib.loads((PAPER / "scenario.toml").read_text())
 PAPER_RANKS = tomllib.loads((PAPER / "priorities.toml").read_text())

@@ -20,7 +20,7 @@ from sim_vehicle_stub.geo import enu_to_geodetic, geodetic_to_enu
 from tests.emulator_client import connect, recv, wait_peer
 from tests.netutil import free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "missions" / "paper-scenario-1"
 
 

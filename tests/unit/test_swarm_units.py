@@ -17,7 +17,7 @@ from gcs.results.run_directory import RunDirectory, default_run_dir
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.discovery import split_global_sysid
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_fence_clamp_stops_motion_through_a_wall_only() -> None:

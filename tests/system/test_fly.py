@@ -27,7 +27,7 @@ from gcs.scenario.loading import load_scenario
 from sim_vehicle_stub.emulator import Emulator
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 SPEEDUP = 4.0
 GCS_FLY = [sys.executable, "-m", "gcs", "fly"]

@@ -27,7 +27,7 @@ from gcs.scenario.mission_items import (
 from gcs.scenario.plan_format import parse_plan
 from gcs.scenario.waypoints_format import format_waypoints, parse_waypoints
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PLAN_DOC = json.loads((ROOT / "missions" / "examples" / "survey-square.plan").read_text())
 WPL_LINES = (ROOT / "missions" / "examples" / "survey-square.waypoints").read_text().splitlines()
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from gcs.scenario.loading import load_scenario
 from tests.sitl import px4_sitl, require_px4
-from tests.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
+from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
 #: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
 FIRST_INSTANCE = 0

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from gcs.cli.app import app
 from gcs.scenario.loading import load_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 
 VEHICLE_KEYS = {

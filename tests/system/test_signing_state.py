@@ -18,7 +18,7 @@ from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from tests.netutil import LOOPBACK, free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 KEY = bytes(range(32))
 

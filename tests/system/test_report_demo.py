@@ -18,7 +18,7 @@ from gcs.results.tlog import read_tlog
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 METRICS = ("real_distance_m", "travel_distance_m", "real_time_s", "travel_time_s")
 

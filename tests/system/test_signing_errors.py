@@ -17,7 +17,7 @@ from gcs.scenario.loading import load_scenario
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
 PAPER = ROOT / "missions" / "paper-scenario-1"
 KEY_A = "ab" * 32

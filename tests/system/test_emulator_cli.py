@@ -11,7 +11,7 @@ import pytest
 from tests.emulator_client import command, connect, mavlink, recv, wait_peer
 from tests.netutil import free_port_block, free_tcp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-c", "from sim_vehicle_stub.cli import main; main()"]
 # the two module entry points, `python -m sim_vehicle_stub` and `python -m sim_vehicle_stub.cli`
 AS_PACKAGE = [sys.executable, "-m", "sim_vehicle_stub"]

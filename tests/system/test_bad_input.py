@@ -23,7 +23,7 @@ from gcs.offline import simulate
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import MAX_FLIGHT_S, MAX_RUN_S, Scenario, VehicleSpec, time_budget_s
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 GCS_PROC = [sys.executable, "-m", "gcs"]  # the console entry point, as a process
 SIM_VEHICLE_PROC = [sys.executable, "-m", "sim_vehicle_stub"]

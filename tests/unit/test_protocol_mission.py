@@ -18,7 +18,7 @@ from gcs.scenario.mission_files import load_mission
 from gcs.scenario.mission_items import MissionItem
 from tests.linkutil import VehicleSide
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
 WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
 

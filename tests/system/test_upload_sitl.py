@@ -28,7 +28,7 @@ from tests import mission_client as mc
 from tests.netutil import free_tcp_port
 from tests.sitl import DEFAULT_HOME, SitlSwarm, ardupilot_sitl
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
 WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
 

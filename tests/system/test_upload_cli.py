@@ -21,7 +21,7 @@ from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
 WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"
 

@@ -23,7 +23,7 @@ from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
 from tests.sitl import ardupilot_sitl, require_ardupilot
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 X10 = ROOT / "missions" / "paper-scenario-1-x10"
 SPEEDUP = 3.0
 

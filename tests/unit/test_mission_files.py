@@ -19,7 +19,7 @@ from gcs.scenario.plan_format import format_plan, parse_plan
 from gcs.scenario.routes import mission_route_enu
 from gcs.scenario.waypoints_format import format_waypoints, parse_waypoints
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "missions" / "examples"
 PAPER = ROOT / "missions" / "paper-scenario-1"
 ORIGIN = Origin(47.397742, 8.545594, 488.0)

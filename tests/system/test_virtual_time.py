@@ -17,7 +17,7 @@ from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from gcs.virtual_time import VirtualTimeLoop
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 
 

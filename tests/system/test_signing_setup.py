@@ -24,7 +24,7 @@ from sim_vehicle_stub.emulator import Emulator, VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 from tests.sitl import ardupilot_sitl
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 HOME = (47.397742, 8.545594, 488.0)
 KEY = bytes(range(40, 72))
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM

@@ -9,13 +9,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_report_synth import HEAD_ON, ORIGIN, straight_run
+from tests.unit.test_report_synth import HEAD_ON, ORIGIN, straight_run
 from typer.testing import CliRunner
 
 from gcs.cli.app import app
 from gcs.results.tlog_writer import write_record_tlog
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def gcs(*args: str) -> subprocess.CompletedProcess[str]:

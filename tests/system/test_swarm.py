@@ -24,7 +24,7 @@ from gcs.swarm.options import FlightOptions
 from gcs.swarm.states import Phase
 from sim_vehicle_stub.faults import FaultConfig
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 TOLERANCE = 0.05
 
