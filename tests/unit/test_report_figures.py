@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from matplotlib.colors import to_rgb
-from test_report_synth import HEAD_ON, straight_run
+from tests.unit.test_report_synth import HEAD_ON, straight_run
 
 from gcs.report import conflicts as report_conflicts
 from gcs.report import figures as report_figures

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_report_synth import ORIGIN, straight_run
+from tests.unit.test_report_synth import ORIGIN, straight_run
 
 from gcs.results.metrics import summarize
 from gcs.results.tlog import TlogError, read_tlog, scan_tlog
