@@ -9,7 +9,6 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from matplotlib.colors import to_rgb
-from tests.unit.test_report_synth import HEAD_ON, straight_run
 
 from gcs.report import conflicts as report_conflicts
 from gcs.report import figures as report_figures
@@ -24,6 +23,7 @@ from gcs.report.figures import (
     run_figures,
 )
 from gcs.results.metrics import close_approaches, summarize
+from tests.unit.test_report_synth import HEAD_ON, straight_run
 
 PANELS = {  # figure -> titles of its axes (method appended), in order
     "paths_3d": ["3D paths"],

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from tests.unit.test_report_synth import ORIGIN, straight_run
 
 from gcs.results.metrics import summarize
 from gcs.results.tlog import TlogError, read_tlog, scan_tlog
 from gcs.results.tlog_writer import TlogWriter, write_record_tlog
 from gcs.scenario.loading import load_scenario
+from tests.unit.test_report_synth import ORIGIN, straight_run
 
 ROOT = Path(__file__).resolve().parents[2]
 BUMPS = {1: 0.3, 2: 0.2, 5: 0.5}  # sideways detours (m) so travel and real distance differ
