@@ -3,7 +3,9 @@
 Shared by the emulator (each emulated autopilot feeds it velocity setpoints) and by the
 offline simulator ``gcs.sim`` so that a MAVLink run and an offline run fly the same physics.
 Frame: local ENU metres (x east, y north, z up). Velocity setpoints are tracked through a
-first-order lag, then limited in acceleration and speed; the ground stops descent.
+first-order lag, then limited in acceleration and speed; the ground stops descent. A model
+with a ``VelocityLoop`` instead flies an autopilot's own velocity controller against drag
+(``sim_vehicle_stub.profiles``: PX4 under SIH reaches a step only over seconds).
 """
 
 from __future__ import annotations
@@ -30,6 +32,39 @@ class VehicleModel:
     # battery: percent per second while airborne, plus percent per second per m/s of speed
     drain_hover_pct_s: float = 0.06
     drain_speed_pct_s_per_mps: float = 0.01
+    # None: the first-order lag above; else the autopilot's velocity loop against drag
+    loop: VelocityLoop | None = None
+
+    @classmethod
+    def profile(cls, name: str) -> VehicleModel:
+        """A named, measured vehicle (``PROFILE_NAMES``); "point-mass" is the default model."""
+        from sim_vehicle_stub.profiles import profile
+
+        return profile(name)
+
+
+@dataclass(frozen=True)
+class VelocityLoop:
+    """A PID velocity controller flying against linear drag, per axis (horizontal as a vector).
+
+    Why: PX4's multicopter velocity control (acc = P e + I + -D dv/dt, e = setpoint - velocity)
+    under SIH's drag (-KDV/mass v) has a slow pole (about 1/7 s^-1 at stock gains): it reaches
+    a step's first 60-80 % in a second and the rest only as the integrator builds up, and it
+    lags as long when stopping. The demanded acceleration reaches the vehicle through a first-
+    order lag (attitude and motors) and is limited by ``max_accel_xy_mps2`` / ``..._z_...`` of
+    the model (the tilt and thrust limits). The integrator resets on the ground.
+    """
+
+    kp_xy: float  # 1/s
+    ki_xy: float  # 1/s^2
+    kd_xy: float  # dimensionless (acceleration feedback)
+    kp_z: float
+    ki_z: float
+    kd_z: float
+    drag_xy_per_s: float  # drag deceleration per m/s of airspeed (SIH: KDV / mass)
+    drag_z_per_s: float
+    tau_accel_xy_s: float  # lag of the achieved acceleration behind the demanded one
+    tau_accel_z_s: float
 
 
 class Fleet:
@@ -54,6 +89,10 @@ class Fleet:
             np.full(n, 100.0) if battery_pct is None else np.asarray(battery_pct, float).copy()
         )
         self.motors_on = np.zeros(n, dtype=bool)
+        # velocity-loop state (used only with a ``VelocityLoop``): integrator, thrust accel.
+        self.v_int = np.zeros((n, 3))
+        self.a_thrust = np.zeros((n, 3))
+        self.a = np.zeros((n, 3))
 
     @property
     def n(self) -> int:
@@ -81,16 +120,7 @@ class Fleet:
         scale = np.where(h > m.max_speed_xy_mps, m.max_speed_xy_mps / np.maximum(h, 1e-12), 1.0)
         cmd[:, :2] *= scale[:, None]
         cmd[:, 2] = np.clip(cmd[:, 2], -m.max_descent_mps, m.max_climb_mps)
-        # first-order lag -> desired acceleration, then acceleration limits
-        acc = np.empty_like(cmd)
-        acc[:, :2] = (cmd[:, :2] - self.v[:, :2]) / max(m.tau_xy_s, dt)
-        acc[:, 2] = (cmd[:, 2] - self.v[:, 2]) / max(m.tau_z_s, dt)
-        ah = np.hypot(acc[:, 0], acc[:, 1])
-        ascale = np.where(
-            ah > m.max_accel_xy_mps2, m.max_accel_xy_mps2 / np.maximum(ah, 1e-12), 1.0
-        )
-        acc[:, :2] *= ascale[:, None]
-        acc[:, 2] = np.clip(acc[:, 2], -m.max_accel_z_mps2, m.max_accel_z_mps2)
+        acc = self._lag_accel(cmd, dt) if m.loop is None else self._loop_accel(m.loop, cmd, dt)
         airborne = self.p[:, 2] - self.ground_z > 0.02
         self.v += acc * dt
         self.p += self.v * dt
@@ -100,9 +130,47 @@ class Fleet:
         self.v[below, 2] = np.maximum(self.v[below, 2], 0.0)
         grounded = below & (cmd[:, 2] <= 0.0)
         self.v[grounded] = 0.0
+        if m.loop is not None:
+            rest = grounded | ~self.motors_on
+            self.v_int[rest] = 0.0
+            self.a_thrust[rest] = 0.0
+            self.a[rest] = 0.0
         # battery
         speed = np.linalg.norm(self.v, axis=1)
         drain = (m.drain_hover_pct_s + m.drain_speed_pct_s_per_mps * speed) * dt
         self.battery = np.maximum(
             0.0, self.battery - np.where(airborne | self.motors_on, drain, 0.0)
         )
+
+    def _lag_accel(self, cmd: Array, dt: float) -> Array:
+        """First-order lag -> desired acceleration, then acceleration limits (the default)."""
+        m = self.model
+        acc = np.empty_like(cmd)
+        acc[:, :2] = (cmd[:, :2] - self.v[:, :2]) / max(m.tau_xy_s, dt)
+        acc[:, 2] = (cmd[:, 2] - self.v[:, 2]) / max(m.tau_z_s, dt)
+        ah = np.hypot(acc[:, 0], acc[:, 1])
+        ascale = np.where(
+            ah > m.max_accel_xy_mps2, m.max_accel_xy_mps2 / np.maximum(ah, 1e-12), 1.0
+        )
+        acc[:, :2] *= ascale[:, None]
+        acc[:, 2] = np.clip(acc[:, 2], -m.max_accel_z_mps2, m.max_accel_z_mps2)
+        return acc
+
+    def _loop_accel(self, lp: VelocityLoop, cmd: Array, dt: float) -> Array:
+        """The autopilot's PID demand, limited, through the thrust lag, minus drag."""
+        m = self.model
+        err = cmd - self.v
+        kp = np.array([lp.kp_xy, lp.kp_xy, lp.kp_z])
+        ki = np.array([lp.ki_xy, lp.ki_xy, lp.ki_z])
+        kd = np.array([lp.kd_xy, lp.kd_xy, lp.kd_z])
+        demand = kp * err + self.v_int - kd * self.a
+        self.v_int += ki * err * dt
+        h = np.hypot(demand[:, 0], demand[:, 1])
+        scale = np.where(h > m.max_accel_xy_mps2, m.max_accel_xy_mps2 / np.maximum(h, 1e-12), 1.0)
+        demand[:, :2] *= scale[:, None]
+        demand[:, 2] = np.clip(demand[:, 2], -m.max_accel_z_mps2, m.max_accel_z_mps2)
+        tau = np.maximum([lp.tau_accel_xy_s, lp.tau_accel_xy_s, lp.tau_accel_z_s], 1e-9)
+        self.a_thrust += (demand - self.a_thrust) * (1.0 - np.exp(-dt / tau))
+        drag = np.array([lp.drag_xy_per_s, lp.drag_xy_per_s, lp.drag_z_per_s])
+        self.a = self.a_thrust - drag * self.v
+        return self.a.copy()
