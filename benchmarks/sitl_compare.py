@@ -2,9 +2,12 @@
 
 Prints, per method and drone, travel time / distance / avoids from each, plus each run's
 minimum separation and wall time, so a user sees how far the emulator and `gcs simulate`
-predict what a real autopilot does. Homes are the start points on the ground.
+predict what a real autopilot does. Homes are the start points on the ground. The offline
+simulator flies the default point-mass vehicle and, where one is given (PX4's default: px4-sih),
+a measured vehicle profile too (``sim_vehicle_stub/profiles.py``); times are relative to each.
 
     python benchmarks/sitl_compare.py [SCENARIO] [--autopilot ardupilot|px4] [--speedup S]
+        [--profile NAME] [--keep DIR]
 
 Needs ArduCopter SITL (../shared/sitl or ARDUPILOT_SITL) or PX4 SITL (../shared/px4-sitl or
 PX4_SITL); PX4 SITL runs in real time only.
@@ -27,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from gcs.metrics import summarize  # noqa: E402
 from gcs.scenario import load_scenario  # noqa: E402
 from gcs.sim import simulate  # noqa: E402
+from sim_vehicle_stub.profiles import PROFILE_NAMES, profile  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 from tests.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 
@@ -42,10 +46,13 @@ def _gcs(args: list[str]) -> tuple[dict[str, Any], float]:
     return json.loads(proc.stdout), wall
 
 
-def sitl_run(scenario_dir: Path, method: str, autopilot: str, speedup: float) -> tuple:
+def sitl_run(
+    scenario_dir: Path, method: str, autopilot: str, speedup: float, keep: Path | None = None
+) -> tuple:
     scenario = load_scenario(scenario_dir)
     homes = homes_at_starts(scenario)
-    with tempfile.TemporaryDirectory() as out:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(keep / f"{autopilot}-{method}") if keep else tmp
         if autopilot == "px4":
             ctx = px4_sitl(len(homes), homes=[h[:3] for h in homes])
             speedup = 1.0
@@ -68,9 +75,9 @@ def emulator_run(scenario_dir: Path, method: str, autopilot: str, speedup: float
     return data["runs"][method], wall
 
 
-def sim_run(scenario_dir: Path, method: str) -> tuple:
+def sim_run(scenario_dir: Path, method: str, model_name: str = "point-mass") -> tuple:
     t0 = time.monotonic()
-    run = summarize(simulate(load_scenario(scenario_dir), method))
+    run = summarize(simulate(load_scenario(scenario_dir), method, model=profile(model_name)))
     return run, time.monotonic() - t0
 
 
@@ -87,26 +94,45 @@ def main() -> None:
     ap.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
     ap.add_argument("--speedup", type=float, default=3.0)
     ap.add_argument("--method", choices=("classic", "priority", "both"), default="both")
+    ap.add_argument(
+        "--profile",
+        choices=PROFILE_NAMES,
+        default=None,
+        help="vehicle profile for a second offline run (default: px4-sih for PX4, none else)",
+    )
+    ap.add_argument("--keep", type=Path, default=None, help="keep the SITL flights' logs here")
     a = ap.parse_args()
     scenario_dir = Path(a.scenario)
     methods = ["classic", "priority"] if a.method == "both" else [a.method]
+    prof = a.profile or ("px4-sih" if a.autopilot == "px4" else "point-mass")
     for method in methods:
         runs = {
-            "SITL": sitl_run(scenario_dir, method, a.autopilot, a.speedup),
+            "SITL": sitl_run(scenario_dir, method, a.autopilot, a.speedup, a.keep),
             "emulator": emulator_run(scenario_dir, method, a.autopilot, a.speedup),
             "simulate": sim_run(scenario_dir, method),
         }
+        refs = ["simulate"]
+        if prof != "point-mass":
+            runs[f"sim {prof}"] = sim_run(scenario_dir, method, prof)
+            refs.append(f"sim {prof}")
         print(f"\n{method} ({a.autopilot}) — per drone: travel time s, distance m, avoids")
-        print("drone | " + " | ".join(f"{k:^18}" for k in runs) + " | time vs sim: SITL, emu")
-        sim = {v["sysid"]: v for v in runs["simulate"][0]["vehicles"]}
+        print(
+            "drone | "
+            + " | ".join(f"{k:^18}" for k in runs)
+            + " | "
+            + "; ".join(f"time vs {r}: SITL, emu" for r in refs)
+        )
         for k, v in enumerate(runs["SITL"][0]["vehicles"]):
             cells = [_cell(r[0]["vehicles"][k]) for r in runs.values()]
-            ref = sim[v["sysid"]]["travel_time_s"]
-            rel = []
-            for name in ("SITL", "emulator"):
-                t = runs[name][0]["vehicles"][k]["travel_time_s"]
-                rel.append(f"{100 * (t - ref) / ref:+.1f} %" if t and ref else "-")
-            print(f"{v['sysid']:>5} | " + " | ".join(cells) + " | " + ", ".join(rel))
+            rels = []
+            for r in refs:
+                ref = {u["sysid"]: u for u in runs[r][0]["vehicles"]}[v["sysid"]]["travel_time_s"]
+                rel = []
+                for name in ("SITL", "emulator"):
+                    t = runs[name][0]["vehicles"][k]["travel_time_s"]
+                    rel.append(f"{100 * (t - ref) / ref:+.1f} %" if t and ref else "-")
+                rels.append(", ".join(rel))
+            print(f"{v['sysid']:>5} | " + " | ".join(cells) + " | " + "; ".join(rels))
         for name, (run, wall) in runs.items():
             sep = run["min_separation_m"]
             print(

@@ -83,6 +83,14 @@ def simulate(
         Path | None,
         typer.Option("--plots", help="Also write figures and an HTML report into this directory."),
     ] = None,
+    vehicle_model: Annotated[
+        str,
+        typer.Option(
+            "--vehicle-model",
+            help="Vehicle profile: point-mass (default, the paper's), px4-sih (PX4 SITL's "
+            "slow velocity loop under SIH drag; sim_vehicle_stub/profiles.py).",
+        ),
+    ] = "point-mass",
 ) -> None:
     """Fly a scenario in the offline lockstep simulator and print the paper's tables.
 
@@ -98,10 +106,15 @@ def simulate(
     from gcs.metrics import summarize
     from gcs.scenario import law_config
     from gcs.sim import simulate as run_simulation
+    from sim_vehicle_stub.profiles import profile
 
+    try:
+        model = profile(vehicle_model)
+    except ValueError as exc:
+        raise exit_bad_input(exc) from None
     cfg = law_config(loaded)  # validated by the loader
     methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
-    records = {m: run_simulation(loaded, m, cfg=cfg, seed=seed) for m in methods}
+    records = {m: run_simulation(loaded, m, cfg=cfg, seed=seed, model=model) for m in methods}
     runs = {m: jsonable(summarize(r)) for m, r in records.items()}
     report_path = None
     if plots is not None:
