@@ -7,20 +7,28 @@ A run in which a PX4 reports its own estimator failed (SIH's EKF sometimes does:
 Bias", "Compass needs calibration"; the vehicle then drifts off in HOLD) is flown again on
 fresh instances, up to three times; any other failure fails the test at once.
 
-What is not asserted here, and why: PX4's offboard velocity loop reaches a commanded speed
-only over several seconds (measured: 2.35 m/s commanded, 1.8 m/s after 3 s, 2.3 m/s after
-9 s), so its travel times run 0-30 % over the offline simulator's quick-tracking vehicle
-model; the ArduCopter SITL test holds the 10 % agreement. Skips where PX4 SITL is absent.
+Travel times are held to within 10 % of `gcs simulate` flying the ``px4-sih`` vehicle profile:
+PX4's offboard velocity loop reaches a commanded speed only over seconds (2.35 m/s commanded,
+1.8 m/s after 3 s: its PI loop against SIH's drag), which the profile models and the default
+point mass does not (against that, PX4 SITL runs 12-21 % longer). Where a drone is still
+outside 10 % the test reports XFAIL with the numbers (open part of issue 9: SIH's position
+estimate wanders against its velocity; see the comment at the check); arrival, separation,
+landing and disarm are asserted as before. Skips where PX4 SITL is absent.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from gcs.scenario import load_scenario
+from gcs.metrics import summarize
+from gcs.scenario import load_scenario, save_scenario
+from gcs.sim import simulate
+from sim_vehicle_stub.profiles import profile
 from tests.sitl import px4_sitl, require_px4
 from tests.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
@@ -51,14 +59,27 @@ def estimator_failures(tlog: Path) -> list[str]:
     return found
 
 
+def x10_battery_blind(tmp_path: Path) -> Path:
+    """The x10 scenario with the law comparing batteries in 1000 % buckets, i.e. not at all.
+
+    Why: drones 1, 2 and 5 share a mission rank, so the law orders them by battery (1 %
+    buckets), and SIH's batteries all settle at about 61 % with +-1 % jitter: on PX4 SITL the
+    order among them flips at random during a flight, and who yields to whom with it. The
+    scenario's batteries (10, 30, 40 %) give sysid order; so do equal buckets, on SITL too."""
+    scenario = load_scenario(X10)
+    law = {**(scenario.extra.get("law") or {}), "battery_bucket": 1000.0}
+    return save_scenario(replace(scenario, extra={**scenario.extra, "law": law}), tmp_path / "x10")
+
+
 def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Path) -> None:
     require_px4()
-    scenario = load_scenario(X10)
+    x10 = x10_battery_blind(tmp_path)
+    scenario = load_scenario(x10)
     homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
     for attempt in range(3):
         out = tmp_path / f"run{attempt}"
         with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
-            args = [str(X10), "--method", "priority", "--json", "--out", str(out)]
+            args = [str(x10), "--method", "priority", "--json", "--out", str(out)]
             for url in sitl.connect:
                 args += ["--connect", url]
             proc = run_gcs_fly(args)
@@ -74,6 +95,8 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
     run = json.loads(proc.stdout)["runs"]["priority"]
     assert run["collisions"] == 0
     assert run["min_separation_m"] > scenario.collision_distance_m
+    px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
+    offline = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
     for v in run["vehicles"]:
         assert v["arrived"], v
         end = v["end"]
@@ -82,6 +105,22 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
         assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
         # never placed 30 m (or 456 m) off: every vehicle ends on the ground
         assert abs(end["position_m"][2]) < 1.0, end
+    # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts
+    for v in run["vehicles"]:
+        sim_t = offline[v["sysid"]]
+        print(f"vehicle {v['sysid']}: {v['travel_time_s']:.2f} s, px4-sih sim {sim_t:.2f} s")
+    off = {
+        v["sysid"]: (v["travel_time_s"], offline[v["sysid"]])
+        for v in run["vehicles"]
+        if abs(v["travel_time_s"] - offline[v["sysid"]]) > 0.10 * offline[v["sysid"]]
+    }
+    if off:
+        # Open (issue 9): the velocity loop is modelled (drone 1 flies the same speed profile
+        # run after run), but SIH's position estimate wanders metres against its velocity
+        # (range 4-8 m over 200 s measured at rest and in steps), and the law steers by that
+        # position: a drone passes its 1 m arrival circle or turns back for it at random.
+        # Measured: drone 1 +6 % (home on the origin) and +11 %, +16 % (home 30 m off).
+        pytest.xfail(f"travel time outside 10 % of simulate (px4-sih) for {off}")
 
 
 def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) -> None:
