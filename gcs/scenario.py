@@ -401,11 +401,10 @@ def scaled_law(
 
 def law_config(scenario: Scenario, limits: VehicleLimits | None = None) -> LawConfig:
     """The ``LawConfig`` a scenario is flown with (offline and live alike)."""
+    # the separation filter protects the scenario's own collision distance
+    law = {"filter_distance": scenario.collision_distance_m, **(scenario.extra.get("law") or {})}
     return scaled_law(
-        scenario.safe_distance_m,
-        [v.cruise_speed_mps for v in scenario.vehicles],
-        limits,
-        scenario.extra.get("law"),
+        scenario.safe_distance_m, [v.cruise_speed_mps for v in scenario.vehicles], limits, law
     )
 
 

@@ -145,6 +145,31 @@ class LawConfig:
     """Highest altitude [m] any drone is commanded to."""
     alt_gain: float = 2.0
     """Gain [1/s] of the velocity pushing a drone back inside [alt_min, alt_max]."""
+    # --- separation filter (both laws, last stage; gcs.control.separation_filter) ---
+    filter: bool = True
+    """Run the separation filter on every command. Safety is not traded for speed: on in both
+    methods unless a scenario turns it off on purpose."""
+    filter_distance: float = 0.15
+    """Distance [m] the filter keeps every pair from (a scenario's collision distance)."""
+    filter_margin: float = 0.1
+    """Extra distance [m] on top of ``filter_distance`` (sensing noise, model error)."""
+    filter_horizon_s: float = 0.5
+    """Look-ahead [s]: pairs that could close in this time at the speed limit are searched
+    (farther ones when speeds ask for it); a pair found too close must open within it."""
+    tracking_tau_s: float = 0.25
+    """Time constant [s] with which the autopilot's velocity follows a setpoint (first-order
+    lag; the emulator's 0.25 s; ArduCopter GUIDED is near 0.4 s, PX4 slower). A property of
+    the airframe, so ``scaled`` leaves it alone."""
+    filter_accel_share: float = 0.5
+    """Share of ``a_max`` the filter plans to brake with (the rest is headroom for more than
+    one neighbour and for the sidestep)."""
+    filter_urgent_share: float = 0.0
+    """Priority law: share of a pair's avoidance the more urgent drone takes (0: keeps its
+    route unless the other one cannot make it alone)."""
+    filter_side_gain: float = 0.5
+    """Sidestep to the right per unit of filter correction: breaks symmetric deadlocks."""
+    filter_iterations: int = 40
+    """Sweeps of the filter's projection per tick (it stops early once every pair is met)."""
     battery_bucket: float = 1.0
     """Battery % is compared in buckets of this width, so 0.01 % drain does not reorder."""
     # --- neighbour search ---
@@ -172,6 +197,12 @@ class LawConfig:
             raise ValueError("LawConfig.flock_scope must be 'global' or 'local'")
         if self.alt_min >= self.alt_max:
             raise ValueError("LawConfig: need alt_min < alt_max")
+        if not 0 < self.filter_accel_share <= 1 or not 0 <= self.filter_urgent_share <= 0.5:
+            raise ValueError(
+                "LawConfig: need 0 < filter_accel_share <= 1, filter_urgent_share in [0, 0.5]"
+            )
+        if self.filter_iterations < 1:
+            raise ValueError("LawConfig.filter_iterations must be >= 1")
         if self.arrival_radius <= 0 or self.return_tau <= 0:
             raise ValueError("LawConfig: arrival_radius and return_tau must be > 0")
 
@@ -194,6 +225,7 @@ class LawConfig:
             **dict.fromkeys(_RATES, rate),
             "k2": rate * rate,
             "return_tau": 1.0 / rate,
+            "filter_horizon_s": 1.0 / rate,
             "fa_steep": 1.0 / length,
             "k3": length * speed * speed,
         }
@@ -264,6 +296,8 @@ _LENGTHS = (
     "route_dip",
     "target_clearance",
     "verlet_skin",
+    "filter_distance",
+    "filter_margin",
 )
 _SPEEDS = ("v_max", "vz_max", "hard_gain", "landing_speed")
 _ACCELS = ("a_max", "brake_accel", "k3_classic")
@@ -281,6 +315,8 @@ _POSITIVE = (
     "waypoint_radius",
     "terminal_radius",
     "verlet_skin",
+    "filter_distance",
+    "filter_horizon_s",
 )
 _NON_NEGATIVE = (
     "k1",
@@ -309,4 +345,7 @@ _NON_NEGATIVE = (
     "alt_gain",
     "battery_bucket",
     "head_on_deg",
+    "filter_margin",
+    "tracking_tau_s",
+    "filter_side_gain",
 )

@@ -19,6 +19,7 @@ from gcs.control import flocking, priority, safety
 from gcs.control.config import LawConfig
 from gcs.control.neighbors import NeighborSearch, Pairs
 from gcs.control.route import Nav, RouteTracker
+from gcs.control.separation_filter import SeparationFilter, vertical_bounds
 from gcs.scenario import VehicleSpec
 
 Array = NDArray[np.float64]
@@ -89,6 +90,7 @@ class FlockController:
         self.search = NeighborSearch(
             self.cfg.cutoff, self.cfg.verlet_skin, self.cfg.kdtree_threshold, neighbor_mode
         )
+        self.filter = SeparationFilter(self.cfg, method == "classic", neighbor_mode)
         self.u = np.zeros((self.n, 3))  # avoidance velocity (integrated flocking update)
         self._prev_cmd: Array | None = None
         self._order_cache: tuple[Array, NDArray[np.intp], NDArray[np.intp]] | None = None
@@ -208,12 +210,15 @@ class FlockController:
         v: Array,
         battery: Array,
         status: Array | None = None,
+        age: Array | None = None,
     ) -> Command:
         """Commands for this tick from positions p, velocities v (N, 3), battery % (N,).
 
         ``status`` (N,) holds ``Status`` values (default: all ACTIVE); NaN positions mean
         "not observed" (no command, not a neighbour). ``t`` is the tick's time in seconds,
-        kept for callers' logs; the law itself only integrates over ``dt``.
+        kept for callers' logs; the law itself only integrates over ``dt``. ``age`` (N,) is
+        the seconds since each drone's sample (default 0): the separation filter extrapolates
+        over it and widens its distance.
         """
         cfg, n = self.cfg, self.n
         p = np.asarray(p, float).reshape(n, 3)
@@ -221,6 +226,7 @@ class FlockController:
         battery = np.asarray(battery, float).reshape(n)
         st = np.zeros(n, np.int64) if status is None else np.asarray(status).reshape(n)
         known = np.isfinite(p).all(axis=1)
+        v_seen = v  # the filter widens its distance where a velocity is unknown (NaN)
         v = np.where(np.isfinite(v), v, 0.0)
         p_safe = np.where(known[:, None], p, self._sentinel)
         active = known & (st == Status.ACTIVE)
@@ -268,6 +274,28 @@ class FlockController:
         limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
         cmd = np.where(flying[:, None], limited, cmd)
         cmd[~commanded] = 0.0
+        if cfg.filter:  # last stage: no pair may be driven within the protected distance
+            vz = vertical_bounds(p_safe[:, 2], floor, cmd[:, 2], flying, cfg)
+            urgency = np.where(arrived, -1.0, 0.0 if planar else pos.astype(float))
+            fr = self.filter(
+                cmd,
+                np.where(known[:, None], p, np.nan),
+                v_seen,
+                prev,
+                dt,
+                commanded,
+                urgency,
+                *vz,
+                age,
+            )
+            cmd = fr.v
+            diag.update(
+                filter_active=fr.active,
+                filter_infeasible=fr.infeasible,
+                filter_correction=fr.correction,
+                filter_pairs=fr.constraints,
+                filter_residual=fr.residual,
+            )
         self._prev_cmd = cmd.copy()
 
         diag.update(sep=sep, u=self.u.copy(), v_nav=nav.v_nav, flying=flying)

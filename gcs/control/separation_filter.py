@@ -1,0 +1,336 @@
+"""Separation filter: the last stage of both laws, the one that keeps pairs apart.
+
+The flocking laws only push; pushes saturate at the acceleration limit and cancel between
+opposite neighbours, so they promise nothing when everyone meets at once. This filter takes
+the law's velocity commands and returns the closest commands (in a responsibility-weighted
+sense) under which no pair can be driven within the protected distance.
+
+Model. The autopilot tracks a velocity setpoint ``u`` through a first-order lag ``tau``
+(``v' = (u - v) / tau``). The *lead point* ``q = p + tau v`` then moves exactly with the
+command, ``q' = u``, and the command itself can only change by ``a_max dt`` per tick: ``(q, u)``
+is a double integrator with bounded input, the setting of the acceleration-aware barrier of
+Wang, Ames and Egerstedt (2017). The position is the lead point passed through the same lag, an
+average of its recent past, so it stays outside the protected ball up to the bend of the lead
+point's path, at most ``a_max tau^2 / 2``, added to the distance. Positions are first
+extrapolated over the telemetry age, and the distance grows by what an unseen acceleration
+could have moved the drone meanwhile.
+
+Constraint. For a pair with lead-point gap ``g = |q_ij| - D`` and unit normal ``n``, the
+closing speed after this tick, ``c = -n . (u_i - u_j)``, must not exceed the speed from which
+the pair can still stop within the gap by braking at ``A = filter_accel_share a_max`` in
+steps of one tick, ``c^2 / 2A + c dt / 2 <= g`` (inside the distance it must open at
+``|g| / filter_horizon_s``). That bound holds again one tick later if the pair brakes by
+``A dt``, so one pair is recursively feasible with half the acceleration to spare; by
+convexity of the norm the linear constraint on the current normal is conservative. Each is a
+half-space on ``(u_i, u_j)``.
+
+Solver. Projected Jacobi ascent on one multiplier per pair: a pair's violation is split
+between its two drones by responsibility, corrections add up per drone, each drone's command
+is then put back inside its own set (acceleration ball around the previous command, speed and
+altitude limits), repeat. Only pairs some reachable command could violate take part (exact
+pruning by the acceleration ball), so the sweeps run over few pairs even for 5000 drones.
+
+Responsibility. Priority: the more urgent drone of a pair takes ``filter_urgent_share`` (0 by
+default) and keeps its route; classic: half each. Obstacles (anything not movable) take none.
+Where the responsible drone alone cannot make it, the pair falls back to half each.
+
+Side rule. Every drone adds to its correction the same correction turned 90 degrees to the
+right (times ``filter_side_gain``): two drones braking head-on both slide right, a ring of
+drones braking at a common centre turns into a roundabout, so symmetric meetings do not
+deadlock. The sidestep is normal to the pair's constraint, so it costs no safety.
+
+Infeasible. If no command within the limits satisfies every constraint (drones already too
+close after a link came back, a drone boxed in), the drones concerned are flagged, their
+acceleration ball is dropped (the autopilot then brakes with all it has) and the sweeps go on
+to the least-bad command: the one the iteration settles at, which spreads the violation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.control.config import LawConfig
+from gcs.control.neighbors import NeighborSearch
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
+
+_TOL = 1e-6  # m/s: a constraint violated by less than this counts as met
+_SENTINEL = 1e9  # where unknown drones are parked for the pair search
+
+
+@dataclass
+class FilterResult:
+    """One tick of the filter for N drones."""
+
+    v: Array  # (N, 3) filtered commands (equal to the input where nothing binds)
+    active: BoolArray  # (N,) the command was changed
+    infeasible: BoolArray  # (N,) no command within the limits met every constraint
+    correction: Array  # (N,) |filtered - desired| m/s
+    constraints: int  # pairs that took part in the solve
+    residual: float  # worst remaining violation of a closing-speed bound (m/s), 0 if met
+
+
+def stopping_speed(gap: Array, dt: float, accel: float, recover_s: float) -> Array:
+    """Largest closing speed from which a pair can still stop within ``gap`` braking at
+    ``accel`` in steps of ``dt``; inside (``gap < 0``) the negative opening speed required."""
+    g = np.asarray(gap, float)
+    pos = accel * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(g, 0.0) / accel) - 0.5 * dt)
+    return np.where(g >= 0.0, pos, g / recover_s)
+
+
+def protected_distance(cfg: LawConfig) -> float:
+    """Distance the filter keeps between lead points: the protected distance, the margin, and
+    how far the lagging vehicle can bend inside its lead point's path."""
+    tau = cfg.tracking_tau_s
+    return cfg.filter_distance + cfg.filter_margin + 0.5 * cfg.a_max * tau * tau
+
+
+def age_inflation(age: Array, cfg: LawConfig) -> Array:
+    """How far a drone can be from its constant-velocity extrapolation after ``age`` seconds:
+    half a_max age^2, and never more than a full speed reversal (2 v_max age)."""
+    a = np.asarray(age, float)
+    return np.minimum(0.5 * cfg.a_max * a * a, 2.0 * math.hypot(cfg.v_max, cfg.vz_max) * a)
+
+
+def vertical_bounds(
+    z: Array, floor: Array, vz_des: Array, free: BoolArray, cfg: LawConfig
+) -> tuple[Array, Array]:
+    """The vertical speeds the law itself allows (speed limit, then the altitude band), so a
+    filtered command stays within them; drones not ``free`` keep their vertical command."""
+    zlo = cfg.alt_gain * (floor - z)
+    zhi = np.maximum(cfg.alt_gain * (cfg.alt_max - z), zlo)
+    lo = np.clip(-cfg.vz_max, zlo, zhi)
+    hi = np.clip(cfg.vz_max, zlo, zhi)
+    return np.where(free, lo, vz_des), np.where(free, hi, vz_des)
+
+
+class SeparationFilter:
+    """Per-tick safety projection of the law's commands (stateless apart from the pair cache).
+
+    ``planar`` (the classic law) lets the filter change horizontal velocity only.
+    """
+
+    def __init__(self, cfg: LawConfig, planar: bool, neighbor_mode: str = "auto") -> None:
+        self.cfg = cfg
+        self.planar = planar
+        self.axes = np.array([1.0, 1.0, 0.0]) if planar else np.ones(3)
+        self.distance = protected_distance(cfg)
+        self.neighbor_mode = neighbor_mode
+        speed = math.hypot(cfg.v_max, cfg.vz_max)
+        self._search = self._new_search(self.distance + 2.0 * speed * cfg.filter_horizon_s)
+
+    def _new_search(self, cutoff: float) -> NeighborSearch:
+        cfg = self.cfg
+        return NeighborSearch(cutoff, cfg.verlet_skin, cfg.kdtree_threshold, self.neighbor_mode)
+
+    def __call__(
+        self,
+        v_des: Array,
+        p: Array,
+        v: Array,
+        u_prev: Array,
+        dt: float,
+        movable: BoolArray,
+        urgency: Array,
+        vz_lo: Array,
+        vz_hi: Array,
+        age: Array | None = None,
+    ) -> FilterResult:
+        """Filter ``v_des`` (N, 3) for drones at ``p`` (NaN: unknown) flying ``v``.
+
+        ``u_prev`` is the previous command (centre of the acceleration ball), ``movable`` the
+        drones whose command may change (the rest are obstacles flying ``v``), ``urgency``
+        orders responsibility (lower = more urgent; equal = shared), ``vz_lo``/``vz_hi`` the
+        vertical speeds allowed, ``age`` seconds since each drone's sample.
+        """
+        cfg = self.cfg
+        n = v_des.shape[0]
+        v_des = np.asarray(v_des, float)
+        known = np.isfinite(p).all(axis=1)
+        movable = np.asarray(movable, bool) & known
+        v_ok = np.isfinite(v).all(axis=1)
+        vel = np.where(v_ok[:, None], v, 0.0)
+        ages = np.zeros(n) if age is None else np.asarray(age, float).reshape(n)
+        ages = np.where(np.isfinite(ages), np.maximum(ages, 0.0), 1e3)
+        # what we do not know grows the distance: an unseen acceleration, an unknown velocity
+        infl = age_inflation(ages, cfg) + np.where(v_ok, 0.0, cfg.v_max * cfg.tracking_tau_s)
+        lead = np.where(known[:, None], p, 0.0) + vel * (ages + cfg.tracking_tau_s)[:, None]
+        park = np.column_stack([_SENTINEL + np.arange(n) * 1e3, np.full(n, _SENTINEL), np.zeros(n)])
+        q = np.where(known[:, None], lead, park)
+
+        # centre and radius of each drone's reachable set of commands this tick
+        u0 = np.where(movable[:, None], np.asarray(u_prev, float), vel)
+        reach = np.where(
+            movable, np.maximum(cfg.a_max * dt, np.linalg.norm(v_des - u0, axis=1)), 0.0
+        )
+        u_hat = np.where(movable[:, None], v_des, vel)
+        accel = cfg.filter_accel_share * cfg.a_max
+        # the pair search must reach as far as any pair could still need to start braking
+        c_bound = 2.0 * float((np.linalg.norm(u0, axis=1) + reach)[known].max(initial=0.0))
+        need = self.distance + 2.0 * float(infl.max(initial=0.0))
+        need += c_bound * c_bound / (2.0 * accel) + c_bound * dt
+        if need > self._search.cutoff:
+            self._search = self._new_search(1.5 * need)
+        pairs = self._search.pairs(q)
+        pi, pj = pairs.i, pairs.j
+        use = (movable[pi] | movable[pj]) & known[pi] & known[pj]
+        pi, pj, diff, d = pi[use], pj[use], pairs.diff[use], pairs.d[use]
+        nrm = diff / np.maximum(d, 1e-9)[:, None]
+        tiny = d < 1e-9  # coincident lead points: any fixed normal will do
+        nrm[tiny] = (1.0, 0.0, 0.0)
+        gap = d - (self.distance + infl[pi] + infl[pj])
+        cmax = stopping_speed(gap, dt, accel, cfg.filter_horizon_s)
+        b = -cmax  # constraint: n . (u_i - u_j) >= b
+        nm = nrm * self.axes
+        nm_len = np.sqrt(np.einsum("ij,ij->i", nm, nm))
+        base = np.einsum("ij,ij->i", nrm, u0[pi] - u0[pj])
+
+        def reachable(r: Array) -> BoolArray:
+            """Exact pruning: pairs that some command within reach ``r`` could violate."""
+            return base - nm_len * (r[pi] + r[pj]) < b + _TOL
+
+        # responsibility shares: the more urgent drone takes filter_urgent_share
+        s = cfg.filter_urgent_share
+        urg_i, urg_j = urgency[pi], urgency[pj]
+        ri = np.where(urg_i < urg_j, s, np.where(urg_i > urg_j, 1.0 - s, 0.5))
+        ri = np.where(~movable[pj], 1.0, np.where(~movable[pi], 0.0, ri))
+        both = movable[pi] & movable[pj]
+
+        out = v_des.copy()
+        infeasible = np.zeros(n, dtype=bool)
+        residual = 0.0
+        keep = np.flatnonzero(reachable(reach))
+        if keep.size:
+            args = (pi, pj, nrm, nm, b, u_hat, u0, vz_lo, vz_hi, self)
+            solver = _Solver(keep, ri, reach, np.zeros(pi.size), *args)
+            solver.run(cfg.filter_iterations)
+            bad = solver.violated()
+            if bad.any():  # the responsible drone alone cannot: share the pair
+                fix = bad & both[keep]
+                solver.ri[fix] = 0.5
+                solver.run(cfg.filter_iterations)
+                bad = solver.violated()
+            if bad.any():  # no command within the limits: least-bad, full authority
+                infeasible[pi[keep[bad]]] = True
+                infeasible[pj[keep[bad]]] = True
+                infeasible &= movable
+                wide = np.where(infeasible, np.inf, reach)
+                keep = np.flatnonzero(reachable(wide))
+                share = ri.copy()
+                share[solver.keep] = solver.ri
+                solver = _Solver(keep, share, wide, solver.lam_full(), *args)
+                solver.run(2 * cfg.filter_iterations)
+            residual = solver.residual()
+            rows = solver.rows[movable[solver.rows]]
+            out[rows] = solver.u_global(rows)
+        corr = np.linalg.norm(out - v_des, axis=1)
+        return FilterResult(
+            v=out,
+            active=corr > _TOL,
+            infeasible=infeasible,
+            correction=corr,
+            constraints=int(pi.size),
+            residual=residual,
+        )
+
+
+class _Solver:
+    """Projected Jacobi ascent over the kept pairs, on the rows (drones) they touch."""
+
+    def __init__(
+        self,
+        keep: IntArray,
+        ri: Array,
+        reach: Array,
+        lam_full: Array,
+        pi: IntArray,
+        pj: IntArray,
+        nrm: Array,
+        nm: Array,
+        b: Array,
+        u_hat: Array,
+        u0: Array,
+        vz_lo: Array,
+        vz_hi: Array,
+        owner: SeparationFilter,
+    ) -> None:
+        self.keep = keep
+        self._n_all = pi.shape[0]
+        self.rows, inv = np.unique(np.concatenate([pi[keep], pj[keep]]), return_inverse=True)
+        k = keep.shape[0]
+        self.li, self.lj = inv[:k], inv[k:]
+        self.nrm, self.nm, self.b = nrm[keep], nm[keep], b[keep]
+        self.ri = ri[keep].copy()
+        self.u_hat = u_hat[self.rows]
+        self.u0 = u0[self.rows]
+        self.reach = reach[self.rows]
+        self.vz_lo = vz_lo[self.rows]
+        self.vz_hi = vz_hi[self.rows]
+        self.v_max = owner.cfg.v_max
+        self.side = owner.cfg.filter_side_gain
+        self.planar = owner.planar
+        self.lam = lam_full[keep].copy()
+        self.m2 = np.maximum(np.einsum("ij,ij->i", self.nm, self.nm), 1e-12)
+        self.u = self.u_hat.copy()
+
+    def lam_full(self) -> Array:
+        """The multipliers on the whole candidate list (0 for pairs not kept)."""
+        out = np.zeros(self._n_all)
+        out[self.keep] = self.lam
+        return out
+
+    def _box(self, tgt: Array) -> Array:
+        d = tgt - self.u0
+        nd = np.linalg.norm(d, axis=1)
+        scale = np.where(nd > self.reach, self.reach / np.maximum(nd, 1e-12), 1.0)
+        u = self.u0 + d * scale[:, None]
+        h = np.hypot(u[:, 0], u[:, 1])
+        u[:, :2] *= np.where(h > self.v_max, self.v_max / np.maximum(h, 1e-12), 1.0)[:, None]
+        u[:, 2] = np.clip(u[:, 2], self.vz_lo, self.vz_hi)
+        if self.planar:
+            u[:, 2] = self.u_hat[:, 2]
+        return u
+
+    def _violation(self, u: Array) -> Array:
+        rel = u[self.li] - u[self.lj]
+        return self.b - np.einsum("ij,ij->i", self.nrm, rel)
+
+    def run(self, iters: int) -> None:
+        r = self.rows.shape[0]
+        li, lj, nm = self.li, self.lj, self.nm
+        ri = self.ri
+        rj = 1.0 - ri
+        # Jacobi step of a pair: 1 / (pairs its busier drone is responsible in)
+        cnt = np.bincount(li, ri > 0, r) + np.bincount(lj, rj > 0, r)
+        omega = 1.0 / np.maximum(np.maximum(cnt[li], cnt[lj]), 1.0)
+        step = omega / self.m2
+        for _ in range(iters):
+            wi = self.lam * ri
+            wj = self.lam * rj
+            corr = np.empty((r, 3))
+            for a in range(3):
+                corr[:, a] = np.bincount(li, wi * nm[:, a], r) - np.bincount(lj, wj * nm[:, a], r)
+            tgt = self.u_hat + corr
+            tgt[:, 0] -= self.side * corr[:, 1]  # the same push turned right (z x corr)
+            tgt[:, 1] += self.side * corr[:, 0]
+            self.u = self._box(tgt)
+            viol = self._violation(self.u)
+            if viol.max() < _TOL:
+                break
+            self.lam = np.maximum(0.0, self.lam + step * viol)
+
+    def violated(self) -> BoolArray:
+        return self._violation(self.u) > _TOL
+
+    def residual(self) -> float:
+        return float(max(0.0, self._violation(self.u).max(initial=0.0)))
+
+    def u_global(self, rows: IntArray) -> Array:
+        """Commands of the given global rows (all in ``self.rows``)."""
+        return self.u[np.searchsorted(self.rows, rows)]
