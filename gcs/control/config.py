@@ -168,7 +168,7 @@ class LawConfig:
     route unless the other one cannot make it alone)."""
     filter_side_gain: float = 0.5
     """Sidestep to the right per unit of filter correction: breaks symmetric deadlocks."""
-    filter_iterations: int = 40
+    filter_iterations: int = 60
     """Sweeps of the filter's projection per tick (it stops early once every pair is met)."""
     battery_bucket: float = 1.0
     """Battery % is compared in buckets of this width, so 0.01 % drain does not reorder."""

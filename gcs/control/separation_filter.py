@@ -22,13 +22,15 @@ steps of one tick, ``c^2 / 2A + c dt / 2 <= g`` (inside the distance it must ope
 ``|g| / filter_horizon_s``). That bound holds again one tick later if the pair brakes by
 ``A dt``, so one pair is recursively feasible with half the acceleration to spare; by
 convexity of the norm the linear constraint on the current normal is conservative. Each is a
-half-space on ``(u_i, u_j)``.
+half-space on ``(u_i, u_j)``. A pair whose positions are already inside the distance gets a
+second one on the line of its positions (its lead points may have crossed).
 
-Solver. Projected Jacobi ascent on one multiplier per pair: a pair's violation is split
-between its two drones by responsibility, corrections add up per drone, each drone's command
-is then put back inside its own set (acceleration ball around the previous command, speed and
-altitude limits), repeat. Only pairs some reachable command could violate take part (exact
-pruning by the acceleration ball), so the sweeps run over few pairs even for 5000 drones.
+Solver. Projected Jacobi ascent, with momentum, on one multiplier per pair: a pair's violation
+is split between its two drones by responsibility, corrections add up per drone, each
+drone's command is then put back inside its own set (acceleration ball around the previous
+command, speed and altitude limits), repeat. Only pairs some reachable command could violate
+take part (exact pruning by the acceleration ball), so the sweeps run over few pairs even
+for 5000 drones.
 
 Responsibility. Priority: the more urgent drone of a pair takes ``filter_urgent_share`` (0 by
 default) and keeps its route; classic: half each. Obstacles (anything not movable) take none.
@@ -61,6 +63,7 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 _TOL = 1e-6  # m/s: a constraint violated by less than this counts as met
+_MOMENTUM = 0.5  # heavy-ball factor of the dual ascent (about halves the sweeps needed)
 _SENTINEL = 1e9  # where unknown drones are parked for the pair search
 
 
@@ -160,7 +163,8 @@ class SeparationFilter:
         ages = np.where(np.isfinite(ages), np.maximum(ages, 0.0), 1e3)
         # what we do not know grows the distance: an unseen acceleration, an unknown velocity
         infl = age_inflation(ages, cfg) + np.where(v_ok, 0.0, cfg.v_max * cfg.tracking_tau_s)
-        lead = np.where(known[:, None], p, 0.0) + vel * (ages + cfg.tracking_tau_s)[:, None]
+        ext = np.where(known[:, None], p, 0.0) + vel * ages[:, None]  # extrapolated position
+        lead = ext + vel * cfg.tracking_tau_s
         park = np.column_stack([_SENTINEL + np.arange(n) * 1e3, np.full(n, _SENTINEL), np.zeros(n)])
         q = np.where(known[:, None], lead, park)
 
@@ -185,6 +189,19 @@ class SeparationFilter:
         tiny = d < 1e-9  # coincident lead points: any fixed normal will do
         nrm[tiny] = (1.0, 0.0, 0.0)
         gap = d - (self.distance + infl[pi] + infl[pj])
+        # Pairs whose positions (not lead points) are already inside the distance: the lead
+        # points may have crossed (a fast pair seen late), so they also get a row on the line
+        # of their positions, to open along it.
+        pos_diff = ext[pi] - ext[pj]
+        d_pos = np.sqrt(np.einsum("ij,ij->i", pos_diff, pos_diff))
+        gap_pos = d_pos - (cfg.filter_distance + cfg.filter_margin + infl[pi] + infl[pj])
+        close = np.flatnonzero(gap_pos < 0.0)
+        if close.size:
+            n_pos = pos_diff[close] / np.maximum(d_pos[close], 1e-9)[:, None]
+            n_pos[d_pos[close] < 1e-9] = (1.0, 0.0, 0.0)
+            pi, pj = np.concatenate([pi, pi[close]]), np.concatenate([pj, pj[close]])
+            nrm = np.concatenate([nrm, n_pos])
+            gap = np.concatenate([gap, gap_pos[close]])
         cmax = stopping_speed(gap, dt, accel, cfg.filter_horizon_s)
         b = -cmax  # constraint: n . (u_i - u_j) >= b
         nm = nrm * self.axes
@@ -302,17 +319,18 @@ class _Solver:
         return self.b - np.einsum("ij,ij->i", self.nrm, rel)
 
     def run(self, iters: int) -> None:
+        """Jacobi ascent with heavy-ball momentum; stops at the first iterate meeting all."""
         r = self.rows.shape[0]
         li, lj, nm = self.li, self.lj, self.nm
         ri = self.ri
         rj = 1.0 - ri
         # Jacobi step of a pair: 1 / (pairs its busier drone is responsible in)
         cnt = np.bincount(li, ri > 0, r) + np.bincount(lj, rj > 0, r)
-        omega = 1.0 / np.maximum(np.maximum(cnt[li], cnt[lj]), 1.0)
-        step = omega / self.m2
+        step = 1.0 / (np.maximum(np.maximum(cnt[li], cnt[lj]), 1.0) * self.m2)
+        y = self.lam.copy()
         for _ in range(iters):
-            wi = self.lam * ri
-            wj = self.lam * rj
+            wi = y * ri
+            wj = y * rj
             corr = np.empty((r, 3))
             for a in range(3):
                 corr[:, a] = np.bincount(li, wi * nm[:, a], r) - np.bincount(lj, wj * nm[:, a], r)
@@ -322,8 +340,11 @@ class _Solver:
             self.u = self._box(tgt)
             viol = self._violation(self.u)
             if viol.max() < _TOL:
-                break
-            self.lam = np.maximum(0.0, self.lam + step * viol)
+                self.lam = y
+                return
+            lam = np.maximum(0.0, y + step * viol)
+            y = lam + _MOMENTUM * (lam - self.lam)
+            self.lam = lam
 
     def violated(self) -> BoolArray:
         return self._violation(self.u) > _TOL
