@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from gcs.control.config import LawConfig
 from gcs.control.neighbors import NeighborSearch
@@ -125,12 +126,47 @@ class SeparationFilter:
         self.axes = np.array([1.0, 1.0, 0.0]) if planar else np.ones(3)
         self.distance = protected_distance(cfg)
         self.neighbor_mode = neighbor_mode
-        speed = math.hypot(cfg.v_max, cfg.vz_max)
-        self._search = self._new_search(self.distance + 2.0 * speed * cfg.filter_horizon_s)
+        self._search = self._new_search(self.distance + 2.0 * cfg.v_max * cfg.filter_horizon_s)
 
     def _new_search(self, cutoff: float) -> NeighborSearch:
         cfg = self.cfg
         return NeighborSearch(cutoff, cfg.verlet_skin, cfg.kdtree_threshold, self.neighbor_mode)
+
+    def _candidates(
+        self, q: Array, speed: Array, infl: Array, accel: float, dt: float
+    ) -> tuple[IntArray, IntArray, Array, Array]:
+        """Every pair ``(i, j, q_i - q_j, |q_i - q_j|)`` that could have to start braking now,
+        given the fastest each drone can fly this tick (``speed``): the cached search covers
+        drones whose speed fits its radius, the few faster ones are searched farther."""
+        base = self.distance + 2.0 * float(infl.max(initial=0.0))
+        lag = dt + self.cfg.tracking_tau_s
+
+        def radius(c: Array) -> Array:
+            return base + c * c / (2.0 * accel) + c * lag
+
+        pairs = self._search.pairs(q)
+        pi, pj, diff, d = pairs.i, pairs.j, pairs.diff, pairs.d
+        c_top = float(speed.max(initial=0.0))
+        if radius(np.array(2.0 * c_top)) > self._search.cutoff:
+            # c_ok: the speed two drones may both have for the cached radius to cover them
+            room = max(self._search.cutoff - base, 0.0)
+            c_ok = accel * (math.sqrt(lag * lag + 2.0 * room / accel) - lag) / 2.0
+            fast = np.flatnonzero(speed > c_ok)
+            extra = cKDTree(q).query_ball_point(q[fast], radius(speed[fast] + c_top))
+            ei = np.repeat(fast, [len(e) for e in extra])
+            ej = np.fromiter((j for e in extra for j in e), np.intp, ei.size)
+            ed = q[ei] - q[ej]
+            en = np.sqrt(np.einsum("ij,ij->i", ed, ed))
+            # beyond the cached radius only (the rest is there), each pair once
+            new = (en >= self._search.cutoff) & ((ei < ej) | (speed[ej] <= c_ok))
+            ei, ej, ed, en = ei[new], ej[new], ed[new], en[new]
+            flip = ei > ej
+            ei, ej = np.where(flip, ej, ei), np.where(flip, ei, ej)
+            ed[flip] *= -1.0
+            pi, pj = np.concatenate([pi, ei]), np.concatenate([pj, ej])
+            diff, d = np.concatenate([diff, ed]), np.concatenate([d, en])
+        near = d <= radius(speed[pi] + speed[pj])
+        return pi[near], pj[near], diff[near], d[near]
 
     def __call__(
         self,
@@ -175,16 +211,11 @@ class SeparationFilter:
         )
         u_hat = np.where(movable[:, None], v_des, vel)
         accel = cfg.filter_accel_share * cfg.a_max
-        # the pair search must reach as far as any pair could still need to start braking
-        c_bound = 2.0 * float((np.linalg.norm(u0, axis=1) + reach)[known].max(initial=0.0))
-        need = self.distance + 2.0 * float(infl.max(initial=0.0))
-        need += c_bound * c_bound / (2.0 * accel) + c_bound * dt
-        if need > self._search.cutoff:
-            self._search = self._new_search(1.5 * need)
-        pairs = self._search.pairs(q)
-        pi, pj = pairs.i, pairs.j
+        cap = math.hypot(cfg.v_max, cfg.vz_max) + cfg.a_max * dt
+        speed = np.where(known, np.minimum(np.linalg.norm(u0, axis=1) + reach, cap), 0.0)
+        pi, pj, diff, d = self._candidates(q, speed, infl, accel, dt)
         use = (movable[pi] | movable[pj]) & known[pi] & known[pj]
-        pi, pj, diff, d = pi[use], pj[use], pairs.diff[use], pairs.d[use]
+        pi, pj, diff, d = pi[use], pj[use], diff[use], d[use]
         nrm = diff / np.maximum(d, 1e-9)[:, None]
         tiny = d < 1e-9  # coincident lead points: any fixed normal will do
         nrm[tiny] = (1.0, 0.0, 0.0)
@@ -222,6 +253,7 @@ class SeparationFilter:
         out = v_des.copy()
         infeasible = np.zeros(n, dtype=bool)
         residual = 0.0
+        n_solved = 0
         keep = np.flatnonzero(reachable(reach))
         if keep.size:
             args = (pi, pj, nrm, nm, b, u_hat, u0, vz_lo, vz_hi, self)
@@ -244,6 +276,7 @@ class SeparationFilter:
                 solver = _Solver(keep, share, wide, solver.lam_full(), *args)
                 solver.run(2 * cfg.filter_iterations)
             residual = solver.residual()
+            n_solved = int(solver.keep.size)
             rows = solver.rows[movable[solver.rows]]
             out[rows] = solver.u_global(rows)
         corr = np.linalg.norm(out - v_des, axis=1)
@@ -252,7 +285,7 @@ class SeparationFilter:
             active=corr > _TOL,
             infeasible=infeasible,
             correction=corr,
-            constraints=int(pi.size),
+            constraints=n_solved,
             residual=residual,
         )
 
