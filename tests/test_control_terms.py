@@ -201,8 +201,9 @@ def _spec(sysid: int, mission: str, battery: float, start, target, speed=0.3) ->
 
 
 def test_controller_step_priority_by_hand() -> None:
-    """One tick: the leader flies its route untouched, the yielder gets exactly eq. 3."""
-    cfg = LawConfig(a_max=100.0)
+    """One tick: the leader flies its route untouched, the yielder gets exactly eq. 3.
+    (The law alone: the separation filter after it has its own tests.)"""
+    cfg = LawConfig(a_max=100.0, filter=False)
     specs = [
         _spec(1, "water", 50.0, [0, 0, 1.0], [10, 0, 1.0]),
         _spec(2, "food", 50.0, [0.3, 0.2, 1.0], [0.3, 10.0, 1.0]),
