@@ -17,10 +17,11 @@ from numpy.typing import NDArray
 
 from gcs.control import flocking, priority, safety
 from gcs.control.config import LawConfig
-from gcs.control.fence import clamp_to_fence
+from gcs.control.fence import clamp_to_fence, fence_velocity_box
 from gcs.control.neighbors import NeighborSearch, Pairs
 from gcs.control.plan import VehiclePlan
 from gcs.control.route import Nav, RouteTracker
+from gcs.control.separation_filter import SeparationFilter, vertical_bounds
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -92,6 +93,7 @@ class FlockController:
         self.search = NeighborSearch(
             self.cfg.cutoff, self.cfg.verlet_skin, self.cfg.kdtree_threshold, neighbor_mode
         )
+        self.filter = SeparationFilter(self.cfg, method == "classic", neighbor_mode)
         self.u = np.zeros((self.n, 3))  # avoidance velocity (integrated flocking update)
         # geofence box (lo, hi) ENU metres: no command carries a vehicle through a wall
         self.fence = None if fence is None else (np.asarray(fence[0]), np.asarray(fence[1]))
@@ -214,12 +216,15 @@ class FlockController:
         v: Array,
         battery: Array,
         status: Array | None = None,
+        age: Array | None = None,
     ) -> Command:
         """Commands for this tick from positions p, velocities v (N, 3), battery % (N,).
 
         ``status`` (N,) holds ``Status`` values (default: all ACTIVE); NaN positions mean
         "not observed" (no command, not a neighbour). ``t`` is the tick's time in seconds,
-        kept for callers' logs; the law itself only integrates over ``dt``.
+        kept for callers' logs; the law itself only integrates over ``dt``. ``age`` (N,) is
+        the seconds since each drone's sample (default 0): the separation filter extrapolates
+        over it and widens its distance.
         """
         cfg, n = self.cfg, self.n
         p = np.asarray(p, float).reshape(n, 3)
@@ -227,6 +232,7 @@ class FlockController:
         battery = np.asarray(battery, float).reshape(n)
         st = np.zeros(n, np.int64) if status is None else np.asarray(status).reshape(n)
         known = np.isfinite(p).all(axis=1)
+        v_seen = v  # the filter widens its distance where a velocity is unknown (NaN)
         v = np.where(np.isfinite(v), v, 0.0)
         p_safe = np.where(known[:, None], p, self._sentinel)
         active = known & (st == Status.ACTIVE)
@@ -273,9 +279,38 @@ class FlockController:
         floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
         limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
         cmd = np.where(flying[:, None], limited, cmd)
+        box = None
         if self.fence is not None:
             cmd = clamp_to_fence(p_safe, cmd, self.fence[0], self.fence[1], self.fence_gain)
+            box = fence_velocity_box(p_safe, self.fence[0], self.fence[1], self.fence_gain)
         cmd[~commanded] = 0.0
+        if cfg.filter:  # last stage: no pair may be driven within the protected distance
+            vz_lo, vz_hi = vertical_bounds(p_safe[:, 2], floor, cmd[:, 2], flying, cfg)
+            if box is not None:  # nor through a fence wall
+                vz_lo = np.clip(vz_lo, box[0][:, 2], box[1][:, 2])
+                vz_hi = np.clip(vz_hi, box[0][:, 2], box[1][:, 2])
+            urgency = np.where(arrived, -1.0, 0.0 if planar else pos.astype(float))
+            fr = self.filter(
+                cmd,
+                np.where(known[:, None], p, np.nan),
+                v_seen,
+                prev,
+                dt,
+                commanded,
+                urgency,
+                vz_lo,
+                vz_hi,
+                age,
+                None if box is None else (box[0][:, :2], box[1][:, :2]),
+            )
+            cmd = fr.v
+            diag.update(
+                filter_active=fr.active,
+                filter_infeasible=fr.infeasible,
+                filter_correction=fr.correction,
+                filter_pairs=fr.constraints,
+                filter_residual=fr.residual,
+            )
         self._prev_cmd = cmd.copy()
 
         diag.update(sep=sep, u=self.u.copy(), v_nav=nav.v_nav, flying=flying)

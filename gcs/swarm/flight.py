@@ -135,6 +135,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         # "still" before flying: within this of where the estimate was (noise allowed)
         self.still_m = max(0.1, 0.25 * self.runaway_m)
         self._init_state()
+        self._age = np.zeros(self.n)
 
     def _init_state(self) -> None:
         """Per-vehicle and loop bookkeeping of one run (all of it starts empty)."""
@@ -219,6 +220,10 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         """Shared-frame state from local + home where it agrees with the global position
         (``fusion.fuse_positions``); each vehicle whose two disagree is said once."""
         p, v, gap = fuse_positions(now, snap, self.rows, p_global, v_global)
+        # how old each position is at the tick: 0 where local data was carried forward to
+        # it, else since the last GLOBAL_POSITION_INT (the separation filter allows for it)
+        local = np.isfinite(gap) & (gap < LOCAL_AGREE_M)
+        self._age = np.where(local, 0.0, np.maximum(0.0, now - snap.position_time[self.rows]))
         for i in np.flatnonzero(np.isfinite(gap) & (gap >= LOCAL_AGREE_M) & ~self._local_disagree):
             self._local_disagree[i] = True
             self._note(

@@ -169,7 +169,10 @@ class Ticks:
             self.send_mask[self._stopping] = True
             return
         active_any = (self.status == Status.ACTIVE).any()
-        cmd = ctrl.step(t, dt, p, v, battery, self.status) if active_any else None
+        # a lost, landed or failsafe vehicle is an obstacle where it was last seen (as the law
+        # has it), not extrapolated along its last velocity for as long as it stays silent
+        age = np.where(self.status == Status.ACTIVE, self._age, 0.0)
+        cmd = ctrl.step(t, dt, p, v, battery, self.status, age) if active_any else None
         # record one sample per tick (the sim records before stepping, so do we)
         self._rec.sample(t, p, v, battery)
         self._rec.yields(
