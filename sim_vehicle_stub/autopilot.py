@@ -20,8 +20,8 @@ from typing import Any, ClassVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_vehicle_stub.mission import HANDLED_MESSAGES as MISSION_MESSAGES
-from sim_vehicle_stub.mission import FlightLimits, VehicleMission
+from sim_vehicle_stub.mission_executor import FlightLimits, VehicleMission
+from sim_vehicle_stub.mission_server import HANDLED_MESSAGES as MISSION_MESSAGES
 from sim_vehicle_stub.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamStore
 from sim_vehicle_stub.telemetry import ARDUPILOT_STREAMS, TelemetryScheduler, build_message
 from sim_vehicle_stub.world import World

@@ -14,7 +14,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_vehicle_stub.dynamics import Fleet
 from sim_vehicle_stub.geo import geodetic_to_enu
-from sim_vehicle_stub.mission import MISSION, MissionExecutor, MissionItem, MissionServer
+from sim_vehicle_stub.mission_executor import MissionExecutor
+from sim_vehicle_stub.mission_items import MISSION, MissionItem
+from sim_vehicle_stub.mission_server import MissionServer
 
 HOME = (47.397742, 8.545594, 488.0)
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT

@@ -11,7 +11,8 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle_stub.mission import FENCE, MISSION, MissionServer
+from sim_vehicle_stub.mission_items import FENCE, MISSION
+from sim_vehicle_stub.mission_server import MissionServer
 
 GCS = (255, 190)
 VEHICLE = (1, 1)
@@ -481,7 +482,7 @@ def test_ardupilot_refuses_to_clear_the_mission_it_is_flying() -> None:
 
 
 def test_vehicle_mission_start_command_needs_a_mission_and_can_pick_the_first_item() -> None:
-    from sim_vehicle_stub.mission import VehicleMission
+    from sim_vehicle_stub.mission_executor import VehicleMission
 
     vm = VehicleMission(1, 1, "px4", HOME)
     result, msgs = vm.command(mav.MAV_CMD_MISSION_START, (0.0, 0.0), 0.0)
