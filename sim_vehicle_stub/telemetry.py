@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 if TYPE_CHECKING:
-    from sim_vehicle_stub.autopilot import Autopilot
+    from sim_vehicle_stub.mission_executor import VehicleMission
+    from sim_vehicle_stub.world import World
 
 M = mavlink
 HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
@@ -151,11 +152,43 @@ class TelemetryScheduler:
 
 # ---------------------------------------------------------------------- message builders
 
+
+class TelemetrySource(Protocol):
+    """What the message builders read from one vehicle (``autopilot.Autopilot`` is one).
+
+    A protocol, not the ``Autopilot`` class: the autopilot builds its replies with this
+    module, so importing the autopilot here would close an import circle.
+    """
+
+    index: int
+    sysid: int
+    flavor: str
+    mav_autopilot: int
+    boot_s: float
+    armed: bool
+    custom_mode: int
+    world: World
+    mission: VehicleMission
+
+    @property
+    def ready(self) -> bool: ...
+    @property
+    def has_gps_fix(self) -> bool: ...
+    @property
+    def home_set(self) -> bool: ...
+    @property
+    def landed(self) -> bool: ...
+    def base_mode(self) -> int: ...
+    def system_status(self) -> int: ...
+    def sys_status_sensors(self) -> tuple[int, int, int]: ...
+    def landed_state(self) -> int: ...
+
+
 GRAVITY = 9.81
 CELL_COUNT = 4
 
 
-def _boot_ms(ap: Autopilot, now: float) -> int:
+def _boot_ms(ap: TelemetrySource, now: float) -> int:
     return int(max(0.0, now - ap.boot_s) * 1000.0) & 0xFFFFFFFF
 
 
@@ -179,7 +212,7 @@ def battery_remaining_pct(flavor: str, msg_id: int, pct: float) -> int:
     return math.floor(pct + 0.5)  # C roundf: halves away from zero (pct >= 0)
 
 
-def _current_ca(ap: Autopilot) -> int:
+def _current_ca(ap: TelemetrySource) -> int:
     return 1200 if ap.armed else 50  # centi-amperes
 
 
@@ -187,14 +220,14 @@ def _wrap_pi(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def build_message(ap: Autopilot, msg_id: int, now: float) -> Any | None:
+def build_message(ap: TelemetrySource, msg_id: int, now: float) -> Any | None:
     """The message ``msg_id`` describing vehicle ``ap`` now (a list for MISSION_CURRENT, which
     carries PX4's MISSION_ITEM_REACHED repeats), or None if not emulated / not available."""
     builder = BUILDERS.get(msg_id)
     return None if builder is None else builder(ap, now)
 
 
-def _heartbeat(ap: Autopilot, now: float) -> Any:
+def _heartbeat(ap: TelemetrySource, now: float) -> Any:
     return M.MAVLink_heartbeat_message(
         M.MAV_TYPE_QUADROTOR,
         ap.mav_autopilot,
@@ -205,7 +238,7 @@ def _heartbeat(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _sys_status(ap: Autopilot, now: float) -> Any:
+def _sys_status(ap: TelemetrySource, now: float) -> Any:
     pct = float(ap.world.fleet.battery[ap.index])
     present, enabled, health = ap.sys_status_sensors()
     return M.MAVLink_sys_status_message(
@@ -225,7 +258,7 @@ def _sys_status(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _battery_status(ap: Autopilot, now: float) -> Any:
+def _battery_status(ap: TelemetrySource, now: float) -> Any:
     pct = float(ap.world.fleet.battery[ap.index])
     cell = _voltage_mv(pct) // CELL_COUNT
     voltages = [cell] * CELL_COUNT + [65535] * (10 - CELL_COUNT)
@@ -244,18 +277,18 @@ def _battery_status(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _geo(ap: Autopilot) -> tuple[float, float, float]:
+def _geo(ap: TelemetrySource) -> tuple[float, float, float]:
     """Where the autopilot estimates it is (lat, lon, alt AMSL)."""
     lat, lon, alt = ap.world.estimated_geodetic_cached()
     i = ap.index
     return float(lat[i]), float(lon[i]), float(alt[i])
 
 
-def _heading_cdeg(ap: Autopilot) -> int:
+def _heading_cdeg(ap: TelemetrySource) -> int:
     return int(math.degrees(ap.world.heading[ap.index]) * 100.0) % 36000
 
 
-def _global_position_int(ap: Autopilot, now: float) -> Any:
+def _global_position_int(ap: TelemetrySource, now: float) -> Any:
     if not ap.has_gps_fix and ap.flavor == "px4":
         return None  # PX4 sends none until its global position is valid
     if not ap.has_gps_fix:  # ArduPilot before its GPS fix: a message, but no position in it
@@ -281,7 +314,7 @@ def _global_position_int(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _local_position_ned(ap: Autopilot, now: float) -> Any | None:
+def _local_position_ned(ap: TelemetrySource, now: float) -> Any | None:
     if ap.flavor == "ardupilot" and not ap.ready:
         return None  # ArduCopter sends none until the EKF uses GPS
     i = ap.index
@@ -299,7 +332,7 @@ def _local_position_ned(ap: Autopilot, now: float) -> Any | None:
     )
 
 
-def _attitude(ap: Autopilot, now: float) -> Any:
+def _attitude(ap: TelemetrySource, now: float) -> Any:
     i = ap.index
     f = ap.world.fleet
     tau = max(f.model.tau_xy_s, 1e-3)
@@ -312,7 +345,7 @@ def _attitude(ap: Autopilot, now: float) -> Any:
     return M.MAVLink_attitude_message(_boot_ms(ap, now), roll, pitch, _wrap_pi(yaw), 0.0, 0.0, 0.0)
 
 
-def _gps_raw_int(ap: Autopilot, now: float) -> Any:
+def _gps_raw_int(ap: TelemetrySource, now: float) -> Any:
     if not ap.has_gps_fix:
         return M.MAVLink_gps_raw_int_message(
             int(now * 1e6), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0
@@ -338,7 +371,7 @@ def _gps_raw_int(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _vfr_hud(ap: Autopilot, now: float) -> Any:
+def _vfr_hud(ap: TelemetrySource, now: float) -> Any:
     _, _, alt = _geo(ap) if ap.has_gps_fix else (0.0, 0.0, 0.0)
     _, v = ap.world.estimated_state(ap.index)
     speed = float(math.hypot(v[0], v[1]))
@@ -347,7 +380,7 @@ def _vfr_hud(ap: Autopilot, now: float) -> Any:
     return M.MAVLink_vfr_hud_message(speed, speed, heading, throttle, alt, float(v[2]))
 
 
-def _home_position(ap: Autopilot, now: float) -> Any | None:
+def _home_position(ap: TelemetrySource, now: float) -> Any | None:
     if not ap.home_set:
         return None
     lat, lon, _ = ap.world.home_geodetic[ap.index]
@@ -367,17 +400,17 @@ def _home_position(ap: Autopilot, now: float) -> Any | None:
     )
 
 
-def _system_time(ap: Autopilot, now: float) -> Any:
+def _system_time(ap: TelemetrySource, now: float) -> Any:
     return M.MAVLink_system_time_message(
         int((UNIX_EPOCH_AT_SIM_ZERO + now) * 1e6), _boot_ms(ap, now)
     )
 
 
-def _extended_sys_state(ap: Autopilot, now: float) -> Any:
+def _extended_sys_state(ap: TelemetrySource, now: float) -> Any:
     return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_MC, ap.landed_state())
 
 
-def _autopilot_version(ap: Autopilot, now: float) -> Any:
+def _autopilot_version(ap: TelemetrySource, now: float) -> Any:
     caps = (
         M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -398,7 +431,7 @@ def _autopilot_version(ap: Autopilot, now: float) -> Any:
     )
 
 
-def _mission_current(ap: Autopilot, now: float) -> list[Any]:
+def _mission_current(ap: TelemetrySource, now: float) -> list[Any]:
     """MISSION_CURRENT, plus PX4's repeats of the last MISSION_ITEM_REACHED."""
     return ap.mission.server.periodic_messages()
 
