@@ -18,18 +18,42 @@ Library API (see ``Emulator`` for every option)::
 or as a process: ``sim-vehicle --count 3 --flavor px4`` (see ``sim_vehicle_stub.cli``).
 """
 
-from gcs.clock import SimClock
-from sim_vehicle_stub.emulator import (
-    DEFAULT_BOOT_TIME_S,
-    Emulator,
-    EmulatorThread,
-    VehicleSetup,
-    VehicleState,
-    grid_setups,
-)
-from sim_vehicle_stub.endpoint import parse_signing_key
-from sim_vehicle_stub.faults import FaultConfig, LinkCut
-from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gcs.clock import SimClock
+    from sim_vehicle_stub.emulator import (
+        DEFAULT_BOOT_TIME_S,
+        Emulator,
+        EmulatorThread,
+        VehicleSetup,
+        VehicleState,
+        grid_setups,
+    )
+    from sim_vehicle_stub.endpoint import parse_signing_key
+    from sim_vehicle_stub.faults import FaultConfig, LinkCut
+    from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
+
+# Public name -> the module that defines it. The package imports nothing up front (PEP 562
+# ``__getattr__`` below), so ``import sim_vehicle_stub.dynamics`` (as gcs.sim does) stays cheap
+# and does not load the emulator, the autopilots or pymavlink.
+_EXPORTS = {
+    "DEFAULT_BOOT_TIME_S": "sim_vehicle_stub.emulator",
+    "Emulator": "sim_vehicle_stub.emulator",
+    "EmulatorThread": "sim_vehicle_stub.emulator",
+    "FaultConfig": "sim_vehicle_stub.faults",
+    "LinkCut": "sim_vehicle_stub.faults",
+    "ScenarioFileError": "sim_vehicle_stub.scenario_file",
+    "SimClock": "gcs.clock",
+    "VehicleSetup": "sim_vehicle_stub.emulator",
+    "VehicleState": "sim_vehicle_stub.emulator",
+    "grid_setups": "sim_vehicle_stub.emulator",
+    "load_scenario_vehicles": "sim_vehicle_stub.scenario_file",
+    "parse_signing_key": "sim_vehicle_stub.endpoint",
+}
 
 __all__ = [
     "DEFAULT_BOOT_TIME_S",
@@ -45,3 +69,17 @@ __all__ = [
     "load_scenario_vehicles",
     "parse_signing_key",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name's module on first use (and keep the name for the next lookup)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
