@@ -27,8 +27,9 @@ import math
 import time
 
 from gcs.clock import SimClock
-from sim_vehicle_stub.emulator import Emulator, grid_setups
+from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.telemetry import COLUMN, GLOBAL_POSITION_INT, PX4_DEFAULT_HZ
+from sim_vehicle_stub.vehicles import grid_setups
 
 MAX_PER_NETWORK = 250
 PHYSICS_HZ = 100.0

@@ -25,17 +25,12 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from gcs.clock import SimClock
-    from sim_vehicle_stub.emulator import (
-        DEFAULT_BOOT_TIME_S,
-        Emulator,
-        EmulatorThread,
-        VehicleSetup,
-        VehicleState,
-        grid_setups,
-    )
+    from sim_vehicle_stub.emulator import DEFAULT_BOOT_TIME_S, Emulator
+    from sim_vehicle_stub.emulator_thread import EmulatorThread
     from sim_vehicle_stub.endpoint import parse_signing_key
     from sim_vehicle_stub.faults import FaultConfig, LinkCut
     from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
+    from sim_vehicle_stub.vehicles import VehicleSetup, VehicleState, grid_setups
 
 # Public name -> the module that defines it. The package imports nothing up front (PEP 562
 # ``__getattr__`` below), so ``import sim_vehicle_stub.dynamics`` (as gcs.sim does) stays cheap
@@ -43,14 +38,14 @@ if TYPE_CHECKING:
 _EXPORTS = {
     "DEFAULT_BOOT_TIME_S": "sim_vehicle_stub.emulator",
     "Emulator": "sim_vehicle_stub.emulator",
-    "EmulatorThread": "sim_vehicle_stub.emulator",
+    "EmulatorThread": "sim_vehicle_stub.emulator_thread",
     "FaultConfig": "sim_vehicle_stub.faults",
     "LinkCut": "sim_vehicle_stub.faults",
     "ScenarioFileError": "sim_vehicle_stub.scenario_file",
     "SimClock": "gcs.clock",
-    "VehicleSetup": "sim_vehicle_stub.emulator",
-    "VehicleState": "sim_vehicle_stub.emulator",
-    "grid_setups": "sim_vehicle_stub.emulator",
+    "VehicleSetup": "sim_vehicle_stub.vehicles",
+    "VehicleState": "sim_vehicle_stub.vehicles",
+    "grid_setups": "sim_vehicle_stub.vehicles",
     "load_scenario_vehicles": "sim_vehicle_stub.scenario_file",
     "parse_signing_key": "sim_vehicle_stub.endpoint",
 }

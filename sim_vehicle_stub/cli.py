@@ -21,12 +21,11 @@ from sim_vehicle_stub.emulator import (
     FLAVORS,
     TRANSPORTS,
     Emulator,
-    VehicleSetup,
-    grid_setups,
 )
 from sim_vehicle_stub.endpoint import parse_signing_key
 from sim_vehicle_stub.faults import FaultConfig, LinkCut
 from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
+from sim_vehicle_stub.vehicles import VehicleSetup, grid_setups
 
 app = typer.Typer(
     add_completion=False,

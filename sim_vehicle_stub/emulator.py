@@ -19,7 +19,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -31,10 +30,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.clock import SimClock
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.dynamics import VehicleModel
+from sim_vehicle_stub.emulator_thread import EmulatorThread
 from sim_vehicle_stub.endpoint import MAX_DATAGRAM, Encoder, Link, TcpLink, UdpLink
 from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel
 from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
 from sim_vehicle_stub.telemetry import BUILDERS, HEARTBEAT, STREAMABLE, TelemetryScheduler
+from sim_vehicle_stub.vehicles import VehicleSetup, VehicleState
 from sim_vehicle_stub.world import GeoRef, World
 
 log = logging.getLogger("sim_vehicle_stub")
@@ -61,71 +62,6 @@ MAX_CATCHUP_STEPS = 50
 OVERLOAD_FACTOR = 4
 
 
-@dataclass(frozen=True)
-class VehicleSetup:
-    """Where one vehicle boots: sysid, home (degrees, degrees, metres AMSL), battery, heading."""
-
-    sysid: int
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    battery_pct: float = 100.0
-    heading_deg: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.sysid <= 255:
-            raise ValueError(f"sysid must be 1..255, got {self.sysid}")
-        if not -90.0 <= self.lat_deg <= 90.0 or not -180.0 <= self.lon_deg <= 180.0:
-            raise ValueError(f"vehicle {self.sysid}: latitude/longitude out of range")
-        if not 0.0 <= self.battery_pct <= 100.0:
-            raise ValueError(f"vehicle {self.sysid}: battery_pct must be 0..100")
-
-
-@dataclass(frozen=True)
-class VehicleState:
-    """Ground truth of one vehicle for assertions (not what telemetry says, what *is*)."""
-
-    sysid: int
-    position_enu: tuple[float, float, float]  # metres in the emulator frame (anchored at ref)
-    position_from_home_ned: tuple[float, float, float]
-    velocity_enu: tuple[float, float, float]
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    armed: bool
-    landed: bool
-    mode: str
-    custom_mode: int
-    phase: str
-    failsafe: str
-    battery_pct: float
-
-
-def grid_setups(
-    count: int,
-    lat_deg: float = 47.397742,
-    lon_deg: float = 8.545594,
-    alt_m: float = 488.0,
-    spacing_m: float = 5.0,
-    sysid_base: int = 1,
-    battery_pct: float = 100.0,
-) -> list[VehicleSetup]:
-    """``count`` vehicles on a square grid, ``spacing_m`` apart, around a reference point."""
-    from sim_vehicle_stub.geo import enu_to_geodetic
-
-    if count < 1:
-        raise ValueError("count must be >= 1")
-    if sysid_base < 1 or sysid_base + count - 1 > 255:
-        raise ValueError(f"sysids {sysid_base}..{sysid_base + count - 1} exceed 1..255")
-    side = math.ceil(math.sqrt(count))
-    enu = np.array([[(k % side) * spacing_m, (k // side) * spacing_m, 0.0] for k in range(count)])
-    lat, lon, alt = enu_to_geodetic(lat_deg, lon_deg, alt_m, enu)
-    return [
-        VehicleSetup(sysid_base + k, float(lat[k]), float(lon[k]), float(alt[k]), battery_pct)
-        for k in range(count)
-    ]
-
-
 @dataclass
 class EmulatorStats:
     """Loop performance figures (for the benchmark)."""
@@ -140,6 +76,35 @@ class EmulatorStats:
     started_wall_s: float = 0.0
     started_cpu_s: float = 0.0
     per_message: dict[str, int] = field(default_factory=dict)
+
+
+def _checked_transport(
+    vehicles: list[VehicleSetup],
+    flavor: str,
+    transport: str | None,
+    signing_key: bytes | None,
+    physics_hz: float,
+    min_loop_wall_s: float,
+) -> str:
+    """Refuse ``Emulator`` options that cannot work (ValueError); return the transport, the
+    flavour's default when None. The port range is checked once the base port is known."""
+    if flavor not in FLAVORS:
+        raise ValueError(f"flavor must be one of {FLAVORS}, got {flavor!r}")
+    transport = transport or DEFAULT_TRANSPORT[flavor]
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
+    if not vehicles:
+        raise ValueError("at least one vehicle is needed")
+    sysids = [v.sysid for v in vehicles]
+    if len(set(sysids)) != len(sysids):
+        raise ValueError("vehicle sysids must be unique")
+    if signing_key is not None and len(signing_key) != 32:
+        raise ValueError("signing_key must be 32 bytes")
+    if physics_hz < 100.0:
+        raise ValueError("physics_hz must be >= 100")
+    if not min_loop_wall_s > 0:
+        raise ValueError("min_loop_wall_s must be > 0")
+    return transport
 
 
 class Emulator:
@@ -179,22 +144,9 @@ class Emulator:
         ~2.4 cm/s, a few cm of position wander, AMSL altitude +0.1 m; PX4: exact either way);
         False gives exact telemetry for tests that need it. seed: makes that noise repeatable.
         """
-        if flavor not in FLAVORS:
-            raise ValueError(f"flavor must be one of {FLAVORS}, got {flavor!r}")
-        transport = transport or DEFAULT_TRANSPORT[flavor]
-        if transport not in TRANSPORTS:
-            raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
-        if not vehicles:
-            raise ValueError("at least one vehicle is needed")
-        sysids = [v.sysid for v in vehicles]
-        if len(set(sysids)) != len(sysids):
-            raise ValueError("vehicle sysids must be unique")
-        if signing_key is not None and len(signing_key) != 32:
-            raise ValueError("signing_key must be 32 bytes")
-        if physics_hz < 100.0:
-            raise ValueError("physics_hz must be >= 100")
-        if not min_loop_wall_s > 0:
-            raise ValueError("min_loop_wall_s must be > 0")
+        transport = _checked_transport(
+            vehicles, flavor, transport, signing_key, physics_hz, min_loop_wall_s
+        )
         self.setups = list(vehicles)
         self.flavor = flavor
         self.transport = transport
@@ -593,48 +545,3 @@ class Emulator:
             "skipped_sim_s": self.stats.skipped_sim_s,
             "cpu_pct": 100.0 * cpu / wall,
         }
-
-
-class EmulatorThread:
-    """An emulator running on a private event loop in a daemon thread."""
-
-    def __init__(self, emulator: Emulator) -> None:
-        self.emulator = emulator
-        self._loop = asyncio.new_event_loop()
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._main, name="sim-vehicle", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-        self._ready.wait(30.0)
-        if self._error is not None:
-            raise self._error
-
-    def _main(self) -> None:
-        asyncio.set_event_loop(self._loop)
-        try:
-            self._loop.run_until_complete(self.emulator.start())
-        except BaseException as exc:
-            self._error = exc
-            self._ready.set()
-            return
-        self._ready.set()
-        self._loop.run_forever()
-        self._loop.run_until_complete(self.emulator.stop())
-        self._loop.close()
-
-    def call(self, fn: Any, *args: Any) -> None:
-        """Run ``fn(*args)`` on the emulator's loop (for run-time fault controls)."""
-        self._loop.call_soon_threadsafe(fn, *args)
-
-    def stop(self) -> None:
-        if self._thread.is_alive():
-            self._loop.call_soon_threadsafe(self._loop.stop)
-            self._thread.join(10.0)
-
-    def __enter__(self) -> EmulatorThread:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()

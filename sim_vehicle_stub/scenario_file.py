@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from sim_vehicle_stub.emulator import VehicleSetup
 from sim_vehicle_stub.geo import enu_to_geodetic
+from sim_vehicle_stub.vehicles import VehicleSetup
 
 # The ground station's arena limit (gcs.scenario): a start beyond it is a typo, and NaN/inf
 # would only turn into an invalid latitude deep inside the emulator.

@@ -10,7 +10,8 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.clock import SimClock
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests import mission_client as mc
 from tests.netutil import free_port_block, free_tcp_port
 

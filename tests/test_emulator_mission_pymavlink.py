@@ -15,7 +15,8 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from gcs.clock import SimClock
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests import mission_client
 from tests.netutil import free_tcp_port
 

@@ -17,8 +17,9 @@ from gcs.link.connection import LinkHub, NoVehicleError, SequenceError, items_fo
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent

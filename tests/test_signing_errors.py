@@ -14,7 +14,8 @@ import pytest
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
 from gcs.scenario import load_scenario
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -20,7 +20,8 @@ from gcs.frames import Origin
 from gcs.link.connection import CommandError, LinkHub
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block
 from tests.sitl import ardupilot_sitl
 

@@ -18,7 +18,8 @@ from gcs.clock import SimClock
 from gcs.link.connection import items_for_vehicle
 from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -23,7 +23,8 @@ from gcs.link.connection import items_for_vehicle
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
 from gcs.link.vehicle import Flavour
 from gcs.mission_files import load_mission
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests import mission_client as mc
 from tests.netutil import free_tcp_port
 from tests.sitl import DEFAULT_HOME, SitlSwarm, ardupilot_sitl
