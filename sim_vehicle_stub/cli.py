@@ -90,6 +90,74 @@ def _pct(name: str, value: float) -> float:
     return value
 
 
+def _vehicle_setups(
+    count: int | None,
+    scenario: Path | None,
+    spacing: float,
+    sysid_base: int,
+    lat: float,
+    lon: float,
+    alt: float,
+) -> tuple[tuple[float, float, float] | None, list[VehicleSetup]]:
+    """(frame anchor or None, vehicles): a scenario's vehicles, or a grid of --count."""
+    ref: tuple[float, float, float] | None = None
+    setups: list[VehicleSetup]
+    if scenario is not None:
+        if count is not None:
+            raise BadOptionError(
+                "--count and --scenario exclude each other (the scenario lists the vehicles)"
+            )
+        try:
+            ref, setups = load_scenario_vehicles(scenario)
+        except ScenarioFileError as exc:
+            raise BadOptionError(str(exc)) from None
+    else:
+        n = 1 if count is None else count
+        if n < 1:
+            raise BadOptionError(f"--count must be >= 1, got {n}")
+        _finite("--spacing", spacing, above=0.0, high=10_000.0)
+        if sysid_base < 1 or sysid_base + n - 1 > 255:
+            raise BadOptionError(
+                f"--sysid-base {sysid_base} with --count {n} gives sysids beyond 1..255 "
+                "(MAVLink allows 255 per network; run several emulators for more)"
+            )
+        try:
+            setups = grid_setups(n, lat, lon, alt, spacing, sysid_base)
+        except ValueError as exc:
+            raise BadOptionError(str(exc)) from None
+    return ref, setups
+
+
+def _fault_config(
+    loss: float,
+    loss_in: float | None,
+    loss_out: float | None,
+    latency_ms: float,
+    jitter_ms: float,
+    duplicate: float,
+    cut: list[str],
+    silent: list[int],
+    setups: list[VehicleSetup],
+) -> FaultConfig:
+    """The link faults asked for; --cut and --silent must name vehicles that exist."""
+    _pct("--loss", loss)
+    cuts = [_parse_cut(c) for c in cut]
+    known = {s.sysid for s in setups}
+    for sysid, option in [(c.sysid, "--cut") for c in cuts] + [(s, "--silent") for s in silent]:
+        if sysid is not None and sysid not in known:
+            raise BadOptionError(f"{option}: no vehicle has sysid {sysid}")
+    faults = FaultConfig(
+        loss_in_pct=_pct("--loss-in", loss if loss_in is None else loss_in),
+        loss_out_pct=_pct("--loss-out", loss if loss_out is None else loss_out),
+        latency_s=latency_ms / 1000.0,
+        jitter_s=jitter_ms / 1000.0,
+        duplicate_pct=_pct("--duplicate", duplicate),
+        cuts=cuts,
+        silent_sysids=set(silent),
+    )
+    return faults
+
+
 def build_emulator(
     count: int | None,
     flavor: str,
@@ -142,45 +210,9 @@ def build_emulator(
             key = parse_signing_key(signing_key)
         except ValueError as exc:
             raise BadOptionError(f"--signing-key: {exc}") from None
-    ref: tuple[float, float, float] | None = None
-    setups: list[VehicleSetup]
-    if scenario is not None:
-        if count is not None:
-            raise BadOptionError(
-                "--count and --scenario exclude each other (the scenario lists the vehicles)"
-            )
-        try:
-            ref, setups = load_scenario_vehicles(scenario)
-        except ScenarioFileError as exc:
-            raise BadOptionError(str(exc)) from None
-    else:
-        n = 1 if count is None else count
-        if n < 1:
-            raise BadOptionError(f"--count must be >= 1, got {n}")
-        _finite("--spacing", spacing, above=0.0, high=10_000.0)
-        if sysid_base < 1 or sysid_base + n - 1 > 255:
-            raise BadOptionError(
-                f"--sysid-base {sysid_base} with --count {n} gives sysids beyond 1..255 "
-                "(MAVLink allows 255 per network; run several emulators for more)"
-            )
-        try:
-            setups = grid_setups(n, lat, lon, alt, spacing, sysid_base)
-        except ValueError as exc:
-            raise BadOptionError(str(exc)) from None
-    _pct("--loss", loss)
-    cuts = [_parse_cut(c) for c in cut]
-    known = {s.sysid for s in setups}
-    for sysid, option in [(c.sysid, "--cut") for c in cuts] + [(s, "--silent") for s in silent]:
-        if sysid is not None and sysid not in known:
-            raise BadOptionError(f"{option}: no vehicle has sysid {sysid}")
-    faults = FaultConfig(
-        loss_in_pct=_pct("--loss-in", loss if loss_in is None else loss_in),
-        loss_out_pct=_pct("--loss-out", loss if loss_out is None else loss_out),
-        latency_s=latency_ms / 1000.0,
-        jitter_s=jitter_ms / 1000.0,
-        duplicate_pct=_pct("--duplicate", duplicate),
-        cuts=cuts,
-        silent_sysids=set(silent),
+    ref, setups = _vehicle_setups(count, scenario, spacing, sysid_base, lat, lon, alt)
+    faults = _fault_config(
+        loss, loss_in, loss_out, latency_ms, jitter_ms, duplicate, cut, silent, setups
     )
     try:
         return Emulator(
