@@ -26,8 +26,9 @@ from gcs.scenario.model import Scenario
 from gcs.swarm.flight import SwarmFlight, flight_station
 from gcs.swarm.options import FlightOptions, FlightResult
 from gcs.virtual_time import new_virtual_time_loop
-from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator
 from sim_vehicle_stub.faults import FaultConfig
+from sim_vehicle_stub.vehicles import VehicleSetup
 
 T = TypeVar("T")
 

@@ -18,8 +18,9 @@ from gcs.link.protocol.command import CommandStatus
 from gcs.link.protocol.modes import Flavour
 from gcs.link.station import GroundStation, NoVehicleError, SequenceError
 from gcs.scenario.mission_files import load_mission
-from sim_vehicle_stub.emulator import Emulator, VehicleSetup
+from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
+from sim_vehicle_stub.vehicles import VehicleSetup
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
