@@ -10,6 +10,12 @@ import asyncio
 import time
 from collections.abc import Callable
 
+#: ``sleep_until`` sleeps this much longer (wall seconds), so the clock has passed its target
+#: when the sleeper wakes: scaled time rounds, and a wake-up a hair short of a deadline would
+#: ask for a sleep below the resolution of the loop's clock (on a virtual-time loop, where
+#: time only moves when everything waits, such a sleep never ends).
+OVERSHOOT_S = 1e-6
+
 
 class SimClock:
     """Simulated time = speedup x (wall time since start), starting at ``t0`` seconds."""
@@ -42,5 +48,7 @@ class SimClock:
         await asyncio.sleep(max(0.0, sim_seconds) / self.speedup)
 
     async def sleep_until(self, sim_time: float) -> None:
-        """Sleep until the simulated clock reads ``sim_time`` (returns at once if past)."""
-        await asyncio.sleep(max(0.0, sim_time - self.now()) / self.speedup)
+        """Sleep until the simulated clock reads ``sim_time`` or later (at once if past)."""
+        left = sim_time - self.now()
+        if left > 0:
+            await asyncio.sleep(left / self.speedup + OVERSHOOT_S)

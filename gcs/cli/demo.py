@@ -57,6 +57,14 @@ def demo(
         float | None,
         typer.Option("--boot-time", help="Emulated seconds until arming is allowed."),
     ] = None,
+    loss: Annotated[
+        float,
+        typer.Option("--loss", help="Percent of packets the emulated links drop, both ways."),
+    ] = 0.0,
+    latency: Annotated[
+        float,
+        typer.Option("--latency", help="One-way delay (emulated seconds) of every packet."),
+    ] = 0.0,
 ) -> None:
     """Fly a scenario against the built-in emulator over real MAVLink on loopback.
 
@@ -65,6 +73,7 @@ def demo(
     """
     from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
     from gcs.swarm.options import FlightError
+    from sim_vehicle_stub.faults import FaultConfig
 
     if scenario is None:
         scenario = default_scenario_path()
@@ -77,6 +86,8 @@ def demo(
     key = signing_key_arg(signing_key)
     check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
     check_number("--boot-time", boot_time, low=0.0, high=MAX_WAIT_S)
+    check_number("--loss", loss, low=0.0, high=90.0)
+    check_number("--latency", latency, low=0.0, high=5.0)
     check_plots_dir(plots)
     options = DemoOptions(
         speedup=speedup,
@@ -84,6 +95,9 @@ def demo(
         link=link.value,
         signing_key=key,
         boot_time_s=boot_time,
+        faults=FaultConfig(loss_in_pct=loss, loss_out_pct=loss, latency_s=latency)
+        if loss or latency
+        else None,
     )
     methods = ["classic", "priority"] if method is DemoMethod.both else [method.value]
     run_dir = run_directory(out)

@@ -16,7 +16,6 @@ of those into wall seconds to sleep (a ``SimClock`` at speedup, or plain monoton
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol
 
@@ -139,11 +138,19 @@ class MachineDriver:
                 wait = (
                     self._wall_of(deadline - self._now()) if deadline is not None else IDLE_POLL_S
                 )
-                if wait > 0:
-                    with contextlib.suppress(TimeoutError):
+                due = wait <= 0
+                if not due:
+                    try:
                         await asyncio.wait_for(entry.wake.wait(), wait)
+                    except TimeoutError:
+                        due = True
                 entry.wake.clear()
-                entry.send(machine.poll(self._now()))
+                now = self._now()
+                if due and deadline is not None:
+                    # the deadline has come; a clock that reads a hair short of it (rounding)
+                    # must not leave the machine waiting for an interval too small to sleep
+                    now = max(now, deadline)
+                entry.send(machine.poll(now))
         finally:
             running = self._running.get(key)
             if running is not None:
