@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.demo import DemoOptions, fly_demo_method
+from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.results.run_directory import RunDirectory
@@ -31,7 +31,8 @@ TOLERANCE = 0.05
 
 def fly(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[no-untyped-def]
     opts = DemoOptions(speedup=demo.pop("speedup", 10.0), **demo)
-    return asyncio.run(
+    # on virtual time, as `gcs demo` flies: the same run on an idle or a loaded machine
+    return run_on_virtual_time(
         fly_demo_method(
             scenario, method, RunDirectory(tmp_path / method), opts, on_emulator=on_emulator
         )
