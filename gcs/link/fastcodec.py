@@ -44,29 +44,52 @@ SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 
 
-def _crc_table() -> NDArray[np.uint16]:
-    """X.25 (CRC-16/MCRF4XX) by table: crc' = (crc >> 8) ^ T[(crc ^ byte) & 0xFF]."""
+def _step_table() -> NDArray[np.uint16]:
+    """One X.25 (CRC-16/MCRF4XX) byte step as a table: with x = crc ^ byte, crc' = STEP[x].
+    A byte only touches the low 8 bits of x, so x holds all that the step depends on."""
     t = np.arange(256, dtype=np.uint32)
     t ^= (t << 4) & 0xFF
-    return (((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF).astype(np.uint16)
+    low = ((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
+    x = np.arange(65536, dtype=np.uint32)
+    return ((x >> 8) ^ low[x & 0xFF]).astype(np.uint16)
 
 
-CRC_TABLE = _crc_table()
+CRC_STEP = _step_table()
 
 
-def crc_rows(cols: NDArray[np.uint8], lengths: NDArray[np.int64]) -> NDArray[np.uint16]:
-    """X.25 CRC of each row's first ``lengths[i]`` bytes; ``cols`` is (max_len, n), one row's
-    bytes down a column, rows sorted by falling length (so step c works on a prefix)."""
+def crc_columns(
+    cols: NDArray[np.uint8], lengths: NDArray[np.int64], extra: ArrayLike
+) -> NDArray[np.uint16]:
+    """X.25 CRC of each column's first ``lengths[i]`` bytes, then the byte ``extra[i]``.
+
+    ``cols`` is (max_len, n): one packet's bytes down a column, columns sorted by falling
+    length, so byte step c works on a prefix of the columns (two numpy calls per step, and
+    each step touches only the packets still that long)."""
     n = cols.shape[1]
     crc = np.full(n, 0xFFFF, dtype=np.uint16)
     if n == 0:
         return crc
-    # rows still longer than c, for each byte column c (lengths fall along the rows)
     still = np.searchsorted(-lengths, -np.arange(int(lengths[0])), side="left")
     for c, k in enumerate(still.tolist()):
         head = crc[:k]
-        crc[:k] = (head >> 8) ^ CRC_TABLE[(head ^ cols[c, :k]) & 0xFF]
-    return crc
+        head ^= cols[c, :k]
+        CRC_STEP.take(head, out=head, mode="clip")  # indices are uint16: always in range
+    return CRC_STEP[crc ^ np.asarray(extra, dtype=np.uint16)]
+
+
+def crc_spans(
+    data: NDArray[np.uint8], starts: NDArray[np.int64], lengths: NDArray[np.int64], extra: ArrayLike
+) -> NDArray[np.uint16]:
+    """X.25 CRC of ``data[starts[i]:starts[i] + lengths[i]]`` then ``extra[i]``, for every i
+    (``data`` must reach ``max(lengths)`` past every start: pad it with zeros)."""
+    out = np.empty(starts.size, dtype=np.uint16)
+    if starts.size == 0:
+        return out
+    order = np.argsort(-lengths, kind="stable")
+    width = max(int(lengths[order[0]]), 1)
+    cols = np.ascontiguousarray(sliding_window_view(data, width)[starts[order]].T)
+    out[order] = crc_columns(cols, lengths[order], np.broadcast_to(extra, starts.shape)[order])
+    return out
 
 
 # ---------------------------------------------------------------------------- message layouts
@@ -186,12 +209,11 @@ def encode(
     mat[:, HEADER_V2 : HEADER_V2 + spec.size] = raw  # bytes past plen are zero by definition
     rows = np.arange(n)
     end = HEADER_V2 + plen  # where the CRC goes
-    # CRC over bytes 1 .. end-1 then CRC_EXTRA; sorted by length (falling) for crc_rows
+    # CRC over bytes 1 .. end-1, then CRC_EXTRA; longest packets first for crc_columns
     order = np.argsort(-plen, kind="stable")
-    cols = np.ascontiguousarray(mat[order, 1 : HEADER_V2 + spec.size + 1].T)
-    cols[end[order] - 1, np.arange(n)] = spec.crc_extra
+    cols = np.ascontiguousarray(mat[order, 1 : HEADER_V2 + spec.size].T)
     crc = np.empty(n, dtype=np.uint16)
-    crc[order] = crc_rows(cols, end[order])
+    crc[order] = crc_columns(cols, end[order] - 1, spec.crc_extra)
     mat[rows, end] = crc & 0xFF
     mat[rows, end + 1] = crc >> 8
     next_ts: int | None = None
@@ -213,13 +235,14 @@ def encode(
 
 
 def _sign_in_place(out: bytearray, offsets: NDArray[np.int64], key: bytes) -> None:
-    """Write each packet's 6-byte HMAC (SHA-256 cannot be vectorised: one hashlib call each)."""
+    """Write each packet's 6-byte HMAC (SHA-256 cannot be vectorised: one hashlib call each;
+    the hash of the key is taken once and copied, which is cheaper than hashing it again)."""
     view = memoryview(out)
-    sha = hashlib.sha256
-    key = bytes(key)
-    bounds = offsets.tolist()
-    for a, b in itertools.pairwise(bounds):
-        view[b - 6 : b] = sha(key + view[a : b - 6]).digest()[:6]
+    keyed = hashlib.sha256(bytes(key))
+    for a, b in itertools.pairwise(offsets.tolist()):
+        h = keyed.copy()
+        h.update(view[a : b - 6])
+        view[b - 6 : b] = h.digest()[:6]
 
 
 def encode_velocity_setpoints(
@@ -337,24 +360,38 @@ def _candidates(a: NDArray[np.uint8]) -> dict[str, NDArray[Any]]:
     }
 
 
+def _covered(n: int, start: NDArray[np.int64], end: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Which of n bytes lie inside one of the spans [start, end)."""
+    depth = np.bincount(start, minlength=n + 1) - np.bincount(end, minlength=n + 1)
+    return np.cumsum(depth[:n]) > 0
+
+
+#: candidates whose CRC covers at most this many bytes are checked first: real telemetry is
+#: short, and a long candidate inside a good short frame need not be checked at all
+_SHORT = 80
+
+
 def _check_crc(a: NDArray[np.uint8], c: dict[str, NDArray[Any]]) -> tuple[NDArray, NDArray]:
     """(known id, CRC right) per candidate, for complete candidates (False otherwise)."""
     pos = np.minimum(np.searchsorted(_KNOWN_IDS, c["msgid"]), len(_KNOWN_IDS) - 1)
     known = _KNOWN_IDS[pos] == c["msgid"]
     todo = np.flatnonzero(known & c["complete"])
     ok = np.zeros(len(c["start"]), dtype=bool)
-    if todo.size == 0:
-        return known, ok
-    s, hdr, mlen = c["start"][todo], c["hdr"][todo], c["mlen"][todo]
-    length = hdr + mlen  # bytes 1 .. hdr+mlen-1, then CRC_EXTRA
-    order = np.argsort(-length, kind="stable")
-    s, length, crc_at = s[order], length[order], (s + hdr + mlen)[order]
-    k = np.arange(order.size)
-    cols = np.ascontiguousarray(sliding_window_view(a, int(length[0]))[s + 1].T)
-    cols[length - 1, k] = _KNOWN_EXTRA[pos[todo][order]]
-    crc = crc_rows(cols, length)
-    wire = _gather(a, crc_at) | _gather(a, crc_at + 1) << 8
-    ok[todo[order]] = crc == wire
+    span = c["hdr"] - 1 + c["mlen"]  # bytes 1 .. hdr+mlen-1, then CRC_EXTRA
+
+    def check(idx: NDArray[np.intp]) -> None:
+        s = c["start"][idx]
+        crc = crc_spans(a, s + 1, span[idx], _KNOWN_EXTRA[pos[idx]])
+        at = s + 1 + span[idx]
+        ok[idx] = crc == (_gather(a, at) | _gather(a, at + 1) << 8)
+
+    short = todo[span[todo] <= _SHORT]
+    check(short)
+    long = todo[span[todo] > _SHORT]
+    if long.size:  # spurious markers inside good frames are most long candidates: skip those
+        good = short[ok[short]]
+        inside = _covered(len(a), c["start"][good], c["start"][good] + c["total"][good])
+        check(long[~inside[c["start"][long]]])
     return known, ok
 
 
@@ -392,10 +429,7 @@ def decode(
     chosen = good[_choose(c["start"][good], c["start"][good] + c["total"][good])]
     stats = DecodeStats(frames=int(chosen.size))
     start, total = c["start"][chosen], c["total"][chosen]
-    cover = np.zeros(n + 1, dtype=np.int64)
-    cover[start] += 1  # good frames do not overlap: starts and ends are each unique
-    cover[start + total] -= 1
-    inside = np.cumsum(cover[:n]) > 0
+    inside = _covered(n, start, start + total)
     stats.garbage_bytes = int(n - np.count_nonzero(inside))
     loose = ~inside[c["start"]]  # candidates not inside a good frame
     stats.bad_crc = int(np.count_nonzero(loose & known & c["complete"] & ~ok))
@@ -466,12 +500,17 @@ def latest_by_source(records: NDArray[Any]) -> NDArray[Any]:
 def signature_ok(buf: bytes | bytearray | memoryview, frames: NDArray[Any], key: bytes) -> NDArray:
     """Whether each signed frame's HMAC is that of ``key`` (False for unsigned frames)."""
     ok = np.zeros(frames.size, dtype=bool)
-    view = memoryview(bytes(buf))
-    key = bytes(key)
-    for i in np.flatnonzero(frames["signed"]).tolist():
-        s = int(frames["start"][i])
-        e = s + int(frames["length"][i])
-        ok[i] = hashlib.sha256(key + view[s : e - 6]).digest()[:6] == view[e - 6 : e]
+    view = memoryview(buf).cast("B")
+    keyed = hashlib.sha256(bytes(key))
+    signed = np.flatnonzero(frames["signed"])
+    starts = frames["start"][signed].tolist()
+    ends = (frames["start"][signed] + frames["length"][signed]).tolist()
+    good = []
+    for s, e in zip(starts, ends, strict=True):
+        h = keyed.copy()
+        h.update(view[s : e - 6])
+        good.append(h.digest()[:6] == view[e - 6 : e])
+    ok[signed] = good
     return ok
 
 
@@ -484,7 +523,8 @@ __all__ = [
     "Encoded",
     "MessageSpec",
     "Signing",
-    "crc_rows",
+    "crc_columns",
+    "crc_spans",
     "decode",
     "encode",
     "encode_velocity_setpoints",

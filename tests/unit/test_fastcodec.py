@@ -131,16 +131,14 @@ def test_velocity_setpoints_equal_the_link_messages() -> None:
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.binary(max_size=300), min_size=1, max_size=20))
-def test_crc_rows_equals_x25(rows: list[bytes]) -> None:
-    lengths = np.array([len(r) for r in rows], dtype=np.int64)
-    order = np.argsort(-lengths, kind="stable")
-    width = max(int(lengths.max()), 1)
-    cols = np.zeros((width, len(rows)), dtype=np.uint8)
-    for j, i in enumerate(order):
-        cols[: lengths[i], j] = np.frombuffer(rows[i], dtype=np.uint8)
-    crc = fc.crc_rows(cols, lengths[order])
-    assert [int(c) for c in crc] == [mavlink.x25crc(rows[i]).crc for i in order]
+@given(st.lists(st.tuples(st.binary(max_size=300), st.integers(0, 255)), max_size=20))
+def test_crc_spans_equals_x25(rows: list[tuple[bytes, int]]) -> None:
+    data = np.frombuffer(b"".join(r for r, _ in rows) + bytes(300), dtype=np.uint8)
+    lengths = np.array([len(r) for r, _ in rows], dtype=np.int64)
+    starts = np.cumsum([0, *lengths])[:-1].astype(np.int64)
+    extra = np.array([e for _, e in rows], dtype=np.int64)
+    crc = fc.crc_spans(data, starts, lengths, extra)
+    assert crc.tolist() == [mavlink.x25crc(r + bytes([e])).crc for r, e in rows]
 
 
 # ------------------------------------------------------------------------------------ decode
