@@ -424,15 +424,26 @@ class Link:
             mav.signing.timestamp = max(mav.signing.timestamp, timestamp_now())
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
+        self._note_sent((buf,))
+        return buf
+
+    def _note_sent(self, bufs: Iterable[bytes]) -> None:
+        """Count and log packets this link encoded; save the signing timestamp now and then."""
         if self.signed and self.signing_state_path is not None:
             now = time.monotonic()
             if now - self._last_signing_save >= SIGNING_SAVE_PERIOD_S:
                 self.persist_signing_state()
-        self.stats.tx_packets += 1
-        self.stats.tx_bytes += len(buf)
-        if self.tlog is not None:
-            self.tlog.write(buf)
-        return buf
+        for buf in bufs:
+            self.stats.tx_packets += 1
+            self.stats.tx_bytes += len(buf)
+            if self.tlog is not None:
+                self.tlog.write(buf)
+
+    def send_encoded(self, packets: list[tuple[bytes, int | None]]) -> None:
+        """Send packets encoded elsewhere with this link's sequence numbers and signing state
+        (``gcs.link.fastsend``), counted and logged as ``send_many`` does."""
+        self._note_sent(buf for buf, _ in packets)
+        self._write_packets(packets)
 
     def send(self, msg: Any, sysid: int | None = None) -> None:
         """Send one message to the vehicle ``sysid`` (or to every peer when None)."""
@@ -470,6 +481,21 @@ class Link:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.link_id} {self.endpoint}>"
+
+
+def coalesce(packets: list[tuple[bytes, Address]], limit: int) -> list[tuple[bytes, Address]]:
+    """Join packets to the same address, in order, into datagrams of at most ``limit`` bytes
+    (a packet longer than that goes alone)."""
+    per_addr: dict[Address, list[list[bytes]]] = {}
+    size: dict[Address, int] = {}
+    for buf, addr in packets:
+        groups = per_addr.setdefault(addr, [[]])
+        if groups[-1] and size[addr] + len(buf) > limit:
+            groups.append([])
+            size[addr] = 0
+        groups[-1].append(buf)
+        size[addr] = size.get(addr, 0) + len(buf)
+    return [(b"".join(g), addr) for addr, groups in per_addr.items() for g in groups]
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):
@@ -525,11 +551,16 @@ class UdpLink(Link):
         assert self._transport is not None
         return self._transport.get_extra_info("sockname")
 
+    #: > 0: packets to one address in one write share datagrams of up to this many bytes (the
+    #: autopilots parse a datagram as a byte stream); 0: one packet per datagram
+    coalesce_bytes = 0
+
     def _write_packets(self, packets: list[tuple[bytes, int | None]]) -> None:
         tr = self._transport
         if tr is None or self.closed:
             self.stats.tx_dropped += len(packets)
             return
+        out: list[tuple[bytes, Address]] = []
         for buf, sysid in packets:
             if self.remote is not None:
                 targets: Iterable[Address] = (self.remote,)
@@ -540,11 +571,14 @@ class UdpLink(Link):
             else:
                 self.stats.tx_dropped += 1
                 continue
-            for addr in targets:
-                try:
-                    tr.sendto(buf, addr)
-                except OSError:
-                    self.stats.tx_errors += 1
+            out += ((buf, addr) for addr in targets)
+        if self.coalesce_bytes > 0:
+            out = coalesce(out, self.coalesce_bytes)
+        for buf, addr in out:
+            try:
+                tr.sendto(buf, addr)
+            except OSError:
+                self.stats.tx_errors += 1
 
     async def close(self) -> None:
         await super().close()

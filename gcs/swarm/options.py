@@ -81,6 +81,9 @@ class FlightOptions:
     #: "fly-others" keeps it there as an obstacle, "land-all" ends the flight for everyone
     on_bringup_failure: str = "fly-others"
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
+    #: encode each tick's setpoints for a whole link at once (gcs.link.fastcodec), not with
+    #: one pymavlink message per vehicle; the bytes on the wire are the same
+    fast_setpoints: bool = False
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:

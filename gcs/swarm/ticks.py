@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from gcs.control import Status
 from gcs.control.fence import clamp_to_fence
 from gcs.frames import enu_to_ned
+from gcs.link.fastsend import send_velocity_setpoints
 from gcs.link.setpoints import velocity_setpoint
 from gcs.swarm.states import Event, Phase
 
@@ -202,6 +203,9 @@ class Ticks:
             return
         ned = enu_to_ned(self.v_sp[idx])
         boot_ms = int(now * 1000) & 0xFFFFFFFF
+        if self.options.fast_setpoints:
+            self._send_setpoints_fast(idx, ned, boot_ms)
+            return
         per_link: dict[int, list[tuple[Any, int | None]]] = {}
         for i, (vn, ve, vd) in zip(idx, ned.tolist(), strict=True):
             key = self.keys[i]
@@ -211,6 +215,19 @@ class Ticks:
             per_link.setdefault(key[0], []).append((msg, key[1]))
         for link_id, items in per_link.items():
             self.links[link_id].send_many(items)
+
+    def _send_setpoints_fast(self, idx: NDArray[np.intp], ned: NDArray, boot_ms: int) -> None:
+        """The same setpoints, encoded for all vehicles of a link at once (gcs.link.fastsend)."""
+        keys = tuple(self.keys)
+        cached = getattr(self, "_key_arrays", None)
+        if cached is None or cached[0] != keys:
+            link_of = np.array([-1 if k is None else k[0] for k in keys], dtype=np.int64)
+            sysid_of = np.array([0 if k is None else k[1] for k in keys], dtype=np.int64)
+            cached = self._key_arrays = (keys, link_of, sysid_of)
+        _, link_of, sysid_of = cached
+        known = link_of[idx] >= 0
+        rows = idx[known]
+        send_velocity_setpoints(self.links, link_of[rows], sysid_of[rows], ned[known], boot_ms)
 
     def _clamp_to_fence(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]

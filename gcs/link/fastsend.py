@@ -1,0 +1,69 @@
+"""A tick's velocity setpoints through the vectorised encoder, one call per link.
+
+``Link.send_many`` packs one pymavlink message object per vehicle; at hundreds of vehicles and
+20 Hz that Python work is most of a tick. Here the link's own sequence number and signing state
+(the same ``mav`` object its other traffic uses, so both streams stay one rising sequence and
+one rising timestamp) feed ``fastcodec.encode_velocity_setpoints``, and the packets go out
+through ``Link.send_encoded``: counted, logged and routed exactly like ``send_many``'s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.fastcodec import Encoded, Signing, encode_velocity_setpoints
+from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK
+from gcs.link.signing import timestamp_now
+from gcs.link.transport import Link
+
+
+def encode_for_link(
+    link: Link, sysids: ArrayLike, v_ned: ArrayLike, time_boot_ms: int, target_component: int = 0
+) -> Encoded:
+    """Encode velocity setpoints with ``link``'s ids, next sequence numbers and signing, and
+    move its state past them (as ``Link.encode`` would have, packet by packet)."""
+    mav = link.mav
+    signing = None
+    if link.signed:  # the timestamp follows real time (never back), as Link.encode does
+        mav.signing.timestamp = max(mav.signing.timestamp, timestamp_now())
+        signing = Signing(mav.signing.secret_key, mav.signing.link_id, mav.signing.timestamp)
+    enc = encode_velocity_setpoints(
+        time_boot_ms & 0xFFFFFFFF,
+        sysids,
+        target_component,
+        v_ned,
+        type_mask=VELOCITY_ONLY_TYPE_MASK,
+        coordinate_frame=mavlink.MAV_FRAME_LOCAL_NED,
+        seq=mav.seq,
+        src_system=mav.srcSystem,
+        src_component=mav.srcComponent,
+        signing=signing,
+    )
+    mav.seq = enc.next_seq
+    if enc.next_timestamp is not None:
+        mav.signing.timestamp = enc.next_timestamp
+    return enc
+
+
+def send_velocity_setpoints(
+    links: Sequence[Link],
+    link_ids: NDArray[np.integer],
+    sysids: NDArray[np.integer],
+    v_ned: NDArray[np.floating],
+    time_boot_ms: int,
+) -> None:
+    """One velocity setpoint to each vehicle ``(link_ids[i], sysids[i])``: row i of ``v_ned``
+    (north/east/down m/s); one encode and one write per link."""
+    v = np.asarray(v_ned, dtype=np.float64).reshape(-1, 3)
+    for link_id in np.unique(link_ids).tolist():
+        rows = np.flatnonzero(link_ids == link_id)
+        link = links[link_id]
+        enc = encode_for_link(link, sysids[rows], v[rows], time_boot_ms)
+        link.send_encoded(list(zip(enc.packets(), sysids[rows].tolist(), strict=True)))
+
+
+__all__ = ["encode_for_link", "send_velocity_setpoints"]

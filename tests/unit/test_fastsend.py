@@ -1,0 +1,74 @@
+"""The vectorised setpoint path sends what the per-message path sends (socket-free)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.link.fastsend import send_velocity_setpoints
+from gcs.link.setpoints import velocity_setpoint
+from gcs.link.signing import timestamp_now
+from gcs.link.transport import Link, coalesce, parse_connection_string
+
+
+class CaptureLink(Link):
+    """A link whose writes are kept instead of sent."""
+
+    def __init__(self, link_id: int, **kwargs: object) -> None:
+        super().__init__(parse_connection_string("udpout:127.0.0.1:14550"), link_id, **kwargs)  # type: ignore[arg-type]
+        self.written: list[tuple[bytes, int | None]] = []
+
+    def _write_packets(self, packets: list[tuple[bytes, int | None]]) -> None:
+        self.written += packets
+
+
+def _twins(signed: bool, tmp_path: Path) -> tuple[CaptureLink, CaptureLink]:
+    links = []
+    ahead = timestamp_now() + 10**9  # ahead of the clock: both take the same timestamps
+    for name in ("slow", "fast"):
+        link = CaptureLink(0)
+        if signed:
+            link.enable_signing(bytes(range(32)), tmp_path / f"{name}.txt")
+            link.mav.signing.timestamp = ahead
+        link.mav.seq = 250
+        links.append(link)
+    return links[0], links[1]
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_fast_setpoints_equal_send_many(signed: bool, tmp_path: Path) -> None:
+    slow, fast = _twins(signed, tmp_path)
+    v = np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 0.0], [3.0, 0.0, -1.0], [0.25, 4.0, 0.0]])
+    sysids = np.array([3, 7, 1, 200])
+    for _ in range(3):  # several ticks: sequence and timestamp carry on
+        slow.send_many(
+            (velocity_setpoint(777, s, 0, *row), s)
+            for s, row in zip(sysids.tolist(), v.tolist(), strict=True)
+        )
+        send_velocity_setpoints([fast], np.zeros(4, dtype=np.int64), sysids, v, 777)
+    assert fast.written == slow.written
+    assert fast.mav.seq == slow.mav.seq
+    assert fast.mav.signing.timestamp == slow.mav.signing.timestamp
+    assert fast.stats.as_dict() == slow.stats.as_dict()
+
+
+def test_fast_setpoints_split_by_link() -> None:
+    links = [CaptureLink(0), CaptureLink(1)]
+    v = np.arange(15, dtype=np.float64).reshape(5, 3)
+    send_velocity_setpoints(links, np.array([1, 0, 1, 0, 1]), np.array([1, 2, 3, 4, 5]), v, 0)
+    assert [s for _, s in links[0].written] == [2, 4]
+    assert [s for _, s in links[1].written] == [1, 3, 5]
+    assert links[1].stats.tx_packets == 3
+
+
+def test_coalesce_keeps_order_per_address_and_the_limit() -> None:
+    a, b = ("127.0.0.1", 1), ("127.0.0.1", 2)
+    packets = [(bytes([i]) * 40, a if i % 3 else b) for i in range(10)]
+    out = coalesce(packets, 100)
+    assert all(len(buf) <= 100 for buf, _ in out)
+    for addr in (a, b):
+        joined = b"".join(buf for buf, to in out if to == addr)
+        assert joined == b"".join(buf for buf, to in packets if to == addr)
+    assert coalesce([(bytes(300), a)], 100) == [(bytes(300), a)]  # too long: alone
