@@ -15,6 +15,7 @@ Target: 200 vehicles at 20 Hz with p99 tick < 25 ms and no late ticks.
 
     python benchmarks/gcs_scale.py                  # N = 10 50 100 200 500
     python benchmarks/gcs_scale.py --sizes 200 --duration 20
+    python benchmarks/gcs_scale.py --sizes 250 --fast-setpoints --coalesce 1400
 """
 
 from __future__ import annotations
@@ -84,8 +85,11 @@ def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
     raise RuntimeError(f"sim-vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
 
 
-async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> dict:
+async def fly_gcs(
+    scenario: Scenario, ports: list[int], duration_s: float, fast: bool = False, coalesce: int = 0
+) -> dict:
     options = FlightOptions(
+        fast_setpoints=fast,
         rate_hz=20.0,
         flight_timeout_s=duration_s,
         discovery_timeout_s=60.0,
@@ -99,7 +103,8 @@ async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> di
     station = flight_station(scenario, SimClock(1.0), options)
     try:
         for p in ports:
-            await station.add_link(f"udpin:127.0.0.1:{p}")
+            link = await station.add_link(f"udpin:127.0.0.1:{p}")
+            link.coalesce_bytes = coalesce  # type: ignore[attr-defined]
         flight = SwarmFlight(scenario, "priority", station, options=options, say=lambda _text: None)
         result = await flight.run()
     finally:
@@ -107,7 +112,7 @@ async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> di
     return result.record.extra["flight_phase"]
 
 
-def run_size(n: int, duration_s: float, seed: int) -> dict:
+def run_size(n: int, duration_s: float, seed: int, fast: bool = False, coalesce: int = 0) -> dict:
     gcs_scenario, per_link = split_links(random_crossing(n, seed=seed))
     procs: list[subprocess.Popen[str]] = []
     with tempfile.TemporaryDirectory(prefix="gcs-scale-") as tmp:
@@ -119,7 +124,7 @@ def run_size(n: int, duration_s: float, seed: int) -> dict:
                 ports.append(port)
                 procs.append(start_emulator(d, port))
             t0 = time.monotonic()
-            figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s))
+            figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s, fast, coalesce))
             figures["total_wall_s"] = time.monotonic() - t0
         finally:
             for p in procs:
@@ -139,6 +144,16 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 200, 500])
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--fast-setpoints", action="store_true", help="encode setpoints with gcs.link.fastcodec"
+    )
+    parser.add_argument(
+        "--coalesce",
+        type=int,
+        default=0,
+        metavar="BYTES",
+        help="join setpoints to one address into datagrams of up to BYTES (0: one per packet)",
+    )
     args = parser.parse_args()
     header = (
         f"{'N':>5} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
@@ -147,7 +162,7 @@ def main() -> None:
     print(header)
     for n in args.sizes:
         try:
-            f = run_size(n, args.duration, args.seed)
+            f = run_size(n, args.duration, args.seed, args.fast_setpoints, args.coalesce)
         except FlightError as exc:  # a size this machine cannot bring up is a figure too
             print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
             continue
