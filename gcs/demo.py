@@ -125,6 +125,7 @@ async def fly_demo_method(
     options: DemoOptions,
     *,
     view: Any = None,
+    observer: Any = None,
     on_emulator: Callable[[Emulator, SwarmFlight], Any] | None = None,
 ) -> FlightResult:
     """Boot a fresh emulator for ``scenario``, fly ``method`` over MAVLink, log to the run dir.
@@ -163,7 +164,9 @@ async def fly_demo_method(
         for url in urls:
             await station.add_link(url)
         await emulator.start()
-        flight = SwarmFlight(scenario, method, station, options=options.flight, view=view)
+        flight = SwarmFlight(
+            scenario, method, station, options=options.flight, view=view, observer=observer
+        )
         if on_emulator is not None:
             maybe = on_emulator(emulator, flight)
             if asyncio.iscoroutine(maybe):

@@ -69,6 +69,44 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object 
 PlotsOption = Annotated[
     Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
 ]
+WebOption = Annotated[
+    str | None,
+    typer.Option(
+        "--web",
+        metavar="[HOST:]PORT",
+        help="Serve a live map of the swarm in the browser (host default 127.0.0.1).",
+    ),
+]
+WebControlOption = Annotated[
+    bool,
+    typer.Option(
+        "--web-control",
+        help="Let the map hold all, land all or reload priorities; each command needs the "
+        "token printed at start-up.",
+    ),
+]
+WebTilesOption = Annotated[
+    str | None,
+    typer.Option(
+        "--web-tiles",
+        help="Background tiles for the map, a URL with {z}/{x}/{y} (the browser fetches "
+        "them; off by default, the page works offline).",
+    ),
+]
+
+
+def web_address_arg(text: str | None, control: bool = False) -> Any:
+    """``--web`` parsed before anything flies (None: no map); bad input exits 2."""
+    from gcs.web.access import WebAddressError, parse_web_address
+
+    if text is None:
+        if control:
+            raise exit_bad_input("--web-control needs --web [HOST:]PORT")
+        return None
+    try:
+        return parse_web_address(text)
+    except WebAddressError as exc:
+        raise exit_bad_input(exc) from None
 
 
 def check_plots_dir(plots: Path | None) -> None:

@@ -18,6 +18,9 @@ from gcs.cli.common import (
     LinkLayout,
     OutOption,
     PlotsOption,
+    WebControlOption,
+    WebOption,
+    WebTilesOption,
     check_number,
     check_plots_dir,
     default_scenario_path,
@@ -27,6 +30,7 @@ from gcs.cli.common import (
     make_view,
     run_directory,
     signing_key_arg,
+    web_address_arg,
 )
 
 if TYPE_CHECKING:
@@ -57,6 +61,9 @@ def demo(
         float | None,
         typer.Option("--boot-time", help="Emulated seconds until arming is allowed."),
     ] = None,
+    web: WebOption = None,
+    web_control: WebControlOption = False,
+    web_tiles: WebTilesOption = None,
 ) -> None:
     """Fly a scenario against the built-in emulator over real MAVLink on loopback.
 
@@ -65,6 +72,8 @@ def demo(
     """
     from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
     from gcs.swarm.options import FlightError
+    from gcs.web.access import WebAddressError
+    from gcs.web.session import live_map
 
     if scenario is None:
         scenario = default_scenario_path()
@@ -78,6 +87,7 @@ def demo(
     check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
     check_number("--boot-time", boot_time, low=0.0, high=MAX_WAIT_S)
     check_plots_dir(plots)
+    web_address = web_address_arg(web, web_control)
     options = DemoOptions(
         speedup=speedup,
         flavor=flavor.value,
@@ -90,16 +100,23 @@ def demo(
 
     async def go() -> dict[str, FlightResult]:
         results: dict[str, FlightResult] = {}
-        for m in methods:
-            view = make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
-            with view:
-                results[m] = await fly_demo_method(loaded, m, run_dir, options, view=view)
-            if results[m].stopped or results[m].error:
-                break
+        async with live_map(
+            web_address, control=web_control, run_dir=run_dir.path, tiles=web_tiles
+        ) as observer:
+            for m in methods:
+                view = make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
+                with view:
+                    results[m] = await fly_demo_method(
+                        loaded, m, run_dir, options, view=view, observer=observer
+                    )
+                if results[m].stopped or results[m].error:
+                    break
         return results
 
     try:
         results = run_on_virtual_time(go())
+    except WebAddressError as exc:
+        raise exit_bad_input(exc) from None
     except FlightError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(code=1) from None

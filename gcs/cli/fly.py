@@ -21,6 +21,9 @@ from gcs.cli.common import (
     JsonOption,
     OutOption,
     PlotsOption,
+    WebControlOption,
+    WebOption,
+    WebTilesOption,
     check_number,
     check_plots_dir,
     exit_bad_input,
@@ -29,6 +32,7 @@ from gcs.cli.common import (
     make_view,
     run_directory,
     signing_key_arg,
+    web_address_arg,
 )
 
 if TYPE_CHECKING:
@@ -112,6 +116,9 @@ def fly(
         ),
     ] = BringupFailure.fly_others,
     plots: PlotsOption = None,
+    web: WebOption = None,
+    web_control: WebControlOption = False,
+    web_tiles: WebTilesOption = None,
 ) -> None:
     """Fly a scenario with real (or SITL, or emulated) vehicles, matched by sysid.
 
@@ -123,6 +130,8 @@ def fly(
     from gcs.results.tlog_writer import TlogWriter
     from gcs.swarm.flight import SwarmFlight, flight_station
     from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError
+    from gcs.web.access import WebAddressError
+    from gcs.web.session import live_map
 
     loaded = load_scenario_arg(scenario)
     try:
@@ -131,6 +140,7 @@ def fly(
         raise exit_bad_input(exc) from None
     key = signing_key_arg(signing_key)
     check_plots_dir(plots)
+    web_address = web_address_arg(web, web_control)
     check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
     check_number("--rate", rate, above=0.0, high=MAX_RATE_HZ)
     check_number("--discovery-timeout", discovery_timeout, above=0.0, high=MAX_WAIT_S)
@@ -168,16 +178,21 @@ def fly(
             for ep in endpoints:
                 await station.add_link(ep)
             view = make_view(f"gcs fly {loaded.name} ({method.value})", json_output)
-            with view:
-                flight = SwarmFlight(loaded, method.value, station, options=options, view=view)
-                return await flight.run()
+            async with live_map(
+                web_address, control=web_control, run_dir=run_dir.path, tiles=web_tiles
+            ) as observer:
+                with view:
+                    flight = SwarmFlight(
+                        loaded, method.value, station, options=options, view=view, observer=observer
+                    )
+                    return await flight.run()
         finally:
             await station.close()
             tlog.close()
 
     try:
         result = asyncio.run(go())
-    except (LinkOpenError, VehicleMissingError) as exc:
+    except (LinkOpenError, VehicleMissingError, WebAddressError) as exc:
         raise exit_bad_input(exc) from None
     except FlightError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -41,6 +41,16 @@ class RunRecorder:
         self._v.append(np.array(v, dtype=float, copy=True))
         self._b.append(np.array(battery, dtype=float, copy=True))
 
+    def track(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """One vehicle's samples so far (times, positions, yield flags): the live map asks this
+        for the vehicle a user clicked, without copying every other vehicle's samples."""
+        t = np.array(self._t, dtype=float)
+        p = np.array([x[i] for x in self._p], dtype=float).reshape(-1, 3)
+        y = np.zeros(t.size, dtype=bool)
+        for k, row in enumerate(self._y[: t.size]):
+            y[k] = row[i]
+        return t, p, y
+
     def yields(self, yielding: NDArray[np.bool_] | None, pairs: NDArray[np.intp] | None) -> None:
         """Who yielded at the last sample (None: nobody, the law did not run) and to whom:
         rows (i, j), drone i yielded to drone j."""

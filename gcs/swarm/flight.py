@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +105,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         law: LawConfig | None = None,
         priorities_path: str | Path | None = None,
         view: Any = None,
+        observer: Any = None,
         say: Callable[[str], None] = _say,
     ) -> None:
         if not station.links:
@@ -136,6 +138,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self.still_m = max(0.1, 0.25 * self.runaway_m)
         self._init_state()
         self._age = np.zeros(self.n)
+        if observer is not None:  # e.g. the web map: reads the flight between ticks
+            observer.attach(self)
 
     def _init_state(self) -> None:
         """Per-vehicle and loop bookkeeping of one run (all of it starts empty)."""
@@ -157,6 +161,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flying = False
         self._t_start = 0.0
         self._yield_to: list[tuple[int, ...]] = [()] * self.n
+        self.last_command: Any = None  # the law's last Command (None when it did not run)
         self._background: set[asyncio.Task[Any]] = set()
         self._rec = RunRecorder(self.n)
         self.ticks = 0
@@ -194,8 +199,13 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self.end_states: list[dict[str, Any]] = []
 
     # ------------------------------------------------------------------ operator controls
-    def request_stop(self) -> None:
-        """Ctrl-C / SIGTERM: end the flight; every vehicle is told to hold (then land)."""
+    def request_stop(self, then: str | None = None) -> None:
+        """Ctrl-C / SIGTERM: end the flight; every vehicle is told to hold (then land).
+
+        ``then`` ("hold" | "land") overrides ``FlightOptions.on_stop`` for this stop, so the
+        web map's hold-all and land-all take this same path."""
+        if then is not None:
+            self.options = replace(self.options, on_stop=then)  # validated by FlightOptions
         self._stop_requested = True
 
     def request_priority_reload(self) -> None:

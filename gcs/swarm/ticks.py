@@ -164,6 +164,7 @@ class Ticks:
             )
         self._check_fence(p)
         if self._stopping:
+            self.last_command = None  # the law no longer runs
             # hold/land commands are on their way: keep the stream alive with zero velocity
             self.v_sp[:] = 0.0
             self.send_mask[self._stopping] = True
@@ -173,6 +174,7 @@ class Ticks:
         # has it), not extrapolated along its last velocity for as long as it stays silent
         age = np.where(self.status == Status.ACTIVE, self._age, 0.0)
         cmd = ctrl.step(t, dt, p, v, battery, self.status, age) if active_any else None
+        self.last_command = cmd
         # record one sample per tick (the sim records before stepping, so do we)
         self._rec.sample(t, p, v, battery)
         self._rec.yields(

@@ -27,6 +27,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "gcs.clock",
         "gcs.frames",
     ),
+    "gcs.web": ("gcs.results", "gcs.report", "gcs.scenario", "gcs.frames"),
     "gcs.offline": ("gcs.control", "gcs.results", "gcs.scenario", "sim_vehicle_stub.dynamics"),
     "gcs.clock": (),
     "gcs.virtual_time": (),
