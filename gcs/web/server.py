@@ -93,7 +93,7 @@ class MapServer:
         app = web.Application(middlewares=[self._host_check])
         app.router.add_get("/", self._index)
         app.router.add_get("/static/{name}", self._asset)
-        app.router.add_get("/favicon.ico", lambda _r: web.Response(status=204))
+        app.router.add_get("/favicon.ico", self._no_icon)
         app.router.add_get("/ws", self._ws)
         app.router.add_get("/api/scene", self._scene)
         app.router.add_get("/api/frame", self._frame)
@@ -196,6 +196,9 @@ class MapServer:
 
     async def _index(self, _request: web.Request) -> web.Response:
         return web.Response(body=_static("index.html"), content_type="text/html")
+
+    async def _no_icon(self, _request: web.Request) -> web.Response:
+        return web.Response(status=204)
 
     async def _asset(self, request: web.Request) -> web.Response:
         name = request.match_info["name"]

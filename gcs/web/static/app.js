@@ -16,6 +16,8 @@ const gcs = (window.gcs = {
   last: {}, // method -> [{sysid, x, y, z}] as last drawn
   maxYieldArrows: 0,
   yieldFrames: 0,
+  yieldsSeen: {}, // method -> most arrows drawn at once
+  phases: {}, // method -> each drone's state as last drawn
   lastControl: null,
   replay: null,
   t: 0,
@@ -247,6 +249,7 @@ class Panel {
       last.push({ sysid: sysids[i], x, y, z });
     }
     gcs.last[this.method] = last;
+    gcs.phases[this.method] = fr.ph;
     this.drawYields(fr);
     this.drawClosest(fr);
     this.fillTable(fr);
@@ -274,6 +277,7 @@ class Panel {
     }
     if (count) gcs.yieldFrames++;
     gcs.maxYieldArrows = Math.max(gcs.maxYieldArrows, count);
+    gcs.yieldsSeen[this.method] = Math.max(gcs.yieldsSeen[this.method] || 0, count);
   }
 
   drawClosest(fr) {
