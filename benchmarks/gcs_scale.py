@@ -13,8 +13,14 @@ flight phase only:
 
 Target: 200 vehicles at 20 Hz with p99 tick < 25 ms and no late ticks.
 
+``--web``: each N is flown twice, without and then with the live web map (``gcs fly --web``)
+served from the same loop to one WebSocket client in another process, so the map's cost shows
+as the difference between the two rows (target: < 5 % at 200 vehicles); the web row also gives
+the push rate and the wall ms of each push's own work.
+
     python benchmarks/gcs_scale.py                  # N = 10 50 100 200 500
     python benchmarks/gcs_scale.py --sizes 200 --duration 20
+    python benchmarks/gcs_scale.py --sizes 200 --duration 20 --web
 """
 
 from __future__ import annotations
@@ -35,8 +41,23 @@ from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.swarm.flight import SwarmFlight, flight_station
 from gcs.swarm.options import FlightError, FlightOptions
+from gcs.web.access import WebAddress
+from gcs.web.live import LiveFlights
+from gcs.web.server import MapServer
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
+
+# a page stand-in: takes every frame the map pushes, prints how many and how many bytes
+DRAIN = """
+import asyncio, sys, aiohttp
+async def main():
+    n = size = 0
+    async with aiohttp.ClientSession() as s, s.ws_connect(sys.argv[1], max_msg_size=0) as ws:
+        async for msg in ws:
+            n += 1; size += len(msg.data)
+    print(n, size)
+asyncio.run(main())
+"""
 
 
 def _free_udp_port() -> int:
@@ -84,7 +105,9 @@ def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
     raise RuntimeError(f"sim-vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
 
 
-async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> dict:
+async def fly_gcs(
+    scenario: Scenario, ports: list[int], duration_s: float, web: bool = False
+) -> dict:
     options = FlightOptions(
         rate_hz=20.0,
         flight_timeout_s=duration_s,
@@ -97,17 +120,53 @@ async def fly_gcs(scenario: Scenario, ports: list[int], duration_s: float) -> di
         command_timeout_wall_s=1.5,  # hundreds of bring-ups share two cores with emulators
     )
     station = flight_station(scenario, SimClock(1.0), options)
+    live = LiveFlights() if web else None
+    server = MapServer(WebAddress("127.0.0.1", 0), live=live) if live is not None else None
+    drain: subprocess.Popen[str] | None = None
+    web_t0 = web_s = 0.0
     try:
+        if server is not None:
+            url = await server.start()
+            web_t0 = time.monotonic()
+            drain = subprocess.Popen(
+                [sys.executable, "-c", DRAIN, f"{url}ws"], stdout=subprocess.PIPE, text=True
+            )
         for p in ports:
             await station.add_link(f"udpin:127.0.0.1:{p}")
-        flight = SwarmFlight(scenario, "priority", station, options=options, say=lambda _text: None)
+        flight = SwarmFlight(
+            scenario,
+            "priority",
+            station,
+            options=options,
+            observer=live,
+            say=lambda _text: None,
+        )
         result = await flight.run()
     finally:
+        if server is not None:
+            web_s = time.monotonic() - web_t0
+            await server.close()
         await station.close()
-    return result.record.extra["flight_phase"]
+    figures = dict(result.record.extra["flight_phase"])
+    if server is not None and drain is not None:
+        out, _ = drain.communicate(timeout=30)
+        msgs, size = (int(x) for x in (out.split() or ["0", "0"]))
+        push = sorted(server.push_ms)
+        figures["web"] = {
+            "frames": msgs,
+            "kb_per_frame": size / max(1, msgs) / 1e3,
+            "push_hz": server.pushes / max(1e-9, web_s),
+            "push_ms_p50": push[len(push) // 2] if push else float("nan"),
+            "push_ms_p99": push[min(len(push) - 1, int(0.99 * len(push)))]
+            if push
+            else float("nan"),
+            # the pushes' own work as a share of the loop's wall time while the map served
+            "push_share_pct": 100.0 * sum(push) / 1e3 / max(1e-9, web_s),
+        }
+    return figures
 
 
-def run_size(n: int, duration_s: float, seed: int) -> dict:
+def run_size(n: int, duration_s: float, seed: int, web: bool = False) -> dict:
     gcs_scenario, per_link = split_links(random_crossing(n, seed=seed))
     procs: list[subprocess.Popen[str]] = []
     with tempfile.TemporaryDirectory(prefix="gcs-scale-") as tmp:
@@ -119,7 +178,7 @@ def run_size(n: int, duration_s: float, seed: int) -> dict:
                 ports.append(port)
                 procs.append(start_emulator(d, port))
             t0 = time.monotonic()
-            figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s))
+            figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s, web))
             figures["total_wall_s"] = time.monotonic() - t0
         finally:
             for p in procs:
@@ -134,33 +193,51 @@ def run_size(n: int, duration_s: float, seed: int) -> dict:
     return figures
 
 
+def _row(f: dict, label: str) -> str:
+    return (
+        f"{f['n']:>5} {label:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
+        f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
+        f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 200, 500])
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--web", action="store_true", help="fly each N again with the web map and one client"
+    )
     args = parser.parse_args()
     header = (
-        f"{'N':>5} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
+        f"{'N':>5} {'web':>5} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
         f"{'max ms':>7} {'late/ticks':>11} {'GCS CPU %':>9}"
     )
     print(header)
     for n in args.sizes:
-        try:
-            f = run_size(n, args.duration, args.seed)
-        except FlightError as exc:  # a size this machine cannot bring up is a figure too
-            print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
-            continue
-        missing = [k for k in ("setpoint_hz_per_vehicle", "tick_ms_p50", "cpu_pct") if f[k] is None]
-        if missing:
-            print(f"{n:>5} not measured: no flight-phase ticks ({', '.join(missing)})", flush=True)
-            continue
-        print(
-            f"{f['n']:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
-            f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
-            f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f}",
-            flush=True,
-        )
+        for web in (False, True) if args.web else (False,):
+            try:
+                f = run_size(n, args.duration, args.seed, web)
+            except FlightError as exc:  # a size this machine cannot bring up is a figure too
+                print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
+                continue
+            missing = [
+                k for k in ("setpoint_hz_per_vehicle", "tick_ms_p50", "cpu_pct") if f[k] is None
+            ]
+            if missing:
+                print(f"{n:>5} not measured: no flight-phase ticks ({', '.join(missing)})")
+                continue
+            print(_row(f, "on" if web else "off"), flush=True)
+            if web:
+                w = f["web"]
+                print(
+                    f"{'':>5} web map: {w['frames']} frames to the client, "
+                    f"{w['kb_per_frame']:.1f} kB each, {w['push_hz']:.1f} pushes/s, push work "
+                    f"p50 {w['push_ms_p50']:.2f} ms p99 {w['push_ms_p99']:.2f} ms, "
+                    f"{w['push_share_pct']:.2f} % of the loop's wall time",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":
