@@ -148,6 +148,7 @@ async def fly_gcs(
             await server.close()
         await station.close()
     figures = dict(result.record.extra["flight_phase"])
+    figures["error"] = result.error or (result.messages[-1] if result.messages else None)
     if server is not None and drain is not None:
         out, _ = drain.communicate(timeout=30)
         msgs, size = (int(x) for x in (out.split() or ["0", "0"]))
@@ -226,7 +227,10 @@ def main() -> None:
                 k for k in ("setpoint_hz_per_vehicle", "tick_ms_p50", "cpu_pct") if f[k] is None
             ]
             if missing:
-                print(f"{n:>5} not measured: no flight-phase ticks ({', '.join(missing)})")
+                print(
+                    f"{n:>5} not measured: no flight-phase ticks ({', '.join(missing)}): "
+                    f"{f['error']}"
+                )
                 continue
             print(_row(f, "on" if web else "off"), flush=True)
             if web:

@@ -20,6 +20,7 @@ from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
@@ -118,6 +119,8 @@ class MapServer:
             self._pusher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._pusher
+        if self._tasks:  # frames still on their way go first, the final one after them
+            await asyncio.wait(list(self._tasks), timeout=2.0)
         if self.live is not None and self._clients:
             await self._push(final=True)
         for ws in list(self._clients):
@@ -234,7 +237,12 @@ class MapServer:
             raise web.HTTPNotFound(text=f"no vehicle {sysid} in this flight")
         return web.json_response(row)
 
-    async def _ws(self, request: web.Request) -> web.WebSocketResponse:
+    async def _ws(self, request: web.Request) -> web.StreamResponse:
+        origin = request.headers.get("Origin")
+        if origin is not None and urlsplit(origin).netloc != request.host:
+            # a WebSocket is not bound by CORS: another site open in the same browser must
+            # not read the swarm through it
+            return web.Response(status=403, text="cross-origin WebSocket refused")
         ws = web.WebSocketResponse(heartbeat=None, max_msg_size=1 << 16)
         await ws.prepare(request)
         if self.replay is not None:

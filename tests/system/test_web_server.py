@@ -157,6 +157,10 @@ def test_frames_over_the_websocket_and_loopback_host_only(tmp_path: Path) -> Non
                     assert r.status == 403  # a rebound DNS name does not reach the page
                 async with http.get(f"{server.url}api/vehicle/1") as r:
                     assert (await r.json())["avoids"] == 3
+                async with http.get(
+                    f"{server.url}ws", headers={"Origin": "http://evil.example"}
+                ) as r:
+                    assert r.status == 403  # no cross-site WebSocket
                 async with http.ws_connect(f"{server.url}ws") as ws:
                     first = json.loads((await ws.receive(timeout=10)).data)
                     second = json.loads((await ws.receive(timeout=10)).data)
