@@ -135,9 +135,16 @@ def live_run(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> dict[str
         browser.get(url)
         shots: dict[str, Path] = {}
         distinct: set[tuple[Any, ...]] = set()
+        clicked = False
         while proc.poll() is None:
             state = _js(browser, "{m: gcs.scene && gcs.scene.methods[0], last: gcs.last, "
-                        "n: document.querySelectorAll('.yield').length}")  # fmt: skip
+                        "n: document.querySelectorAll('.yield').length, "
+                        "flying: (gcs.phases.priority || []).includes('flying')}")  # fmt: skip
+            if state["flying"] and not clicked:  # the paper's row of drone 5, mid-flight
+                browser.find_element(
+                    "css selector", 'section[data-method="priority"] tr[data-sysid="5"]'
+                ).click()
+                clicked = True
             for drones in (state["last"] or {}).values():
                 distinct.add(tuple((d["x"], d["y"]) for d in drones))
             if state["n"] and state["m"] not in shots:  # one picture of each method's yields
@@ -145,7 +152,12 @@ def live_run(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> dict[str
             time.sleep(0.05)
         _, err = proc.communicate(timeout=60)
         _wait(browser, "!gcs.connected")  # the page saw the server go away (after the last frame)
-        seen = _js(browser, "{last: gcs.last, yields: gcs.yieldsSeen, frames: gcs.frames}")
+        seen = _js(
+            browser,
+            "{last: gcs.last, yields: gcs.yieldsSeen, frames: gcs.frames, details: gcs.details,"
+            " fetched: performance.getEntriesByType('resource').map(e => e.name),"
+            " images: document.querySelectorAll('image').length}",
+        )
         drawn = {m: _drawn(browser, m) for m in ("classic", "priority")}
         final_shot = _save(browser, tmp / "web-live-end.png")
     finally:
@@ -155,6 +167,7 @@ def live_run(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> dict[str
     if shot is not None:
         shutil.copyfile(shot, REPORT_SHOT)
     return {
+        "url": url,
         "rc": proc.returncode,
         "stderr": err,
         "out": out,
@@ -179,6 +192,19 @@ def test_live_page_follows_the_telemetry(live_run: dict[str, Any]) -> None:
             assert abs(x - ex) < 0.05 and abs(y - ey) < 0.05, (method, sysid, (x, y), (ex, ey))
     assert live_run["distinct"] > 20, "the drones hardly moved on the page"
     assert live_run["seen"]["frames"] > 20
+
+
+@pytest.mark.timeout(240)
+def test_clicked_drone_shows_its_table_row_and_nothing_comes_from_outside(
+    live_run: dict[str, Any],
+) -> None:
+    row = live_run["seen"]["details"]
+    assert row and row["sysid"] == 5 and row["method"] == "priority", row
+    for key in ("travel_distance_m", "real_distance_m", "real_time_s", "avoids", "arrived"):
+        assert key in row, key
+    fetched = live_run["seen"]["fetched"]
+    assert fetched and all(u.startswith(live_run["url"]) for u in fetched), fetched
+    assert live_run["seen"]["images"] == 0  # no tiles unless asked for
 
 
 @pytest.mark.timeout(240)

@@ -211,3 +211,63 @@ def test_demo_pushes_the_whole_swarm_over_a_websocket(tmp_path: Path) -> None:
     for i, v in enumerate(messages[0]["vehicles"]):
         xy = np.array(last["p"][3 * i : 3 * i + 2]) / 100.0
         assert np.allclose(xy, ends[v["sysid"]][:2], atol=0.05), (v["sysid"], xy)
+
+
+@pytest.mark.timeout(180)
+def test_fly_serves_the_map_too(tmp_path: Path) -> None:
+    """`gcs fly --web`: the same map on a real flight's loop (emulator on a thread here)."""
+    from gcs.clock import SimClock
+    from gcs.demo import emulator_setups
+    from gcs.scenario.loading import load_scenario
+    from sim_vehicle_stub.emulator import Emulator
+    from tests.netutil import free_port_block
+
+    scenario_dir = ROOT / "missions" / "paper-scenario-1"
+    scenario = load_scenario(scenario_dir)
+    n = len(scenario.vehicles)
+    base = free_port_block(n, "udp")
+    speedup = 4.0
+    emu = Emulator(
+        emulator_setups(scenario),
+        flavor="px4",
+        transport="udp",
+        base_port=base,
+        clock=SimClock(speedup),
+        boot_time_s=1.0,
+        ref=(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m),
+    )
+    runner = emu.run_in_thread()
+    port = free_tcp_port()
+    connect = [a for k in range(n) for a in ("--connect", f"udpin:127.0.0.1:{base + k}")]
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs", "fly", str(scenario_dir), *connect,
+             "--speedup", str(speedup), "--web", str(port), "--out", str(tmp_path / "run"),
+             "--json"],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "web map" in line:
+                break
+        assert f"http://127.0.0.1:{port}/" in line, line  # the default host is loopback
+
+        async def listen() -> list[dict[str, Any]]:
+            async with (
+                aiohttp.ClientSession() as http,
+                http.ws_connect(f"http://127.0.0.1:{port}/ws") as ws,
+            ):
+                return [json.loads(msg.data) async for msg in ws]
+
+        messages = asyncio.run(listen())
+        _, err = proc.communicate(timeout=120)
+    finally:
+        runner.stop()
+    assert proc.returncode == 0, err
+    frames = [m for m in messages if m["k"] == "f"]
+    assert messages[0]["k"] == "scene" and len(messages[0]["vehicles"]) == n
+    assert any(set(f["phs"]) == {"flying"} for f in frames)
+    assert frames[-1]["m"] == "priority"
