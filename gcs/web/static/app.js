@@ -363,7 +363,7 @@ async function showDetails(panel, sysid) {
     const tr = html("tr", {}, t);
     html("td", {}, tr, label);
     const v = row[key];
-    html("td", { "data-key": key }, tr, typeof v === "number" && !Number.isInteger(v) ? v.toFixed(3) : String(v));
+    html("td", { "data-key": key }, tr, v === null ? "-" : typeof v === "number" && !Number.isInteger(v) ? v.toFixed(3) : String(v));
   }
   if (!row) html("p", {}, box, "no data for this drone yet");
   const close = html("button", { type: "button" }, box, "close");
