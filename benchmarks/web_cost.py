@@ -4,6 +4,9 @@
 shared, loaded machine 200 vehicles may not even come up there. This script flies the swarm
 the way ``gcs demo`` does: the emulator in the same process on a virtual-time loop, so a busy
 machine slows the run down but does not change it (bring-up cannot time out for lack of CPU).
+The price is speed: 200 emulated vehicles in one Python process run far slower than real time
+(on a shared 2-core machine at load 5-9, one 200-vehicle run had not finished bring-up after
+30 minutes); use it on an idle machine, or ``gcs_scale.py --web`` where that brings N up.
 Each N is flown twice with the same seed, without and with the map served from the loop to one
 WebSocket client in another process; printed per run: tick p50/p99/max (wall ms of each
 control tick's own work), late ticks, and with the map the push rate, frame size, the wall ms
