@@ -18,6 +18,9 @@ from gcs.cli.common import (
     LinkLayout,
     OutOption,
     PlotsOption,
+    WebControlOption,
+    WebOption,
+    WebTilesOption,
     check_number,
     check_plots_dir,
     default_scenario_path,
@@ -27,6 +30,7 @@ from gcs.cli.common import (
     make_view,
     run_directory,
     signing_key_arg,
+    web_address_arg,
 )
 
 if TYPE_CHECKING:
@@ -65,6 +69,9 @@ def demo(
         float,
         typer.Option("--latency", help="One-way delay (emulated seconds) of every packet."),
     ] = 0.0,
+    web: WebOption = None,
+    web_control: WebControlOption = False,
+    web_tiles: WebTilesOption = None,
 ) -> None:
     """Fly a scenario against the built-in emulator over real MAVLink on loopback.
 
@@ -73,6 +80,8 @@ def demo(
     """
     from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
     from gcs.swarm.options import FlightError
+    from gcs.web.access import WebAddressError
+    from gcs.web.session import live_map
     from sim_vehicle_stub.faults import FaultConfig
 
     if scenario is None:
@@ -89,6 +98,7 @@ def demo(
     check_number("--loss", loss, low=0.0, high=90.0)
     check_number("--latency", latency, low=0.0, high=5.0)
     check_plots_dir(plots)
+    web_address = web_address_arg(web, web_control)
     options = DemoOptions(
         speedup=speedup,
         flavor=flavor.value,
@@ -104,16 +114,23 @@ def demo(
 
     async def go() -> dict[str, FlightResult]:
         results: dict[str, FlightResult] = {}
-        for m in methods:
-            view = make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
-            with view:
-                results[m] = await fly_demo_method(loaded, m, run_dir, options, view=view)
-            if results[m].stopped or results[m].error:
-                break
+        async with live_map(
+            web_address, control=web_control, run_dir=run_dir.path, tiles=web_tiles
+        ) as observer:
+            for m in methods:
+                view = make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
+                with view:
+                    results[m] = await fly_demo_method(
+                        loaded, m, run_dir, options, view=view, observer=observer
+                    )
+                if results[m].stopped or results[m].error:
+                    break
         return results
 
     try:
         results = run_on_virtual_time(go())
+    except WebAddressError as exc:
+        raise exit_bad_input(exc) from None
     except FlightError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(code=1) from None
