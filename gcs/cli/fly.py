@@ -126,7 +126,8 @@ def fly(
     --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
     """
     from gcs.clock import SimClock
-    from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
+    from gcs.link.endpoints import ConnectionStringError, parse_connection_string
+    from gcs.link.transport import LinkOpenError
     from gcs.results.tlog_writer import TlogWriter
     from gcs.swarm.flight import SwarmFlight, flight_station
     from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError

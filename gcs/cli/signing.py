@@ -35,8 +35,9 @@ def signing_setup(
     """
     import asyncio
 
+    from gcs.link.endpoints import ConnectionStringError, parse_connection_string
     from gcs.link.signing import SigningKeyError, parse_signing_key
-    from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
+    from gcs.link.transport import LinkOpenError
 
     try:
         parse_connection_string(connect)

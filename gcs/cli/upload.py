@@ -44,8 +44,9 @@ def upload(
     """
     import asyncio
 
+    from gcs.link.endpoints import ConnectionStringError, parse_connection_string
     from gcs.link.signing import SigningKeyError, parse_signing_key
-    from gcs.link.transport import ConnectionStringError, LinkOpenError, parse_connection_string
+    from gcs.link.transport import LinkOpenError
     from gcs.scenario.errors import ScenarioError
     from gcs.scenario.mission_files import load_mission
 

@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.flavours import profile
+from gcs.link.links import TcpLink, make_link
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
@@ -51,14 +52,7 @@ from gcs.link.protocol.storage import compare_stored
 from gcs.link.registry import Snapshot, Vehicle, VehicleKey, VehicleRegistry
 from gcs.link.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
-from gcs.link.transport import (
-    GCS_COMPONENT_ID,
-    GCS_SYSTEM_ID,
-    Link,
-    TcpLink,
-    TlogSink,
-    make_link,
-)
+from gcs.link.transport import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink
 from gcs.scenario.mission_items import MissionItem
 
 

@@ -11,14 +11,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link.endpoints import ConnectionStringError, parse_connection_string
+from gcs.link.links import open_link
 from gcs.link.signing import SigningKeyError, load_timestamp, parse_signing_key
-from gcs.link.transport import (
-    UDP_RCVBUF_BYTES,
-    ConnectionStringError,
-    Link,
-    open_link,
-    parse_connection_string,
-)
+from gcs.link.transport import UDP_RCVBUF_BYTES, Link
 from gcs.results.tlog_writer import TlogWriter
 from tests.linkutil import VehicleSide, heartbeat
 from tests.netutil import LOOPBACK, free_tcp_port, free_udp_port, udp_socket_on_loopback
@@ -247,6 +243,7 @@ def test_tcp_client_reconnects_after_the_server_drops_it() -> None:
         ("tcp::5760", "missing host"),
         ("tcp:127.0.0.1:abc", "'abc' is not a number"),
         ("udpout:bad host!:14550", "is not a host name"),
+        ("tcp:999.1.1.1:5760", "not an IPv4 address"),
         ("serial:/dev/ttyUSB0", "expected serial:DEVICE:BAUD"),
         ("serial:/dev/ttyUSB0:fast", "baud rate 'fast'"),
     ],

@@ -12,8 +12,8 @@ import pytest
 
 import gcs.link.transport as transport
 from gcs.demo import DemoOptions, fly_demo_method
+from gcs.link.links import open_link
 from gcs.link.signing import load_timestamp, state_path_for
-from gcs.link.transport import open_link
 from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from tests.netutil import LOOPBACK, free_udp_port

@@ -23,9 +23,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 import gcs.link.transport as transport
 from gcs.clock import SimClock
 from gcs.frames import Origin
+from gcs.link.links import open_link
 from gcs.link.signing import timestamp_now
 from gcs.link.station import GroundStation
-from gcs.link.transport import open_link
 from sim_vehicle_stub import Emulator, VehicleSetup
 from tests.linkutil import heartbeat
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port

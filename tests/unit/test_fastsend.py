@@ -7,10 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.link.endpoints import parse_connection_string
 from gcs.link.fastsend import send_velocity_setpoints
+from gcs.link.links import coalesce
 from gcs.link.setpoints import velocity_setpoint
 from gcs.link.signing import timestamp_now
-from gcs.link.transport import Link, coalesce, parse_connection_string
+from gcs.link.transport import Link
 
 
 class CaptureLink(Link):
