@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from gcs.control import LawConfig, Status
+from gcs.offline_telemetry import LinkModel, Telemetry
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import flock_controller, law_config
@@ -54,12 +55,16 @@ def simulate(
     events: Sequence[SimEvent] | None = None,
     noise_m: float = 0.0,
     model: VehicleModel | None = None,
+    latency_ticks: int = 0,
+    loss_p: float = 0.0,
 ) -> RunRecord:
     """Fly ``scenario`` with ``method`` until every drone has landed on its target or timeout.
 
     Drones start airborne at their start points with motors on; after arrival the controller
     descends them and the motors stop on ground contact. ``noise_m`` adds Gaussian position
     noise (seeded by ``seed``) to what the controller sees; 0 gives an exactly repeatable run.
+    ``latency_ticks`` delays what it sees by whole control ticks and ``loss_p`` drops samples
+    (the last one is kept), both with their age passed to the law (``gcs.offline_telemetry``).
     Without ``cfg`` the defaults plus the scenario's ``[law]`` overrides are used. The run
     stops (``timed_out``) at the timeout, ``MAX_RUN_S`` or ``MAX_SAMPLES``, whichever is first.
     """
@@ -74,6 +79,7 @@ def simulate(
     specs = scenario.vehicles
     n = len(specs)
     rng = np.random.default_rng(seed)
+    link = LinkModel(noise_m, latency_ticks, loss_p)
     ctrl = flock_controller(scenario, method, cfg)
     fleet = Fleet(
         np.array([s.start for s in specs]),
@@ -88,6 +94,7 @@ def simulate(
             raise ValueError(f"event at t={ev.t}: unknown sysid {ev.sysid}")
 
     dt = 1.0 / control_hz
+    telemetry = Telemetry(link, dt, [(slice(0, n), rng)])
     n_sub = max(1, round(physics_hz / control_hz))
     limit = min(MAX_RUN_S, time_budget_s(scenario) if timeout_s is None else float(timeout_s))
     status = np.full(n, int(Status.ACTIVE), dtype=np.int64)
@@ -116,8 +123,8 @@ def simulate(
             timed_out = True
             rec.yields(None, None)
             break
-        seen = fleet.p + (rng.normal(0.0, noise_m, fleet.p.shape) if noise_m > 0 else 0.0)
-        cmd = ctrl.step(t, dt, seen, fleet.v.copy(), fleet.battery.copy(), status)
+        seen, v_seen, age = telemetry.observe(fleet.p, fleet.v)
+        cmd = ctrl.step(t, dt, seen, v_seen, fleet.battery.copy(), status, age)
         rec.yields(cmd.yielding, cmd.yield_pairs)
         v_set = np.where(cmd.commanded[:, None], cmd.v_cmd, 0.0)
         fleet.set_velocity(v_set)

@@ -62,7 +62,9 @@ class FlockController:
     ``method``: 'classic' (paper eq. 1, 2D, everyone avoids everyone) or 'priority'
     (paper eqs. 2-3, 3D, only lower-priority drones give way). ``ranks`` maps mission type to
     rank (1 = most urgent). ``step`` must be called at the control rate with live state;
-    battery is live input, so the priority order may change in flight.
+    battery is live input, so the priority order may change in flight. ``groups`` (N,) labels
+    independent swarms flown as one (a batch of offline runs, far apart): the global flock
+    means and the filter's stopping rule are then taken per group.
     """
 
     def __init__(
@@ -74,6 +76,7 @@ class FlockController:
         neighbor_mode: str = "auto",
         fence: tuple[Array, Array] | None = None,
         fence_gain: float = 1.0,
+        groups: NDArray[np.intp] | None = None,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r} (expected one of {METHODS})")
@@ -98,6 +101,7 @@ class FlockController:
         # geofence box (lo, hi) ENU metres: no command carries a vehicle through a wall
         self.fence = None if fence is None else (np.asarray(fence[0]), np.asarray(fence[1]))
         self.fence_gain = float(fence_gain)
+        self.groups = None if groups is None else np.asarray(groups, np.intp).reshape(self.n)
         self._prev_cmd: Array | None = None
         self._order_cache: tuple[Array, NDArray[np.intp], NDArray[np.intp]] | None = None
         self._sentinel = np.stack(
@@ -247,7 +251,10 @@ class FlockController:
             p_law[:, 2] = 0.0
         pairs = self.search.pairs(p_law)
         order, pos = self._order(battery)
-        v_avg, p_cm = flocking.flock_means(p_law, v, flying, pairs, cfg)
+        if self.groups is not None and cfg.flock_scope == "global":
+            v_avg, p_cm = flocking.group_means(p_law, v, flying, self.groups)
+        else:
+            v_avg, p_cm = flocking.flock_means(p_law, v, flying, pairs, cfg)
         v_law = v.copy()
         if planar:
             v_law[:, 2] = 0.0
@@ -302,6 +309,7 @@ class FlockController:
                 vz_hi,
                 age,
                 None if box is None else (box[0][:, :2], box[1][:, :2]),
+                self.groups,
             )
             cmd = fr.v
             diag.update(

@@ -73,6 +73,20 @@ def flock_means(
     return v_avg, p_cm
 
 
+def group_means(p: Array, v: Array, flying: BoolArray, group: IntArray) -> tuple[Array, Array]:
+    """The global flock means taken per group (N, 3) each: independent swarms flown by one
+    controller (a batch of offline runs) must not pull on each other. A drone whose group has
+    no flying drone sees its own velocity and position, as ``flock_means`` does."""
+    n = p.shape[0]
+    w = flying.astype(float)
+    count = np.bincount(group, weights=w, minlength=int(group.max(initial=0)) + 1)
+    safe = np.maximum(count, 1.0)[:, None]
+    v_sum = scatter_sum(group, v * w[:, None], count.size) / safe
+    p_sum = scatter_sum(group, p * w[:, None], count.size) / safe
+    some = (count > 0)[group][:, None]
+    return np.where(some, v_sum[group], v).reshape(n, 3), np.where(some, p_sum[group], p)
+
+
 def separation_unit(
     yielder: IntArray, diff: Array, d: Array, n: int, weight: Array | None = None
 ) -> Array:

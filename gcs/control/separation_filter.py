@@ -181,6 +181,7 @@ class SeparationFilter:
         vz_hi: Array,
         age: Array | None = None,
         xy_box: tuple[Array, Array] | None = None,
+        group: IntArray | None = None,
     ) -> FilterResult:
         """Filter ``v_des`` (N, 3) for drones at ``p`` (NaN: unknown) flying ``v``.
 
@@ -188,7 +189,9 @@ class SeparationFilter:
         drones whose command may change (the rest are obstacles flying ``v``), ``urgency``
         orders responsibility (lower = more urgent; equal = shared), ``vz_lo``/``vz_hi`` the
         vertical speeds allowed, ``age`` seconds since each drone's sample, ``xy_box`` the
-        horizontal velocities allowed (N, 2) low / high (the geofence; default: any).
+        horizontal velocities allowed (N, 2) low / high (the geofence; default: any), ``group``
+        (N,) labels independent swarms: each stops iterating once its own pairs are met, so a
+        batch of far-apart runs gets the commands each run would get alone.
         """
         cfg = self.cfg
         n = v_des.shape[0]
@@ -261,7 +264,7 @@ class SeparationFilter:
             if xy_box is None:
                 xy_box = (np.full((n, 2), -np.inf), np.full((n, 2), np.inf))
             args = (pi, pj, nrm, nm, b, u_hat, u0, vz_lo, vz_hi, xy_box, self)
-            solver = _Solver(keep, ri, reach, np.zeros(pi.size), *args)
+            solver = _Solver(keep, ri, reach, np.zeros(pi.size), *args, group=group)
             solver.run(cfg.filter_iterations)
             bad = solver.violated()
             if bad.any():  # the responsible drone alone cannot: share the pair
@@ -277,7 +280,7 @@ class SeparationFilter:
                 keep = np.flatnonzero(reachable(wide))
                 share = ri.copy()
                 share[solver.keep] = solver.ri
-                solver = _Solver(keep, share, wide, solver.lam_full(), *args)
+                solver = _Solver(keep, share, wide, solver.lam_full(), *args, group=group)
                 solver.run(2 * cfg.filter_iterations)
             residual = solver.residual()
             n_solved = int(solver.keep.size)
@@ -314,6 +317,7 @@ class _Solver:
         vz_hi: Array,
         xy_box: tuple[Array, Array],
         owner: SeparationFilter,
+        group: IntArray | None = None,
     ) -> None:
         self.keep = keep
         self._n_all = pi.shape[0]
@@ -335,6 +339,11 @@ class _Solver:
         self.lam = lam_full[keep].copy()
         self.m2 = np.maximum(np.einsum("ij,ij->i", self.nm, self.nm), 1e-12)
         self.u = self.u_hat.copy()
+        # per pair, the dense label of its group (None: all pairs stop together)
+        self.gp: IntArray | None = None
+        if group is not None:
+            _, g = np.unique(np.asarray(group)[self.rows], return_inverse=True)
+            self.gp = g.reshape(-1)[self.li]
 
     def lam_full(self) -> Array:
         """The multipliers on the whole candidate list (0 for pairs not kept)."""
@@ -380,12 +389,22 @@ class _Solver:
             tgt[:, 1] += self.side * corr[:, 0]
             self.u = self._box(tgt)
             viol = self._violation(self.u)
-            if viol.max() < _TOL:
+            met = self._met(viol)
+            if met.all():
                 self.lam = y
                 return
             lam = np.maximum(0.0, y + step * viol)
-            y = lam + _MOMENTUM * (lam - self.lam)
-            self.lam = lam
+            y_next = lam + _MOMENTUM * (lam - self.lam)
+            # a group whose pairs are all met stays at the iterate that met them
+            self.lam = np.where(met, y, lam)
+            y = np.where(met, y, y_next)
+
+    def _met(self, viol: Array) -> BoolArray:
+        """Pairs whose group has every pair met (all pairs, or none, without groups)."""
+        if self.gp is None:
+            return np.full(viol.shape, bool(viol.max(initial=0.0) < _TOL))
+        open_ = np.bincount(self.gp, viol >= _TOL, int(self.gp.max(initial=0)) + 1)
+        return open_[self.gp] == 0
 
     def violated(self) -> BoolArray:
         return self._violation(self.u) > _TOL
