@@ -12,7 +12,17 @@ from typing import Any
 import typer
 import typer.core
 
-from gcs.cli import demo, fly, priorities, report, scenario, signing, simulate, upload
+from gcs.cli import (
+    demo,
+    evaluate,
+    fly,
+    priorities,
+    report,
+    scenario,
+    signing,
+    simulate,
+    upload,
+)
 
 _option_type = typer.core.TyperOption.display_type_rich
 
@@ -37,6 +47,7 @@ app.command()(report.report)
 app.command()(upload.upload)
 app.command()(fly.fly)
 app.command()(demo.demo)
+app.command()(evaluate.evaluate)
 
 scenario_app = typer.Typer(no_args_is_help=True, help="Create scenario files.")
 scenario_app.command("random")(scenario.scenario_random)

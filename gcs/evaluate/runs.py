@@ -1,0 +1,126 @@
+"""One evaluator run: what it is (``RunSpec``), the law it flies and the JSON row it leaves.
+
+A row holds the run's identity, the swarm metrics of ``gcs.results.metrics.summarize`` and,
+per vehicle, rank, arrival, stall, delay and detour, so any summary (per class, percentiles)
+can be recomputed from the JSON lines alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs.control import LawConfig
+from gcs.evaluate.families import CRUISE_TOP_MPS
+from gcs.offline_telemetry import LinkModel
+from gcs.results.metrics import RunRecord, summarize
+from gcs.scenario.law import scaled_law
+from gcs.scenario.model import Scenario
+
+#: a drone that has not arrived and ends slower than this share of its cruise speed is stalled
+STALL_SHARE = 0.2
+#: version of the JSON-line schema below; bump on any change of its keys
+SCHEMA = 1
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that decides one run; runs equal but for ``seed`` can share a batch."""
+
+    family: str
+    n: int
+    seed: int
+    method: str
+    filter: bool = True
+    noise_m: float = 0.0
+    latency_ticks: int = 0
+    loss_p: float = 0.0
+    law: tuple[tuple[str, Any], ...] = field(default=())  # [law] overrides, sorted
+
+    @property
+    def link(self) -> LinkModel:
+        return LinkModel(self.noise_m, self.latency_ticks, self.loss_p)
+
+    def batch_key(self) -> tuple[Any, ...]:
+        """The runs that fly one law on one link: all but the seed."""
+        d = asdict(self)
+        d.pop("seed")
+        return tuple(d.values())
+
+
+def family_law(scenario: Scenario, spec: RunSpec) -> LawConfig:
+    """The law every run of a family flies: the defaults scaled to the family's arena and top
+    cruise speed (one law for all seeds, so runs can be batched and a tuned set is one set),
+    the filter protecting the collision distance, then the spec's overrides."""
+    overrides = {
+        "filter_distance": scenario.collision_distance_m,
+        "filter": spec.filter,
+        **dict(spec.law),
+    }
+    return scaled_law(scenario.safe_distance_m, [CRUISE_TOP_MPS], None, overrides)
+
+
+def run_row(spec: RunSpec, record: RunRecord) -> dict[str, Any]:
+    """The JSON line of one run (plain Python values; None where undefined)."""
+    s = summarize(record)
+    end_speed = np.linalg.norm(record.v[-1], axis=1) if record.t.size else np.zeros(record.n)
+    vehicles = []
+    for i, v in enumerate(s["vehicles"]):
+        arrived = bool(v["arrived"])
+        stalled = not arrived and float(end_speed[i]) < STALL_SHARE * float(record.cruise_speed[i])
+        delay = v["travel_time_s"] - v["real_time_s"] if arrived else None
+        detour = 100.0 * (v["travel_distance_m"] / v["real_distance_m"] - 1.0) if arrived else None
+        vehicles.append(
+            {
+                "sysid": v["sysid"],
+                "rank": v["priority_rank"],
+                "arrived": arrived,
+                "stalled": stalled,
+                "delay_s": delay,
+                "detour_pct": detour,
+            }
+        )
+    n_arrived = sum(v["arrived"] for v in vehicles)
+    return {
+        "schema": SCHEMA,
+        **{k: val for k, val in asdict(spec).items() if k != "law"},
+        "law": dict(spec.law),
+        "scenario": record.scenario,
+        "collisions": int(s["collisions"]),
+        "min_separation_m": s["min_separation_m"],
+        "arrived": n_arrived,
+        "arrival_rate": n_arrived / max(1, record.n),
+        "stalls": sum(v["stalled"] for v in vehicles),
+        "timed_out": bool(record.extra.get("timed_out", False)),
+        "duration_s": s["duration_s"],
+        "vehicles": vehicles,
+    }
+
+
+#: keys every row has, for readers and the schema test
+ROW_KEYS = frozenset(
+    {
+        "schema",
+        "family",
+        "n",
+        "seed",
+        "method",
+        "filter",
+        "noise_m",
+        "latency_ticks",
+        "loss_p",
+        "law",
+        "scenario",
+        "collisions",
+        "min_separation_m",
+        "arrived",
+        "arrival_rate",
+        "stalls",
+        "timed_out",
+        "duration_s",
+        "vehicles",
+    }
+)
+VEHICLE_KEYS = frozenset({"sysid", "rank", "arrived", "stalled", "delay_s", "detour_pct"})
