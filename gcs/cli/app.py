@@ -21,6 +21,7 @@ from gcs.cli import (
     scenario,
     signing,
     simulate,
+    tune,
     upload,
 )
 
@@ -48,6 +49,7 @@ app.command()(upload.upload)
 app.command()(fly.fly)
 app.command()(demo.demo)
 app.command()(evaluate.evaluate)
+app.command()(tune.tune)
 
 scenario_app = typer.Typer(no_args_is_help=True, help="Create scenario files.")
 scenario_app.command("random")(scenario.scenario_random)

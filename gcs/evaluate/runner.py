@@ -58,26 +58,46 @@ def evaluate(
     progress: Progress | None = None,
 ) -> Iterator[Row]:
     """Rows of every spec, yielded as their batch finishes (not in spec order)."""
-    work = batches(specs, batch_drones)
-    if scheduler is None and workers <= 1:
-        for b in work:
-            rows = run_batch(b)
-            if progress:
-                progress(len(rows))
-            yield from rows
-        return
-    from dask.distributed import as_completed
+    with session(workers, scheduler) as run:
+        yield from run(specs, batch_drones, progress)
 
+
+Run = Callable[[Sequence[RunSpec], int, Progress | None], Iterator[Row]]
+
+
+@contextmanager
+def session(workers: int = 1, scheduler: str | None = None) -> Iterator[Run]:
+    """A runner of spec lists that keeps its cluster between calls (`gcs tune` runs many)."""
+    if scheduler is None and workers <= 1:
+        yield _here
+        return
     with _client(workers, scheduler) as client:
-        # the biggest batches first, so no long one starts last
-        work.sort(key=lambda b: -sum(s.n for s in b))
-        futures = [client.submit(run_batch, b, pure=False) for b in work]
-        for fut in as_completed(futures):
-            rows = fut.result()
-            if progress:
-                progress(len(rows))
-            yield from rows
-            fut.release()
+
+        def on_cluster(
+            specs: Sequence[RunSpec], batch_drones: int, progress: Progress | None
+        ) -> Iterator[Row]:
+            from dask.distributed import as_completed
+
+            work = batches(specs, batch_drones)
+            # the biggest batches first, so no long one starts last
+            work.sort(key=lambda b: -sum(s.n for s in b))
+            futures = [client.submit(run_batch, b, pure=False) for b in work]
+            for fut in as_completed(futures):
+                rows = fut.result()
+                if progress:
+                    progress(len(rows))
+                yield from rows
+                fut.release()
+
+        yield on_cluster
+
+
+def _here(specs: Sequence[RunSpec], batch_drones: int, progress: Progress | None) -> Iterator[Row]:
+    for b in batches(specs, batch_drones):
+        rows = run_batch(b)
+        if progress:
+            progress(len(rows))
+        yield from rows
 
 
 @contextmanager
@@ -97,7 +117,7 @@ def _client(workers: int, scheduler: str | None) -> Iterator[Any]:
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",
             silence_logs=40,
         ) as cluster,
         Client(cluster) as client,
