@@ -86,13 +86,14 @@ def build_specs(
     filters: list[bool],
     link: tuple[float, int, float],
     law: dict[str, Any],
+    time_factor: float = 3.0,
 ) -> list[RunSpec]:
     """Every run of the grid, families x sizes x methods x filters x seeds."""
     from gcs.evaluate.runs import RunSpec
 
     law_items = tuple(sorted(law.items()))
     return [
-        RunSpec(f, n, s, m, flt, link[0], link[1], link[2], law_items)
+        RunSpec(f, n, s, m, flt, link[0], link[1], link[2], law_items, time_factor)
         for f in families
         for n in sizes
         for m in methods
@@ -123,6 +124,10 @@ def evaluate(
     law: Annotated[
         Path | None, typer.Option("--law", help="TOML file whose [law] table overrides the law.")
     ] = None,
+    time_factor: Annotated[
+        float,
+        typer.Option("--time-factor", help="Run limit: this x the slowest planned flight + 30 s."),
+    ] = 3.0,
     workers: Annotated[int, typer.Option("--workers", help="Local worker processes (dask).")] = 1,
     scheduler: Annotated[
         str | None,
@@ -148,6 +153,7 @@ def evaluate(
         raise exit_bad_input(f"--seeds must be in [1, {MAX_SEEDS}], got {seeds}")
     check_number("--noise", noise, low=0.0, high=10.0)
     check_number("--loss", loss, low=0.0, high=0.99)
+    check_number("--time-factor", time_factor, low=1.0, high=10.0)
     if not 0 <= latency_ticks <= 1000:
         raise exit_bad_input(f"--latency-ticks must be in [0, 1000], got {latency_ticks}")
     if not 1 <= workers <= 512:
@@ -163,7 +169,7 @@ def evaluate(
     filters = {"on": [True], "off": [False], "both": [True, False]}[filter_.value]
     specs = build_specs(
         fams, ns, range(seed_start, seed_start + seeds), methods, filters,
-        (noise, latency_ticks, loss), overrides,
+        (noise, latency_ticks, loss), overrides, time_factor,
     )  # fmt: skip
     rows = run_with_progress(specs, workers, scheduler, batch_drones, out)
     from rich.console import Console

@@ -68,9 +68,11 @@ def simulate_batch(
     control_hz: float = 20.0,
     physics_hz: float = 200.0,
     model: VehicleModel | None = None,
+    timeout_s: Sequence[float | None] | None = None,
 ) -> list[RunRecord]:
     """Fly every scenario (with its seed) under one law, as ``gcs.offline.simulate`` would fly
-    it alone with ``cfg`` and the same link model; returns the records in order."""
+    it alone with ``cfg``, the same link model and ``timeout_s`` (per run; None: the
+    scenario's time budget); returns the records in order."""
     if len(scenarios) != len(seeds) or not scenarios:
         raise ValueError("simulate_batch needs one seed per scenario and at least one scenario")
     if any(sc.geofence is not None for sc in scenarios):
@@ -101,7 +103,13 @@ def simulate_batch(
     rows = [slice(int(start[r]), int(start[r + 1])) for r in range(count)]
     rngs = [np.random.default_rng(s) for s in seeds]
     telemetry = Telemetry(link, dt, list(zip(rows, rngs, strict=True)))
-    limit = np.array([min(MAX_RUN_S, time_budget_s(sc)) for sc in scenarios])
+    asked = list(timeout_s) if timeout_s is not None else [None] * count
+    limit = np.array(
+        [
+            min(MAX_RUN_S, time_budget_s(sc) if t is None else t)
+            for sc, t in zip(scenarios, asked, strict=True)
+        ]
+    )
     tape = _Tape()
     status = np.full(fleet.n, int(Status.ACTIVE), dtype=np.int64)
     done = np.zeros(count, dtype=bool)

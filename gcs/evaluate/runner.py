@@ -16,7 +16,7 @@ from typing import Any
 
 from gcs.evaluate.batch import simulate_batch
 from gcs.evaluate.families import family_scenario
-from gcs.evaluate.runs import RunSpec, family_law, run_row
+from gcs.evaluate.runs import RunSpec, family_law, run_row, time_limit_s
 
 Row = dict[str, Any]
 Progress = Callable[[int], None]  # called with the number of runs just finished
@@ -31,7 +31,9 @@ def run_batch(specs: Sequence[RunSpec]) -> list[Row]:
         raise ValueError("run_batch: specs of one batch must differ by seed only")
     scenarios = [family_scenario(s.family, s.n, s.seed) for s in specs]
     cfg = family_law(scenarios[0], first)
-    records = simulate_batch(scenarios, first.method, cfg, [s.seed for s in specs], link=first.link)
+    limits = [time_limit_s(sc, s) for sc, s in zip(scenarios, specs, strict=True)]
+    seeds = [s.seed for s in specs]
+    records = simulate_batch(scenarios, first.method, cfg, seeds, link=first.link, timeout_s=limits)
     return [run_row(s, r) for s, r in zip(specs, records, strict=True)]
 
 

@@ -38,6 +38,7 @@ class RunSpec:
     latency_ticks: int = 0
     loss_p: float = 0.0
     law: tuple[tuple[str, Any], ...] = field(default=())  # [law] overrides, sorted
+    time_factor: float = 3.0  # run limit: this times the slowest planned flight, plus 30 s
 
     @property
     def link(self) -> LinkModel:
@@ -60,6 +61,12 @@ def family_law(scenario: Scenario, spec: RunSpec) -> LawConfig:
         **dict(spec.law),
     }
     return scaled_law(scenario.safe_distance_m, [CRUISE_TOP_MPS], None, overrides)
+
+
+def time_limit_s(scenario: Scenario, spec: RunSpec) -> float:
+    """The run's limit: ``time_factor`` x the slowest planned flight + 30 s (3 x is the
+    scenario budget of ``gcs simulate``; big swarms that deadlock are cut sooner with less)."""
+    return spec.time_factor * max(v.real_time_s for v in scenario.vehicles) + 30.0
 
 
 def run_row(spec: RunSpec, record: RunRecord) -> dict[str, Any]:
@@ -112,6 +119,7 @@ ROW_KEYS = frozenset(
         "latency_ticks",
         "loss_p",
         "law",
+        "time_factor",
         "scenario",
         "collisions",
         "min_separation_m",
