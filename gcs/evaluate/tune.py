@@ -18,7 +18,6 @@ from typing import Any
 from gcs.evaluate.families import family_scenario
 from gcs.evaluate.runner import Run
 from gcs.evaluate.runs import RunSpec, family_law
-from gcs.scenario.loading import _toml_value
 
 #: objective weight of each priority rank (1 = urgent); ranks beyond 3 weigh 1
 RANK_WEIGHT = {1: 4.0, 2: 2.0, 3: 1.0}
@@ -170,5 +169,16 @@ def tune(
 def law_toml(law: Mapping[str, Any], note: str = "") -> str:
     """The ``[law]`` table as TOML text, the way a scenario file carries it."""
     rows = [f"# {line}" for line in note.splitlines() if line] + ["[law]"]
-    rows += [f"{k} = {_toml_value(v)}" for k, v in law.items()]
+    rows += [f"{k} = {_toml(v)}" for k, v in law.items()]
     return "\n".join(rows) + "\n"
+
+
+def _toml(value: Any) -> str:
+    """A law constant as a TOML value (numbers and flags are all a law table holds)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    raise TypeError(f"cannot write {type(value).__name__} as a law constant")

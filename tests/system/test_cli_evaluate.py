@@ -81,3 +81,15 @@ def test_bad_input_is_one_line_and_exit_2(args: list[str], needle: str) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert proc.stdout == ""
+
+
+def test_an_existing_scheduler_by_address_runs_the_same_rows() -> None:
+    from dask.distributed import LocalCluster
+
+    specs = [RunSpec("overtaking", 4, s, "priority") for s in range(2)]
+    here = {_key(r): r for r in evaluate(specs)}
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=":0") as cluster:
+        there = {_key(r): r for r in evaluate(specs, scheduler=cluster.scheduler_address)}
+    assert {k: r["min_separation_m"] for k, r in here.items()} == pytest.approx(
+        {k: r["min_separation_m"] for k, r in there.items()}
+    )
