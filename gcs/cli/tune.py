@@ -101,4 +101,5 @@ def _print_comparison(res: object, held_default: object, held_tuned: object) -> 
     fmt = lambda x: "—" if x is None else f"{x:.2f}"  # noqa: E731
     t.add_row("urgent delay s (mean)", *(fmt(s.urgent_delay_s) for s in cols))
     t.add_row("all delay s (mean)", *(fmt(s.mean_delay_s) for s in cols))
+    t.add_row("min separation m", *(fmt(s.min_separation_m) for s in cols))
     Console(width=160).print(t)

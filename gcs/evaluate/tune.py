@@ -50,6 +50,7 @@ class Score:
     urgent_delay_s: float | None  # mean delay of rank-1 drones that arrived
     mean_delay_s: float | None
     arrival_rate: float
+    min_separation_m: float | None = None  # smallest over the runs
 
     @property
     def feasible(self) -> bool:
@@ -63,6 +64,7 @@ class Score:
 def score(rows: Iterable[Mapping[str, Any]]) -> Score:
     """The constraint counts and the weighted delay of a set of run rows."""
     rows = list(rows)
+    seps = [float(r["min_separation_m"]) for r in rows if r["min_separation_m"] is not None]
     total = 0.0
     urgent: list[float] = []
     every: list[float] = []
@@ -88,6 +90,7 @@ def score(rows: Iterable[Mapping[str, Any]]) -> Score:
         urgent_delay_s=sum(urgent) / len(urgent) if urgent else None,
         mean_delay_s=sum(every) / len(every) if every else None,
         arrival_rate=(n_veh - missing) / max(1, n_veh),
+        min_separation_m=min(seps) if seps else None,
     )
 
 
