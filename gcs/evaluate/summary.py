@@ -3,7 +3,10 @@
 Per group: collisions (pairs, and runs with any), the distribution of each run's minimum
 separation (min / 5th percentile / median), arrival rate, stalls, and per priority class the
 mean delay (s beyond the planned time) and detour (% beyond the planned distance) of the
-drones that arrived; the urgent class (rank 1) also with its 95th percentiles.
+drones that arrived; the urgent class (rank 1) also with its 95th percentiles. Both can be
+slightly negative: the flock's alignment speeds slow drones up, and intermediate waypoints
+count as passed within ``waypoint_radius`` (corners are cut). "timed out" counts runs that hit
+their limit with some drone still flying (not arrived but moving is a livelock, not a stall).
 """
 
 from __future__ import annotations
@@ -92,6 +95,7 @@ def family_table(family: str, summaries: Sequence[Mapping[str, Any]]) -> Table:
         ("min sep m\nmin/p5/med", "right"),
         ("arrived", "right"),
         ("stalls", "right"),
+        ("timed\nout", "right"),
         ("delay s\nr1/r2/r3", "right"),
         ("detour %\nr1/r2/r3", "right"),
         ("[bold]urgent p95[/]\ndelay s/detour %", "right"),
@@ -112,6 +116,7 @@ def family_table(family: str, summaries: Sequence[Mapping[str, Any]]) -> Table:
             f"{_f(s['sep_min'])}/{_f(s['sep_p5'])}/{_f(s['sep_median'])}",
             f"{100 * s['arrival_rate']:.1f}%",
             str(s["stalls"]),
+            str(s["timed_out"]),
             "/".join(_f(s[f"r{k}_delay_s"], 1) for k in RANKS),
             "/".join(_f(s[f"r{k}_detour_pct"], 1) for k in RANKS),
             f"[bold]{_f(s['r1_delay_p95_s'], 1)}/{_f(s['r1_detour_p95_pct'], 1)}[/]",
