@@ -252,3 +252,21 @@ def px4_sitl(
     finally:
         swarm.stop()
         shutil.rmtree(workdir, ignore_errors=True)
+
+
+def battery_blind(scenario_path: Path, tmp_path: Path) -> Path:
+    """A copy of a scenario whose law compares batteries in 1000 % buckets, i.e. not at all.
+
+    Why: in the x10 scenario drones 1, 2 and 5 share a mission rank, so the law orders them by
+    battery (1 % buckets). SITL batteries are not the scenario's: ArduCopter's read 98-100 %,
+    PX4 SIH's settle near 61 %, both with +-1 % jitter, so on SITL the order among those three
+    flips at random during a flight, and who yields to whom with it. The scenario's batteries
+    (10, 30, 40 %) give sysid order; so do equal buckets, offline and on SITL alike."""
+    from dataclasses import replace
+
+    from gcs.scenario.loading import load_scenario, save_scenario
+
+    scenario = load_scenario(scenario_path)
+    law = {**(scenario.extra.get("law") or {}), "battery_bucket": 1000.0}
+    copy = replace(scenario, extra={**scenario.extra, "law": law})
+    return save_scenario(copy, tmp_path / "battery-blind")

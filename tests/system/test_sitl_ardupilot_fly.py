@@ -21,7 +21,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
-from tests.sitl import ardupilot_sitl, require_ardupilot
+from tests.sitl import ardupilot_sitl, battery_blind, require_ardupilot
 
 ROOT = Path(__file__).resolve().parents[2]
 X10 = ROOT / "missions" / "paper-scenario-1-x10"
@@ -51,9 +51,10 @@ def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
     tmp_path: Path,
 ) -> None:
     require_ardupilot()
-    scenario = load_scenario(X10)
+    x10 = battery_blind(X10, tmp_path)  # the priority order as offline (see battery_blind)
+    scenario = load_scenario(x10)
     with ardupilot_sitl(5, homes=homes_at_starts(scenario), speedup=SPEEDUP) as sitl:
-        args = [str(X10), "--method", "priority", "--speedup", str(SPEEDUP), "--json"]
+        args = [str(x10), "--method", "priority", "--speedup", str(SPEEDUP), "--json"]
         args += ["--out", str(tmp_path / "run")]
         for url in sitl.connect:
             args += ["--connect", url]

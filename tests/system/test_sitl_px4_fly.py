@@ -29,7 +29,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario, save_scenario
 from sim_vehicle_stub.profiles import profile
-from tests.sitl import px4_sitl, require_px4
+from tests.sitl import battery_blind, px4_sitl, require_px4
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
 #: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
@@ -59,21 +59,9 @@ def estimator_failures(tlog: Path) -> list[str]:
     return found
 
 
-def x10_battery_blind(tmp_path: Path) -> Path:
-    """The x10 scenario with the law comparing batteries in 1000 % buckets, i.e. not at all.
-
-    Why: drones 1, 2 and 5 share a mission rank, so the law orders them by battery (1 %
-    buckets), and SIH's batteries all settle at about 61 % with +-1 % jitter: on PX4 SITL the
-    order among them flips at random during a flight, and who yields to whom with it. The
-    scenario's batteries (10, 30, 40 %) give sysid order; so do equal buckets, on SITL too."""
-    scenario = load_scenario(X10)
-    law = {**(scenario.extra.get("law") or {}), "battery_bucket": 1000.0}
-    return save_scenario(replace(scenario, extra={**scenario.extra, "law": law}), tmp_path / "x10")
-
-
 def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Path) -> None:
     require_px4()
-    x10 = x10_battery_blind(tmp_path)
+    x10 = battery_blind(X10, tmp_path)
     scenario = load_scenario(x10)
     homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
     for attempt in range(3):
@@ -131,11 +119,8 @@ def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) ->
     import subprocess
     import sys
     import time
-    from dataclasses import replace
 
     from pymavlink import mavutil
-
-    from gcs.scenario.loading import save_scenario
 
     require_px4()
     full = load_scenario(X10)
