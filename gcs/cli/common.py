@@ -30,10 +30,15 @@ class FlyMethod(StrEnum):
     priority = "priority"
 
 
-class DemoMethod(StrEnum):
+class MethodChoice(StrEnum):
+    """Which law(s) `gcs simulate` and `gcs demo` fly; both = classic then priority."""
+
     classic = "classic"
     priority = "priority"
     both = "both"
+
+    def methods(self) -> list[str]:
+        return ["classic", "priority"] if self is MethodChoice.both else [self.value]
 
 
 class Flavor(StrEnum):

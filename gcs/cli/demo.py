@@ -12,10 +12,10 @@ from gcs.cli.common import (
     DEFAULT_SCENARIO,
     MAX_SPEEDUP,
     MAX_WAIT_S,
-    DemoMethod,
     Flavor,
     JsonOption,
     LinkLayout,
+    MethodChoice,
     OutOption,
     PlotsOption,
     WebControlOption,
@@ -42,7 +42,7 @@ def demo(
         Path | None,
         typer.Argument(help="Scenario directory or .toml (default: missions/paper-scenario-1)."),
     ] = None,
-    method: Annotated[DemoMethod, typer.Option("--method", "-m")] = DemoMethod.both,
+    method: Annotated[MethodChoice, typer.Option("--method", "-m")] = MethodChoice.both,
     speedup: Annotated[
         float, typer.Option("--speedup", help="Emulator and GCS run S times faster.")
     ] = 1.0,
@@ -109,7 +109,7 @@ def demo(
         if loss or latency
         else None,
     )
-    methods = ["classic", "priority"] if method is DemoMethod.both else [method.value]
+    methods = method.methods()
     run_dir = run_directory(out)
 
     async def go() -> dict[str, FlightResult]:

@@ -4,24 +4,16 @@ from __future__ import annotations
 
 import json
 import sys
-from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from gcs.cli.common import (
+    MethodChoice,
     exit_bad_input,
     runs_failed,
 )
-
-
-class SimMethod(StrEnum):
-    """Which law(s) `gcs simulate` runs."""
-
-    classic = "classic"
-    priority = "priority"
-    both = "both"
 
 
 def simulate(
@@ -29,8 +21,9 @@ def simulate(
         Path, typer.Argument(help="Scenario directory (holding scenario.toml) or a .toml file.")
     ],
     method: Annotated[
-        SimMethod, typer.Option("--method", "-m", help="Law to run; both = classic then priority.")
-    ] = SimMethod.both,
+        MethodChoice,
+        typer.Option("--method", "-m", help="Law to run; both = classic then priority."),
+    ] = MethodChoice.both,
     json_output: Annotated[
         bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) and nothing else.")
     ] = False,
@@ -71,7 +64,7 @@ def simulate(
     except ValueError as exc:
         raise exit_bad_input(exc) from None
     cfg = law_config(loaded)  # validated by the loader
-    methods = ["classic", "priority"] if method is SimMethod.both else [method.value]
+    methods = method.methods()
     records = {m: run_simulation(loaded, m, cfg=cfg, seed=seed, model=model) for m in methods}
     runs = {m: jsonable(summarize(r)) for m, r in records.items()}
     report_path = None
