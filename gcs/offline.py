@@ -17,7 +17,7 @@ from gcs.control import LawConfig, Status
 from gcs.offline_telemetry import LinkModel, Telemetry
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
-from gcs.scenario.law import flock_controller, law_config
+from gcs.scenario.law import arrival_points_of, flock_controller, law_config
 from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
@@ -144,4 +144,5 @@ def simulate(
             "timed_out": timed_out,
             "law": asdict(cfg),
         },
+        arrival_points_of(scenario, cfg),
     )

@@ -101,7 +101,8 @@ class LawConfig:
     cross_track_gain: float = 1.0
     """Gain [1/s] of the velocity that pulls a drone back onto its route line."""
     arrival_radius: float = 0.1
-    """A drone has arrived once within this distance [m] of its target."""
+    """A drone has arrived once within this distance [m] of its target (of the point
+    ``target_clearance`` above a target on the ground, where the law holds it)."""
     waypoint_radius: float = 0.15
     """An intermediate waypoint counts as reached within this distance [m]."""
     brake_accel: float = 0.5

@@ -28,6 +28,19 @@ class Nav:
     d_target: Array  # (N,) straight distance to the final target
 
 
+def arrival_points(targets: Array, cfg: LawConfig) -> Array:
+    """Where each drone counts as arrived (N, 3): its target, or for a target on the ground
+    (below ``alt_min``) the point ``target_clearance`` above it, where the law holds it.
+
+    Why: measured to a ground target the arrival test would turn on the height error of the
+    hover (GPS/baro, +-0.3 m): with a clearance near the arrival radius a drone passing over
+    its target at hover height may or may not count as arrived, and circle back if not."""
+    pts = np.array(targets, dtype=float).reshape(-1, 3)
+    ground = pts[:, 2] < cfg.alt_min
+    pts[ground, 2] += cfg.target_clearance
+    return pts
+
+
 class RouteTracker:
     """Routes of N vehicles (each start first, target last) and their current waypoint."""
 
@@ -72,7 +85,8 @@ class RouteTracker:
             self.k[step] += 1
         target = self.target
         d_target = row_norm(p - target)
-        self.arrived |= valid & (d_target <= cfg.arrival_radius)
+        d_arrive = row_norm(p - arrival_points(target, cfg))
+        self.arrived |= valid & (d_arrive <= cfg.arrival_radius)
 
         a, b = self._segment()
         seg = b - a

@@ -23,6 +23,7 @@ from gcs.control import FlockController, LawConfig, Status
 from gcs.offline import MAX_SAMPLES
 from gcs.offline_telemetry import LinkModel, Telemetry
 from gcs.results.metrics import RunRecord
+from gcs.scenario.law import arrival_points_of
 from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
 from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 
@@ -151,7 +152,7 @@ def simulate_batch(
             int(end_k[r]) + 1,
             offset[r],
             ctrl.rank[rows[r]],
-            cfg.arrival_radius,
+            (cfg.arrival_radius, arrival_points_of(sc, cfg)),
             {**meta, "seed": int(seeds[r]), "timed_out": bool(timed_out[r]), "batched": count},
         )
         for r, sc in enumerate(scenarios)
@@ -193,7 +194,7 @@ class _Tape:
         samples: int,
         offset: Array,
         rank: NDArray[np.int64],
-        arrival_radius: float,
+        arrival: tuple[float, Array],
         extra: dict,
     ) -> RunRecord:
         """Run ``cols``' first ``samples`` samples, back in its own frame."""
@@ -215,7 +216,8 @@ class _Tape:
             v=np.stack([x[cols] for x in self.v[:samples]]),
             battery=np.stack([x[cols] for x in self.b[:samples]]),
             yielding=np.stack([x[cols] for x in self.y[:samples]]),
-            arrival_radius_m=arrival_radius,
+            arrival_radius_m=arrival[0],
+            arrival_points=arrival[1],
             collision_distance_m=sc.collision_distance_m,
             safe_distance_m=sc.safe_distance_m,
             extra={"yield_pairs": pairs, **extra},

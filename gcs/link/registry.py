@@ -119,6 +119,9 @@ class Snapshot:
     last_seen: NDArray[np.float64]  # (N,) clock seconds of the last packet
     last_heartbeat: NDArray[np.float64]  # (N,)
     position_time: NDArray[np.float64]  # (N,) clock seconds of the last GLOBAL_POSITION_INT
+    # (N,) the vehicle's own clock (time_boot_ms, s) in that message; NaN until one arrived.
+    # A SITL that falls behind real time shows here: its clock runs slower than ours
+    position_boot_s: NDArray[np.float64]
     lost: NDArray[np.bool_]  # (N,) heartbeat timed out
     # LOCAL_POSITION_NED as reported, relative to each vehicle's own home (NOT the shared
     # frame); with HOME_POSITION it places a vehicle more finely than GLOBAL_POSITION_INT
@@ -186,6 +189,7 @@ class VehicleRegistry:
         self._last_seen = grow(getattr(self, "_last_seen", None), (cap,), -np.inf, np.float64)
         self._last_hb = grow(getattr(self, "_last_hb", None), (cap,), -np.inf, np.float64)
         self._pos_t = grow(getattr(self, "_pos_t", None), (cap,), -np.inf, np.float64)
+        self._boot_s = grow(getattr(self, "_boot_s", None), (cap,), np.nan, np.float64)
         self._sysid = grow(getattr(self, "_sysid", None), (cap,), 0, np.int64)
         self._rel_alt = grow(getattr(self, "_rel_alt", None), (cap,), np.nan, np.float64)
         self._sp_last = grow(getattr(self, "_sp_last", None), (cap,), -np.inf, np.float64)
@@ -289,6 +293,7 @@ class VehicleRegistry:
         vel[1] = m.vx * 0.01  # north
         vel[2] = -m.vz * 0.01  # up
         self._pos_t[i] = now
+        self._boot_s[i] = m.time_boot_ms * 1e-3
 
     def _on_local_position(self, veh: Vehicle, m: Any, now: float) -> None:
         veh.local_ned = (m.x, m.y, m.z)
@@ -420,6 +425,7 @@ class VehicleRegistry:
             last_seen=self._last_seen[:n].copy(),
             last_heartbeat=last_hb,
             position_time=self._pos_t[:n].copy(),
+            position_boot_s=self._boot_s[:n].copy(),
             lost=(now - last_hb) > self.heartbeat_timeout_s,
             local_p=self._local_p[:n].copy(),
             local_v=self._local_v[:n].copy(),

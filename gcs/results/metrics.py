@@ -32,6 +32,9 @@ class RunRecord:
     battery: NDArray[np.float64]  # (T, N) percent; NaN where unknown
     yielding: NDArray[np.bool_] | None = None  # (T, N) separation term active this tick
     arrival_radius_m: float = 0.1
+    # (N, 3) where arrival is measured, as the law has it (gcs.control.route.arrival_points:
+    # the hover point above a ground target); None: each route's last point
+    arrival_points: NDArray[np.float64] | None = None
     collision_distance_m: float = 0.2
     safe_distance_m: float = 0.5
     extra: dict = field(default_factory=dict)  # free-form (late ticks, link stats, ...)
@@ -57,7 +60,10 @@ def arrival_index(record: RunRecord) -> NDArray[np.int64]:
     """First sample index at which each vehicle is within the arrival radius (-1: never)."""
     if record.t.size == 0:  # stopped before the flight began: nobody arrived
         return np.full(record.n, -1, dtype=np.int64)
-    targets = np.array([np.asarray(r, float)[-1] for r in record.route])  # (N, 3)
+    if record.arrival_points is not None:
+        targets = np.asarray(record.arrival_points, float).reshape(record.n, 3)
+    else:
+        targets = np.array([np.asarray(r, float)[-1] for r in record.route])  # (N, 3)
     dist = np.linalg.norm(record.p - targets[None, :, :], axis=2)  # (T, N), NaN stays NaN
     inside = np.where(np.isfinite(dist), dist <= record.arrival_radius_m, False)
     first = np.argmax(inside, axis=0)
@@ -236,6 +242,26 @@ def _leg_remaining(route: NDArray[np.float64], point: NDArray[np.float64]) -> fl
     return max(0.0, float((route[-1] - point) @ leg) / length)
 
 
+def vehicle_clock(record: RunRecord, i: int, k: int) -> dict[str, float | None] | None:
+    """Vehicle ``i``'s own clock over a live run (None without one): its travel time up to
+    sample ``k`` (None if it never arrived) and how fast it ran against the run's clock.
+
+    Why: a SITL that falls behind real time (a loaded machine) flies in its own, slower time;
+    measured by the ground station's clock its flights look longer than they were."""
+    clock = record.extra.get("vehicle_clock_s")
+    if clock is None or record.t.size == 0:
+        return None
+    c = np.asarray(clock, float)[:, i]
+    ok = np.flatnonzero(np.isfinite(c))
+    if ok.size < 2:
+        return None
+    first, last = int(ok[0]), int(ok[-1])
+    span = float(record.t[last] - record.t[first])
+    rate = float(c[last] - c[first]) / span if span > 0 else None
+    travel = float(c[k] - c[first]) if k >= first and np.isfinite(c[k]) else None
+    return {"travel_time_s": travel, "rate": rate}
+
+
 def summarize(record: RunRecord) -> dict[str, Any]:
     """The per-run object of DESIGN section 8, computed from the record alone.
 
@@ -246,6 +272,7 @@ def summarize(record: RunRecord) -> dict[str, Any]:
     arrived; real time = route length / cruise speed, travel time =
     time of the first sample within the arrival radius of the target (None if never), avoids =
     control ticks with the separation term active (None if the record has no such data).
+    A live run's rows add ``vehicle_clock`` (see ``vehicle_clock``).
     Swarm: minimum pairwise separation and the number of vehicle pairs that ever came closer
     than the collision distance; duration = time span of the record.
     """
@@ -261,6 +288,7 @@ def summarize(record: RunRecord) -> dict[str, Any]:
         real_d = route_length(record.route[i])
         bat = record.battery[:, i]
         bat_ok = bat[np.isfinite(bat)]
+        clock = vehicle_clock(record, i, k)
         vehicles.append(
             {
                 "sysid": int(record.sysid[i]),
@@ -278,6 +306,7 @@ def summarize(record: RunRecord) -> dict[str, Any]:
                     else None
                 ),
                 "arrived": bool(k >= 0),
+                **({} if clock is None else {"vehicle_clock": clock}),
             }
         )
     best, _, ii, jj, _ = _pairs_below(record, record.collision_distance_m)

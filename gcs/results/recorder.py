@@ -28,14 +28,25 @@ class RunRecorder:
         self._b: list[NDArray[np.float64]] = []
         self._y: list[NDArray[np.bool_]] = []
         self._pairs: list[NDArray[np.int64]] = []
+        self._clock: list[NDArray[np.float64]] = []
 
     def __len__(self) -> int:
         return len(self._t)
 
     def sample(
-        self, t: float, p: NDArray[np.float64], v: NDArray[np.float64], battery: NDArray
+        self,
+        t: float,
+        p: NDArray[np.float64],
+        v: NDArray[np.float64],
+        battery: NDArray,
+        vehicle_clock: NDArray[np.float64] | None = None,
     ) -> None:
-        """The state at tick time ``t`` (copied: callers reuse their arrays)."""
+        """The state at tick time ``t`` (copied: callers reuse their arrays); a live flight
+        adds each vehicle's own clock (s) at its last position, an offline run has none."""
+        if vehicle_clock is not None:
+            while len(self._clock) < len(self._t):  # samples taken without a clock
+                self._clock.append(np.full(self.n, np.nan))
+            self._clock.append(np.array(vehicle_clock, dtype=float, copy=True))
         self._t.append(float(t))
         self._p.append(np.array(p, dtype=float, copy=True))
         self._v.append(np.array(v, dtype=float, copy=True))
@@ -68,9 +79,10 @@ class RunRecorder:
         priority_rank: NDArray[np.int64],
         arrival_radius_m: float,
         extra: dict[str, Any],
+        arrival_points: NDArray[np.float64] | None = None,
     ) -> RunRecord:
         """The run so far as a ``RunRecord`` (``extra`` gains ``yield_pairs``: rows
-        (sample, i, j))."""
+        (sample, i, j)); ``arrival_points`` as the law measures arrival."""
         n = self.n
         if self._t:
             t, p, v, b = (np.array(x) for x in (self._t, self._p, self._v, self._b))
@@ -80,6 +92,10 @@ class RunRecorder:
             b, y = np.zeros((0, n)), np.zeros((0, n), dtype=bool)
         specs = scenario.vehicles
         pairs = np.concatenate(self._pairs) if self._pairs else np.zeros((0, 3), dtype=np.int64)
+        clock: dict[str, Any] = {}
+        if self._clock:
+            rows = self._clock + [np.full(n, np.nan)] * (len(t) - len(self._clock))
+            clock["vehicle_clock_s"] = np.array(rows[: len(t)]).reshape(len(t), n)
         return RunRecord(
             scenario=scenario.name,
             method=method,
@@ -94,9 +110,10 @@ class RunRecorder:
             battery=b,
             yielding=y,
             arrival_radius_m=arrival_radius_m,
+            arrival_points=arrival_points,
             collision_distance_m=scenario.collision_distance_m,
             safe_distance_m=scenario.safe_distance_m,
-            extra={"yield_pairs": pairs, **extra},
+            extra={"yield_pairs": pairs, **clock, **extra},
         )
 
 

@@ -475,11 +475,19 @@ def read_tlog(
     routes = _routes(c, sysids, origin, home_amsl, pos, spec)
     missions = [spec[s].mission if s in spec else "" for s in sysids]
     ranks = [scenario.ranks.get(m, 0) if scenario is not None else 0 for m in missions]
-    extra_sep = {}
-    if scenario is not None:
+    extra_sep: dict = {}
+    if scenario is not None:  # separation and arrival as the scenario's law has them
+        from gcs.scenario.law import arrival_points_of, law_config
+
+        law = law_config(scenario)
+        points = dict(zip(spec, arrival_points_of(scenario, law), strict=True))
         extra_sep = {
             "collision_distance_m": scenario.collision_distance_m,
             "safe_distance_m": scenario.safe_distance_m,
+            "arrival_radius_m": law.arrival_radius,
+            "arrival_points": np.array(
+                [points[s] if s in points else r[-1] for s, r in zip(sysids, routes, strict=True)]
+            ),
         }
     return RunRecord(
         scenario=scenario.name if scenario is not None else p.stem,

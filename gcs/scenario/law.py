@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.control import FlockController
 from gcs.control.config import (
@@ -14,6 +15,7 @@ from gcs.control.config import (
     LawConfig,
     VehicleLimits,
 )
+from gcs.control.route import arrival_points
 from gcs.scenario.model import Scenario
 
 
@@ -41,6 +43,11 @@ def law_config(scenario: Scenario, limits: VehicleLimits | None = None) -> LawCo
     return scaled_law(
         scenario.safe_distance_m, [v.cruise_speed_mps for v in scenario.vehicles], limits, law
     )
+
+
+def arrival_points_of(scenario: Scenario, cfg: LawConfig) -> NDArray[np.float64]:
+    """Where each of the scenario's drones counts as arrived under ``cfg`` (N, 3)."""
+    return arrival_points(np.array([v.target for v in scenario.vehicles]).reshape(-1, 3), cfg)
 
 
 def flock_controller(

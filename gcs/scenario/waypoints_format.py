@@ -64,6 +64,8 @@ def parse_waypoints(text: str, path: str | Path = "<waypoints>") -> MissionPlan:
         if current not in (0, 1) or autocontinue not in (0, 1):
             raise ScenarioError(f"{where}: current and autocontinue must be 0 or 1")
         home_row = seq == 0 and command == MAV_CMD_NAV_WAYPOINT
+        if home_row and math.isnan(p[6]):
+            raise ScenarioError(f"{where}: the home row's altitude is not a number (nan)")
         _check_item(where, command, frame, p[4], p[5], home_row=home_row)
         x, y = _params_to_xy(frame, p[4], p[5])
         _check_xy_range(where, frame, x, y)

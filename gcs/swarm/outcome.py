@@ -6,13 +6,34 @@ from dataclasses import asdict
 
 import numpy as np
 
+from gcs.results.metrics import RunRecord, vehicle_clock
+from gcs.scenario.law import arrival_points_of
 from gcs.swarm.options import (
     FlightResult,
 )
 
+#: a vehicle clock this far off the ground station's (as a fraction) is reported
+CLOCK_RATE_TOLERANCE = 0.05
+
 
 class Outcome:
     """The result part of ``SwarmFlight``."""
+
+    def _note_slow_clocks(self, record: RunRecord) -> None:
+        """Say which vehicles' own clocks ran off ours during the flight: a SITL on a loaded
+        machine falls behind real time, and its flights then look longer than they were."""
+        off = []
+        for i in range(record.n):
+            clock = vehicle_clock(record, i, -1)
+            rate = None if clock is None else clock["rate"]
+            if rate is not None and abs(rate - 1.0) > CLOCK_RATE_TOLERANCE:
+                off.append(f"{int(record.sysid[i])}: {rate:.2f}x")
+        if off:
+            self._note(
+                f"vehicle clocks ran off the ground station's during the flight ({', '.join(off)}"
+                "; a simulator falling behind real time?): summary.json gives each travel time "
+                "in the vehicle's own clock too (vehicle_clock)"
+            )
 
     # ------------------------------------------------------------------ result
     def _result(self) -> FlightResult:
@@ -54,7 +75,9 @@ class Outcome:
                 "link_stats": link_stats,
                 "options": asdict(self.options),
             },
+            arrival_points_of(self.scenario, self.law),
         )
+        self._note_slow_clocks(record)
         return FlightResult(
             record=record,
             ticks=self.ticks,

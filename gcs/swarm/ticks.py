@@ -66,7 +66,7 @@ class Ticks:
         self._update_lost(self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows]))
         self.send_mask[:] = False
         if self._flying:
-            self._tick_flight(now, dt, p, v, battery, snap.armed[rows])
+            self._tick_flight(now, dt, p, v, battery, snap.armed[rows], snap.position_boot_s[rows])
             # vehicles being taken back (PX4 enters OFFBOARD only on a running stream)
             for i, on in self._hold_start.items():
                 if on:
@@ -141,6 +141,7 @@ class Ticks:
         v: NDArray[np.float64],
         battery: NDArray[np.float64],
         armed: NDArray[np.bool_],
+        vehicle_clock: NDArray[np.float64] | None = None,
     ) -> None:
         t = now - self._t_start
         ctrl = self.controller
@@ -177,7 +178,7 @@ class Ticks:
         cmd = ctrl.step(t, dt, p, v, battery, self.status, age) if active_any else None
         self.last_command = cmd
         # record one sample per tick (the sim records before stepping, so do we)
-        self._rec.sample(t, p, v, battery)
+        self._rec.sample(t, p, v, battery, vehicle_clock)
         self._rec.yields(
             None if cmd is None else cmd.yielding, None if cmd is None else cmd.yield_pairs
         )

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gcs.results.metrics import RunRecord, summarize
+from gcs.scenario.law import arrival_points_of
 from gcs.web.encode import SwarmFrame, finite_or_none, scenario_scene
 
 if TYPE_CHECKING:
@@ -114,6 +115,7 @@ class LiveFlights:
             battery=np.full((t.size, 1), np.nan),
             yielding=y[:, None],
             arrival_radius_m=f.law.arrival_radius,
+            arrival_points=arrival_points_of(f.scenario, f.law)[i : i + 1],
             collision_distance_m=f.scenario.collision_distance_m,
             safe_distance_m=f.scenario.safe_distance_m,
         )

@@ -72,9 +72,11 @@ def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
         target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
         assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
         assert abs(end["position_m"][2]) < 0.5, end
-        # the real autopilot flies the law as the offline simulator predicts
+        # the real autopilot flies the law as the offline simulator predicts, in its own
+        # time (a SITL on a loaded machine may fall behind the ground station's clock)
         sim_t = offline[v["sysid"]]["travel_time_s"]
-        assert abs(v["travel_time_s"] - sim_t) <= 0.10 * sim_t, (v, sim_t)
+        flown_t = v["vehicle_clock"]["travel_time_s"]
+        assert abs(flown_t - sim_t) <= 0.10 * sim_t, (v, sim_t)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert all(
         "end" in v and v["end"]["armed"] is False for v in summary["runs"]["priority"]["vehicles"]

@@ -7,13 +7,14 @@ A run in which a PX4 reports its own estimator failed (SIH's EKF sometimes does:
 Bias", "Compass needs calibration"; the vehicle then drifts off in HOLD) is flown again on
 fresh instances, up to three times; any other failure fails the test at once.
 
-Travel times are held to within 10 % of `gcs simulate` flying the ``px4-sih`` vehicle profile:
-PX4's offboard velocity loop reaches a commanded speed only over seconds (2.35 m/s commanded,
-1.8 m/s after 3 s: its PI loop against SIH's drag), which the profile models and the default
-point mass does not (against that, PX4 SITL runs 12-21 % longer). Where a drone is still
-outside 10 % the test reports XFAIL with the numbers (open part of issue 9: SIH's position
-estimate wanders against its velocity; see the comment at the check); arrival, separation,
-landing and disarm are asserted as before. Skips where PX4 SITL is absent.
+Travel times are held to within 10 % of `gcs simulate` flying the ``px4-sih`` vehicle profile,
+measured in PX4's own clock (time_boot_ms): PX4's offboard velocity loop reaches a commanded
+speed only over seconds (2.35 m/s commanded, 1.8 m/s after 3 s: its PI loop against SIH's
+drag), which the profile models and the default point mass does not; and SIH falls behind
+real time on a loaded machine, so the ground station's clock would count its flights long.
+Where a drone is still outside 10 % the test reports XFAIL with the numbers (open part of
+issue 9, see the comment at the check); arrival, separation, landing and disarm are asserted.
+Skips where PX4 SITL is absent.
 """
 
 from __future__ import annotations
@@ -93,21 +94,25 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
         assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
         # never placed 30 m (or 456 m) off: every vehicle ends on the ground
         assert abs(end["position_m"][2]) < 1.0, end
-    # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts
-    for v in run["vehicles"]:
-        sim_t = offline[v["sysid"]]
-        print(f"vehicle {v['sysid']}: {v['travel_time_s']:.2f} s, px4-sih sim {sim_t:.2f} s")
+    # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts, in
+    # PX4's own time: SIH runs slower than real time on a loaded machine (0.8-0.9x measured
+    # with five instances on two cores), which the ground station's clock would count
+    flown = {v["sysid"]: v["vehicle_clock"] for v in run["vehicles"]}
+    for sysid, clock in flown.items():
+        print(
+            f"vehicle {sysid}: {clock['travel_time_s']:.2f} s in PX4's clock "
+            f"({clock['rate']:.2f}x ours), px4-sih sim {offline[sysid]:.2f} s"
+        )
     off = {
-        v["sysid"]: (v["travel_time_s"], offline[v["sysid"]])
-        for v in run["vehicles"]
-        if abs(v["travel_time_s"] - offline[v["sysid"]]) > 0.10 * offline[v["sysid"]]
+        sysid: (clock["travel_time_s"], offline[sysid])
+        for sysid, clock in flown.items()
+        if abs(clock["travel_time_s"] - offline[sysid]) > 0.10 * offline[sysid]
     }
     if off:
-        # Open (issue 9): the velocity loop is modelled (drone 1 flies the same speed profile
-        # run after run), but SIH's position estimate wanders metres against its velocity
-        # (range 4-8 m over 200 s measured at rest and in steps), and the law steers by that
-        # position: a drone passes its 1 m arrival circle or turns back for it at random.
-        # Measured: drone 1 +6 % (home on the origin) and +11 %, +16 % (home 30 m off).
+        # Open (issue 9). Measured over four runs (20 drone flights, PX4's clock at 0.98-0.99x
+        # ours): 17 within 10 %. Drone 1 flies +6.5 to +11.9 %: PX4 holds its diagonal
+        # 2.5 m/s setpoint at 2.2-2.3 m/s (the profile, fitted on north steps, reaches it).
+        # Drone 5's yield to drone 3 is bimodal: -4 % or +10 to +17 %.
         pytest.xfail(f"travel time outside 10 % of simulate (px4-sih) for {off}")
 
 

@@ -306,3 +306,25 @@ def test_scenario_object_direct() -> None:
     assert cmd.v_cmd[0, 0] > 0 and not cmd.yielding.any()
     with pytest.raises(ValueError, match="unknown method"):
         FlockController("boids", sc.vehicles, sc.ranks)
+
+
+@pytest.mark.parametrize("height_error_m", [-0.3, 0.0, 0.3])
+def test_a_drone_hovering_over_its_ground_target_arrives_whatever_its_height_error(
+    height_error_m: float,
+) -> None:
+    """Arrival is measured to the point the law holds a drone at (``target_clearance`` above a
+    ground target), so a GPS/baro height error of 0.3 m cannot keep a drone 0.5 m from that
+    point from arriving (measured to the ground point it would be 1.87 m > 1.8 m away)."""
+    from gcs.control.route import RouteTracker, arrival_points
+
+    cfg = LawConfig(target_clearance=1.5, arrival_radius=1.8)
+    target = np.array([0.0, 0.0, 0.0])
+    route = RouteTracker([np.array([[20.0, 0.0, 5.0], target])], np.array([2.5]))
+    assert arrival_points(target[None, :], cfg)[0] == pytest.approx([0.0, 0.0, 1.5])
+    p = np.array([[0.5, 0.0, 1.5 + height_error_m]])
+    route.update(p, cfg, np.array([True]))
+    assert route.arrived[0]
+    # far from it a drone has not arrived, however low it flies
+    far = RouteTracker([np.array([[20.0, 0.0, 5.0], target])], np.array([2.5]))
+    far.update(np.array([[2.0, 0.0, 0.2]]), cfg, np.array([True]))
+    assert not far.arrived[0]

@@ -130,3 +130,18 @@ def test_large_swarm_min_separation_matches_brute_force() -> None:
     brute = sum(int((pdist(p[k][np.isfinite(p[k]).all(axis=1)]) < 0.5).sum()) for k in range(3))
     # independent random samples: every close pair-sample is its own episode
     assert brute > 0 and len(close_approaches(rec)) == brute
+
+
+def test_a_vehicle_clock_slower_than_the_run_gives_travel_times_in_that_clock() -> None:
+    """A SITL falling behind real time stamps its samples at 0.8 s per run second: its row
+    says so (rate 0.8) and gives the travel time in its own clock (8 * 0.8 s); a vehicle
+    without a clock gets no ``vehicle_clock``."""
+    rec = record(base_positions())
+    clock = np.full((rec.t.size, 2), np.nan)
+    clock[:, 0] = 100.0 + 0.8 * rec.t  # boot time of vehicle 0, 100 s at the run's start
+    rec.extra["vehicle_clock_s"] = clock
+    rows = summarize(rec)["vehicles"]
+    assert rows[0]["travel_time_s"] == pytest.approx(8.0)  # first sample within 0.5 m of x=8
+    assert rows[0]["vehicle_clock"] == pytest.approx({"travel_time_s": 6.4, "rate": 0.8})
+    assert "vehicle_clock" not in rows[1]
+    assert "vehicle_clock" not in summarize(record(base_positions()))["vehicles"][0]
