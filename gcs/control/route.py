@@ -106,4 +106,10 @@ class RouteTracker:
         back_norm = row_norm(back)
         cap = np.where(back_norm > self.cruise, self.cruise / np.maximum(back_norm, 1e-12), 1.0)
         v_nav = speed[:, None] * heading + back * cap[:, None]
+        # ... and brake the pull back onto the route too on the final leg: a drone pushed off
+        # its route (a late yield, up or aside) must not rush the target at cruise speed and
+        # pass it; nothing of the route's velocity may exceed what stops at the arrival point
+        stop = np.sqrt(2.0 * cfg.brake_accel * d_arrive)
+        fast = final & (row_norm(v_nav) > stop)
+        v_nav[fast] *= (stop[fast] / row_norm(v_nav[fast]))[:, None]
         return Nav(v_nav=v_nav, heading=heading, foot=foot, d_target=d_target)
