@@ -278,22 +278,55 @@ class VehicleRegistry:
         veh.custom_mode = hb.custom_mode
         veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
 
+    def handle_position(
+        self, link_id: int, sysid: int, compid: int, seq: int, fields: tuple[int, ...], now: float
+    ) -> Vehicle | None:
+        """``handle`` for a GLOBAL_POSITION_INT given as its fields in wire order (the link's
+        fast path): the same checks and the same state, without a message object."""
+        veh = self.by_key.get((link_id, sysid))
+        if veh is None:
+            self.ignored_messages += 1
+            return None
+        if compid != veh.component:
+            return None
+        self._track_sequence(veh, seq)
+        self._last_seen[veh.index] = now
+        self._set_global_position(veh, *fields[:8], now)
+        return veh
+
     def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:
-        if m.lat == 0 and m.lon == 0:
+        self._set_global_position(
+            veh, m.time_boot_ms, m.lat, m.lon, m.alt, m.relative_alt, m.vx, m.vy, m.vz, now
+        )
+
+    def _set_global_position(
+        self,
+        veh: Vehicle,
+        time_boot_ms: int,
+        lat: int,
+        lon: int,
+        alt: int,
+        relative_alt: int,
+        vx: int,
+        vy: int,
+        vz: int,
+        now: float,
+    ) -> None:
+        if lat == 0 and lon == 0:
             veh.no_fix_positions += 1  # sent before the GPS fix: no position at all
             return
         i = veh.index
         raw = self._raw_pos[i]
-        raw[0] = m.lat * 1e-7
-        raw[1] = m.lon * 1e-7
-        raw[2] = m.alt * 1e-3
-        self._rel_alt[i] = m.relative_alt * 1e-3
+        raw[0] = lat * 1e-7
+        raw[1] = lon * 1e-7
+        raw[2] = alt * 1e-3
+        self._rel_alt[i] = relative_alt * 1e-3
         vel = self._vel[i]
-        vel[0] = m.vy * 0.01  # east
-        vel[1] = m.vx * 0.01  # north
-        vel[2] = -m.vz * 0.01  # up
+        vel[0] = vy * 0.01  # east
+        vel[1] = vx * 0.01  # north
+        vel[2] = -vz * 0.01  # up
         self._pos_t[i] = now
-        self._boot_s[i] = m.time_boot_ms * 1e-3
+        self._boot_s[i] = time_boot_ms * 1e-3
 
     def _on_local_position(self, veh: Vehicle, m: Any, now: float) -> None:
         veh.local_ned = (m.x, m.y, m.z)

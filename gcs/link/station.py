@@ -158,6 +158,7 @@ class GroundStation:
             tlog=self.tlog,
             on_message=self._on_message,
         )
+        link.on_position = self._on_position
         await link.open()
         self.links.append(link)
         if self._heartbeat_task is None:
@@ -205,6 +206,11 @@ class GroundStation:
         veh = self.registry.handle(link.link_id, msg, self.clock.now())
         if veh is not None and msg.get_type() in ROUTED_TYPES:
             self.driver.deliver(veh.key, msg)
+
+    def _on_position(
+        self, link_id: int, sysid: int, compid: int, seq: int, fields: tuple[int, ...]
+    ) -> None:
+        self.registry.handle_position(link_id, sysid, compid, seq, fields, self.clock.now())
 
     def link_of(self, vehicle: Vehicle) -> Link:
         return self.links[vehicle.link_id]

@@ -17,6 +17,7 @@ Supported strings (the forms pymavlink and MAVSDK users know; ``scheme://rest`` 
 from __future__ import annotations
 
 import logging
+import struct
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
@@ -39,6 +40,15 @@ log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MessageHandler = Callable[["Link", Any], None]
+#: (link id, sysid, compid, seq, GLOBAL_POSITION_INT fields in wire order)
+PositionHandler = Callable[[int, int, int, int, tuple[int, ...]], None]
+
+#: GLOBAL_POSITION_INT, the highest-rate telemetry: decoded without pymavlink (see
+#: ``Link._fast_position``); its fields in wire order: time_boot_ms, lat, lon, alt,
+#: relative_alt, vx, vy, vz, hdg
+_GPI_ID = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+_GPI = struct.Struct("<IiiiihhhH")
+_GPI_CRC_EXTRA = bytes((mavlink.MAVLink_global_position_int_message.crc_extra,))
 
 #: Receive buffer asked for every UDP socket: the kernel default lost loopback datagrams at
 #: 5-10 k msg/s whenever the process stalled for a few milliseconds.
@@ -130,6 +140,9 @@ class Link:
         self.stats = LinkStats()
         self.tlog = tlog
         self.on_message = on_message
+        #: set by a ground station: unsigned GLOBAL_POSITION_INT datagrams from known peers
+        #: go here as plain fields instead of through pymavlink and ``on_message``
+        self.on_position: PositionHandler | None = None
         self.signing_state_path = Path(signing_state_path) if signing_state_path else None
         self.signed = False
         self.verifier: SignatureVerifier | None = None
@@ -184,6 +197,8 @@ class Link:
         """Every datagram stands alone. A packet that does not frame (bad CRC, bad length, cut
         short by the datagram's end) is counted, and the bytes after its start marker are
         scanned again, so one corrupt header cannot hide the valid packets behind it."""
+        if self.on_position is not None and not self.signed and self._fast_position(data, addr):
+            return 1
         mav = self.mav
         n = 0
         view = data
@@ -218,6 +233,40 @@ class Link:
                 break
         self._reset_parser()
         return n
+
+    def _fast_position(self, data: bytes, addr: Address | None) -> bool:
+        """Take a datagram that is exactly one good unsigned MAVLink 2 GLOBAL_POSITION_INT
+        from the address its sysid is known at; anything else (False) takes the full path.
+
+        Why: at hundreds of vehicles this one message is most of what arrives, and building a
+        pymavlink message object for each cost the loop ~10 us; this costs ~2. What the full
+        path would do with such a packet happens here too: CRC, source check, stats, tlog."""
+        size = len(data)
+        if size < 12 or data[0] != 0xFD or data[2] != 0:  # v2, no incompatible flags (unsigned)
+            return False
+        plen = data[1]
+        if size != plen + 12 or plen > _GPI.size or data[7] != _GPI_ID or data[8] or data[9]:
+            return False
+        crc = mavlink.x25crc(data[1 : 10 + plen])
+        crc.accumulate(_GPI_CRC_EXTRA)
+        if crc.crc != data[size - 2] | data[size - 1] << 8:
+            return False  # the full path counts it
+        sysid = data[5]
+        if addr is not None:
+            if self.peers.get(sysid) != addr:
+                return False  # a first packet or another source: the full path decides
+            self._peer_seen[sysid] = time.monotonic()
+        payload = data[10 : 10 + plen]
+        if plen < _GPI.size:  # MAVLink 2 cuts trailing zero bytes
+            payload += bytes(_GPI.size - plen)
+        self.stats.rx_packets += 1
+        if self.tlog is not None:
+            self.tlog.write(data)
+        try:
+            self.on_position(self.link_id, sysid, data[6], data[4], _GPI.unpack(payload))  # type: ignore[misc]
+        except Exception:  # a handler bug must not close the socket
+            self.stats.handler_errors += 1
+        return True
 
     @staticmethod
     def _misframed(m: Any) -> bool:
