@@ -174,7 +174,7 @@ def main() -> None:
     CPU_TIME = args.cpu
     steps = 20 if args.quick else 200
     cfg = LawConfig()
-    fresh = replace(cfg, verlet_skin=0.0)  # cutoff-only search, rebuilt every tick
+    fresh = replace(cfg, verlet_skin=1e-9)  # (almost) no skin: the list is rebuilt every tick
     clock = "process CPU" if args.cpu else "wall"
     print(f"priority-law step: {clock} ms per step (1 thread), best of 4 batch means;")
     print("  builds = neighbour-list builds / steps timed")

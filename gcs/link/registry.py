@@ -204,6 +204,11 @@ class VehicleRegistry:
     def __len__(self) -> int:
         return len(self.vehicles)
 
+    @property
+    def handled_types(self) -> frozenset[str]:
+        """The message types ``handle`` reads (the others only count as packets heard)."""
+        return frozenset(self._handlers)
+
     def get(self, key: VehicleKey) -> Vehicle | None:
         return self.by_key.get(key)
 
@@ -278,11 +283,19 @@ class VehicleRegistry:
         veh.custom_mode = hb.custom_mode
         veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
 
-    def handle_position(
-        self, link_id: int, sysid: int, compid: int, seq: int, fields: tuple[int, ...], now: float
+    def handle_fields(
+        self,
+        link_id: int,
+        msgid: int,
+        sysid: int,
+        compid: int,
+        seq: int,
+        fields: tuple[Any, ...] | None,
+        now: float,
     ) -> Vehicle | None:
-        """``handle`` for a GLOBAL_POSITION_INT given as its fields in wire order (the link's
-        fast path): the same checks and the same state, without a message object."""
+        """``handle`` for a GLOBAL_POSITION_INT or LOCAL_POSITION_NED given as its fields in
+        wire order, or any message this registry has no handler for (``fields`` None), from a
+        link's fast path: the same checks and state, without a message object."""
         veh = self.by_key.get((link_id, sysid))
         if veh is None:
             self.ignored_messages += 1
@@ -291,7 +304,12 @@ class VehicleRegistry:
             return None
         self._track_sequence(veh, seq)
         self._last_seen[veh.index] = now
-        self._set_global_position(veh, *fields[:8], now)
+        if fields is None:
+            return veh
+        if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            self._set_global_position(veh, *fields[:8], now)
+        elif msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self._set_local_position(veh, *fields[1:7], now)
         return veh
 
     def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:
@@ -329,10 +347,23 @@ class VehicleRegistry:
         self._boot_s[i] = time_boot_ms * 1e-3
 
     def _on_local_position(self, veh: Vehicle, m: Any, now: float) -> None:
-        veh.local_ned = (m.x, m.y, m.z)
+        self._set_local_position(veh, m.x, m.y, m.z, m.vx, m.vy, m.vz, now)
+
+    def _set_local_position(
+        self,
+        veh: Vehicle,
+        x: float,
+        y: float,
+        z: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        now: float,
+    ) -> None:
+        veh.local_ned = (x, y, z)
         i = veh.index
         self._local_p[i] = veh.local_ned
-        self._local_v[i] = (m.vx, m.vy, m.vz)
+        self._local_v[i] = (vx, vy, vz)
         self._local_t[i] = now
 
     def _on_sys_status(self, veh: Vehicle, m: Any, now: float) -> None:

@@ -56,6 +56,14 @@ from gcs.link.transport import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink
 from gcs.scenario.mission_items import MissionItem
 
 
+def undecoded_types(registry: VehicleRegistry) -> frozenset[int]:
+    """Message ids a ground station never reads: neither the registry nor a protocol machine
+    (an autopilot's default ATTITUDE, VFR_HUD, GPS_RAW_INT, ...); its links count them and
+    track their sequence numbers without decoding them."""
+    read = registry.handled_types | ROUTED_TYPES
+    return frozenset(mid for mid, cls in mavlink.mavlink_map.items() if cls.msgname not in read)
+
+
 class Clock(Protocol):
     speedup: float
 
@@ -158,7 +166,8 @@ class GroundStation:
             tlog=self.tlog,
             on_message=self._on_message,
         )
-        link.on_position = self._on_position
+        link.on_telemetry = self._on_telemetry
+        link.undecoded = undecoded_types(self.registry)
         await link.open()
         self.links.append(link)
         if self._heartbeat_task is None:
@@ -207,10 +216,10 @@ class GroundStation:
         if veh is not None and msg.get_type() in ROUTED_TYPES:
             self.driver.deliver(veh.key, msg)
 
-    def _on_position(
-        self, link_id: int, sysid: int, compid: int, seq: int, fields: tuple[int, ...]
+    def _on_telemetry(
+        self, link_id: int, msgid: int, sysid: int, compid: int, seq: int, fields: tuple
     ) -> None:
-        self.registry.handle_position(link_id, sysid, compid, seq, fields, self.clock.now())
+        self.registry.handle_fields(link_id, msgid, sysid, compid, seq, fields, self.clock.now())
 
     def link_of(self, vehicle: Vehicle) -> Link:
         return self.links[vehicle.link_id]

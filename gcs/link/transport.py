@@ -40,15 +40,36 @@ log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MessageHandler = Callable[["Link", Any], None]
-#: (link id, sysid, compid, seq, GLOBAL_POSITION_INT fields in wire order)
-PositionHandler = Callable[[int, int, int, int, tuple[int, ...]], None]
+#: (link id, msgid, sysid, compid, seq, the message's fields in wire order; None: undecoded)
+TelemetryHandler = Callable[[int, int, int, int, int, tuple[Any, ...] | None], None]
 
-#: GLOBAL_POSITION_INT, the highest-rate telemetry: decoded without pymavlink (see
-#: ``Link._fast_position``); its fields in wire order: time_boot_ms, lat, lon, alt,
-#: relative_alt, vx, vy, vz, hdg
-_GPI_ID = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-_GPI = struct.Struct("<IiiiihhhH")
-_GPI_CRC_EXTRA = bytes((mavlink.MAVLink_global_position_int_message.crc_extra,))
+
+def _crc16(buf: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's X.25 CRC (CRC-16/MCRF4XX) of ``buf`` continued from ``crc``."""
+    x = mavlink.x25crc()
+    x.crc = crc
+    x.accumulate(buf)
+    return x.crc
+
+
+if getattr(mavlink, "mcrf4xx", None) is not None:  # pymavlink's own C CRC, where installed
+    _crc16 = mavlink.mcrf4xx  # same signature: bytes, initial value
+
+
+#: msgid -> CRC extra byte of every message of the dialect
+_CRC_EXTRA: dict[int, bytes] = {
+    mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()
+}
+
+#: the high-rate telemetry decoded without pymavlink (see ``Link._fast_frame``): msgid ->
+#: (payload layout, CRC extra byte); fields in wire order, as ``struct`` unpacks them
+FAST_TELEMETRY: dict[int, tuple[struct.Struct, bytes]] = {
+    cls.id: (struct.Struct(cls.unpacker.format), bytes((cls.crc_extra,)))
+    for cls in (
+        mavlink.MAVLink_global_position_int_message,
+        mavlink.MAVLink_local_position_ned_message,
+    )
+}
 
 #: Receive buffer asked for every UDP socket: the kernel default lost loopback datagrams at
 #: 5-10 k msg/s whenever the process stalled for a few milliseconds.
@@ -140,9 +161,12 @@ class Link:
         self.stats = LinkStats()
         self.tlog = tlog
         self.on_message = on_message
-        #: set by a ground station: unsigned GLOBAL_POSITION_INT datagrams from known peers
-        #: go here as plain fields instead of through pymavlink and ``on_message``
-        self.on_position: PositionHandler | None = None
+        #: set by a ground station: unsigned FAST_TELEMETRY packets from known peers go here
+        #: as plain fields instead of through pymavlink and ``on_message``
+        self.on_telemetry: TelemetryHandler | None = None
+        #: message ids nobody here reads (an autopilot's default ATTITUDE, VFR_HUD, ...): with
+        #: ``on_telemetry`` set they are checked and counted but not decoded (fields None)
+        self.undecoded: frozenset[int] = frozenset()
         self.signing_state_path = Path(signing_state_path) if signing_state_path else None
         self.signed = False
         self.verifier: SignatureVerifier | None = None
@@ -197,8 +221,29 @@ class Link:
         """Every datagram stands alone. A packet that does not frame (bad CRC, bad length, cut
         short by the datagram's end) is counted, and the bytes after its start marker are
         scanned again, so one corrupt header cannot hide the valid packets behind it."""
-        if self.on_position is not None and not self.signed and self._fast_position(data, addr):
-            return 1
+        if self.on_telemetry is None or self.signed:
+            return self._parse_datagram(data, addr)
+        # the datagram's well-formed MAVLink 2 frames one by one: the fast ones taken here,
+        # each other one (and whatever does not frame, from there on) by the full parser
+        n = 0
+        off = 0
+        size = len(data)
+        while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
+            end = off + data[off + 1] + (25 if data[off + 2] else 12)
+            if end > size:
+                break
+            n += (
+                1
+                if self._fast_frame(data, off, end, addr)
+                else self._parse_datagram(data[off:end], addr)
+            )
+            off = end
+        if off < size:
+            n += self._parse_datagram(data[off:] if off else data, addr)
+        return n
+
+    def _parse_datagram(self, data: bytes, addr: Address | None) -> int:
+        """Every packet in ``data`` through pymavlink, resynchronising after bad ones."""
         mav = self.mav
         n = 0
         view = data
@@ -234,36 +279,49 @@ class Link:
         self._reset_parser()
         return n
 
-    def _fast_position(self, data: bytes, addr: Address | None) -> bool:
-        """Take a datagram that is exactly one good unsigned MAVLink 2 GLOBAL_POSITION_INT
-        from the address its sysid is known at; anything else (False) takes the full path.
+    def _fast_frame(self, data: bytes, off: int, end: int, addr: Address | None) -> bool:
+        """Take the frame ``data[off:end]`` if it is a good unsigned FAST_TELEMETRY packet, or
+        one of the ``undecoded`` ids, from the address its sysid is known at; anything else
+        (False) goes to the full parser.
 
-        Why: at hundreds of vehicles this one message is most of what arrives, and building a
-        pymavlink message object for each cost the loop ~10 us; this costs ~2. What the full
-        path would do with such a packet happens here too: CRC, source check, stats, tlog."""
-        size = len(data)
-        if size < 12 or data[0] != 0xFD or data[2] != 0:  # v2, no incompatible flags (unsigned)
+        Why: at hundreds of vehicles these messages are most of what arrives, and a pymavlink
+        message object for each cost the loop ~10 us; this costs ~3-5. What the full path
+        does with such a packet happens here too: CRC, source check, stats, tlog."""
+        if data[off + 2]:  # signed: the full path checks signatures
             return False
-        plen = data[1]
-        if size != plen + 12 or plen > _GPI.size or data[7] != _GPI_ID or data[8] or data[9]:
+        msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
+        plen = data[off + 1]
+        fast = FAST_TELEMETRY.get(msgid)
+        layout: struct.Struct | None
+        if fast is not None:
+            layout, extra = fast
+            if plen > layout.size:
+                return False
+        elif msgid in self.undecoded:
+            layout, extra = None, _CRC_EXTRA[msgid]
+        else:
             return False
-        crc = mavlink.x25crc(data[1 : 10 + plen])
-        crc.accumulate(_GPI_CRC_EXTRA)
-        if crc.crc != data[size - 2] | data[size - 1] << 8:
+        crc = _crc16(extra, _crc16(data[off + 1 : off + 10 + plen]))
+        if crc != data[end - 2] | data[end - 1] << 8:
             return False  # the full path counts it
-        sysid = data[5]
+        sysid = data[off + 5]
         if addr is not None:
             if self.peers.get(sysid) != addr:
                 return False  # a first packet or another source: the full path decides
             self._peer_seen[sysid] = time.monotonic()
-        payload = data[10 : 10 + plen]
-        if plen < _GPI.size:  # MAVLink 2 cuts trailing zero bytes
-            payload += bytes(_GPI.size - plen)
+        fields = None
+        if layout is not None:
+            payload = data[off + 10 : off + 10 + plen]
+            if plen < layout.size:  # MAVLink 2 cuts trailing zero bytes
+                payload += bytes(layout.size - plen)
+            fields = layout.unpack(payload)
         self.stats.rx_packets += 1
         if self.tlog is not None:
-            self.tlog.write(data)
+            self.tlog.write(data[off:end] if off or end < len(data) else data)
         try:
-            self.on_position(self.link_id, sysid, data[6], data[4], _GPI.unpack(payload))  # type: ignore[misc]
+            self.on_telemetry(  # type: ignore[misc]
+                self.link_id, msgid, sysid, data[off + 6], data[off + 4], fields
+            )
         except Exception:  # a handler bug must not close the socket
             self.stats.handler_errors += 1
         return True

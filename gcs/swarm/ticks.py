@@ -201,7 +201,8 @@ class Ticks:
             if self._last_send_t is not None:
                 self._active_vehicle_s += active * (now - self._last_send_t)
             self._last_send_t = now
-            self.setpoints_sent += int(idx.size)
+            # only what the vehicles under control got (not the zero stream of those landing)
+            self.setpoints_sent += int(np.count_nonzero(self.status[idx] == Status.ACTIVE))
         if idx.size == 0:
             return
         ned = enu_to_ned(self.v_sp[idx])

@@ -117,6 +117,17 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
                         dispatch(ln_, m)
 
                     ln.on_message = observe
+                    fast = ln.on_telemetry  # unsigned positions arrive by the fast path
+                    assert fast is not None
+
+                    def observe_fast(
+                        link_id: int, msgid: int, sysid: int, *rest: Any, fast: Any = fast
+                    ) -> None:
+                        if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+                            positions[sysid] += 1
+                        fast(link_id, msgid, sysid, *rest)
+
+                    ln.on_telemetry = observe_fast
                 vehicles = await hub.wait_for_vehicles(sysids=sysids, timeout_s=20)
                 for v in vehicles:
                     await hub.request_telemetry(v, 10.0)

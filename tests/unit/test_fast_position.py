@@ -1,5 +1,8 @@
-"""The GLOBAL_POSITION_INT fast path of a datagram link leaves a registry exactly as the full
-pymavlink path does, and refuses (to the full path) whatever that path would check."""
+"""The telemetry fast path of a datagram link (GLOBAL_POSITION_INT, LOCAL_POSITION_NED decoded;
+ATTITUDE and the other unread ones only counted) leaves a registry and the link's counters
+exactly as the full pymavlink path does, for single packets,
+several packets in one datagram and garbage between them, and refuses (to the full path)
+whatever that path would check."""
 
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from gcs.frames import Origin
 from gcs.link.endpoints import parse_connection_string
 from gcs.link.links import UdpLink
 from gcs.link.registry import VehicleRegistry
+from gcs.link.station import undecoded_types
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 PEER = ("127.0.0.1", 24001)
@@ -30,15 +34,35 @@ def station(fast: bool) -> tuple[UdpLink, VehicleRegistry, list[Any]]:
 
     link = UdpLink(parse_connection_string("udpin:127.0.0.1:14550"), 0, on_message=on_message)
     if fast:
-        link.on_position = lambda *a: reg.handle_position(*a, now=5.0)  # type: ignore[misc]
+        link.on_telemetry = lambda *a: reg.handle_fields(*a, now=5.0)  # type: ignore[misc]
+        link.undecoded = undecoded_types(reg)
     return link, reg, seen
 
 
 def packets(sysid: int, values: list[tuple[int, ...]]) -> list[bytes]:
+    """A heartbeat, then per value a GLOBAL_POSITION_INT, a LOCAL_POSITION_NED and an
+    ATTITUDE (read by nobody here)."""
     mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
     out = [bytes(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(mav))]
-    out += [bytes(mavlink.MAVLink_global_position_int_message(*v).pack(mav)) for v in values]
+    for v in values:
+        out.append(bytes(mavlink.MAVLink_global_position_int_message(*v).pack(mav)))
+        local = (v[0], v[1] * 1e-7, v[2] * 1e-7, v[3] * 1e-3, v[5] * 0.01, v[6] * 0.01, 0.0)
+        out.append(bytes(mavlink.MAVLink_local_position_ned_message(*local).pack(mav)))
+        att = (v[0], v[5] * 1e-4, v[6] * 1e-4, 0.0, 0.0, 0.0, 0.0)
+        out.append(bytes(mavlink.MAVLink_attitude_message(*att).pack(mav)))
     return out
+
+
+def same_state(
+    a: tuple[UdpLink, VehicleRegistry, list], b: tuple[UdpLink, VehicleRegistry, list]
+) -> None:
+    sa, sb = a[1].snapshot(6.0), b[1].snapshot(6.0)
+    for name in ("p", "v", "position_time", "position_boot_s", "last_seen", "local_p", "local_v"):
+        np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=name)
+    for va, vb in zip(a[1].vehicles, b[1].vehicles, strict=True):
+        for k in ("packets", "lost", "out_of_order", "no_fix_positions", "local_ned"):
+            assert getattr(va, k) == getattr(vb, k), k
+    assert a[0].stats.as_dict() == b[0].stats.as_dict()
 
 
 gpi_values = st.tuples(
@@ -57,29 +81,44 @@ gpi_values = st.tuples(
 @settings(max_examples=60, deadline=None)
 @given(st.lists(gpi_values, min_size=1, max_size=6), st.integers(1, 254))
 def test_fast_and_full_paths_leave_the_same_registry(values: list, sysid: int) -> None:
-    (slow, reg_slow, _), (fast, reg_fast, seen) = station(False), station(True)
+    slow, fast = station(False), station(True)
     data = packets(sysid, values)
     data.insert(2, data[1])  # a repeated packet: a sequence gap of 255, counted out of order
     for d in data:
-        slow.feed(d, PEER)
-        fast.feed(d, PEER)
-    a, b = reg_slow.snapshot(6.0), reg_fast.snapshot(6.0)
-    for name in ("p", "v", "position_time", "position_boot_s", "last_seen"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    va, vb = reg_slow.vehicles[0], reg_fast.vehicles[0]
-    assert (va.packets, va.lost, va.out_of_order, va.no_fix_positions) == (
-        vb.packets,
-        vb.lost,
-        vb.out_of_order,
-        vb.no_fix_positions,
-    )
-    assert slow.stats.as_dict() == fast.stats.as_dict()
-    assert seen == ["HEARTBEAT"]  # every position took the fast path
+        slow[0].feed(d, PEER)
+        fast[0].feed(d, PEER)
+    same_state(slow, fast)
+    assert fast[2] == ["HEARTBEAT"]  # every position took the fast path
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(gpi_values, min_size=1, max_size=4),
+    st.lists(st.integers(0, 7), max_size=6),
+    st.binary(max_size=8),
+)
+def test_packets_sharing_a_datagram_with_garbage_between_give_the_same_state(
+    values: list, cuts: list[int], junk: bytes
+) -> None:
+    """A router packs several packets in a datagram; a noisy radio adds bytes: the fast path
+    takes the good frames one by one and leaves everything else to the full parser."""
+    slow, fast = station(False), station(True)
+    data = packets(9, values)
+    for link in (slow[0], fast[0]):
+        link.feed(data[0], PEER)
+    body = data[1:]
+    for k in sorted(set(c % (len(body) + 1) for c in cuts), reverse=True):
+        body.insert(k, junk)
+    blob = b"".join(body)
+    for link in (slow[0], fast[0]):
+        link.feed(blob, PEER)
+        link.feed(blob[: max(1, len(blob) - 5)], PEER)  # and the same cut short
+    same_state(slow, fast)
 
 
 def test_what_the_fast_path_must_not_take_goes_the_full_way() -> None:
     link, reg, seen = station(True)
-    hb, good = packets(7, [(1000, 473977420, 85455940, 490000, 2000, 10, 20, 30, 0)])
+    hb, good, _local, _att = packets(7, [(1000, 473977420, 85455940, 490000, 2000, 10, 20, 30, 0)])
     link.feed(good, PEER)  # before the heartbeat: no peer known, the full path ignores it
     assert reg.ignored_messages == 1 and link.stats.rx_packets == 1
     link.feed(hb, PEER)
@@ -90,6 +129,8 @@ def test_what_the_fast_path_must_not_take_goes_the_full_way() -> None:
     link.feed(good, ("127.0.0.1", 24999))  # another source claiming sysid 7: refused
     assert link.stats.foreign_source == 1
     assert np.isnan(reg.snapshot(6.0).position_boot_s[0])
-    link.feed(good + good, PEER)  # two packets in one datagram: the stream parser takes both
-    assert seen.count("GLOBAL_POSITION_INT") == 1 + 2  # the one before the heartbeat too
+    before = link.stats.rx_packets
+    link.feed(good + good, PEER)  # two packets in one datagram: both taken, the fast way
+    assert link.stats.rx_packets == before + 2
+    assert seen.count("GLOBAL_POSITION_INT") == 1  # only the one before the heartbeat
     assert reg.snapshot(6.0).position_boot_s[0] == 1.0
