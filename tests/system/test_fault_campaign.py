@@ -236,7 +236,15 @@ def test_ctrl_c_during_bring_up_exits_cleanly_with_the_json_and_nobody_armed(
             stderr=subprocess.PIPE,
             text=True,
         )
-        time.sleep(4.0)  # discovered, arming refused while the emulated EKF boots
+        # discovered, arming refused while the emulated EKF boots (30 s): the vehicles'
+        # telemetry is in the tlog; on a loaded machine the GCS may take seconds to get there
+        tlog = run / "priority.tlog"
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and gcs.poll() is None:
+            if tlog.exists() and tlog.stat().st_size > 20_000:
+                break
+            time.sleep(0.1)
+        time.sleep(1.0)
         gcs.send_signal(signal.SIGINT)
         out, err = gcs.communicate(timeout=60)
         assert gcs.returncode == 1, err
