@@ -109,10 +109,10 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
         if abs(clock["travel_time_s"] - offline[sysid]) > 0.10 * offline[sysid]
     }
     if off:
-        # Open (issue 9). Measured over four runs (20 drone flights, PX4's clock at 0.98-0.99x
-        # ours): 17 within 10 %. Drone 1 flies +6.5 to +11.9 %: PX4 holds its diagonal
-        # 2.5 m/s setpoint at 2.2-2.3 m/s (the profile, fitted on north steps, reaches it).
-        # Drone 5's yield to drone 3 is bimodal: -4 % or +10 to +17 %.
+        # Open (issue 9). PX4's clock ran 0.98-0.99x ours in these runs, so it is not time.
+        # Drone 1 flies +6.5 to +11.9 %: its reported velocity integrates to 3-4 m more than
+        # its position moved (SIH's estimate; the other drones agree within 1-2 m), and PX4
+        # tracks that estimate. Drones 2 and 5 came out +10.6 and +11.4 % in one run each.
         pytest.xfail(f"travel time outside 10 % of simulate (px4-sih) for {off}")
 
 
