@@ -43,10 +43,14 @@ class RunRecorder:
     ) -> None:
         """The state at tick time ``t`` (copied: callers reuse their arrays); a live flight
         adds each vehicle's own clock (s) at its last position, an offline run has none."""
-        if vehicle_clock is not None:
-            while len(self._clock) < len(self._t):  # samples taken without a clock
+        if vehicle_clock is not None or self._clock:  # one row per sample, NaN: no clock
+            while len(self._clock) < len(self._t):
                 self._clock.append(np.full(self.n, np.nan))
-            self._clock.append(np.array(vehicle_clock, dtype=float, copy=True))
+            self._clock.append(
+                np.full(self.n, np.nan)
+                if vehicle_clock is None
+                else np.array(vehicle_clock, dtype=float, copy=True)
+            )
         self._t.append(float(t))
         self._p.append(np.array(p, dtype=float, copy=True))
         self._v.append(np.array(v, dtype=float, copy=True))
