@@ -110,6 +110,7 @@ class RouteTracker:
         # its route (a late yield, up or aside) must not rush the target at cruise speed and
         # pass it; nothing of the route's velocity may exceed what stops at the arrival point
         stop = np.sqrt(2.0 * cfg.brake_accel * d_arrive)
-        fast = final & (row_norm(v_nav) > stop)
-        v_nav[fast] *= (stop[fast] / row_norm(v_nav[fast]))[:, None]
+        nav_speed = row_norm(v_nav)
+        fast = final & (nav_speed > stop)
+        v_nav[fast] *= (stop[fast] / nav_speed[fast])[:, None]
         return Nav(v_nav=v_nav, heading=heading, foot=foot, d_target=d_target)

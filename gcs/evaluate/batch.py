@@ -152,7 +152,8 @@ def simulate_batch(
             int(end_k[r]) + 1,
             offset[r],
             ctrl.rank[rows[r]],
-            (cfg.arrival_radius, arrival_points_of(sc, cfg)),
+            cfg.arrival_radius,
+            arrival_points_of(sc, cfg),
             {**meta, "seed": int(seeds[r]), "timed_out": bool(timed_out[r]), "batched": count},
         )
         for r, sc in enumerate(scenarios)
@@ -194,7 +195,8 @@ class _Tape:
         samples: int,
         offset: Array,
         rank: NDArray[np.int64],
-        arrival: tuple[float, Array],
+        arrival_radius: float,
+        arrival_points: Array,
         extra: dict,
     ) -> RunRecord:
         """Run ``cols``' first ``samples`` samples, back in its own frame."""
@@ -216,8 +218,8 @@ class _Tape:
             v=np.stack([x[cols] for x in self.v[:samples]]),
             battery=np.stack([x[cols] for x in self.b[:samples]]),
             yielding=np.stack([x[cols] for x in self.y[:samples]]),
-            arrival_radius_m=arrival[0],
-            arrival_points=arrival[1],
+            arrival_radius_m=arrival_radius,
+            arrival_points=arrival_points,
             collision_distance_m=sc.collision_distance_m,
             safe_distance_m=sc.safe_distance_m,
             extra={"yield_pairs": pairs, **extra},

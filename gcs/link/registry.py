@@ -227,8 +227,7 @@ class VehicleRegistry:
                 return None
         elif msg.get_srcComponent() != veh.component:
             return None  # a camera or companion on the vehicle: not autopilot telemetry
-        self._track_sequence(veh, msg.get_seq())
-        self._last_seen[veh.index] = now
+        self._heard(veh, msg.get_seq(), now)
         handler = self._handlers.get(mtype)
         if handler is not None:
             handler(veh, msg, now)
@@ -253,6 +252,11 @@ class VehicleRegistry:
         self.by_key[key] = veh
         self._sysid[index] = key[1]
         return veh
+
+    def _heard(self, veh: Vehicle, seq: int, now: float) -> None:
+        """Any packet of the vehicle's autopilot: link quality and last-seen time."""
+        self._track_sequence(veh, seq)
+        self._last_seen[veh.index] = now
 
     @staticmethod
     def _track_sequence(veh: Vehicle, seq: int) -> None:
@@ -301,9 +305,8 @@ class VehicleRegistry:
             self.ignored_messages += 1
             return None
         if compid != veh.component:
-            return None
-        self._track_sequence(veh, seq)
-        self._last_seen[veh.index] = now
+            return None  # as in ``handle``
+        self._heard(veh, seq, now)
         if fields is None:
             return veh
         if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:

@@ -239,7 +239,7 @@ class Link:
             )
             off = end
         if off < size:
-            n += self._parse_datagram(data[off:] if off else data, addr)
+            n += self._parse_datagram(data[off:], addr)
         return n
 
     def _parse_datagram(self, data: bytes, addr: Address | None) -> int:
@@ -317,7 +317,7 @@ class Link:
             fields = layout.unpack(payload)
         self.stats.rx_packets += 1
         if self.tlog is not None:
-            self.tlog.write(data[off:end] if off or end < len(data) else data)
+            self.tlog.write(data[off:end])
         try:
             self.on_telemetry(  # type: ignore[misc]
                 self.link_id, msgid, sysid, data[off + 6], data[off + 4], fields

@@ -97,9 +97,8 @@ class RunRecorder:
         specs = scenario.vehicles
         pairs = np.concatenate(self._pairs) if self._pairs else np.zeros((0, 3), dtype=np.int64)
         clock: dict[str, Any] = {}
-        if self._clock:
-            rows = self._clock + [np.full(n, np.nan)] * (len(t) - len(self._clock))
-            clock["vehicle_clock_s"] = np.array(rows[: len(t)]).reshape(len(t), n)
+        if self._clock:  # once a clock came, ``sample`` keeps one row per sample
+            clock["vehicle_clock_s"] = np.array(self._clock).reshape(len(t), n)
         return RunRecord(
             scenario=scenario.name,
             method=method,
