@@ -58,8 +58,11 @@ MIN_LOOP_WALL_PERIOD_S = 0.002
 INPUT_HZ = 50.0
 # An overloaded loop simulates at most this many steps in one wake-up, then gives up time.
 MAX_CATCHUP_STEPS = 50
-# A wake-up with more than this many times its usual steps is overloaded: telemetry is thinned.
+# A wake-up with more than this many times its usual steps is late; telemetry is thinned only
+# when this many late wake-ups come in a row (a sustained overload), so a one-off stall (a GC
+# pause, the scheduler) is caught up in full and no telemetry is lost to it.
 OVERLOAD_FACTOR = 4
+OVERLOAD_STREAK = 2
 
 
 @dataclass
@@ -381,6 +384,7 @@ class Emulator:
         steps_per_wake = math.ceil(self.loop_sim_period_s() / dt - 1e-9)
         max_steps = max(MAX_CATCHUP_STEPS, 5 * steps_per_wake)
         steps_done = 0
+        late_streak = 0
         while self._running:
             now = clock.now()
             steps = int((now - world.time_s) / dt + 1e-9)
@@ -389,9 +393,11 @@ class Emulator:
                 world.time_s += skipped  # overloaded: give up the time we cannot simulate
                 self.stats.skipped_sim_s += skipped
                 steps = max_steps
-            # overloaded (far behind): physics still runs every step, but telemetry is built once
-            # for the whole wake-up (what fell due twice is dropped), which sheds the load
-            thin = steps > OVERLOAD_FACTOR * steps_per_wake
+            # overloaded (far behind, wake after wake): physics still runs every step, but
+            # telemetry is built once for the whole wake-up (what fell due twice is dropped),
+            # which sheds the load
+            late_streak = late_streak + 1 if steps > OVERLOAD_FACTOR * steps_per_wake else 0
+            thin = late_streak >= OVERLOAD_STREAK
             if thin:
                 self._note_overload(steps)
             # what the vehicles say during this wake-up's steps, in order, one batch each

@@ -6,6 +6,7 @@ import asyncio
 import itertools
 import logging
 import struct
+import time
 
 import pytest
 
@@ -13,11 +14,13 @@ from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
 from tests.emulator_client import (
     HOME,
     command,
+    connect,
     mavlink,
     px4_on_udp,
     recv,
     send_velocity_ned,
     sim_sleep,
+    wait_peer,
     wait_until,
 )
 from tests.netutil import free_udp_port
@@ -132,24 +135,38 @@ def test_px4_params_list_encoding_and_speed_limit_changes_flight() -> None:
         conn.close()
 
 
-@pytest.mark.timeout(60)
-def test_asked_rate_and_spacing_hold_in_simulated_time_at_speedup_10() -> None:
-    """At --speedup 10 a 25 Hz GLOBAL_POSITION_INT arrives at 25 Hz of simulated time, each
-    message 40 simulated ms after the one before (not bunched to the loop's wake-ups)."""
+def _stamps_at_speedup_10() -> tuple[list[int], int]:
+    """GLOBAL_POSITION_INT stamps over 10 simulated s at 25 Hz, and the emulator's count of
+    wake-ups it thinned because it was overloaded."""
     clock = SimClock(10.0)
-    with px4_on_udp(clock=clock) as (_emu, conn):
+    with px4_on_udp(clock=clock) as (emu, conn):
         result, _ = command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, 40_000)
         assert result == mavlink.MAV_RESULT_ACCEPTED
         sim_sleep(clock, 1.0)
         while conn.recv_match(blocking=False) is not None:
             pass
+        thinned0 = emu.stats.thinned_wakeups
         stamps: list[int] = []
         start = clock.now()
         while clock.now() - start < 10.0:
             msg = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
             if msg is not None:
                 stamps.append(msg.time_boot_ms)
-        conn.close()
+        return stamps, emu.stats.thinned_wakeups - thinned0
+
+
+@pytest.mark.timeout(120)
+def test_asked_rate_and_spacing_hold_in_simulated_time_at_speedup_10() -> None:
+    """At --speedup 10 a 25 Hz GLOBAL_POSITION_INT arrives at 25 Hz of simulated time, each
+    message 40 simulated ms after the one before (not bunched to the loop's wake-ups).
+
+    A sustained CPU overload makes the emulator thin telemetry on purpose (and say so); a
+    measurement it reports thinned is taken again, up to three times."""
+    for _attempt in range(3):
+        stamps, thinned = _stamps_at_speedup_10()
+        if thinned == 0:
+            break
+    assert thinned == 0, f"the machine was overloaded in all three attempts ({thinned} wake-ups)"
     assert len(stamps) > 100
     span_s = (stamps[-1] - stamps[0]) / 1000.0
     assert (len(stamps) - 1) / span_s == pytest.approx(25.0, rel=0.05)
@@ -159,6 +176,39 @@ def test_asked_rate_and_spacing_hold_in_simulated_time_at_speedup_10() -> None:
     # loaded 2-core CI machine gives a few of those, bunching to the loop would give many
     doubled = [g for g in gaps if g > 60]
     assert len(doubled) <= len(gaps) // 50, doubled
+
+
+@pytest.mark.timeout(60)
+def test_a_one_off_stall_of_the_emulator_loses_no_telemetry() -> None:
+    """A single 200 ms stall of the emulator's loop (a GC pause, the scheduler) is caught up in
+    full: every GLOBAL_POSITION_INT that fell due during it still arrives, stamped when it fell
+    due; only a sustained overload thins telemetry."""
+    port = free_udp_port()
+    emu = Emulator([VehicleSetup(1, *HOME)], base_port=port, boot_time_s=0.0)
+    with emu.run_in_thread() as runner:
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        try:
+            assert wait_peer(conn)
+            result, _ = command(conn, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, GPI, 40_000)
+            assert result == mavlink.MAV_RESULT_ACCEPTED
+            time.sleep(0.5)
+            while conn.recv_match(blocking=False) is not None:
+                pass
+            stamps: list[int] = []
+            start = time.monotonic()
+            stalled = False
+            while time.monotonic() - start < 2.0:
+                if not stalled and time.monotonic() - start > 0.8:
+                    runner.call(time.sleep, 0.2)  # blocks the emulator's loop once
+                    stalled = True
+                msg = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
+                if msg is not None:
+                    stamps.append(msg.time_boot_ms)
+        finally:
+            conn.close()
+    assert len(stamps) > 40
+    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 60, stamps
+    assert emu.stats.thinned_wakeups == 0
 
 
 @pytest.mark.parametrize(("speedup", "warned"), [(10.0, False), (50.0, True)])
