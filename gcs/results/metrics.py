@@ -244,10 +244,13 @@ def _leg_remaining(route: NDArray[np.float64], point: NDArray[np.float64]) -> fl
 
 def vehicle_clock(record: RunRecord, i: int, k: int) -> dict[str, float | None] | None:
     """Vehicle ``i``'s own clock over a live run (None without one): its travel time up to
-    sample ``k`` (None if it never arrived) and how fast it ran against the run's clock.
+    sample ``k`` (None if it never arrived), how fast it ran against the run's clock, and the
+    longest run time its clock stood still (``max_silence_s``: no new position reached the
+    ground station, or the vehicle itself stalled).
 
     Why: a SITL that falls behind real time (a loaded machine) flies in its own, slower time;
-    measured by the ground station's clock its flights look longer than they were."""
+    measured by the ground station's clock its flights look longer than they were. A silence
+    says the law flew that vehicle on an old position for that long."""
     clock = record.extra.get("vehicle_clock_s")
     if clock is None or record.t.size == 0:
         return None
@@ -259,7 +262,11 @@ def vehicle_clock(record: RunRecord, i: int, k: int) -> dict[str, float | None] 
     span = float(record.t[last] - record.t[first])
     rate = float(c[last] - c[first]) / span if span > 0 else None
     travel = float(c[k] - c[first]) if k >= first and np.isfinite(c[k]) else None
-    return {"travel_time_s": travel, "rate": rate}
+    # the run times at which the clock moved on; the widest gap between two is a silence
+    moved = ok[np.flatnonzero(np.diff(c[ok]) > 0) + 1]
+    changes = np.concatenate(([first], moved, [last]))
+    silence = float(np.max(np.diff(record.t[changes]))) if changes.size > 1 else 0.0
+    return {"travel_time_s": travel, "rate": rate, "max_silence_s": silence}
 
 
 def summarize(record: RunRecord) -> dict[str, Any]:

@@ -142,6 +142,19 @@ def test_a_vehicle_clock_slower_than_the_run_gives_travel_times_in_that_clock() 
     rec.extra["vehicle_clock_s"] = clock
     rows = summarize(rec)["vehicles"]
     assert rows[0]["travel_time_s"] == pytest.approx(8.0)  # first sample within 0.5 m of x=8
-    assert rows[0]["vehicle_clock"] == pytest.approx({"travel_time_s": 6.4, "rate": 0.8})
+    assert rows[0]["vehicle_clock"] == pytest.approx(
+        {"travel_time_s": 6.4, "rate": 0.8, "max_silence_s": 1.0}  # samples 1 s apart
+    )
     assert "vehicle_clock" not in rows[1]
     assert "vehicle_clock" not in summarize(record(base_positions()))["vehicles"][0]
+
+
+def test_a_vehicle_whose_clock_stands_still_reports_the_silence() -> None:
+    """The same clock reading at t = 3, 4, 5 and 6, a new one at 7: no new position for 4 s,
+    and the row says so."""
+    rec = record(base_positions())
+    clock = np.full((rec.t.size, 2), np.nan)
+    clock[:, 0] = 100.0 + rec.t
+    clock[4:7, 0] = clock[3, 0]
+    rec.extra["vehicle_clock_s"] = clock
+    assert summarize(rec)["vehicles"][0]["vehicle_clock"]["max_silence_s"] == pytest.approx(4.0)
