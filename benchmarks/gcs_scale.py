@@ -9,7 +9,10 @@ flight phase only:
 - setpoint rate reached per vehicle (Hz; 20 means no tick skipped anybody),
 - p50 / p99 / max tick time (wall ms of work per control tick),
 - late ticks (a tick whose work ran into the next one),
-- GCS CPU % (process time / wall time of this process).
+- GCS CPU % (process time / wall time of this process),
+- recv %: setpoints the emulated autopilots counted as received, of all the GCS wrote (every
+  phase; each `sim-vehicle` prints its count at exit),
+- emu CPU %: the emulator processes' CPU over their whole life (100 = one core).
 
 Target: 200 vehicles at 20 Hz with p99 tick < 25 ms and no late ticks.
 
@@ -20,7 +23,7 @@ the push rate and the wall ms of each push's own work.
 
     python benchmarks/gcs_scale.py                  # N = 10 50 100 200 500
     python benchmarks/gcs_scale.py --sizes 200 --duration 20
-    python benchmarks/gcs_scale.py --sizes 250 --fast-setpoints --coalesce 1400
+    python benchmarks/gcs_scale.py --sizes 250 --pymavlink-setpoints --coalesce 1400
     python benchmarks/gcs_scale.py --sizes 200 --duration 20 --web
 """
 
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import socket
 import subprocess
 import sys
@@ -106,12 +110,29 @@ def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
     raise RuntimeError(f"sim-vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
 
 
+def stop_emulators(procs: list[subprocess.Popen[str]]) -> list[dict]:
+    """SIGTERM each emulator and read its exit ``stats`` line (setpoints received, CPU)."""
+    for p in procs:
+        p.terminate()
+    stats = []
+    for p in procs:
+        try:
+            out, _ = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            continue
+        lines = [ln for ln in out.splitlines() if ln.startswith("stats ")]
+        if lines:
+            stats.append(json.loads(lines[-1].removeprefix("stats ")))
+    return stats
+
+
 async def fly_gcs(
     scenario: Scenario,
     ports: list[int],
     duration_s: float,
     web: bool = False,
-    fast: bool = False,
+    fast: bool = True,
     coalesce: int = 0,
 ) -> dict:
     options = FlightOptions(
@@ -176,7 +197,7 @@ async def fly_gcs(
 
 
 def run_size(
-    n: int, duration_s: float, seed: int, web: bool = False, fast: bool = False, coalesce: int = 0
+    n: int, duration_s: float, seed: int, web: bool = False, fast: bool = True, coalesce: int = 0
 ) -> dict:
     gcs_scenario, per_link = split_links(random_crossing(n, seed=seed))
     procs: list[subprocess.Popen[str]] = []
@@ -192,23 +213,23 @@ def run_size(
             figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s, web, fast, coalesce))
             figures["total_wall_s"] = time.monotonic() - t0
         finally:
-            for p in procs:
-                p.terminate()
-            for p in procs:
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            emulated = stop_emulators(procs)
     figures["n"] = n
+    figures["emulators"] = emulated
     figures["links"] = len(per_link)
     return figures
 
 
 def _row(f: dict, label: str) -> str:
+    emulated = f["emulators"]
+    received = sum(e["setpoints_received"] for e in emulated)
+    sent = f.get("setpoints_sent_total") or 0
+    got = f"{100.0 * received / sent:>7.2f}" if sent and len(emulated) == f["links"] else "    n/a"
+    emu_cpu = sum(e["cpu_pct"] for e in emulated)
     return (
         f"{f['n']:>5} {label:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
         f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
-        f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f}"
+        f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f} {got} {emu_cpu:>9.1f}"
     )
 
 
@@ -218,7 +239,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
-        "--fast-setpoints", action="store_true", help="encode setpoints with gcs.link.fastcodec"
+        "--pymavlink-setpoints",
+        action="store_true",
+        help="encode setpoints one pymavlink message at a time (default: gcs.link.fastcodec)",
     )
     parser.add_argument(
         "--coalesce",
@@ -233,13 +256,14 @@ def main() -> None:
     args = parser.parse_args()
     header = (
         f"{'N':>5} {'web':>5} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
-        f"{'max ms':>7} {'late/ticks':>11} {'GCS CPU %':>9}"
+        f"{'max ms':>7} {'late/ticks':>11} {'GCS CPU %':>9} {'recv %':>7} {'emu CPU %':>9}"
     )
     print(header)
     for n in args.sizes:
         for web in (False, True) if args.web else (False,):
             try:
-                f = run_size(n, args.duration, args.seed, web, args.fast_setpoints, args.coalesce)
+                fast = not args.pymavlink_setpoints
+                f = run_size(n, args.duration, args.seed, web, fast, args.coalesce)
             except FlightError as exc:  # a size this machine cannot bring up is a figure too
                 print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
                 continue

@@ -1,14 +1,17 @@
 """`sim-vehicle`: run N emulated PX4 or ArduPilot vehicles on loopback.
 
 Prints one line per vehicle (sysid and where it talks) and then ``ready`` on stdout, so a
-parent process can wait for it. Bad options give a one-line error on stderr and exit code 2
-before any socket is opened.
+parent process can wait for it; at the end (``--duration``, SIGTERM or SIGINT) one line
+``stats {json}`` says what the vehicles received (setpoints) and what hosting them cost. Bad
+options give a one-line error on stderr and exit code 2 before any socket is opened.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import math
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -236,6 +239,10 @@ def build_emulator(
 
 async def _serve(emu: Emulator, duration: float | None) -> None:
     await emu.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
     try:
         for sysid, (h, port) in emu.addresses().items():
             i = emu.by_sysid[sysid].index
@@ -247,11 +254,33 @@ async def _serve(emu: Emulator, duration: float | None) -> None:
             print(f"sysid {sysid} {emu.flavor}: {where}", flush=True)
         print("ready", flush=True)
         if duration is None:
-            await asyncio.Event().wait()
+            await stop.wait()
         else:
-            await emu.clock.sleep(duration)
+            waits = [
+                asyncio.ensure_future(stop.wait()),
+                asyncio.ensure_future(emu.clock.sleep(duration)),
+            ]
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            for w in waits:
+                w.cancel()
     finally:
         await emu.stop()
+    print("stats " + json.dumps(_exit_stats(emu)), flush=True)
+
+
+def _exit_stats(emu: Emulator) -> dict[str, float | int]:
+    """What the vehicles received and what hosting them cost, printed at exit (one line) so a
+    benchmark or a test can set it against what its ground station sent."""
+    rates = emu.measured_rates()
+    return {
+        "vehicles": len(emu.setups),
+        "setpoints_received": emu.stats.setpoints_received,
+        "telemetry_messages": emu.stats.telemetry_messages,
+        "thinned_wakeups": emu.stats.thinned_wakeups,
+        "skipped_sim_s": round(emu.stats.skipped_sim_s, 3),
+        "sim_elapsed_s": round(rates["sim_elapsed_s"], 3),
+        "cpu_pct": round(rates["cpu_pct"], 1),
+    }
 
 
 @app.command()

@@ -75,6 +75,9 @@ class EmulatorStats:
     loop_iterations: int = 0
     skipped_sim_s: float = 0.0
     thinned_wakeups: int = 0  # overloaded wake-ups that built telemetry once, not every step
+    #: SET_POSITION_TARGET_LOCAL_NED that reached a vehicle (after the sysid/compid checks):
+    #: what a ground station's setpoint stream delivered, to set against what it sent
+    setpoints_received: int = 0
     started_sim_s: float = 0.0
     started_wall_s: float = 0.0
     started_cpu_s: float = 0.0
@@ -328,6 +331,8 @@ class Emulator:
             if sysid in self.faults.silent_sysids:
                 continue
             ap = self.by_sysid[sysid]
+            if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+                self.stats.setpoints_received += 1
             if (
                 msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
                 and self.flavor == "ardupilot"

@@ -228,6 +228,8 @@ def flight_facts(result: FlightResult, tlog: Path) -> dict[str, Any]:
         "error": result.error,
         "end_states": result.end_states,
         "events": result.messages,
+        # the control loop in the flight phase: tick times, CPU, setpoint rate and count
+        "flight_phase": ex.get("flight_phase"),
     }
 
 

@@ -179,6 +179,9 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flight_ticks = 0
         self._flight_late = 0
         self.setpoints_sent = 0
+        #: every velocity setpoint written to a link, all phases (to set against what the
+        #: vehicles counted as received)
+        self.setpoints_sent_total = 0
         self._active_vehicle_s = 0.0
         self._last_send_t: float | None = None
         self._stopping: list[int] = []  # vehicles being told to hold/land at a stop

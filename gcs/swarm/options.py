@@ -82,8 +82,9 @@ class FlightOptions:
     on_bringup_failure: str = "fly-others"
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
     #: encode each tick's setpoints for a whole link at once (gcs.link.fastcodec), not with
-    #: one pymavlink message per vehicle; the bytes on the wire are the same
-    fast_setpoints: bool = False
+    #: one pymavlink message per vehicle; the bytes on the wire are the same (False: pymavlink,
+    #: kept to measure against)
+    fast_setpoints: bool = True
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:

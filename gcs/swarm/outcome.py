@@ -52,6 +52,7 @@ class Outcome:
             "setpoint_hz_per_vehicle": (
                 self.setpoints_sent / self._active_vehicle_s if self._active_vehicle_s else None
             ),
+            "setpoints_sent_total": self.setpoints_sent_total,
         }
         link_stats = {str(ln.endpoint): ln.stats.as_dict() for ln in self.links}
         record = self._rec.record(

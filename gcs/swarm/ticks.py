@@ -217,6 +217,7 @@ class Ticks:
                 continue
             msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
             per_link.setdefault(key[0], []).append((msg, key[1]))
+            self.setpoints_sent_total += 1
         for link_id, items in per_link.items():
             self.links[link_id].send_many(items)
 
@@ -231,6 +232,7 @@ class Ticks:
         _, link_of, sysid_of = cached
         known = link_of[idx] >= 0
         rows = idx[known]
+        self.setpoints_sent_total += int(rows.size)
         send_velocity_setpoints(self.links, link_of[rows], sysid_of[rows], ned[known], boot_ms)
 
     def _clamp_to_fence(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -54,6 +55,36 @@ def test_cli_px4_vehicles_in_another_process() -> None:
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+@pytest.mark.timeout(60)
+def test_cli_counts_the_setpoints_its_vehicles_received_and_says_so_at_sigterm() -> None:
+    """Setpoints to vehicles 1 and 2 of a shared link are counted; one to a sysid the link
+    does not carry is not. SIGTERM ends the process cleanly (exit 0) with a ``stats`` line."""
+    port = free_port_block(1, "udp")
+    proc = _start("--count", "2", "--transport", "shared-udp", "--base-port", str(port),
+                  "--boot-time", "0")  # fmt: skip
+    try:
+        conn = connect(f"udpin:127.0.0.1:{port}")
+        assert wait_peer(conn)
+        mask = 0b0000_1111_1100_0111  # velocity only
+        for target, n in ((1, 7), (2, 5), (9, 4)):
+            for _ in range(n):
+                conn.mav.set_position_target_local_ned_send(
+                    0, target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 0.5, 0, 0,
+                    0, 0, 0, 0, 0,
+                )  # fmt: skip
+        # a command round trip after the setpoints: they have all been read by then
+        assert command(conn, 2, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        conn.close()
+    finally:
+        proc.terminate()
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    stats = [ln for ln in out.splitlines() if ln.startswith("stats ")]
+    assert len(stats) == 1, out
+    figures = json.loads(stats[0].removeprefix("stats "))
+    assert figures["vehicles"] == 2 and figures["setpoints_received"] == 12, figures
 
 
 @pytest.mark.timeout(60)

@@ -112,8 +112,9 @@ def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
 
     The timing part alone gets a second flight: in each of 12 flights on a development
     machine (some with two CPU hogs beside them) every drone was within 7 %, but one CI flight
-    had drone 2 at +28 % (the four-way crossing it yields in, resolved another way). The first flight's report is kept as a warning, so a
-    repeat shows in CI's output; two misses in a row fail."""
+    had drone 2 at +28 % (the four-way crossing it yields in, resolved another way). The
+    first flight's report is kept as a warning, so a repeat shows in CI's output; two misses
+    in a row fail."""
     require_ardupilot()
     x10 = battery_blind(X10, tmp_path)  # the priority order as offline (see battery_blind)
     scenario = load_scenario(x10)
