@@ -11,6 +11,8 @@ timestamp for what it sends. Malformed input is counted and skipped, never fatal
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +28,9 @@ SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
 UNSIGNED_ALLOWED = frozenset(
     {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
 )
+#: Receive buffer of each vehicle socket, as the ground station's (the kernel default, 208 kB,
+#: dropped loopback setpoints on a shared 100-vehicle link whenever the process stalled).
+UDP_RCVBUF_BYTES = 4 * 1024 * 1024
 MAX_DATAGRAM = 1400  # keep batched telemetry datagrams under a typical MTU
 
 Message = Any
@@ -289,6 +294,10 @@ class UdpLink(Link):
         self.transport, _ = await self.loop.create_datagram_endpoint(
             lambda: _UdpProtocol(self), local_addr=self.bind
         )
+        sock = self.transport.get_extra_info("socket")
+        if sock is not None:  # a shared link takes a tick's setpoints for 100 vehicles at once
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
 
     def _note_source(self, msg: Message, addr: Address) -> None:
         if addr == self.remote:
