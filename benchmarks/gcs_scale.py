@@ -9,10 +9,16 @@ flight phase only:
 - setpoint rate reached per vehicle (Hz; 20 means no tick skipped anybody),
 - p50 / p99 / max tick time (wall ms of work per control tick),
 - late ticks (a tick whose work ran into the next one),
-- GCS CPU % (process time / wall time of this process),
+- CPU % (process time / wall time of the controller's process; 100 = one core),
 - recv %: setpoints the emulated autopilots counted as received, of all the GCS wrote (every
   phase; each `sim-vehicle` prints its count at exit),
-- emu CPU %: the emulator processes' CPU over their whole life (100 = one core).
+- emu CPU %: the emulator processes' CPU over their whole life (100 = one core),
+- up s: bring-up wall time (discovery, streams, arm, climb; MAVSDK: discovery only).
+
+``--peer mavsdk``: at each N, the MAVSDK controller of ``benchmarks/mavsdk_peer.py`` (constant
+velocity setpoints at 20 Hz and a position subscription per vehicle, nothing else) runs on
+fresh emulators of the same N, and a cost-growth table follows: CPU % per vehicle of both, their
+ratio, the GCS's tick p50/p99, setpoints received per second per vehicle, and the law step.
 
 Target: 200 vehicles at 20 Hz with p99 tick < 25 ms and no late ticks.
 
@@ -25,6 +31,7 @@ the push rate and the wall ms of each push's own work.
     python benchmarks/gcs_scale.py --sizes 200 --duration 20
     python benchmarks/gcs_scale.py --sizes 250 --pymavlink-setpoints --coalesce 1400
     python benchmarks/gcs_scale.py --sizes 200 --duration 20 --web
+    python benchmarks/gcs_scale.py --sizes 10 100 250 500 1000 --peer mavsdk
 """
 
 from __future__ import annotations
@@ -202,13 +209,8 @@ def run_size(
     gcs_scenario, per_link = split_links(random_crossing(n, seed=seed))
     procs: list[subprocess.Popen[str]] = []
     with tempfile.TemporaryDirectory(prefix="gcs-scale-") as tmp:
-        ports = []
         try:
-            for k, sc in enumerate(per_link):
-                d = save_scenario(sc, Path(tmp) / f"link{k}").parent
-                port = _free_udp_port()
-                ports.append(port)
-                procs.append(start_emulator(d, port))
+            ports = _start_emulators(per_link, Path(tmp), procs)
             t0 = time.monotonic()
             figures = asyncio.run(fly_gcs(gcs_scenario, ports, duration_s, web, fast, coalesce))
             figures["total_wall_s"] = time.monotonic() - t0
@@ -220,17 +222,98 @@ def run_size(
     return figures
 
 
-def _row(f: dict, label: str) -> str:
+def run_mavsdk(n: int, duration_s: float, seed: int, api: str = "asyncio") -> dict:
+    """The MAVSDK controller (benchmarks/mavsdk_peer.py) on fresh emulators of the same N."""
+    _, per_link = split_links(random_crossing(n, seed=seed))
+    procs: list[subprocess.Popen[str]] = []
+    with tempfile.TemporaryDirectory(prefix="gcs-scale-mavsdk-") as tmp:
+        try:
+            ports = _start_emulators(per_link, Path(tmp), procs)
+            peer = subprocess.run(
+                [sys.executable, str(Path(__file__).with_name("mavsdk_peer.py")), "--n", str(n),
+                 "--duration", str(duration_s), "--api", api, "--ports", *map(str, ports)],
+                capture_output=True, text=True, timeout=duration_s + 300,
+            )  # fmt: skip
+        finally:
+            emulated = stop_emulators(procs)
+    lines = peer.stdout.strip().splitlines()
+    figures = json.loads(lines[-1]) if lines else {"error": peer.stderr[-500:]}
+    figures.update(n=n, links=len(per_link), emulators=emulated)
+    return figures
+
+
+def _start_emulators(
+    per_link: list[Scenario], tmp: Path, procs: list[subprocess.Popen[str]]
+) -> list[int]:
+    ports = []
+    for k, sc in enumerate(per_link):
+        d = save_scenario(sc, tmp / f"link{k}").parent
+        port = _free_udp_port()
+        ports.append(port)
+        procs.append(start_emulator(d, port))
+    return ports
+
+
+def _received(f: dict) -> float | None:
+    """Share of the setpoints written that the emulated autopilots counted (None: unknown)."""
     emulated = f["emulators"]
-    received = sum(e["setpoints_received"] for e in emulated)
     sent = f.get("setpoints_sent_total") or 0
-    got = f"{100.0 * received / sent:>7.2f}" if sent and len(emulated) == f["links"] else "    n/a"
-    emu_cpu = sum(e["cpu_pct"] for e in emulated)
+    if not sent or len(emulated) != f["links"]:
+        return None
+    return sum(e["setpoints_received"] for e in emulated) / sent
+
+
+def _row(f: dict, label: str) -> str:
+    got = _received(f)
+    emu_cpu = sum(e["cpu_pct"] for e in f["emulators"])
+    up = f.get("bringup_wall_s", f.get("discovery_s"))
     return (
-        f"{f['n']:>5} {label:>5} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
+        f"{f['n']:>5} {label:>11} {f['links']:>5} {f['setpoint_hz_per_vehicle']:>12.2f} "
         f"{f['tick_ms_p50']:>7.2f} {f['tick_ms_p99']:>7.2f} {f['tick_ms_max']:>7.2f} "
-        f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f} {got} {emu_cpu:>9.1f}"
+        f"{f['late_ticks']:>5}/{f['ticks']:<5} {f['cpu_pct']:>9.1f} "
+        + (f"{100.0 * got:>7.2f}" if got is not None else f"{'n/a':>7}")
+        + f" {emu_cpu:>9.1f} "
+        + (f"{up:>8.1f}" if up is not None else f"{'n/a':>8}")
     )
+
+
+def _growth_table(rows: dict[int, dict[str, dict]], peers: list[str]) -> None:
+    """Cost per vehicle against N, ground station beside MAVSDK, and the law step alone."""
+    from law_step import time_steps  # benchmarks/law_step.py, beside this script
+
+    from gcs.control.config import LawConfig
+
+    print()
+    print("cost growth (flight phase; CPU % of one core per vehicle; setpoints received/s per")
+    print("vehicle, counted by the emulators; MAVSDK's offboard plugin adds its own re-sends)")
+    head = f"{'N':>5} {'GCS %/veh':>10}"
+    for peer in peers:
+        head += f" {peer + ' %/veh':>17} {'ratio':>6}"
+    head += f" {'GCS p50':>8} {'GCS p99':>8} {'GCS recv/s':>11}"
+    for peer in peers:
+        head += f" {peer + ' recv/s':>18}"
+    print(head + f" {'law ms':>7}")
+
+    def recv_rate(f: dict | None) -> str:
+        got = _received(f) if f and "setpoint_hz_per_vehicle" in f else None
+        return f"{f['setpoint_hz_per_vehicle'] * got:.2f}" if f and got is not None else "n/a"
+
+    for n, by in rows.items():
+        g = by.get("gcs")
+        g_pv = g["cpu_pct"] / n if g else None
+        line = f"{n:>5} " + (f"{g_pv:>10.3f}" if g_pv is not None else f"{'n/a':>10}")
+        for peer in peers:
+            m = by.get(peer)
+            m_pv = m["cpu_pct"] / n if m else None
+            line += f" {m_pv:>17.3f}" if m_pv is not None else f" {'n/a':>17}"
+            line += f" {m_pv / g_pv:>6.2f}" if g_pv and m_pv else f" {'n/a':>6}"
+        line += f" {g['tick_ms_p50']:>8.2f} {g['tick_ms_p99']:>8.2f}" if g else f" {'':>17}"
+        line += f" {recv_rate(g):>11}"
+        for peer in peers:
+            line += f" {recv_rate(by.get(peer)):>18}"
+        law_ms = 1e3 * time_steps(n, "kdtree", 20, LawConfig())[0]
+        print(line + f" {law_ms:>7.2f}")
+    print("ratio: the peer's CPU per vehicle over the ground station's (the goal is >= 5)")
 
 
 def main() -> None:
@@ -253,30 +336,43 @@ def main() -> None:
     parser.add_argument(
         "--web", action="store_true", help="fly each N again with the web map and one client"
     )
+    parser.add_argument(
+        "--peer",
+        action="append",
+        choices=["mavsdk", "mavsdk-sync"],
+        help="also run the MAVSDK controller (benchmarks/mavsdk_peer.py; mavsdk: its asyncio"
+        " API, mavsdk-sync: the native calls) at each N, then print the cost-growth table;"
+        " may be given twice",
+    )
     args = parser.parse_args()
     header = (
-        f"{'N':>5} {'web':>5} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
-        f"{'max ms':>7} {'late/ticks':>11} {'GCS CPU %':>9} {'recv %':>7} {'emu CPU %':>9}"
+        f"{'N':>5} {'who':>11} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
+        f"{'max ms':>7} {'late/ticks':>11} {'CPU %':>9} {'recv %':>7} {'emu CPU %':>9}"
+        f" {'up s':>8}"
     )
     print(header)
+    rows: dict[int, dict[str, dict]] = {}
     for n in args.sizes:
+        rows[n] = {}
         for web in (False, True) if args.web else (False,):
+            label = "gcs+web" if web else "gcs"
             try:
                 fast = not args.pymavlink_setpoints
                 f = run_size(n, args.duration, args.seed, web, fast, args.coalesce)
             except FlightError as exc:  # a size this machine cannot bring up is a figure too
-                print(f"{n:>5} not measured: bring-up failed: {exc}", flush=True)
+                print(f"{n:>5} {label:>11} not measured: bring-up failed: {exc}", flush=True)
                 continue
             missing = [
                 k for k in ("setpoint_hz_per_vehicle", "tick_ms_p50", "cpu_pct") if f[k] is None
             ]
             if missing:
                 print(
-                    f"{n:>5} not measured: no flight-phase ticks ({', '.join(missing)}): "
-                    f"{f['error']}"
+                    f"{n:>5} {label:>11} not measured: no flight-phase ticks"
+                    f" ({', '.join(missing)}): {f['error']}"
                 )
                 continue
-            print(_row(f, "on" if web else "off"), flush=True)
+            rows[n][label] = f
+            print(_row(f, label), flush=True)
             if web:
                 w = f["web"]
                 print(
@@ -286,6 +382,16 @@ def main() -> None:
                     f"{w['push_share_pct']:.2f} % of the loop's wall time",
                     flush=True,
                 )
+        for peer in args.peer or []:
+            api = "sync" if peer == "mavsdk-sync" else "asyncio"
+            m = run_mavsdk(n, args.duration, args.seed, api)
+            if "error" in m:
+                print(f"{n:>5} {peer:>11} not measured: {m['error']}", flush=True)
+            else:
+                rows[n][peer] = m
+                print(_row(m, peer), flush=True)
+    if args.peer:
+        _growth_table(rows, args.peer)
 
 
 if __name__ == "__main__":

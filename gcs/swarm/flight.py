@@ -173,6 +173,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flight_tick0 = 0
         self._flight_late0 = 0
         self._flight_wall0 = 0.0
+        self._run_wall0 = 0.0
         self._flight_cpu0 = 0.0
         self._flight_wall_s = 0.0
         self._flight_cpu_s = 0.0
@@ -252,6 +253,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         result's ``error``."""
         installed = self._install_signals()
         ticker: asyncio.Task[None] | None = None
+        self._run_wall0 = time.monotonic()
         try:
             await self._discover()
             ticker = asyncio.create_task(self._tick_loop(), name="swarm-ticks")
