@@ -8,6 +8,7 @@ distance budget; a vehicle that runs away is held and the flight refused."""
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -41,6 +42,8 @@ from gcs.swarm.options import (
     FlightError,
 )
 from gcs.swarm.states import Event, Phase
+
+log = logging.getLogger("gcs.bringup")
 
 
 class BringUp:
@@ -188,7 +191,11 @@ class BringUp:
         link, key = self._link_of(i)
         for req in interval_requests(key[1], 0, self.options.rate_hz, FLIGHT_TELEMETRY):
             out = await self._send_command(key, req)
-            if not out.ok:
+            if not out.ok and req.params[1] < 0:
+                # a stream we never read kept on: costs bandwidth only (PX4 refuses some)
+                log.debug("vehicle %d kept message %d on: %s", key[1], int(req.params[0]),
+                          out.describe())  # fmt: skip
+            elif not out.ok:
                 why = "".join(f"; {w}" for w in link.signing_trouble([key[1]]))
                 self._note(f"telemetry interval refused: {out.describe()}{why}")
 

@@ -11,12 +11,16 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.protocol.intervals import TELEMETRY_MESSAGES
+from gcs.link.protocol.intervals import TELEMETRY_MESSAGES, UNUSED_MESSAGES
 from gcs.results.metrics import RunRecord
 
 #: Telemetry asked of every vehicle: the link layer's set plus LOCAL_POSITION_NED at the control
 #: rate (float metres, see ``_precise_state``).
-FLIGHT_TELEMETRY = (*TELEMETRY_MESSAGES, (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0))
+FLIGHT_TELEMETRY = (
+    *TELEMETRY_MESSAGES,
+    (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0),
+    *UNUSED_MESSAGES,
+)
 
 
 LOCAL_FRESH_S = 0.5  # LOCAL_POSITION_NED older than this (sim s) is not used

@@ -192,6 +192,33 @@ def test_sigint_mid_flight_leaves_every_vehicle_holding_or_landed(
 
 
 @pytest.mark.timeout(120)
+def test_a_flight_asks_position_at_the_control_rate_and_stops_what_it_never_reads(
+    emulator: tuple[Emulator, list[str]], scenario_dir: Path, tmp_path: Path
+) -> None:
+    """Once flying, every vehicle (the emulated PX4 itself) streams GLOBAL_POSITION_INT and
+    LOCAL_POSITION_NED at 20 Hz and no longer sends the ATTITUDE, VFR_HUD, GPS_RAW_INT and
+    SYSTEM_TIME PX4 streams by default (nobody here reads them)."""
+    emu, urls = emulator
+    gcs = GcsProcess(
+        [str(scenario_dir), *_connect_args(urls), "--speedup", str(SPEEDUP),
+         "--out", str(tmp_path / "run")]
+    )  # fmt: skip
+    try:
+        gcs.wait_for("flying priority")
+        m = mavutil.mavlink
+        assert emu.telemetry is not None
+        for i in range(len(emu.autopilots)):
+            rate = lambda msg_id, i=i: emu.telemetry.rate_hz(i, msg_id)  # noqa: E731
+            assert rate(m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == pytest.approx(20.0)
+            assert rate(m.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(20.0)
+            for unused in ("ATTITUDE", "VFR_HUD", "GPS_RAW_INT", "SYSTEM_TIME"):
+                assert rate(getattr(m, f"MAVLINK_MSG_ID_{unused}")) == 0.0, (i, unused)
+    finally:
+        gcs.proc.send_signal(signal.SIGINT)
+        gcs.finish()
+
+
+@pytest.mark.timeout(120)
 def test_sigkill_mid_flight_leaves_a_readable_tlog(
     emulator: tuple[Emulator, list[str]], scenario_dir: Path, tmp_path: Path
 ) -> None:
