@@ -91,6 +91,10 @@ def split_links(scenario: Scenario) -> tuple[Scenario, list[Scenario]]:
     return replace(scenario, vehicles=gcs_vehicles), per_link
 
 
+#: pass --coalesce to the emulators (set by --emulator-coalesce)
+EMULATOR_EXTRA: list[str] = []
+
+
 def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
     proc = subprocess.Popen(
         [
@@ -105,6 +109,7 @@ def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
             str(port),
             "--boot-time",
             "1",
+            *EMULATOR_EXTRA,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -344,7 +349,15 @@ def main() -> None:
         " API, mavsdk-sync: the native calls) at each N, then print the cost-growth table;"
         " may be given twice",
     )
+    parser.add_argument(
+        "--emulator-coalesce",
+        action="store_true",
+        help="the emulators batch each wake-up's telemetry of all their vehicles into shared"
+        " datagrams (sim-vehicle --coalesce: a router or mesh radio that batches)",
+    )
     args = parser.parse_args()
+    if args.emulator_coalesce:
+        EMULATOR_EXTRA.append("--coalesce")
     header = (
         f"{'N':>5} {'who':>11} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
         f"{'max ms':>7} {'late/ticks':>11} {'CPU %':>9} {'recv %':>7} {'emu CPU %':>9}"

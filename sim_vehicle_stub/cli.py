@@ -187,6 +187,7 @@ def build_emulator(
     local_base_port: int | None = None,
     noise: bool = True,
     seed: int = 0,
+    coalesce: bool = False,
 ) -> Emulator:
     """Validate the options and build the emulator (nothing is bound yet)."""
     if flavor not in FLAVORS:
@@ -196,6 +197,8 @@ def build_emulator(
             f"--transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}"
         )
     _finite("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
+    if coalesce and transport != "shared-udp":
+        raise BadOptionError("--coalesce needs --transport shared-udp (one socket for all)")
     if boot_time is not None:
         _finite("--boot-time", boot_time, low=0.0)
     _finite("--latency-ms", latency_ms, low=0.0)
@@ -232,6 +235,7 @@ def build_emulator(
             ref=ref,
             estimate_noise=noise,
             seed=seed,
+            coalesce=coalesce,
         )
     except ValueError as exc:
         raise BadOptionError(str(exc)) from None
@@ -341,6 +345,14 @@ def run(
         ),
     ] = True,
     seed: Annotated[int, typer.Option(help="Seed of the estimate noise.")] = 0,
+    coalesce: Annotated[
+        bool,
+        typer.Option(
+            "--coalesce",
+            help="shared-udp: each wake-up's telemetry of all vehicles shares datagrams of up"
+            " to 1400 bytes (a router or mesh radio that batches).",
+        ),
+    ] = False,
 ) -> None:
     """Run emulated vehicles until interrupted (or for --duration)."""
     try:
@@ -370,6 +382,7 @@ def run(
             local_base_port,
             noise,
             seed,
+            coalesce,
         )
         if duration is not None:
             _finite("--duration", duration, above=0.0)

@@ -135,6 +135,7 @@ class Emulator:
         min_loop_wall_s: float = MIN_LOOP_WALL_PERIOD_S,
         estimate_noise: bool = True,
         seed: int = 0,
+        coalesce: bool = False,
     ) -> None:
         """Build (not start) the emulator.
 
@@ -149,6 +150,8 @@ class Emulator:
         estimate_noise: report the state as a real EKF does (ArduPilot: velocity noise of
         ~2.4 cm/s, a few cm of position wander, AMSL altitude +0.1 m; PX4: exact either way);
         False gives exact telemetry for tests that need it. seed: makes that noise repeatable.
+        coalesce: "shared-udp" only: each wake-up's telemetry of all vehicles shares datagrams
+        of up to 1400 bytes, as a router or mesh radio that batches would deliver it.
         """
         transport = _checked_transport(
             vehicles, flavor, transport, signing_key, physics_hz, min_loop_wall_s
@@ -174,6 +177,9 @@ class Emulator:
         self.ref = ref
         self.estimate_model = ESTIMATE_MODELS[flavor] if estimate_noise else EXACT_ESTIMATE
         self.seed = seed
+        if coalesce and transport != "shared-udp":
+            raise ValueError("coalesce needs the shared-udp transport (one socket for all)")
+        self.coalesce = coalesce
         self.world: World | None = None
         self.autopilots: list[Autopilot] = []
         self.by_sysid: dict[int, Autopilot] = {}
@@ -414,8 +420,14 @@ class Emulator:
                     self._tick_autopilots(world.time_s, outbox)
                 if not thin or k == steps - 1:
                     self._collect_telemetry(world.time_s, outbox)
+            if self.coalesce:
+                for link in self.links:
+                    link.begin_batch()
             for i, msgs in outbox.items():
                 self._send(self.autopilots[i], msgs)
+            if self.coalesce:
+                for link in self.links:
+                    link.flush_batch()
             self.stats.physics_steps = steps_done
             self.stats.loop_iterations += 1
             # wake when the next physics step is due, but not sooner than the wall floor

@@ -137,6 +137,9 @@ class Link:
         self.counters = LinkCounters()
         self.loop: asyncio.AbstractEventLoop | None = None
         self.datagram_framing = False  # True: each on_bytes() call is one whole datagram
+        #: while not None, what is sent is held here and written by ``flush_batch`` in shared
+        #: datagrams (a router or mesh radio that batches the packets of many vehicles)
+        self._batch: list[bytes] | None = None
 
     def set_signing_key(self, key: bytes | None) -> None:
         """Check incoming signatures with ``key`` from now on (None: accept anything), as a
@@ -238,8 +241,27 @@ class Link:
         for _ in range(copies):
             if delay > 0 and self.loop is not None:
                 self.loop.call_later(self.clock.wall_of(delay), self._write, data)
+            elif self._batch is not None:
+                self._batch.append(data)
             else:
                 self._write(data)
+
+    def begin_batch(self) -> None:
+        """Hold what is sent until ``flush_batch`` (faults still apply per send)."""
+        self._batch = []
+
+    def flush_batch(self) -> None:
+        """Write what was held, joined into datagrams of at most ``MAX_DATAGRAM`` bytes (each
+        vehicle's part stays whole: both autopilots read a datagram as a byte stream)."""
+        held, self._batch = self._batch or [], None
+        chunk = bytearray()
+        for data in held:
+            if chunk and len(chunk) + len(data) > MAX_DATAGRAM:
+                self._write(bytes(chunk))
+                chunk = bytearray()
+            chunk += data
+        if chunk:
+            self._write(bytes(chunk))
 
     def _write(self, data: bytes) -> None:
         raise NotImplementedError

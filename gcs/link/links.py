@@ -29,6 +29,10 @@ def coalesce(packets: list[tuple[bytes, Address]], limit: int) -> list[tuple[byt
     return [(b"".join(g), addr) for addr, groups in per_addr.items() for g in groups]
 
 
+#: Datagrams read per readiness event at most, so one flooded link cannot starve the loop.
+READ_BATCH = 256
+
+
 class _DatagramProtocol(asyncio.DatagramProtocol):
     def __init__(self, link: UdpLink) -> None:
         self.link = link
@@ -76,6 +80,32 @@ class UdpLink(Link):
         self._transport, _ = await loop.create_datagram_endpoint(
             lambda: _DatagramProtocol(self), sock=sock
         )
+        await asyncio.sleep(0)  # the transport registers its reader on the next iteration
+        self._read_in_batches(loop, sock)
+
+    def _read_in_batches(self, loop: asyncio.AbstractEventLoop, sock: socket.socket) -> None:
+        """Read every datagram waiting (up to ``READ_BATCH``) each time the socket is ready,
+        instead of asyncio's one per loop iteration: at hundreds of vehicles a datagram's
+        trip through the event loop cost more than decoding it. The transport still sends.
+        Loops without ``add_reader`` (Windows' proactor) keep the transport's reader."""
+        fd = sock.fileno()
+
+        def drain() -> None:
+            for _ in range(READ_BATCH):
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:  # e.g. ICMP port unreachable for an earlier send
+                    self.stats.tx_errors += 1
+                    continue
+                self.feed(data, addr)
+
+        try:
+            loop.remove_reader(fd)
+            loop.add_reader(fd, drain)
+        except (NotImplementedError, RuntimeError):
+            return
 
     @property
     def local_address(self) -> Address:

@@ -118,6 +118,7 @@ def test_cli_ardupilot_scenario_over_tcp() -> None:
         (["--loss", "120"], "0..100"),
         (["--cut", "5"], "--cut"),
         (["--transport", "serial"], "--transport"),
+        (["--coalesce"], "--coalesce"),
         (["--scenario", "/nonexistent/dir"], "/nonexistent/dir"),
         (["--no-such-option"], "no-such-option"),
     ],

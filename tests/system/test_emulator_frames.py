@@ -98,3 +98,33 @@ def test_projection_round_trip_and_agrees_with_gcs_frames() -> None:
     # 1 km north is 1 km along the sphere's meridian
     lat1, _, _ = enu_to_geodetic(*ref, np.array([0.0, 1000.0, 0.0]))
     assert float(lat1) - ref[0] == pytest.approx(math.degrees(1000.0 / 6_371_000.0), rel=1e-9)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("coalesce", [False, True])
+def test_a_coalescing_shared_link_puts_several_vehicles_in_one_datagram(coalesce: bool) -> None:
+    """With ``coalesce`` the vehicles of a shared link share datagrams (a batching router);
+    without it, each datagram carries one vehicle's packets. Every packet stays whole."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from tests.netutil import udp_socket_on_loopback
+
+    sock = udp_socket_on_loopback(0.2)  # the ground station's end of the link
+    port = sock.getsockname()[1]
+    emu = Emulator(grid_setups(6, sysid_base=1), transport="shared-udp", base_port=port,
+                   boot_time_s=0.0, coalesce=coalesce)  # fmt: skip
+    senders_per_datagram = []
+    with emu.run_in_thread():
+        for _ in range(200):
+            try:
+                data, _ = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            parser = mavlink.MAVLink(None)
+            msgs = parser.parse_buffer(data) or []
+            assert msgs and parser.buf_len() == 0  # whole packets only
+            assert all(m.get_type() != "BAD_DATA" for m in msgs)
+            senders_per_datagram.append(len({m.get_srcSystem() for m in msgs}))
+    sock.close()
+    assert len(senders_per_datagram) > 20
+    assert (max(senders_per_datagram) > 1) is coalesce, senders_per_datagram

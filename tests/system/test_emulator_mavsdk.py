@@ -114,10 +114,10 @@ def test_mavsdk_connects_to_three_px4_and_flies_offboard_north() -> None:
     asyncio.run(_scenario())
 
 
-async def _shared_link_scenario() -> None:
+async def _shared_link_scenario(coalesce: bool) -> None:
     port = free_port_block(1, "udp")
     emu = Emulator(grid_setups(3, sysid_base=21), transport="shared-udp", base_port=port,
-                   boot_time_s=0.0)  # fmt: skip
+                   boot_time_s=0.0, coalesce=coalesce)  # fmt: skip
     async with emu:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mavsdk:
@@ -136,8 +136,10 @@ async def _shared_link_scenario() -> None:
 
 
 @pytest.mark.timeout(60)
-def test_mavsdk_one_connection_sees_every_vehicle_of_a_shared_link() -> None:
-    asyncio.run(_shared_link_scenario())
+@pytest.mark.parametrize("coalesce", [False, True])
+def test_mavsdk_one_connection_sees_every_vehicle_of_a_shared_link(coalesce: bool) -> None:
+    """Also when the link batches the three vehicles' packets into shared datagrams."""
+    asyncio.run(_shared_link_scenario(coalesce))
 
 
 async def _armable_scenario() -> None:

@@ -1,7 +1,8 @@
 """`gcs fly` of 200 emulated vehicles over the fast setpoint path (gcs.link.fastcodec).
 
 Two `sim-vehicle` processes of 100 vehicles each (one shared UDP link apiece, as a router or
-a mesh radio would carry them) and one ground station: discovery, streams, arm, climb to the
+a mesh radio would carry them; the second batches many vehicles' packets per datagram) and
+one ground station: discovery, streams, arm, climb to the
 start points, flight, landing. Every vehicle must arrive, nothing may collide, every vehicle
 must end landed and disarmed, and every setpoint the ground station wrote must be counted
 as received by the emulated autopilots (their ``stats`` line at exit). No timing asserts.
@@ -50,13 +51,13 @@ def two_streams() -> Scenario:
     return replace(base, name="two-streams-200", vehicles=vehicles)
 
 
-def start_emulator(scenario_dir: Path) -> tuple[subprocess.Popen[str], int]:
+def start_emulator(scenario_dir: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
     port = free_udp_port()
     proc = subprocess.Popen(
         [
             *(sys.executable, "-m", "sim_vehicle_stub", "--scenario", str(scenario_dir)),
             *("--flavor", "px4", "--transport", "shared-udp", "--base-port", str(port)),
-            *("--boot-time", "1"),
+            *("--boot-time", "1", *extra),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -88,7 +89,11 @@ def test_200_vehicles_fly_over_the_fast_path_and_every_setpoint_is_received(
     try:
         for half in range(2):
             part = replace(scenario, vehicles=scenario.vehicles[half * 100 : (half + 1) * 100])
-            procs.append(start_emulator(save_scenario(part, tmp_path / f"half{half}").parent))
+            # the second link batches its 100 vehicles' packets into shared datagrams
+            extra = ("--coalesce",) if half else ()
+            procs.append(
+                start_emulator(save_scenario(part, tmp_path / f"half{half}").parent, *extra)
+            )
         args = [str(gcs_dir), "--method", "priority", "--json", "--out", str(tmp_path / "run")]
         for _, port in procs:
             args += ["--connect", f"udpin:127.0.0.1:{port}"]
