@@ -56,6 +56,7 @@ from gcs.swarm.options import FlightError, FlightOptions
 from gcs.web.access import WebAddress
 from gcs.web.live import LiveFlights
 from gcs.web.server import MapServer
+from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 
 PER_LINK = 100  # vehicles per emulator process and per GCS link
 
@@ -96,47 +97,17 @@ EMULATOR_EXTRA: list[str] = []
 
 
 def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
-    proc = subprocess.Popen(
-        [
-            str(Path(sys.executable).with_name("sim-vehicle")),
-            "--scenario",
-            str(scenario_dir),
-            "--flavor",
-            "px4",
-            "--transport",
-            "shared-udp",
-            "--base-port",
-            str(port),
-            "--boot-time",
-            "1",
-            *EMULATOR_EXTRA,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    return start_sim_vehicle(
+        *("--scenario", str(scenario_dir), "--flavor", "px4", "--transport", "shared-udp"),
+        *("--base-port", str(port), "--boot-time", "1", *EMULATOR_EXTRA),
     )
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        if line.strip() == "ready":
-            return proc
-    raise RuntimeError(f"sim-vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
 
 
 def stop_emulators(procs: list[subprocess.Popen[str]]) -> list[dict]:
-    """SIGTERM each emulator and read its exit ``stats`` line (setpoints received, CPU)."""
+    """SIGTERM every emulator at once, then read each one's exit ``stats`` line."""
     for p in procs:
         p.terminate()
-    stats = []
-    for p in procs:
-        try:
-            out, _ = p.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            continue
-        lines = [ln for ln in out.splitlines() if ln.startswith("stats ")]
-        if lines:
-            stats.append(json.loads(lines[-1].removeprefix("stats ")))
-    return stats
+    return [s for s in (stop_sim_vehicle(p) for p in procs) if s]
 
 
 async def fly_gcs(

@@ -22,6 +22,7 @@ import asyncio
 import json
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 from mavsdk import ComponentType, Configuration, Mavsdk
@@ -72,75 +73,70 @@ def main() -> None:
     offboard = [Offboard(s) for s in systems]
     setpoint = VelocityNedYaw(0.0, 0.0, 0.0, 0.0)
 
-    period = 1.0 / args.rate
-    sent = 0
-    tick_ms: list[float] = []
-    late = 0
-    start = time.monotonic()
-    measure_from = start + args.warmup
-    stop_at = measure_from + args.duration
-    cpu0 = wall0 = None
-    positions0 = sent0 = 0
-    next_t = start
-    while True:
-        now = time.monotonic()
-        if now >= stop_at:
-            break
-        if cpu0 is None and now >= measure_from:
-            cpu0, wall0, positions0, sent0 = time.process_time(), now, positions[0], sent
+    pacer = Pacer(args, lambda: positions[0])
+    while pacer.running():
         t_work = time.perf_counter()
         for ob in offboard:
             ob.set_velocity_ned(setpoint)
-        sent += len(offboard)
-        if cpu0 is not None:
-            tick_ms.append(1e3 * (time.perf_counter() - t_work))
-        next_t += period
-        wait = next_t - time.monotonic()
-        if wait > 0:
-            time.sleep(wait)
-        elif cpu0 is not None:
-            late += 1
-            next_t = time.monotonic()
-    wall = time.monotonic() - (wall0 or start)
-    cpu = time.process_time() - (cpu0 or 0.0)
-    _report(len(systems), discovery_s, cpu, wall, tick_ms, late, sent, sent0,
-            positions[0] - positions0, "sync")  # fmt: skip
+        time.sleep(pacer.done(t_work, len(offboard)))
+    pacer.report(len(systems), discovery_s, "sync")
     for m in instances:
         m.destroy()
 
 
-def _report(
-    n: int,
-    discovery_s: float,
-    cpu: float,
-    wall: float,
-    tick_ms: list[float],
-    late: int,
-    sent: int,
-    sent0: int,
-    positions: int,
-    api: str,
-) -> None:
-    ms = np.array(tick_ms) if tick_ms else np.array([np.nan])
-    print(
-        json.dumps(
-            {
-                "n": n,
-                "api": api,
-                "discovery_s": discovery_s,
-                "cpu_pct": 100.0 * cpu / wall,
-                "ticks": len(tick_ms),
-                "late_ticks": late,
-                "tick_ms_p50": float(np.percentile(ms, 50)),
-                "tick_ms_p99": float(np.percentile(ms, 99)),
-                "tick_ms_max": float(np.max(ms)),
-                "setpoint_hz_per_vehicle": (sent - sent0) / wall / max(1, n),
-                "positions_per_s": positions / wall,
-                "setpoints_sent_total": sent,
-            }
-        ),
-        flush=True,
-    )
+class Pacer:
+    """Fixed-rate ticks after a warm-up, and the measured window's figures (CPU, tick work,
+    late ticks, setpoints asked for, positions heard)."""
+
+    def __init__(self, args: argparse.Namespace, positions: Callable[[], int]) -> None:
+        self.period = 1.0 / args.rate
+        self.positions = positions
+        self.start = self.next_t = time.monotonic()
+        self.measure_from = self.start + args.warmup
+        self.stop_at = self.measure_from + args.duration
+        self.cpu0: float | None = None
+        self.wall0 = self.start
+        self.sent = self.sent0 = self.positions0 = self.late = 0
+        self.tick_ms: list[float] = []
+
+    def running(self) -> bool:
+        now = time.monotonic()
+        if self.cpu0 is None and now >= self.measure_from:
+            self.cpu0, self.wall0 = time.process_time(), now
+            self.sent0, self.positions0 = self.sent, self.positions()
+        return now < self.stop_at
+
+    def done(self, t_work: float, sent: int) -> float:
+        """Count a tick whose work began at ``t_work``; returns the seconds to wait."""
+        self.sent += sent
+        if self.cpu0 is not None:
+            self.tick_ms.append(1e3 * (time.perf_counter() - t_work))
+        self.next_t += self.period
+        wait = self.next_t - time.monotonic()
+        if wait <= 0 and self.cpu0 is not None:
+            self.late += 1
+            self.next_t = time.monotonic()
+        return max(0.0, wait)
+
+    def report(self, n: int, discovery_s: float, api: str) -> None:
+        wall = time.monotonic() - self.wall0
+        cpu = time.process_time() - (self.cpu0 or 0.0)
+        ms = np.array(self.tick_ms) if self.tick_ms else np.array([np.nan])
+        figures = {
+            "n": n,
+            "api": api,
+            "discovery_s": discovery_s,
+            "cpu_pct": 100.0 * cpu / wall,
+            "ticks": len(self.tick_ms),
+            "late_ticks": self.late,
+            "tick_ms_p50": float(np.percentile(ms, 50)),
+            "tick_ms_p99": float(np.percentile(ms, 99)),
+            "tick_ms_max": float(np.max(ms)),
+            "setpoint_hz_per_vehicle": (self.sent - self.sent0) / wall / max(1, n),
+            "positions_per_s": (self.positions() - self.positions0) / wall,
+            "setpoints_sent_total": self.sent,
+        }
+        print(json.dumps(figures), flush=True)
 
 
 async def run_asyncio(args: argparse.Namespace) -> None:
@@ -176,32 +172,12 @@ async def run_asyncio(args: argparse.Namespace) -> None:
     readers = [asyncio.create_task(count_positions(TelemetryAsync(s))) for s in systems]
     offboard = [OffboardAsync(s) for s in systems]
     setpoint = AVelocityNedYaw(0.0, 0.0, 0.0, 0.0)
-    period = 1.0 / args.rate
-    sent = sent0 = positions0 = late = 0
-    tick_ms: list[float] = []
-    start = time.monotonic()
-    measure_from, stop_at = start + args.warmup, start + args.warmup + args.duration
-    cpu0 = wall0 = None
-    next_t = start
-    while (now := time.monotonic()) < stop_at:
-        if cpu0 is None and now >= measure_from:
-            cpu0, wall0, positions0, sent0 = time.process_time(), now, positions[0], sent
+    pacer = Pacer(args, lambda: positions[0])
+    while pacer.running():
         t_work = time.perf_counter()
         await asyncio.gather(*(ob.set_velocity_ned(setpoint) for ob in offboard))
-        sent += len(offboard)
-        if cpu0 is not None:
-            tick_ms.append(1e3 * (time.perf_counter() - t_work))
-        next_t += period
-        wait = next_t - time.monotonic()
-        if wait > 0:
-            await asyncio.sleep(wait)
-        elif cpu0 is not None:
-            late += 1
-            next_t = time.monotonic()
-    wall = time.monotonic() - (wall0 or start)
-    cpu = time.process_time() - (cpu0 or 0.0)
-    _report(len(systems), discovery_s, cpu, wall, tick_ms, late, sent, sent0,
-            positions[0] - positions0, "asyncio")  # fmt: skip
+        await asyncio.sleep(pacer.done(t_work, len(offboard)))
+    pacer.report(len(systems), discovery_s, "asyncio")
     for r in readers:
         r.cancel()
     for m in instances:

@@ -22,6 +22,7 @@ import pytest
 from gcs.scenario.loading import save_scenario
 from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
+from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 from tests.netutil import free_udp_port
 
 ROWS, COLS, GAP_M = 10, 20, 1.2
@@ -53,30 +54,18 @@ def two_streams() -> Scenario:
 
 def start_emulator(scenario_dir: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
     port = free_udp_port()
-    proc = subprocess.Popen(
-        [
-            *(sys.executable, "-m", "sim_vehicle_stub", "--scenario", str(scenario_dir)),
-            *("--flavor", "px4", "--transport", "shared-udp", "--base-port", str(port)),
-            *("--boot-time", "1", *extra),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    proc = start_sim_vehicle(
+        *("--scenario", str(scenario_dir), "--flavor", "px4", "--transport", "shared-udp"),
+        *("--base-port", str(port), "--boot-time", "1", *extra),
     )
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        if line.strip() == "ready":
-            return proc, port
-    raise AssertionError(f"sim-vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
+    return proc, port
 
 
 def stop_emulator(proc: subprocess.Popen[str]) -> dict:
-    """SIGTERM, then the figures of its ``stats`` line."""
-    proc.terminate()
-    out, err = proc.communicate(timeout=30)
-    stats = [ln for ln in out.splitlines() if ln.startswith("stats ")]
-    assert proc.returncode == 0 and len(stats) == 1, err[-2000:]
-    return json.loads(stats[0].removeprefix("stats "))
+    """SIGTERM, then the figures of its ``stats`` line (a clean exit prints one)."""
+    stats = stop_sim_vehicle(proc)
+    assert proc.returncode == 0 and stats, proc.returncode
+    return stats
 
 
 @pytest.mark.timeout(600)
