@@ -29,6 +29,17 @@ PX4_DIR = SHARED / "px4-sitl"
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 
 
+def loop_overload(summary: dict, method: str = "priority", limit: float = 0.02) -> str | None:
+    """Why a flight cannot judge timing (None if it can): the ground station's own count of
+    control ticks that ran late (its process starved of CPU, e.g. by a busy CI host) above
+    ``limit`` of all ticks. Its vehicles then flew on stale setpoints, not the law's."""
+    flight = summary["flights"][method]
+    ticks, late = flight.get("ticks") or 0, flight.get("late_ticks") or 0
+    if ticks and late / ticks > limit:
+        return f"{late} of {ticks} control ticks ran late (p99 {flight.get('tick_ms_p99'):.1f} ms)"
+    return None
+
+
 def ardupilot_binary() -> Path | None:
     """The ArduCopter SITL binary, or None where this machine has none."""
     named = os.environ.get("ARDUPILOT_SITL")

@@ -17,12 +17,13 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
-from tests.sitl import ardupilot_sitl, battery_blind, require_ardupilot
+from tests.sitl import ardupilot_sitl, battery_blind, loop_overload, require_ardupilot
 
 ROOT = Path(__file__).resolve().parents[2]
 X10 = ROOT / "missions" / "paper-scenario-1-x10"
@@ -67,10 +68,11 @@ def run_gcs_fly(args: list[str], timeout_s: float = 600.0) -> subprocess.Complet
     )
 
 
-def _fly_x10_once(x10: Path, scenario: Scenario, out: Path) -> str | None:
+def _fly_x10_once(x10: Path, scenario: Scenario, out: Path) -> tuple[str | None, str | None]:
     """One priority flight of the x10 scenario on five fresh SITL instances, every check on
     what the vehicles did asserted; returns the timing report if a drone's travel time was
-    outside 10 % of `gcs simulate`'s, else None."""
+    outside 10 % of `gcs simulate`'s (else None), and why the loop could not keep time (else
+    None, see ``loop_overload``)."""
     with ardupilot_sitl(5, homes=homes_at_starts(scenario), speedup=SPEEDUP) as sitl:
         args = [str(x10), "--method", "priority", "--speedup", str(SPEEDUP), "--json"]
         args += ["--out", str(out)]
@@ -102,7 +104,7 @@ def _fly_x10_once(x10: Path, scenario: Scenario, out: Path) -> str | None:
         "end" in v and v["end"]["armed"] is False for v in summary["runs"]["priority"]["vehicles"]
     )
     assert "law capped" not in proc.stderr  # SITL's limits are a stock quad's, as the sim's
-    return f"vehicles {off} outside 10 %:\n{timing}" if off else None
+    return (f"vehicles {off} outside 10 %:\n{timing}" if off else None), loop_overload(summary)
 
 
 def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
@@ -114,14 +116,20 @@ def test_x10_paper_scenario_flies_lands_and_disarms_on_five_sitl_instances(
     machine (some with two CPU hogs beside them) every drone was within 7 %, but one CI flight
     had drone 2 at +28 % (the four-way crossing it yields in, resolved another way). The
     first flight's report is kept as a warning, so a repeat shows in CI's output; two misses
-    in a row fail."""
+    in a row fail, unless the ground station itself reported that its loop ran late in both
+    (more than 2 % of ticks: a CPU-starved host, seen once in CI with 106 and 112 late ticks
+    of ~1465): then its vehicles did not fly the law at its rate and the timing part is an
+    XFAIL with those figures."""
     require_ardupilot()
     x10 = battery_blind(X10, tmp_path)  # the priority order as offline (see battery_blind)
     scenario = load_scenario(x10)
-    miss = _fly_x10_once(x10, scenario, tmp_path / "run")
+    miss, overload = _fly_x10_once(x10, scenario, tmp_path / "run")
     if miss is not None:
-        warnings.warn(f"first x10 flight: {miss}", stacklevel=1)
-        again = _fly_x10_once(x10, scenario, tmp_path / "run-again")
+        warnings.warn(f"first x10 flight ({overload or 'loop on time'}): {miss}", stacklevel=1)
+        again, overload_again = _fly_x10_once(x10, scenario, tmp_path / "run-again")
+        if again is not None and overload and overload_again:
+            pytest.xfail(f"ground station loop starved in both flights: {overload}; "
+                         f"{overload_again}\n{again}")  # fmt: skip
         assert again is None, f"first flight: {miss}\nsecond flight: {again}"
 
 

@@ -30,7 +30,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario, save_scenario
 from sim_vehicle_stub.profiles import profile
-from tests.sitl import battery_blind, px4_sitl, require_px4
+from tests.sitl import battery_blind, loop_overload, px4_sitl, require_px4
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
 #: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
@@ -86,12 +86,14 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
     assert run["min_separation_m"] > scenario.collision_distance_m
     px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
     offline = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
+    # the loop's own timing, shown with any failure below (a starved host flies stale setpoints)
+    loop = loop_overload(json.loads((out / "summary.json").read_text())) or "loop on time"
     for v in run["vehicles"]:
-        assert v["arrived"], v
+        assert v["arrived"], (v, loop)
         end = v["end"]
-        assert end["armed"] is False and end["phase"] == "landed", end
+        assert end["armed"] is False and end["phase"] == "landed", (end, loop)
         target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
-        assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
+        assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, (end, loop)
         # never placed 30 m (or 456 m) off: every vehicle ends on the ground
         assert abs(end["position_m"][2]) < 1.0, end
     # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts, in
