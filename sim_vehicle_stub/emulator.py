@@ -31,7 +31,7 @@ from gcs.clock import SimClock
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.emulator_thread import EmulatorThread
-from sim_vehicle_stub.endpoint import MAX_DATAGRAM, Encoder, Link, TcpLink, UdpLink
+from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink, join_datagrams
 from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel
 from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
 from sim_vehicle_stub.telemetry import BUILDERS, HEARTBEAT, STREAMABLE, TelemetryScheduler
@@ -376,14 +376,8 @@ class Emulator:
             return
         enc = self.encoders[ap.index]
         link = self.link_of[ap.index]
-        chunk = bytearray()
-        for msg in msgs:
-            buf = enc.pack(msg)
-            if len(chunk) + len(buf) > MAX_DATAGRAM:
-                link.send(ap.sysid, bytes(chunk))
-                chunk = bytearray()
-            chunk += buf
-        link.send(ap.sysid, bytes(chunk))
+        for datagram in join_datagrams([enc.pack(msg) for msg in msgs]):
+            link.send(ap.sysid, datagram)
 
     # ------------------------------------------------------------------ main loop
 

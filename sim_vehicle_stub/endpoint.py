@@ -34,6 +34,23 @@ UDP_RCVBUF_BYTES = 4 * 1024 * 1024
 MAX_DATAGRAM = 1400  # keep batched telemetry datagrams under a typical MTU
 
 Message = Any
+
+
+def join_datagrams(packets: list[bytes]) -> list[bytes]:
+    """Packets back to back in datagrams of at most ``MAX_DATAGRAM`` bytes, in order (a packet
+    longer than that goes alone); both autopilots read a datagram as a byte stream."""
+    out: list[bytes] = []
+    chunk = bytearray()
+    for buf in packets:
+        if chunk and len(chunk) + len(buf) > MAX_DATAGRAM:
+            out.append(bytes(chunk))
+            chunk = bytearray()
+        chunk += buf
+    if chunk:
+        out.append(bytes(chunk))
+    return out
+
+
 Dispatch = Callable[["Link", Message], None]
 Address = tuple[str, int]
 
@@ -252,16 +269,10 @@ class Link:
 
     def flush_batch(self) -> None:
         """Write what was held, joined into datagrams of at most ``MAX_DATAGRAM`` bytes (each
-        vehicle's part stays whole: both autopilots read a datagram as a byte stream)."""
+        vehicle's part stays whole)."""
         held, self._batch = self._batch or [], None
-        chunk = bytearray()
-        for data in held:
-            if chunk and len(chunk) + len(data) > MAX_DATAGRAM:
-                self._write(bytes(chunk))
-                chunk = bytearray()
-            chunk += data
-        if chunk:
-            self._write(bytes(chunk))
+        for datagram in join_datagrams(held):
+            self._write(datagram)
 
     def _write(self, data: bytes) -> None:
         raise NotImplementedError

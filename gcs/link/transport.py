@@ -62,9 +62,9 @@ _CRC_EXTRA: dict[int, bytes] = {
 }
 
 #: the high-rate telemetry decoded without pymavlink (see ``Link._fast_frame``): msgid ->
-#: (payload layout, CRC extra byte); fields in wire order, as ``struct`` unpacks them
-FAST_TELEMETRY: dict[int, tuple[struct.Struct, bytes]] = {
-    cls.id: (struct.Struct(cls.unpacker.format), bytes((cls.crc_extra,)))
+#: payload layout; fields in wire order, as ``struct`` unpacks them
+FAST_TELEMETRY: dict[int, struct.Struct] = {
+    cls.id: struct.Struct(cls.unpacker.format)
     for cls in (
         mavlink.MAVLink_global_position_int_message,
         mavlink.MAVLink_local_position_ned_message,
@@ -291,17 +291,13 @@ class Link:
             return False
         msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
         plen = data[off + 1]
-        fast = FAST_TELEMETRY.get(msgid)
-        layout: struct.Struct | None
-        if fast is not None:
-            layout, extra = fast
+        layout = FAST_TELEMETRY.get(msgid)
+        if layout is not None:
             if plen > layout.size:
                 return False
-        elif msgid in self.undecoded:
-            layout, extra = None, _CRC_EXTRA[msgid]
-        else:
+        elif msgid not in self.undecoded:
             return False
-        crc = _crc16(extra, _crc16(data[off + 1 : off + 10 + plen]))
+        crc = _crc16(_CRC_EXTRA[msgid], _crc16(data[off + 1 : off + 10 + plen]))
         if crc != data[end - 2] | data[end - 1] << 8:
             return False  # the full path counts it
         sysid = data[off + 5]
