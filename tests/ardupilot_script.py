@@ -23,6 +23,7 @@ GUIDED, LAND = 4, 9
 TAKEOFF_M = 5.0
 EAST_MPS = 2.0
 HOME_TOLERANCE_DEG = 1e-4
+GROUND_REST_S = 3.0  # on the ground with the estimate up, before the arm that counts
 
 
 @dataclass
@@ -245,8 +246,20 @@ def _params(s: Session, obs: Observation) -> None:
     s.wait_for("PARAM_VALUE", 1.0, lambda m: m.param_id == "WPNAV_SPEED")
 
 
+def _gps_in_use_t(s: Session) -> float | None:
+    """Vehicle time of the EKF's first 'is using GPS' report, or None before it."""
+    return next((t for t, text in s.texts if text.endswith("is using GPS")), None)
+
+
 def _arm_while_booting(s: Session, obs: Observation, home: tuple[float, float, float]) -> None:
-    """GUIDED, then arm, retrying every 2 s of vehicle time as a patient GCS would."""
+    """GUIDED, then arm, retrying every 2 s of vehicle time as a patient GCS would.
+
+    Once the EKF reports that it uses GPS, the script rests ``GROUND_REST_S`` on the ground
+    before its next attempt, so the ground facts below always see a settled estimate (without
+    this, an attempt falling just after GPS fusion began saw only the zero velocity and the
+    stale pre-arm bit of the seconds before it). Should an arm slip through before the rest, it
+    disarms, rests and arms again.
+    """
     mode_results: list[tuple[float, int | None]] = []
     arm_results: list[tuple[float, int | None]] = []
     deadline = s.t + 70.0
@@ -257,11 +270,20 @@ def _arm_while_booting(s: Session, obs: Observation, home: tuple[float, float, f
             mode_results.append((s.t, r))
             mode_ok = r == mavlink.MAV_RESULT_ACCEPTED
         if mode_ok:
+            gps_t = _gps_in_use_t(s)
+            if gps_t is not None and s.t < gps_t + GROUND_REST_S:
+                s.pump(gps_t + GROUND_REST_S - s.t)
             r = s.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             arm_results.append((s.t, r))
             if r == mavlink.MAV_RESULT_ACCEPTED:
-                break
+                gps_t = _gps_in_use_t(s)
+                if gps_t is None or s.t >= gps_t + GROUND_REST_S:
+                    break
+                s.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+                continue
         s.pump(2.0)
+    gps_t = _gps_in_use_t(s)
+    obs["ground_rest_s"] = None if gps_t is None else s.t - gps_t
     obs["mode_results"] = sorted({r for _, r in mode_results}, key=str)
     obs["mode_ok_t"] = next((t for t, r in mode_results if r == 0), None)
     obs["arm_results"] = sorted({r for _, r in arm_results}, key=str)
@@ -278,11 +300,13 @@ def _arm_while_booting(s: Session, obs: Observation, home: tuple[float, float, f
             abs(h.latitude * 1e-7 - home[0]) < HOME_TOLERANCE_DEG
             and abs(h.longitude * 1e-7 - home[1]) < HOME_TOLERANCE_DEG
         )
-    # resting on the ground (the last 5 s before arming): what altitude and state it reports
+    # resting on the ground with the estimate up (from GPS use to arming, at least
+    # GROUND_REST_S): what altitude and state it reports
     t_end = s.t
-    ground = [m for t, m in s.of_type("GLOBAL_POSITION_INT", t_end - 5.0) if m.lat != 0]
-    local = [m for t, m in s.of_type("LOCAL_POSITION_NED", t_end - 5.0)]
-    ess = [m for t, m in s.of_type("EXTENDED_SYS_STATE", t_end - 5.0)]
+    t_rest = t_end - GROUND_REST_S
+    ground = [m for t, m in s.of_type("GLOBAL_POSITION_INT", t_rest) if m.lat != 0]
+    local = [m for t, m in s.of_type("LOCAL_POSITION_NED", t_rest)]
+    ess = [m for t, m in s.of_type("EXTENDED_SYS_STATE", t_rest)]
     obs["ground_rel_alt_m"] = (
         statistics.fmean(m.relative_alt / 1000 for m in ground) if ground else None
     )
@@ -295,9 +319,9 @@ def _arm_while_booting(s: Session, obs: Observation, home: tuple[float, float, f
     sys_status = s.of_type("SYS_STATUS")
     if sys_status:
         m = sys_status[-1][1]
-        # the health bit follows ArduPilot's periodic pre-arm checks, which lag on a busy
-        # machine: healthy when any report of the last 5 s before arming says so
-        late = [m for t, m in s.of_type("SYS_STATUS", t_end - 5.0)] or [m]
+        # the health bit follows ArduPilot's 1 Hz pre-arm checks, so it lags the estimate:
+        # healthy when any report of the rest before arming says so
+        late = [m for t, m in s.of_type("SYS_STATUS", t_rest)] or [m]
         obs["sys_status_prearm_bits"] = (
             bool(m.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK),
             bool(m.onboard_control_sensors_enabled & mavlink.MAV_SYS_STATUS_PREARM_CHECK),
