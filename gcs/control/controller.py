@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -212,6 +213,107 @@ class FlockController:
         diag = {"n_close": n_close, "n_far": n_far, "k1p": k1p, "k2p": k2p, "k3p": k3p, "fa": fa}
         return dv, y, lead, sep, diag
 
+    def _law_inputs(
+        self, p_safe: Array, v: Array, flying: Array, planar: bool
+    ) -> tuple[Array, Array, Array, Array, Pairs]:
+        """What the law's terms see: positions and velocities (flattened for the planar classic
+        law), the flock's mean velocity and centre per drone, and the neighbour pairs."""
+        cfg = self.cfg
+        p_law = p_safe.copy()
+        if planar:
+            p_law[:, 2] = 0.0
+        pairs = self.search.pairs(p_law)
+        if self.groups is not None and cfg.flock_scope == "global":
+            v_avg, p_cm = flocking.group_means(p_law, v, flying, self.groups)
+        else:
+            v_avg, p_cm = flocking.flock_means(p_law, v, flying, pairs, cfg)
+        v_law = v.copy()
+        if planar:
+            v_law[:, 2] = 0.0
+            v_avg[:, 2] = 0.0
+        return p_law, v_law, v_avg, p_cm, pairs
+
+    def _limited(
+        self,
+        cmd: Array,
+        prev: Array,
+        dt: float,
+        commanded: Array,
+        flying: Array,
+        pairs: Pairs,
+        nav: Nav,
+        p_safe: Array,
+    ) -> tuple[Array, Array, Array, tuple[Array, Array] | None]:
+        """The safety limits in order: acceleration, hard bubble, speed, altitude, geofence.
+
+        Returns the limited commands, the hard-bubble flags, each drone's altitude floor and
+        the fence's velocity box (None without a fence), which the filter must respect too.
+        """
+        cfg = self.cfg
+        cmd = np.where(commanded[:, None], safety.limit_accel(cmd, prev, dt, cfg.a_max), 0.0)
+        rep, hard = safety.hard_bubble(pairs, self.n, nav.heading, flying, cfg)
+        cmd += rep
+        cmd = safety.limit_speed(cmd, cfg)
+        floor = np.minimum(cfg.alt_min, nav.foot[:, 2] - cfg.route_dip)
+        tz = self.route.target[:, 2]
+        floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
+        limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
+        cmd = np.where(flying[:, None], limited, cmd)
+        box = None
+        if self.fence is not None:
+            cmd = clamp_to_fence(p_safe, cmd, self.fence[0], self.fence[1], self.fence_gain)
+            box = fence_velocity_box(p_safe, self.fence[0], self.fence[1], self.fence_gain)
+        cmd[~commanded] = 0.0
+        return cmd, hard, floor, box
+
+    def _filtered(
+        self,
+        cmd: Array,
+        p_safe: Array,
+        p_seen: Array,
+        v_seen: Array,
+        prev: Array,
+        dt: float,
+        commanded: Array,
+        flying: Array,
+        urgency: Array,
+        floor: Array,
+        box: tuple[Array, Array] | None,
+        age: Array | None,
+        diag: dict[str, Any],
+    ) -> Array:
+        """The separation filter over the limited commands; its figures go into ``diag``.
+
+        ``p_safe`` has the sentinel where a position is unknown (for the altitude bounds),
+        ``p_seen`` NaN there (the filter then ignores that drone).
+        """
+        vz_lo, vz_hi = vertical_bounds(p_safe[:, 2], floor, cmd[:, 2], flying, self.cfg)
+        if box is not None:  # nor through a fence wall
+            vz_lo = np.clip(vz_lo, box[0][:, 2], box[1][:, 2])
+            vz_hi = np.clip(vz_hi, box[0][:, 2], box[1][:, 2])
+        fr = self.filter(
+            cmd,
+            p_seen,
+            v_seen,
+            prev,
+            dt,
+            commanded,
+            urgency,
+            vz_lo,
+            vz_hi,
+            age,
+            None if box is None else (box[0][:, :2], box[1][:, :2]),
+            self.groups,
+        )
+        diag.update(
+            filter_active=fr.active,
+            filter_infeasible=fr.infeasible,
+            filter_correction=fr.correction,
+            filter_pairs=fr.constraints,
+            filter_residual=fr.residual,
+        )
+        return fr.v
+
     def step(
         self,
         t: float,
@@ -246,20 +348,8 @@ class FlockController:
         flying = active & ~arrived
 
         planar = self.method == "classic"
-        p_law = p_safe.copy()
-        if planar:
-            p_law[:, 2] = 0.0
-        pairs = self.search.pairs(p_law)
+        p_law, v_law, v_avg, p_cm, pairs = self._law_inputs(p_safe, v, flying, planar)
         order, pos = self._order(battery)
-        if self.groups is not None and cfg.flock_scope == "global":
-            v_avg, p_cm = flocking.group_means(p_law, v, flying, self.groups)
-        else:
-            v_avg, p_cm = flocking.flock_means(p_law, v, flying, pairs, cfg)
-        v_law = v.copy()
-        if planar:
-            v_law[:, 2] = 0.0
-            v_avg[:, 2] = 0.0
-
         terminal = flocking.terminal_fade(nav.d_target, cfg.terminal_radius)
         args = (p_law, v_law, v_avg, p_cm, pairs, flying, nav, terminal, dt)
         if planar:
@@ -277,47 +367,24 @@ class FlockController:
         cmd[arrived] = (0.0, 0.0, -cfg.landing_speed)
         prev = v if self._prev_cmd is None else self._prev_cmd
         commanded = active.copy()
-        cmd = np.where(commanded[:, None], safety.limit_accel(cmd, prev, dt, cfg.a_max), 0.0)
-        rep, hard = safety.hard_bubble(pairs, n, nav.heading, flying, cfg)
-        cmd += rep
-        cmd = safety.limit_speed(cmd, cfg)
-        floor = np.minimum(cfg.alt_min, nav.foot[:, 2] - cfg.route_dip)
-        tz = self.route.target[:, 2]
-        floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
-        limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
-        cmd = np.where(flying[:, None], limited, cmd)
-        box = None
-        if self.fence is not None:
-            cmd = clamp_to_fence(p_safe, cmd, self.fence[0], self.fence[1], self.fence_gain)
-            box = fence_velocity_box(p_safe, self.fence[0], self.fence[1], self.fence_gain)
-        cmd[~commanded] = 0.0
+        cmd, hard, floor, box = self._limited(cmd, prev, dt, commanded, flying, pairs, nav, p_safe)
         if cfg.filter:  # last stage: no pair may be driven within the protected distance
-            vz_lo, vz_hi = vertical_bounds(p_safe[:, 2], floor, cmd[:, 2], flying, cfg)
-            if box is not None:  # nor through a fence wall
-                vz_lo = np.clip(vz_lo, box[0][:, 2], box[1][:, 2])
-                vz_hi = np.clip(vz_hi, box[0][:, 2], box[1][:, 2])
             urgency = np.where(arrived, -1.0, 0.0 if planar else pos.astype(float))
-            fr = self.filter(
+            p_seen = np.where(known[:, None], p, np.nan)
+            cmd = self._filtered(
                 cmd,
-                np.where(known[:, None], p, np.nan),
+                p_safe,
+                p_seen,
                 v_seen,
                 prev,
                 dt,
                 commanded,
+                flying,
                 urgency,
-                vz_lo,
-                vz_hi,
+                floor,
+                box,
                 age,
-                None if box is None else (box[0][:, :2], box[1][:, :2]),
-                self.groups,
-            )
-            cmd = fr.v
-            diag.update(
-                filter_active=fr.active,
-                filter_infeasible=fr.infeasible,
-                filter_correction=fr.correction,
-                filter_pairs=fr.constraints,
-                filter_residual=fr.residual,
+                diag,
             )
         self._prev_cmd = cmd.copy()
 

@@ -87,7 +87,10 @@ def test_lower_priority_drones_give_way(runs) -> None:
 def test_priority_beats_classic_on_totals(runs) -> None:
     c = runs["classic"][1]["vehicles"]
     p = runs["priority"][1]["vehicles"]
-    assert sum(v["travel_time_s"] for v in p) < sum(v["travel_time_s"] for v in c)
+    classic_time = sum(v["travel_time_s"] for v in c)
+    priority_time = sum(v["travel_time_s"] for v in p)
+    # the paper's figure: priority flocking saves at least 14 % of the swarm's travel time
+    assert priority_time <= 0.86 * classic_time, (priority_time, classic_time)
 
     def detour(vs: list[dict]) -> float:
         return sum(v["travel_distance_m"] - v["real_distance_m"] for v in vs)
