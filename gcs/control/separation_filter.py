@@ -50,7 +50,9 @@ to the least-bad command: the one the iteration settles at, which spreads the vi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -168,6 +170,92 @@ class SeparationFilter:
         near = d <= radius(speed[pi] + speed[pj])
         return pi[near], pj[near], diff[near], d[near]
 
+    def _rows(
+        self,
+        q: Array,
+        ext: Array,
+        speed: Array,
+        infl: Array,
+        accel: float,
+        dt: float,
+        movable: BoolArray,
+        known: BoolArray,
+    ) -> tuple[IntArray, IntArray, Array, Array]:
+        """The constraint rows: pairs (i, j), unit normal from j to i, and gap to the distance.
+
+        Each near pair of lead points ``q`` gets a row; pairs whose positions ``ext`` (not
+        lead points) are already inside the distance get a second one on the line of their
+        positions, to open along it (the lead points may have crossed: a fast pair seen late).
+        """
+        cfg = self.cfg
+        pi, pj, diff, d = self._candidates(q, speed, infl, accel, dt)
+        use = (movable[pi] | movable[pj]) & known[pi] & known[pj]
+        pi, pj, diff, d = pi[use], pj[use], diff[use], d[use]
+        nrm = diff / np.maximum(d, 1e-9)[:, None]
+        tiny = d < 1e-9  # coincident lead points: any fixed normal will do
+        nrm[tiny] = (1.0, 0.0, 0.0)
+        gap = d - (self.distance + infl[pi] + infl[pj])
+        pos_diff = ext[pi] - ext[pj]
+        d_pos = np.sqrt(np.einsum("ij,ij->i", pos_diff, pos_diff))
+        gap_pos = d_pos - (cfg.filter_distance + cfg.filter_margin + infl[pi] + infl[pj])
+        close = np.flatnonzero(gap_pos < 0.0)
+        if close.size:
+            n_pos = pos_diff[close] / np.maximum(d_pos[close], 1e-9)[:, None]
+            n_pos[d_pos[close] < 1e-9] = (1.0, 0.0, 0.0)
+            pi, pj = np.concatenate([pi, pi[close]]), np.concatenate([pj, pj[close]])
+            nrm = np.concatenate([nrm, n_pos])
+            gap = np.concatenate([gap, gap_pos[close]])
+        return pi, pj, nrm, gap
+
+    def _solve(
+        self,
+        v_des: Array,
+        movable: BoolArray,
+        both: BoolArray,
+        ri: Array,
+        reach: Array,
+        reachable: Callable[[Array], BoolArray],
+        args: tuple[Any, ...],
+        group: IntArray | None,
+    ) -> tuple[Array, BoolArray, float, int]:
+        """Commands meeting the rows: the responsible drone first, then shared, then least-bad.
+
+        Returns the commands, the drones left infeasible, the residual violation and the
+        number of rows solved.
+        """
+        cfg = self.cfg
+        n = v_des.shape[0]
+        pi, pj = args[0], args[1]
+        out = v_des.copy()
+        infeasible = np.zeros(n, dtype=bool)
+        residual = 0.0
+        n_solved = 0
+        keep = np.flatnonzero(reachable(reach))
+        if keep.size:
+            solver = _Solver(keep, ri, reach, np.zeros(pi.size), *args, group=group)
+            solver.run(cfg.filter_iterations)
+            bad = solver.violated()
+            if bad.any():  # the responsible drone alone cannot: share the pair
+                fix = bad & both[keep]
+                solver.ri[fix] = 0.5
+                solver.run(cfg.filter_iterations)
+                bad = solver.violated()
+            if bad.any():  # no command within the limits: least-bad, full authority
+                infeasible[pi[keep[bad]]] = True
+                infeasible[pj[keep[bad]]] = True
+                infeasible &= movable
+                wide = np.where(infeasible, np.inf, reach)
+                keep = np.flatnonzero(reachable(wide))
+                share = ri.copy()
+                share[solver.keep] = solver.ri
+                solver = _Solver(keep, share, wide, solver.lam_full(), *args, group=group)
+                solver.run(2 * cfg.filter_iterations)
+            residual = solver.residual()
+            n_solved = int(solver.keep.size)
+            rows = solver.rows[movable[solver.rows]]
+            out[rows] = solver.u_global(rows)
+        return out, infeasible, residual, n_solved
+
     def __call__(
         self,
         v_des: Array,
@@ -218,26 +306,7 @@ class SeparationFilter:
         accel = cfg.filter_accel_share * cfg.a_max
         cap = math.hypot(cfg.v_max, cfg.vz_max) + cfg.a_max * dt
         speed = np.where(known, np.minimum(np.linalg.norm(u0, axis=1) + reach, cap), 0.0)
-        pi, pj, diff, d = self._candidates(q, speed, infl, accel, dt)
-        use = (movable[pi] | movable[pj]) & known[pi] & known[pj]
-        pi, pj, diff, d = pi[use], pj[use], diff[use], d[use]
-        nrm = diff / np.maximum(d, 1e-9)[:, None]
-        tiny = d < 1e-9  # coincident lead points: any fixed normal will do
-        nrm[tiny] = (1.0, 0.0, 0.0)
-        gap = d - (self.distance + infl[pi] + infl[pj])
-        # Pairs whose positions (not lead points) are already inside the distance: the lead
-        # points may have crossed (a fast pair seen late), so they also get a row on the line
-        # of their positions, to open along it.
-        pos_diff = ext[pi] - ext[pj]
-        d_pos = np.sqrt(np.einsum("ij,ij->i", pos_diff, pos_diff))
-        gap_pos = d_pos - (cfg.filter_distance + cfg.filter_margin + infl[pi] + infl[pj])
-        close = np.flatnonzero(gap_pos < 0.0)
-        if close.size:
-            n_pos = pos_diff[close] / np.maximum(d_pos[close], 1e-9)[:, None]
-            n_pos[d_pos[close] < 1e-9] = (1.0, 0.0, 0.0)
-            pi, pj = np.concatenate([pi, pi[close]]), np.concatenate([pj, pj[close]])
-            nrm = np.concatenate([nrm, n_pos])
-            gap = np.concatenate([gap, gap_pos[close]])
+        pi, pj, nrm, gap = self._rows(q, ext, speed, infl, accel, dt, movable, known)
         cmax = stopping_speed(gap, dt, accel, cfg.filter_horizon_s)
         b = -cmax  # constraint: n . (u_i - u_j) >= b
         nm = nrm * self.axes
@@ -255,37 +324,12 @@ class SeparationFilter:
         ri = np.where(~movable[pj], 1.0, np.where(~movable[pi], 0.0, ri))
         both = movable[pi] & movable[pj]
 
-        out = v_des.copy()
-        infeasible = np.zeros(n, dtype=bool)
-        residual = 0.0
-        n_solved = 0
-        keep = np.flatnonzero(reachable(reach))
-        if keep.size:
-            if xy_box is None:
-                xy_box = (np.full((n, 2), -np.inf), np.full((n, 2), np.inf))
-            args = (pi, pj, nrm, nm, b, u_hat, u0, vz_lo, vz_hi, xy_box, self)
-            solver = _Solver(keep, ri, reach, np.zeros(pi.size), *args, group=group)
-            solver.run(cfg.filter_iterations)
-            bad = solver.violated()
-            if bad.any():  # the responsible drone alone cannot: share the pair
-                fix = bad & both[keep]
-                solver.ri[fix] = 0.5
-                solver.run(cfg.filter_iterations)
-                bad = solver.violated()
-            if bad.any():  # no command within the limits: least-bad, full authority
-                infeasible[pi[keep[bad]]] = True
-                infeasible[pj[keep[bad]]] = True
-                infeasible &= movable
-                wide = np.where(infeasible, np.inf, reach)
-                keep = np.flatnonzero(reachable(wide))
-                share = ri.copy()
-                share[solver.keep] = solver.ri
-                solver = _Solver(keep, share, wide, solver.lam_full(), *args, group=group)
-                solver.run(2 * cfg.filter_iterations)
-            residual = solver.residual()
-            n_solved = int(solver.keep.size)
-            rows = solver.rows[movable[solver.rows]]
-            out[rows] = solver.u_global(rows)
+        if xy_box is None:
+            xy_box = (np.full((n, 2), -np.inf), np.full((n, 2), np.inf))
+        args = (pi, pj, nrm, nm, b, u_hat, u0, vz_lo, vz_hi, xy_box, self)
+        out, infeasible, residual, n_solved = self._solve(
+            v_des, movable, both, ri, reach, reachable, args, group
+        )
         corr = np.linalg.norm(out - v_des, axis=1)
         return FilterResult(
             v=out,
