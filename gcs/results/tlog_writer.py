@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
 from gcs.results.metrics import RunRecord
-from gcs.results.tlog import _MAV_AUTOPILOT_INVALID, _MAV_TYPE_GCS, _STAMP
+from gcs.results.tlog_scan import MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS, STAMP
 
 
 class TlogWriter:
@@ -27,7 +27,7 @@ class TlogWriter:
         """Log one packet, stamped ``t_us`` (microseconds since the UNIX epoch; now if None)."""
         if t_us is None:
             t_us = int(time.time() * 1e6)
-        self._f.write(_STAMP.pack(t_us) + bytes(packet))
+        self._f.write(STAMP.pack(t_us) + bytes(packet))
         self.packets += 1
 
     def close(self) -> None:
@@ -78,7 +78,7 @@ def write_record_tlog(
 
     gcs_mav, gcs_pack = packer(gcs_sysid, 190)
     for second in np.arange(t[0], t[-1] + 1e-9, 1.0):
-        hb = gcs_mav.heartbeat_encode(_MAV_TYPE_GCS, _MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        hb = gcs_mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0)
         out.append((float(second), 0, gcs_pack(hb)))
     for i, sysid in enumerate(record.sysid.tolist()):
         mav, pack = packer(int(sysid), 1)

@@ -11,7 +11,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.results.metrics import summarize
-from gcs.results.tlog import TlogError, read_tlog, scan_tlog
+from gcs.results.tlog import TlogError, read_tlog
+from gcs.results.tlog_scan import scan_tlog
 from gcs.results.tlog_writer import TlogWriter, write_record_tlog
 from gcs.scenario.loading import load_scenario
 from tests.unit.test_report_synth import ORIGIN, straight_run
