@@ -48,9 +48,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from gcs.clock import SimClock
-from gcs.scenario.loading import save_scenario
 from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
+from gcs.scenario.saving import save_scenario
 from gcs.swarm.flight import SwarmFlight, flight_station
 from gcs.swarm.options import FlightError, FlightOptions
 from gcs.web.access import WebAddress

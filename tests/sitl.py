@@ -275,7 +275,8 @@ def battery_blind(scenario_path: Path, tmp_path: Path) -> Path:
     (10, 30, 40 %) give sysid order; so do equal buckets, offline and on SITL alike."""
     from dataclasses import replace
 
-    from gcs.scenario.loading import load_scenario, save_scenario
+    from gcs.scenario.loading import load_scenario
+    from gcs.scenario.saving import save_scenario
 
     scenario = load_scenario(scenario_path)
     law = {**(scenario.extra.get("law") or {}), "battery_bucket": 1000.0}

@@ -23,9 +23,9 @@ def scenario_random(
     ] = False,
 ) -> None:
     """Write a random crossing scenario (scenario.toml + priorities.toml) for tests and sweeps."""
-    from gcs.scenario.loading import save_scenario
     from gcs.scenario.model import SCENARIO_FILE
     from gcs.scenario.random_crossings import random_crossing
+    from gcs.scenario.saving import save_scenario
 
     if (out / SCENARIO_FILE).exists() and not force:
         raise exit_bad_input(f"{out / SCENARIO_FILE}: already exists (use --force to overwrite)")

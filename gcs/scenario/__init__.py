@@ -17,7 +17,7 @@ _EXPORTS = {
     "scaled_law": "gcs.scenario.law",
     "load_priorities": "gcs.scenario.loading",
     "load_scenario": "gcs.scenario.loading",
-    "save_scenario": "gcs.scenario.loading",
+    "save_scenario": "gcs.scenario.saving",
     "Geofence": "gcs.scenario.model",
     "Scenario": "gcs.scenario.model",
     "VehicleSpec": "gcs.scenario.model",

@@ -13,8 +13,9 @@ from gcs.evaluate.runner import session
 from gcs.evaluate.runs import RunSpec
 from gcs.evaluate.tune import tune
 from gcs.scenario.law import law_config
-from gcs.scenario.loading import load_scenario, save_scenario
+from gcs.scenario.loading import load_scenario
 from gcs.scenario.random_crossings import random_crossing
+from gcs.scenario.saving import save_scenario
 
 
 def test_tune_writes_a_law_table_that_a_scenario_file_loads(tmp_path: Path) -> None:

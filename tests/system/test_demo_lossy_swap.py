@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from gcs.scenario.families import circle_swap
-from gcs.scenario.loading import save_scenario
+from gcs.scenario.saving import save_scenario
 
 
 @pytest.mark.timeout(300)

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.scenario.loading import save_scenario
 from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
+from gcs.scenario.saving import save_scenario
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 from tests.netutil import free_udp_port
 

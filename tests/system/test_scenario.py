@@ -13,10 +13,11 @@ from typer.testing import CliRunner
 
 from gcs.cli.app import app
 from gcs.scenario.errors import ScenarioError
-from gcs.scenario.loading import load_priorities, load_scenario, save_scenario
+from gcs.scenario.loading import load_priorities, load_scenario
 from gcs.scenario.mission_files import load_mission
 from gcs.scenario.model import scenarios_equal
 from gcs.scenario.routes import mission_route_enu
+from gcs.scenario.saving import save_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"

@@ -140,7 +140,7 @@ def test_signed_flight_on_sitl_keyed_through_setup_signing(tmp_path: Path) -> No
     require_ardupilot()
     from dataclasses import replace
 
-    from gcs.scenario.loading import save_scenario
+    from gcs.scenario.saving import save_scenario
 
     full = load_scenario(X10)
     pair = [replace(v, sysid=k + 1) for k, v in enumerate(full.vehicles[3:5])]  # 4 and 5 cross
