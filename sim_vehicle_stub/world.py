@@ -67,6 +67,10 @@ class World:
         self._geo_step = -1
         # what the autopilots report (truth + estimate errors), see sim_vehicle_stub.estimate
         self.estimate = EstimateNoise(n, estimate, seed)
+        # a steady error of each autopilot's velocity estimate (ENU m/s) that its velocity loop
+        # tracks, as PX4 SIH's does: it reports v_true + bias and flies setpoint - bias, while
+        # its position stays on the truth (anchored by GPS); zero unless a test sets it
+        self.velocity_bias = np.zeros((n, 3))
         self._est_geo: tuple[NDArray, NDArray, NDArray] | None = None
         self._est_geo_step = -1
 
@@ -86,7 +90,7 @@ class World:
         scale = np.minimum(1.0, self.max_xy / np.maximum(speed, 1e-9))
         v[:, :2] *= scale[:, None]
         v[:, 2] = np.clip(v[:, 2], -self.max_down, self.max_up)
-        return v
+        return v - self.velocity_bias
 
     def step(self, dt: float) -> None:
         """Advance every vehicle by ``dt`` simulated seconds."""
@@ -121,9 +125,9 @@ class World:
 
     def estimated_state(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(position, velocity) ENU of vehicle ``i`` as its autopilot reports them."""
-        p, v = self.fleet.p[i], self.fleet.v[i]
+        p, v = self.fleet.p[i], self.fleet.v[i] + self.velocity_bias[i]
         if not self.estimate.enabled:
-            return p.copy(), v.copy()
+            return p.copy(), v
         return p + self.estimate.p_offset[i], v + self.estimate.v_offset[i]
 
     def reported_home_alt(self, i: int) -> float:

@@ -230,6 +230,7 @@ def flight_facts(result: FlightResult, tlog: Path) -> dict[str, Any]:
         "events": result.messages,
         # the control loop in the flight phase: tick times, CPU, setpoint rate and count
         "flight_phase": ex.get("flight_phase"),
+        "velocity_trim_mps": ex.get("velocity_trim_mps"),
     }
 
 

@@ -49,6 +49,11 @@ class AutopilotProfile:
     #: the vehicle's own reaction to losing its ground station, set for the flight, restored
     failsafe_params: Mapping[str, float] = field(default_factory=dict)
     bytewise_params: bool = False  # integer parameters packed bytewise into PARAM_VALUE's float
+    #: under velocity setpoints the autopilot's loop tracks its velocity *estimate* (PX4
+    #: offboard velocity control), so a biased estimate biases the true velocity and the
+    #: ground station trims for it; ArduCopter's GUIDED integrates the setpoint into a
+    #: position target held on its GPS-anchored position, which a velocity bias does not move
+    tracks_velocity_estimate: bool = False
     storage: StorageRules = GENERIC_RULES
 
     @property
@@ -119,6 +124,7 @@ PX4 = AutopilotProfile(
     ),
     failsafe_params={"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 3.0},
     bytewise_params=True,
+    tracks_velocity_estimate=True,
     storage=PX4_RULES,
 )
 

@@ -58,6 +58,7 @@ from gcs.swarm.options import (
 from gcs.swarm.outcome import Outcome
 from gcs.swarm.states import Event, FleetState
 from gcs.swarm.ticks import Ticks
+from gcs.swarm.velocity_trim import VelocityTrim
 
 
 def _say(text: str) -> None:
@@ -191,6 +192,9 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._p_last = np.full((self.n, 3), np.nan)
         self._v_last = np.zeros((self.n, 3))
         self._local_disagree = np.zeros(self.n, dtype=bool)
+        self.trim = VelocityTrim(self.n)  # velocity-estimate bias per vehicle (set-point trim)
+        self._trim_said = np.zeros(self.n, dtype=bool)
+        self._trims_velocity = np.zeros(self.n, dtype=bool)  # from each autopilot's profile
         self._ground_z: dict[int, float] = {}
         self._climb_since: dict[int, float] = {}  # vehicle -> clock time it was armed
         self._closest = np.full(self.n, np.inf)  # nearest it has come to its start (placing)
@@ -329,6 +333,9 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         while True:
             missing = self._match()
             if not missing:
+                self._trims_velocity[:] = [
+                    self._profile(i).tracks_velocity_estimate for i in range(self.n)
+                ]
                 return
             if self._stop_requested:
                 raise FlightError("stopped by the operator before every vehicle was found")

@@ -89,6 +89,10 @@ class FlightOptions:
     #: one pymavlink message per vehicle; the bytes on the wire are the same (False: pymavlink,
     #: kept to measure against)
     fast_setpoints: bool = True
+    #: trim each vehicle's setpoints by the horizontal bias between the velocity it reports
+    #: and the change of its reported position (gcs.swarm.velocity_trim), so it truly flies
+    #: the law's velocity when its autopilot tracks a biased velocity estimate
+    velocity_trim: bool = True
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:

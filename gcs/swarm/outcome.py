@@ -70,6 +70,11 @@ class Outcome:
                 "tick_ms_p50": float(np.percentile(tick_ms, 50)) if tick_ms.size else None,
                 "tick_ms_p99": float(np.percentile(tick_ms, 99)) if tick_ms.size else None,
                 "flight_phase": flight,
+                # each vehicle's velocity-estimate bias at the end (east, north m/s; NaN: none)
+                "velocity_trim_mps": {
+                    str(spec.sysid): [round(float(x), 4) for x in b]
+                    for spec, b in zip(self.specs, self.trim.raw, strict=True)
+                },
                 "lost": list(self._lost_ever),
                 "fenced": list(self._fenced_ever),
                 "stopped": self._stop_requested,

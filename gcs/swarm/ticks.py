@@ -14,10 +14,13 @@ from numpy.typing import NDArray
 
 from gcs.control import Status
 from gcs.control.fence import clamp_to_fence
+from gcs.control.safety import limit_speed
 from gcs.frames import enu_to_ned
 from gcs.link.fastsend import send_velocity_setpoints
 from gcs.link.setpoints import velocity_setpoint
 from gcs.swarm.states import Event, Phase
+
+TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
 
 
 class Ticks:
@@ -62,6 +65,11 @@ class Ticks:
             now, snap, snap.p[rows], np.where(np.isfinite(snap.v[rows]), snap.v[rows], 0.0)
         )
         battery = snap.battery[rows]
+        # the law, bring-up and the live view see the velocity the positions show; the
+        # setpoints get the trim back below (gcs.swarm.velocity_trim)
+        self.trim.update(snap.position_boot_s[rows], snap.p[rows], snap.v[rows])
+        trim = self._velocity_trim()
+        v = v - trim
         self._p_last, self._v_last = p, v
         self._update_lost(self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows]))
         self.send_mask[:] = False
@@ -74,6 +82,9 @@ class Ticks:
                     self.send_mask[i] = True
         else:
             self._tick_bringup(p, v)
+        if trim.any():  # within the law's speed limits still
+            m = self.send_mask
+            self.v_sp[m] = limit_speed(self.v_sp[m] + trim[m], self.law)
         self._send_setpoints(now)
         if self.view is not None and getattr(self.view, "enabled", False):
             self._draw(now, p, v, battery, snap)
@@ -192,6 +203,24 @@ class Ticks:
         mask = cmd.commanded & (self.status == Status.ACTIVE)
         self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
         self.send_mask[:] = mask
+
+    def _velocity_trim(self) -> NDArray[np.float64]:
+        """Each vehicle's settled velocity-estimate bias (0 with the trim off, and for an
+        autopilot whose loop does not track its velocity estimate); said once per vehicle when
+        it is large enough to matter (> 5 cm/s)."""
+        if not self.options.velocity_trim:
+            return np.zeros((self.n, 3))
+        trim = self.trim.bias
+        trim[~self._trims_velocity] = 0.0
+        big = (np.hypot(trim[:, 0], trim[:, 1]) > TRIM_SAY_MPS) & ~self._trim_said
+        for i in np.flatnonzero(big):
+            self._trim_said[i] = True
+            self._note(
+                f"vehicle {self.specs[i].sysid} reports a velocity {trim[i, 0]:+.2f} m/s east, "
+                f"{trim[i, 1]:+.2f} m/s north of what its positions show; its setpoints are "
+                "trimmed by that"
+            )
+        return trim
 
     def _send_setpoints(self, now: float) -> None:
         idx = np.flatnonzero(self.send_mask)
