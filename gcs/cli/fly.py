@@ -115,6 +115,14 @@ def fly(
             "ground as an obstacle and the others fly, or every vehicle lands.",
         ),
     ] = BringupFailure.fly_others,
+    velocity_trim: Annotated[
+        bool,
+        typer.Option(
+            "--velocity-trim/--no-velocity-trim",
+            help="Trim each PX4's setpoints by the bias between the velocity it reports and "
+            "its position change (its loop tracks the biased estimate).",
+        ),
+    ] = True,
     plots: PlotsOption = None,
     web: WebOption = None,
     web_control: WebControlOption = False,
@@ -161,6 +169,7 @@ def fly(
             settle_tolerance_m=settle_tolerance,
             settle_speed_mps=settle_speed,
             on_bringup_failure=on_bringup_failure.value,
+            velocity_trim=velocity_trim,
         )
     except ValueError as exc:
         raise exit_bad_input(exc) from None

@@ -88,7 +88,8 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
     px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
     offline = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
     # the loop's own timing, shown with any failure below (a starved host flies stale setpoints)
-    loop = loop_overload(json.loads((out / "summary.json").read_text())) or "loop on time"
+    overload = loop_overload(json.loads((out / "summary.json").read_text()))
+    loop = overload or "loop on time"
     for v in run["vehicles"]:
         assert v["arrived"], (v, loop)
         end = v["end"]
@@ -106,17 +107,21 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
             f"vehicle {sysid}: {clock['travel_time_s']:.2f} s in PX4's clock "
             f"({clock['rate']:.2f}x ours), px4-sih sim {offline[sysid]:.2f} s"
         )
+    # PX4 SIH's velocity estimates read 0.1-0.6 m/s off (its positions agree with each
+    # other): the ground station finds each bias and trims the setpoints by it
+    trims = json.loads((out / "summary.json").read_text())["flights"]["priority"]
+    print(f"velocity trims (east, north m/s): {trims['velocity_trim_mps']}")
     off = {
         sysid: (clock["travel_time_s"], offline[sysid])
         for sysid, clock in flown.items()
         if abs(clock["travel_time_s"] - offline[sysid]) > 0.10 * offline[sysid]
     }
     if off:
-        # Open (issue 9). PX4's clock ran 0.98-0.99x ours in these runs, so it is not time.
-        # Drone 1 flies +6.5 to +11.9 %: its reported velocity integrates to 3-4 m more than
-        # its position moved (SIH's estimate; the other drones agree within 1-2 m), and PX4
-        # tracks that estimate. Drones 2 and 5 came out +10.6 and +11.4 % in one run each.
-        pytest.xfail(f"travel time outside 10 % of simulate (px4-sih) for {off}")
+        # Open (issue 9). With the trim, 4 of 4 completed flights here came within 10 %
+        # (worst +8.0 %), one untrimmed flight did too (+5.1 %), earlier untrimmed ones
+        # reached +22 %: SIH's velocity error drifts over seconds, so a 3 s trim cannot
+        # cancel all of it. Arrival, separation, landing and disarm are asserted above.
+        pytest.xfail(f"travel time outside 10 % of simulate (px4-sih) for {off}; {loop}")
 
 
 def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) -> None:
