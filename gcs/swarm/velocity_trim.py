@@ -12,7 +12,8 @@ change in reported position. ``VelocityTrim`` estimates it per vehicle, pure num
 The sums telescope, so position noise enters as about ``sigma_p / tau_s``, not ``sigma_p / dt``.
 The flight subtracts the bias from the velocity the law sees and adds it to the setpoint it
 sends, so the vehicle's *true* velocity is what the law asked for. A bias is only used after
-``settle_s`` of samples and is capped at ``max_mps``.
+``settle_s`` of samples and is capped at ``max_mps``; a position jump (an estimator reset)
+restarts the window.
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ TAU_S = 3.0  # the averaging window: long against position noise, short against 
 SETTLE_S = 2.0  # samples needed before a vehicle's bias is used
 MAX_BIAS_MPS = 0.5  # larger is not an estimate error this trim should hide
 MAX_GAP_S = 1.0  # a longer gap between samples restarts the window (link loss, reboot)
+#: one interval whose velocity and position disagree by more than this is a position reset
+#: of the estimator (PX4 SIH jumps metres at once), not a bias: the window restarts
+RESET_MPS = 2.0
 
 
 class VelocityTrim:
@@ -59,8 +63,11 @@ class VelocityTrim:
         if step.any():
             k = np.flatnonzero(step)
             d = dt[k]
-            decay = np.exp(-d / self.tau_s)
             err = 0.5 * (self._v[k] + v2[k]) * d[:, None] - (p2[k] - self._p[k])
+            jump = np.hypot(err[:, 0], err[:, 1]) > RESET_MPS * d
+            restart |= np.isin(np.arange(t.size), k[jump])
+            k, d, err = k[~jump], d[~jump], err[~jump]
+            decay = np.exp(-d / self.tau_s)
             self._num[k] = self._num[k] * decay[:, None] + err
             self._den[k] = self._den[k] * decay + d
             self._span[k] += d

@@ -54,7 +54,7 @@ def test_nothing_is_used_before_it_settles() -> None:
 
 def test_a_large_bias_is_capped() -> None:
     trim = VelocityTrim(1)
-    _fly(trim, np.array([[3.0, 0.0, 0.0]]), 10.0)
+    _fly(trim, np.array([[1.5, 0.0, 0.0]]), 10.0)  # above the cap, below a reset
     assert np.hypot(*trim.bias[0, :2]) == np.float64(MAX_BIAS_MPS)
 
 
@@ -71,3 +71,11 @@ def test_unknown_samples_are_skipped() -> None:
     nan = np.full((2, 3), np.nan)
     trim.update(np.array([0.0, np.nan]), nan, nan)
     assert np.isnan(trim.raw).all() and (trim.bias == 0.0).all()
+
+
+def test_a_position_jump_restarts_the_window_instead_of_reading_as_bias() -> None:
+    trim = VelocityTrim(1)
+    _fly(trim, np.zeros((1, 3)), 6.0)
+    t, p = 6.0, trim._p[0].copy()  # the estimator resets its position 3 m east, at rest
+    trim.update(np.array([t + 0.1]), np.array([[p[0] + 3.0, p[1], 5.0]]), np.zeros((1, 3)))
+    assert (trim.bias == 0.0).all() and np.isnan(trim.raw).all()
