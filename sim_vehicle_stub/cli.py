@@ -403,6 +403,7 @@ def _fail(message: str) -> None:
 
 def main() -> None:
     """Console-script entry point: click usage errors become one-line errors, exit 2."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C is KeyboardInterrupt again
     try:
         app(standalone_mode=False)
     except typer.Abort:

@@ -6,6 +6,7 @@ Exit codes: 0 success, 1 the mission failed (a vehicle did not arrive, a collisi
 
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Any
 
@@ -67,6 +68,7 @@ app.add_typer(priorities_app, name="priorities")
 def main() -> None:
     """Console-script entry point: a usage error (bad option value, unknown option) is one
     line on stderr and exit code 2, like every other bad input; not click's framed box."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C is KeyboardInterrupt again
     try:
         code = app(standalone_mode=False)
     except typer.Abort:
