@@ -258,7 +258,19 @@ class BringUp:
             for name, value in failsafe.items()
             if name in read.values and read.values[name] != value
         }
-        self._failsafe_saved[i] = {name: (read.values[name], t) for name, (_, t) in change.items()}
+        saved = {name: (read.values[name], t) for name, (_, t) in change.items()}
+        flavour = str(self._flavour(i))
+        left = self.failsafe_ledger.left_over(flavour, sysid, read.values) if failsafe else {}
+        if left:  # an earlier flight died before putting these back: theirs are the originals
+            self._note(
+                f"vehicle {sysid}: {', '.join(f'{k}={read.values[k]:g}' for k in left)} left "
+                "by an earlier flight that did not end; the values from before it "
+                f"({', '.join(f'{k}={v:g}' for k, (v, _) in left.items())}) come back at the end"
+            )
+            saved.update(left)
+        self._failsafe_saved[i] = saved
+        if failsafe:
+            self.failsafe_ledger.record(flavour, sysid, saved, failsafe)
         if change:
             write = ParamWrite(change, key[1], timeout_s=timeout, bytewise=bytewise)
             await self.station.run_machine(key, write)
@@ -269,6 +281,8 @@ class BringUp:
                 )
             for name in write.missing:
                 self._failsafe_saved[i].pop(name, None)
+            if write.missing:
+                self.failsafe_ledger.restored(flavour, sysid, list(write.missing))
 
     def _check_altitude_frame(self, i: int) -> None:
         """Say so when a vehicle's home AMSL altitude and the origin's disagree, and refuse a

@@ -47,6 +47,7 @@ from gcs.scenario.model import Scenario, time_budget_s
 from gcs.swarm.bringup import BringUp
 from gcs.swarm.discovery import match_vehicles
 from gcs.swarm.ending import Ending
+from gcs.swarm.failsafe_ledger import FailsafeLedger
 from gcs.swarm.fusion import fuse_positions
 from gcs.swarm.options import (
     LOCAL_AGREE_M,
@@ -201,6 +202,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._armed_by_us: set[int] = set()
         self._limits: dict[int, dict[str, float]] = {}  # what each vehicle's parameters allow
         self._failsafe_saved: dict[int, dict[str, tuple[float, int]]] = {}  # to restore
+        #: the same on disk, for the next flight should this one die before restoring
+        self.failsafe_ledger = FailsafeLedger()  # $SWARM_GCS_STATE_DIR or the XDG state dir
         self._aborted = False  # bring-up failed: every armed vehicle lands
         self.error: str | None = None  # why the run failed, if it did
         self._runaway: str | None = None  # why placing a vehicle was given up

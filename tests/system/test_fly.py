@@ -24,6 +24,7 @@ from pymavlink import mavutil
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
 from gcs.scenario.loading import load_scenario
+from gcs.swarm.failsafe_ledger import FailsafeLedger
 from sim_vehicle_stub.emulator import Emulator
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
@@ -239,6 +240,13 @@ def test_sigkill_mid_flight_leaves_a_readable_tlog(
     assert counts.get("GLOBAL_POSITION_INT", 0) > 20
     assert counts.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 20
     assert not (run / "summary.json").exists()
+    # the failsafes it set (stock 0 -> hold on offboard loss, land on link loss) are still on
+    # the vehicles, and the ledger on disk says what they were, for the next flight to restore
+    flight_values = {"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 3.0}
+    for sysid in range(1, 6):
+        assert {k: _emu.autopilot(sysid).params[k] for k in flight_values} == flight_values
+        left = FailsafeLedger().left_over("px4", sysid, flight_values)
+        assert {k: v for k, (v, _) in left.items()} == {"COM_OBL_RC_ACT": 0.0, "NAV_DLL_ACT": 0.0}
 
 
 def test_missing_vehicle_exits_2(tmp_path: Path) -> None:

@@ -1,0 +1,94 @@
+"""Failsafe parameters this ground station changed and has not put back yet, kept on disk.
+
+Why: bring-up sets each vehicle's ground-station-loss failsafe to land, and the end of a flight
+puts the old values back. A ground station that is killed (SIGKILL, a power cut) never reaches
+its end, so the vehicles keep the flight values. The ledger remembers, per vehicle, what they
+had before; the next flight of the same vehicle that finds a parameter still at the value the
+ledger says was set restores the value from before, instead of taking the flight value for the
+vehicle's own. An entry goes once the values are back.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from gcs.link.signing import default_state_dir
+
+LEDGER_FILE = "failsafe-ledger.json"
+
+#: name -> (value, MAV_PARAM_TYPE), as ParamRead gives them and ParamWrite takes them
+Params = dict[str, tuple[float, int]]
+
+
+class FailsafeLedger:
+    """A small JSON file of {"FLAVOUR:SYSID": {"before": {...}, "set_to": {...}}}."""
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        self.path = Path(path) if path is not None else default_state_dir() / LEDGER_FILE
+
+    @staticmethod
+    def _key(flavour: str, sysid: int) -> str:
+        return f"{flavour}:{sysid}"
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[dict[str, Any]]:
+        """The ledger's contents under an exclusive lock (two ground stations may share it);
+        whatever the block leaves in the dict is written back atomically."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path.with_suffix(".lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                data = json.loads(self.path.read_text(encoding="utf-8"))
+                if not isinstance(data, dict):
+                    data = {}
+            except (OSError, ValueError):
+                data = {}  # none yet, or unreadable: start afresh (it only ever helps)
+            yield data
+            tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
+            os.replace(tmp, self.path)
+
+    def left_over(self, flavour: str, sysid: int, now: Mapping[str, float]) -> Params:
+        """Parameters an earlier flight set and did not restore: those whose value ``now``
+        is still what it set them to, with the value they had before it."""
+        with self._locked() as data:
+            entry = data.get(self._key(flavour, sysid)) or {}
+        before, set_to = entry.get("before", {}), entry.get("set_to", {})
+        return {
+            name: (float(v), int(t))
+            for name, (v, t) in before.items()
+            if name in now and name in set_to and now[name] == set_to[name]
+        }
+
+    def record(self, flavour: str, sysid: int, before: Params, set_to: Mapping[str, float]) -> None:
+        """Before the flight: what the vehicle's parameters were, and what they are now set to."""
+        with self._locked() as data:
+            if before:
+                data[self._key(flavour, sysid)] = {
+                    "before": {k: [v, t] for k, (v, t) in before.items()},
+                    "set_to": {k: set_to[k] for k in before},
+                    "pid": os.getpid(),
+                    "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                }
+            else:
+                data.pop(self._key(flavour, sysid), None)
+
+    def restored(self, flavour: str, sysid: int, names: list[str]) -> None:
+        """These parameters are back: forget them (and the vehicle once none is left)."""
+        with self._locked() as data:
+            key = self._key(flavour, sysid)
+            entry = data.get(key)
+            if entry is None:
+                return
+            for name in names:
+                entry.get("before", {}).pop(name, None)
+                entry.get("set_to", {}).pop(name, None)
+            if not entry.get("before"):
+                data.pop(key, None)

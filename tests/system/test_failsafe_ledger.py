@@ -1,0 +1,76 @@
+"""Failsafe parameters a dead ground station left set are put back by the next flight.
+
+Bring-up sets every vehicle's ground-station-loss failsafe to land and the end restores the
+old values; a ground station killed in between cannot. The ledger on disk remembers the values
+from before, and the next flight of the same vehicles restores those, not the flight values.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
+from gcs.results.run_directory import RunDirectory
+from gcs.scenario.loading import load_scenario
+from gcs.swarm.failsafe_ledger import FailsafeLedger
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "missions" / "paper-scenario-1"
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+# what vehicle 2 had before a flight that died: offboard loss -> Return, link loss -> Hold
+BEFORE = {"COM_OBL_RC_ACT": (3.0, INT32), "NAV_DLL_ACT": (1.0, INT32)}
+FLIGHT_VALUES = {"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 3.0}
+
+
+@pytest.mark.timeout(120)
+def test_the_next_flight_restores_what_a_dead_one_left_set(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("SWARM_GCS_STATE_DIR", str(tmp_path / "state"))
+    ledger = FailsafeLedger()
+    ledger.record("px4", 2, dict(BEFORE), FLIGHT_VALUES)  # as the dead flight wrote it
+    params: dict[int, object] = {}
+
+    def left_set_by_the_dead_flight(emulator, flight) -> None:  # type: ignore[no-untyped-def]
+        for sysid in range(1, 6):
+            params[sysid] = emulator.autopilot(sysid).params
+        for name, value in FLIGHT_VALUES.items():
+            params[2].set(name, value)  # type: ignore[attr-defined]
+
+    options = DemoOptions(speedup=10.0, boot_time_s=1.0)
+    result = run_on_virtual_time(
+        fly_demo_method(
+            load_scenario(PAPER),
+            "priority",
+            RunDirectory(tmp_path / "run"),
+            options,
+            on_emulator=left_set_by_the_dead_flight,
+        )
+    )
+    assert result.error is None, result.error
+    said = [m for m in result.messages if "left by an earlier flight" in m]
+    assert len(said) == 1 and said[0].startswith("vehicle 2:"), result.messages
+    for name, (value, _) in BEFORE.items():
+        assert params[2][name] == value, (name, params[2][name])  # type: ignore[index]
+    for sysid in (1, 3, 4, 5):  # the others: their own (stock) values back, never the flight's
+        assert params[sysid]["COM_OBL_RC_ACT"] == 0.0  # type: ignore[index]
+        assert params[sysid]["NAV_DLL_ACT"] == 0.0  # type: ignore[index]
+    assert ledger.left_over("px4", 2, FLIGHT_VALUES) == {}  # nothing is pending any more
+    assert not any(ledger.left_over("px4", s, {k: 0.0 for k in BEFORE}) for s in range(1, 6))
+
+
+def test_a_value_changed_since_is_not_touched(tmp_path: Path) -> None:
+    ledger = FailsafeLedger(tmp_path / "ledger.json")
+    ledger.record("px4", 7, dict(BEFORE), FLIGHT_VALUES)
+    # someone set NAV_DLL_ACT to 2 since: only COM_OBL_RC_ACT is still the dead flight's
+    assert ledger.left_over("px4", 7, {"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 2.0}) == {
+        "COM_OBL_RC_ACT": BEFORE["COM_OBL_RC_ACT"]
+    }
+    assert ledger.left_over("ardupilot", 7, {"COM_OBL_RC_ACT": 5.0}) == {}  # other autopilot
+    ledger.restored("px4", 7, ["COM_OBL_RC_ACT", "NAV_DLL_ACT"])
+    assert ledger.left_over("px4", 7, FLIGHT_VALUES) == {}
+    (tmp_path / "ledger.json").write_text("{not json")  # a damaged file is started afresh
+    assert ledger.left_over("px4", 7, FLIGHT_VALUES) == {}
