@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -255,8 +256,8 @@ async def _serve(emu: Emulator, duration: float | None) -> None:
             else:
                 remote = emu.base_port + (0 if emu.transport == "shared-udp" else i)
                 where = f"udp {h}:{port} -> {emu.host}:{remote}"
-            print(f"sysid {sysid} {emu.flavor}: {where}", flush=True)
-        print("ready", flush=True)
+            _say(f"sysid {sysid} {emu.flavor}: {where}")
+        _say("ready")
         if duration is None:
             await stop.wait()
         else:
@@ -269,7 +270,17 @@ async def _serve(emu: Emulator, duration: float | None) -> None:
                 w.cancel()
     finally:
         await emu.stop()
-    print("stats " + json.dumps(_exit_stats(emu)), flush=True)
+    _say("stats " + json.dumps(_exit_stats(emu)))
+
+
+def _say(line: str) -> None:
+    """A status line on stdout; a reader that went away (``sim-vehicle | head -1``) must not
+    stop the vehicles: the rest goes to /dev/null, as Python's docs advise."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def _exit_stats(emu: Emulator) -> dict[str, float | int]:

@@ -150,3 +150,23 @@ def test_cli_malformed_scenario_names_file_and_field(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert str(bad) in proc.stderr and "'start'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.timeout(60)
+def test_a_reader_that_goes_away_does_not_stop_the_vehicles() -> None:
+    """`sim-vehicle | head -1`: stdout closes after the first line; the vehicles keep serving
+    for their whole --duration and it exits 0, without a BrokenPipeError traceback."""
+    base = free_port_block(3, "udp")
+    proc = subprocess.Popen(
+        [*CLI, "--count", "3", "--base-port", str(base), "--duration", "2", "--speedup", "4"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.readline().startswith("sysid 1 ")
+    proc.stdout.close()
+    assert proc.wait(30) == 0
+    err = proc.stderr.read()
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
