@@ -66,6 +66,7 @@ class EstimateNoise:
     def __init__(self, n: int, model: EstimateModel, seed: int = 0) -> None:
         self.model = model
         self.n = n
+        self._enabled = not model.exact  # asked per message: a dataclass comparison each time
         self._rng = np.random.default_rng(seed)
         m = model
         self.home_alt_offset = m.alt_bias_m + m.alt_bias_spread_m * self._rng.uniform(-1, 1, n)
@@ -79,7 +80,7 @@ class EstimateNoise:
 
     @property
     def enabled(self) -> bool:
-        return not self.model.exact
+        return self._enabled
 
     def step(self, dt: float) -> None:
         """Advance every error process by ``dt`` simulated seconds."""
