@@ -271,6 +271,13 @@ class BringUp:
         self._failsafe_saved[i] = saved
         if failsafe:
             self.failsafe_ledger.record(flavour, sysid, saved, failsafe)
+            if self.failsafe_ledger.trouble and not self._ledger_said:
+                self._ledger_said = True
+                self._note(
+                    f"failsafe ledger unusable ({self.failsafe_ledger.trouble}): should this "
+                    "ground station die mid-flight, its next flight cannot restore the "
+                    "failsafe values from before"
+                )
         if change:
             write = ParamWrite(change, key[1], timeout_s=timeout, bytewise=bytewise)
             await self.station.run_machine(key, write)

@@ -32,6 +32,8 @@ class FailsafeLedger:
 
     def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path) if path is not None else default_state_dir() / LEDGER_FILE
+        #: why the file could not be used (a flight goes on without it; None: fine)
+        self.trouble: str | None = None
 
     @staticmethod
     def _key(flavour: str, sysid: int) -> str:
@@ -40,9 +42,17 @@ class FailsafeLedger:
     @contextlib.contextmanager
     def _locked(self) -> Iterator[dict[str, Any]]:
         """The ledger's contents under an exclusive lock (two ground stations may share it);
-        whatever the block leaves in the dict is written back atomically."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path.with_suffix(".lock"), "a") as lock:
+        whatever the block leaves in the dict is written back atomically. A file that cannot
+        be used (read-only home, disk full) gives an empty ledger and says why in ``trouble``:
+        the flight's own restore at its end does not depend on it."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            lock = open(self.path.with_suffix(".lock"), "a")  # noqa: SIM115 (closed below)
+        except OSError as exc:
+            self.trouble = f"{self.path}: {exc.strerror or exc}"
+            yield {}
+            return
+        with lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             try:
                 data = json.loads(self.path.read_text(encoding="utf-8"))
@@ -52,8 +62,11 @@ class FailsafeLedger:
                 data = {}  # none yet, or unreadable: start afresh (it only ever helps)
             yield data
             tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
-            os.replace(tmp, self.path)
+            try:
+                tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
+                os.replace(tmp, self.path)
+            except OSError as exc:
+                self.trouble = f"{self.path}: {exc.strerror or exc}"
 
     def left_over(self, flavour: str, sysid: int, now: Mapping[str, float]) -> Params:
         """Parameters an earlier flight set and did not restore: those whose value ``now``

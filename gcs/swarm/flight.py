@@ -204,6 +204,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._failsafe_saved: dict[int, dict[str, tuple[float, int]]] = {}  # to restore
         #: the same on disk, for the next flight should this one die before restoring
         self.failsafe_ledger = FailsafeLedger()  # $SWARM_GCS_STATE_DIR or the XDG state dir
+        self._ledger_said = False
         self._aborted = False  # bring-up failed: every armed vehicle lands
         self.error: str | None = None  # why the run failed, if it did
         self._runaway: str | None = None  # why placing a vehicle was given up

@@ -74,3 +74,13 @@ def test_a_value_changed_since_is_not_touched(tmp_path: Path) -> None:
     assert ledger.left_over("px4", 7, FLIGHT_VALUES) == {}
     (tmp_path / "ledger.json").write_text("{not json")  # a damaged file is started afresh
     assert ledger.left_over("px4", 7, FLIGHT_VALUES) == {}
+
+
+def test_an_unusable_ledger_file_never_stops_anything(tmp_path: Path) -> None:
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a directory")
+    ledger = FailsafeLedger(blocked / "ledger.json")  # its directory cannot be made
+    ledger.record("px4", 1, dict(BEFORE), FLIGHT_VALUES)
+    assert ledger.left_over("px4", 1, FLIGHT_VALUES) == {}
+    ledger.restored("px4", 1, ["NAV_DLL_ACT"])
+    assert ledger.trouble is not None and "a-file" in ledger.trouble
