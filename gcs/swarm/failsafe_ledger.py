@@ -47,7 +47,7 @@ class FailsafeLedger:
         the flight's own restore at its end does not depend on it."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            lock = open(self.path.with_suffix(".lock"), "a")  # noqa: SIM115 (closed below)
+            lock = open(self.path.with_suffix(".lock"), "a")  # noqa: SIM115 (the with below)
         except OSError as exc:
             self.trouble = f"{self.path}: {exc.strerror or exc}"
             yield {}
