@@ -40,7 +40,7 @@ class FailsafeLedger:
         return f"{flavour}:{sysid}"
 
     @contextlib.contextmanager
-    def _locked(self) -> Iterator[dict[str, Any]]:
+    def _locked(self, write: bool = True) -> Iterator[dict[str, Any]]:
         """The ledger's contents under an exclusive lock (two ground stations may share it);
         whatever the block leaves in the dict is written back atomically. A file that cannot
         be used (read-only home, disk full) gives an empty ledger and says why in ``trouble``:
@@ -61,6 +61,8 @@ class FailsafeLedger:
             except (OSError, ValueError):
                 data = {}  # none yet, or unreadable: start afresh (it only ever helps)
             yield data
+            if not write:
+                return
             tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
             try:
                 tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
@@ -71,7 +73,7 @@ class FailsafeLedger:
     def left_over(self, flavour: str, sysid: int, now: Mapping[str, float]) -> Params:
         """Parameters an earlier flight set and did not restore: those whose value ``now``
         is still what it set them to, with the value they had before it."""
-        with self._locked() as data:
+        with self._locked(write=False) as data:
             entry = data.get(self._key(flavour, sysid)) or {}
         before, set_to = entry.get("before", {}), entry.get("set_to", {})
         return {
