@@ -260,24 +260,25 @@ class BringUp:
         }
         saved = {name: (read.values[name], t) for name, (_, t) in change.items()}
         flavour = str(self._flavour(i))
-        left = self.failsafe_ledger.left_over(flavour, sysid, read.values) if failsafe else {}
-        if left:  # an earlier flight died before putting these back: theirs are the originals
-            self._note(
-                f"vehicle {sysid}: {', '.join(f'{k}={read.values[k]:g}' for k in left)} left "
-                "by an earlier flight that did not end; the values from before it "
-                f"({', '.join(f'{k}={v:g}' for k, (v, _) in left.items())}) come back at the end"
-            )
-            saved.update(left)
-        self._failsafe_saved[i] = saved
         if failsafe:
-            self.failsafe_ledger.record(flavour, sysid, saved, failsafe)
-            if self.failsafe_ledger.trouble and not self._ledger_said:
+            ledger = self.failsafe_ledger
+            left = ledger.begin(flavour, sysid, read.values, saved, failsafe)
+            if left:  # an earlier flight died before putting these back: theirs are originals
+                self._note(
+                    f"vehicle {sysid}: {', '.join(f'{k}={read.values[k]:g}' for k in left)} "
+                    "left by an earlier flight that did not end; the values from before it "
+                    f"({', '.join(f'{k}={v:g}' for k, (v, _) in left.items())}) come back at "
+                    "the end"
+                )
+                saved.update(left)
+            if ledger.trouble and not self._ledger_said:
                 self._ledger_said = True
                 self._note(
-                    f"failsafe ledger unusable ({self.failsafe_ledger.trouble}): should this "
+                    f"failsafe ledger unusable ({ledger.trouble}): should this "
                     "ground station die mid-flight, its next flight cannot restore the "
                     "failsafe values from before"
                 )
+        self._failsafe_saved[i] = saved
         if change:
             write = ParamWrite(change, key[1], timeout_s=timeout, bytewise=bytewise)
             await self.station.run_machine(key, write)

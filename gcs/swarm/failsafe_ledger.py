@@ -74,7 +74,33 @@ class FailsafeLedger:
         """Parameters an earlier flight set and did not restore: those whose value ``now``
         is still what it set them to, with the value they had before it."""
         with self._locked(write=False) as data:
-            entry = data.get(self._key(flavour, sysid)) or {}
+            return self._left_in(data, flavour, sysid, now)
+
+    def record(self, flavour: str, sysid: int, before: Params, set_to: Mapping[str, float]) -> None:
+        """Before the flight: what the vehicle's parameters were, and what they are now set to."""
+        with self._locked() as data:
+            self._put(data, flavour, sysid, before, set_to)
+
+    def begin(
+        self,
+        flavour: str,
+        sysid: int,
+        now: Mapping[str, float],
+        changed: Params,
+        set_to: Mapping[str, float],
+    ) -> Params:
+        """At bring-up, under one lock: what an earlier flight left (``left_over``), and this
+        flight's record of the values from before (``changed``, what it is about to change,
+        plus those left). Returns the left ones."""
+        with self._locked() as data:
+            left = self._left_in(data, flavour, sysid, now)
+            self._put(data, flavour, sysid, {**changed, **left}, set_to)
+        return left
+
+    def _left_in(
+        self, data: dict[str, Any], flavour: str, sysid: int, now: Mapping[str, float]
+    ) -> Params:
+        entry = data.get(self._key(flavour, sysid)) or {}
         before, set_to = entry.get("before", {}), entry.get("set_to", {})
         return {
             name: (float(v), int(t))
@@ -82,18 +108,23 @@ class FailsafeLedger:
             if name in now and name in set_to and now[name] == set_to[name]
         }
 
-    def record(self, flavour: str, sysid: int, before: Params, set_to: Mapping[str, float]) -> None:
-        """Before the flight: what the vehicle's parameters were, and what they are now set to."""
-        with self._locked() as data:
-            if before:
-                data[self._key(flavour, sysid)] = {
-                    "before": {k: [v, t] for k, (v, t) in before.items()},
-                    "set_to": {k: set_to[k] for k in before},
-                    "pid": os.getpid(),
-                    "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                }
-            else:
-                data.pop(self._key(flavour, sysid), None)
+    def _put(
+        self,
+        data: dict[str, Any],
+        flavour: str,
+        sysid: int,
+        before: Params,
+        set_to: Mapping[str, float],
+    ) -> None:
+        if before:
+            data[self._key(flavour, sysid)] = {
+                "before": {k: [v, t] for k, (v, t) in before.items()},
+                "set_to": {k: set_to[k] for k in before},
+                "pid": os.getpid(),
+                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            }
+        else:
+            data.pop(self._key(flavour, sysid), None)
 
     def restored(self, flavour: str, sysid: int, names: list[str]) -> None:
         """These parameters are back: forget them (and the vehicle once none is left)."""
