@@ -26,6 +26,7 @@ from gcs.demo import emulator_setups
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.failsafe_ledger import FailsafeLedger
 from sim_vehicle_stub.emulator import Emulator
+from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -109,34 +110,14 @@ def emulator_process(scenario_dir: Path) -> Iterator[tuple[int, int]]:
     """`sim-vehicle` in its own process: (first UDP port, vehicle count); vehicle i -> port+i."""
     n = len(load_scenario(scenario_dir).vehicles)
     base = free_port_block(n, "udp")
-    sim_vehicle = str(Path(sys.executable).with_name("sim-vehicle"))
-    proc = subprocess.Popen(
-        [
-            sim_vehicle,
-            "--scenario",
-            str(scenario_dir),
-            "--base-port",
-            str(base),
-            "--speedup",
-            str(SPEEDUP),
-            "--boot-time",
-            "1",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    proc = start_sim_vehicle(
+        *("--scenario", str(scenario_dir), "--base-port", str(base)),
+        *("--speedup", str(SPEEDUP), "--boot-time", "1"),
     )
     try:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.strip() == "ready":
-                break
-        else:
-            raise AssertionError(f"sim-vehicle did not start: {proc.stderr.read()}")
         yield base, n
     finally:
-        proc.terminate()
-        proc.wait(10)
+        stop_sim_vehicle(proc)
 
 
 def _heartbeat_of(port: int, sysid: int, timeout_s: float = 10.0) -> object:
