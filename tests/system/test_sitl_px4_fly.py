@@ -12,19 +12,19 @@ measured in PX4's own clock (time_boot_ms): PX4's offboard velocity loop reaches
 speed only over seconds (2.35 m/s commanded, 1.8 m/s after 3 s: its PI loop against SIH's
 drag), which the profile models and the default point mass does not; and SIH falls behind
 real time on a loaded machine, so the ground station's clock would count its flights long.
-Where a drone is still outside 10 % the test reports XFAIL with the numbers (open part of
-issue 9, see the comment at the check); arrival, separation, landing and disarm are asserted.
+A flight with a drone outside 10 % is flown once more (see ``TIMING_FLIGHTS``); arrival,
+separation, landing and disarm are asserted on every flight.
 Skips where PX4 SITL is absent.
 """
 
 from __future__ import annotations
 
 import json
+import subprocess
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
@@ -36,6 +36,11 @@ from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_f
 
 #: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
 FIRST_INSTANCE = 0
+#: Flights in which the travel times may miss 10 % before the test fails. Measured with the
+#: velocity trim (45 drone-flights, 2026-12-20): per drone +1.7 % mean, 3.8 % sd, worst +9.8 %,
+#: so about one flight in 14 has one drone just past 10 % (SIH's velocity error drifts faster
+#: than a 3 s trim follows); two such flights in a row are about 1 in 200.
+TIMING_FLIGHTS = 2
 
 
 #: What PX4 itself says when its estimator has failed (SIH runs sometimes end so: a vehicle
@@ -61,67 +66,78 @@ def estimator_failures(tlog: Path) -> list[str]:
     return found
 
 
+def fly_x10_on_px4(
+    x10: Path, homes: list[tuple[float, float, float]], out: Path
+) -> tuple[subprocess.CompletedProcess[str], Path]:
+    """One `gcs fly` of the x10 scenario on five fresh PX4 instances; a run that PX4's own
+    estimator failed is flown again on fresh instances, up to three times in all."""
+    for attempt in range(3):
+        run = out.with_name(f"{out.name}-{attempt}")
+        with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
+            args = [str(x10), "--method", "priority", "--json", "--out", str(run)]
+            for url in sitl.connect:
+                args += ["--connect", url]
+            proc = run_gcs_fly(args)
+        failures = estimator_failures(run / "priority.tlog")
+        if proc.returncode == 0 or not failures:
+            break
+        # the simulated vehicle, not the ground station, failed: fly once more on fresh SITL
+        print(f"attempt {attempt + 1}: PX4's own estimator failed ({failures[0]}); again")
+    return proc, run
+
+
 def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Path) -> None:
     require_px4()
     x10 = battery_blind(X10, tmp_path)
     scenario = load_scenario(x10)
     homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
-    for attempt in range(3):
-        out = tmp_path / f"run{attempt}"
-        with px4_sitl(5, first_instance=FIRST_INSTANCE, homes=homes) as sitl:
-            args = [str(x10), "--method", "priority", "--json", "--out", str(out)]
-            for url in sitl.connect:
-                args += ["--connect", url]
-            proc = run_gcs_fly(args)
-        failures = estimator_failures(out / "priority.tlog")
-        if proc.returncode == 0 or not failures:
-            break
-        # the simulated vehicle, not the ground station, failed: fly once more on fresh SITL
-        print(f"attempt {attempt + 1}: PX4's own estimator failed ({failures[0]}); again")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    offset_lines = [ln for ln in proc.stderr.splitlines() if "origin's altitude" in ln]
-    assert len(offset_lines) == 1 and "vehicle 1:" in offset_lines[0], proc.stderr[-3000:]
-    print(offset_lines[0])
-    run = json.loads(proc.stdout)["runs"]["priority"]
-    assert run["collisions"] == 0
-    assert run["min_separation_m"] > scenario.collision_distance_m
     px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
     offline = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
-    # the loop's own timing, shown with any failure below (a starved host flies stale setpoints)
-    overload = loop_overload(json.loads((out / "summary.json").read_text()))
-    loop = overload or "loop on time"
-    for v in run["vehicles"]:
-        assert v["arrived"], (v, loop)
-        end = v["end"]
-        assert end["armed"] is False and end["phase"] == "landed", (end, loop)
-        target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
-        assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, (end, loop)
-        # never placed 30 m (or 456 m) off: every vehicle ends on the ground
-        assert abs(end["position_m"][2]) < 1.0, end
-    # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts, in
-    # PX4's own time: SIH runs slower than real time on a loaded machine (0.8-0.9x measured
-    # with five instances on two cores), which the ground station's clock would count
-    flown = {v["sysid"]: v["vehicle_clock"] for v in run["vehicles"]}
-    for sysid, clock in flown.items():
-        print(
-            f"vehicle {sysid}: {clock['travel_time_s']:.2f} s in PX4's clock "
-            f"({clock['rate']:.2f}x ours), px4-sih sim {offline[sysid]:.2f} s"
-        )
-    # PX4 SIH's velocity estimates read 0.1-0.6 m/s off (its positions agree with each
-    # other): the ground station finds each bias and trims the setpoints by it
-    trims = json.loads((out / "summary.json").read_text())["flights"]["priority"]
-    print(f"velocity trims (east, north m/s): {trims['velocity_trim_mps']}")
-    off = {
-        sysid: (clock["travel_time_s"], offline[sysid])
-        for sysid, clock in flown.items()
-        if abs(clock["travel_time_s"] - offline[sysid]) > 0.10 * offline[sysid]
-    }
-    if off:
-        # Open (issue 9). With the trim, 4 of 4 completed flights here came within 10 %
-        # (worst +8.0 %), one untrimmed flight did too (+5.1 %), earlier untrimmed ones
-        # reached +22 %: SIH's velocity error drifts over seconds, so a 3 s trim cannot
-        # cancel all of it. Arrival, separation, landing and disarm are asserted above.
-        pytest.xfail(f"travel time outside 10 % of simulate (px4-sih) for {off}; {loop}")
+    for flight in range(TIMING_FLIGHTS):
+        proc, out = fly_x10_on_px4(x10, homes, tmp_path / f"flight{flight}")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        offset_lines = [ln for ln in proc.stderr.splitlines() if "origin's altitude" in ln]
+        assert len(offset_lines) == 1 and "vehicle 1:" in offset_lines[0], proc.stderr[-3000:]
+        print(offset_lines[0])
+        run = json.loads(proc.stdout)["runs"]["priority"]
+        assert run["collisions"] == 0
+        assert run["min_separation_m"] > scenario.collision_distance_m
+        # the loop's own timing, shown with any failure below (a starved host flies stale
+        # setpoints)
+        summary = json.loads((out / "summary.json").read_text())
+        loop = loop_overload(summary) or "loop on time"
+        for v in run["vehicles"]:
+            assert v["arrived"], (v, loop)
+            end = v["end"]
+            assert end["armed"] is False and end["phase"] == "landed", (end, loop)
+            target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
+            assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
+            # never placed 30 m (or 456 m) off: every vehicle ends on the ground
+            assert abs(end["position_m"][2]) < 1.0, end
+        # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts, in
+        # PX4's own time: SIH runs slower than real time on a loaded machine (0.8-0.9x measured
+        # with five instances on two cores), which the ground station's clock would count
+        flown = {v["sysid"]: v["vehicle_clock"] for v in run["vehicles"]}
+        for sysid, clock in flown.items():
+            print(
+                f"vehicle {sysid}: {clock['travel_time_s']:.2f} s in PX4's clock "
+                f"({clock['rate']:.2f}x ours), px4-sih sim {offline[sysid]:.2f} s"
+            )
+        # PX4 SIH's velocity estimates read 0.1-0.6 m/s off (its positions agree with each
+        # other): the ground station finds each bias and trims the setpoints by it
+        trims = summary["flights"]["priority"]["velocity_trim_mps"]
+        print(f"velocity trims (east, north m/s): {trims}")
+        off = {
+            sysid: (clock["travel_time_s"], offline[sysid])
+            for sysid, clock in flown.items()
+            if abs(clock["travel_time_s"] - offline[sysid]) > 0.10 * offline[sysid]
+        }
+        if not off:
+            return
+        print(f"flight {flight + 1}: outside 10 % of simulate (px4-sih): {off}; {loop}")
+    raise AssertionError(
+        f"{TIMING_FLIGHTS} flights in a row had a drone outside 10 % of simulate: {off}; {loop}"
+    )
 
 
 def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) -> None:
@@ -129,7 +145,6 @@ def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) ->
     offboard stream holds the vehicle (COM_OBL_RC_ACT = Hold), the lost GCS heartbeat lands
     it (NAV_DLL_ACT = Land after COM_DL_LOSS_T) and PX4 disarms it on the ground."""
     import signal
-    import subprocess
     import sys
     import time
 
