@@ -33,6 +33,13 @@ from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.emulator_thread import EmulatorThread
 from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink, join_datagrams
 from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel
+from sim_vehicle_stub.fast_telemetry import (
+    GLOBAL_POSITION_INT,
+    LOCAL_POSITION_NED,
+    global_position_int_fields,
+    local_position_ned_fields,
+    pack_rows,
+)
 from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
 from sim_vehicle_stub.telemetry import BUILDERS, HEARTBEAT, STREAMABLE, TelemetryScheduler
 from sim_vehicle_stub.vehicles import VehicleSetup, VehicleState
@@ -40,6 +47,11 @@ from sim_vehicle_stub.world import GeoRef, World
 
 log = logging.getLogger("sim_vehicle_stub")
 HEARTBEAT_COLUMN = STREAMABLE.index(HEARTBEAT)
+#: the columns packed in numpy for all due vehicles at once (sim_vehicle_stub.fast_telemetry)
+FAST_COLUMNS = (
+    STREAMABLE.index(GLOBAL_POSITION_INT.msgid),
+    STREAMABLE.index(LOCAL_POSITION_NED.msgid),
+)
 
 FLAVORS = ("px4", "ardupilot")
 TRANSPORTS = ("udp", "tcp", "shared-udp")
@@ -157,6 +169,7 @@ class Emulator:
             vehicles, flavor, transport, signing_key, physics_hz, min_loop_wall_s
         )
         self.setups = list(vehicles)
+        self._sysids = np.array([v.sysid for v in self.setups], dtype=np.int64)
         self.flavor = flavor
         self.transport = transport
         self.base_port = DEFAULT_BASE_PORT[transport] if base_port is None else base_port
@@ -372,11 +385,18 @@ class Emulator:
         return []
 
     def _send(self, ap: Autopilot, msgs: list[Any]) -> None:
+        self._send_packed(ap, self._pack(ap.index, msgs))
+
+    def _pack(self, i: int, msgs: list[Any]) -> list[bytes]:
+        """Vehicle ``i``'s messages as packets, numbered now (in the order they will leave)."""
+        pack = self.encoders[i].pack
+        return [pack(msg) for msg in msgs]
+
+    def _send_packed(self, ap: Autopilot, packets: list[bytes]) -> None:
         if ap.sysid in self.faults.silent_sysids:
             return
-        enc = self.encoders[ap.index]
         link = self.link_of[ap.index]
-        for datagram in join_datagrams([enc.pack(msg) for msg in msgs]):
+        for datagram in join_datagrams(packets):
             link.send(ap.sysid, datagram)
 
     # ------------------------------------------------------------------ main loop
@@ -405,8 +425,8 @@ class Emulator:
             thin = late_streak >= OVERLOAD_STREAK
             if thin:
                 self._note_overload(steps)
-            # what the vehicles say during this wake-up's steps, in order, one batch each
-            outbox: dict[int, list[Any]] = defaultdict(list)
+            # what the vehicles say during this wake-up's steps, packed in order, one batch each
+            outbox: dict[int, list[bytes]] = defaultdict(list)
             for k in range(steps):
                 world.step(dt)
                 steps_done += 1
@@ -417,8 +437,8 @@ class Emulator:
             if self.coalesce:
                 for link in self.links:
                     link.begin_batch()
-            for i, msgs in outbox.items():
-                self._send(self.autopilots[i], msgs)
+            for i, packets in outbox.items():
+                self._send_packed(self.autopilots[i], packets)
             if self.coalesce:
                 for link in self.links:
                     link.flush_batch()
@@ -438,37 +458,71 @@ class Emulator:
                 self.clock.speedup,
             )
 
-    def _tick_autopilots(self, now: float, outbox: dict[int, list[Any]]) -> None:
+    def _tick_autopilots(self, now: float, outbox: dict[int, list[bytes]]) -> None:
         self.stats.autopilot_ticks += 1
         for ap in self.autopilots:
             out = ap.tick(now)
             if out:
-                outbox[ap.index].extend(out)
+                outbox[ap.index].extend(self._pack(ap.index, out))
 
-    def _collect_telemetry(self, now: float, batches: dict[int, list[Any]]) -> None:
-        """Build the messages due at simulated time ``now`` into each vehicle's batch."""
+    def _collect_telemetry(self, now: float, batches: dict[int, list[bytes]]) -> None:
+        """Pack the messages due at simulated time ``now`` into each vehicle's batch. Position
+        messages take a numbered empty slot here and are packed together after the loop."""
         assert self.telemetry is not None
         rows, cols = self.telemetry.due(now)
         if rows.size == 0:
             return
         silent = self.faults.silent_sysids
         built = 0
+        # per fast column: vehicle indices, sequence numbers, and where each packet goes
+        fast: dict[int, tuple[list[int], list[int], list[tuple[list[bytes], int]]]] = {}
         for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
             ap = self.autopilots[i]
             if silent and ap.sysid in silent:
                 continue
             if k != HEARTBEAT_COLUMN and not ap.initialised:
                 continue  # still booting: ArduPilot sends only HEARTBEAT (MAV_STATE_BOOT)
+            if k in FAST_COLUMNS and self._packs_fast(ap, k):
+                idx, seqs, slots = fast.setdefault(k, ([], [], []))
+                mav = self.encoders[i].mav
+                idx.append(i)
+                seqs.append(mav.seq)
+                mav.seq = (mav.seq + 1) % 256
+                slots.append((batches[i], len(batches[i])))
+                batches[i].append(b"")
+                built += 1
+                continue
             msg = BUILDERS[STREAMABLE[k]](ap, now)
             if msg is None:
                 continue
-            if isinstance(msg, list):
-                batches[i].extend(msg)
-                built += len(msg)
-            else:
-                batches[i].append(msg)
-                built += 1
+            msgs = msg if isinstance(msg, list) else [msg]
+            batches[i].extend(self._pack(i, msgs))
+            built += len(msgs)
+        for k, (idx, seqs, slots) in fast.items():
+            for (batch, at), packet in zip(slots, self._pack_fast(k, idx, seqs, now), strict=True):
+                batch[at] = packet
         self.stats.telemetry_messages += built
+
+    def _packs_fast(self, ap: Autopilot, column: int) -> bool:
+        """Whether this row can be packed in numpy: unsigned, and the message carries a
+        position (ArduPilot's GLOBAL_POSITION_INT before its fix and LOCAL_POSITION_NED before
+        its EKF uses GPS are the per-message builders' cases)."""
+        if self.encoders[ap.index].mav.signing.sign_outgoing:
+            return False
+        if column == FAST_COLUMNS[0]:
+            return ap.has_gps_fix
+        return ap.flavor != "ardupilot" or ap.ready
+
+    def _pack_fast(self, column: int, idx: list[int], seqs: list[int], now: float) -> list[bytes]:
+        assert self.world is not None
+        rows = np.array(idx, dtype=np.intp)
+        boot_s = np.array([self.autopilots[i].boot_s for i in idx])
+        sysids = self._sysids[rows]
+        if column == FAST_COLUMNS[0]:
+            fields = global_position_int_fields(self.world, rows, boot_s, now, self.flavor)
+            return pack_rows(GLOBAL_POSITION_INT, fields, sysids, np.array(seqs), COMPID)
+        fields = local_position_ned_fields(self.world, rows, boot_s, now)
+        return pack_rows(LOCAL_POSITION_NED, fields, sysids, np.array(seqs), COMPID)
 
     # ------------------------------------------------------------------ inspection
 

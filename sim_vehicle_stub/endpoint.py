@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.link.signature import SignatureVerifier
+from sim_vehicle_stub.fast_receive import fast_message, split_frames
 from sim_vehicle_stub.faults import LinkFaults
 
 SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
@@ -186,6 +187,29 @@ class Link:
             self._parse(data, addr)
 
     def _parse(self, data: bytes, addr: Address | None = None) -> None:
+        if self.datagram_framing and self.verifier is None:
+            self._parse_frames(data, addr)
+        else:
+            self._parse_bytes(data, addr)
+
+    def _parse_frames(self, data: bytes, addr: Address | None) -> None:
+        """An unsigned datagram: the setpoints it starts with decoded at once
+        (``fast_receive``); from the first other frame on, all of it through pymavlink, which
+        resynchronises inside a corrupt frame as it always did."""
+        frames, rest = split_frames(data)
+        for off, end in frames:
+            msg = fast_message(data, off, end)
+            if msg is None:
+                rest = off
+                break
+            self.counters.rx_messages += 1
+            if addr is not None:
+                self._note_source(msg, addr)
+            self.dispatch(self, msg)
+        if rest < len(data):
+            self._parse_bytes(data[rest:] if rest else data, addr)
+
+    def _parse_bytes(self, data: bytes, addr: Address | None = None) -> None:
         if self.datagram_framing:
             # a datagram never continues the previous one: a truncated packet must not
             # swallow the start of the next datagram

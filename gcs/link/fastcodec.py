@@ -142,6 +142,35 @@ def encode(
 ) -> Encoded:
     """``n`` packets of one message type; ``values`` maps field names to scalars or (n,) arrays
     (missing fields are 0). Sequence numbers run from ``seq``, as a link's ``mav.seq`` would."""
+    seqs = (seq + np.arange(n)) & 0xFF
+    return _encode(spec, values, seqs, (seq + n) & 0xFF, src_system, src_component, signing)
+
+
+def encode_rows(
+    spec: MessageSpec,
+    values: Mapping[str, ArrayLike],
+    seqs: ArrayLike,
+    src_systems: ArrayLike,
+    src_component: int,
+) -> Encoded:
+    """Unsigned packets of one message type from many senders (an emulated fleet): packet i
+    has sequence number ``seqs[i]`` and system id ``src_systems[i]`` (``next_seq``: the last
+    row's + 1, which means little with many senders)."""
+    rows = np.asarray(seqs, dtype=np.int64) & 0xFF
+    after = int(rows[-1] + 1) & 0xFF if len(rows) else 0
+    return _encode(spec, values, rows, after, src_systems, src_component, None)
+
+
+def _encode(
+    spec: MessageSpec,
+    values: Mapping[str, ArrayLike],
+    seqs: NDArray[np.int64],
+    next_seq: int,
+    src_system: ArrayLike,
+    src_component: int,
+    signing: Signing | None,
+) -> Encoded:
+    n = len(seqs)
     payload = np.zeros(n, dtype=spec.dtype)
     for name, value in values.items():
         payload[name] = value
@@ -156,7 +185,7 @@ def encode(
     mat[:, 0] = MAGIC_V2
     mat[:, 1] = plen
     mat[:, 2] = IFLAG_SIGNED if signed else 0
-    mat[:, 4] = (seq + np.arange(n)) & 0xFF
+    mat[:, 4] = seqs
     mat[:, 5] = src_system
     mat[:, 6] = src_component
     mat[:, 7:10] = np.array([spec.msgid >> s & 0xFF for s in (0, 8, 16)], dtype=np.uint8)
@@ -182,10 +211,10 @@ def encode(
     np.cumsum(total, out=offsets[1:])
     flat = mat[np.arange(width) < total[:, None]]  # row-major: the packets back to back
     if signing is None:
-        return Encoded(flat.tobytes(), offsets, (seq + n) & 0xFF, None)
+        return Encoded(flat.tobytes(), offsets, next_seq, None)
     out = bytearray(flat.tobytes())
     _sign_in_place(out, offsets, signing.key)
-    return Encoded(bytes(out), offsets, (seq + n) & 0xFF, next_ts)
+    return Encoded(bytes(out), offsets, next_seq, next_ts)
 
 
 def _sign_in_place(out: bytearray, offsets: NDArray[np.int64], key: bytes) -> None:

@@ -48,7 +48,13 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "gcs.clock": (),
     "gcs.virtual_time": (),
     "gcs.frames": (),
-    "sim_vehicle_stub": ("gcs.clock", "gcs.virtual_time", "gcs.link.signature"),
+    "sim_vehicle_stub": (
+        "gcs.clock",
+        "gcs.virtual_time",
+        "gcs.link.signature",
+        "gcs.link.fastcodec",
+        "gcs.link.fastcrc",
+    ),
 }
 
 
