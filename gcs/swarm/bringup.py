@@ -262,7 +262,7 @@ class BringUp:
         flavour = str(self._flavour(i))
         if failsafe:
             ledger = self.failsafe_ledger
-            left = ledger.begin(flavour, sysid, read.values, saved, failsafe)
+            left = await ledger.begin(flavour, sysid, read.values, saved, failsafe)
             if left:  # an earlier flight died before putting these back: theirs are originals
                 self._note(
                     f"vehicle {sysid}: {', '.join(f'{k}={read.values[k]:g}' for k in left)} "

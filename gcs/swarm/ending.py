@@ -39,9 +39,15 @@ class Ending:
                 )
                 jobs.append((i, write, self.station.run_machine(key, write)))
         await asyncio.gather(*(job for _, _, job in jobs), return_exceptions=True)
+        self.failsafe_ledger.restored_many(
+            (
+                str(self._flavour(i)),
+                self.specs[i].sysid,
+                [name for name in self._failsafe_saved[i] if name not in write.missing],
+            )
+            for i, write, _ in jobs
+        )
         for i, write, _ in jobs:
-            back = [name for name in self._failsafe_saved[i] if name not in write.missing]
-            self.failsafe_ledger.restored(str(self._flavour(i)), self.specs[i].sysid, back)
             if write.missing:
                 self._note(
                     f"vehicle {self.specs[i].sysid}: could not restore "

@@ -6,22 +6,33 @@ its end, so the vehicles keep the flight values. The ledger remembers, per vehic
 had before; the next flight of the same vehicle that finds a parameter still at the value the
 ledger says was set restores the value from before, instead of taking the flight value for the
 vehicle's own. An entry goes once the values are back.
+
+Bring-up of hundreds of vehicles records them within a second or two; one file rewrite each
+(the whole file, under the lock, on the event loop) grew as N squared and stalled the control
+loop for seconds at 1000 vehicles. ``begin`` therefore joins the vehicles that reach it within
+``BATCH_WINDOW_S`` into one locked read-modify-write, and each caller goes on only once the
+write that holds its record is done: the record is still on disk before its vehicle's
+parameters change. ``restored_many`` puts back a whole swarm's entries in one write.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import fcntl
 import json
 import os
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 from gcs.link.signing import default_state_dir
 
 LEDGER_FILE = "failsafe-ledger.json"
+#: how long the first ``begin`` waits for others to share its file write (bring-up takes
+#: seconds per vehicle; this is what it adds)
+BATCH_WINDOW_S = 0.05
 
 #: name -> (value, MAV_PARAM_TYPE), as ParamRead gives them and ParamWrite takes them
 Params = dict[str, tuple[float, int]]
@@ -34,6 +45,9 @@ class FailsafeLedger:
         self.path = Path(path) if path is not None else default_state_dir() / LEDGER_FILE
         #: why the file could not be used (a flight goes on without it; None: fine)
         self.trouble: str | None = None
+        #: ``begin`` calls waiting for the next shared write: (work on the data, its future)
+        self._pending: list[tuple[Callable[[dict[str, Any]], Any], asyncio.Future[Any]]] = []
+        self._flush: asyncio.TimerHandle | None = None
 
     @staticmethod
     def _key(flavour: str, sysid: int) -> str:
@@ -81,7 +95,7 @@ class FailsafeLedger:
         with self._locked() as data:
             self._put(data, flavour, sysid, before, set_to)
 
-    def begin(
+    async def begin(
         self,
         flavour: str,
         sysid: int,
@@ -91,11 +105,39 @@ class FailsafeLedger:
     ) -> Params:
         """At bring-up, under one lock: what an earlier flight left (``left_over``), and this
         flight's record of the values from before (``changed``, what it is about to change,
-        plus those left). Returns the left ones."""
-        with self._locked() as data:
+        plus those left). Returns the left ones once the record is written (shared with the
+        other vehicles that reach this within ``BATCH_WINDOW_S``)."""
+
+        def work(data: dict[str, Any]) -> Params:
             left = self._left_in(data, flavour, sysid, now)
             self._put(data, flavour, sysid, {**changed, **left}, set_to)
-        return left
+            return left
+
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[Params] = loop.create_future()
+        self._pending.append((work, done))
+        if self._flush is None:
+            self._flush = loop.call_later(BATCH_WINDOW_S, self._write_pending)
+        return await done
+
+    def _write_pending(self) -> None:
+        """One locked read-modify-write for every waiting ``begin``; then each goes on."""
+        self._flush = None
+        pending, self._pending = self._pending, []
+        results = []
+        with self._locked() as data:
+            for work, done in pending:
+                try:
+                    results.append((done, work(data), None))
+                except Exception as exc:  # one bad entry must not lose the others' records
+                    results.append((done, None, exc))
+        for done, value, exc in results:
+            if done.done():
+                continue  # its bring-up was cancelled meanwhile
+            if exc is not None:
+                done.set_exception(exc)
+            else:
+                done.set_result(value)
 
     def _left_in(
         self, data: dict[str, Any], flavour: str, sysid: int, now: Mapping[str, float]
@@ -128,13 +170,18 @@ class FailsafeLedger:
 
     def restored(self, flavour: str, sysid: int, names: list[str]) -> None:
         """These parameters are back: forget them (and the vehicle once none is left)."""
+        self.restored_many([(flavour, sysid, names)])
+
+    def restored_many(self, back: Iterable[tuple[str, int, list[str]]]) -> None:
+        """``restored`` for many vehicles, (flavour, sysid, names) each, in one write."""
         with self._locked() as data:
-            key = self._key(flavour, sysid)
-            entry = data.get(key)
-            if entry is None:
-                return
-            for name in names:
-                entry.get("before", {}).pop(name, None)
-                entry.get("set_to", {}).pop(name, None)
-            if not entry.get("before"):
-                data.pop(key, None)
+            for flavour, sysid, names in back:
+                key = self._key(flavour, sysid)
+                entry = data.get(key)
+                if entry is None:
+                    continue
+                for name in names:
+                    entry.get("before", {}).pop(name, None)
+                    entry.get("set_to", {}).pop(name, None)
+                if not entry.get("before"):
+                    data.pop(key, None)

@@ -84,3 +84,41 @@ def test_an_unusable_ledger_file_never_stops_anything(tmp_path: Path) -> None:
     assert ledger.left_over("px4", 1, FLIGHT_VALUES) == {}
     ledger.restored("px4", 1, ["NAV_DLL_ACT"])
     assert ledger.trouble is not None and "a-file" in ledger.trouble
+
+
+def test_a_swarm_bring_up_shares_file_writes_and_each_record_is_on_disk_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """300 vehicles reaching bring-up together: every one's record (and what an earlier
+    flight left for vehicle 2) is in the file when its ``begin`` returns, in a handful of
+    writes instead of one rewrite of the whole file per vehicle; the end restores all in one."""
+    import asyncio
+    import os
+
+    path = tmp_path / "ledger.json"
+    ledger = FailsafeLedger(path)
+    ledger.record("px4", 2, dict(BEFORE), FLIGHT_VALUES)  # a dead flight's entry
+    writes = []
+    real_replace = os.replace
+    monkeypatch.setattr(
+        "gcs.swarm.failsafe_ledger.os.replace", lambda a, b: (writes.append(b), real_replace(a, b))
+    )
+    now = {"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 3.0}  # vehicle 2 still has the flight values
+    changed = {"COM_OBL_RC_ACT": (0.0, INT32), "NAV_DLL_ACT": (0.0, INT32)}
+
+    async def bring_up(sysid: int) -> dict:
+        await asyncio.sleep(sysid * 1e-4)  # reads complete spread over 30 ms
+        left = await ledger.begin("px4", sysid, now, changed, FLIGHT_VALUES)
+        # the record is on disk before this vehicle's parameters would be written
+        assert FailsafeLedger(path).left_over("px4", sysid, now), sysid
+        return left
+
+    async def main() -> list[dict]:
+        return await asyncio.gather(*(bring_up(s) for s in range(1, 301)))
+
+    lefts = asyncio.run(main())
+    assert lefts[1] == BEFORE and not any(lefts[:1] + lefts[2:])
+    assert 1 <= len(writes) <= 5, len(writes)
+    ledger.restored_many(("px4", s, list(FLIGHT_VALUES)) for s in range(1, 301))
+    assert len(writes) <= 6
+    assert not any(ledger.left_over("px4", s, now) for s in range(1, 301))
