@@ -71,7 +71,7 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C is KeyboardInterrupt again
     try:
         code = app(standalone_mode=False)
-    except typer.Abort:
+    except (typer.Abort, KeyboardInterrupt):  # KeyboardInterrupt: while typer builds commands
         raise SystemExit(130) from None
     except Exception as exc:
         # typer's (vendored click) usage errors carry exit_code 2 and format_message()
