@@ -48,6 +48,9 @@ class DemoOptions:
     boot_time_s: float | None = None  # None: the emulator's realistic default per flavour
     faults: FaultConfig | None = None
     flight: FlightOptions = field(default_factory=FlightOptions)
+    #: sysid -> metres a vehicle's home AMSL altitude is off the scenario's ground, as real
+    #: GPS altitudes are (tens of metres): heights must still be flown above its own home
+    home_alt_offsets_m: dict[int, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.flavor not in FLAVORS:
@@ -58,8 +61,12 @@ class DemoOptions:
             raise ValueError(f"speedup must be > 0, got {self.speedup}")
 
 
-def emulator_setups(scenario: Scenario) -> list[VehicleSetup]:
-    """One emulated vehicle per scenario entry, on the ground (z = 0) below its start point."""
+def emulator_setups(
+    scenario: Scenario, home_alt_offsets_m: dict[int, float] | None = None
+) -> list[VehicleSetup]:
+    """One emulated vehicle per scenario entry, on the ground (z = 0) below its start point,
+    its home AMSL altitude off by ``home_alt_offsets_m[sysid]`` metres where given."""
+    offsets = home_alt_offsets_m or {}
     starts = np.array([s.start for s in scenario.vehicles], dtype=float)
     ground = starts.copy()
     ground[:, 2] = 0.0
@@ -69,7 +76,7 @@ def emulator_setups(scenario: Scenario) -> list[VehicleSetup]:
             sysid=s.sysid,
             lat_deg=float(lat[k]),
             lon_deg=float(lon[k]),
-            alt_m=float(alt[k]),
+            alt_m=float(alt[k]) + offsets.get(s.sysid, 0.0),
             battery_pct=float(s.battery_pct),
         )
         for k, s in enumerate(scenario.vehicles)
@@ -137,7 +144,7 @@ async def fly_demo_method(
     clock = SimClock(options.speedup, time_source=asyncio.get_running_loop().time)
     transport, base, urls = connection_plan(len(scenario.vehicles), options.flavor, options.link)
     emulator = Emulator(
-        emulator_setups(scenario),
+        emulator_setups(scenario, options.home_alt_offsets_m),
         flavor=options.flavor,
         transport=transport,
         base_port=base,

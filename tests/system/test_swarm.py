@@ -267,3 +267,41 @@ def test_a_vehicle_running_out_of_battery_is_landed_and_the_rest_fly_on(tmp_path
     assert end[1]["phase"] == "landed" and end[1]["armed"] is False
     truth = emu.state(1)
     assert not truth.armed and truth.landed
+
+
+@pytest.mark.timeout(120)
+def test_a_home_30m_off_in_amsl_flies_above_its_own_ground_like_the_rest(
+    tmp_path: Path,
+) -> None:
+    """Real GPS puts a vehicle's home AMSL altitude tens of metres off the scenario's origin,
+    and PX4's local frame starts at its EKF origin, not at home (the emulated PX4 does both,
+    as PX4 SITL does). The ground station says so once, flies every height above the
+    vehicle's own home, and matches the offline simulation as closely as without the offset;
+    while flying, no vehicle is ever more than the scenario's heights above its home."""
+    scenario = load_scenario(PAPER)
+    highest: dict[int, float] = {}
+
+    async def watch(emu, flight) -> None:  # type: ignore[no-untyped-def]
+        while True:
+            for s in emu.states():
+                up = -s.position_from_home_ned[2]
+                highest[s.sysid] = max(highest.get(s.sysid, 0.0), up)
+            await asyncio.sleep(0.05)
+
+    result, emulator = fly_keeping_emulator(
+        scenario,
+        "priority",
+        tmp_path,
+        on_emulator=watch,
+        boot_time_s=2.0,
+        home_alt_offsets_m={1: 30.0},
+    )
+    said = [m for m in result.messages if "origin's altitude" in m]
+    assert len(said) == 1 and said[0].startswith("vehicle 1:"), result.messages
+    assert_matches_sim(result, scenario, "priority")
+    ceiling = max(max(s.start[2], s.target[2]) for s in scenario.vehicles) + 1.0
+    assert max(highest.values()) < ceiling, highest
+    start_1 = next(s.start[2] for s in scenario.vehicles if s.sysid == 1)
+    assert highest[1] > 0.8 * start_1  # it did climb to its start height, above its home
+    for s in emulator.states():
+        assert abs(s.position_from_home_ned[2]) < 0.3, s  # ends on its own ground
