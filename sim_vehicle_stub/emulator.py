@@ -32,7 +32,12 @@ from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.emulator_thread import EmulatorThread
 from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink, join_datagrams
-from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE, EstimateModel
+from sim_vehicle_stub.estimate import (
+    ARDUPILOT_ESTIMATE,
+    EXACT_ESTIMATE,
+    PX4_ESTIMATE,
+    EstimateModel,
+)
 from sim_vehicle_stub.fast_telemetry import (
     GLOBAL_POSITION_INT,
     LOCAL_POSITION_NED,
@@ -59,9 +64,9 @@ DEFAULT_BASE_PORT = {"udp": 14540, "tcp": 5760, "shared-udp": 14550}
 DEFAULT_TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
 # Realistic time from power-on until arming is allowed (EKF has a GPS position).
 DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
-# Estimate errors each flavour reports when noise is on (sim_vehicle_stub.estimate); PX4's were
-# not modelled (its SITL was only checked for SYS_STATUS), so PX4 telemetry stays exact.
-ESTIMATE_MODELS: dict[str, EstimateModel] = {"px4": EXACT_ESTIMATE, "ardupilot": ARDUPILOT_ESTIMATE}
+# Estimate errors each flavour reports when noise is on (sim_vehicle_stub.estimate), as measured
+# on each SITL: ArduPilot's noise and AMSL bias, PX4's relative-altitude bias and EKF origin.
+ESTIMATE_MODELS: dict[str, EstimateModel] = {"px4": PX4_ESTIMATE, "ardupilot": ARDUPILOT_ESTIMATE}
 TCP_PORT_STEP = 10  # ArduPilot SITL instance i listens on 5760 + 10 i
 COMPID = 1
 # Floor on the loop's wall period: at huge speedups the loop sub-steps instead of spinning.
@@ -160,8 +165,10 @@ class Emulator:
         ref: (lat, lon, alt) anchor of the truth ENU frame (default: first vehicle's home).
         min_loop_wall_s: the shortest wall time between two wake-ups of the main loop.
         estimate_noise: report the state as a real EKF does (ArduPilot: velocity noise of
-        ~2.4 cm/s, a few cm of position wander, AMSL altitude +0.1 m; PX4: exact either way);
-        False gives exact telemetry for tests that need it. seed: makes that noise repeatable.
+        ~2.4 cm/s, a few cm of position wander, AMSL altitude +0.1 m; PX4: relative altitude
+        -0.155 m and LOCAL_POSITION_NED from an EKF origin ~1.6 m above home, HOME_POSITION
+        x/y/z saying where home is in it); False gives exact telemetry for tests that need it.
+        seed: makes that noise repeatable.
         coalesce: "shared-udp" only: each wake-up's telemetry of all vehicles shares datagrams
         of up to 1400 bytes, as a router or mesh radio that batches would deliver it.
         """

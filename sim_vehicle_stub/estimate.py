@@ -8,6 +8,12 @@ position wanders by about 2 cm within 6 s, and the altitude it reports AMSL (GLO
 reads about -0.01 m (LOCAL_POSITION_NED z +0.011 m). A ground station that builds its frame
 from the AMSL altitude therefore sees a landed copter 0.08-0.10 m above the ground.
 
+PX4 1.15 SITL (SIH, measured with tests/px4_script.py) reports a resting vehicle's
+``relative_alt`` 0.13-0.16 m below its home, and its local frame (LOCAL_POSITION_NED) starts at
+the EKF's origin, not at home: HOME_POSITION's x/y/z put home at (-0.36, -0.19, +1.6) m NED
+from that origin, so a landed vehicle reads LOCAL_POSITION_NED z = +1.75 m. A ground station
+that takes the local frame for home-relative flies it 1.6 m off.
+
 ``EstimateNoise`` produces those errors for N vehicles at once, stepped with the physics so a
 given seed always gives the same sequence (first-order Gauss-Markov processes; the horizontal
 velocity error keeps a floor magnitude and a slowly turning direction). Telemetry adds them to
@@ -37,6 +43,10 @@ class EstimateModel:
     pos_sigma_xy_m: float = 0.0
     pos_sigma_z_m: float = 0.0
     tau_s: float = 1.0  # correlation time of the Gauss-Markov processes
+    #: where the local frame's origin (the EKF's) lies from home, ENU metres, and the
+    #: per-vehicle uniform spread around it on each axis
+    local_origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    local_origin_spread_m: float = 0.0
 
     @property
     def exact(self) -> bool:
@@ -57,6 +67,13 @@ ARDUPILOT_ESTIMATE = EstimateModel(
     pos_sigma_z_m=0.008,
     tau_s=1.5,
 )
+# Measured on PX4 1.15 SITL (SIH); see the module docstring. Its velocity and position noise
+# is not modelled (SIH's EKF reads steadier than ArduCopter's at rest).
+PX4_ESTIMATE = EstimateModel(
+    rel_alt_bias_m=-0.155,
+    local_origin_enu_m=(0.19, 0.36, 1.6),
+    local_origin_spread_m=0.3,
+)
 EXACT_ESTIMATE = EstimateModel()
 
 
@@ -67,6 +84,11 @@ class EstimateNoise:
         self.model = model
         self.n = n
         self._enabled = not model.exact  # asked per message: a dataclass comparison each time
+        # only constant offsets (PX4's): nothing to step
+        self._varies = any(
+            (model.hvel_mean_mps, model.hvel_spread_mps, model.hvel_floor_mps,
+             model.vz_sigma_mps, model.pos_sigma_xy_m, model.pos_sigma_z_m)
+        )  # fmt: skip
         self._rng = np.random.default_rng(seed)
         m = model
         self.home_alt_offset = m.alt_bias_m + m.alt_bias_spread_m * self._rng.uniform(-1, 1, n)
@@ -76,6 +98,10 @@ class EstimateNoise:
         self._heading = self._rng.uniform(0.0, 2 * math.pi, n)
         self._vz = self._rng.standard_normal(n)
         self._pos = self._rng.standard_normal((n, 3))
+        #: each vehicle's local-frame origin from its home (ENU m)
+        self.local_origin = np.asarray(m.local_origin_enu_m) + m.local_origin_spread_m * (
+            self._rng.uniform(-1, 1, (n, 3))
+        )
         self._update_offsets()
 
     @property
@@ -84,7 +110,7 @@ class EstimateNoise:
 
     def step(self, dt: float) -> None:
         """Advance every error process by ``dt`` simulated seconds."""
-        if not self.enabled:
+        if not self._varies:
             return
         m = self.model
         a = math.exp(-dt / max(m.tau_s, 1e-6))

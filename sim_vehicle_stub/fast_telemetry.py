@@ -74,11 +74,14 @@ def global_position_int_fields(
 def local_position_ned_fields(
     world: World, idx: NDArray[np.intp], boot_s: NDArray[np.float64], now: float
 ) -> dict[str, NDArray]:
-    """LOCAL_POSITION_NED of vehicles ``idx``: from home, down counted from the reported home."""
+    """LOCAL_POSITION_NED of vehicles ``idx``: from their local origins (``World.local_origin``),
+    down counted from the reported home."""
     p = world.fleet.p[idx]
     if world.estimate.enabled:
         p = p + world.estimate.p_offset[idx]
     d = p - world.home_enu[idx]
+    if world.estimate.enabled:
+        d -= world.estimate.local_origin[idx]
     d[:, 2] -= _reported_home_alt(world, idx) - world.home_geodetic[idx, 2]
     v = _estimated_velocity(world, idx)
     return {

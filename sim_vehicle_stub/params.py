@@ -49,6 +49,7 @@ PX4_PARAMS: tuple[ParamDef, ...] = (
     _f("MPC_Z_VEL_MAX_DN", 1.5),
     _f("MPC_TKO_SPEED", 1.5),
     _f("MPC_LAND_SPEED", 0.7),
+    _f("MPC_LAND_ALT2", 5.0),  # below this PX4 descends at MPC_LAND_SPEED (read by GCSs)
     _f("MIS_TAKEOFF_ALT", 2.5),
     _f("NAV_ACC_RAD", 2.0),  # m, mission waypoint acceptance radius
     _f("NAV_MC_ALT_RAD", 0.8),  # m, mission altitude acceptance

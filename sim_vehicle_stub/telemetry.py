@@ -319,7 +319,7 @@ def _local_position_ned(ap: TelemetrySource, now: float) -> Any | None:
         return None  # ArduCopter sends none until the EKF uses GPS
     i = ap.index
     p, v = ap.world.estimated_state(i)
-    d = p - ap.world.home_enu[i]
+    d = p - ap.world.local_origin(i)
     d[2] -= ap.world.reported_home_alt(i) - ap.world.home_geodetic[i, 2]
     return M.MAVLink_local_position_ned_message(
         _boot_ms(ap, now),
@@ -385,13 +385,15 @@ def _home_position(ap: TelemetrySource, now: float) -> Any | None:
         return None
     lat, lon, _ = ap.world.home_geodetic[ap.index]
     alt = ap.world.reported_home_alt(ap.index)
+    # home in the local frame, whose origin (the EKF's) need not be home (PX4's is not)
+    e, n, u = ap.world.home_enu[ap.index] - ap.world.local_origin(ap.index)
     return M.MAVLink_home_position_message(
         round(lat * 1e7),
         round(lon * 1e7),
         round(alt * 1000),
-        0.0,
-        0.0,
-        0.0,
+        float(n),
+        float(e),
+        float(-u),
         [1.0, 0.0, 0.0, 0.0],
         0.0,
         0.0,

@@ -130,6 +130,12 @@ class World:
             return p.copy(), v
         return p + self.estimate.p_offset[i], v + self.estimate.v_offset[i]
 
+    def local_origin(self, i: int) -> NDArray[np.float64]:
+        """Where vehicle ``i``'s local frame (LOCAL_POSITION_NED) starts, ENU in the world."""
+        if not self.estimate.enabled:
+            return self.home_enu[i]
+        return self.home_enu[i] + self.estimate.local_origin[i]
+
     def reported_home_alt(self, i: int) -> float:
         """Home altitude AMSL as vehicle ``i`` reports it (HOME_POSITION, relative_alt)."""
         bias = self.estimate.home_alt_offset[i] if self.estimate.enabled else 0.0

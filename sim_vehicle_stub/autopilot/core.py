@@ -68,6 +68,9 @@ class AutopilotCore:
     mission_mode = 0
     mode_rejected = DENIED
     landed_disarm_text = "Landing detected"
+    #: said when the land detector sees the vehicle leave the ground / touch down (None: not)
+    takeoff_text: str | None = None
+    touchdown_text: str | None = None
 
     def __init__(
         self,
@@ -309,6 +312,8 @@ class AutopilotCore:
     def _tick_disarm(self, now: float, out: list[Message]) -> None:
         """Land detector: disarm after touchdown, or when armed but never taken off."""
         if not self.landed:
+            if not self.has_taken_off and self.takeoff_text:
+                out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, self.takeoff_text))
             self.has_taken_off = True
             self.touchdown_s = None
             return
@@ -317,6 +322,8 @@ class AutopilotCore:
         if self.has_taken_off:
             if self.touchdown_s is None:
                 self.touchdown_s = now
+                if self.touchdown_text:
+                    out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, self.touchdown_text))
             elif now - self.touchdown_s >= self.landed_disarm_delay():
                 out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, self.landed_disarm_text))
                 self.disarm()

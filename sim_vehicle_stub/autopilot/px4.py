@@ -54,6 +54,10 @@ class Px4Autopilot(Autopilot):
     sysid_param = "MAV_SYS_ID"
     mission_mode = (PX4_AUTO << 16) | (PX4_AUTO_MISSION << 24)
     mode_rejected = TEMP_REJECTED
+    # PX4 1.15 SITL's texts (it ends them with a tab for its events interface; not here)
+    takeoff_text = "Takeoff detected"
+    touchdown_text = "Landing detected"
+    landed_disarm_text = "Disarmed by landing"
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -63,6 +67,9 @@ class Px4Autopilot(Autopilot):
             self.ready_at_s - self.boot_s
         )
         self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
+        #: OFFBOARD asked for while disarmed and without a stream: PX4 1.15 ACKs it, keeps
+        #: its mode, and takes OFFBOARD once setpoints arrive (its user mode intention)
+        self.offboard_requested = False
         self._apply_speed_params()
 
     @staticmethod
@@ -124,6 +131,13 @@ class Px4Autopilot(Autopilot):
     def accepts_setpoints(self) -> bool:
         return self.main_mode == PX4_OFFBOARD
 
+    def _take_setpoint(self, now: float) -> bool:
+        if self.offboard_requested:
+            self.offboard_requested = False
+            self.custom_mode = px4_custom_mode(PX4_OFFBOARD)
+            self.failsafe = ""
+        return super()._take_setpoint(now)
+
     def enter_hold_mode(self) -> None:
         self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
         self.failsafe = ""
@@ -179,6 +193,7 @@ class Px4Autopilot(Autopilot):
     def cmd_set_mode(self, base: int, main: int, sub: int, now: float, out: list[Message]) -> int:
         if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return UNSUPPORTED
+        self.offboard_requested = False
         if main in (PX4_MANUAL, PX4_ACRO, PX4_STABILIZED):
             out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Switching denied: no RC"))
             return TEMP_REJECTED
@@ -188,6 +203,9 @@ class Px4Autopilot(Autopilot):
             self.hold_here()
             return ACCEPTED
         if main == PX4_OFFBOARD:
+            if now - self.last_setpoint_s > SETPOINT_STREAM_MAX_GAP_S and not self.armed:
+                self.offboard_requested = True  # measured on PX4 SITL: ACK 0, no text
+                return ACCEPTED
             if now - self.last_setpoint_s > SETPOINT_STREAM_MAX_GAP_S:
                 out.append(
                     self.statustext(
@@ -246,6 +264,9 @@ class Px4Autopilot(Autopilot):
         if what == "land":
             self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LAND)
             if self.armed:
+                out.append(
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, "Landing at current position")
+                )
                 self.start_land()
         else:
             self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_RTL)
@@ -260,9 +281,7 @@ class Px4Autopilot(Autopilot):
 
     def _offboard_loss(self, out: list[Message]) -> None:
         action = int(self.params["COM_OBL_RC_ACT"])
-        out.append(
-            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard signal")
-        )
+        out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated"))
         self._run_failsafe_action(
             {0: "position", 1: "altitude", 2: "position", 3: "rtl", 4: "land", 5: "hold"}.get(
                 action, "hold"
@@ -319,9 +338,7 @@ class Px4Autopilot(Autopilot):
         if action == 0 or not self.gcs_seen or self.failsafe == "gcs_loss" or self.landed:
             return
         if now - self.last_gcs_heartbeat_s > self.params["COM_DL_LOSS_T"]:
-            out.append(
-                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated: no data link")
-            )
+            out.append(self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated"))
             self._run_failsafe_action(
                 {1: "hold", 2: "rtl", 3: "land"}.get(action, "hold"), "gcs_loss"
             )

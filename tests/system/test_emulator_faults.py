@@ -57,9 +57,11 @@ def test_link_cut_triggers_offboard_loss_failsafe_with_configured_action() -> No
         set_px4_int_param(conn, 1, b"COM_OBL_RC_ACT", 4)
         assert wait_until(lambda: emu.autopilot(1).params["COM_OBL_RC_ACT"] == 4, 3.0)
 
-        # offboard is refused without a setpoint stream ...
+        # without a setpoint stream OFFBOARD is ACKed but not entered (PX4 1.15 SITL does so:
+        # it keeps the request and enters OFFBOARD once setpoints arrive) ...
         result, _ = command(conn, 1, mavlink.MAV_CMD_DO_SET_MODE, 1, 6)
-        assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+        assert emu.state(1).mode == "AUTO.LOITER"
         # ... and accepted while setpoints stream (> 2 Hz)
         assert command(conn, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
         for _ in range(5):
@@ -84,7 +86,7 @@ def test_link_cut_triggers_offboard_loss_failsafe_with_configured_action() -> No
         assert hb is not None and hb.system_status == mavlink.MAV_STATE_CRITICAL
         assert wait_until(lambda: not emu.state(1).armed, 15.0)
         assert emu.state(1).landed
-        assert "Failsafe activated: no offboard signal" in emu.autopilot(1).log
+        assert "Failsafe activated" in emu.autopilot(1).log  # PX4 1.15 names no reason
         conn.close()
 
 

@@ -1,4 +1,5 @@
-"""Each vehicle's LOCAL_POSITION_NED starts at its own home; GLOBAL_POSITION_INT tells them apart.
+"""Each vehicle's local frame is its own (from its EKF origin, with HOME_POSITION placing home in
+it); GLOBAL_POSITION_INT tells the vehicles apart.
 
 Also: the shared-UDP transport (all vehicles on one socket, as behind a router), scenario
 placement, and the emulator's projection agreeing with the ground station's ``gcs.frames``.
@@ -45,16 +46,23 @@ def test_local_position_starts_at_own_home_global_positions_distinct() -> None:
         conn = connect(f"udpin:127.0.0.1:{port}")  # one socket hears every vehicle
         local = _collect(conn, "LOCAL_POSITION_NED", sysids, 5.0)
         glob = _collect(conn, "GLOBAL_POSITION_INT", sysids, 5.0)
-        assert set(local) == sysids and set(glob) == sysids
-        for msg in local.values():
-            assert math.hypot(msg.x, msg.y) < 0.01 and abs(msg.z) < 0.01
+        homes = _collect(conn, "HOME_POSITION", sysids, 5.0)
+        assert set(local) == sysids and set(glob) == sysids and set(homes) == sysids
+        for s, msg in local.items():
+            # as on PX4 SITL, the local frame starts at the EKF's origin, ~1.6 m above home,
+            # and HOME_POSITION says where home is in it; the estimate reads 0.155 m low
+            h = homes[s]
+            assert 1.0 < h.z < 2.2 and math.hypot(h.x, h.y) > 0.05
+            assert math.hypot(msg.x - h.x, msg.y - h.y) < 0.01
+            assert abs(msg.z - h.z - 0.155) < 0.01
+            assert abs(glob[s].relative_alt + 155) <= 1
         origin = Origin(setups[0].lat_deg, setups[0].lon_deg, setups[0].alt_m)
         where = {
             s: origin.to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3) for s, m in glob.items()
         }
         for a, b in itertools.combinations(sorted(where), 2):
             assert np.linalg.norm(where[a][:2] - where[b][:2]) > 9.0  # 10 m grid
-        assert np.allclose(where[12], [10.0, 0.0, 0.0], atol=0.05)
+        assert np.allclose(where[12], [10.0, 0.0, -0.155], atol=0.05)
         # a command addressed to one sysid on the shared link reaches only that vehicle
         assert wait_peer(conn)
         conn.mav.command_long_send(13, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
@@ -68,7 +76,14 @@ def test_local_position_starts_at_own_home_global_positions_distinct() -> None:
 def test_scenario_places_vehicles_at_their_starts_with_their_battery() -> None:
     origin, setups = load_scenario_vehicles(SCENARIO)
     port = free_udp_port()
-    emu = Emulator(setups, transport="shared-udp", base_port=port, boot_time_s=0.0, ref=origin)
+    emu = Emulator(
+        setups,
+        transport="shared-udp",
+        base_port=port,
+        boot_time_s=0.0,
+        ref=origin,
+        estimate_noise=False,  # placement itself, without the estimate's altitude bias
+    )
     with emu.run_in_thread():
         conn = connect(f"udpin:127.0.0.1:{port}")
         sysids = {s.sysid for s in setups}

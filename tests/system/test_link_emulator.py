@@ -62,9 +62,12 @@ def test_one_link_per_vehicle_discovery_and_shared_frame_positions() -> None:
         clock = SimClock(SPEEDUP)
         n = 3
         base = free_port_block(n, "udp")
+        # exact telemetry: the shared frame against the truth, and each local frame at its
+        # home (the PX4 estimate's EKF origin and altitude bias: test_emulator_frames)
         emu = Emulator(
-            setups(n), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE, boot_time_s=1
-        )
+            setups(n), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE,
+            boot_time_s=1, estimate_noise=False,
+        )  # fmt: skip
         async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             for i in range(n):
                 await hub.add_link(f"udpin:{LOOPBACK}:{base + i}")
@@ -97,6 +100,7 @@ def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> N
             clock=clock,
             ref=ORIGIN_TUPLE,
             boot_time_s=0.5,
+            estimate_noise=False,  # positions against the truth
         )
         async with emu, GroundStation(ORIGIN, clock=clock) as hub:
             link = await hub.add_link(f"udpin:{LOOPBACK}:{port}")

@@ -61,7 +61,8 @@ def test_px4_mode_numbers_and_takeoff_then_loiter() -> None:
     assert _cmd(ap, 0.1, SET_MODE, 1, 4, 3)[0] == 0
     assert ap.custom_mode == px4_custom_mode(4, 3) and ap.mode_name() == "AUTO.LOITER"
     assert _cmd(ap, 0.1, SET_MODE, 1, 3)[0] == 0 and ap.mode_name() == "POSCTL"
-    assert _cmd(ap, 0.1, SET_MODE, 1, 6)[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    # OFFBOARD without setpoints: ACKed but not entered while disarmed (PX4 1.15 SITL)
+    assert _cmd(ap, 0.1, SET_MODE, 1, 6)[0] == 0 and ap.mode_name() == "POSCTL"
     assert _cmd(ap, 0.1, SET_MODE, 1, 1)[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # no RC
     assert _cmd(ap, 0.1, SET_MODE, 1, 4, 4)[0] != 0  # AUTO.MISSION without a mission
     assert _cmd(ap, 0.1, 31000)[0] == mavlink.MAV_RESULT_UNSUPPORTED
@@ -151,3 +152,43 @@ def test_px4_battery_status_rounds_to_nearest_and_sys_status_up() -> None:
     assert battery_remaining_pct("px4", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 42.01) == 43
     assert battery_remaining_pct("px4", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 0.0) == 0
     assert battery_remaining_pct("ardupilot", mavlink.MAVLINK_MSG_ID_SYS_STATUS, 42.99) == 42
+
+
+def _setpoint(ap: Autopilot, now: float, vd: float = 0.0) -> None:
+    msg = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0.0, 0.0, vd, 0, 0, 0, 0, 0
+    )
+    ap.handle(msg, now, GCS)
+
+
+def test_px4_keeps_an_offboard_request_until_setpoints_come() -> None:
+    """As PX4 1.15 SITL does: OFFBOARD asked for without a stream is ACKed and the vehicle
+    stays in its mode, with no text; the first setpoints then put it in OFFBOARD. Once armed
+    and flying, a request without a stream is refused with PX4's text."""
+    ap, world = _vehicle("px4")
+    assert ap.mode_name() == "AUTO.LOITER"
+    result, texts = _cmd(ap, 1.0, SET_MODE, 1, 6)
+    assert result == mavlink.MAV_RESULT_ACCEPTED and texts == []
+    assert ap.mode_name() == "AUTO.LOITER"
+    _setpoint(ap, 1.5)
+    assert ap.mode_name() == "OFFBOARD"
+    # a later request for another mode replaces the standing one
+    ap2, _ = _vehicle("px4")
+    _cmd(ap2, 1.0, SET_MODE, 1, 6)
+    _cmd(ap2, 1.1, SET_MODE, 1, 4, 3)
+    _setpoint(ap2, 1.5)
+    assert ap2.mode_name() == "AUTO.LOITER"
+    # armed in flight, no stream for a while: refused, with the text
+    for k in range(40):
+        _setpoint(ap, 1.5 + 0.05 * k, vd=-1.0)
+    assert _cmd(ap, 3.5, ARM, 1)[0] == 0
+    t = 3.5
+    for _ in range(60):
+        _setpoint(ap, t, vd=-1.0)
+        t = _fly(ap, world, t, 0.05)
+    assert not ap.landed
+    _cmd(ap, t, SET_MODE, 1, 4, 3)
+    t = _fly(ap, world, t, 1.0)
+    result, texts = _cmd(ap, t, SET_MODE, 1, 6)
+    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert texts == ["Switching to Offboard is currently not available"]

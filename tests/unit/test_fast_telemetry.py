@@ -1,6 +1,7 @@
 """The emulator's numpy-packed GLOBAL_POSITION_INT and LOCAL_POSITION_NED are byte for byte the
-packets its per-message builders make through pymavlink, for both flavours, with estimate
-noise and velocity bias on, over randomized states, sysids, boot times and sequence numbers."""
+packets its per-message builders make through pymavlink, for both flavours, with each flavour's
+estimate errors (noise, altitude bias, EKF origin) and velocity bias, over randomized states,
+sysids, boot times and sequence numbers."""
 
 from __future__ import annotations
 
@@ -10,7 +11,12 @@ from hypothesis import strategies as st
 
 from sim_vehicle_stub.autopilot import make_autopilot
 from sim_vehicle_stub.endpoint import Encoder
-from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EXACT_ESTIMATE
+from sim_vehicle_stub.estimate import (
+    ARDUPILOT_ESTIMATE,
+    EXACT_ESTIMATE,
+    PX4_ESTIMATE,
+    EstimateModel,
+)
 from sim_vehicle_stub.fast_telemetry import (
     GLOBAL_POSITION_INT,
     LOCAL_POSITION_NED,
@@ -28,13 +34,13 @@ N = 7
 @settings(max_examples=40, deadline=None)
 @given(
     flavor=st.sampled_from(["px4", "ardupilot"]),
-    noisy=st.booleans(),
+    estimate=st.sampled_from([EXACT_ESTIMATE, ARDUPILOT_ESTIMATE, PX4_ESTIMATE]),
     seed=st.integers(0, 2**31 - 1),
     now=st.floats(0.0, 5e6),
     steps=st.integers(0, 30),
 )
 def test_packed_rows_equal_pymavlink(
-    flavor: str, noisy: bool, seed: int, now: float, steps: int
+    flavor: str, estimate: EstimateModel, seed: int, now: float, steps: int
 ) -> None:
     rng = np.random.default_rng(seed)
     homes = np.column_stack(
@@ -49,7 +55,7 @@ def test_packed_rows_equal_pymavlink(
         homes,
         rng.uniform(5, 100, N),
         rng.uniform(-7, 7, N),  # headings past +-2 pi: the modulo must match too
-        estimate=ARDUPILOT_ESTIMATE if noisy else EXACT_ESTIMATE,
+        estimate=estimate,
         seed=seed,
     )
     world.fleet.p += rng.uniform(-300, 300, (N, 3))

@@ -1,0 +1,279 @@
+"""Conformance: the emulator's PX4 flavour against real PX4 1.15 SITL (SIH physics).
+
+One script of MAVLink exchanges (tests/px4_script.py: pymavlink over the real UDP socket, a GCS
+HEARTBEAT each second) runs against the emulator and, where it is installed, against PX4 SITL;
+both record what a ground station observes, timed in the vehicle's own clock, and the two are
+compared with ``RULES``. The script covers HEARTBEAT and the boot mode, the stream intervals a
+GCS sets (and a stream stopped), the parameters a swarm GCS reads (integers bytewise), the
+pre-arm bit, the local frame's origin against home (HOME_POSITION x/y/z) and the resting
+relative altitude, the OFFBOARD entry rules (asked without a stream, then with one), arming,
+a climb and 2 m/s velocity tracking, the offboard-loss failsafe after COM_OF_LOSS_T, LAND and
+the disarm after it, the mission protocol (upload, read back) and PX4's STATUSTEXTs. A second
+half has MAVSDK fly a mission in AUTO.MISSION on a fresh vehicle (SIH refuses to arm again soon
+after a landing: "Preflight Fail: height estimate not stable").
+
+The emulator flies the ``px4-sih`` vehicle profile (sim_vehicle_stub.profiles), fitted to SIH.
+``PX4_REFERENCE`` is PX4 SITL as observed by ``run_script`` on ``px4_sitl(1)`` (instance 6,
+home 47.397742, 8.545594, 488 m) on 2026-12-20. Five runs that day differed where the rules
+give bands: the EKF origin lay 0.4-1.6 m from home (HOME_POSITION z from -0.41 to +1.6 m), a
+resting vehicle read relative_alt -0.08 to -0.16 m, LAND touched down in 3.5-5.5 s and
+disarmed 11-20 s after the command.
+
+Differences that remain, with the reason they are not fixed here:
+
+- Climb from the ground: SITL takes 8.6 s to 5 m at a commanded 1 m/s, the emulator 5.5 s,
+  and SITL's EXTENDED_SYS_STATE still says ON_GROUND early in the climb: PX4 ramps a takeoff
+  from the ground over MPC_TKO_RAMP_T (3 s) and its land detector needs time to call it in
+  the air. The emulator has no takeoff ramp. A swarm flight climbs before it starts, so only
+  bring-up time differs.
+- After the offboard-loss failsafe (POSCTL without RC) SITL still moves at 0.3-0.5 m/s 4 s
+  later, the emulator at < 0.1: SIH's position-mode braking is softer than the emulator's
+  position hold.
+- LAND: SITL touches down from 5 m in 4.3-5.5 s (faster than MPC_LAND_SPEED 0.7 m/s would
+  give) and disarms 11-14 s after touchdown (its land detector on SIH); the emulator descends
+  at MPC_LAND_SPEED (8 s) and disarms COM_DISARM_LAND (2 s) after touchdown. Both say
+  "Landing detected" and "Disarmed by landing".
+- Mission upload: SITL asks for the first item with MISSION_REQUEST and the rest with
+  MISSION_REQUEST_INT; the emulator asks with MISSION_REQUEST_INT throughout (both answered
+  with MISSION_ITEM_INT, read back equal).
+- Texts: PX4 ends its texts with a tab (its events interface) and sends boot chatter
+  ("[logger] ...", "Preflight Fail: vertical velocity unstable" while SIH's EKF settles);
+  the emulator sends the texts without the tab and no chatter.
+- Streams before any request: PX4's API link sends dozens of message types (ODOMETRY,
+  HIGHRES_IMU, ...); the emulator the dozen a GCS reads. Not compared: a GCS asks for what it
+  needs (and ``gcs fly`` stops the rest).
+- SYS_STATUS battery and sensor words: see tests/system/test_conformance_px4_sys_status.py.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
+from sim_vehicle_stub.profiles import profile
+from tests.emulator_client import HOME
+from tests.netutil import free_udp_port
+from tests.px4_script import Observation, run_mavsdk_mission, run_script
+from tests.sitl import px4_sitl, require_px4
+
+SPEEDUP = 4.0  # the emulator's; PX4 SITL runs in real time
+SCRIPT_INSTANCE, MAVSDK_INSTANCE = 8, 9  # clear of the flight tests' PX4 instances
+
+PX4_REFERENCE: dict[str, Any] = {
+    "hb_type": 2, "hb_autopilot": 12, "hb_custom_flag": True, "hb_first_mode": "4.3",
+    "hb_rate_hz": 1.0, "ack_interval_gpi": 0, "ack_interval_local": 0, "ack_stop_attitude": 0,
+    "gpi_rate_hz": 20.0, "local_rate_hz": 20.0, "attitude_rate_hz": 0.0,
+    "param_COM_OF_LOSS_T": [1.0, 9], "param_COM_OBL_RC_ACT": [0.0, 6],
+    "param_NAV_DLL_ACT": [0.0, 6], "param_COM_DISARM_LAND": [2.0, 9],
+    "param_MPC_LAND_SPEED": [0.7, 9], "param_MPC_LAND_ALT2": [5.0, 9],
+    "param_MPC_Z_VEL_MAX_UP": [3.0, 9], "prearm_healthy": True, "ground_landed_state": [1],
+    "boot_mode": "4.3", "ground_rel_alt_m": -0.1563, "ground_local_z_m": 1.754,
+    "ground_local_from_home_m": 0.154,
+    "home_seen": True, "home_local_m": [-0.36, -0.19, 1.6], "offboard_without_stream": 0,
+    "mode_after_refusal": "4.3", "offboard_refusal_text": False, "mode_once_streaming": "6.0",
+    "offboard_with_stream": 0, "mode_in_offboard": "6.0", "ack_arm": 0,
+    "armed_after_arm": True, "climb_s": 8.592, "air_landed_states": [1, 2],
+    "track_vy_1s": 1.219, "track_vy_3s": 1.51, "track_vy_end": 1.677,
+    "loss_mode_change_s": 1.57, "mode_after_loss": "3.0", "loss_failsafe_text": True,
+    "loss_hspeed_after_4s": 0.43, "armed_after_loss": True, "ack_land": 0,
+    "mode_landing": "4.6", "land_touch_s": 4.4, "land_disarm_s": 16.0,
+    "disarmed_by_landing_text": True, "landed_states": [1],
+    "mission_request_types": ["MISSION_REQUEST", "MISSION_REQUEST_INT"], "mission_ack": 0,
+    "mission_count": 4, "mission_read_back_equal": True,
+    "texts": {"armed_by_external_command": True, "takeoff_detected": True,
+              "failsafe_activated": True, "landing_at_current_position": True,
+              "landing_detected": True, "disarmed_by_landing": True,
+              "offboard_not_available": False},
+    "mavsdk": {"downloaded_equal": True, "mission_finished": True,
+               "progress_reached_all": True},
+}  # fmt: skip
+
+Check = Callable[[Any, Any], bool]
+
+
+def _equal(a: Any, b: Any) -> bool:
+    return a == b
+
+
+def _rel(tol: float) -> Check:
+    return lambda a, b: a is not None and b is not None and abs(a - b) <= tol * max(abs(b), 1e-9)
+
+
+def _abs(tol: float) -> Check:
+    return lambda a, b: a is not None and b is not None and abs(a - b) <= tol
+
+
+def _factor(f: float) -> Check:
+    return lambda a, b: (
+        a is not None and b is not None and a > 0 and b > 0 and max(a, b) / min(a, b) <= f
+    )
+
+
+def _band(lo: float, hi: float) -> Check:
+    return lambda a, b: a is not None and b is not None and lo <= a <= hi and lo <= b <= hi
+
+
+def _each_abs(tol: float) -> Check:
+    return lambda a, b: (
+        a is not None
+        and b is not None
+        and len(a) == len(b)
+        and all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
+    )
+
+
+def _request_kinds(a: Any, b: Any) -> bool:
+    ok = {"MISSION_REQUEST", "MISSION_REQUEST_INT"}
+    return bool(a) and bool(b) and set(a) <= ok and set(b) <= ok
+
+
+RULES: dict[str, Check] = {
+    # identity, boot mode, the streams a GCS sets
+    "hb_type": _equal, "hb_autopilot": _equal, "hb_custom_flag": _equal,
+    "hb_first_mode": _equal, "hb_rate_hz": _rel(0.05), "ack_interval_gpi": _equal,
+    "ack_interval_local": _equal, "ack_stop_attitude": _equal, "gpi_rate_hz": _rel(0.1),
+    "local_rate_hz": _rel(0.1), "attitude_rate_hz": _equal,
+    # parameters (values and types; PX4's integers are bytewise)
+    "param_COM_OF_LOSS_T": _equal, "param_COM_OBL_RC_ACT": _equal, "param_NAV_DLL_ACT": _equal,
+    "param_COM_DISARM_LAND": _equal, "param_MPC_LAND_SPEED": _equal,
+    "param_MPC_LAND_ALT2": _equal, "param_MPC_Z_VEL_MAX_UP": _equal,
+    # ready on the ground: pre-arm bit, mode, the altitude and local frame a GCS sees
+    "prearm_healthy": _equal, "ground_landed_state": _equal, "boot_mode": _equal,
+    "ground_rel_alt_m": _band(-0.25, -0.03), "home_seen": _equal,
+    "home_local_m.off": _band(0.2, 3.0), "ground_local_from_home_m": _band(0.03, 0.25),
+    # OFFBOARD entry and arming
+    "offboard_without_stream": _equal, "mode_after_refusal": _equal,
+    "offboard_refusal_text": _equal, "mode_once_streaming": _equal,
+    "offboard_with_stream": _equal, "mode_in_offboard": _equal, "ack_arm": _equal,
+    "armed_after_arm": _equal,
+    # climb (see the docstring) and velocity tracking
+    "climb_s": _factor(1.7), "track_vy_1s": _abs(0.15), "track_vy_3s": _abs(0.15),
+    "track_vy_end": _abs(0.15),
+    # offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT 0 = position mode; seen at the next
+    # 1 Hz HEARTBEAT, so within a second of it
+    "loss_mode_change_s": _band(1.0, 2.2), "mode_after_loss": _equal,
+    "loss_failsafe_text": _equal, "armed_after_loss": _equal,
+    "loss_hspeed_after_4s": _band(0.0, 0.6),
+    # LAND and the disarm after it (timings: see the docstring)
+    "ack_land": _equal, "mode_landing": _equal, "land_touch_s": _factor(2.6),
+    "land_disarm_s": _factor(1.8), "disarmed_by_landing_text": _equal, "landed_states": _equal,
+    # mission protocol
+    "mission_request_types": _request_kinds, "mission_ack": _equal, "mission_count": _equal,
+    "mission_read_back_equal": _equal,
+    # what the operator reads
+    "texts.armed_by_external_command": _equal, "texts.takeoff_detected": _equal,
+    "texts.failsafe_activated": _equal, "texts.landing_at_current_position": _equal,
+    "texts.landing_detected": _equal, "texts.disarmed_by_landing": _equal,
+    "texts.offboard_not_available": _equal,
+    # AUTO.MISSION flown by MAVSDK
+    "mavsdk.downloaded_equal": _equal, "mavsdk.mission_finished": _equal,
+    "mavsdk.progress_reached_all": _equal,
+}  # fmt: skip
+
+
+def text_facts(obs: Observation) -> dict[str, bool]:
+    """The STATUSTEXTs a GCS shows an operator, PX4's trailing tab stripped."""
+    texts = {t.strip() for _, t in obs.texts}
+    return {
+        "armed_by_external_command": "Armed by external command" in texts,
+        "takeoff_detected": "Takeoff detected" in texts,
+        "failsafe_activated": any(t.startswith("Failsafe activated") for t in texts),
+        "landing_at_current_position": "Landing at current position" in texts,
+        "landing_detected": "Landing detected" in texts,
+        "disarmed_by_landing": "Disarmed by landing" in texts,
+        "offboard_not_available": any("Offboard is currently not available" in t for t in texts),
+    }
+
+
+def _value(values: dict[str, Any], key: str) -> Any:
+    head, _, tail = key.partition(".")
+    v = values.get(head)
+    if not tail or v is None:
+        return v
+    if head == "home_local_m":  # how far the local frame's origin is from home
+        return (v[0] ** 2 + v[1] ** 2 + v[2] ** 2) ** 0.5
+    return v.get(tail)
+
+
+def differences(emulated: dict[str, Any], real: dict[str, Any]) -> list[str]:
+    """Every rule the two observations break, as readable lines."""
+    out = []
+    for key, check in RULES.items():
+        a, b = _value(emulated, key), _value(real, key)
+        if not check(a, b):
+            out.append(f"{key}: emulator {a!r} vs PX4 {b!r}")
+    return out
+
+
+def _observed(obs: Observation, mavsdk: dict[str, Any]) -> dict[str, Any]:
+    values = dict(obs.values)
+    values["texts"] = text_facts(obs)
+    # LOCAL_POSITION_NED's z at rest, counted from home (HOME_POSITION z): the estimate's
+    # height below home, whatever the EKF origin
+    z, home = values.get("ground_local_z_m"), values.get("home_local_m")
+    values["ground_local_from_home_m"] = None if z is None or home is None else z - home[2]
+    values["mavsdk"] = mavsdk
+    return json.loads(json.dumps(values))  # tuples become lists, as in PX4_REFERENCE
+
+
+def _emulator(port: int) -> Emulator:
+    return Emulator(
+        [VehicleSetup(1, *HOME)],
+        flavor="px4",
+        base_port=port,
+        clock=SimClock(SPEEDUP),
+        model=profile("px4-sih"),
+    )
+
+
+@pytest.fixture(scope="module")
+def emulator_observation() -> dict[str, Any]:
+    """The script against the emulator's PX4 (default boot and estimate), then MAVSDK's
+    mission on a fresh one."""
+    port = free_udp_port()
+    with _emulator(port).run_in_thread():
+        obs = run_script(f"udpin:127.0.0.1:{port}", 1, SPEEDUP)
+    port = free_udp_port()
+    with _emulator(port).run_in_thread():
+        mavsdk = run_mavsdk_mission(f"udpin://127.0.0.1:{port}", 1, HOME[:2], 60.0)
+    return _observed(obs, mavsdk)
+
+
+@pytest.mark.timeout(240)
+def test_emulator_matches_px4_sitl_reference(emulator_observation: dict[str, Any]) -> None:
+    assert differences(emulator_observation, PX4_REFERENCE) == []
+
+
+@pytest.mark.timeout(240)
+def test_reference_rules_catch_a_plain_emulator(emulator_observation: dict[str, Any]) -> None:
+    """The rules are not vacuous: the old emulator's OFFBOARD refusal, a local frame at home
+    and an exact altitude, or the point-mass velocity tracking, each fail them."""
+    broken = dict(emulator_observation)
+    broken["offboard_without_stream"] = 1
+    broken["home_local_m"] = [0.0, 0.0, 0.0]
+    broken["ground_rel_alt_m"] = 0.0
+    broken["track_vy_3s"] = 2.0
+    found = differences(broken, PX4_REFERENCE)
+    assert [line.split(":")[0] for line in found] == [
+        "ground_rel_alt_m",
+        "home_local_m.off",
+        "offboard_without_stream",
+        "track_vy_3s",
+    ]
+
+
+@pytest.mark.timeout(400)
+def test_emulator_matches_live_px4_sitl(emulator_observation: dict[str, Any]) -> None:
+    require_px4()
+    with px4_sitl(1, first_instance=SCRIPT_INSTANCE, homes=[HOME]) as sitl:
+        obs = run_script(sitl.connect[0], sitl.sysids[0])
+    with px4_sitl(1, first_instance=MAVSDK_INSTANCE, homes=[HOME]) as sitl:
+        url = sitl.connect[0].replace("udpin:", "udpin://")
+        mavsdk = run_mavsdk_mission(url, sitl.sysids[0], HOME[:2], 120.0)
+    real = _observed(obs, mavsdk)
+    print(json.dumps(real))
+    assert differences(emulator_observation, real) == []
