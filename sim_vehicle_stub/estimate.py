@@ -103,6 +103,8 @@ class EstimateNoise:
             self._rng.uniform(-1, 1, (n, 3))
         )
         self._update_offsets()
+        #: a constant error in height only: positions need no second projection
+        self.only_height = not self._varies and not np.any(self.p_offset[:, :2])
 
     @property
     def enabled(self) -> bool:

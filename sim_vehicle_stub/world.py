@@ -117,9 +117,13 @@ class World:
         if not self.estimate.enabled:
             return self.geodetic_cached()
         if self._est_geo_step != self.steps or self._est_geo is None:
-            r = self.ref
-            p = self.fleet.p + self.estimate.p_offset
-            self._est_geo = enu_to_geodetic(r.lat_deg, r.lon_deg, r.alt_m, p)
+            if self.estimate.only_height:  # PX4's: latitude/longitude are the truth's
+                lat, lon, alt = self.geodetic_cached()
+                self._est_geo = (lat, lon, alt + self.estimate.p_offset[:, 2])
+            else:
+                r = self.ref
+                p = self.fleet.p + self.estimate.p_offset
+                self._est_geo = enu_to_geodetic(r.lat_deg, r.lon_deg, r.alt_m, p)
             self._est_geo_step = self.steps
         return self._est_geo
 
