@@ -403,53 +403,72 @@ MISSION = [  # (command, frame, lat offset deg, lon offset deg, alt m) after hom
 ]
 
 
+def upload_mission(
+    s: Session, count: int, send_item: Any, sim_s: float = 15.0
+) -> tuple[list[str], Any]:
+    """MISSION_COUNT, then ``send_item(seq)`` for each item the vehicle asks for, until its
+    MISSION_ACK: returns the request types seen, in order, and the ACK (None if none came)."""
+    mt = mavlink.MAV_MISSION_TYPE_MISSION
+    s.conn.mav.mission_count_send(s.sysid, 1, count, mt)
+    kinds = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+    requests: list[str] = []
+    end = s.t + sim_s
+    while s.t < end:
+        msg = s.pump(2.0, lambda m: m.get_type() in kinds)
+        if msg is None:
+            return requests, None
+        if msg.get_type() == "MISSION_ACK":
+            return requests, msg
+        requests.append(msg.get_type())
+        send_item(msg.seq)
+    return requests, None
+
+
+def download_mission(s: Session) -> tuple[int | None, list[Any]]:
+    """MISSION_REQUEST_LIST, then each item with MISSION_REQUEST_INT (three tries), then the
+    ACK: the count the vehicle gave (None if it gave none) and the MISSION_ITEM_INTs read."""
+    mt = mavlink.MAV_MISSION_TYPE_MISSION
+    s.conn.mav.mission_request_list_send(s.sysid, 1, mt)
+    count = s.wait_for("MISSION_COUNT", 2.0)
+    if count is None:
+        return None, []
+    items = []
+    for seq in range(count.count):
+        item = None
+        for _ in range(3):
+            s.conn.mav.mission_request_int_send(s.sysid, 1, seq, mt)
+            item = s.wait_for("MISSION_ITEM_INT", 1.0, lambda m, q=seq: m.seq == q)
+            if item is not None:
+                break
+        if item is None:
+            break
+        items.append(item)
+    s.conn.mav.mission_ack_send(s.sysid, 1, mavlink.MAV_MISSION_ACCEPTED, mt)
+    return int(count.count), items
+
+
 def _mission(s: Session, obs: Observation, home: tuple[float, float, float]) -> None:
     """Upload home + 4 items with MISSION_ITEM_INT, then download and compare."""
     lat0, lon0 = home[0], home[1]
     items = [(mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_GLOBAL_INT, 0.0, 0.0, 0.0)]
     items += MISSION
     mt = mavlink.MAV_MISSION_TYPE_MISSION
-    s.conn.mav.mission_count_send(s.sysid, 1, len(items), mt)
-    requests: list[str] = []
-    ack = None
-    end = s.t + 15.0
-    while s.t < end:
-        msg = s.pump(
-            2.0, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
-        )
-        if msg is None:
-            break
-        if msg.get_type() == "MISSION_ACK":
-            ack = msg
-            break
-        requests.append(msg.get_type())
-        cmd, frame, dlat, dlon, alt = items[msg.seq]
+
+    def send_item(seq: int) -> None:
+        cmd, frame, dlat, dlon, alt = items[seq]
         lat = round((lat0 + dlat) * 1e7) if cmd != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH else 0
         lon = round((lon0 + dlon) * 1e7) if cmd != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH else 0
         s.conn.mav.mission_item_int_send(
-            s.sysid, 1, msg.seq, frame, cmd, 0, 1, 0, 0, 0, 0, lat, lon, alt, mt
+            s.sysid, 1, seq, frame, cmd, 0, 1, 0, 0, 0, 0, lat, lon, alt, mt
         )
+
+    requests, ack = upload_mission(s, len(items), send_item)
     obs["mission_request_types"] = sorted(set(requests))
     obs["mission_requests"] = len(requests)
     obs["mission_ack"] = None if ack is None else ack.type
-    # download
-    s.conn.mav.mission_request_list_send(s.sysid, 1, mt)
-    count = s.wait_for("MISSION_COUNT", 2.0)
-    obs["mission_count"] = None if count is None else count.count
-    got: list[tuple[int, int, float, float, float]] = []
-    if count is not None:
-        for seq in range(count.count):
-            item = None
-            for _ in range(3):
-                s.conn.mav.mission_request_int_send(s.sysid, 1, seq, mt)
-                item = s.wait_for("MISSION_ITEM_INT", 1.0, lambda m, q=seq: m.seq == q)
-                if item is not None:
-                    break
-            if item is None:
-                break
-            dlat, dlon = item.x * 1e-7 - lat0, item.y * 1e-7 - lon0
-            got.append((item.command, item.frame, dlat, dlon, item.z))
-        s.conn.mav.mission_ack_send(s.sysid, 1, mavlink.MAV_MISSION_ACCEPTED, mt)
+    count, items_back = download_mission(s)
+    obs["mission_count"] = count
+    got = [(m.command, m.frame, m.x * 1e-7 - lat0, m.y * 1e-7 - lon0, m.z) for m in items_back]
     obs["mission_download"] = [
         (c, f, round(dlat, 5) if c != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH else 0.0,
          round(dlon, 5) if c != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH else 0.0, round(z, 1))

@@ -17,7 +17,13 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.ardupilot_script import Observation, Session, _rate
+from tests.ardupilot_script import (
+    Observation,
+    Session,
+    _rate,
+    download_mission,
+    upload_mission,
+)
 
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 OFFBOARD = 6  # PX4 main mode
@@ -294,45 +300,21 @@ def _mission(s: Session, obs: Observation) -> None:
     """Upload with MISSION_ITEM_INT, download and compare (PX4 keeps no home at seq 0)."""
     home = _home(s)
     mt = mavlink.MAV_MISSION_TYPE_MISSION
-    s.conn.mav.mission_count_send(s.sysid, 1, len(MISSION), mt)
-    requests: list[str] = []
-    ack = None
-    end = s.t + 15.0
-    while s.t < end:
-        msg = s.pump(
-            2.0, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
-        )
-        if msg is None:
-            break
-        if msg.get_type() == "MISSION_ACK":
-            ack = msg
-            break
-        requests.append(msg.get_type())
-        cmd, frame, north, east, alt = MISSION[msg.seq]
+
+    def send_item(seq: int) -> None:
+        cmd, frame, north, east, alt = MISSION[seq]
         lat, lon = _latlon(home, north, east)
         s.conn.mav.mission_item_int_send(
-            s.sysid, 1, msg.seq, frame, cmd, int(msg.seq == 0), 1, 0, 0, 0, math.nan,
-            lat, lon, alt, mt,
-        )  # fmt: skip
+            s.sysid, 1, seq, frame, cmd, int(seq == 0), 1, 0, 0, 0, math.nan, lat, lon, alt, mt
+        )
+
+    requests, ack = upload_mission(s, len(MISSION), send_item)
     obs["mission_request_types"] = sorted(set(requests))
     obs["mission_requests"] = requests
     obs["mission_ack"] = None if ack is None else ack.type
-    s.conn.mav.mission_request_list_send(s.sysid, 1, mt)
-    count = s.wait_for("MISSION_COUNT", 2.0)
-    obs["mission_count"] = None if count is None else count.count
-    got = []
-    for seq in range(count.count if count is not None else 0):
-        item = None
-        for _ in range(3):
-            s.conn.mav.mission_request_int_send(s.sysid, 1, seq, mt)
-            item = s.wait_for("MISSION_ITEM_INT", 1.0, lambda m, q=seq: m.seq == q)
-            if item is not None:
-                break
-        if item is None:
-            break
-        got.append((item.command, item.frame, item.x, item.y, round(item.z, 2), item.autocontinue))
-    if count is not None:
-        s.conn.mav.mission_ack_send(s.sysid, 1, mavlink.MAV_MISSION_ACCEPTED, mt)
+    count, items = download_mission(s)
+    obs["mission_count"] = count
+    got = [(m.command, m.frame, m.x, m.y, round(m.z, 2), m.autocontinue) for m in items]
     sent = [(c, f, *_latlon(home, n, e), a, 1) for c, f, n, e, a in MISSION]
     obs["mission_read_back_equal"] = got == sent
     obs["mission_download"] = got

@@ -41,13 +41,23 @@ Differences that remain, with the reason they are not fixed here:
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
 from tests.ardupilot_script import Observation, run_script
+from tests.conformance_rules import (
+    Check,
+    absolute,
+    at_least,
+    band,
+    equal,
+    factor,
+    rel,
+    request_kinds,
+)
+from tests.conformance_rules import differences as rule_differences
 from tests.netutil import free_tcp_port
 from tests.sitl import DEFAULT_HOME, ardupilot_sitl, require_ardupilot
 
@@ -85,37 +95,6 @@ SITL_REFERENCE: dict[str, Any] = {
               "home_text_before_position_text": True},
 }  # fmt: skip
 
-Check = Callable[[Any, Any], bool]
-
-
-def _equal(a: Any, b: Any) -> bool:
-    return a == b
-
-
-def _rel(tol: float) -> Check:
-    """Same within ``tol`` relative (rates)."""
-    return lambda a, b: a is not None and b is not None and abs(a - b) <= tol * max(abs(b), 1e-9)
-
-
-def _factor(f: float) -> Check:
-    """Both present and within a factor ``f`` of each other (times)."""
-    return lambda a, b: (
-        a is not None and b is not None and a > 0 and b > 0 and (max(a, b) / min(a, b) <= f)
-    )
-
-
-def _abs(tol: float) -> Check:
-    return lambda a, b: a is not None and b is not None and abs(a - b) <= tol
-
-
-def _band(lo: float, hi: float) -> Check:
-    """Both inside [lo, hi]: a real EKF's noise is never zero and stays small."""
-    return lambda a, b: a is not None and b is not None and lo <= a <= hi and lo <= b <= hi
-
-
-def _at_least(n: float) -> Check:
-    return lambda a, b: a is not None and b is not None and a >= n and b >= n
-
 
 def _mission_items(a: Any, b: Any) -> bool:
     """Every item equal except the stored frame of RETURN_TO_LAUNCH (see the docstring)."""
@@ -127,55 +106,50 @@ def _mission_items(a: Any, b: Any) -> bool:
     )
 
 
-def _request_kinds(a: Any, b: Any) -> bool:
-    ok = {"MISSION_REQUEST", "MISSION_REQUEST_INT"}
-    return bool(a) and bool(b) and set(a) <= ok and set(b) <= ok
-
-
 RULES: dict[str, Check] = {
     # boot: what arrives before and after the GCS asks
-    "hb_type": _equal, "hb_autopilot": _equal, "hb_custom_mode": _equal,
-    "hb_system_status": _equal, "ack_interval_gpi": _equal, "gpi_first_zero": _equal,
-    "gpi_first_t": _factor(1.3), "unasked_types": _equal, "hb_rate_hz": _rel(0.1),
-    "gpi_rate_hz": _rel(0.1), "ack_interval_local": _equal, "ack_interval_ext_sys_state": _equal,
-    "ack_interval_home": _equal, "ack_interval_sys_status": _equal,
-    "attitude_rate_hz": _rel(0.1), "gpi_rate2_hz": _rel(0.1), "local_rate_hz": _equal,
-    "mav1_extra1": _equal,
+    "hb_type": equal, "hb_autopilot": equal, "hb_custom_mode": equal,
+    "hb_system_status": equal, "ack_interval_gpi": equal, "gpi_first_zero": equal,
+    "gpi_first_t": factor(1.3), "unasked_types": equal, "hb_rate_hz": rel(0.1),
+    "gpi_rate_hz": rel(0.1), "ack_interval_local": equal, "ack_interval_ext_sys_state": equal,
+    "ack_interval_home": equal, "ack_interval_sys_status": equal,
+    "attitude_rate_hz": rel(0.1), "gpi_rate2_hz": rel(0.1), "local_rate_hz": equal,
+    "mav1_extra1": equal,
     # parameters
-    "mav_sysid": _equal, "guid_timeout": _equal, "old_sysid_name_answered": _equal,
-    "wpnav_speed": _equal, "param_set_echo": _equal, "param_set_readback": _equal,
+    "mav_sysid": equal, "guid_timeout": equal, "old_sysid_name_answered": equal,
+    "wpnav_speed": equal, "param_set_echo": equal, "param_set_readback": equal,
     # EKF boot: mode, refusals, position, home, pre-arm bit
-    "mode_results": _equal, "arm_results": _equal, "arm_ok_t": _factor(1.25),
-    "arm_refusals": _at_least(5), "home_first_t": _factor(1.3), "home_before_fix": _equal,
-    "home_near_setup": _equal, "home_alt_m": _abs(0.05), "gpi_zero_all_fields": _equal,
-    "gpi_fix_t": _factor(1.3), "local_first_t": _factor(1.25),
-    "sys_status_prearm_bits": _equal, "sys_status_prearm_healthy_at_start": _equal,
+    "mode_results": equal, "arm_results": equal, "arm_ok_t": factor(1.25),
+    "arm_refusals": at_least(5), "home_first_t": factor(1.3), "home_before_fix": equal,
+    "home_near_setup": equal, "home_alt_m": absolute(0.05), "gpi_zero_all_fields": equal,
+    "gpi_fix_t": factor(1.3), "local_first_t": factor(1.25),
+    "sys_status_prearm_bits": equal, "sys_status_prearm_healthy_at_start": equal,
     # resting on the ground: the offset a GCS sees
-    "ground_rel_alt_m": _abs(0.03), "ground_alt_amsl_m": _abs(0.05),
-    "ground_local_z_m": _abs(0.03), "ground_local_hspeed": _band(0.003, 0.05),
-    "ground_landed_state": _equal,
+    "ground_rel_alt_m": absolute(0.03), "ground_alt_amsl_m": absolute(0.05),
+    "ground_local_z_m": absolute(0.03), "ground_local_hspeed": band(0.003, 0.05),
+    "ground_landed_state": equal,
     # takeoff and hover
-    "ack_takeoff": _equal, "takeoff_liftoff_s": _factor(1.4), "takeoff_reached_s": _factor(1.3),
-    "takeoff_landed_states": _equal, "hover.hspeed_mean": _band(0.012, 0.05),
-    "hover.hspeed_min": _band(0.005, 0.03), "hover.xy_range": _band(0.005, 0.08),
-    "hover.z_range": _band(0.005, 0.08), "hover_rel_alt_m": _abs(0.1),
-    "hover_gpi_hspeed_cms": _band(0.3, 4.0),
+    "ack_takeoff": equal, "takeoff_liftoff_s": factor(1.4), "takeoff_reached_s": factor(1.3),
+    "takeoff_landed_states": equal, "hover.hspeed_mean": band(0.012, 0.05),
+    "hover.hspeed_min": band(0.005, 0.03), "hover.xy_range": band(0.005, 0.08),
+    "hover.z_range": band(0.005, 0.08), "hover_rel_alt_m": absolute(0.1),
+    "hover_gpi_hspeed_cms": band(0.3, 4.0),
     # GUIDED velocity and GUID_TIMEOUT
-    "track_vy_mean": _abs(0.1), "guid_keep_s": _factor(1.3), "guid_stop_s": _factor(1.3),
-    "mode_after_timeout": _equal,
+    "track_vy_mean": absolute(0.1), "guid_keep_s": factor(1.3), "guid_stop_s": factor(1.3),
+    "mode_after_timeout": equal,
     # LAND and auto-disarm
-    "ack_land": _equal, "land_touch_s": _factor(1.3), "land_disarm_s": _factor(1.3),
-    "land_disarm_after_touch_s": _factor(1.5), "mode_after_land": _equal,
-    "landed_rel_alt_m": _abs(0.03), "landed_local_hspeed": _band(0.003, 0.05),
-    "landed_states": _equal,
+    "ack_land": equal, "land_touch_s": factor(1.3), "land_disarm_s": factor(1.3),
+    "land_disarm_after_touch_s": factor(1.5), "mode_after_land": equal,
+    "landed_rel_alt_m": absolute(0.03), "landed_local_hspeed": band(0.003, 0.05),
+    "landed_states": equal,
     # mission upload and download
-    "mission_request_types": _request_kinds, "mission_requests": _equal, "mission_ack": _equal,
-    "mission_count": _equal, "mission_download": _mission_items, "mission_item0_frame": _equal,
-    "mission_item0_is_home": _equal,
+    "mission_request_types": request_kinds, "mission_requests": equal, "mission_ack": equal,
+    "mission_count": equal, "mission_download": _mission_items, "mission_item0_frame": equal,
+    "mission_item0_is_home": equal,
     # what the operator reads
-    "texts.arm_waiting_for_home": _equal, "texts.arm_need_position": _equal,
-    "texts.prearm_need_position": _equal, "texts.arming_motors": _equal,
-    "texts.disarming_motors": _equal, "texts.home_text_before_position_text": _equal,
+    "texts.arm_waiting_for_home": equal, "texts.arm_need_position": equal,
+    "texts.prearm_need_position": equal, "texts.arming_motors": equal,
+    "texts.disarming_motors": equal, "texts.home_text_before_position_text": equal,
 }  # fmt: skip
 
 
@@ -204,12 +178,7 @@ def _value(values: dict[str, Any], key: str) -> Any:
 
 def differences(emulated: dict[str, Any], real: dict[str, Any]) -> list[str]:
     """Every rule the two observations break, as readable lines."""
-    out = []
-    for key, check in RULES.items():
-        a, b = _value(emulated, key), _value(real, key)
-        if not check(a, b):
-            out.append(f"{key}: emulator {a!r} vs ArduCopter {b!r}")
-    return out
+    return rule_differences(RULES, emulated, real, _value, "ArduCopter")
 
 
 def _observed(obs: Observation) -> dict[str, Any]:

@@ -48,13 +48,22 @@ Differences that remain, with the reason they are not fixed here:
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
 from sim_vehicle_stub.profiles import profile
+from tests.conformance_rules import (
+    Check,
+    absolute,
+    band,
+    equal,
+    factor,
+    rel,
+    request_kinds,
+)
+from tests.conformance_rules import differences as rule_differences
 from tests.emulator_client import HOME
 from tests.netutil import free_udp_port
 from tests.px4_script import Observation, run_mavsdk_mission, run_script
@@ -92,86 +101,47 @@ PX4_REFERENCE: dict[str, Any] = {
                "progress_reached_all": True},
 }  # fmt: skip
 
-Check = Callable[[Any, Any], bool]
-
-
-def _equal(a: Any, b: Any) -> bool:
-    return a == b
-
-
-def _rel(tol: float) -> Check:
-    return lambda a, b: a is not None and b is not None and abs(a - b) <= tol * max(abs(b), 1e-9)
-
-
-def _abs(tol: float) -> Check:
-    return lambda a, b: a is not None and b is not None and abs(a - b) <= tol
-
-
-def _factor(f: float) -> Check:
-    return lambda a, b: (
-        a is not None and b is not None and a > 0 and b > 0 and max(a, b) / min(a, b) <= f
-    )
-
-
-def _band(lo: float, hi: float) -> Check:
-    return lambda a, b: a is not None and b is not None and lo <= a <= hi and lo <= b <= hi
-
-
-def _each_abs(tol: float) -> Check:
-    return lambda a, b: (
-        a is not None
-        and b is not None
-        and len(a) == len(b)
-        and all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
-    )
-
-
-def _request_kinds(a: Any, b: Any) -> bool:
-    ok = {"MISSION_REQUEST", "MISSION_REQUEST_INT"}
-    return bool(a) and bool(b) and set(a) <= ok and set(b) <= ok
-
-
 RULES: dict[str, Check] = {
     # identity, boot mode, the streams a GCS sets
-    "hb_type": _equal, "hb_autopilot": _equal, "hb_custom_flag": _equal,
-    "hb_first_mode": _equal, "hb_rate_hz": _rel(0.05), "ack_interval_gpi": _equal,
-    "ack_interval_local": _equal, "ack_stop_attitude": _equal, "gpi_rate_hz": _rel(0.1),
-    "local_rate_hz": _rel(0.1), "attitude_rate_hz": _equal,
+    "hb_type": equal, "hb_autopilot": equal, "hb_custom_flag": equal,
+    "hb_first_mode": equal, "hb_rate_hz": rel(0.05), "ack_interval_gpi": equal,
+    "ack_interval_local": equal, "ack_stop_attitude": equal, "gpi_rate_hz": rel(0.1),
+    "local_rate_hz": rel(0.1), "attitude_rate_hz": equal,
     # parameters (values and types; PX4's integers are bytewise)
-    "param_COM_OF_LOSS_T": _equal, "param_COM_OBL_RC_ACT": _equal, "param_NAV_DLL_ACT": _equal,
-    "param_COM_DISARM_LAND": _equal, "param_MPC_LAND_SPEED": _equal,
-    "param_MPC_LAND_ALT2": _equal, "param_MPC_Z_VEL_MAX_UP": _equal,
+    "param_COM_OF_LOSS_T": equal, "param_COM_OBL_RC_ACT": equal, "param_NAV_DLL_ACT": equal,
+    "param_COM_DISARM_LAND": equal, "param_MPC_LAND_SPEED": equal,
+    "param_MPC_LAND_ALT2": equal, "param_MPC_Z_VEL_MAX_UP": equal,
     # ready on the ground: pre-arm bit, mode, the altitude and local frame a GCS sees
-    "prearm_healthy": _equal, "ground_landed_state": _equal, "boot_mode": _equal,
-    "ground_rel_alt_m": _band(-0.25, -0.03), "home_seen": _equal,
-    "home_local_m.off": _band(0.2, 3.0), "ground_local_from_home_m": _band(0.03, 0.25),
+    "prearm_healthy": equal, "ground_landed_state": equal, "boot_mode": equal,
+    "ground_rel_alt_m": band(-0.25, -0.03), "home_seen": equal,
+    "home_local_m.off": band(0.2, 3.0), "ground_local_from_home_m": band(0.03, 0.25),
     # OFFBOARD entry and arming
-    "offboard_without_stream": _equal, "mode_after_refusal": _equal,
-    "offboard_refusal_text": _equal, "mode_once_streaming": _equal,
-    "offboard_with_stream": _equal, "mode_in_offboard": _equal, "ack_arm": _equal,
-    "armed_after_arm": _equal,
+    "offboard_without_stream": equal, "mode_after_refusal": equal,
+    "offboard_refusal_text": equal, "mode_once_streaming": equal,
+    "offboard_with_stream": equal, "mode_in_offboard": equal, "ack_arm": equal,
+    "armed_after_arm": equal,
     # climb (see the docstring) and velocity tracking
-    "climb_s": _factor(1.7), "track_vy_1s": _abs(0.15), "track_vy_3s": _abs(0.15),
-    "track_vy_end": _abs(0.15),
+    "climb_s": factor(1.7), "track_vy_1s": absolute(0.15), "track_vy_3s": absolute(0.15),
+    "track_vy_end": absolute(0.15),
     # offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT 0 = position mode; seen at the next
     # 1 Hz HEARTBEAT, so within a second of it
-    "loss_mode_change_s": _band(1.0, 2.2), "mode_after_loss": _equal,
-    "loss_failsafe_text": _equal, "armed_after_loss": _equal,
-    "loss_hspeed_after_4s": _band(0.0, 0.6),
+    "loss_mode_change_s": band(1.0, 2.2), "mode_after_loss": equal,
+    "loss_failsafe_text": equal, "armed_after_loss": equal,
+    "loss_hspeed_after_4s": band(0.0, 0.6),
     # LAND and the disarm after it (timings: see the docstring)
-    "ack_land": _equal, "mode_landing": _equal, "land_touch_s": _factor(2.6),
-    "land_disarm_s": _factor(1.8), "disarmed_by_landing_text": _equal, "landed_states": _equal,
+    "ack_land": equal, "mode_landing": equal, "land_touch_s": factor(2.6),
+    "land_disarm_s": factor(1.8), "disarmed_by_landing_text": equal, "landed_states": equal,
     # mission protocol
-    "mission_request_types": _request_kinds, "mission_ack": _equal, "mission_count": _equal,
-    "mission_read_back_equal": _equal,
+    "mission_request_types": request_kinds, "mission_ack": equal, "mission_count": equal,
+    "mission_read_back_equal": equal,
     # what the operator reads
-    "texts.armed_by_external_command": _equal, "texts.takeoff_detected": _equal,
-    "texts.failsafe_activated": _equal, "texts.landing_at_current_position": _equal,
-    "texts.landing_detected": _equal, "texts.disarmed_by_landing": _equal,
-    "texts.offboard_not_available": _equal,
+    "texts.armed_by_external_command": equal, "texts.takeoff_detected": equal,
+    "texts.failsafe_activated": equal, "texts.landing_at_current_position": equal,
+    "texts.landing_detected": equal, "texts.disarmed_by_landing": equal,
+    "texts.offboard_not_available": equal,
     # AUTO.MISSION flown by MAVSDK
-    "mavsdk.downloaded_equal": _equal, "mavsdk.mission_finished": _equal,
-    "mavsdk.progress_reached_all": _equal,
+    "mavsdk.downloaded_equal": equal, "mavsdk.mission_finished": equal,
+    "mavsdk.progress_reached_all": equal,
 }  # fmt: skip
 
 
@@ -201,12 +171,7 @@ def _value(values: dict[str, Any], key: str) -> Any:
 
 def differences(emulated: dict[str, Any], real: dict[str, Any]) -> list[str]:
     """Every rule the two observations break, as readable lines."""
-    out = []
-    for key, check in RULES.items():
-        a, b = _value(emulated, key), _value(real, key)
-        if not check(a, b):
-            out.append(f"{key}: emulator {a!r} vs PX4 {b!r}")
-    return out
+    return rule_differences(RULES, emulated, real, _value, "PX4")
 
 
 def _observed(obs: Observation, mavsdk: dict[str, Any]) -> dict[str, Any]:
