@@ -99,9 +99,9 @@ class EstimateNoise:
         self._vz = self._rng.standard_normal(n)
         self._pos = self._rng.standard_normal((n, 3))
         #: each vehicle's local-frame origin from its home (ENU m)
-        self.local_origin = np.asarray(m.local_origin_enu_m) + m.local_origin_spread_m * (
-            self._rng.uniform(-1, 1, (n, 3))
-        )
+        self.local_origin = np.tile(np.asarray(m.local_origin_enu_m, dtype=float), (n, 1))
+        if m.local_origin_spread_m:  # drawn only then: other models keep their noise sequence
+            self.local_origin += m.local_origin_spread_m * self._rng.uniform(-1, 1, (n, 3))
         self._update_offsets()
         #: a constant error in height only: positions need no second projection
         self.only_height = not self._varies and not np.any(self.p_offset[:, :2])
