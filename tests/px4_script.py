@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import math
 import statistics
+import struct
 import time
 from typing import Any
 
@@ -155,8 +156,6 @@ def _params(s: Session, obs: Observation) -> None:
 
 def _param_value(p: Any) -> float:
     """A PARAM_VALUE's value, integer types decoded bytewise as PX4 sends them."""
-    import struct
-
     raw = struct.pack("<f", p.param_value)
     if p.param_type == mavlink.MAV_PARAM_TYPE_INT32:
         return float(struct.unpack("<i", raw)[0])
