@@ -136,8 +136,9 @@ def main() -> None:
         for name, (run, wall) in runs.items():
             sep = run["min_separation_m"]
             print(
-                f"  {name:9s} min separation {sep:.2f} m, collisions {run['collisions']}, "
-                f"wall {wall:.1f} s"
+                f"  {name:9s} min separation "
+                + (f"{sep:.2f} m" if sep is not None else "n/a (no flight)")
+                + f", collisions {run['collisions']}, wall {wall:.1f} s"
             )
 
 
