@@ -21,9 +21,13 @@ or as a process: ``sim-vehicle --count 3 --flavor px4`` (see ``sim_vehicle_stub.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
 
+# not ``from typing import TYPE_CHECKING``: typing's import is the slowest part of starting
+# ``sim-vehicle`` (its Ctrl-C handler is installed only after this package is imported)
+TYPE_CHECKING = False
 if TYPE_CHECKING:
+    from typing import Any
+
     from gcs.clock import SimClock
     from sim_vehicle_stub.emulator import DEFAULT_BOOT_TIME_S, Emulator
     from sim_vehicle_stub.emulator_thread import EmulatorThread

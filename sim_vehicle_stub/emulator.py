@@ -52,7 +52,9 @@ from sim_vehicle_stub.world import GeoRef, World
 
 log = logging.getLogger("sim_vehicle_stub")
 HEARTBEAT_COLUMN = STREAMABLE.index(HEARTBEAT)
-#: the columns packed in numpy for all due vehicles at once (sim_vehicle_stub.fast_telemetry)
+#: the columns packed in numpy for all due vehicles at once (sim_vehicle_stub.fast_telemetry),
+#: when at least FAST_MIN_ROWS of them fall due in one step (a small fleet packs one by one)
+FAST_MIN_ROWS = 24
 FAST_COLUMNS = (
     STREAMABLE.index(GLOBAL_POSITION_INT.msgid),
     STREAMABLE.index(LOCAL_POSITION_NED.msgid),
@@ -483,13 +485,15 @@ class Emulator:
         built = 0
         # per fast column: vehicle indices, sequence numbers, and where each packet goes
         fast: dict[int, tuple[list[int], list[int], list[tuple[list[bytes], int]]]] = {}
+        # numpy's fixed cost per call beats pymavlink only from a few dozen rows on
+        use_fast = int(np.isin(cols, FAST_COLUMNS).sum()) >= FAST_MIN_ROWS
         for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
             ap = self.autopilots[i]
             if silent and ap.sysid in silent:
                 continue
             if k != HEARTBEAT_COLUMN and not ap.initialised:
                 continue  # still booting: ArduPilot sends only HEARTBEAT (MAV_STATE_BOOT)
-            if k in FAST_COLUMNS and self._packs_fast(ap, k):
+            if use_fast and k in FAST_COLUMNS and self._packs_fast(ap, k):
                 idx, seqs, slots = fast.setdefault(k, ([], [], []))
                 mav = self.encoders[i].mav
                 idx.append(i)
