@@ -21,8 +21,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
+from gcs.link.fastmessage import frame_bounds, frame_message
 from gcs.link.signature import SignatureVerifier
-from sim_vehicle_stub.fast_receive import fast_message, split_frames
 from sim_vehicle_stub.faults import LinkFaults
 
 SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
@@ -193,12 +193,13 @@ class Link:
             self._parse_bytes(data, addr)
 
     def _parse_frames(self, data: bytes, addr: Address | None) -> None:
-        """An unsigned datagram: the setpoints it starts with decoded at once
-        (``fast_receive``); from the first other frame on, all of it through pymavlink, which
-        resynchronises inside a corrupt frame as it always did."""
-        frames, rest = split_frames(data)
+        """An unsigned datagram: the good frames it starts with built at once
+        (``gcs.link.fastmessage``, the same objects pymavlink builds); from the first frame
+        that is not one on, all of it through pymavlink, which resynchronises inside a corrupt
+        frame as it always did."""
+        frames, rest = frame_bounds(data)
         for off, end in frames:
-            msg = fast_message(data, off, end)
+            msg = frame_message(data, off, end)
             if msg is None:
                 rest = off
                 break

@@ -91,6 +91,7 @@ class UdpLink(Link):
         fd = sock.fileno()
 
         def drain() -> None:
+            self.stats.rx_wakeups += 1
             for _ in range(READ_BATCH):
                 try:
                     data, addr = sock.recvfrom(65536)
@@ -101,9 +102,16 @@ class UdpLink(Link):
                     continue
                 self.feed(data, addr)
 
+        # the public add/remove_reader refuse a descriptor a transport owns (RuntimeError), so
+        # the selector loop's own hooks swap the transport's reader for ours; the transport's
+        # close() still removes it. Loops without them keep the transport's reader.
+        remove = getattr(loop, "_remove_reader", None)
+        add = getattr(loop, "_add_reader", None)
+        if remove is None or add is None:
+            return
         try:
-            loop.remove_reader(fd)
-            loop.add_reader(fd, drain)
+            remove(fd)
+            add(fd, drain)
         except (NotImplementedError, RuntimeError):
             return
 

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.endpoints import Endpoint
+from gcs.link.fastmessage import CRC_EXTRA, crc16, frame_message
 from gcs.link.signature import SignatureVerifier, packet_header
 from gcs.link.signing import (
     enable_signing,
@@ -43,23 +44,6 @@ MessageHandler = Callable[["Link", Any], None]
 #: (link id, msgid, sysid, compid, seq, the message's fields in wire order; None: undecoded)
 TelemetryHandler = Callable[[int, int, int, int, int, tuple[Any, ...] | None], None]
 
-
-def _crc16(buf: bytes, crc: int = 0xFFFF) -> int:
-    """MAVLink's X.25 CRC (CRC-16/MCRF4XX) of ``buf`` continued from ``crc``."""
-    x = mavlink.x25crc()
-    x.crc = crc
-    x.accumulate(buf)
-    return x.crc
-
-
-if getattr(mavlink, "mcrf4xx", None) is not None:  # pymavlink's own C CRC, where installed
-    _crc16 = mavlink.mcrf4xx  # same signature: bytes, initial value
-
-
-#: msgid -> CRC extra byte of every message of the dialect
-_CRC_EXTRA: dict[int, bytes] = {
-    mid: bytes((cls.crc_extra,)) for mid, cls in mavlink.mavlink_map.items()
-}
 
 #: the high-rate telemetry decoded without pymavlink (see ``Link._fast_frame``): msgid ->
 #: payload layout; fields in wire order, as ``struct`` unpacks them
@@ -119,6 +103,9 @@ class LinkStats:
     connects: int = 0
     connect_failures: int = 0
     rcvbuf_bytes: int = 0
+    #: readiness events that read datagrams in one batch (UDP on a selector loop; stays 0 where
+    #: the transport reads one datagram per loop iteration)
+    rx_wakeups: int = 0
 
     @property
     def dropped_incoming(self) -> int:
@@ -221,22 +208,28 @@ class Link:
         """Every datagram stands alone. A packet that does not frame (bad CRC, bad length, cut
         short by the datagram's end) is counted, and the bytes after its start marker are
         scanned again, so one corrupt header cannot hide the valid packets behind it."""
-        if self.on_telemetry is None or self.signed:
+        if self.signed:
             return self._parse_datagram(data, addr)
-        # the datagram's well-formed MAVLink 2 frames one by one: the fast ones taken here,
-        # each other one (and whatever does not frame, from there on) by the full parser
+        # the datagram's well-formed MAVLink 2 frames one by one: position telemetry straight
+        # into the registry, the others built as pymavlink builds them (``frame_message``);
+        # from the first frame neither takes on (a bad CRC, a header that lies about its
+        # length, a signed or unknown packet), all the rest goes to the full parser, which
+        # resynchronises inside it
         n = 0
         off = 0
         size = len(data)
+        telemetry = self.on_telemetry is not None
         while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
             end = off + data[off + 1] + (25 if data[off + 2] else 12)
             if end > size:
                 break
-            n += (
-                1
-                if self._fast_frame(data, off, end, addr)
-                else self._parse_datagram(data[off:end], addr)
-            )
+            if telemetry and self._fast_frame(data, off, end, addr):
+                n += 1
+            else:
+                m = frame_message(data, off, end)
+                if m is None:
+                    break
+                n += self._accept(m, addr)
             off = end
         if off < size:
             n += self._parse_datagram(data[off:], addr)
@@ -297,7 +290,7 @@ class Link:
                 return False
         elif msgid not in self.undecoded:
             return False
-        crc = _crc16(_CRC_EXTRA[msgid], _crc16(data[off + 1 : off + 10 + plen]))
+        crc = crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : off + 10 + plen]))
         if crc != data[end - 2] | data[end - 1] << 8:
             return False  # the full path counts it
         sysid = data[off + 5]

@@ -39,13 +39,21 @@ def _status(vehicle: VehicleSide, text: str) -> bytes:
     return vehicle.pack(mavlink.MAVLink_statustext_message(6, text.encode()))
 
 
-def test_garbage_bad_crc_unknown_and_truncated_packets_are_counted_and_skipped() -> None:
+@pytest.mark.parametrize("fast_telemetry", [False, True], ids=["plain", "fast-telemetry"])
+def test_garbage_bad_crc_unknown_and_truncated_packets_are_counted_and_skipped(
+    fast_telemetry: bool,
+) -> None:
+    """Also with the ground station's position fast path on (``on_telemetry``), which frames
+    the datagram itself before the full parser sees it."""
+
     async def run() -> None:
         got: list[str] = []
         port = free_udp_port()
         link = await open_link(
             f"udpin:{LOOPBACK}:{port}", on_message=lambda _l, m: got.append(m.get_type())
         )
+        if fast_telemetry:
+            link.on_telemetry = lambda *_a: got.append("fast")
         v = VehicleSide(sysid=9)
         tx = _udp_sender()
         dest = (LOOPBACK, port)
@@ -109,6 +117,32 @@ def test_udpin_replies_to_the_address_each_sysid_sent_from() -> None:
         assert link.stats.rcvbuf_bytes >= min(UDP_RCVBUF_BYTES, 200_000)
 
     asyncio.run(run())
+
+
+def test_a_burst_of_datagrams_is_read_in_a_few_wakeups_and_every_packet_dispatched() -> None:
+    """300 datagrams arriving while the loop is busy are read in batches (up to 256 per
+    readiness event), not one per loop iteration, and none is lost or skipped."""
+
+    async def run() -> tuple[int, int, int]:
+        port = free_udp_port()
+        got: list[int] = []
+        link = await open_link(
+            f"udpin:{LOOPBACK}:{port}", on_message=lambda _l, m: got.append(m.get_seq())
+        )
+        sender = _udp_sender()
+        vehicle = VehicleSide(sysid=7)
+        try:
+            for _ in range(300):  # the loop is not running: all 300 wait in the socket
+                sender.sendto(vehicle.pack(heartbeat()), (LOOPBACK, port))
+            await _until(lambda: len(got) == 300)
+        finally:
+            sender.close()
+            await link.close()
+        return len(got), len(set(got)), link.stats.rx_wakeups
+
+    received, distinct, wakeups = asyncio.run(run())
+    assert received == 300 and distinct == 256  # every packet, sequence numbers wrap at 256
+    assert 1 <= wakeups <= 10
 
 
 def test_signing_drops_unsigned_and_wrongly_signed_and_signs_what_it_sends(

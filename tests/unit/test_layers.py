@@ -54,6 +54,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "gcs.link.signature",
         "gcs.link.fastcodec",
         "gcs.link.fastcrc",
+        "gcs.link.fastmessage",
     ),
 }
 
