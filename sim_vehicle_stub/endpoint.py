@@ -21,6 +21,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
+from gcs.link.batch_read import read_in_batches
 from gcs.link.fastmessage import frame_bounds, frame_message
 from gcs.link.signature import SignatureVerifier
 from sim_vehicle_stub.faults import LinkFaults
@@ -112,6 +113,7 @@ class LinkCounters:
     rx_untrusted_source: int = 0  # valid datagrams that may not re-point where we send
     remote_moves: int = 0  # times a GCS packet from a new address re-pointed ``remote``
     rx_dropped_fault: int = 0
+    rx_wakeups: int = 0  # UDP readiness events that read their datagrams in one batch
     tx_packets: int = 0
     tx_bytes: int = 0
     tx_dropped_fault: int = 0
@@ -356,6 +358,16 @@ class UdpLink(Link):
         if sock is not None:  # a shared link takes a tick's setpoints for 100 vehicles at once
             with contextlib.suppress(OSError):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
+            await asyncio.sleep(0)  # the transport registers its reader on the next iteration
+            real = sock if isinstance(sock, socket.socket) else getattr(sock, "_sock", None)
+            if real is not None:
+                read_in_batches(self.loop, real, self.on_bytes, self._receive_error, self._wakeup)
+
+    def _wakeup(self) -> None:
+        self.counters.rx_wakeups += 1
+
+    def _receive_error(self) -> None:
+        self.send_errors += 1  # e.g. ICMP port unreachable while nobody listens yet
 
     def _note_source(self, msg: Message, addr: Address) -> None:
         if addr == self.remote:

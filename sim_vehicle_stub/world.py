@@ -174,6 +174,12 @@ class World:
         self.p_target[i] = np.where(hold, p_enu, self.fleet.p[i])
         self.v_target[i] = np.where(hold, 0.0, v_enu)
 
+    def set_velocity(self, i: int, east: float, north: float, up: float) -> None:
+        """Velocity on every axis (``set_axes`` with nothing held), without temporaries."""
+        self.hold_axis[i] = False
+        self.p_target[i] = self.fleet.p[i]
+        self.v_target[i] = (east, north, up)
+
     def set_limits(self, i: int, xy: float, up: float, down: float) -> None:
         self.max_xy[i] = xy
         self.max_up[i] = up

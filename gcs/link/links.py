@@ -10,6 +10,7 @@ import threading
 from collections.abc import Iterable
 from typing import Any
 
+from gcs.link.batch_read import read_in_batches
 from gcs.link.endpoints import Endpoint, parse_connection_string
 from gcs.link.transport import TCP_RECONNECT_S, UDP_RCVBUF_BYTES, Address, Link, LinkOpenError
 
@@ -27,10 +28,6 @@ def coalesce(packets: list[tuple[bytes, Address]], limit: int) -> list[tuple[byt
         groups[-1].append(buf)
         size[addr] = size.get(addr, 0) + len(buf)
     return [(b"".join(g), addr) for addr, groups in per_addr.items() for g in groups]
-
-
-#: Datagrams read per readiness event at most, so one flooded link cannot starve the loop.
-READ_BATCH = 256
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):
@@ -84,36 +81,13 @@ class UdpLink(Link):
         self._read_in_batches(loop, sock)
 
     def _read_in_batches(self, loop: asyncio.AbstractEventLoop, sock: socket.socket) -> None:
-        """Read every datagram waiting (up to ``READ_BATCH``) each time the socket is ready,
-        instead of asyncio's one per loop iteration: at hundreds of vehicles a datagram's
-        trip through the event loop cost more than decoding it. The transport still sends.
-        Loops without ``add_reader`` (Windows' proactor) keep the transport's reader."""
-        fd = sock.fileno()
+        def error() -> None:
+            self.stats.tx_errors += 1
 
-        def drain() -> None:
+        def wakeup() -> None:
             self.stats.rx_wakeups += 1
-            for _ in range(READ_BATCH):
-                try:
-                    data, addr = sock.recvfrom(65536)
-                except (BlockingIOError, InterruptedError):
-                    return
-                except OSError:  # e.g. ICMP port unreachable for an earlier send
-                    self.stats.tx_errors += 1
-                    continue
-                self.feed(data, addr)
 
-        # the public add/remove_reader refuse a descriptor a transport owns (RuntimeError), so
-        # the selector loop's own hooks swap the transport's reader for ours; the transport's
-        # close() still removes it. Loops without them keep the transport's reader.
-        remove = getattr(loop, "_remove_reader", None)
-        add = getattr(loop, "_add_reader", None)
-        if remove is None or add is None:
-            return
-        try:
-            remove(fd)
-            add(fd, drain)
-        except (NotImplementedError, RuntimeError):
-            return
+        read_in_batches(loop, sock, self.feed, error, wakeup)
 
     @property
     def local_address(self) -> Address:

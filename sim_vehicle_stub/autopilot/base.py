@@ -27,6 +27,10 @@ from sim_vehicle_stub.mission_server import HANDLED_MESSAGES as MISSION_MESSAGES
 from sim_vehicle_stub.telemetry import build_message
 
 FORCE_ARM_MAGIC = 21196
+# POSITION_TARGET_TYPEMASK bits: x y z ignored, vx vy vz ignored, yaw ignored
+IGNORE_POSITION = 0b111
+VELOCITY_ONLY_MASK = 0b111111  # the position and velocity bits
+IGNORE_YAW = 1024
 
 
 def ned_to_enu(v: tuple[float, float, float]) -> np.ndarray:
@@ -276,6 +280,19 @@ class Autopilot(AutopilotCore):
         if not self._take_setpoint(now):
             return []
         c = mavlink
+        mask = msg.type_mask
+        if mask & VELOCITY_ONLY_MASK == IGNORE_POSITION and msg.coordinate_frame in (
+            c.MAV_FRAME_LOCAL_NED,
+            c.MAV_FRAME_LOCAL_OFFSET_NED,
+        ):
+            # a ground station's velocity stream (20 Hz per vehicle, most of what a fleet
+            # hears): no position and no rotation, so no per-message numpy
+            if not mask & IGNORE_YAW and math.isfinite(msg.yaw):
+                self.world.heading[self.index] = msg.yaw
+            self.world.set_velocity(self.index, msg.vy, msg.vx, -msg.vz)
+            self.phase = Phase.VELOCITY
+            self.on_setpoint_applied()
+            return []
         pos = ned_to_enu((msg.x, msg.y, msg.z))
         vel = ned_to_enu((msg.vx, msg.vy, msg.vz))
         if msg.coordinate_frame in (c.MAV_FRAME_LOCAL_NED,):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as ARM
 
 from gcs.clock import SimClock
@@ -21,7 +22,7 @@ from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
-from tests.netutil import LOOPBACK, free_port_block, free_udp_port
+from tests.netutil import LOOPBACK, free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
@@ -315,3 +316,52 @@ def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -
             assert faults_hit["rx_dropped_fault"] > 0 and faults_hit["tx_dropped_fault"] > 0
 
     asyncio.run(run())
+
+
+def test_the_emulator_reads_a_burst_of_setpoints_in_a_few_wakeups_and_takes_every_one() -> None:
+    """300 setpoint datagrams sent while the emulator's loop is busy are all received, read
+    in batches (up to 256 per readiness event), not one per loop iteration."""
+
+    async def run() -> tuple[int, int]:
+        port = free_udp_port()
+        emu = Emulator(setups(3), "px4", "shared-udp", base_port=port, boot_time_s=0.0)
+        async with emu:
+            await asyncio.sleep(0.2)
+            tx = udp_socket_on_loopback(timeout_s=2.0)
+            mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            setpoint = mavlink.MAVLink_set_position_target_local_ned_message(
+                0,
+                1,
+                1,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                0b110111000111,
+                0,
+                0,
+                0,
+                1,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+            before = emu.stats.setpoints_received, emu.counters()["rx_wakeups"]
+            try:
+                for _ in range(300):  # no await: the emulator's loop cannot run meanwhile
+                    tx.sendto(setpoint.pack(mav), emu.addresses()[1])
+                for _ in range(100):
+                    await asyncio.sleep(0.02)
+                    if emu.stats.setpoints_received - before[0] >= 300:
+                        break
+            finally:
+                tx.close()
+            return (
+                emu.stats.setpoints_received - before[0],
+                emu.counters()["rx_wakeups"] - before[1],
+            )
+
+    received, wakeups = asyncio.run(run())
+    assert received == 300
+    assert 1 <= wakeups <= 10

@@ -192,3 +192,39 @@ def test_px4_keeps_an_offboard_request_until_setpoints_come() -> None:
     result, texts = _cmd(ap, t, SET_MODE, 1, 6)
     assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert texts == ["Switching to Offboard is currently not available"]
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("yaw_mask", [1024, 0])
+def test_a_velocity_setpoint_leaves_the_same_guidance_on_the_short_path_and_the_general_one(
+    flavor: str, yaw_mask: int
+) -> None:
+    """The velocity stream's short path (LOCAL_NED, velocity only) sets exactly the targets,
+    heading and phase the general setpoint path does (reached here through BODY_NED at heading
+    0, where the rotation is the identity)."""
+    worlds = []
+    for frame in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
+        ap, world = _vehicle(flavor)
+        ap.arm(0.0)
+        ap.custom_mode = (
+            px4_custom_mode(6) if flavor == "px4" else mavlink.COPTER_MODE_GUIDED  # OFFBOARD
+        )
+        ap.has_taken_off = True  # ArduPilot's GUIDED flies setpoints only once airborne
+        assert ap.accepts_setpoints()
+        world.fleet.p[0] = (3.0, -2.0, 7.5)
+        world.heading[0] = 0.0
+        msg = mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, frame, 0b110111000111 & ~1024 | yaw_mask,
+            9, 9, 9, 1.5, -0.5, 0.25, 0, 0, 0, 0.0, 0,
+        )  # fmt: skip
+        assert ap.handle(msg, 1.0, GCS) == []
+        worlds.append((world, ap.phase))
+    (a, phase_a), (b, phase_b) = worlds
+    assert phase_a == phase_b
+    assert np.array_equal(a.hold_axis, b.hold_axis) and not a.hold_axis.any()
+    assert np.array_equal(a.p_target, b.p_target) and np.array_equal(a.p_target[0], (3, -2, 7.5))
+    assert np.array_equal(a.v_target, b.v_target) and np.array_equal(
+        a.v_target[0], (-0.5, 1.5, -0.25)
+    )
+    assert np.array_equal(a.heading, b.heading)
+    assert np.array_equal(a.max_xy, b.max_xy)

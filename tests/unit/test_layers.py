@@ -55,6 +55,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "gcs.link.fastcodec",
         "gcs.link.fastcrc",
         "gcs.link.fastmessage",
+        "gcs.link.batch_read",
     ),
 }
 
