@@ -58,7 +58,9 @@ from gcs.web.live import LiveFlights
 from gcs.web.server import MapServer
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 
-PER_LINK = 100  # vehicles per emulator process and per GCS link
+PER_LINK = int(
+    __import__("os").environ.get("PER_LINK", "100")
+)  # vehicles per emulator process and per GCS link
 
 # a page stand-in: takes every frame the map pushes, prints how many and how many bytes
 DRAIN = """

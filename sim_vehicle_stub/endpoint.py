@@ -361,7 +361,13 @@ class UdpLink(Link):
             await asyncio.sleep(0)  # the transport registers its reader on the next iteration
             real = sock if isinstance(sock, socket.socket) else getattr(sock, "_sock", None)
             if real is not None:
-                read_in_batches(self.loop, real, self.on_bytes, self._receive_error, self._wakeup)
+                read_in_batches(
+                    self.loop, real, self._on_datagrams, self._receive_error, self._wakeup
+                )
+
+    def _on_datagrams(self, datagrams: list[tuple[bytes, Address]]) -> None:
+        for data, addr in datagrams:
+            self.on_bytes(data, addr)
 
     def _wakeup(self) -> None:
         self.counters.rx_wakeups += 1

@@ -20,29 +20,33 @@ READ_BATCH = 256
 def read_in_batches(
     loop: asyncio.AbstractEventLoop,
     sock: socket.socket,
-    on_datagram: Callable[[bytes, tuple[str, int]], None],
+    on_datagrams: Callable[[list[tuple[bytes, tuple[str, int]]]], None],
     on_error: Callable[[], None],
     on_wakeup: Callable[[], None] | None = None,
 ) -> bool:
-    """Serve ``sock``'s readiness events with a batch reader; False where the loop has no
-    selector hooks (Windows' proactor, uvloop), which keep the transport's own reader.
+    """Serve ``sock``'s readiness events with a batch reader that hands ``on_datagrams`` the
+    list of (data, address) read; False where the loop has no selector hooks (Windows'
+    proactor, uvloop), which keep the transport's own reader.
 
     The public ``add_reader``/``remove_reader`` refuse a descriptor a transport owns
     (RuntimeError), so the selector loop's own hooks are used."""
     fd = sock.fileno()
 
+    recvfrom = sock.recvfrom
+
     def drain() -> None:
         if on_wakeup is not None:
             on_wakeup()
+        got: list[tuple[bytes, tuple[str, int]]] = []
         for _ in range(READ_BATCH):
             try:
-                data, addr = sock.recvfrom(65536)
+                got.append(recvfrom(65536))
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # e.g. ICMP port unreachable for an earlier send
                 on_error()
-                continue
-            on_datagram(data, addr)
+        if got:
+            on_datagrams(got)
 
     remove = getattr(loop, "_remove_reader", None)
     add = getattr(loop, "_add_reader", None)

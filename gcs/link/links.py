@@ -87,7 +87,7 @@ class UdpLink(Link):
         def wakeup() -> None:
             self.stats.rx_wakeups += 1
 
-        read_in_batches(loop, sock, self.feed, error, wakeup)
+        read_in_batches(loop, sock, self.feed_datagrams, error, wakeup)
 
     @property
     def local_address(self) -> Address:

@@ -22,6 +22,7 @@ all vehicles together (vectorised), so a message costs a few array stores.
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,9 +33,27 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
+from gcs.link.fastcodec import message_spec
+from gcs.link.frame_batch import FrameBatch
 from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
 
 VehicleKey = tuple[int, int]  # (link_id, sysid)
+
+#: wire layouts of the messages ``handle_batch`` decodes from their payload bytes
+_PAYLOAD_DTYPE: dict[int, np.dtype] = {
+    spec.msgid: spec.dtype
+    for spec in (message_spec("GLOBAL_POSITION_INT"), message_spec("LOCAL_POSITION_NED"))
+}
+_PAYLOAD_STRUCT: dict[int, struct.Struct] = {
+    cls.id: struct.Struct(cls.unpacker.format)
+    for cls in (
+        mavlink.MAVLink_global_position_int_message,
+        mavlink.MAVLink_local_position_ned_message,
+    )
+}
+#: below this many frames a read is applied frame by frame (numpy's fixed cost per call is
+#: ~100 us a batch, about what 30 frames cost one at a time)
+BATCH_MIN_FRAMES = 32
 
 
 #: MAV_TYPEs that are not vehicles: heartbeats from these are counted and ignored.
@@ -79,12 +98,33 @@ class Vehicle:
     no_fix_positions: int = 0  # GLOBAL_POSITION_INT with lat = lon = 0 (before the GPS fix)
     heartbeats: int = 0
     pending: tuple[int, int] | None = None  # (base_mode, custom_mode) seen once, unconfirmed
-    local_ned: tuple[float, float, float] | None = None  # as reported; NOT the shared frame
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
-    packets: int = 0
-    lost: int = 0  # sequence-number gaps
-    out_of_order: int = 0
-    _last_seq: int = -1
+    #: the registry whose arrays hold this vehicle's link counters and local position
+    _registry: VehicleRegistry | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def packets(self) -> int:
+        return int(self._reg._packets[self.index])
+
+    @property
+    def lost(self) -> int:
+        """Sequence-number gaps."""
+        return int(self._reg._lost[self.index])
+
+    @property
+    def out_of_order(self) -> int:
+        return int(self._reg._out_of_order[self.index])
+
+    @property
+    def local_ned(self) -> tuple[float, float, float] | None:
+        """LOCAL_POSITION_NED as reported (None before one); NOT the shared frame."""
+        x, y, z = self._reg._local_p[self.index].tolist()
+        return None if math.isnan(x) else (x, y, z)
+
+    @property
+    def _reg(self) -> VehicleRegistry:
+        assert self._registry is not None, "a Vehicle belongs to a VehicleRegistry"
+        return self._registry
 
     @property
     def link_id(self) -> int:
@@ -158,6 +198,7 @@ class VehicleRegistry:
         self.by_key: dict[VehicleKey, Vehicle] = {}
         self.ignored_heartbeats = 0  # GCSs, companions, gimbals, ... (not vehicles)
         self.ignored_messages = 0  # telemetry from senders that are not discovered vehicles
+        self._link_rows: dict[int, NDArray[np.int64]] = {}
         self._alloc(capacity)
         self._handlers: dict[str, Callable[[Vehicle, Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
@@ -199,6 +240,13 @@ class VehicleRegistry:
         self._local_t = grow(getattr(self, "_local_t", None), (cap,), -np.inf, np.float64)
         self._home_local = grow(getattr(self, "_home_local", None), (cap, 3), 0.0, np.float64)
         self._home_enu = grow(getattr(self, "_home_enu", None), (cap, 3), np.nan, np.float64)
+        # link counters per vehicle: packets heard, sequence gaps, late/duplicate packets, and
+        # the last sequence number taken (-1 before any), plus the autopilot's component id
+        self._packets = grow(getattr(self, "_packets", None), (cap,), 0, np.int64)
+        self._lost = grow(getattr(self, "_lost", None), (cap,), 0, np.int64)
+        self._out_of_order = grow(getattr(self, "_out_of_order", None), (cap,), 0, np.int64)
+        self._last_seq = grow(getattr(self, "_last_seq", None), (cap,), -1, np.int64)
+        self._component = grow(getattr(self, "_component", None), (cap,), -1, np.int64)
         self._cap = cap
 
     def __len__(self) -> int:
@@ -213,8 +261,9 @@ class VehicleRegistry:
         return self.by_key.get(key)
 
     # ------------------------------------------------------------------ update
-    def handle(self, link_id: int, msg: Any, now: float) -> Vehicle | None:
-        """Update state from one message; returns the vehicle it belongs to (None if none)."""
+    def handle(self, link_id: int, msg: Any, now: float, counted: bool = False) -> Vehicle | None:
+        """Update state from one message; returns the vehicle it belongs to (None if none).
+        ``counted``: its packet was already taken into the link counters by ``handle_batch``."""
         mtype = msg.get_type()
         key = (link_id, msg.get_srcSystem())
         veh = self.by_key.get(key)
@@ -227,14 +276,23 @@ class VehicleRegistry:
                 return None
         elif msg.get_srcComponent() != veh.component:
             return None  # a camera or companion on the vehicle: not autopilot telemetry
+        elif counted:
+            handler = self._handlers.get(mtype)
+            if handler is not None:
+                handler(veh, msg, now)
+            return veh
         self._heard(veh, msg.get_seq(), now)
         handler = self._handlers.get(mtype)
         if handler is not None:
             handler(veh, msg, now)
         return veh
 
+    @staticmethod
+    def _is_vehicle(hb: Any) -> bool:
+        return hb.type not in NON_VEHICLE_TYPES and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+
     def _discover(self, key: VehicleKey, hb: Any, now: float) -> Vehicle | None:
-        if hb.type in NON_VEHICLE_TYPES or hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+        if not self._is_vehicle(hb):
             self.ignored_heartbeats += 1
             return None
         index = len(self.vehicles)
@@ -247,27 +305,35 @@ class VehicleRegistry:
             flavour=flavour_of(hb.autopilot),
             mav_type=hb.type,
             first_seen=now,
+            _registry=self,
         )
         self.vehicles.append(veh)
         self.by_key[key] = veh
         self._sysid[index] = key[1]
+        self._component[index] = veh.component
+        self._rows_of(key[0])[key[1]] = index
         return veh
+
+    def _rows_of(self, link_id: int) -> NDArray[np.int64]:
+        """sysid -> registry row (-1: none) of one link, for batches."""
+        rows = self._link_rows.get(link_id)
+        if rows is None:
+            rows = self._link_rows[link_id] = np.full(256, -1, dtype=np.int64)
+        return rows
 
     def _heard(self, veh: Vehicle, seq: int, now: float) -> None:
         """Any packet of the vehicle's autopilot: link quality and last-seen time."""
-        self._track_sequence(veh, seq)
-        self._last_seen[veh.index] = now
-
-    @staticmethod
-    def _track_sequence(veh: Vehicle, seq: int) -> None:
-        veh.packets += 1
-        if veh._last_seq >= 0:
-            gap = (seq - veh._last_seq - 1) & 0xFF
+        i = veh.index
+        self._packets[i] += 1
+        last = int(self._last_seq[i])
+        self._last_seen[i] = now
+        if last >= 0:
+            gap = (seq - last - 1) & 0xFF
             if gap >= 128:  # a duplicate or a late packet, not a loss
-                veh.out_of_order += 1
+                self._out_of_order[i] += 1
                 return
-            veh.lost += gap
-        veh._last_seq = seq
+            self._lost[i] += gap
+        self._last_seq[i] = seq
 
     def _on_heartbeat(self, veh: Vehicle, hb: Any, now: float) -> None:
         """Armed state and mode change only when two heartbeats in a row say so: one odd
@@ -287,33 +353,134 @@ class VehicleRegistry:
         veh.custom_mode = hb.custom_mode
         veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
 
-    def handle_fields(
-        self,
-        link_id: int,
-        msgid: int,
-        sysid: int,
-        compid: int,
-        seq: int,
-        fields: tuple[Any, ...] | None,
-        now: float,
-    ) -> Vehicle | None:
-        """``handle`` for a GLOBAL_POSITION_INT or LOCAL_POSITION_NED given as its fields in
-        wire order, or any message this registry has no handler for (``fields`` None), from a
-        link's fast path: the same checks and state, without a message object."""
-        veh = self.by_key.get((link_id, sysid))
-        if veh is None:
-            self.ignored_messages += 1
-            return None
-        if compid != veh.component:
-            return None  # as in ``handle``
-        self._heard(veh, seq, now)
-        if fields is None:
-            return veh
+    def handle_batch(self, link_id: int, batch: FrameBatch, now: float) -> None:
+        """``handle`` for every frame of one link read at once (``gcs.link.frame_batch``):
+        sequence numbers and last-seen times of all frames, in arrival order, and the
+        positions decoded from their bytes, with a few numpy operations; the same state as
+        ``handle`` leaves message by message. Its ``messages`` are then to be handled with
+        ``counted=True``. A HEARTBEAT that discovers a vehicle does so before the pass: it
+        counts for the whole read it came in, so that vehicle's frames before it in the same
+        read are taken too (one by one they would be ignored, a few ms earlier)."""
+        if not len(batch):
+            return
+        table = self._rows_of(link_id)
+        for msg in batch.messages:  # discovery first (the handlers run later, with the rest)
+            sysid = msg.get_srcSystem()
+            if table[sysid] < 0 and msg.get_type() == "HEARTBEAT" and self._is_vehicle(msg):
+                self._discover((link_id, sysid), msg, now)
+        if len(batch) < BATCH_MIN_FRAMES:
+            self._handle_frames(table, batch, now)
+            return
+        rows = table[np.array(batch.sysid, dtype=np.int64)]
+        known = rows >= 0
+        ok = known.copy()
+        ok[known] = self._component[rows[known]] == np.array(batch.compid)[known]
+        # frames of senders that are no vehicle: the others are counted by ``handle``
+        slow = np.zeros(len(rows), dtype=bool)
+        slow[batch.message_frames] = True
+        self.ignored_messages += int(np.count_nonzero(~known & ~slow))
+        taken = np.flatnonzero(ok)
+        if taken.size:
+            self._count_sequences(rows[taken], np.array(batch.seq, dtype=np.int64)[taken])
+            self._last_seen[rows[taken]] = now
+        for msgid, (frames, payloads) in batch.payloads.items():
+            at = np.array(frames, dtype=np.intp)
+            use = ok[at]
+            if use.any():
+                rec = np.frombuffer(b"".join(payloads), dtype=_PAYLOAD_DTYPE[msgid])[use]
+                self._store_positions(msgid, rows[at][use], rec, now)
+
+    def _handle_frames(self, table: NDArray[np.int64], batch: FrameBatch, now: float) -> None:
+        """``handle_batch`` frame by frame: what numpy's fixed cost per call makes cheaper
+        for a small read (a few vehicles, or a link that is not busy)."""
+        vehicles = self.vehicles
+        messages = batch.message_frames
+        taken: list[Vehicle | None] = []
+        for k, sysid in enumerate(batch.sysid):
+            i = table[sysid]
+            if i < 0:
+                if k not in messages:
+                    self.ignored_messages += 1
+                taken.append(None)
+                continue
+            veh = vehicles[i]
+            if batch.compid[k] != veh.component:
+                taken.append(None)
+                continue
+            self._heard(veh, batch.seq[k], now)
+            taken.append(veh)
+        for msgid, (frames, payloads) in batch.payloads.items():
+            unpack = _PAYLOAD_STRUCT[msgid].unpack
+            gpi = msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+            for k, payload in zip(frames, payloads, strict=True):
+                veh = taken[k]
+                if veh is None:
+                    continue
+                fields = unpack(payload)
+                if gpi:
+                    self._set_global_position(veh, *fields[:8], now)
+                else:
+                    self._set_local_position(veh, *fields[1:7], now)
+
+    def _count_sequences(self, rows: NDArray[np.int64], seq: NDArray[np.int64]) -> None:
+        """``_heard``'s counters for many packets (arrival order) at once. A vehicle with a
+        late or duplicate packet among them is counted one packet at a time, as the rule
+        for those depends on what came before."""
+        order = np.argsort(rows, kind="stable")
+        r, s = rows[order], seq[order]
+        first = np.ones(r.size, dtype=bool)
+        first[1:] = r[1:] != r[:-1]
+        prev = np.empty_like(s)
+        prev[1:] = s[:-1]
+        prev[first] = self._last_seq[r[first]]
+        gap = np.where(prev >= 0, (s - prev - 1) & 0xFF, 0)
+        late = gap >= 128
+        if late.any():
+            odd = np.isin(r, r[late])
+            for i, q in zip(r[odd].tolist(), s[odd].tolist(), strict=True):
+                self._heard(self.vehicles[i], q, float(self._last_seen[i]))
+            keep = ~odd
+            r, s, gap, first = r[keep], s[keep], gap[keep], first[keep]
+            if not r.size:
+                return
+        starts = np.flatnonzero(first)
+        ends = np.append(starts[1:], r.size) - 1
+        group = r[starts]
+        self._packets[group] += np.diff(np.append(starts, r.size))
+        self._lost[group] += np.add.reduceat(gap, starts)
+        self._last_seq[group] = s[ends]
+
+    def _store_positions(
+        self, msgid: int, rows: NDArray[np.int64], rec: NDArray[Any], now: float
+    ) -> None:
+        """``_set_global_position`` / ``_set_local_position`` for many messages: the last one
+        of each vehicle wins, as it would one by one."""
         if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            self._set_global_position(veh, *fields[:8], now)
-        elif msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            self._set_local_position(veh, *fields[1:7], now)
-        return veh
+            no_fix = (rec["lat"] == 0) & (rec["lon"] == 0)
+            for i in rows[no_fix].tolist():
+                self.vehicles[i].no_fix_positions += 1
+            rows, rec = rows[~no_fix], rec[~no_fix]
+        if not rows.size:
+            return
+        rows, first_from_end = np.unique(rows[::-1], return_index=True)
+        rec = rec[len(rec) - 1 - first_from_end]
+        f8 = np.float64
+        if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            self._raw_pos[rows, 0] = rec["lat"].astype(f8) * 1e-7
+            self._raw_pos[rows, 1] = rec["lon"].astype(f8) * 1e-7
+            self._raw_pos[rows, 2] = rec["alt"].astype(f8) * 1e-3
+            self._rel_alt[rows] = rec["relative_alt"].astype(f8) * 1e-3
+            self._vel[rows, 0] = rec["vy"].astype(f8) * 0.01  # east
+            self._vel[rows, 1] = rec["vx"].astype(f8) * 0.01  # north
+            self._vel[rows, 2] = -rec["vz"].astype(f8) * 0.01  # up
+            self._pos_t[rows] = now
+            self._boot_s[rows] = rec["time_boot_ms"].astype(f8) * 1e-3
+        else:
+            for k, name in enumerate(("x", "y", "z")):
+                self._local_p[rows, k] = rec[name]
+            for k, name in enumerate(("vx", "vy", "vz")):
+                self._local_v[rows, k] = rec[name]
+            self._local_t[rows] = now
 
     def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:
         self._set_global_position(
@@ -363,9 +530,8 @@ class VehicleRegistry:
         vz: float,
         now: float,
     ) -> None:
-        veh.local_ned = (x, y, z)
         i = veh.index
-        self._local_p[i] = veh.local_ned
+        self._local_p[i] = (x, y, z)
         self._local_v[i] = (vx, vy, vz)
         self._local_t[i] = now
 
@@ -383,9 +549,11 @@ class VehicleRegistry:
     def _on_home_position(self, veh: Vehicle, m: Any, now: float) -> None:
         if m.latitude == 0 and m.longitude == 0:
             return  # no home yet
-        veh.home_lat_lon_alt = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+        home = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         self._home_local[veh.index] = (m.x, m.y, m.z)
-        self._home_enu[veh.index] = self._home_in_frame(veh.home_lat_lon_alt)
+        if home != veh.home_lat_lon_alt:  # PX4 repeats it at 0.5 Hz: convert only a new one
+            veh.home_lat_lon_alt = home
+            self._home_enu[veh.index] = self._home_in_frame(home)
 
     def _home_in_frame(self, lat_lon_alt: tuple[float, float, float]) -> NDArray[np.float64]:
         enu = np.asarray(self.origin.to_enu(*lat_lon_alt), dtype=np.float64)

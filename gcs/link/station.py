@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.flavours import profile
+from gcs.link.frame_batch import FrameBatch
 from gcs.link.links import TcpLink, make_link
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
@@ -212,14 +213,12 @@ class GroundStation:
             await asyncio.sleep(self._wall(self.heartbeat_period_s))
 
     def _on_message(self, link: Link, msg: Any) -> None:
-        veh = self.registry.handle(link.link_id, msg, self.clock.now())
+        veh = self.registry.handle(link.link_id, msg, self.clock.now(), counted=link.batch_counted)
         if veh is not None and msg.get_type() in ROUTED_TYPES:
             self.driver.deliver(veh.key, msg)
 
-    def _on_telemetry(
-        self, link_id: int, msgid: int, sysid: int, compid: int, seq: int, fields: tuple
-    ) -> None:
-        self.registry.handle_fields(link_id, msgid, sysid, compid, seq, fields, self.clock.now())
+    def _on_telemetry(self, link_id: int, batch: FrameBatch) -> None:
+        self.registry.handle_batch(link_id, batch, self.clock.now())
 
     def link_of(self, vehicle: Vehicle) -> Link:
         return self.links[vehicle.link_id]

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.endpoints import Endpoint
 from gcs.link.fastmessage import CRC_EXTRA, crc16, frame_message
+from gcs.link.frame_batch import FrameBatch
 from gcs.link.signature import SignatureVerifier, packet_header
 from gcs.link.signing import (
     enable_signing,
@@ -41,11 +42,11 @@ log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MessageHandler = Callable[["Link", Any], None]
-#: (link id, msgid, sysid, compid, seq, the message's fields in wire order; None: undecoded)
-TelemetryHandler = Callable[[int, int, int, int, int, tuple[Any, ...] | None], None]
+#: (link id, the frames of one read): see ``gcs.link.frame_batch``
+TelemetryHandler = Callable[[int, FrameBatch], None]
 
 
-#: the high-rate telemetry decoded without pymavlink (see ``Link._fast_frame``): msgid ->
+#: the high-rate telemetry taken as payload bytes (see ``Link._take_frames``): msgid ->
 #: payload layout; fields in wire order, as ``struct`` unpacks them
 FAST_TELEMETRY: dict[int, struct.Struct] = {
     cls.id: struct.Struct(cls.unpacker.format)
@@ -148,9 +149,12 @@ class Link:
         self.stats = LinkStats()
         self.tlog = tlog
         self.on_message = on_message
-        #: set by a ground station: unsigned FAST_TELEMETRY packets from known peers go here
-        #: as plain fields instead of through pymavlink and ``on_message``
+        #: set by a ground station: what an unsigned datagram read brings goes here as one
+        #: ``FrameBatch`` (FAST_TELEMETRY as payload bytes, other messages as objects), and the
+        #: batch's messages then to ``on_message`` with ``batch_counted`` set
         self.on_telemetry: TelemetryHandler | None = None
+        #: True while ``on_message`` gets messages whose packets ``on_telemetry`` counted
+        self.batch_counted = False
         #: message ids nobody here reads (an autopilot's default ATTITUDE, VFR_HUD, ...): with
         #: ``on_telemetry`` set they are checked and counted but not decoded (fields None)
         self.undecoded: frozenset[int] = frozenset()
@@ -192,10 +196,10 @@ class Link:
     MAX_RESYNC_PASSES = 8
 
     def feed(self, data: bytes, addr: Address | None = None) -> int:
-        """Parse received bytes, dispatch valid messages; returns how many were dispatched."""
-        self.stats.rx_bytes += len(data)
+        """Parse received bytes, dispatch valid messages; returns how many were taken."""
         if self.is_datagram:
-            return self._feed_datagram(data, addr)
+            return self.feed_datagrams([(data, addr)])
+        self.stats.rx_bytes += len(data)
         try:
             msgs = self.mav.parse_buffer(data) or ()
         except Exception:  # a peer must never be able to kill the link
@@ -204,36 +208,107 @@ class Link:
             return 0
         return sum(self._accept(m, addr) for m in msgs)
 
-    def _feed_datagram(self, data: bytes, addr: Address | None) -> int:
-        """Every datagram stands alone. A packet that does not frame (bad CRC, bad length, cut
-        short by the datagram's end) is counted, and the bytes after its start marker are
-        scanned again, so one corrupt header cannot hide the valid packets behind it."""
+    def feed_datagrams(self, datagrams: Iterable[tuple[bytes, Address | None]]) -> int:
+        """Datagrams read together, each standing alone. Unsigned, with ``on_telemetry`` set,
+        their frames become one ``FrameBatch``; otherwise each is parsed by itself. Returns
+        how many messages were taken."""
         if self.signed:
-            return self._parse_datagram(data, addr)
-        # the datagram's well-formed MAVLink 2 frames one by one: position telemetry straight
-        # into the registry, the others built as pymavlink builds them (``frame_message``);
-        # from the first frame neither takes on (a bad CRC, a header that lies about its
-        # length, a signed or unknown packet), all the rest goes to the full parser, which
-        # resynchronises inside it
+            n = 0
+            for data, addr in datagrams:
+                self.stats.rx_bytes += len(data)
+                n += self._parse_datagram(data, addr)
+            return n
+        batch = FrameBatch() if self.on_telemetry is not None else None
+        mono = time.monotonic()
         n = 0
+        for data, addr in datagrams:
+            self.stats.rx_bytes += len(data)
+            rest = self._take_frames(data, addr, batch, mono)
+            if rest < len(data):
+                # what does not frame (a bad CRC, a header that lies about its length, a
+                # signed or unknown packet): from there on the full parser, which counts and
+                # resynchronises; what came before it is dispatched first, keeping the order
+                if batch is not None:
+                    n += self._flush(batch)
+                    batch = FrameBatch()
+                n += self._parse_datagram(data[rest:] if rest else data, addr)
+        return n + (self._flush(batch) if batch is not None else 0)
+
+    def _take_frames(
+        self, data: bytes, addr: Address | None, batch: FrameBatch | None, mono: float
+    ) -> int:
+        """Take the well-formed MAVLink 2 frames at the start of ``data``; returns where the
+        first one not taken begins (``len(data)``: all were). With a batch, unsigned position
+        frames from their sysid's known address go into it as bytes (``FAST_TELEMETRY``; the
+        ``undecoded`` ids only counted); every other good frame is built as pymavlink builds
+        it (``frame_message``) and rides in the batch, or without one is dispatched at once.
+        (``FrameBatch``'s lists are filled inline: this loop runs for every packet heard.)"""
         off = 0
         size = len(data)
-        telemetry = self.on_telemetry is not None
         while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
-            end = off + data[off + 1] + (25 if data[off + 2] else 12)
+            plen = data[off + 1]
+            end = off + plen + (25 if data[off + 2] else 12)
             if end > size:
                 break
-            if telemetry and self._fast_frame(data, off, end, addr):
-                n += 1
-            else:
-                m = frame_message(data, off, end)
-                if m is None:
-                    break
-                n += self._accept(m, addr)
+            if batch is not None and not data[off + 2]:
+                msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
+                layout = FAST_TELEMETRY.get(msgid)
+                sysid = data[off + 5]
+                if (
+                    ((layout is not None and plen <= layout.size) or msgid in self.undecoded)
+                    and (addr is None or self.peers.get(sysid) == addr)
+                    and crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : off + 10 + plen]))
+                    == data[end - 2] | data[end - 1] << 8
+                ):
+                    if addr is not None:
+                        self._peer_seen[sysid] = mono
+                    self.stats.rx_packets += 1
+                    if self.tlog is not None:
+                        self.tlog.write(data[off:end])
+                    if layout is not None:
+                        payload = data[off + 10 : off + 10 + plen]
+                        if plen < layout.size:  # MAVLink 2 cuts trailing zero bytes
+                            payload += bytes(layout.size - plen)
+                        entry = batch.payloads.get(msgid)
+                        if entry is None:
+                            entry = batch.payloads[msgid] = ([], [])
+                        entry[0].append(len(batch.seq))
+                        entry[1].append(payload)
+                    batch.sysid.append(sysid)
+                    batch.compid.append(data[off + 6])
+                    batch.seq.append(data[off + 4])
+                    off = end
+                    continue
+            m = frame_message(data, off, end)
+            if m is None:
+                break
+            if batch is None:
+                self._accept(m, addr)
+            elif self._admit(m, addr):
+                batch.add_message(m)
             off = end
-        if off < size:
-            n += self._parse_datagram(data[off:], addr)
-        return n
+        return off
+
+    def _flush(self, batch: FrameBatch) -> int:
+        """Hand a batch to ``on_telemetry`` (counters and positions of all its frames), then
+        its other messages to ``on_message``, in order, with ``batch_counted`` set."""
+        if not len(batch):
+            return 0
+        try:
+            self.on_telemetry(self.link_id, batch)  # type: ignore[misc]
+        except Exception:  # a handler bug must not close the socket
+            self.stats.handler_errors += 1
+        if self.on_message is not None and batch.messages:
+            self.batch_counted = True
+            try:
+                for m in batch.messages:
+                    try:
+                        self.on_message(self, m)
+                    except Exception:
+                        self.stats.handler_errors += 1
+            finally:
+                self.batch_counted = False
+        return len(batch)
 
     def _parse_datagram(self, data: bytes, addr: Address | None) -> int:
         """Every packet in ``data`` through pymavlink, resynchronising after bad ones."""
@@ -272,49 +347,6 @@ class Link:
         self._reset_parser()
         return n
 
-    def _fast_frame(self, data: bytes, off: int, end: int, addr: Address | None) -> bool:
-        """Take the frame ``data[off:end]`` if it is a good unsigned FAST_TELEMETRY packet, or
-        one of the ``undecoded`` ids, from the address its sysid is known at; anything else
-        (False) goes to the full parser.
-
-        Why: at hundreds of vehicles these messages are most of what arrives, and a pymavlink
-        message object for each cost the loop ~10 us; this costs ~3-5. What the full path
-        does with such a packet happens here too: CRC, source check, stats, tlog."""
-        if data[off + 2]:  # signed: the full path checks signatures
-            return False
-        msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
-        plen = data[off + 1]
-        layout = FAST_TELEMETRY.get(msgid)
-        if layout is not None:
-            if plen > layout.size:
-                return False
-        elif msgid not in self.undecoded:
-            return False
-        crc = crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : off + 10 + plen]))
-        if crc != data[end - 2] | data[end - 1] << 8:
-            return False  # the full path counts it
-        sysid = data[off + 5]
-        if addr is not None:
-            if self.peers.get(sysid) != addr:
-                return False  # a first packet or another source: the full path decides
-            self._peer_seen[sysid] = time.monotonic()
-        fields = None
-        if layout is not None:
-            payload = data[off + 10 : off + 10 + plen]
-            if plen < layout.size:  # MAVLink 2 cuts trailing zero bytes
-                payload += bytes(layout.size - plen)
-            fields = layout.unpack(payload)
-        self.stats.rx_packets += 1
-        if self.tlog is not None:
-            self.tlog.write(data[off:end])
-        try:
-            self.on_telemetry(  # type: ignore[misc]
-                self.link_id, msgid, sysid, data[off + 6], data[off + 4], fields
-            )
-        except Exception:  # a handler bug must not close the socket
-            self.stats.handler_errors += 1
-        return True
-
     @staticmethod
     def _misframed(m: Any) -> bool:
         """Bytes that may hide the start of a real packet: a bad CRC or length, or an unknown
@@ -330,6 +362,17 @@ class Link:
 
     def _accept(self, m: Any, addr: Address | None) -> int:
         """Count, log and dispatch one parsed item; 1 if it was a valid message."""
+        if not self._admit(m, addr):
+            return 0
+        if self.on_message is not None:
+            try:
+                self.on_message(self, m)
+            except Exception:  # a handler bug must not close the socket (asyncio would)
+                self.stats.handler_errors += 1
+        return 1
+
+    def _admit(self, m: Any, addr: Address | None) -> bool:
+        """Count and log one parsed item; True if it is a valid message to dispatch."""
         st = self.stats
         mid = m.get_msgId()
         if mid < 0:
@@ -337,9 +380,9 @@ class Link:
                 st.unknown_msgid += 1
             else:
                 self._count_bad(m)
-            return 0
+            return False
         if addr is not None and not self._from_peer(m, addr):
-            return 0
+            return False
         st.rx_packets += 1
         if self.tlog is not None:
             self.tlog.write(bytes(m.get_msgbuf()))
@@ -348,12 +391,7 @@ class Link:
             if head is not None and head.signed:
                 sysid = m.get_srcSystem()
                 self.signed_unverified[sysid] = self.signed_unverified.get(sysid, 0) + 1
-        if self.on_message is not None:
-            try:
-                self.on_message(self, m)
-            except Exception:  # a handler bug must not close the socket (asyncio would)
-                st.handler_errors += 1
-        return 1
+        return True
 
     def _from_peer(self, m: Any, addr: Address) -> bool:
         """Whether a datagram's source may speak for its sysid. The first address heard for a

@@ -53,7 +53,7 @@ def test_garbage_bad_crc_unknown_and_truncated_packets_are_counted_and_skipped(
             f"udpin:{LOOPBACK}:{port}", on_message=lambda _l, m: got.append(m.get_type())
         )
         if fast_telemetry:
-            link.on_telemetry = lambda *_a: got.append("fast")
+            link.on_telemetry = lambda _link_id, _batch: None  # the messages still reach on_message
         v = VehicleSide(sysid=9)
         tx = _udp_sender()
         dest = (LOOPBACK, port)

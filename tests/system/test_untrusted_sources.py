@@ -120,12 +120,13 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
                     fast = ln.on_telemetry  # unsigned positions arrive by the fast path
                     assert fast is not None
 
-                    def observe_fast(
-                        link_id: int, msgid: int, sysid: int, *rest: Any, fast: Any = fast
-                    ) -> None:
-                        if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-                            positions[sysid] += 1
-                        fast(link_id, msgid, sysid, *rest)
+                    def observe_fast(link_id: int, batch: Any, fast: Any = fast) -> None:
+                        frames, _ = batch.payloads.get(
+                            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, ([], [])
+                        )
+                        for k in frames:
+                            positions[batch.sysid[k]] += 1
+                        fast(link_id, batch)
 
                     ln.on_telemetry = observe_fast
                 vehicles = await hub.wait_for_vehicles(sysids=sysids, timeout_s=20)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -30,26 +30,33 @@ def station(fast: bool) -> tuple[UdpLink, VehicleRegistry, list[Any]]:
 
     def on_message(link: UdpLink, m: Any) -> None:
         seen.append(m.get_type())
-        reg.handle(link.link_id, m, 5.0)
+        reg.handle(link.link_id, m, 5.0, counted=link.batch_counted)
 
     link = UdpLink(parse_connection_string("udpin:127.0.0.1:14550"), 0, on_message=on_message)
     if fast:
-        link.on_telemetry = lambda *a: reg.handle_fields(*a, now=5.0)  # type: ignore[misc]
+        link.on_telemetry = lambda link_id, batch: reg.handle_batch(link_id, batch, 5.0)
         link.undecoded = undecoded_types(reg)
     return link, reg, seen
+
+
+def sent_by(mav: mavlink.MAVLink, msg: Any) -> bytes:
+    """``msg`` packed as ``mav.send`` would: its sequence number, then the next one."""
+    buf = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return buf
 
 
 def packets(sysid: int, values: list[tuple[int, ...]]) -> list[bytes]:
     """A heartbeat, then per value a GLOBAL_POSITION_INT, a LOCAL_POSITION_NED and an
     ATTITUDE (read by nobody here)."""
     mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
-    out = [bytes(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(mav))]
+    out = [sent_by(mav, mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3))]
     for v in values:
-        out.append(bytes(mavlink.MAVLink_global_position_int_message(*v).pack(mav)))
+        out.append(sent_by(mav, mavlink.MAVLink_global_position_int_message(*v)))
         local = (v[0], v[1] * 1e-7, v[2] * 1e-7, v[3] * 1e-3, v[5] * 0.01, v[6] * 0.01, 0.0)
-        out.append(bytes(mavlink.MAVLink_local_position_ned_message(*local).pack(mav)))
+        out.append(sent_by(mav, mavlink.MAVLink_local_position_ned_message(*local)))
         att = (v[0], v[5] * 1e-4, v[6] * 1e-4, 0.0, 0.0, 0.0, 0.0)
-        out.append(bytes(mavlink.MAVLink_attitude_message(*att).pack(mav)))
+        out.append(sent_by(mav, mavlink.MAVLink_attitude_message(*att)))
     return out
 
 
@@ -134,3 +141,57 @@ def test_what_the_fast_path_must_not_take_goes_the_full_way() -> None:
     assert link.stats.rx_packets == before + 2
     assert seen.count("GLOBAL_POSITION_INT") == 1  # only the one before the heartbeat
     assert reg.snapshot(6.0).position_boot_s[0] == 1.0
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(1, 6), gpi_values), min_size=1, max_size=40),
+    st.lists(st.integers(0, 39), max_size=4),
+    st.sampled_from([1, 3, 7, 40, 64, 200]),  # reads below and above BATCH_MIN_FRAMES
+)
+@example(  # losses inside one big read, a vehicle with several frames in it
+    [(1 + k % 6, (1000 + k, 473977420, 85455940, 490000, 2000, 10, 20, 30, 0)) for k in range(40)],
+    [20, 21],
+    64,
+)
+def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
+    sent: list[tuple[int, tuple[int, ...]]], skips: list[int], per_read: int
+) -> None:
+    """Six vehicles' heartbeats, positions (some before any fix), unread messages, a
+    repeated and a late packet and sequence gaps, read ``per_read`` datagrams at a time as one
+    batch: the registry and counters end as the full path leaves them datagram by datagram."""
+    mavs = {s: mavlink.MAVLink(None, srcSystem=s, srcComponent=1) for s in range(1, 7)}
+    stream: list[tuple[bytes, tuple[str, int]]] = []
+    for s, mav in mavs.items():
+        hb = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)
+        stream.append((sent_by(mav, hb), ("127.0.0.1", 24000 + s)))
+    for k, (s, v) in enumerate(sent):
+        mav, addr = mavs[s], ("127.0.0.1", 24000 + s)
+        if k in skips:
+            mav.seq = (mav.seq + 3) % 256  # three packets lost on the way
+        gpi = v if k % 5 else (v[0], 0, 0, *v[3:])  # every fifth before the GPS fix
+        stream.append((sent_by(mav, mavlink.MAVLink_global_position_int_message(*gpi)), addr))
+        local = (v[0], v[1] * 1e-7, v[2] * 1e-7, v[3] * 1e-3, v[5] * 0.01, v[6] * 0.01, 0.0)
+        stream.append((sent_by(mav, mavlink.MAVLink_local_position_ned_message(*local)), addr))
+        if k % 3 == 0:
+            att = mavlink.MAVLink_attitude_message(v[0], 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+            stream.append((sent_by(mav, att), addr))
+        if k % 4 == 1:
+            sys_status = mavlink.MAVLink_sys_status_message(
+                1, 1, 1, 0, 16000, 100, k % 101, *[0] * 6
+            )
+            stream.append((sent_by(mav, sys_status), addr))
+    if len(stream) > 10:  # after the heartbeats (a read that discovers a vehicle takes all
+        stream.insert(9, stream[8])  # of it: see handle_batch): a duplicate
+        stream.insert(7, stream[10])  # and a late one
+    slow, fast = station(False), station(True)
+    for d, a in stream:
+        slow[0].feed(d, a)
+    for k in range(0, len(stream), per_read):
+        fast[0].feed_datagrams(stream[k : k + per_read])
+    same_state(slow, fast)
+    assert slow[1].ignored_messages == fast[1].ignored_messages
+    np.testing.assert_array_equal(slow[1].snapshot(6.0).battery, fast[1].snapshot(6.0).battery)
+    taken_fast = {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE"}
+    assert fast[2] == [t for t in slow[2] if t not in taken_fast]  # the rest, in order
+    assert slow[1].vehicles[0].packets > 0 and fast[0].stats.rx_packets == len(stream)
