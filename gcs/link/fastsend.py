@@ -63,7 +63,7 @@ def send_velocity_setpoints(
         rows = np.flatnonzero(link_ids == link_id)
         link = links[link_id]
         enc = encode_for_link(link, sysids[rows], v[rows], time_boot_ms)
-        link.send_encoded(list(zip(enc.packets(), sysids[rows].tolist(), strict=True)))
+        link.send_encoded(enc.buf, enc.offsets.tolist(), sysids[rows].tolist())
 
 
 __all__ = ["encode_for_link", "send_velocity_setpoints"]

@@ -30,6 +30,29 @@ def coalesce(packets: list[tuple[bytes, Address]], limit: int) -> list[tuple[byt
     return [(b"".join(g), addr) for addr, groups in per_addr.items() for g in groups]
 
 
+def _datagrams(buf: bytes, offsets: list[int], ks: list[int], limit: int) -> list[bytes]:
+    """Packets ``ks`` of ``buf`` (in order) as datagrams: one each when ``limit`` is 0, else
+    joined up to ``limit`` bytes (a longer packet alone), as ``coalesce`` joins them."""
+    if limit <= 0:
+        return [buf[offsets[k] : offsets[k + 1]] for k in ks]
+    out: list[bytes] = []
+    runs: list[list[int]] = []  # contiguous [start, end) runs of buf in the datagram being built
+    size = 0
+    for k in ks:
+        a, b = offsets[k], offsets[k + 1]
+        if runs and size + b - a > limit:
+            out.append(b"".join(buf[x:y] for x, y in runs))
+            runs, size = [], 0
+        if runs and runs[-1][1] == a:
+            runs[-1][1] = b
+        else:
+            runs.append([a, b])
+        size += b - a
+    if runs:
+        out.append(b"".join(buf[x:y] for x, y in runs))
+    return out
+
+
 class _DatagramProtocol(asyncio.DatagramProtocol):
     def __init__(self, link: UdpLink) -> None:
         self.link = link
@@ -122,6 +145,33 @@ class UdpLink(Link):
                 tr.sendto(buf, addr)
             except OSError:
                 self.stats.tx_errors += 1
+
+    def _write_encoded(self, buf: bytes, offsets: list[int], sysids: list[int]) -> None:
+        """Packets back to back in ``buf``: grouped per address in order; coalesced, each
+        address's packets leave in datagrams of up to ``coalesce_bytes``, adjacent ones as one
+        slice of ``buf`` (what ``coalesce`` makes of them, without a bytes object per packet)."""
+        tr = self._transport
+        if tr is None or self.closed:
+            self.stats.tx_dropped += len(sysids)
+            return
+        per_addr: dict[Address, list[int]] = {}
+        if self.remote is not None:
+            per_addr[self.remote] = list(range(len(sysids)))
+        else:
+            peers = self.peers
+            for k, sysid in enumerate(sysids):
+                addr = peers.get(sysid)
+                if addr is None:
+                    self.stats.tx_dropped += 1
+                    continue
+                per_addr.setdefault(addr, []).append(k)
+        limit = self.coalesce_bytes
+        for addr, ks in per_addr.items():
+            for datagram in _datagrams(buf, offsets, ks, limit):
+                try:
+                    tr.sendto(datagram, addr)
+                except OSError:
+                    self.stats.tx_errors += 1
 
     async def close(self) -> None:
         await super().close()

@@ -16,6 +16,7 @@ Supported strings (the forms pymavlink and MAVSDK users know; ``scheme://rest`` 
 
 from __future__ import annotations
 
+import itertools
 import logging
 import struct
 import time
@@ -477,11 +478,24 @@ class Link:
             if self.tlog is not None:
                 self.tlog.write(buf)
 
-    def send_encoded(self, packets: list[tuple[bytes, int | None]]) -> None:
+    def send_encoded(self, buf: bytes, offsets: list[int], sysids: list[int]) -> None:
         """Send packets encoded elsewhere with this link's sequence numbers and signing state
-        (``gcs.link.fastsend``), counted and logged as ``send_many`` does."""
-        self._note_sent(buf for buf, _ in packets)
-        self._write_packets(packets)
+        (``gcs.link.fastsend``; packet i is ``buf[offsets[i]:offsets[i + 1]]``, for vehicle
+        ``sysids[i]``), counted and logged as ``send_many`` does."""
+        if self.signed and self.signing_state_path is not None:
+            self._note_sent(())
+        self.stats.tx_packets += len(sysids)
+        self.stats.tx_bytes += offsets[-1] - offsets[0]
+        if self.tlog is not None:
+            for a, b in itertools.pairwise(offsets):
+                self.tlog.write(buf[a:b])
+        self._write_encoded(buf, offsets, sysids)
+
+    def _write_encoded(self, buf: bytes, offsets: list[int], sysids: list[int]) -> None:
+        """``_write_packets`` for packets back to back in one buffer (overridden by links
+        that can send runs of it without cutting it into packets first)."""
+        pairs = itertools.pairwise(offsets)
+        self._write_packets([(buf[a:b], s) for (a, b), s in zip(pairs, sysids, strict=True)])
 
     def send(self, msg: Any, sysid: int | None = None) -> None:
         """Send one message to the vehicle ``sysid`` (or to every peer when None)."""

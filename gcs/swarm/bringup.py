@@ -123,6 +123,7 @@ class BringUp:
         finally:
             for t in tasks:
                 t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)  # none left unretrieved
 
     def _bring_up_failed(self, i: int, exc: BaseException) -> None:
         """One vehicle's bring-up failed. Still disarmed on the ground (it would not arm,

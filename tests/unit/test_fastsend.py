@@ -6,10 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.link.endpoints import parse_connection_string
 from gcs.link.fastsend import send_velocity_setpoints
-from gcs.link.links import coalesce
+from gcs.link.links import _datagrams, coalesce
 from gcs.link.setpoints import velocity_setpoint
 from gcs.link.signing import timestamp_now
 from gcs.link.transport import Link
@@ -74,3 +76,29 @@ def test_coalesce_keeps_order_per_address_and_the_limit() -> None:
         joined = b"".join(buf for buf, to in out if to == addr)
         assert joined == b"".join(buf for buf, to in packets if to == addr)
     assert coalesce([(bytes(300), a)], 100) == [(bytes(300), a)]  # too long: alone
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    sizes=st.lists(st.integers(1, 300), min_size=1, max_size=40),
+    to=st.lists(st.integers(0, 2), min_size=40, max_size=40),
+    limit=st.sampled_from([0, 100, 280, 1400]),
+)
+def test_packets_back_to_back_leave_as_coalesce_joins_them(
+    sizes: list[int], to: list[int], limit: int
+) -> None:
+    """A UDP link sends an encoded run of packets per address as ``coalesce`` would send
+    the same packets one by one: same datagrams, same order."""
+    offsets = [0]
+    for n in sizes:
+        offsets.append(offsets[-1] + n)
+    buf = bytes(k % 251 for k in range(offsets[-1]))
+    addrs = [("127.0.0.1", 1 + to[k]) for k in range(len(sizes))]
+    packets = [(buf[offsets[k] : offsets[k + 1]], addrs[k]) for k in range(len(sizes))]
+    expected = coalesce(packets, limit) if limit else packets
+    got = []
+    for addr in dict.fromkeys(addrs):
+        ks = [k for k in range(len(sizes)) if addrs[k] == addr]
+        got += [(d, addr) for d in _datagrams(buf, offsets, ks, limit)]
+    for addr in set(addrs):  # per address the same datagrams in the same order
+        assert [d for d, a in got if a == addr] == [d for d, a in expected if a == addr]
