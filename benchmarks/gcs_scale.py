@@ -1,10 +1,12 @@
 """How far does the ground station scale? The GCS flies N emulated vehicles at 20 Hz, real time.
 
-The emulator runs as separate `sim-vehicle` processes (one shared-UDP link of at most 100
-vehicles each, so above 255 vehicles the GCS holds several links, each its own sysid space);
-this process runs only the ground station. For each N the swarm is brought up (OFFBOARD, arm,
-climb) and then flown for ``--duration`` seconds of a random crossing; the figures cover that
-flight phase only:
+The emulator runs as separate `sim-vehicle` processes (one shared-UDP link of at most
+``--per-link`` vehicles each, 250 by default, so above that the GCS holds several links, each
+its own sysid space); this process runs only the ground station. With two or more CPUs the
+ground station (or the MAVSDK controller) is pinned to CPU 0 and the emulators to CPU 1
+(``--no-pin`` leaves it to the scheduler), so neither preempts the other's loop. For each N the
+swarm is brought up (OFFBOARD, arm, climb) and then flown for ``--duration`` seconds of a
+random crossing; the figures cover that flight phase only:
 
 - setpoint rate reached per vehicle (Hz; 20 means no tick skipped anybody),
 - p50 / p99 / max tick time (wall ms of work per control tick),
@@ -39,6 +41,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -58,9 +61,11 @@ from gcs.web.live import LiveFlights
 from gcs.web.server import MapServer
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 
-PER_LINK = int(
-    __import__("os").environ.get("PER_LINK", "100")
-)  # vehicles per emulator process and per GCS link
+#: vehicles per emulator process and per GCS link (--per-link); a link is one sysid space
+PER_LINK = 250
+#: (controller CPUs, emulator CPUs) when --pin: the GCS or MAVSDK controller on one core, the
+#: emulators on the other, so neither preempts the other's loop (None: not pinned)
+PINNING: tuple[set[int], set[int]] | None = None
 
 # a page stand-in: takes every frame the map pushes, prints how many and how many bytes
 DRAIN = """
@@ -99,10 +104,13 @@ EMULATOR_EXTRA: list[str] = []
 
 
 def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
-    return start_sim_vehicle(
+    proc = start_sim_vehicle(
         *("--scenario", str(scenario_dir), "--flavor", "px4", "--transport", "shared-udp"),
         *("--base-port", str(port), "--boot-time", "1", *EMULATOR_EXTRA),
     )
+    if PINNING is not None:
+        os.sched_setaffinity(proc.pid, PINNING[1])
+    return proc
 
 
 def stop_emulators(procs: list[subprocess.Popen[str]]) -> list[dict]:
@@ -207,9 +215,11 @@ def run_mavsdk(n: int, duration_s: float, seed: int, api: str = "asyncio") -> di
     with tempfile.TemporaryDirectory(prefix="gcs-scale-mavsdk-") as tmp:
         try:
             ports = _start_emulators(per_link, Path(tmp), procs)
+            pin = [] if PINNING is None else ["taskset", "-c", ",".join(map(str, PINNING[0]))]
             peer = subprocess.run(
-                [sys.executable, str(Path(__file__).with_name("mavsdk_peer.py")), "--n", str(n),
-                 "--duration", str(duration_s), "--api", api, "--ports", *map(str, ports)],
+                [*pin, sys.executable, str(Path(__file__).with_name("mavsdk_peer.py")),
+                 "--n", str(n), "--duration", str(duration_s), "--api", api,
+                 "--ports", *map(str, ports)],
                 capture_output=True, text=True, timeout=duration_s + 300,
             )  # fmt: skip
         finally:
@@ -295,6 +305,7 @@ def _growth_table(rows: dict[int, dict[str, dict]], peers: list[str]) -> None:
 
 
 def main() -> None:
+    global PER_LINK, PINNING
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 200, 500])
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
@@ -328,9 +339,28 @@ def main() -> None:
         help="the emulators batch each wake-up's telemetry of all their vehicles into shared"
         " datagrams (sim-vehicle --coalesce: a router or mesh radio that batches)",
     )
+    parser.add_argument(
+        "--per-link",
+        type=int,
+        default=250,
+        metavar="N",
+        help="vehicles per emulator process and GCS link (1..255, default 250)",
+    )
+    parser.add_argument(
+        "--pin",
+        action=argparse.BooleanOptionalAction,
+        default=(os.cpu_count() or 1) >= 2,
+        help="controller on CPU 0, emulators on CPU 1 (default: on with two or more CPUs)",
+    )
     args = parser.parse_args()
     if args.emulator_coalesce:
         EMULATOR_EXTRA.append("--coalesce")
+    if not 1 <= args.per_link <= 255:
+        parser.error("--per-link must be 1..255 (a link is one sysid space)")
+    PER_LINK = args.per_link
+    if args.pin:
+        PINNING = ({0}, {1})
+        os.sched_setaffinity(0, PINNING[0])
     header = (
         f"{'N':>5} {'who':>11} {'links':>5} {'setpt Hz/veh':>12} {'p50 ms':>7} {'p99 ms':>7} "
         f"{'max ms':>7} {'late/ticks':>11} {'CPU %':>9} {'recv %':>7} {'emu CPU %':>9}"

@@ -14,6 +14,8 @@ from gcs.swarm.options import (
 
 #: a vehicle clock this far off the ground station's (as a fraction) is reported
 CLOCK_RATE_TOLERANCE = 0.05
+#: vehicles named one by one in a message about many; the rest are summed up
+MAX_NAMED = 8
 
 
 class Outcome:
@@ -22,15 +24,19 @@ class Outcome:
     def _note_slow_clocks(self, record: RunRecord) -> None:
         """Say which vehicles' own clocks ran off ours during the flight: a SITL on a loaded
         machine falls behind real time, and its flights then look longer than they were."""
-        off = []
+        off: list[tuple[int, float]] = []
         for i in range(record.n):
             clock = vehicle_clock(record, i, -1)
             rate = None if clock is None else clock["rate"]
             if rate is not None and abs(rate - 1.0) > CLOCK_RATE_TOLERANCE:
-                off.append(f"{int(record.sysid[i])}: {rate:.2f}x")
+                off.append((int(record.sysid[i]), rate))
         if off:
+            named = ", ".join(f"{s}: {r:.2f}x" for s, r in off[:MAX_NAMED])
+            if len(off) > MAX_NAMED:
+                rates = [r for _, r in off]
+                named += f" and {len(off) - MAX_NAMED} more; {min(rates):.2f}x to {max(rates):.2f}x"
             self._note(
-                f"vehicle clocks ran off the ground station's during the flight ({', '.join(off)}"
+                f"vehicle clocks ran off the ground station's during the flight ({named}"
                 "; a simulator falling behind real time?): summary.json gives each travel time "
                 "in the vehicle's own clock too (vehicle_clock)"
             )
