@@ -228,6 +228,28 @@ def _sign_in_place(out: bytearray, offsets: NDArray[np.int64], key: bytes) -> No
         view[b - 6 : b] = h.digest()[:6]
 
 
+def velocity_setpoint_values(
+    time_boot_ms: int,
+    target_system: ArrayLike,
+    target_component: ArrayLike,
+    v_ned: ArrayLike,
+    type_mask: int,
+    coordinate_frame: int,
+) -> dict[str, Any]:
+    """The fields of velocity SET_POSITION_TARGET_LOCAL_NED for ``encode`` / ``encode_rows``."""
+    v = np.asarray(v_ned, dtype=np.float64).reshape(-1, 3)
+    return {
+        "time_boot_ms": time_boot_ms,
+        "target_system": target_system,
+        "target_component": target_component,
+        "coordinate_frame": coordinate_frame,
+        "type_mask": type_mask,
+        "vx": v[:, 0],
+        "vy": v[:, 1],
+        "vz": v[:, 2],
+    }
+
+
 def encode_velocity_setpoints(
     time_boot_ms: int,
     target_system: ArrayLike,
@@ -242,21 +264,13 @@ def encode_velocity_setpoints(
     signing: Signing | None = None,
 ) -> Encoded:
     """Velocity SET_POSITION_TARGET_LOCAL_NED for a tick's vehicles; ``v_ned`` is (n, 3)."""
-    v = np.asarray(v_ned, dtype=np.float64).reshape(-1, 3)
-    values = {
-        "time_boot_ms": time_boot_ms,
-        "target_system": target_system,
-        "target_component": target_component,
-        "coordinate_frame": coordinate_frame,
-        "type_mask": type_mask,
-        "vx": v[:, 0],
-        "vy": v[:, 1],
-        "vz": v[:, 2],
-    }
+    values = velocity_setpoint_values(
+        time_boot_ms, target_system, target_component, v_ned, type_mask, coordinate_frame
+    )
     return encode(
         SET_POSITION_TARGET_LOCAL_NED,
         values,
-        len(v),
+        len(values["vx"]),
         seq=seq,
         src_system=src_system,
         src_component=src_component,

@@ -15,7 +15,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.fastcodec import Encoded, Signing, encode_velocity_setpoints
+from gcs.link.fastcodec import (
+    SET_POSITION_TARGET_LOCAL_NED,
+    Encoded,
+    Signing,
+    encode_rows,
+    encode_velocity_setpoints,
+    velocity_setpoint_values,
+)
 from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK
 from gcs.link.signing import timestamp_now
 from gcs.link.transport import Link
@@ -57,13 +64,33 @@ def send_velocity_setpoints(
     time_boot_ms: int,
 ) -> None:
     """One velocity setpoint to each vehicle ``(link_ids[i], sysids[i])``: row i of ``v_ned``
-    (north/east/down m/s); one encode and one write per link."""
+    (north/east/down m/s); one write per link. The unsigned links' packets are encoded in one
+    call (numpy's cost is mostly per call: one call for 1000 rows costs about what one for 250
+    does), each link's run numbered from its own sequence; a signed link is encoded alone."""
     v = np.asarray(v_ned, dtype=np.float64).reshape(-1, 3)
+    plain: dict[tuple[int, int], list[tuple[Link, NDArray[np.intp]]]] = {}
     for link_id in np.unique(link_ids).tolist():
         rows = np.flatnonzero(link_ids == link_id)
         link = links[link_id]
-        enc = encode_for_link(link, sysids[rows], v[rows], time_boot_ms)
-        link.send_encoded(enc.buf, enc.offsets.tolist(), sysids[rows].tolist())
+        if link.signed:
+            enc = encode_for_link(link, sysids[rows], v[rows], time_boot_ms)
+            link.send_encoded(enc.buf, enc.offsets.tolist(), sysids[rows].tolist())
+        else:
+            plain.setdefault((link.mav.srcSystem, link.mav.srcComponent), []).append((link, rows))
+    for (src_system, src_component), group in plain.items():
+        rows = np.concatenate([r for _, r in group])
+        seqs = np.concatenate([link.mav.seq + np.arange(len(r)) for link, r in group])
+        values = velocity_setpoint_values(
+            time_boot_ms & 0xFFFFFFFF, sysids[rows], 0, v[rows],
+            VELOCITY_ONLY_TYPE_MASK, mavlink.MAV_FRAME_LOCAL_NED,
+        )  # fmt: skip
+        enc = encode_rows(SET_POSITION_TARGET_LOCAL_NED, values, seqs, src_system, src_component)
+        offsets = enc.offsets.tolist()
+        at = 0
+        for link, r in group:
+            link.mav.seq = (link.mav.seq + len(r)) % 256
+            link.send_encoded(enc.buf, offsets[at : at + len(r) + 1], sysids[r].tolist())
+            at += len(r)
 
 
 __all__ = ["encode_for_link", "send_velocity_setpoints"]

@@ -155,12 +155,11 @@ class UdpLink(Link):
             self.stats.tx_dropped += len(sysids)
             return
         per_addr: dict[Address, list[int]] = {}
-        if self.remote is not None:
-            per_addr[self.remote] = list(range(len(sysids)))
+        addrs = [self.remote] * len(sysids) if self.remote else list(map(self.peers.get, sysids))
+        if addrs and addrs[0] is not None and addrs.count(addrs[0]) == len(addrs):
+            per_addr[addrs[0]] = list(range(len(sysids)))  # one router / shared link: one run
         else:
-            peers = self.peers
-            for k, sysid in enumerate(sysids):
-                addr = peers.get(sysid)
+            for k, addr in enumerate(addrs):
                 if addr is None:
                     self.stats.tx_dropped += 1
                     continue

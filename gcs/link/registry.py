@@ -247,6 +247,8 @@ class VehicleRegistry:
         self._out_of_order = grow(getattr(self, "_out_of_order", None), (cap,), 0, np.int64)
         self._last_seq = grow(getattr(self, "_last_seq", None), (cap,), -1, np.int64)
         self._component = grow(getattr(self, "_component", None), (cap,), -1, np.int64)
+        # confirmed mode changes per vehicle: a reader skips vehicles whose count stood still
+        self._mode_changes = grow(getattr(self, "_mode_changes", None), (cap,), 0, np.int64)
         self._cap = cap
 
     def __len__(self) -> int:
@@ -351,7 +353,10 @@ class VehicleRegistry:
         self._armed[i] = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         veh.base_mode = hb.base_mode
         veh.custom_mode = hb.custom_mode
-        veh.mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
+        mode = mode_name(veh.flavour, hb.base_mode, hb.custom_mode)
+        if mode != veh.mode:
+            veh.mode = mode
+            self._mode_changes[i] += 1
 
     def handle_batch(self, link_id: int, batch: FrameBatch, now: float) -> None:
         """``handle`` for every frame of one link read at once (``gcs.link.frame_batch``):
@@ -590,6 +595,10 @@ class VehicleRegistry:
         if self.altitude_ref == "ground":
             fixed = fixed & np.isfinite(self._home_enu[i, 0])
         return fixed
+
+    def mode_changes(self, rows: NDArray[np.intp] | list[int]) -> NDArray[np.int64]:
+        """How often each of these rows' confirmed mode changed so far (``Vehicle.mode``)."""
+        return self._mode_changes[np.asarray(rows, dtype=np.intp)]
 
     def velocity(self, veh: Vehicle) -> NDArray[np.float64]:
         return self._vel[veh.index].copy()

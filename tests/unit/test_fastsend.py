@@ -102,3 +102,30 @@ def test_packets_back_to_back_leave_as_coalesce_joins_them(
         got += [(d, addr) for d in _datagrams(buf, offsets, ks, limit)]
     for addr in set(addrs):  # per address the same datagrams in the same order
         assert [d for d, a in got if a == addr] == [d for d, a in expected if a == addr]
+
+
+@pytest.mark.parametrize("signed_links", [(), (1,)])
+def test_several_links_encoded_together_send_what_each_would_alone(
+    signed_links: tuple[int, ...], tmp_path: Path
+) -> None:
+    """Three links (one signed, or none) over several ticks: the packets, sequence numbers
+    and counters of each equal its own per-message stream."""
+    pairs = [_twins(k in signed_links, tmp_path / str(k)) for k in range(3)]
+    for k, (slow, fast) in enumerate(pairs):
+        slow.mav.seq = fast.mav.seq = 240 + 5 * k  # each its own sequence, wrapping at 256
+    link_ids = np.array([2, 0, 1, 0, 2, 2, 1, 0])
+    sysids = np.array([5, 1, 9, 2, 6, 7, 3, 200])
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        v = rng.normal(size=(8, 3))
+        for k, (slow, _) in enumerate(pairs):
+            rows = np.flatnonzero(link_ids == k)
+            slow.send_many(
+                (velocity_setpoint(777, int(sysids[i]), 0, *v[i].tolist()), int(sysids[i]))
+                for i in rows
+            )
+        send_velocity_setpoints([f for _, f in pairs], link_ids, sysids, v, 777)
+    for slow, fast in pairs:
+        assert fast.written == slow.written
+        assert fast.mav.seq == slow.mav.seq
+        assert fast.stats.as_dict() == slow.stats.as_dict()
