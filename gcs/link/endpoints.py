@@ -26,6 +26,10 @@ class Endpoint:
     device: str = ""
     baud: int = 0
     text: str = ""
+    #: UDP only (``?coalesce=BYTES``): packets to one address in one write share datagrams of
+    #: up to this many bytes, for a router or mesh radio that carries many vehicles (both
+    #: autopilots parse a datagram as a byte stream); 0: one packet per datagram
+    coalesce_bytes: int = 0
 
     def __str__(self) -> str:
         return self.text or (
@@ -87,6 +91,8 @@ def parse_connection_string(text: str) -> Endpoint:
             f"connection {original!r}: unknown kind {scheme!r} (use udpin, udpout, tcp or serial)"
         )
     kind = _KINDS[scheme]
+    rest, _, query = rest.partition("?")
+    coalesce = _udp_options(query, original) if query else 0
     host, sep, port = rest.rpartition(":")
     if not sep:
         raise ConnectionStringError(f"connection {original!r}: missing ':PORT'")
@@ -99,4 +105,34 @@ def parse_connection_string(text: str) -> Endpoint:
         host=_check_host(host, original),
         port=_parse_port(port, "port", original),
         text=original,
+        coalesce_bytes=coalesce if kind != "tcp" else _no_options(original),
     )
+
+
+#: the largest UDP payload over IPv4
+MAX_DATAGRAM = 65507
+
+
+def _udp_options(query: str, original: str) -> int:
+    """The ``?key=value&...`` options of a UDP connection string; only ``coalesce``."""
+    coalesce = 0
+    for item in query.split("&"):
+        key, sep, value = item.partition("=")
+        if key != "coalesce" or not sep:
+            raise ConnectionStringError(
+                f"connection {original!r}: unknown option {item!r} (UDP links take coalesce=BYTES)"
+            )
+        if not value.isdigit() or not 0 <= int(value) <= MAX_DATAGRAM:
+            raise ConnectionStringError(
+                f"connection {original!r}: coalesce={value!r} is not a byte count 0..{MAX_DATAGRAM}"
+            )
+        coalesce = int(value)
+    return coalesce
+
+
+def _no_options(original: str) -> int:
+    if "?" in original:
+        raise ConnectionStringError(
+            f"connection {original!r}: options (?...) apply to UDP links only"
+        )
+    return 0

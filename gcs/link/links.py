@@ -35,6 +35,15 @@ def _datagrams(buf: bytes, offsets: list[int], ks: list[int], limit: int) -> lis
     joined up to ``limit`` bytes (a longer packet alone), as ``coalesce`` joins them."""
     if limit <= 0:
         return [buf[offsets[k] : offsets[k + 1]] for k in ks]
+    if ks and ks[-1] - ks[0] == len(ks) - 1:  # one contiguous run (one address): cut it
+        cuts: list[bytes] = []
+        start = offsets[ks[0]]
+        for k in ks[1:]:
+            if offsets[k + 1] - start > limit:
+                cuts.append(buf[start : offsets[k]])
+                start = offsets[k]
+        cuts.append(buf[start : offsets[ks[-1] + 1]])
+        return cuts
     out: list[bytes] = []
     runs: list[list[int]] = []  # contiguous [start, end) runs of buf in the datagram being built
     size = 0
@@ -75,6 +84,7 @@ class UdpLink(Link):
         self.remote: Address | None = (
             (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         )
+        self.coalesce_bytes = endpoint.coalesce_bytes
 
     async def open(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

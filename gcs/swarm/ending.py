@@ -147,20 +147,18 @@ class Ending:
         """A flown vehicle seen in another mode than ours (a pilot took it, or its own
         failsafe) is no longer commanded: an obstacle, said once; back in our mode it is
         flown again. Modes are debounced by the registry, so one odd packet changes nothing."""
-        watched = self.state.where(Phase.FLYING, Phase.UNCOMMANDED)
-        if not watched:
-            return
-        changes = self.registry.mode_changes(self.rows[watched]).tolist()
-        for i, change in zip(watched, changes, strict=True):
-            # a flown vehicle whose mode has not changed since it was last found in ours
-            if self.phase[i] is Phase.FLYING and self._mode_seen.get(i) == change:
-                continue
+        flying = np.array(self.state.where(Phase.FLYING), dtype=np.intp)
+        changes = self.registry.mode_changes(self.rows[flying])
+        # flown vehicles whose mode changed since they were last found in ours, and all the
+        # uncommanded ones (their armed state matters too)
+        stale = flying[changes != self._mode_seen[flying]].tolist()
+        for i in stale + self.state.where(Phase.UNCOMMANDED):
             veh = self.registry.vehicles[self.rows[i]]
             ours = profile(veh.flavour).control_mode
             if ours is None or not veh.mode:
                 continue
             if self.phase[i] is Phase.FLYING and veh.mode == ours:
-                self._mode_seen[i] = change
+                self._mode_seen[i] = self.registry.mode_changes([self.rows[i]])[0]
                 continue
             sysid = self.specs[i].sysid
             if self.phase[i] is Phase.FLYING and veh.mode != ours:

@@ -189,8 +189,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._last_send_t: float | None = None
         self._stopping: list[int] = []  # vehicles being told to hold/land at a stop
         self._hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
-        #: vehicle -> its registry mode-change count when last seen flying in our mode
-        self._mode_seen: dict[int, int] = {}
+        #: per vehicle, its registry mode-change count when last seen flying in our mode
+        self._mode_seen = np.full(self.n, -1, dtype=np.int64)
         self._stream_since: dict[int, float] = {}
         self._p_last = np.full((self.n, 3), np.nan)
         self._v_last = np.zeros((self.n, 3))

@@ -1,11 +1,12 @@
 """`gcs fly` of 200 emulated vehicles over the fast setpoint path (gcs.link.fastcodec).
 
 Two `sim-vehicle` processes of 100 vehicles each (one shared UDP link apiece, as a router or
-a mesh radio would carry them; the second batches many vehicles' packets per datagram) and
-one ground station: discovery, streams, arm, climb to the
-start points, flight, landing. Every vehicle must arrive, nothing may collide, every vehicle
-must end landed and disarmed, and every setpoint the ground station wrote must be counted
-as received by the emulated autopilots (their ``stats`` line at exit). No timing asserts.
+a mesh radio would carry them; on the second both ends batch many vehicles' packets per
+datagram: `sim-vehicle --coalesce`, `udpin:...?coalesce=1400`) and one ground station:
+discovery, streams, arm, climb to the start points, flight, landing. Every vehicle must
+arrive, nothing may collide, every vehicle must end landed and disarmed, and every setpoint
+the ground station wrote must be counted as received by the emulated autopilots (their
+``stats`` line at exit). No timing asserts.
 """
 
 from __future__ import annotations
@@ -84,8 +85,10 @@ def test_200_vehicles_fly_over_the_fast_path_and_every_setpoint_is_received(
                 start_emulator(save_scenario(part, tmp_path / f"half{half}").parent, *extra)
             )
         args = [str(gcs_dir), "--method", "priority", "--json", "--out", str(tmp_path / "run")]
-        for _, port in procs:
-            args += ["--connect", f"udpin:127.0.0.1:{port}"]
+        for half, (_, port) in enumerate(procs):
+            # and the ground station batches its setpoints on that link too (a link option)
+            option = "?coalesce=1400" if half else ""
+            args += ["--connect", f"udpin:127.0.0.1:{port}{option}"]
         proc = subprocess.run(
             [sys.executable, "-m", "gcs", "fly", *args],
             capture_output=True,

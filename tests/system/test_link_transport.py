@@ -280,6 +280,10 @@ def test_tcp_client_reconnects_after_the_server_drops_it() -> None:
         ("tcp:999.1.1.1:5760", "not an IPv4 address"),
         ("serial:/dev/ttyUSB0", "expected serial:DEVICE:BAUD"),
         ("serial:/dev/ttyUSB0:fast", "baud rate 'fast'"),
+        ("udpin:0.0.0.0:14550?batch=1", "unknown option 'batch=1'"),
+        ("udpin:0.0.0.0:14550?coalesce=big", "coalesce='big' is not a byte count"),
+        ("udpout:127.0.0.1:14550?coalesce=70000", "not a byte count 0..65507"),
+        ("tcp:127.0.0.1:5760?coalesce=1400", "apply to UDP links only"),
     ],
 )
 def test_bad_connection_strings_are_one_line_errors(text: str, fragment: str) -> None:
@@ -295,6 +299,9 @@ def test_good_connection_strings() -> None:
     ep = parse_connection_string("serial:/dev/ttyUSB0:57600")
     assert (ep.kind, ep.device, ep.baud) == ("serial", "/dev/ttyUSB0", 57600)
     assert parse_connection_string("tcp:localhost:5760").kind == "tcp"
+    ep = parse_connection_string("udpin:0.0.0.0:14550?coalesce=1400")
+    assert (ep.kind, ep.port, ep.coalesce_bytes) == ("udpin", 14550, 1400)
+    assert parse_connection_string("udpin:0.0.0.0:14550").coalesce_bytes == 0
 
 
 def test_signing_key_must_be_32_hex_bytes() -> None:
