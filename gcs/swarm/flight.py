@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import signal
 import sys
 import threading
@@ -266,6 +267,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._run_wall0 = time.monotonic()
         try:
             await self._discover()
+            gc.freeze()  # see _begin_flight
             ticker = asyncio.create_task(self._tick_loop(), name="swarm-ticks")
             try:
                 await self._bring_up_all()
@@ -293,6 +295,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
             for task in list(self._background):
                 task.cancel()
             self._remove_signals(installed)
+            gc.unfreeze()  # what the flight held may be collected again
         return self._result()
 
     # ------------------------------------------------------------------ signals
@@ -360,6 +363,10 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
 
     # ------------------------------------------------------------------ flight
     def _begin_flight(self) -> None:
+        # the objects alive now (vehicles, links, the scenario, pymavlink's classes) go out
+        # of the collector's reach until the run ends: a full collection of a 1000-vehicle
+        # flight's objects took 55-109 ms, a late control tick each time it ran
+        gc.freeze()
         self._t_start = self.clock.now()
         self._flying = True
         self._flight_tick0 = len(self._tick_ms)
