@@ -34,6 +34,13 @@ def band(lo: float, hi: float) -> Check:
     return lambda a, b: a is not None and b is not None and lo <= a <= hi and lo <= b <= hi
 
 
+def magnitude(lo: float, hi: float) -> Check:
+    """Both of a size inside [lo, hi], either sign (an estimate's small error about zero)."""
+    return lambda a, b: (
+        a is not None and b is not None and lo <= abs(a) <= hi and lo <= abs(b) <= hi
+    )
+
+
 def at_least(n: float) -> Check:
     return lambda a, b: a is not None and b is not None and a >= n and b >= n
 

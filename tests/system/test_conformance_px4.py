@@ -17,7 +17,8 @@ The emulator flies the ``px4-sih`` vehicle profile (sim_vehicle_stub.profiles), 
 home 47.397742, 8.545594, 488 m) on 2026-12-20. Five runs that day differed where the rules
 give bands: the EKF origin lay 0.4-1.6 m from home (HOME_POSITION z from -0.41 to +1.6 m), a
 resting vehicle read relative_alt -0.08 to -0.16 m, LAND touched down in 3.5-5.5 s and
-disarmed 11-20 s after the command.
+disarmed 11-20 s after the command. A later CI run saw relative_alt +0.04 m, local z 0.045 m
+below home and a 2.5 s touchdown, so those rules take either sign and a factor 3.5.
 
 Differences that remain, with the reason they are not fixed here:
 
@@ -29,7 +30,7 @@ Differences that remain, with the reason they are not fixed here:
 - After the offboard-loss failsafe (POSCTL without RC) SITL still moves at 0.3-0.5 m/s 4 s
   later, the emulator at < 0.1: SIH's position-mode braking is softer than the emulator's
   position hold.
-- LAND: SITL touches down from 5 m in 4.3-5.5 s (faster than MPC_LAND_SPEED 0.7 m/s would
+- LAND: SITL touches down from 5 m in 2.5-5.5 s (faster than MPC_LAND_SPEED 0.7 m/s would
   give) and disarms 11-14 s after touchdown (its land detector on SIH); the emulator descends
   at MPC_LAND_SPEED (8 s) and disarms COM_DISARM_LAND (2 s) after touchdown. Both say
   "Landing detected" and "Disarmed by landing".
@@ -60,6 +61,7 @@ from tests.conformance_rules import (
     band,
     equal,
     factor,
+    magnitude,
     rel,
     request_kinds,
 )
@@ -113,8 +115,9 @@ RULES: dict[str, Check] = {
     "param_MPC_LAND_ALT2": equal, "param_MPC_Z_VEL_MAX_UP": equal,
     # ready on the ground: pre-arm bit, mode, the altitude and local frame a GCS sees
     "prearm_healthy": equal, "ground_landed_state": equal, "boot_mode": equal,
-    "ground_rel_alt_m": band(-0.25, -0.03), "home_seen": equal,
-    "home_local_m.off": band(0.2, 3.0), "ground_local_from_home_m": band(0.03, 0.25),
+    # (live SITL read -0.16 to +0.04 m for both over the runs so far: never exactly zero)
+    "ground_rel_alt_m": magnitude(0.01, 0.25), "home_seen": equal,
+    "home_local_m.off": band(0.2, 3.0), "ground_local_from_home_m": magnitude(0.01, 0.25),
     # OFFBOARD entry and arming
     "offboard_without_stream": equal, "mode_after_refusal": equal,
     "offboard_refusal_text": equal, "mode_once_streaming": equal,
@@ -129,7 +132,7 @@ RULES: dict[str, Check] = {
     "loss_failsafe_text": equal, "armed_after_loss": equal,
     "loss_hspeed_after_4s": band(0.0, 0.6),
     # LAND and the disarm after it (timings: see the docstring)
-    "ack_land": equal, "mode_landing": equal, "land_touch_s": factor(2.6),
+    "ack_land": equal, "mode_landing": equal, "land_touch_s": factor(3.5),
     "land_disarm_s": factor(1.8), "disarmed_by_landing_text": equal, "landed_states": equal,
     # mission protocol
     "mission_request_types": request_kinds, "mission_ack": equal, "mission_count": equal,
