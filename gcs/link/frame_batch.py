@@ -33,18 +33,11 @@ class FrameBatch:
         return len(self.seq)
 
     def add_frame(self, sysid: int, compid: int, seq: int) -> None:
-        """A frame counted and nothing more (an id nobody reads)."""
+        """A frame's source and sequence number (``Link._take_frames`` appends its position
+        frames to these lists and ``payloads`` inline, as it runs for every packet)."""
         self.sysid.append(sysid)
         self.compid.append(compid)
         self.seq.append(seq)
-
-    def add_payload(self, msgid: int, sysid: int, compid: int, seq: int, payload: bytes) -> None:
-        entry = self.payloads.get(msgid)
-        if entry is None:
-            entry = self.payloads[msgid] = ([], [])
-        entry[0].append(len(self.seq))
-        entry[1].append(payload)
-        self.add_frame(sysid, compid, seq)
 
     def add_message(self, msg: Any) -> None:
         self.message_frames.append(len(self.seq))
