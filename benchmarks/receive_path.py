@@ -7,6 +7,11 @@ LOCAL_POSITION_NED taken as payload bytes into a ``FrameBatch`` and stored by th
 for the whole read at once; ATTITUDE, which nothing here reads, only checked and counted),
 with 1, 8, 64 and 256 datagrams per read. Prints microseconds per packet, best of five.
 
+The last row is a flight's mix as one shared link carries it (``sim-vehicle --coalesce``, a
+router): per vehicle GLOBAL_POSITION_INT and LOCAL_POSITION_NED at 20 Hz and HEARTBEAT,
+SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and HOME_POSITION at 1 Hz, packed into datagrams
+of up to 1400 bytes from one address; its "full path" column is one packet per datagram.
+
     python benchmarks/receive_path.py
 """
 
@@ -62,11 +67,65 @@ def datagrams(kind: str) -> tuple[list[tuple[bytes, tuple[str, int]]], list]:
     return out, heartbeats
 
 
+def _status(k: int, s: int) -> list[Any]:
+    """The 1 Hz messages of vehicle ``s`` at report ``k``."""
+    return [
+        mavlink.MAVLink_heartbeat_message(2, 12, 157, 393216, 4, 3),
+        mavlink.MAVLink_sys_status_message(0, 0, 0, 500, 16000, 1200, 80, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_battery_status_message(
+            0, 0, 1, 32767, [16000] + [65535] * 9, 1200, 40 * k, 12, 80
+        ),
+        mavlink.MAVLink_extended_sys_state_message(0, 2),
+        mavlink.MAVLink_home_position_message(
+            473977420 + s, 85455940, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+        ),
+    ]
+
+
+def flight_mix(coalesce: int = 1400) -> tuple[list[tuple[bytes, tuple[str, int]]], list]:
+    """A shared link's datagrams over one second of flight (see the module docstring)."""
+    addr = ("127.0.0.1", 20000)
+    mavs = [mavlink.MAVLink(None, srcSystem=s, srcComponent=1) for s in range(1, VEHICLES + 1)]
+    heartbeats, packets = [], []
+    for s, mav in enumerate(mavs, 1):
+        hb = mavlink.MAVLink_heartbeat_message(2, 12, 157, 393216, 4, 3)
+        home = _status(0, s)[-1]  # known before: in flight it repeats unchanged
+        for msg in (hb, home):
+            heartbeats.append((bytes(msg.pack(mav)), addr))
+            mav.seq += 1
+    for k in range(20):
+        for s, mav in enumerate(mavs, 1):
+            msgs: list[Any] = [
+                mavlink.MAVLink_global_position_int_message(
+                    k * 50, 473977420 + k, 85455940 + s, 493000, 5000, 120, -40, 5, 9000
+                ),
+                mavlink.MAVLink_local_position_ned_message(k * 50, 1.0, 2.0, -5.0, 1, 0, 0),
+            ]
+            if k == s % 20:
+                msgs += _status(k, s)
+            for msg in msgs:
+                packets.append(bytes(msg.pack(mav)))
+                mav.seq = (mav.seq + 1) % 256
+    out: list[tuple[bytes, tuple[str, int]]] = []
+    cur = b""
+    for p in packets:
+        if cur and len(cur) + len(p) > coalesce:
+            out.append((cur, addr))
+            cur = b""
+        cur += p
+    out.append((cur, addr))
+    return out, heartbeats
+
+
 def per_packet_us(kind: str, fast: bool, per_read: int = 1) -> float:
     """Best-of-five wall microseconds per packet, fed ``per_read`` datagrams per read."""
-    packets, heartbeats = datagrams(kind)
+    if kind == "flight mix":
+        packets, heartbeats = flight_mix(1400 if fast else 0)
+    else:
+        packets, heartbeats = datagrams(kind)
     reads = [packets[k : k + per_read] for k in range(0, len(packets), per_read)]
     best = float("inf")
+    count = 0
     for _ in range(5):
         link = wired(fast)
         for d, a in heartbeats:
@@ -74,8 +133,10 @@ def per_packet_us(kind: str, fast: bool, per_read: int = 1) -> float:
         t0 = time.perf_counter()
         for read in reads:
             link.feed_datagrams(read)
-        best = min(best, (time.perf_counter() - t0) / len(packets))
-        assert link.stats.rx_packets == len(packets) + len(heartbeats)
+        count = link.stats.rx_packets - len(heartbeats)
+        best = min(best, (time.perf_counter() - t0) / count)
+        assert link.stats.bad_crc == link.stats.truncated == 0
+        assert count >= len(packets)
     return best * 1e6
 
 
@@ -85,7 +146,7 @@ READS = (1, 8, 64, 256)
 def main() -> None:
     print("us per packet; a read = that many datagrams taken at one readiness event")
     print(f"{'message':<22} {'full path':>10}" + "".join(f" {f'fast x{r}':>10}" for r in READS))
-    for kind in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE"):
+    for kind in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "flight mix"):
         slow = per_packet_us(kind, False)
         fast = [per_packet_us(kind, True, r) for r in READS]
         print(f"{kind:<22} {slow:10.2f}" + "".join(f" {f:10.2f}" for f in fast))

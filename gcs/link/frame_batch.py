@@ -1,49 +1,220 @@
 """The frames one read of a datagram link took, in arrival order, for the registry to apply at
-once (sans-IO: plain lists filled by ``Link``, read by ``VehicleRegistry.handle_batch``).
+once (sans-IO: ``ReadFrames`` is filled by ``Link``, its ``FrameBatch`` read by
+``VehicleRegistry.handle_batch``).
 
 Why: at 1000 vehicles a ground station hears ~45 000 packets a second, and a chain of Python
 calls and per-field array stores for each one cost the loop more than everything else it does.
-A read of up to 256 datagrams becomes one batch: the link checks each frame (length, CRC,
-source) and keeps its header and payload bytes; the registry then counts sequence numbers and
-stores positions for all of them with a few numpy operations. Other messages ride along as
-pymavlink objects, in order, so their sequence numbers count in the same pass.
+A read of up to 256 datagrams becomes one batch. The link's loop over the frames only finds
+them and checks each (length, CRC, source); ``ReadFrames.batch`` then reads the header fields
+and position payloads of all of them with a few numpy operations (frame by frame below
+``VECTOR_MIN_FRAMES``, where numpy's fixed cost is the larger), and the registry counts
+sequence numbers and stores positions the same way. The 1 Hz status messages the registry
+reads (``STATUS_LAYOUTS``) ride along as payload bytes, in order, and other messages as
+pymavlink objects, so that every frame's sequence number counts in the same pass.
 """
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.fastcodec import message_spec
+
+#: the high-rate telemetry stored for a whole read at once: msgid -> payload layout
+POSITION_LAYOUTS: dict[int, np.dtype[Any]] = {
+    spec.msgid: spec.dtype
+    for spec in (message_spec("GLOBAL_POSITION_INT"), message_spec("LOCAL_POSITION_NED"))
+}
+#: the status messages the registry reads from their bytes, frame by frame (no message
+#: object): msgid -> the payload's ``struct`` (fields in wire order)
+STATUS_LAYOUTS: dict[int, struct.Struct] = {
+    cls.id: struct.Struct(cls.unpacker.format)
+    for cls in (
+        mavlink.MAVLink_sys_status_message,
+        mavlink.MAVLink_battery_status_message,
+        mavlink.MAVLink_extended_sys_state_message,
+        mavlink.MAVLink_home_position_message,
+    )
+}
+#: full payload size of every message kept as bytes
+PAYLOAD_SIZE: dict[int, int] = {
+    **{k: int(d.itemsize) for k, d in POSITION_LAYOUTS.items()},
+    **{k: s.size for k, s in STATUS_LAYOUTS.items()},
+}
+#: from this many frames on, a batch's header fields and positions are arrays (below it, lists)
+VECTOR_MIN_FRAMES = 32
+_PAD = bytes(max(PAYLOAD_SIZE.values()))  # so a payload read past the last frame stays inside
 
 
 @dataclass
 class FrameBatch:
     """Every frame of one read that a link took, in arrival order: its source and sequence
-    number; the payload (zero-extended to the full layout) of the position messages decoded
-    here; the message object of each other one (``messages``, at frame ``message_frames``)."""
+    number (lists, or arrays from ``VECTOR_MIN_FRAMES`` frames on); the positions (records of
+    ``POSITION_LAYOUTS``, or payload bytes zero-extended to the full layout in a list batch);
+    the status payloads, in order; the message object of each other one (``messages``, at
+    frame ``message_frames``)."""
 
-    sysid: list[int] = field(default_factory=list)
-    compid: list[int] = field(default_factory=list)
-    seq: list[int] = field(default_factory=list)
-    #: msgid -> (frame numbers, payloads) of the messages decoded from their bytes
-    payloads: dict[int, tuple[list[int], list[bytes]]] = field(default_factory=dict)
+    sysid: Sequence[int] = field(default_factory=list)
+    compid: Sequence[int] = field(default_factory=list)
+    seq: Sequence[int] = field(default_factory=list)
+    #: msgid -> (frame numbers, payloads) of the position messages
+    payloads: dict[int, tuple[Sequence[int], Any]] = field(default_factory=dict)
+    #: (frame number, msgid, payload zero-extended to the full size) of each status message
+    status: list[tuple[int, int, bytes]] = field(default_factory=list)
     messages: list[Any] = field(default_factory=list)
     message_frames: list[int] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.seq)
 
-    def add_frame(self, sysid: int, compid: int, seq: int) -> None:
-        """A frame's source and sequence number (``Link._take_frames`` appends its position
-        frames to these lists and ``payloads`` inline, as it runs for every packet)."""
-        self.sysid.append(sysid)
-        self.compid.append(compid)
-        self.seq.append(seq)
+
+class ReadFrames:
+    """What ``Link`` collects over one read: the datagrams, where each frame it took as bytes
+    starts (``starts``, offsets into the datagrams joined), and the message objects of the
+    others with their place in the order. ``batch`` turns that into a ``FrameBatch``."""
+
+    __slots__ = ("addressed", "chunks", "message_frames", "messages", "size", "starts")
+
+    def __init__(self) -> None:
+        self.chunks: list[bytes] = []
+        self.size = 0
+        self.starts: list[int] = []
+        self.messages: list[Any] = []
+        self.message_frames: list[int] = []
+        self.addressed = False  # a datagram came with a source address
+
+    def __len__(self) -> int:
+        return len(self.starts) + len(self.messages)
+
+    def add_chunk(self, data: bytes) -> int:
+        """Keep one datagram; returns the offset of its first byte in the joined buffer."""
+        base = self.size
+        self.chunks.append(data)
+        self.size += len(data)
+        return base
 
     def add_message(self, msg: Any) -> None:
-        self.message_frames.append(len(self.seq))
+        self.message_frames.append(len(self))
         self.messages.append(msg)
-        header = msg.get_header()
-        self.add_frame(header.srcSystem, header.srcComponent, header.seq)
+
+    def _buf(self) -> bytes:
+        if len(self.chunks) != 1:
+            self.chunks = [b"".join(self.chunks)]
+        return self.chunks[0]
+
+    def batch(self) -> FrameBatch:
+        out = FrameBatch(messages=self.messages, message_frames=self.message_frames)
+        if len(self.starts) + len(self.messages) < VECTOR_MIN_FRAMES:
+            self._fill_lists(out, self._buf() if self.starts else b"")
+        else:
+            self._fill_arrays(out, self._buf() + _PAD)
+        return out
+
+    def _fill_lists(self, out: FrameBatch, buf: bytes) -> None:
+        sysid: list[int] = []
+        compid: list[int] = []
+        seq: list[int] = []
+        at = 0  # the next message's place in ``messages``
+        places = self.message_frames
+        for s in self.starts:
+            while at < len(places) and places[at] == len(seq):
+                h = self.messages[at].get_header()
+                sysid.append(h.srcSystem)
+                compid.append(h.srcComponent)
+                seq.append(h.seq)
+                at += 1
+            msgid = buf[s + 7] | buf[s + 8] << 8 | buf[s + 9] << 16
+            size = PAYLOAD_SIZE.get(msgid)
+            if size is not None:
+                plen = buf[s + 1]
+                payload = buf[s + 10 : s + 10 + min(plen, size)]
+                if plen < size:  # MAVLink 2 cuts trailing zero bytes
+                    payload += bytes(size - plen)
+                if msgid in STATUS_LAYOUTS:
+                    out.status.append((len(seq), msgid, payload))
+                else:
+                    entry = out.payloads.get(msgid)
+                    if entry is None:
+                        entry = out.payloads[msgid] = ([], [])
+                    entry[0].append(len(seq))  # type: ignore[attr-defined]
+                    entry[1].append(payload)
+            sysid.append(buf[s + 5])
+            compid.append(buf[s + 6])
+            seq.append(buf[s + 4])
+        for m in self.messages[at:]:
+            h = m.get_header()
+            sysid.append(h.srcSystem)
+            compid.append(h.srcComponent)
+            seq.append(h.seq)
+        out.sysid, out.compid, out.seq = sysid, compid, seq
+
+    def _fill_arrays(self, out: FrameBatch, buf: bytes) -> None:
+        a = np.frombuffer(buf, dtype=np.uint8)
+        s = np.array(self.starts, dtype=np.int64)
+        head = a[s[:, None] + _HEAD]  # (k, 9): header bytes 1..9 of every frame
+        plen, seq, sysid, compid = head[:, 0], head[:, 3], head[:, 4], head[:, 5]
+        msgid = head[:, 6].astype(np.int64)
+        wide = head[:, 7] | head[:, 8]
+        if wide.any():
+            msgid |= head[:, 7].astype(np.int64) << 8 | head[:, 8].astype(np.int64) << 16
+        n = len(self.starts) + len(self.messages)
+        if self.messages:
+            bytes_at = np.ones(n, dtype=bool)
+            bytes_at[self.message_frames] = False
+            frames = np.flatnonzero(bytes_at)
+            cols = []
+            for col in (sysid, compid, seq):
+                full = np.empty(n, dtype=np.int64)
+                full[frames] = col
+                cols.append(full)
+            for k, m in zip(self.message_frames, self.messages, strict=True):
+                h = m.get_header()
+                cols[0][k], cols[1][k], cols[2][k] = h.srcSystem, h.srcComponent, h.seq
+            out.sysid, out.compid, out.seq = cols
+        else:
+            frames = np.arange(n)
+            out.sysid, out.compid, out.seq = sysid, compid, seq
+        positions = np.zeros(len(s), dtype=bool)
+        for mid, dtype in POSITION_LAYOUTS.items():
+            hit = msgid == mid
+            sel = np.flatnonzero(hit)
+            if not sel.size:
+                continue
+            positions |= hit
+            size = dtype.itemsize
+            rows = a[(s[sel] + 10)[:, None] + _COLS[:size]]  # a copy, (k, size)
+            cut = plen[sel]
+            if (cut < size).any():  # MAVLink 2 cuts trailing zero bytes: they read 0
+                rows[_COLS[None, :size] >= cut[:, None]] = 0
+            out.payloads[mid] = (frames[sel], rows.view(dtype).reshape(sel.size))
+        if positions.all():
+            return
+        for j in np.flatnonzero(~positions).tolist():
+            mid = int(msgid[j])
+            if mid not in STATUS_LAYOUTS:
+                continue  # counted only
+            size = PAYLOAD_SIZE[mid]
+            start, length = int(s[j]) + 10, int(plen[j])
+            payload = buf[start : start + min(length, size)]
+            if length < size:
+                payload += bytes(size - length)
+            out.status.append((int(frames[j]), mid, payload))
 
 
-__all__ = ["FrameBatch"]
+_HEAD = np.arange(1, 10)
+_COLS = np.arange(max(PAYLOAD_SIZE.values()))
+
+
+__all__ = [
+    "PAYLOAD_SIZE",
+    "POSITION_LAYOUTS",
+    "STATUS_LAYOUTS",
+    "VECTOR_MIN_FRAMES",
+    "FrameBatch",
+    "ReadFrames",
+]

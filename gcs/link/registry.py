@@ -33,17 +33,12 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.fastcodec import message_spec
-from gcs.link.frame_batch import FrameBatch
+from gcs.link.frame_batch import POSITION_LAYOUTS, STATUS_LAYOUTS, VECTOR_MIN_FRAMES, FrameBatch
 from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
 
 VehicleKey = tuple[int, int]  # (link_id, sysid)
 
-#: wire layouts of the messages ``handle_batch`` decodes from their payload bytes
-_PAYLOAD_DTYPE: dict[int, np.dtype] = {
-    spec.msgid: spec.dtype
-    for spec in (message_spec("GLOBAL_POSITION_INT"), message_spec("LOCAL_POSITION_NED"))
-}
+#: the fields of a position message's payload, in wire order (a list batch's bytes)
 _PAYLOAD_STRUCT: dict[int, struct.Struct] = {
     cls.id: struct.Struct(cls.unpacker.format)
     for cls in (
@@ -51,9 +46,22 @@ _PAYLOAD_STRUCT: dict[int, struct.Struct] = {
         mavlink.MAVLink_local_position_ned_message,
     )
 }
+
+
+def _wire_index(cls: Any, name: str) -> int:
+    """Where field ``name`` of message class ``cls`` sits in its unpacked payload tuple."""
+    k = cls.ordered_fieldnames.index(name)
+    return sum(cls.lengths[:k])
+
+
+_SYS_BATTERY = _wire_index(mavlink.MAVLink_sys_status_message, "battery_remaining")
+_BAT_ID = _wire_index(mavlink.MAVLink_battery_status_message, "id")
+_BAT_REMAINING = _wire_index(mavlink.MAVLink_battery_status_message, "battery_remaining")
+_LANDED = _wire_index(mavlink.MAVLink_extended_sys_state_message, "landed_state")
+
 #: below this many frames a read is applied frame by frame (numpy's fixed cost per call is
 #: ~100 us a batch, about what 30 frames cost one at a time)
-BATCH_MIN_FRAMES = 32
+BATCH_MIN_FRAMES = VECTOR_MIN_FRAMES
 
 
 #: MAV_TYPEs that are not vehicles: heartbeats from these are counted and ignored.
@@ -373,27 +381,34 @@ class VehicleRegistry:
             sysid = msg.get_srcSystem()
             if table[sysid] < 0 and msg.get_type() == "HEARTBEAT" and self._is_vehicle(msg):
                 self._discover((link_id, sysid), msg, now)
-        if len(batch) < BATCH_MIN_FRAMES:
+        if len(batch) < BATCH_MIN_FRAMES and isinstance(batch.seq, list):
             self._handle_frames(table, batch, now)
             return
-        rows = table[np.array(batch.sysid, dtype=np.int64)]
+        rows = table[np.asarray(batch.sysid, dtype=np.int64)]
         known = rows >= 0
         ok = known.copy()
-        ok[known] = self._component[rows[known]] == np.array(batch.compid)[known]
+        ok[known] = self._component[rows[known]] == np.asarray(batch.compid)[known]
         # frames of senders that are no vehicle: the others are counted by ``handle``
         slow = np.zeros(len(rows), dtype=bool)
         slow[batch.message_frames] = True
         self.ignored_messages += int(np.count_nonzero(~known & ~slow))
         taken = np.flatnonzero(ok)
         if taken.size:
-            self._count_sequences(rows[taken], np.array(batch.seq, dtype=np.int64)[taken])
+            self._count_sequences(rows[taken], np.asarray(batch.seq, dtype=np.int64)[taken])
             self._last_seen[rows[taken]] = now
         for msgid, (frames, payloads) in batch.payloads.items():
-            at = np.array(frames, dtype=np.intp)
+            at = np.asarray(frames, dtype=np.intp)
             use = ok[at]
             if use.any():
-                rec = np.frombuffer(b"".join(payloads), dtype=_PAYLOAD_DTYPE[msgid])[use]
+                if isinstance(payloads, np.ndarray):
+                    rec = payloads[use]
+                else:
+                    rec = np.frombuffer(b"".join(payloads), dtype=POSITION_LAYOUTS[msgid])[use]
                 self._store_positions(msgid, rows[at][use], rec, now)
+        vehicles = self.vehicles
+        for k, msgid, payload in batch.status:
+            if ok[k]:
+                self._set_status(vehicles[rows[k]], msgid, payload)
 
     def _handle_frames(self, table: NDArray[np.int64], batch: FrameBatch, now: float) -> None:
         """``handle_batch`` frame by frame: what numpy's fixed cost per call makes cheaper
@@ -426,6 +441,23 @@ class VehicleRegistry:
                     self._set_global_position(veh, *fields[:8], now)
                 else:
                     self._set_local_position(veh, *fields[1:7], now)
+        for k, msgid, payload in batch.status:
+            veh = taken[k]
+            if veh is not None:
+                self._set_status(veh, msgid, payload)
+
+    def _set_status(self, veh: Vehicle, msgid: int, payload: bytes) -> None:
+        """What the status message handlers set, read from a batch's payload bytes."""
+        f = STATUS_LAYOUTS[msgid].unpack(payload)
+        if msgid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            self._set_battery(veh, f[_SYS_BATTERY])
+        elif msgid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+            if f[_BAT_ID] == 0:
+                self._set_battery(veh, f[_BAT_REMAINING])
+        elif msgid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            self._landed[veh.index] = f[_LANDED]
+        else:  # HOME_POSITION: latitude, longitude, altitude, x, y, z lead its payload
+            self._set_home(veh, *f[:6])
 
     def _count_sequences(self, rows: NDArray[np.int64], seq: NDArray[np.int64]) -> None:
         """``_heard``'s counters for many packets (arrival order) at once. A vehicle with a
@@ -541,21 +573,29 @@ class VehicleRegistry:
         self._local_t[i] = now
 
     def _on_sys_status(self, veh: Vehicle, m: Any, now: float) -> None:
-        if m.battery_remaining >= 0:
-            self._battery[veh.index] = float(m.battery_remaining)
+        self._set_battery(veh, m.battery_remaining)
 
     def _on_battery_status(self, veh: Vehicle, m: Any, now: float) -> None:
-        if m.id == 0 and m.battery_remaining >= 0:
-            self._battery[veh.index] = float(m.battery_remaining)
+        if m.id == 0:
+            self._set_battery(veh, m.battery_remaining)
+
+    def _set_battery(self, veh: Vehicle, remaining: int) -> None:
+        if remaining >= 0:  # -1: the autopilot does not know
+            self._battery[veh.index] = float(remaining)
 
     def _on_extended_sys_state(self, veh: Vehicle, m: Any, now: float) -> None:
         self._landed[veh.index] = m.landed_state
 
     def _on_home_position(self, veh: Vehicle, m: Any, now: float) -> None:
-        if m.latitude == 0 and m.longitude == 0:
+        self._set_home(veh, m.latitude, m.longitude, m.altitude, m.x, m.y, m.z)
+
+    def _set_home(
+        self, veh: Vehicle, lat: int, lon: int, alt: int, x: float, y: float, z: float
+    ) -> None:
+        if lat == 0 and lon == 0:
             return  # no home yet
-        home = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
-        self._home_local[veh.index] = (m.x, m.y, m.z)
+        home = (lat * 1e-7, lon * 1e-7, alt * 1e-3)
+        self._home_local[veh.index] = (x, y, z)
         if home != veh.home_lat_lon_alt:  # PX4 repeats it at 0.5 Hz: convert only a new one
             veh.home_lat_lon_alt = home
             self._home_enu[veh.index] = self._home_in_frame(home)

@@ -18,18 +18,18 @@ from __future__ import annotations
 
 import itertools
 import logging
-import struct
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.endpoints import Endpoint
 from gcs.link.fastmessage import CRC_EXTRA, crc16, frame_message
-from gcs.link.frame_batch import FrameBatch
+from gcs.link.frame_batch import PAYLOAD_SIZE, FrameBatch, ReadFrames
 from gcs.link.signature import SignatureVerifier, packet_header
 from gcs.link.signing import (
     enable_signing,
@@ -46,16 +46,6 @@ MessageHandler = Callable[["Link", Any], None]
 #: (link id, the frames of one read): see ``gcs.link.frame_batch``
 TelemetryHandler = Callable[[int, FrameBatch], None]
 
-
-#: the high-rate telemetry taken as payload bytes (see ``Link._take_frames``): msgid ->
-#: payload layout; fields in wire order, as ``struct`` unpacks them
-FAST_TELEMETRY: dict[int, struct.Struct] = {
-    cls.id: struct.Struct(cls.unpacker.format)
-    for cls in (
-        mavlink.MAVLink_global_position_int_message,
-        mavlink.MAVLink_local_position_ned_message,
-    )
-}
 
 #: Receive buffer asked for every UDP socket: the kernel default lost loopback datagrams at
 #: 5-10 k msg/s whenever the process stalled for a few milliseconds.
@@ -151,14 +141,12 @@ class Link:
         self.tlog = tlog
         self.on_message = on_message
         #: set by a ground station: what an unsigned datagram read brings goes here as one
-        #: ``FrameBatch`` (FAST_TELEMETRY as payload bytes, other messages as objects), and the
-        #: batch's messages then to ``on_message`` with ``batch_counted`` set
+        #: ``FrameBatch`` (positions and status as payload bytes, other messages as objects),
+        #: and the batch's messages then to ``on_message`` with ``batch_counted`` set
         self.on_telemetry: TelemetryHandler | None = None
         #: True while ``on_message`` gets messages whose packets ``on_telemetry`` counted
         self.batch_counted = False
-        #: message ids nobody here reads (an autopilot's default ATTITUDE, VFR_HUD, ...): with
-        #: ``on_telemetry`` set they are checked and counted but not decoded (fields None)
-        self.undecoded: frozenset[int] = frozenset()
+        self.undecoded = frozenset()
         self.signing_state_path = Path(signing_state_path) if signing_state_path else None
         self.signed = False
         self.verifier: SignatureVerifier | None = None
@@ -219,82 +207,89 @@ class Link:
                 self.stats.rx_bytes += len(data)
                 n += self._parse_datagram(data, addr)
             return n
-        batch = FrameBatch() if self.on_telemetry is not None else None
-        mono = time.monotonic()
+        frames = ReadFrames() if self.on_telemetry is not None else None
         n = 0
         for data, addr in datagrams:
             self.stats.rx_bytes += len(data)
-            rest = self._take_frames(data, addr, batch, mono)
+            rest = self._take_frames(data, addr, frames)
             if rest < len(data):
                 # what does not frame (a bad CRC, a header that lies about its length, a
                 # signed or unknown packet): from there on the full parser, which counts and
                 # resynchronises; what came before it is dispatched first, keeping the order
-                if batch is not None:
-                    n += self._flush(batch)
-                    batch = FrameBatch()
+                if frames is not None:
+                    n += self._flush(frames)
+                    frames = ReadFrames()
                 n += self._parse_datagram(data[rest:] if rest else data, addr)
-        return n + (self._flush(batch) if batch is not None else 0)
+        return n + (self._flush(frames) if frames is not None else 0)
 
-    def _take_frames(
-        self, data: bytes, addr: Address | None, batch: FrameBatch | None, mono: float
-    ) -> int:
+    @property
+    def undecoded(self) -> frozenset[int]:
+        """Message ids nobody here reads (an autopilot's default ATTITUDE, VFR_HUD, ...): with
+        ``on_telemetry`` set they are checked and counted but never decoded."""
+        return self._undecoded
+
+    @undecoded.setter
+    def undecoded(self, ids: frozenset[int]) -> None:
+        self._undecoded = frozenset(ids)
+        self._byte_ids = frozenset(PAYLOAD_SIZE) | self._undecoded
+
+    def _take_frames(self, data: bytes, addr: Address | None, frames: ReadFrames | None) -> int:
         """Take the well-formed MAVLink 2 frames at the start of ``data``; returns where the
-        first one not taken begins (``len(data)``: all were). With a batch, unsigned position
-        frames from their sysid's known address go into it as bytes (``FAST_TELEMETRY``; the
-        ``undecoded`` ids only counted); every other good frame is built as pymavlink builds
-        it (``frame_message``) and rides in the batch, or without one is dispatched at once.
-        (``FrameBatch``'s lists are filled inline: this loop runs for every packet heard.)"""
+        first one not taken begins (``len(data)``: all were). Collecting a read (``frames``),
+        the unsigned frames of the ids kept as bytes (``PAYLOAD_SIZE``, ``undecoded``) from
+        their sysid's known address are only checked and noted; every other good frame is
+        built as pymavlink builds it (``frame_message``) and rides along, or without
+        ``frames`` is dispatched at once. (This loop runs for every packet heard.)"""
         off = 0
         size = len(data)
+        if frames is not None:
+            base = frames.add_chunk(data)
+            if addr is not None:
+                frames.addressed = True
+            starts = frames.starts
+            byte_ids = self._byte_ids
+            peer = self.peers.get
+            tlog = self.tlog
         while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
-            plen = data[off + 1]
-            end = off + plen + (25 if data[off + 2] else 12)
+            end = off + data[off + 1] + (25 if data[off + 2] else 12)
             if end > size:
                 break
-            if batch is not None and not data[off + 2]:
+            if frames is not None and not data[off + 2]:
                 msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
-                layout = FAST_TELEMETRY.get(msgid)
-                sysid = data[off + 5]
                 if (
-                    ((layout is not None and plen <= layout.size) or msgid in self.undecoded)
-                    and (addr is None or self.peers.get(sysid) == addr)
-                    and crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : off + 10 + plen]))
+                    msgid in byte_ids
+                    and (addr is None or peer(data[off + 5]) == addr)
+                    and crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : end - 2]))
                     == data[end - 2] | data[end - 1] << 8
                 ):
-                    if addr is not None:
-                        self._peer_seen[sysid] = mono
-                    self.stats.rx_packets += 1
-                    if self.tlog is not None:
-                        self.tlog.write(data[off:end])
-                    if layout is not None:
-                        payload = data[off + 10 : off + 10 + plen]
-                        if plen < layout.size:  # MAVLink 2 cuts trailing zero bytes
-                            payload += bytes(layout.size - plen)
-                        entry = batch.payloads.get(msgid)
-                        if entry is None:
-                            entry = batch.payloads[msgid] = ([], [])
-                        entry[0].append(len(batch.seq))
-                        entry[1].append(payload)
-                    batch.sysid.append(sysid)
-                    batch.compid.append(data[off + 6])
-                    batch.seq.append(data[off + 4])
+                    starts.append(base + off)
+                    if tlog is not None:
+                        tlog.write(data[off:end])
                     off = end
                     continue
             m = frame_message(data, off, end)
             if m is None:
                 break
-            if batch is None:
+            if frames is None:
                 self._accept(m, addr)
             elif self._admit(m, addr):
-                batch.add_message(m)
+                frames.add_message(m)
             off = end
         return off
 
-    def _flush(self, batch: FrameBatch) -> int:
-        """Hand a batch to ``on_telemetry`` (counters and positions of all its frames), then
-        its other messages to ``on_message``, in order, with ``batch_counted`` set."""
-        if not len(batch):
+    def _flush(self, frames: ReadFrames) -> int:
+        """Hand a read's batch to ``on_telemetry`` (counters, positions and status of all its
+        frames), then its other messages to ``on_message``, in order, with
+        ``batch_counted`` set."""
+        if not frames.starts and not frames.messages:
             return 0
+        batch = frames.batch()
+        if frames.starts:
+            self.stats.rx_packets += len(frames.starts)
+            if frames.addressed:  # the sysids' addresses were heard from now
+                ids = batch.sysid
+                heard = ids if isinstance(ids, list) else np.unique(ids).tolist()
+                self._peer_seen.update(dict.fromkeys(heard, time.monotonic()))
         try:
             self.on_telemetry(self.link_id, batch)  # type: ignore[misc]
         except Exception:  # a handler bug must not close the socket

@@ -1,5 +1,6 @@
-"""The telemetry fast path of a datagram link (GLOBAL_POSITION_INT, LOCAL_POSITION_NED decoded;
-ATTITUDE and the other unread ones only counted) leaves a registry and the link's counters
+"""The telemetry fast path of a datagram link (GLOBAL_POSITION_INT, LOCAL_POSITION_NED, SYS_STATUS,
+BATTERY_STATUS, EXTENDED_SYS_STATE and HOME_POSITION decoded from their bytes; ATTITUDE and the
+other unread ones only counted) leaves a registry and the link's counters
 exactly as the full pymavlink path does, for single packets,
 several packets in one datagram and garbage between them, and refuses (to the full path)
 whatever that path would check."""
@@ -64,7 +65,10 @@ def same_state(
     a: tuple[UdpLink, VehicleRegistry, list], b: tuple[UdpLink, VehicleRegistry, list]
 ) -> None:
     sa, sb = a[1].snapshot(6.0), b[1].snapshot(6.0)
-    for name in ("p", "v", "position_time", "position_boot_s", "last_seen", "local_p", "local_v"):
+    for name in (
+        *("p", "v", "position_time", "position_boot_s", "last_seen", "local_p", "local_v"),
+        *("battery", "landed_state", "home_local", "home_enu"),
+    ):
         np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=name)
     for va, vb in zip(a[1].vehicles, b[1].vehicles, strict=True):
         for k in ("packets", "lost", "out_of_order", "no_fix_positions", "local_ned"):
@@ -143,6 +147,37 @@ def test_what_the_fast_path_must_not_take_goes_the_full_way() -> None:
     assert reg.snapshot(6.0).position_boot_s[0] == 1.0
 
 
+STATUS = ("SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION")
+
+
+def statuses(k: int, v: tuple[int, ...]) -> list[Any]:
+    """Report ``k``'s status messages: battery from SYS_STATUS and from BATTERY_STATUS (of
+    the first battery, -1 unknown, and of another one, not read), the landed state, and a home
+    that moves now and then (0, 0: none yet; a zero tail, which MAVLink 2 cuts)."""
+    out: list[Any] = []
+    if k % 4 == 1:
+        out.append(mavlink.MAVLink_sys_status_message(1, 1, 1, 0, 16000, 100, k % 101, *[0] * 6))
+    if k % 4 == 2:
+        remaining = -1 if k % 8 == 2 else (k * 7) % 101
+        volts = [16000] + [65535] * 9
+        out.append(
+            mavlink.MAVLink_battery_status_message(
+                k % 3 == 0, 0, 1, 32767, volts, 1200, 0, 0, remaining
+            )
+        )
+    if k % 5 == 3:
+        out.append(mavlink.MAVLink_extended_sys_state_message(0, k % 5))
+    if k % 6 == 4:
+        lat, lon = (0, 0) if k < 6 else (v[1] // 1000 * 1000, v[2] // 1000 * 1000)
+        q = [1.0, 0.0, 0.0, 0.0]
+        out.append(
+            mavlink.MAVLink_home_position_message(
+                lat, lon, 488000 + k % 12, 0.5 * (k % 7), 0.0, -0.1 * (k % 2), q, 0, 0, 0
+            )
+        )
+    return out
+
+
 @settings(max_examples=80, deadline=None)
 @given(
     st.lists(st.tuples(st.integers(1, 6), gpi_values), min_size=1, max_size=40),
@@ -176,11 +211,8 @@ def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
         if k % 3 == 0:
             att = mavlink.MAVLink_attitude_message(v[0], 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
             stream.append((sent_by(mav, att), addr))
-        if k % 4 == 1:
-            sys_status = mavlink.MAVLink_sys_status_message(
-                1, 1, 1, 0, 16000, 100, k % 101, *[0] * 6
-            )
-            stream.append((sent_by(mav, sys_status), addr))
+        for status in statuses(k, v):
+            stream.append((sent_by(mav, status), addr))
     if len(stream) > 10:  # after the heartbeats (a read that discovers a vehicle takes all
         stream.insert(9, stream[8])  # of it: see handle_batch): a duplicate
         stream.insert(7, stream[10])  # and a late one
@@ -192,6 +224,6 @@ def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
     same_state(slow, fast)
     assert slow[1].ignored_messages == fast[1].ignored_messages
     np.testing.assert_array_equal(slow[1].snapshot(6.0).battery, fast[1].snapshot(6.0).battery)
-    taken_fast = {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE"}
+    taken_fast = {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", *STATUS}
     assert fast[2] == [t for t in slow[2] if t not in taken_fast]  # the rest, in order
     assert slow[1].vehicles[0].packets > 0 and fast[0].stats.rx_packets == len(stream)
