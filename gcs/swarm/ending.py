@@ -147,7 +147,7 @@ class Ending:
         """A flown vehicle seen in another mode than ours (a pilot took it, or its own
         failsafe) is no longer commanded: an obstacle, said once; back in our mode it is
         flown again. Modes are debounced by the registry, so one odd packet changes nothing."""
-        flying = np.array(self.state.where(Phase.FLYING), dtype=np.intp)
+        flying = self.state.among(Phase.FLYING)
         changes = self.registry.mode_changes(self.rows[flying])
         # flown vehicles whose mode changed since they were last found in ours, and all the
         # uncommanded ones (their armed state matters too)

@@ -120,11 +120,17 @@ STATUS_OF: dict[Phase, Status] = {
 }
 
 
+#: each phase's number in ``FleetState.code``
+PHASE_CODE: dict[Phase, int] = {p: k for k, p in enumerate(Phase)}
+
+
 class FleetState:
-    """The phases of N vehicles and the controller status array they imply."""
+    """The phases of N vehicles and the controller status array they imply (and the phases
+    as numbers, ``code``, so that a tick finds the vehicles of a phase without a loop)."""
 
     def __init__(self, n: int) -> None:
         self.phase: list[Phase] = [Phase.WAITING] * n
+        self.code: NDArray[np.int8] = np.full(n, PHASE_CODE[Phase.WAITING], dtype=np.int8)
         self.status: NDArray[np.int64] = np.full(n, int(Status.ACTIVE), dtype=np.int64)
         self.before_lost: list[Phase | None] = [None] * n
         self.history: list[tuple[int, Phase, Event, Phase]] = []
@@ -138,6 +144,7 @@ class FleetState:
         if new is Phase.LOST:
             self.before_lost[i] = old
         self.phase[i] = new
+        self.code[i] = PHASE_CODE[new]
         self.status[i] = int(STATUS_OF[new])
         self.history.append((i, old, event, new))
         return True
@@ -147,4 +154,11 @@ class FleetState:
         return [i for i in range(len(self.phase)) if self.fire(i, event)]
 
     def where(self, *phases: Phase) -> list[int]:
-        return [i for i, p in enumerate(self.phase) if p in phases]
+        return self.among(*phases).tolist()  # type: ignore[no-any-return]
+
+    def among(self, *phases: Phase) -> NDArray[np.intp]:
+        """The indices of the vehicles in one of ``phases``, ascending."""
+        hit = self.code == PHASE_CODE[phases[0]]
+        for p in phases[1:]:
+            hit |= self.code == PHASE_CODE[p]
+        return np.flatnonzero(hit)

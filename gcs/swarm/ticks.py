@@ -18,7 +18,7 @@ from gcs.control.safety import limit_speed
 from gcs.frames import enu_to_ned
 from gcs.link.fastsend import send_velocity_setpoints
 from gcs.link.setpoints import velocity_setpoint
-from gcs.swarm.states import Event, Phase
+from gcs.swarm.states import PHASE_CODE, Event, Phase
 
 TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
 
@@ -109,8 +109,8 @@ class Ticks:
                     f"{self.options.heartbeat_timeout_s:g} s; now an obstacle at its last "
                     "position"
                 )
-        for i in np.flatnonzero(~lost):
-            if self.phase[i] is Phase.LOST and self._flying:
+        for i in np.flatnonzero(~lost & (self.state.code == PHASE_CODE[Phase.LOST])):
+            if self._flying:
                 self.state.fire(i, Event.LINK_BACK)
                 self._note(f"LINK BACK: vehicle {self.specs[i].sysid}; taking it back")
                 self._spawn(self._reacquire(i))
