@@ -183,18 +183,24 @@ def statuses(k: int, v: tuple[int, ...]) -> list[Any]:
     st.lists(st.tuples(st.integers(1, 6), gpi_values), min_size=1, max_size=40),
     st.lists(st.integers(0, 39), max_size=4),
     st.sampled_from([1, 3, 7, 40, 64, 200]),  # reads below and above BATCH_MIN_FRAMES
+    st.lists(st.tuples(st.integers(6, 300), st.booleans()), max_size=3),
 )
 @example(  # losses inside one big read, a vehicle with several frames in it
     [(1 + k % 6, (1000 + k, 473977420, 85455940, 490000, 2000, 10, 20, 30, 0)) for k in range(40)],
     [20, 21],
     64,
+    [(30, True), (41, False)],
 )
 def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
-    sent: list[tuple[int, tuple[int, ...]]], skips: list[int], per_read: int
+    sent: list[tuple[int, tuple[int, ...]]],
+    skips: list[int],
+    per_read: int,
+    damaged: list[tuple[int, bool]],
 ) -> None:
-    """Six vehicles' heartbeats, positions (some before any fix), unread messages, a
-    repeated and a late packet and sequence gaps, read ``per_read`` datagrams at a time as one
-    batch: the registry and counters end as the full path leaves them datagram by datagram."""
+    """Six vehicles' heartbeats, positions (some before any fix), status and unread messages,
+    a repeated and a late packet, sequence gaps and a few damaged datagrams (cut short, or a
+    byte flipped), read ``per_read`` datagrams at a time as one batch: the registry and
+    counters end as the full path leaves them datagram by datagram."""
     mavs = {s: mavlink.MAVLink(None, srcSystem=s, srcComponent=1) for s in range(1, 7)}
     stream: list[tuple[bytes, tuple[str, int]]] = []
     for s, mav in mavs.items():
@@ -213,9 +219,16 @@ def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
             stream.append((sent_by(mav, att), addr))
         for status in statuses(k, v):
             stream.append((sent_by(mav, status), addr))
+        if k % 7 == 5:  # a message object amid the bytes of a big read
+            hb = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)
+            stream.append((sent_by(mav, hb), addr))
     if len(stream) > 10:  # after the heartbeats (a read that discovers a vehicle takes all
         stream.insert(9, stream[8])  # of it: see handle_batch): a duplicate
         stream.insert(7, stream[10])  # and a late one
+    for at, cut in damaged:
+        if at < len(stream):
+            d, a = stream[at]
+            stream[at] = (d[:-3], a) if cut else (d[:-5] + bytes([d[-5] ^ 0x40]) + d[-4:], a)
     slow, fast = station(False), station(True)
     for d, a in stream:
         slow[0].feed(d, a)
@@ -226,4 +239,6 @@ def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
     np.testing.assert_array_equal(slow[1].snapshot(6.0).battery, fast[1].snapshot(6.0).battery)
     taken_fast = {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", *STATUS}
     assert fast[2] == [t for t in slow[2] if t not in taken_fast]  # the rest, in order
-    assert slow[1].vehicles[0].packets > 0 and fast[0].stats.rx_packets == len(stream)
+    assert slow[1].vehicles[0].packets > 0
+    bad = fast[0].stats.bad_crc + fast[0].stats.truncated
+    assert fast[0].stats.rx_packets + bad == len(stream) and bad <= len(damaged)
