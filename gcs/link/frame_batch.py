@@ -78,11 +78,10 @@ class ReadFrames:
     starts (``starts``, offsets into the datagrams joined), and the message objects of the
     others with their place in the order. ``batch`` turns that into a ``FrameBatch``."""
 
-    __slots__ = ("addressed", "chunks", "message_frames", "messages", "size", "starts")
+    __slots__ = ("addressed", "chunks", "message_frames", "messages", "starts")
 
     def __init__(self) -> None:
-        self.chunks: list[bytes] = []
-        self.size = 0
+        self.chunks: list[bytes] = []  # the datagrams, in order
         self.starts: list[int] = []
         self.messages: list[Any] = []
         self.message_frames: list[int] = []
@@ -90,13 +89,6 @@ class ReadFrames:
 
     def __len__(self) -> int:
         return len(self.starts) + len(self.messages)
-
-    def add_chunk(self, data: bytes) -> int:
-        """Keep one datagram; returns the offset of its first byte in the joined buffer."""
-        base = self.size
-        self.chunks.append(data)
-        self.size += len(data)
-        return base
 
     def add_message(self, msg: Any) -> None:
         self.message_frames.append(len(self))
@@ -116,41 +108,38 @@ class ReadFrames:
         return out
 
     def _fill_lists(self, out: FrameBatch, buf: bytes) -> None:
-        sysid: list[int] = []
-        compid: list[int] = []
-        seq: list[int] = []
-        at = 0  # the next message's place in ``messages``
-        places = self.message_frames
-        for s in self.starts:
-            while at < len(places) and places[at] == len(seq):
-                h = self.messages[at].get_header()
-                sysid.append(h.srcSystem)
-                compid.append(h.srcComponent)
-                seq.append(h.seq)
-                at += 1
+        starts = self.starts
+        sysid = [buf[s + 5] for s in starts]
+        compid = [buf[s + 6] for s in starts]
+        seq = [buf[s + 4] for s in starts]
+        places: list[int] | range = range(len(starts))
+        if self.messages:  # each at its place: ascending, so each insert lands where it says
+            for k, m in zip(self.message_frames, self.messages, strict=True):
+                h = m.get_header()
+                sysid.insert(k, h.srcSystem)
+                compid.insert(k, h.srcComponent)
+                seq.insert(k, h.seq)
+            taken = set(self.message_frames)
+            places = [k for k in range(len(seq)) if k not in taken]
+        sizes = PAYLOAD_SIZE
+        for k, s in zip(places, starts, strict=True):
             msgid = buf[s + 7] | buf[s + 8] << 8 | buf[s + 9] << 16
-            size = PAYLOAD_SIZE.get(msgid)
-            if size is not None:
-                plen = buf[s + 1]
-                payload = buf[s + 10 : s + 10 + min(plen, size)]
-                if plen < size:  # MAVLink 2 cuts trailing zero bytes
-                    payload += bytes(size - plen)
-                if msgid in STATUS_LAYOUTS:
-                    out.status.append((len(seq), msgid, payload))
-                else:
-                    entry = out.payloads.get(msgid)
-                    if entry is None:
-                        entry = out.payloads[msgid] = ([], [])
-                    entry[0].append(len(seq))  # type: ignore[attr-defined]
-                    entry[1].append(payload)
-            sysid.append(buf[s + 5])
-            compid.append(buf[s + 6])
-            seq.append(buf[s + 4])
-        for m in self.messages[at:]:
-            h = m.get_header()
-            sysid.append(h.srcSystem)
-            compid.append(h.srcComponent)
-            seq.append(h.seq)
+            size = sizes.get(msgid)
+            if size is None:
+                continue  # counted only
+            plen = buf[s + 1]
+            if plen < size:  # MAVLink 2 cuts trailing zero bytes
+                payload = buf[s + 10 : s + 10 + plen] + bytes(size - plen)
+            else:
+                payload = buf[s + 10 : s + 10 + size]
+            if msgid in STATUS_LAYOUTS:
+                out.status.append((k, msgid, payload))
+                continue
+            entry = out.payloads.get(msgid)
+            if entry is None:
+                entry = out.payloads[msgid] = ([], [])
+            entry[0].append(k)  # type: ignore[attr-defined]
+            entry[1].append(payload)
         out.sysid, out.compid, out.seq = sysid, compid, seq
 
     def _fill_arrays(self, out: FrameBatch, buf: bytes) -> None:

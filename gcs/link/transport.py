@@ -199,28 +199,20 @@ class Link:
 
     def feed_datagrams(self, datagrams: Iterable[tuple[bytes, Address | None]]) -> int:
         """Datagrams read together, each standing alone. Unsigned, with ``on_telemetry`` set,
-        their frames become one ``FrameBatch``; otherwise each is parsed by itself. Returns
-        how many messages were taken."""
-        if self.signed:
-            n = 0
-            for data, addr in datagrams:
-                self.stats.rx_bytes += len(data)
-                n += self._parse_datagram(data, addr)
-            return n
-        frames = ReadFrames() if self.on_telemetry is not None else None
+        their frames become one ``FrameBatch`` (``_collect``); otherwise each is parsed by
+        itself. Returns how many messages were taken."""
+        if self.on_telemetry is not None and not self.signed:
+            return self._collect(datagrams)
         n = 0
         for data, addr in datagrams:
             self.stats.rx_bytes += len(data)
-            rest = self._take_frames(data, addr, frames)
+            if self.signed:
+                n += self._parse_datagram(data, addr)
+                continue
+            rest = self._take_frames(data, addr)
             if rest < len(data):
-                # what does not frame (a bad CRC, a header that lies about its length, a
-                # signed or unknown packet): from there on the full parser, which counts and
-                # resynchronises; what came before it is dispatched first, keeping the order
-                if frames is not None:
-                    n += self._flush(frames)
-                    frames = ReadFrames()
                 n += self._parse_datagram(data[rest:] if rest else data, addr)
-        return n + (self._flush(frames) if frames is not None else 0)
+        return n
 
     @property
     def undecoded(self) -> frozenset[int]:
@@ -233,47 +225,74 @@ class Link:
         self._undecoded = frozenset(ids)
         self._byte_ids = frozenset(PAYLOAD_SIZE) | self._undecoded
 
-    def _take_frames(self, data: bytes, addr: Address | None, frames: ReadFrames | None) -> int:
-        """Take the well-formed MAVLink 2 frames at the start of ``data``; returns where the
-        first one not taken begins (``len(data)``: all were). Collecting a read (``frames``),
-        the unsigned frames of the ids kept as bytes (``PAYLOAD_SIZE``, ``undecoded``) from
-        their sysid's known address are only checked and noted; every other good frame is
-        built as pymavlink builds it (``frame_message``) and rides along, or without
-        ``frames`` is dispatched at once. (This loop runs for every packet heard.)"""
-        off = 0
-        size = len(data)
-        if frames is not None:
-            base = frames.add_chunk(data)
+    def _collect(self, datagrams: Iterable[tuple[bytes, Address | None]]) -> int:
+        """One read as one batch. The unsigned frames of the ids kept as bytes
+        (``PAYLOAD_SIZE``, ``undecoded``) from their sysid's known address are only checked
+        (length, CRC) and noted in ``ReadFrames``; every other good frame is built as pymavlink
+        builds it (``frame_message``) and rides along. What does not frame (a bad CRC, a header
+        that lies about its length, a signed or unknown packet) goes, from there to the end of
+        its datagram, to the full parser, which counts and resynchronises; what came before
+        it is dispatched first, keeping the order. (This loop runs for every packet heard.)"""
+        frames = ReadFrames()
+        chunks, starts = frames.chunks, frames.starts
+        byte_ids = self._byte_ids
+        peer = self.peers.get
+        tlog = self.tlog
+        base = received = n = 0
+        for data, addr in datagrams:
+            size = len(data)
+            received += size
+            chunks.append(data)
             if addr is not None:
                 frames.addressed = True
-            starts = frames.starts
-            byte_ids = self._byte_ids
-            peer = self.peers.get
-            tlog = self.tlog
+            off = 0
+            while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
+                end = off + data[off + 1] + (25 if data[off + 2] else 12)
+                if end > size:
+                    break
+                if not data[off + 2]:
+                    msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
+                    if (
+                        msgid in byte_ids
+                        and (addr is None or peer(data[off + 5]) == addr)
+                        and crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : end - 2]))
+                        == data[end - 2] | data[end - 1] << 8
+                    ):
+                        starts.append(base + off)
+                        if tlog is not None:
+                            tlog.write(data[off:end])
+                        off = end
+                        continue
+                m = frame_message(data, off, end)
+                if m is None:
+                    break
+                if self._admit(m, addr):
+                    frames.add_message(m)
+                off = end
+            base += size
+            if off < size:
+                n += self._flush(frames)
+                frames = ReadFrames()
+                chunks, starts = frames.chunks, frames.starts
+                base = 0
+                n += self._parse_datagram(data[off:] if off else data, addr)
+        self.stats.rx_bytes += received
+        return n + self._flush(frames)
+
+    def _take_frames(self, data: bytes, addr: Address | None) -> int:
+        """Dispatch the well-formed unsigned MAVLink 2 frames at the start of ``data`` one by
+        one (``frame_message``, no full parser); returns where the first one not taken begins
+        (``len(data)``: all were)."""
+        off = 0
+        size = len(data)
         while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
             end = off + data[off + 1] + (25 if data[off + 2] else 12)
             if end > size:
                 break
-            if frames is not None and not data[off + 2]:
-                msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
-                if (
-                    msgid in byte_ids
-                    and (addr is None or peer(data[off + 5]) == addr)
-                    and crc16(CRC_EXTRA[msgid], crc16(data[off + 1 : end - 2]))
-                    == data[end - 2] | data[end - 1] << 8
-                ):
-                    starts.append(base + off)
-                    if tlog is not None:
-                        tlog.write(data[off:end])
-                    off = end
-                    continue
             m = frame_message(data, off, end)
             if m is None:
                 break
-            if frames is None:
-                self._accept(m, addr)
-            elif self._admit(m, addr):
-                frames.add_message(m)
+            self._accept(m, addr)
             off = end
         return off
 

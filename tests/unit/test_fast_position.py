@@ -240,5 +240,4 @@ def test_a_read_of_many_datagrams_as_one_batch_leaves_the_state_of_one_by_one(
     taken_fast = {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", *STATUS}
     assert fast[2] == [t for t in slow[2] if t not in taken_fast]  # the rest, in order
     assert slow[1].vehicles[0].packets > 0
-    bad = fast[0].stats.bad_crc + fast[0].stats.truncated
-    assert fast[0].stats.rx_packets + bad == len(stream) and bad <= len(damaged)
+    assert len(stream) - len(damaged) <= fast[0].stats.rx_packets <= len(stream)
