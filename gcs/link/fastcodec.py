@@ -36,7 +36,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.fastcrc import crc_columns, crc_spans
+from gcs.link.fastcrc import ROW_CRC_MAX, crc_columns, crc_rows, crc_spans
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -193,10 +193,13 @@ def _encode(
     rows = np.arange(n)
     end = HEADER_V2 + plen  # where the CRC goes
     # CRC over bytes 1 .. end-1, then CRC_EXTRA; longest packets first for crc_columns
-    order = np.argsort(-plen, kind="stable")
-    cols = np.ascontiguousarray(mat[order, 1 : HEADER_V2 + spec.size].T)
-    crc = np.empty(n, dtype=np.uint16)
-    crc[order] = crc_columns(cols, end[order] - 1, spec.crc_extra)
+    if n <= ROW_CRC_MAX:
+        crc = crc_rows(mat, 1, end, spec.crc_extra)
+    else:
+        order = np.argsort(-plen, kind="stable")
+        cols = np.ascontiguousarray(mat[order, 1 : HEADER_V2 + spec.size].T)
+        crc = np.empty(n, dtype=np.uint16)
+        crc[order] = crc_columns(cols, end[order] - 1, spec.crc_extra)
     mat[rows, end] = crc & 0xFF
     mat[rows, end + 1] = crc >> 8
     next_ts: int | None = None

@@ -2,14 +2,21 @@
 
 Split from ``gcs.link.fastcodec``, which checks and writes every packet's CRC with these: one
 table lookup per byte step for all packets still that long, so the Python work is per byte
-position, not per packet.
+position, not per packet. That costs ~150 us however few the packets are (two numpy calls per
+byte position), so below ``ROW_CRC_MAX`` packets ``crc_rows`` calls pymavlink's C CRC
+(``fastcrc``, which it requires) once per packet instead: 6 us for 10 setpoints, 90 for 250.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from fastcrc.crc16 import mcrf4xx
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
+
+#: up to this many packets one C call per packet beats the column steps (measured: 1000
+#: setpoints take 360 us one by one, 300 us by columns; 500 take 180 and 215)
+ROW_CRC_MAX = 640
 
 
 def _step_table() -> NDArray[np.uint16]:
@@ -45,6 +52,21 @@ def crc_columns(
     return CRC_STEP[crc ^ np.asarray(extra, dtype=np.uint16)]
 
 
+def crc_rows(
+    mat: NDArray[np.uint8], start: int, ends: NDArray[np.int64], extra: int
+) -> NDArray[np.uint16]:
+    """X.25 CRC of each row's bytes ``start .. ends[i]-1``, then the byte ``extra``, one C
+    call pair per row (see ``ROW_CRC_MAX``)."""
+    width = mat.shape[1]
+    raw = mat.tobytes()
+    tail = bytes((extra,))
+    crcs = [
+        mcrf4xx(tail, mcrf4xx(raw[base + start : base + end]))
+        for base, end in zip(range(0, len(raw), width), ends.tolist(), strict=False)
+    ]
+    return np.array(crcs, dtype=np.uint16)
+
+
 def crc_spans(
     data: NDArray[np.uint8], starts: NDArray[np.int64], lengths: NDArray[np.int64], extra: ArrayLike
 ) -> NDArray[np.uint16]:
@@ -60,4 +82,4 @@ def crc_spans(
     return out
 
 
-__all__ = ["CRC_STEP", "crc_columns", "crc_spans"]
+__all__ = ["CRC_STEP", "ROW_CRC_MAX", "crc_columns", "crc_rows", "crc_spans"]

@@ -9,6 +9,7 @@ flips, cut tails) must be counted and skipped, never raise, and never hide a goo
 from __future__ import annotations
 
 from typing import Any
+from unittest.mock import patch
 
 import numpy as np
 import pytest
@@ -76,8 +77,21 @@ signings = st.one_of(
     seq=st.integers(0, 255),
     src=st.tuples(st.integers(0, 255), st.integers(0, 255)),
     signing=signings,
+    by_columns=st.booleans(),
 )
 def test_encode_equals_pymavlink(
+    rows: list[dict[str, Any]],
+    seq: int,
+    src: tuple[int, int],
+    signing: tuple[bytes, int, int] | None,
+    by_columns: bool,
+) -> None:
+    """Either CRC path (a C call per packet, or numpy column steps above ROW_CRC_MAX)."""
+    with patch.object(fc, "ROW_CRC_MAX", -1 if by_columns else fc.ROW_CRC_MAX):
+        _encode_equals_pymavlink(rows, seq, src, signing)
+
+
+def _encode_equals_pymavlink(
     rows: list[dict[str, Any]],
     seq: int,
     src: tuple[int, int],
