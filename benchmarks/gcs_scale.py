@@ -34,6 +34,7 @@ the push rate and the wall ms of each push's own work.
     python benchmarks/gcs_scale.py --sizes 250 --pymavlink-setpoints --coalesce 1400
     python benchmarks/gcs_scale.py --sizes 200 --duration 20 --web
     python benchmarks/gcs_scale.py --sizes 10 100 250 500 1000 --peer mavsdk
+    python benchmarks/gcs_scale.py --sizes 1000 --coalesce 1400 --emulator-coalesce --uvloop
 """
 
 from __future__ import annotations
@@ -347,6 +348,12 @@ def main() -> None:
         help="vehicles per emulator process and GCS link (1..255, default 250)",
     )
     parser.add_argument(
+        "--uvloop",
+        action="store_true",
+        help="run the ground station on uvloop (pip install uvloop; not a dependency: it"
+        " measured slower, as its UDP transport cannot read a socket's datagrams in batches)",
+    )
+    parser.add_argument(
         "--pin",
         action=argparse.BooleanOptionalAction,
         default=(os.cpu_count() or 1) >= 2,
@@ -358,6 +365,12 @@ def main() -> None:
     if not 1 <= args.per_link <= 255:
         parser.error("--per-link must be 1..255 (a link is one sysid space)")
     PER_LINK = args.per_link
+    if args.uvloop:
+        try:
+            import uvloop  # type: ignore[import-not-found]
+        except ImportError:
+            parser.error("--uvloop needs uvloop installed (pip install uvloop)")
+        asyncio.set_event_loop_policy(uvloop.EventLoopPolicy())
     if args.pin:
         PINNING = ({0}, {1})
         os.sched_setaffinity(0, PINNING[0])
