@@ -46,8 +46,12 @@ PAYLOAD_SIZE: dict[int, int] = {
     **{k: int(d.itemsize) for k, d in POSITION_LAYOUTS.items()},
     **{k: s.size for k, s in STATUS_LAYOUTS.items()},
 }
-#: from this many frames on, a batch's header fields and positions are arrays (below it, lists)
-VECTOR_MIN_FRAMES = 32
+#: from this many frames on, a batch's header fields and positions are arrays (below it, lists).
+#: The numpy route costs ~150 us a read on both sides (here and in the registry): a single
+#: 1400-byte datagram of 39 frames took 9.3 us a frame with 32 here, 5.5 with 64
+#: (benchmarks/receive_path.py, "flight mix" at one datagram a read); 64 frames cost the same
+#: either way.
+VECTOR_MIN_FRAMES = 64
 _PAD = bytes(max(PAYLOAD_SIZE.values()))  # so a payload read past the last frame stays inside
 
 

@@ -59,8 +59,8 @@ _BAT_ID = _wire_index(mavlink.MAVLink_battery_status_message, "id")
 _BAT_REMAINING = _wire_index(mavlink.MAVLink_battery_status_message, "battery_remaining")
 _LANDED = _wire_index(mavlink.MAVLink_extended_sys_state_message, "landed_state")
 
-#: below this many frames a read is applied frame by frame (numpy's fixed cost per call is
-#: ~100 us a batch, about what 30 frames cost one at a time)
+#: below this many frames a read is applied frame by frame (numpy's fixed cost is the larger
+#: there; the same threshold as the batch's own, see ``VECTOR_MIN_FRAMES``)
 BATCH_MIN_FRAMES = VECTOR_MIN_FRAMES
 
 
