@@ -30,17 +30,24 @@ POSITION_LAYOUTS: dict[int, np.dtype[Any]] = {
     spec.msgid: spec.dtype
     for spec in (message_spec("GLOBAL_POSITION_INT"), message_spec("LOCAL_POSITION_NED"))
 }
-#: the status messages the registry reads from their bytes, frame by frame (no message
-#: object): msgid -> the payload's ``struct`` (fields in wire order)
-STATUS_LAYOUTS: dict[int, struct.Struct] = {
-    cls.id: struct.Struct(cls.unpacker.format)
-    for cls in (
-        mavlink.MAVLink_sys_status_message,
-        mavlink.MAVLink_battery_status_message,
-        mavlink.MAVLink_extended_sys_state_message,
-        mavlink.MAVLink_home_position_message,
-    )
-}
+
+
+def _structs(*classes: Any) -> dict[int, struct.Struct]:
+    """msgid -> the payload's ``struct`` (fields in wire order) of each pymavlink class."""
+    return {cls.id: struct.Struct(cls.unpacker.format) for cls in classes}
+
+
+#: the positions' payloads as ``struct``s, for a list batch's bytes
+POSITION_STRUCTS = _structs(
+    mavlink.MAVLink_global_position_int_message, mavlink.MAVLink_local_position_ned_message
+)
+#: the status messages the registry reads from their bytes, frame by frame (no message object)
+STATUS_LAYOUTS = _structs(
+    mavlink.MAVLink_sys_status_message,
+    mavlink.MAVLink_battery_status_message,
+    mavlink.MAVLink_extended_sys_state_message,
+    mavlink.MAVLink_home_position_message,
+)
 #: full payload size of every message kept as bytes
 PAYLOAD_SIZE: dict[int, int] = {
     **{k: int(d.itemsize) for k, d in POSITION_LAYOUTS.items()},
@@ -105,7 +112,7 @@ class ReadFrames:
 
     def batch(self) -> FrameBatch:
         out = FrameBatch(messages=self.messages, message_frames=self.message_frames)
-        if len(self.starts) + len(self.messages) < VECTOR_MIN_FRAMES:
+        if len(self) < VECTOR_MIN_FRAMES:
             self._fill_lists(out, self._buf() if self.starts else b"")
         else:
             self._fill_arrays(out, self._buf() + _PAD)
@@ -131,11 +138,7 @@ class ReadFrames:
             size = sizes.get(msgid)
             if size is None:
                 continue  # counted only
-            plen = buf[s + 1]
-            if plen < size:  # MAVLink 2 cuts trailing zero bytes
-                payload = buf[s + 10 : s + 10 + plen] + bytes(size - plen)
-            else:
-                payload = buf[s + 10 : s + 10 + size]
+            payload = _payload(buf, s, buf[s + 1], size)
             if msgid in STATUS_LAYOUTS:
                 out.status.append((k, msgid, payload))
                 continue
@@ -155,7 +158,7 @@ class ReadFrames:
         wide = head[:, 7] | head[:, 8]
         if wide.any():
             msgid |= head[:, 7].astype(np.int64) << 8 | head[:, 8].astype(np.int64) << 16
-        n = len(self.starts) + len(self.messages)
+        n = len(self)
         if self.messages:
             bytes_at = np.ones(n, dtype=bool)
             bytes_at[self.message_frames] = False
@@ -191,12 +194,16 @@ class ReadFrames:
             mid = int(msgid[j])
             if mid not in STATUS_LAYOUTS:
                 continue  # counted only
-            size = PAYLOAD_SIZE[mid]
-            start, length = int(s[j]) + 10, int(plen[j])
-            payload = buf[start : start + min(length, size)]
-            if length < size:
-                payload += bytes(size - length)
+            payload = _payload(buf, int(s[j]), int(plen[j]), PAYLOAD_SIZE[mid])
             out.status.append((int(frames[j]), mid, payload))
+
+
+def _payload(buf: bytes, start: int, plen: int, size: int) -> bytes:
+    """The payload of the frame at ``start``, cut or zero-extended to ``size`` bytes (MAVLink 2
+    drops trailing zeros; a newer dialect's longer payload is cut, as pymavlink cuts it)."""
+    if plen < size:
+        return buf[start + 10 : start + 10 + plen] + bytes(size - plen)
+    return buf[start + 10 : start + 10 + size]
 
 
 _HEAD = np.arange(1, 10)
@@ -206,6 +213,7 @@ _COLS = np.arange(max(PAYLOAD_SIZE.values()))
 __all__ = [
     "PAYLOAD_SIZE",
     "POSITION_LAYOUTS",
+    "POSITION_STRUCTS",
     "STATUS_LAYOUTS",
     "VECTOR_MIN_FRAMES",
     "FrameBatch",

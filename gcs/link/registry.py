@@ -22,7 +22,6 @@ all vehicles together (vectorised), so a message costs a few array stores.
 from __future__ import annotations
 
 import math
-import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,19 +32,16 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.frame_batch import POSITION_LAYOUTS, STATUS_LAYOUTS, VECTOR_MIN_FRAMES, FrameBatch
+from gcs.link.frame_batch import (
+    POSITION_LAYOUTS,
+    POSITION_STRUCTS,
+    STATUS_LAYOUTS,
+    VECTOR_MIN_FRAMES,
+    FrameBatch,
+)
 from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
 
 VehicleKey = tuple[int, int]  # (link_id, sysid)
-
-#: the fields of a position message's payload, in wire order (a list batch's bytes)
-_PAYLOAD_STRUCT: dict[int, struct.Struct] = {
-    cls.id: struct.Struct(cls.unpacker.format)
-    for cls in (
-        mavlink.MAVLink_global_position_int_message,
-        mavlink.MAVLink_local_position_ned_message,
-    )
-}
 
 
 def _wire_index(cls: Any, name: str) -> int:
@@ -430,7 +426,7 @@ class VehicleRegistry:
             self._heard(veh, batch.seq[k], now)
             taken.append(veh)
         for msgid, (frames, payloads) in batch.payloads.items():
-            unpack = _PAYLOAD_STRUCT[msgid].unpack
+            unpack = POSITION_STRUCTS[msgid].unpack
             gpi = msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
             for k, payload in zip(frames, payloads, strict=True):
                 veh = taken[k]

@@ -28,7 +28,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.endpoints import Endpoint
-from gcs.link.fastmessage import CRC_EXTRA, crc16, frame_message
+from gcs.link.fastmessage import CRC_EXTRA, crc16, frame_bounds, frame_message
 from gcs.link.frame_batch import PAYLOAD_SIZE, FrameBatch, ReadFrames
 from gcs.link.signature import SignatureVerifier, packet_header
 from gcs.link.signing import (
@@ -283,18 +283,13 @@ class Link:
         """Dispatch the well-formed unsigned MAVLink 2 frames at the start of ``data`` one by
         one (``frame_message``, no full parser); returns where the first one not taken begins
         (``len(data)``: all were)."""
-        off = 0
-        size = len(data)
-        while size - off >= 12 and data[off] == 0xFD and not data[off + 2] & 0xFE:
-            end = off + data[off + 1] + (25 if data[off + 2] else 12)
-            if end > size:
-                break
+        bounds, rest = frame_bounds(data)
+        for off, end in bounds:
             m = frame_message(data, off, end)
             if m is None:
-                break
+                return off
             self._accept(m, addr)
-            off = end
-        return off
+        return rest
 
     def _flush(self, frames: ReadFrames) -> int:
         """Hand a read's batch to ``on_telemetry`` (counters, positions and status of all its
