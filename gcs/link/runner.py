@@ -90,7 +90,8 @@ class MachineDriver:
     ) -> None:
         self._now = now
         self._wall_of = wall_of
-        self._running: dict[VehicleKey, set[_Running]] = {}
+        # per vehicle, in start order (a dict, not a set: replies go out in one order every run)
+        self._running: dict[VehicleKey, dict[_Running, None]] = {}
 
     def deliver(self, key: VehicleKey, msg: Any) -> None:
         """A message from vehicle ``key`` (call for ``ROUTED_TYPES`` from ``on_message``)."""
@@ -130,7 +131,7 @@ class MachineDriver:
     async def run(self, link: Link, key: VehicleKey, machine: Machine) -> None:
         """Run ``machine`` against vehicle ``key`` on ``link`` until it is done."""
         entry = _Running(machine, link, key[1])
-        self._running.setdefault(key, set()).add(entry)
+        self._running.setdefault(key, {})[entry] = None
         try:
             entry.send(machine.start(self._now()))
             while not machine.done:
@@ -154,7 +155,7 @@ class MachineDriver:
         finally:
             running = self._running.get(key)
             if running is not None:
-                running.discard(entry)
+                running.pop(entry, None)
                 if not running:
                     del self._running[key]
 

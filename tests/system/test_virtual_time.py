@@ -4,6 +4,7 @@ does not move time, and the in-process demo flies the same with and without CPU 
 from __future__ import annotations
 
 import asyncio
+import sys
 import threading
 from pathlib import Path
 
@@ -70,7 +71,7 @@ def _busy(stop: threading.Event) -> None:
         sum(i * i for i in range(10_000))
 
 
-@pytest.mark.timeout(200)
+@pytest.mark.timeout(120)
 def test_demo_flight_is_the_same_with_and_without_cpu_load(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)
     options = DemoOptions(speedup=10.0)
@@ -83,6 +84,11 @@ def test_demo_flight_is_the_same_with_and_without_cpu_load(tmp_path: Path) -> No
     quiet = flown("quiet")
     stop = threading.Event()
     hogs = [threading.Thread(target=_busy, args=(stop,), daemon=True) for _ in range(1)]
+    # the hog takes the interpreter from the loop every 0.1 ms. At the default 5 ms each of the
+    # loop's system calls (which let the interpreter go) waits for the hog's whole slice, and
+    # the loaded flight took 220 s instead of ~10 (CI's timeout): slower, not more loaded
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)
     for h in hogs:
         h.start()
     try:
@@ -91,6 +97,7 @@ def test_demo_flight_is_the_same_with_and_without_cpu_load(tmp_path: Path) -> No
         stop.set()
         for h in hogs:
             h.join()
+        sys.setswitchinterval(switch)
     assert all(v["arrived"] for v in quiet["vehicles"]) and quiet["collisions"] == 0
     for q, ld in zip(quiet["vehicles"], loaded["vehicles"], strict=True):
         for key in ("travel_time_s", "travel_distance_m", "avoids"):
