@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
+from sim_vehicle_stub.autopilot.base import IGNORE_POSITION, VELOCITY_ONLY_MASK
 from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.emulator_thread import EmulatorThread
 from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink, join_datagrams
@@ -71,6 +72,8 @@ DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
 ESTIMATE_MODELS: dict[str, EstimateModel] = {"px4": PX4_ESTIMATE, "ardupilot": ARDUPILOT_ESTIMATE}
 TCP_PORT_STEP = 10  # ArduPilot SITL instance i listens on 5760 + 10 i
 COMPID = 1
+#: the frames whose velocity-only setpoints take the wire-field path (``_setpoint_fields``)
+SETPOINT_FAST_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED)
 # Floor on the loop's wall period: at huge speedups the loop sub-steps instead of spinning.
 MIN_LOOP_WALL_PERIOD_S = 0.002
 # Setpoint streams run at 20-50 Hz; the loop should apply inputs at least this often (sim Hz).
@@ -243,6 +246,8 @@ class Emulator:
             self.by_sysid[setup.sysid] = ap
             self.encoders.append(Encoder(setup.sysid, COMPID, self.signing_key))
         self._build_links()
+        for link in self.links:
+            link.setpoint_fields = self._setpoint_fields
         try:
             for link in self.links:
                 await link.open()
@@ -375,6 +380,31 @@ class Emulator:
                 continue
             if replies:
                 self._send(ap, replies)
+
+    def _setpoint_fields(self, link: Link, src_sysid: int, fields: tuple[Any, ...]) -> bool:
+        """A SET_POSITION_TARGET_LOCAL_NED from its wire fields (``Link.setpoint_fields``):
+        the common case, a velocity setpoint for one of this link's vehicles in a local frame,
+        is applied as ``_dispatch`` and the autopilot would apply the message; anything else
+        returns False and goes the message path."""
+        target, component, frame, mask = fields[13], fields[14], fields[15], fields[12]
+        if (
+            target not in link.sysids
+            or target == src_sysid
+            or component not in (0, COMPID)
+            or frame not in SETPOINT_FAST_FRAMES
+            or mask & VELOCITY_ONLY_MASK != IGNORE_POSITION
+            or target in self.faults.silent_sysids
+        ):
+            return False
+        self.stats.setpoints_received += 1
+        try:
+            self.by_sysid[target].velocity_setpoint(
+                self.clock.now(), mask, fields[4], fields[5], fields[6], fields[10]
+            )
+        except Exception:  # as _dispatch: a bad setpoint must not stop the vehicle
+            self.handler_errors += 1
+            log.exception("vehicle %d: error handling a velocity setpoint", target)
+        return True
 
     def _setup_signing(self, ap: Autopilot, link: Link, msg: Any) -> list[Any]:
         """ArduPilot's SETUP_SIGNING: refused while armed; otherwise the key and timestamp are

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from gcs.link.batch_read import read_in_batches
-from gcs.link.fastmessage import frame_bounds, frame_message
+from gcs.link.fastmessage import frame_bounds, frame_fields, frame_message
 from gcs.link.signature import SignatureVerifier
 from sim_vehicle_stub.faults import LinkFaults
 
@@ -36,6 +36,10 @@ UDP_RCVBUF_BYTES = 4 * 1024 * 1024
 MAX_DATAGRAM = 1400  # keep batched telemetry datagrams under a typical MTU
 
 Message = Any
+
+
+#: below 256, so one id byte
+SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 
 
 def join_datagrams(packets: list[bytes]) -> list[bytes]:
@@ -157,6 +161,10 @@ class Link:
         self.counters = LinkCounters()
         self.loop: asyncio.AbstractEventLoop | None = None
         self.datagram_framing = False  # True: each on_bytes() call is one whole datagram
+        #: ``(link, src_sysid, fields)`` -> taken: a SET_POSITION_TARGET_LOCAL_NED's wire
+        #: fields straight from an unsigned datagram, before any message object is built (the
+        #: 20 Hz stream of every vehicle); False hands the frame to the message path
+        self.setpoint_fields: Callable[[Link, int, tuple[Any, ...]], bool] | None = None
         #: while not None, what is sent is held here and written by ``flush_batch`` in shared
         #: datagrams (a router or mesh radio that batches the packets of many vehicles)
         self._batch: list[bytes] | None = None
@@ -200,7 +208,13 @@ class Link:
         that is not one on, all of it through pymavlink, which resynchronises inside a corrupt
         frame as it always did."""
         frames, rest = frame_bounds(data)
+        fast = self.setpoint_fields if self._source_known(addr) else None
         for off, end in frames:
+            if fast is not None and data[off + 7] == SETPOINT_ID and not data[off + 8]:
+                fields = frame_fields(data, off, end, SETPOINT_ID)
+                if fields is not None and fast(self, data[off + 5], fields):
+                    self.counters.rx_messages += 1
+                    continue
             msg = frame_message(data, off, end)
             if msg is None:
                 rest = off
@@ -254,6 +268,11 @@ class Link:
 
     def _note_source(self, msg: Message, addr: Address) -> None:
         """Datagram links: where a trusted message came from (UdpLink re-points ``remote``)."""
+
+    def _source_known(self, addr: Address | None) -> bool:
+        """Whether a datagram from ``addr`` needs no ``_note_source`` (the setpoint fast path
+        is taken only then)."""
+        return True
 
     def _reset_parser(self) -> None:
         """Drop any partial packet; unparsed leftover bytes count as one malformed packet."""
@@ -374,6 +393,9 @@ class UdpLink(Link):
 
     def _receive_error(self) -> None:
         self.send_errors += 1  # e.g. ICMP port unreachable while nobody listens yet
+
+    def _source_known(self, addr: Address | None) -> bool:
+        return addr is None or addr == self.remote
 
     def _note_source(self, msg: Message, addr: Address) -> None:
         if addr == self.remote:

@@ -77,6 +77,29 @@ def frame_bounds(data: bytes, off: int = 0) -> tuple[list[tuple[int, int]], int]
     return frames, off
 
 
+def frame_fields(data: bytes, off: int, end: int, msg_id: int) -> tuple[Any, ...] | None:
+    """The payload fields, in wire order (``cls.unpacker``'s tuple), of the frame in
+    ``data[off:end]`` if it is an unsigned MAVLink 2 ``msg_id`` with a good length and CRC;
+    else None. For a receiver that reads a few fields of a frequent message without building
+    its object (an emulated fleet's setpoints)."""
+    if data[off] != MAGIC_V2 or data[off + 2]:
+        return None
+    if data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16 != msg_id:
+        return None
+    cls, crc_extra, size, _ = _SPECS[msg_id]
+    plen = data[off + 1]
+    if end - off != HEADER + plen + 2:
+        return None
+    if crc16(crc_extra, crc16(data[off + 1 : off + HEADER + plen])) != (
+        data[end - 2] | data[end - 1] << 8
+    ):
+        return None
+    payload = data[off + HEADER : off + HEADER + min(plen, size)]
+    if plen < size:  # MAVLink 2 drops trailing zero bytes
+        payload += bytes(size - plen)
+    return cls.unpacker.unpack(payload)  # type: ignore[no-any-return]
+
+
 def frame_message(data: bytes, off: int, end: int, ids: Any = None) -> Any | None:
     """The message in ``data[off:end]`` if it is an unsigned MAVLink 2 frame with a good CRC of
     a known id (one of ``ids`` when given), built as ``MAVLink.decode`` builds it; else None."""
@@ -116,4 +139,4 @@ def frame_message(data: bytes, off: int, end: int, ids: Any = None) -> Any | Non
     return msg
 
 
-__all__ = ["CRC_EXTRA", "crc16", "frame_bounds", "frame_message"]
+__all__ = ["CRC_EXTRA", "crc16", "frame_bounds", "frame_fields", "frame_message"]

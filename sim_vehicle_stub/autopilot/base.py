@@ -31,6 +31,7 @@ FORCE_ARM_MAGIC = 21196
 IGNORE_POSITION = 0b111
 VELOCITY_ONLY_MASK = 0b111111  # the position and velocity bits
 IGNORE_YAW = 1024
+SETPOINT_TYPE = "SET_POSITION_TARGET_LOCAL_NED"
 
 
 def ned_to_enu(v: tuple[float, float, float]) -> np.ndarray:
@@ -285,13 +286,7 @@ class Autopilot(AutopilotCore):
             c.MAV_FRAME_LOCAL_NED,
             c.MAV_FRAME_LOCAL_OFFSET_NED,
         ):
-            # a ground station's velocity stream (20 Hz per vehicle, most of what a fleet
-            # hears): no position and no rotation, so no per-message numpy
-            if not mask & IGNORE_YAW and math.isfinite(msg.yaw):
-                self.world.heading[self.index] = msg.yaw
-            self.world.set_velocity(self.index, msg.vy, msg.vx, -msg.vz)
-            self.phase = Phase.VELOCITY
-            self.on_setpoint_applied()
+            self._fly_velocity(mask, msg.vx, msg.vy, msg.vz, msg.yaw)
             return []
         pos = ned_to_enu((msg.x, msg.y, msg.z))
         vel = ned_to_enu((msg.vx, msg.vy, msg.vz))
@@ -310,6 +305,25 @@ class Autopilot(AutopilotCore):
             return []
         self._apply_setpoint(msg.type_mask, pos, vel, msg.yaw)
         return []
+
+    def _fly_velocity(self, mask: int, vn: float, ve: float, vd: float, yaw: float) -> None:
+        """A ground station's velocity stream (20 Hz per vehicle, most of what a fleet hears):
+        no position and no rotation, so no per-message numpy."""
+        if not mask & IGNORE_YAW and math.isfinite(yaw):
+            self.world.heading[self.index] = yaw
+        self.world.set_velocity(self.index, ve, vn, -vd)
+        self.phase = Phase.VELOCITY
+        self.on_setpoint_applied()
+
+    def velocity_setpoint(
+        self, now: float, mask: int, vn: float, ve: float, vd: float, yaw: float
+    ) -> None:
+        """A velocity-only SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED or LOCAL_OFFSET_NED) from
+        its wire fields, as ``handle`` would take the message (the emulator's fast path)."""
+        self._now = now
+        self.rx_types[SETPOINT_TYPE] = self.rx_types.get(SETPOINT_TYPE, 0) + 1
+        if self._take_setpoint(now):
+            self._fly_velocity(mask, vn, ve, vd, yaw)
 
     def _on_set_position_target_global_int(
         self, msg: Message, now: float, src: tuple[int, int]

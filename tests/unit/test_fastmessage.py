@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.fastmessage import frame_bounds, frame_message
+from gcs.link.fastmessage import frame_bounds, frame_fields, frame_message
 
 INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1),
@@ -78,7 +78,15 @@ def test_every_message_decodes_as_pymavlink(msg: Any, ids: tuple[int, int, int])
     mav.seq = ids[2]
     buf = bytes(msg.pack(mav))
     assert frame_bounds(buf) == ([(0, len(buf))], len(buf))
-    _same(frame_message(buf, 0, len(buf)), parsed(buf))
+    theirs = parsed(buf)
+    _same(frame_message(buf, 0, len(buf)), theirs)
+    # the wire fields: each scalar field's value, in wire order (arrays and text aside)
+    cls = type(msg)
+    fields = frame_fields(buf, 0, len(buf), cls.id)
+    assert fields is not None and len(fields) == sum(cls.lengths)
+    if sum(cls.lengths) == len(cls.lengths) and "char" not in cls.fieldtypes:
+        assert fields == tuple(getattr(theirs, name) for name in cls.ordered_fieldnames)
+    assert frame_fields(buf, 0, len(buf), 0 if cls.id else 1) is None  # not the id asked for
 
 
 def test_each_message_of_the_dialect_once() -> None:
@@ -133,6 +141,11 @@ def test_what_the_full_parser_must_see_is_left_to_it() -> None:
     assert frame_message(bytes(unknown), 0, len(unknown)) is None
     assert frame_message(good + b"\x00", 0, len(good) + 1) is None  # bounds do not match length
     assert frame_message(good, 0, len(good), ids={0}) is not None
+    for not_taken in (bytes(bad_crc), signed, bytes(unknown)):
+        assert frame_fields(not_taken, 0, len(not_taken), 0) is None
+    assert frame_fields(good + b"\x00", 0, len(good) + 1, 0) is None
+    # wire order: custom_mode (uint32) first, then type, autopilot, base_mode, status, version
+    assert frame_fields(good, 0, len(good), 0) == (3, 2, 12, 81, 4, 3)
     assert frame_message(good, 0, len(good), ids={1}) is None  # not one of the ids asked for
     # two heartbeats and a cut-short third: two frames, the rest for the full parser
     data = good + good + good[:12]
