@@ -350,7 +350,7 @@ class Emulator:
         header = msg.get_header()
         src = (header.srcSystem, header.srcComponent)
         if target:
-            if target not in link.sysids:
+            if target not in link.serves:
                 return
             targets = [target]
         else:
@@ -388,7 +388,7 @@ class Emulator:
         returns False and goes the message path."""
         target, component, frame, mask = fields[13], fields[14], fields[15], fields[12]
         if (
-            target not in link.sysids
+            target not in link.serves
             or target == src_sysid
             or component not in (0, COMPID)
             or frame not in SETPOINT_FAST_FRAMES

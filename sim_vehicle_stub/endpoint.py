@@ -153,6 +153,7 @@ class Link:
     ) -> None:
         self.index = index
         self.sysids = sysids
+        self.serves = frozenset(sysids)  # for membership: a shared link carries 250
         self.clock = clock
         self.faults = faults
         self.parser = _make_parser(key)
@@ -257,14 +258,14 @@ class Link:
         than our own vehicles, authenticated when a key is set (an unsigned HEARTBEAT is still
         accepted, like PX4, but proves nothing), and a GCS HEARTBEAT or addressed to one of
         our vehicles (or to all)."""
-        if msg.get_srcSystem() in self.sysids:
+        if msg.get_srcSystem() in self.serves:
             return False
         if self.verifier is not None and not msg.get_signed():
             return False
         if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return msg.type == mavlink.MAV_TYPE_GCS
         target = getattr(msg, "target_system", None)
-        return target is not None and (target == 0 or target in self.sysids)
+        return target is not None and (target == 0 or target in self.serves)
 
     def _note_source(self, msg: Message, addr: Address) -> None:
         """Datagram links: where a trusted message came from (UdpLink re-points ``remote``)."""
