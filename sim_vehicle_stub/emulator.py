@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import SimClock
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
-from sim_vehicle_stub.autopilot.base import IGNORE_POSITION, VELOCITY_ONLY_MASK
+from sim_vehicle_stub.autopilot.base import is_velocity_setpoint
 from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.emulator_thread import EmulatorThread
 from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink, join_datagrams
@@ -72,8 +72,6 @@ DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
 ESTIMATE_MODELS: dict[str, EstimateModel] = {"px4": PX4_ESTIMATE, "ardupilot": ARDUPILOT_ESTIMATE}
 TCP_PORT_STEP = 10  # ArduPilot SITL instance i listens on 5760 + 10 i
 COMPID = 1
-#: the frames whose velocity-only setpoints take the wire-field path (``_setpoint_fields``)
-SETPOINT_FAST_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED)
 # Floor on the loop's wall period: at huge speedups the loop sub-steps instead of spinning.
 MIN_LOOP_WALL_PERIOD_S = 0.002
 # Setpoint streams run at 20-50 Hz; the loop should apply inputs at least this often (sim Hz).
@@ -391,8 +389,7 @@ class Emulator:
             target not in link.serves
             or target == src_sysid
             or component not in (0, COMPID)
-            or frame not in SETPOINT_FAST_FRAMES
-            or mask & VELOCITY_ONLY_MASK != IGNORE_POSITION
+            or not is_velocity_setpoint(mask, frame)
             or target in self.faults.silent_sysids
         ):
             return False

@@ -77,6 +77,24 @@ def frame_bounds(data: bytes, off: int = 0) -> tuple[list[tuple[int, int]], int]
     return frames, off
 
 
+def _checked_payload(
+    data: bytes, off: int, end: int, spec: tuple[Any, bytes, int, FieldPlan | None]
+) -> tuple[bytes, int] | None:
+    """The payload of the frame in ``data[off:end]``, zero-extended to its class's size
+    (MAVLink 2 drops trailing zero bytes), and its CRC; None for a bad length or CRC."""
+    _, crc_extra, size, _ = spec
+    plen = data[off + 1]
+    if end - off != HEADER + plen + 2:
+        return None
+    crc = crc16(crc_extra, crc16(data[off + 1 : off + HEADER + plen]))
+    if crc != data[end - 2] | data[end - 1] << 8:
+        return None
+    payload = data[off + HEADER : off + HEADER + min(plen, size)]
+    if plen < size:
+        payload += bytes(size - plen)
+    return payload, crc
+
+
 def frame_fields(data: bytes, off: int, end: int, msg_id: int) -> tuple[Any, ...] | None:
     """The payload fields, in wire order (``cls.unpacker``'s tuple), of the frame in
     ``data[off:end]`` if it is an unsigned MAVLink 2 ``msg_id`` with a good length and CRC;
@@ -86,18 +104,11 @@ def frame_fields(data: bytes, off: int, end: int, msg_id: int) -> tuple[Any, ...
         return None
     if data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16 != msg_id:
         return None
-    cls, crc_extra, size, _ = _SPECS[msg_id]
-    plen = data[off + 1]
-    if end - off != HEADER + plen + 2:
+    spec = _SPECS[msg_id]
+    checked = _checked_payload(data, off, end, spec)
+    if checked is None:
         return None
-    if crc16(crc_extra, crc16(data[off + 1 : off + HEADER + plen])) != (
-        data[end - 2] | data[end - 1] << 8
-    ):
-        return None
-    payload = data[off + HEADER : off + HEADER + min(plen, size)]
-    if plen < size:  # MAVLink 2 drops trailing zero bytes
-        payload += bytes(size - plen)
-    return cls.unpacker.unpack(payload)  # type: ignore[no-any-return]
+    return spec[0].unpacker.unpack(checked[0])  # type: ignore[no-any-return]
 
 
 def frame_message(data: bytes, off: int, end: int, ids: Any = None) -> Any | None:
@@ -109,16 +120,13 @@ def frame_message(data: bytes, off: int, end: int, ids: Any = None) -> Any | Non
     if ids is not None and msg_id not in ids:
         return None
     spec = _SPECS.get(msg_id)
-    plen = data[off + 1]
-    if spec is None or end - off != HEADER + plen + 2:
+    if spec is None:
         return None
-    cls, crc_extra, size, plan = spec
-    crc = crc16(crc_extra, crc16(data[off + 1 : off + HEADER + plen]))
-    if crc != data[end - 2] | data[end - 1] << 8:
+    checked = _checked_payload(data, off, end, spec)
+    if checked is None:
         return None
-    payload = data[off + HEADER : off + HEADER + min(plen, size)]
-    if plen < size:  # MAVLink 2 drops trailing zero bytes
-        payload += bytes(size - plen)
+    payload, crc = checked
+    cls, _, _, plan = spec
     wire = cls.unpacker.unpack(payload)
     if plan is None:
         args = [wire[k] for k in cls.orders]
@@ -134,7 +142,7 @@ def frame_message(data: bytes, off: int, end: int, ids: Any = None) -> Any | Non
     msg._payload = msg._msgbuf[6:-2]  # what pymavlink's decode stores (sic: 6, not 10)
     msg._crc = crc
     msg._header = mavlink.MAVLink_header(
-        msg_id, 0, data[off + 3], plen, data[off + 4], data[off + 5], data[off + 6]
+        msg_id, 0, data[off + 3], data[off + 1], data[off + 4], data[off + 5], data[off + 6]
     )
     return msg
 

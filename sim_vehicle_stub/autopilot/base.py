@@ -34,6 +34,16 @@ IGNORE_YAW = 1024
 SETPOINT_TYPE = "SET_POSITION_TARGET_LOCAL_NED"
 
 
+#: the frames in which a velocity-only setpoint needs no position or rotation
+VELOCITY_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED)
+
+
+def is_velocity_setpoint(type_mask: int, frame: int) -> bool:
+    """A SET_POSITION_TARGET_LOCAL_NED that sets velocity only, in a local frame: a ground
+    station's stream, applied by ``Autopilot._fly_velocity``."""
+    return type_mask & VELOCITY_ONLY_MASK == IGNORE_POSITION and frame in VELOCITY_FRAMES
+
+
 def ned_to_enu(v: tuple[float, float, float]) -> np.ndarray:
     return np.array([v[1], v[0], -v[2]], dtype=float)
 
@@ -282,10 +292,7 @@ class Autopilot(AutopilotCore):
             return []
         c = mavlink
         mask = msg.type_mask
-        if mask & VELOCITY_ONLY_MASK == IGNORE_POSITION and msg.coordinate_frame in (
-            c.MAV_FRAME_LOCAL_NED,
-            c.MAV_FRAME_LOCAL_OFFSET_NED,
-        ):
+        if is_velocity_setpoint(mask, msg.coordinate_frame):
             self._fly_velocity(mask, msg.vx, msg.vy, msg.vz, msg.yaw)
             return []
         pos = ned_to_enu((msg.x, msg.y, msg.z))
