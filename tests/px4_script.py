@@ -270,7 +270,9 @@ def _land(s: Session, obs: Observation) -> None:
     obs["land_disarm_s"] = None if hb is None else s.t - t0
     obs["disarmed_by_landing_text"] = any("by land" in text.lower() for t, text in s.texts)
     s.pump(2.0)
-    ess = [m.landed_state for _, m in s.of_type("EXTENDED_SYS_STATE", s.t - 1.0)]
+    # EXTENDED_SYS_STATE comes at 1 Hz: a window of exactly 1 s held none when a packet came a
+    # hair late (CI, 12-22); 1.5 s of the 2 s after disarming always holds one
+    ess = [m.landed_state for _, m in s.of_type("EXTENDED_SYS_STATE", s.t - 1.5)]
     obs["landed_states"] = sorted(set(ess))
 
 
