@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
+import math
 import signal
 import sys
 import threading
@@ -58,7 +59,7 @@ from gcs.swarm.options import (
     VehicleMissingError,
 )
 from gcs.swarm.outcome import Outcome
-from gcs.swarm.states import Event, FleetState
+from gcs.swarm.states import AIRBORNE, Event, FleetState, Phase
 from gcs.swarm.ticks import Ticks
 from gcs.swarm.velocity_trim import VelocityTrim
 
@@ -171,6 +172,11 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self.late_ticks = 0
         self._tick_ms: list[float] = []
         self._lost_ever: list[int] = []
+        self._lost_at = np.full(self.n, np.nan)  # clock time of each vehicle's last LINK LOST
+        self._said_lost_wait = False
+        # silence is counted only while this loop listens: from the end of its own last stall
+        self._listening_since = -math.inf
+        self._last_tick_at: float | None = None
         self._fenced_ever: list[int] = []
         self._timed_out = False
         self._flight_tick0 = 0
@@ -389,13 +395,34 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         while True:
             if self._stop_requested:
                 return
-            if not (self.status == Status.ACTIVE).any():
+            if not (self.status == Status.ACTIVE).any() and not self._may_come_back():
                 return
             if self.clock.now() - self._t_start > limit:
                 self._timed_out = True
                 self._note(f"flight timed out after {limit:.0f} s; holding the swarm")
                 return
             await self.clock.sleep(1.0 / self.options.rate_hz)
+
+    def _may_come_back(self) -> bool:
+        """Nobody is flown any more, but a vehicle lost in the air may still come back (a
+        radio unplugged for a few seconds): the flight goes on for ``lost_wait_s`` after the
+        last loss, so that one is taken back (flown on, or landed) rather than left armed
+        with nobody to command it. One being taken back right now is waited for too."""
+        if self.state.where(Phase.REACQUIRING):
+            return True
+        lost = [i for i in self.state.where(Phase.LOST) if self.state.before_lost[i] in AIRBORNE]
+        if not lost:
+            return False
+        wait = self.options.lost_wait_s
+        if self.clock.now() - float(np.nanmax(self._lost_at[lost])) >= wait:
+            return False
+        if not self._said_lost_wait:
+            self._said_lost_wait = True
+            self._note(
+                f"no vehicle left to fly, but {', '.join(str(self.specs[i].sysid) for i in lost)}"
+                f" lost in the air: waiting up to {wait:g} s for their links"
+            )
+        return True
 
     # ------------------------------------------------------------------ priorities
     def _reload_priorities(self) -> None:

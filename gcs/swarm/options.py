@@ -49,6 +49,11 @@ class FlightOptions:
 
     rate_hz: float = 20.0
     heartbeat_timeout_s: float = 3.0  # sim s without HEARTBEAT (and 1 s silent) -> LOST
+    #: with nobody left to fly, sim seconds the flight still waits for a vehicle lost in the
+    #: air to come back (then it is flown on or landed); longer than the autopilots' own
+    #: ground-station-loss failsafe delays (ArduPilot FS_GCS_TIMEOUT 5 s, PX4 COM_DL_LOSS_T
+    #: 10 s), so by then the vehicle has acted on its own
+    lost_wait_s: float = 20.0
     discovery_timeout_s: float = 30.0  # sim seconds for every vehicle's first HEARTBEAT
     #: sim seconds from a vehicle's arming to hovering on its start point; the boot wait
     #: before arming (``arm_wait_s``) is not part of it
@@ -108,6 +113,8 @@ class FlightOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not (math.isfinite(self.lost_wait_s) and self.lost_wait_s >= 0):
+            raise ValueError(f"lost_wait_s must be finite and >= 0, got {self.lost_wait_s}")
         if not 0 <= self.battery_land_pct < 100:
             raise ValueError(f"battery_land_pct must be in [0, 100), got {self.battery_land_pct}")
         for name in ("settle_tolerance_m", "settle_speed_mps", "climb_speed_mps", "runaway_m"):

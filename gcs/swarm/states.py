@@ -51,7 +51,8 @@ class Event(StrEnum):
     FENCE = "outside the geofence"
 
 
-_AIRBORNE = (
+#: the phases of a vehicle that may be in the air
+AIRBORNE = (
     Phase.CLIMBING,
     Phase.READY,
     Phase.FLYING,
@@ -85,10 +86,10 @@ TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
     (Phase.ARRIVED, Event.DISARMED): Phase.LANDED,
     (Phase.STOPPED, Event.DISARMED): Phase.LANDED,
     (Phase.FENCED, Event.DISARMED): Phase.LANDED,
-    **{(p, Event.LINK_LOST): Phase.LOST for p in (*_AIRBORNE, Phase.WAITING)},
+    **{(p, Event.LINK_LOST): Phase.LOST for p in (*AIRBORNE, Phase.WAITING)},
     **{
         (p, Event.LAND): Phase.LANDING
-        for p in (*_AIRBORNE, Phase.WAITING)
+        for p in (*AIRBORNE, Phase.WAITING)
         if p is not Phase.LANDING
     },
     **{

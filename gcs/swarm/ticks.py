@@ -21,6 +21,8 @@ from gcs.link.setpoints import velocity_setpoint
 from gcs.swarm.states import PHASE_CODE, Event, Phase
 
 TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
+#: a gap of this many tick periods between two ticks is the loop's own stall
+STALL_TICKS = 5
 
 
 class Ticks:
@@ -59,6 +61,7 @@ class Ticks:
                 self._note(f"priorities now {dict(sorted(ranks.items(), key=lambda kv: kv[1]))}")
             except ValueError as exc:
                 self._note(f"priority change refused: {exc}")
+        self._note_stall(now, dt)
         snap = self.registry.snapshot(now)
         rows = self.rows
         p, v = self._precise_state(
@@ -71,7 +74,9 @@ class Ticks:
         trim = self._velocity_trim()
         v = v - trim
         self._p_last, self._v_last = p, v
-        self._update_lost(self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows]))
+        self._update_lost(
+            now, self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows])
+        )
         self.send_mask[:] = False
         if self._flying:
             self._tick_flight(now, dt, p, v, battery, snap.armed[rows], snap.position_boot_s[rows])
@@ -89,20 +94,39 @@ class Ticks:
         if self.view is not None and getattr(self.view, "enabled", False):
             self._draw(now, p, v, battery, snap)
 
+    def _note_stall(self, now: float, dt: float) -> None:
+        """A gap between two ticks far longer than the period is this loop's own stall (a
+        loaded or suspended machine), not the vehicles': what they sent meanwhile may not be
+        read yet, so their silence is counted again from here (``_link_lost``)."""
+        last, self._last_tick_at = self._last_tick_at, now
+        if last is None or now - last <= STALL_TICKS * dt:
+            return
+        self._listening_since = now
+        gap = now - last
+        if gap > min(1.0, self.options.heartbeat_timeout_s):
+            self._note(
+                f"the ground station itself stalled for {gap:.1f} s (a loaded or suspended "
+                "machine?): no setpoints went out; link loss is judged from what comes in now"
+            )
+
     def _link_lost(
         self, now: float, last_heartbeat: NDArray[np.float64], last_seen: NDArray[np.float64]
     ) -> NDArray[np.bool_]:
         """Heartbeat timeout, confirmed by silence: a lossy link that still delivers telemetry
         (20 Hz) is not lost because three 1 Hz heartbeats in a row were dropped; a vehicle that
-        sends telemetry but no heartbeat at all for three timeouts is lost regardless."""
+        sends telemetry but no heartbeat at all for three timeouts is lost regardless. Only
+        time this loop was listening counts (``_note_stall``)."""
         t = self.options.heartbeat_timeout_s
-        no_heartbeat = now - last_heartbeat > t
-        silent = now - last_seen > min(1.0, t)
-        return (no_heartbeat & silent) | (now - last_heartbeat > 3.0 * t)
+        heard = np.maximum(last_heartbeat, self._listening_since)
+        seen = np.maximum(last_seen, self._listening_since)
+        no_heartbeat = now - heard > t
+        silent = now - seen > min(1.0, t)
+        return (no_heartbeat & silent) | (now - heard > 3.0 * t)
 
-    def _update_lost(self, lost: NDArray[np.bool_]) -> None:
+    def _update_lost(self, now: float, lost: NDArray[np.bool_]) -> None:
         for i in np.flatnonzero(lost):
             if self.phase[i] is not Phase.LOST and self.state.fire(i, Event.LINK_LOST):
+                self._lost_at[i] = now
                 self._lost_ever.append(int(self.specs[i].sysid))
                 self._note(
                     f"LINK LOST: vehicle {self.specs[i].sysid} sent no heartbeat for "

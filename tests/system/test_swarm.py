@@ -126,6 +126,38 @@ def test_link_cut_vehicle_is_lost_and_avoided(tmp_path: Path) -> None:
     assert truth["at_loss"] is not None
 
 
+def test_every_link_cut_for_four_seconds_the_swarm_is_taken_back_and_flies_on(
+    tmp_path: Path,
+) -> None:
+    """A radio unplugged for 4 s in flight: every vehicle is lost at once, so nobody is left
+    to fly. The flight must not end there (that left all five armed in OFFBOARD with nobody
+    commanding them): it waits, takes each one back when its link returns, and flies it on."""
+    scenario = load_scenario(PAPER)
+
+    async def cut_all_when_flying(emulator, flight):  # type: ignore[no-untyped-def]
+        while flight.phase[0] is not Phase.FLYING:
+            await asyncio.sleep(0.01)
+        await flight.clock.sleep(4.0)
+        emulator.cut_link(4.0)
+
+    result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, on_emulator=cut_all_when_flying)
+    assert sorted(result.lost) == sorted(s.sysid for s in scenario.vehicles)
+    assert any("waiting up to" in m for m in result.messages), result.messages
+    summary = summarize(result.record)
+    assert summary["collisions"] == 0
+    for v in summary["vehicles"]:
+        assert v["arrived"], v
+    for end in result.end_states:
+        assert end["phase"] == "landed" and end["armed"] is False, end
+
+
+def test_lost_wait_must_be_a_finite_non_negative_time() -> None:
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="lost_wait_s"):
+            FlightOptions(lost_wait_s=bad)
+    assert FlightOptions(lost_wait_s=0.0).lost_wait_s == 0.0
+
+
 def _spec(scenario, sysid):  # type: ignore[no-untyped-def]
     return next(s for s in scenario.vehicles if s.sysid == sysid)
 
