@@ -189,20 +189,27 @@ class Ending:
                 self.state.fire(int(i), Event.DISARMED)
 
     async def _wait_disarmed(self) -> None:
-        """Bounded wait until every vehicle told to land has disarmed (autopilots disarm a few
-        seconds after touchdown); whoever does not is named."""
+        """Bounded wait until every vehicle told to land, and every one landing or returning
+        on its own (its failsafe took it), has disarmed (autopilots disarm a few seconds
+        after touchdown): the ground station stays in touch until they are down, and the end
+        states say where they ended, not where they were on the way. Whoever does not
+        disarm in time is named."""
         deadline = self.clock.now() + self.options.disarm_wait_s
         while True:
             snap = self.registry.snapshot(self.clock.now())
             armed = snap.armed[self.rows]
             self._mark_touchdowns(armed)
-            waiting = [i for i in range(self.n) if self.phase[i] is Phase.LANDING]
+            waiting = [
+                i
+                for i in range(self.n)
+                if self.phase[i] is Phase.LANDING or (armed[i] and self._landing_by_itself(i))
+            ]
             if not waiting:
                 return
             if self.clock.now() > deadline:
                 self._note(
                     f"vehicle(s) {', '.join(str(self.specs[i].sysid) for i in waiting)} still "
-                    f"armed {self.options.disarm_wait_s:g} s after being told to land"
+                    f"armed {self.options.disarm_wait_s:g} s into the wait for their landing"
                 )
                 return
             await self.clock.sleep(0.2)

@@ -151,6 +151,32 @@ def test_every_link_cut_for_four_seconds_the_swarm_is_taken_back_and_flies_on(
         assert end["phase"] == "landed" and end["armed"] is False, end
 
 
+def test_vehicles_their_own_failsafe_lands_are_waited_for_until_they_disarm(
+    tmp_path: Path,
+) -> None:
+    """Every vehicle switched to LAND by its autopilot (as ArduCopter's ground-station-loss
+    failsafe does after the GCS stalled for over 5 s, seen on real SITL): nobody is left to
+    fly, and each one lands by itself. The ground station must stay until they are down,
+    not leave with them armed in the air (the end states said "uncommanded, ARMED")."""
+    scenario = load_scenario(PAPER)
+
+    async def failsafe_lands_all(emulator, flight):  # type: ignore[no-untyped-def]
+        while flight.phase[0] is not Phase.FLYING:
+            await asyncio.sleep(0.01)
+        await flight.clock.sleep(3.0)
+        for spec in scenario.vehicles:
+            emulator.autopilot(spec.sysid).cmd_simple_mode("land", flight.clock.now(), [])
+
+    result = fly(
+        scenario, "priority", tmp_path, flavor="ardupilot", on_emulator=failsafe_lands_all
+    )
+    assert sum("left GUIDED (now LAND" in m for m in result.messages) == 5, result.messages
+    assert summarize(result.record)["collisions"] == 0
+    for end in result.end_states:
+        assert end["phase"] == "landed" and end["armed"] is False, end
+        assert end["position_m"] is not None and abs(end["position_m"][2]) < 0.3, end
+
+
 def test_lost_wait_must_be_a_finite_non_negative_time() -> None:
     for bad in (-1.0, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="lost_wait_s"):
