@@ -88,9 +88,7 @@ TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
     (Phase.FENCED, Event.DISARMED): Phase.LANDED,
     **{(p, Event.LINK_LOST): Phase.LOST for p in (*AIRBORNE, Phase.WAITING)},
     **{
-        (p, Event.LAND): Phase.LANDING
-        for p in (*AIRBORNE, Phase.WAITING)
-        if p is not Phase.LANDING
+        (p, Event.LAND): Phase.LANDING for p in (*AIRBORNE, Phase.WAITING) if p is not Phase.LANDING
     },
     **{
         (p, Event.HOLD): Phase.STOPPED

@@ -46,9 +46,9 @@ def test_a_ground_station_frozen_for_seconds_loses_nobody(tmp_path: Path) -> Non
     lines: list[str] = []
     flying = threading.Event()
     try:
+        args = [str(PAPER), "--method", "priority", "--json", "--out", str(tmp_path / "run")]
         gcs = subprocess.Popen(
-            [sys.executable, "-m", "gcs", "fly", str(PAPER), "--method", "priority", "--json"]
-            + ["--out", str(tmp_path / "run"), "--connect", f"udpin:127.0.0.1:{port}"],
+            [sys.executable, "-m", "gcs", "fly", *args, "--connect", f"udpin:127.0.0.1:{port}"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

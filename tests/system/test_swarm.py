@@ -167,9 +167,7 @@ def test_vehicles_their_own_failsafe_lands_are_waited_for_until_they_disarm(
         for spec in scenario.vehicles:
             emulator.autopilot(spec.sysid).cmd_simple_mode("land", flight.clock.now(), [])
 
-    result = fly(
-        scenario, "priority", tmp_path, flavor="ardupilot", on_emulator=failsafe_lands_all
-    )
+    result = fly(scenario, "priority", tmp_path, flavor="ardupilot", on_emulator=failsafe_lands_all)
     assert sum("left GUIDED (now LAND" in m for m in result.messages) == 5, result.messages
     assert summarize(result.record)["collisions"] == 0
     for end in result.end_states:
