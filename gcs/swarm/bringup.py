@@ -332,6 +332,7 @@ class BringUp:
         self._armed_by_us.add(i)
         veh = self.registry.vehicles[self.rows[i]]
         for attempt in range(1 + START_REPEATS):
+            self._mode_seen[i] = -1  # our mode is set anew (``_check_placing_modes``)
             await self._start(i, climb)
             # from here the tick loop places the vehicle on its start point (READY)
             self._climb_since[i] = self.clock.now()
@@ -392,6 +393,7 @@ class BringUp:
             self.v_sp[self._stopping] = 0.0
             self.send_mask[self._stopping] = True
             return
+        self._check_placing_modes()
         opt = self.options
         err = np.linalg.norm(p - self.start, axis=1)
         settled = (err < self.settle_tolerance_m) & (
@@ -419,6 +421,30 @@ class BringUp:
                 self.v_sp[i] = cmd
                 self.send_mask[i] = True
         self.v_sp[:] = self._clamp_to_fence(p, self.v_sp)
+
+    def _check_placing_modes(self) -> None:
+        """An armed vehicle being placed that was seen in our mode and then left it (its
+        pilot, or its own failsafe: PX4 holds when the setpoint stream stops) no longer
+        follows the placing setpoints: waiting for it to reach its start point would only
+        run out the bring-up budget, so the bring-up is refused at once (every armed vehicle
+        holds, then lands). Modes are debounced by the registry, as in flight."""
+        placing = self.state.among(Phase.CLIMBING, Phase.READY)
+        if not placing.size:
+            return
+        changes = self.registry.mode_changes(self.rows[placing])
+        for i, count in zip(placing.tolist(), changes.tolist(), strict=True):
+            veh = self.registry.vehicles[self.rows[i]]
+            ours = profile(veh.flavour).control_mode
+            if ours is None or not veh.mode or not self.registry.armed(veh):
+                continue  # a disarmed one is started again by ``_bring_up``
+            if veh.mode == ours:
+                self._mode_seen[i] = count
+            elif self._mode_seen[i] >= 0 and count != self._mode_seen[i]:
+                self._runaway = (
+                    f"vehicle {self.specs[i].sysid} left {ours} while being placed (now "
+                    f"{veh.mode}: its pilot or its own failsafe)"
+                )
+                return
 
     def _ran_away(self, i: int, err: float) -> bool:
         """A vehicle moving away from where it is being sent is held, loudly, and the

@@ -175,6 +175,30 @@ def test_vehicles_their_own_failsafe_lands_are_waited_for_until_they_disarm(
         assert end["position_m"] is not None and abs(end["position_m"][2]) < 0.3, end
 
 
+def test_a_vehicle_leaving_offboard_while_being_placed_refuses_the_bring_up_at_once(
+    tmp_path: Path,
+) -> None:
+    """PX4 holds a vehicle whose setpoint stream stopped (a GCS stall during bring-up, seen
+    with the emulator): it then ignores the placing setpoints. The bring-up used to wait out
+    its 90 s budget for it and fail as "not on their start point"; now it is refused as soon
+    as the mode change is seen, and every vehicle lands."""
+    scenario = load_scenario(PAPER)
+    sysid = scenario.vehicles[0].sysid
+
+    async def hold_while_placing(emulator, flight):  # type: ignore[no-untyped-def]
+        while not (flight.phase[0] is Phase.CLIMBING and emulator.state(sysid).mode == "OFFBOARD"):
+            await asyncio.sleep(0.01)
+        await flight.clock.sleep(1.0)
+        emulator.autopilot(sysid).enter_hold_mode()  # as COM_OBL_RC_ACT = 5 does
+
+    result = fly(scenario, "priority", tmp_path, on_emulator=hold_while_placing)
+    assert result.error is not None and f"vehicle {sysid} left OFFBOARD while being placed" in (
+        result.error
+    ), result.error
+    for end in result.end_states:
+        assert end["phase"] == "landed" and end["armed"] is False, end
+
+
 def test_lost_wait_must_be_a_finite_non_negative_time() -> None:
     for bad in (-1.0, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="lost_wait_s"):
