@@ -1,7 +1,7 @@
 """`gcs fly` frozen for 3.3 s in flight (SIGSTOP, then SIGCONT: a loaded or suspended machine)
 against `sim-vehicle` in another process, which flies on meanwhile.
 
-Before the fix, the ground station's first tick after waking (in 3 of 4 runs) came before it
+Before the fix, the ground station's first tick after waking (in 5 of 7 runs) came before it
 had read what the vehicles sent while it was frozen, so the silence it measured was its own:
 it called all five lost at once, the flight ended with nobody left to fly, and `gcs fly`
 exited 1 leaving them armed in GUIDED. Silence now counts only while the ground station
