@@ -177,6 +177,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         # silence is counted only while this loop listens: from the end of its own last stall
         self._listening_since = -math.inf
         self._last_tick_at: float | None = None
+        self._stall_said_at = -math.inf
+        self._stalls_unsaid = 0
         self._fenced_ever: list[int] = []
         self._timed_out = False
         self._flight_tick0 = 0

@@ -23,6 +23,7 @@ from gcs.swarm.states import PHASE_CODE, Event, Phase
 TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
 #: a gap of this many tick periods between two ticks is the loop's own stall
 STALL_TICKS = 5
+STALL_SAY_EVERY_S = 10.0  # sim seconds between two lines about stalls
 
 
 class Ticks:
@@ -103,11 +104,18 @@ class Ticks:
             return
         self._listening_since = now
         gap = now - last
-        if gap > min(1.0, self.options.heartbeat_timeout_s):
-            self._note(
-                f"the ground station itself stalled for {gap:.1f} s (a loaded or suspended "
-                "machine?): no setpoints went out; link loss is judged from what comes in now"
-            )
+        if gap <= min(1.0, self.options.heartbeat_timeout_s):
+            return
+        self._stalls_unsaid += 1
+        if now - self._stall_said_at < STALL_SAY_EVERY_S:
+            return  # a machine that keeps stalling gets a line every STALL_SAY_EVERY_S
+        more = self._stalls_unsaid - 1
+        self._stall_said_at, self._stalls_unsaid = now, 0
+        self._note(
+            f"the ground station itself stalled for {gap:.1f} s (a loaded or suspended "
+            "machine?): no setpoints went out; link loss is judged from what comes in now"
+            + (f" ({more} more such stalls since the last line)" if more else "")
+        )
 
     def _link_lost(
         self, now: float, last_heartbeat: NDArray[np.float64], last_seen: NDArray[np.float64]
