@@ -428,18 +428,14 @@ class BringUp:
         follows the placing setpoints: waiting for it to reach its start point would only
         run out the bring-up budget, so the bring-up is refused at once (every armed vehicle
         holds, then lands). Modes are debounced by the registry, as in flight."""
-        placing = self.state.among(Phase.CLIMBING, Phase.READY)
-        if not placing.size:
-            return
-        changes = self.registry.mode_changes(self.rows[placing])
-        for i, count in zip(placing.tolist(), changes.tolist(), strict=True):
+        for i in self._mode_changed_since_ours(Phase.CLIMBING, Phase.READY).tolist():
             veh = self.registry.vehicles[self.rows[i]]
             ours = profile(veh.flavour).control_mode
             if ours is None or not veh.mode or not self.registry.armed(veh):
                 continue  # a disarmed one is started again by ``_bring_up``
             if veh.mode == ours:
-                self._mode_seen[i] = count
-            elif self._mode_seen[i] >= 0 and count != self._mode_seen[i]:
+                self._mode_seen[i] = self.registry.mode_changes([self.rows[i]])[0]
+            elif self._mode_seen[i] >= 0:  # seen in ours, and changed since
                 self._runaway = (
                     f"vehicle {self.specs[i].sysid} left {ours} while being placed (now "
                     f"{veh.mode}: its pilot or its own failsafe)"

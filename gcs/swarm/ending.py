@@ -143,15 +143,20 @@ class Ending:
             )
             self._spawn(self._land(i))
 
+    def _mode_changed_since_ours(self, *phases: Phase) -> NDArray[np.intp]:
+        """The vehicles in ``phases`` whose confirmed mode changed since they were last found
+        in our mode (``_mode_seen``; all of them before that): the only ones whose mode needs
+        a look this tick, so a swarm that keeps its modes costs one array comparison."""
+        idx = self.state.among(*phases)
+        return idx[self.registry.mode_changes(self.rows[idx]) != self._mode_seen[idx]]
+
     def _check_modes(self) -> None:
         """A flown vehicle seen in another mode than ours (a pilot took it, or its own
         failsafe) is no longer commanded: an obstacle, said once; back in our mode it is
         flown again. Modes are debounced by the registry, so one odd packet changes nothing."""
-        flying = self.state.among(Phase.FLYING)
-        changes = self.registry.mode_changes(self.rows[flying])
         # flown vehicles whose mode changed since they were last found in ours, and all the
         # uncommanded ones (their armed state matters too)
-        stale = flying[changes != self._mode_seen[flying]].tolist()
+        stale = self._mode_changed_since_ours(Phase.FLYING).tolist()
         for i in stale + self.state.where(Phase.UNCOMMANDED):
             veh = self.registry.vehicles[self.rows[i]]
             ours = profile(veh.flavour).control_mode
