@@ -173,7 +173,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._tick_ms: list[float] = []
         self._lost_ever: list[int] = []
         self._lost_at = np.full(self.n, np.nan)  # clock time of each vehicle's last LINK LOST
-        self._said_lost_wait = False
+        self._lost_wait_said_for = math.nan  # the loss time the last wait line was for
         # silence is counted only while this loop listens: from the end of its own last stall
         self._listening_since = -math.inf
         self._last_tick_at: float | None = None
@@ -416,10 +416,11 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         if not lost:
             return False
         wait = self.options.lost_wait_s
-        if self.clock.now() - float(np.nanmax(self._lost_at[lost])) >= wait:
+        latest = float(np.nanmax(self._lost_at[lost]))
+        if self.clock.now() - latest >= wait:
             return False
-        if not self._said_lost_wait:
-            self._said_lost_wait = True
+        if latest != self._lost_wait_said_for:  # said once per loss, not once per flight
+            self._lost_wait_said_for = latest
             self._note(
                 f"no vehicle left to fly, but {', '.join(str(self.specs[i].sysid) for i in lost)}"
                 f" lost in the air: waiting up to {wait:g} s for their links"
