@@ -8,8 +8,9 @@ import math
 import os
 import struct
 import time
+import warnings
 from collections.abc import Awaitable, Callable, Iterator
-from typing import Any
+from typing import Any, TypeVar
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -24,6 +25,7 @@ GCS_SYSID = 255
 GCS_COMPID = 190
 VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate
 HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
+T = TypeVar("T")
 
 
 def connect(url: str, key: bytes | None = None, sign: bool = True) -> Any:
@@ -167,6 +169,27 @@ def px4_on_udp(
             yield emu, conn
         finally:
             conn.close()
+
+
+def observe_unthinned(
+    make: Callable[[], Emulator], observe: Callable[[Emulator], T], attempts: int = 3
+) -> T:
+    """``observe`` a fresh emulator from ``make`` (run in a thread); taken again, up to
+    ``attempts`` times, while the emulator reports that a sustained CPU overload made it thin
+    its telemetry (its rates then say nothing about the emulator). The last attempt is kept
+    either way, with a warning, so the checks still judge it."""
+    for attempt in range(1, attempts + 1):
+        emu = make()
+        with emu.run_in_thread():
+            result = observe(emu)
+        thinned = emu.stats.thinned_wakeups
+        if thinned == 0:
+            return result
+        warnings.warn(
+            f"emulator overloaded in attempt {attempt} of {attempts} ({thinned} thinned wake-ups)",
+            stacklevel=2,
+        )
+    return result
 
 
 def set_px4_int_param(conn: Any, sysid: int, name: bytes, value: int) -> None:

@@ -58,6 +58,7 @@ from tests.conformance_rules import (
     request_kinds,
 )
 from tests.conformance_rules import differences as rule_differences
+from tests.emulator_client import observe_unthinned
 from tests.netutil import free_tcp_port
 from tests.sitl import DEFAULT_HOME, ardupilot_sitl, require_ardupilot
 
@@ -190,15 +191,15 @@ def _observed(obs: Observation) -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def emulator_observation() -> dict[str, Any]:
     """The script against the emulator's ArduPilot flavour (default boot time and noise)."""
-    port = free_tcp_port()
-    emu = Emulator(
-        [VehicleSetup(1, *DEFAULT_HOME)],
-        flavor="ardupilot",
-        base_port=port,
-        clock=SimClock(SPEEDUP),
+    obs = observe_unthinned(
+        lambda: Emulator(
+            [VehicleSetup(1, *DEFAULT_HOME)],
+            flavor="ardupilot",
+            base_port=free_tcp_port(),
+            clock=SimClock(SPEEDUP),
+        ),
+        lambda emu: run_script(f"tcp:127.0.0.1:{emu.base_port}", 1, SPEEDUP, DEFAULT_HOME),
     )
-    with emu.run_in_thread():
-        obs = run_script(f"tcp:127.0.0.1:{port}", 1, SPEEDUP, DEFAULT_HOME)
     return _observed(obs)
 
 

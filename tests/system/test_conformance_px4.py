@@ -66,7 +66,7 @@ from tests.conformance_rules import (
     request_kinds,
 )
 from tests.conformance_rules import differences as rule_differences
-from tests.emulator_client import HOME
+from tests.emulator_client import HOME, observe_unthinned
 from tests.netutil import free_udp_port
 from tests.px4_script import Observation, run_mavsdk_mission, run_script
 from tests.sitl import px4_sitl, require_px4
@@ -202,9 +202,10 @@ def _emulator(port: int) -> Emulator:
 def emulator_observation() -> dict[str, Any]:
     """The script against the emulator's PX4 (default boot and estimate), then MAVSDK's
     mission on a fresh one."""
-    port = free_udp_port()
-    with _emulator(port).run_in_thread():
-        obs = run_script(f"udpin:127.0.0.1:{port}", 1, SPEEDUP)
+    obs = observe_unthinned(
+        lambda: _emulator(free_udp_port()),
+        lambda emu: run_script(f"udpin:127.0.0.1:{emu.base_port}", 1, SPEEDUP),
+    )
     port = free_udp_port()
     with _emulator(port).run_in_thread():
         mavsdk = run_mavsdk_mission(f"udpin://127.0.0.1:{port}", 1, HOME[:2], 60.0)
