@@ -103,8 +103,19 @@ class Vehicle:
     heartbeats: int = 0
     pending: tuple[int, int] | None = None  # (base_mode, custom_mode) seen once, unconfirmed
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
+    statustext_id: int = 0  # MAVLink 2 id of the last text (its chunks share it; 0: none)
     #: the registry whose arrays hold this vehicle's link counters and local position
     _registry: VehicleRegistry | None = field(default=None, repr=False, compare=False)
+
+    def said_since(self, since: float, severity: int = mavlink.MAV_SEVERITY_WARNING) -> str:
+        """What the vehicle said at ``severity`` or worse since ``since``, quoted for an error
+        line ('; vehicle says "Failsafe activated"'), or "" when nothing: the autopilot's
+        own reason, where it gave one, belongs beside ours."""
+        # (stripped: PX4 ends its texts with a tab)
+        said = [text.strip() for t, sev, text in self.statustext if t >= since and sev <= severity]
+        if not said:
+            return ""
+        return "; vehicle says " + "; ".join(f'"{text}"' for text in dict.fromkeys(said))
 
     @property
     def packets(self) -> int:
@@ -611,7 +622,15 @@ class VehicleRegistry:
 
     def _on_statustext(self, veh: Vehicle, m: Any, now: float) -> None:
         text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else str(m.text)
-        veh.statustext.append((now, int(m.severity), text.rstrip("\x00")))
+        text = text.rstrip("\x00")
+        chunk_id = int(getattr(m, "id", 0) or 0)
+        if chunk_id and chunk_id == veh.statustext_id and veh.statustext:
+            # a long text comes in 50-character chunks that share an id (PX4 splits so)
+            t, severity, head = veh.statustext.pop()
+            veh.statustext.append((t, severity, head + text))
+        else:
+            veh.statustext.append((now, int(m.severity), text))
+        veh.statustext_id = chunk_id
 
     # ------------------------------------------------------------------- read
     def position(self, veh: Vehicle) -> NDArray[np.float64]:

@@ -446,15 +446,10 @@ class GroundStation:
         try:
             up = await self.upload_mission(vehicle, sent, mission_type=mission_type)
         except MissionError as exc:  # add what the vehicle said why (ArduPilot explains)
-            said = [
-                text
-                for t, severity, text in vehicle.statustext
-                if t >= started and severity <= mavlink.MAV_SEVERITY_WARNING
-            ]
+            said = vehicle.said_since(started)
             if not said:
                 raise
-            quoted = "; ".join(f'"{text}"' for text in dict.fromkeys(said))
-            raise MissionError(f"{exc}; vehicle says {quoted}") from None
+            raise MissionError(f"{exc}{said}") from None
         back = await self.download_mission(vehicle, mission_type=mission_type)
         diffs = compare_stored(items, back, rules)
         return UploadReport(list(items), back, diffs, up.resends)

@@ -438,7 +438,7 @@ class BringUp:
             elif self._mode_seen[i] >= 0:  # seen in ours, and changed since
                 self._runaway = (
                     f"vehicle {self.specs[i].sysid} left {ours} while being placed (now "
-                    f"{veh.mode}: its pilot or its own failsafe)"
+                    f"{veh.mode}: its pilot or its own failsafe{self._said_lately(veh)})"
                 )
                 return
 

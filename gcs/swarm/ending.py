@@ -16,10 +16,15 @@ from numpy.typing import NDArray
 from gcs.control import Status
 from gcs.link.flavours import profile
 from gcs.link.protocol.params import ParamWrite
+from gcs.link.registry import Vehicle
 from gcs.swarm.options import (
     FlightError,
 )
 from gcs.swarm.states import Event, Phase
+
+#: How far back (sim seconds) a vehicle's warnings are quoted when it leaves our mode: a
+#: failsafe says why a moment before it switches (PX4: "Failsafe activated")
+SAID_BEFORE_MODE_CHANGE_S = 10.0
 
 
 class Ending:
@@ -61,11 +66,19 @@ class Ending:
         task.add_done_callback(self._background.discard)
 
     async def _mode_sequence(self, i: int, what: str, steps: Sequence[Any]) -> bool:
+        started = self.clock.now()
         try:
             await self._run_sequence(i, steps)
             return True
         except FlightError as exc:
-            self._note(f"{what} FAILED for vehicle {self.specs[i].sysid}: {exc}")
+            key = self.keys[i]
+            veh = self.registry.by_key.get(key) if key is not None else None
+            why = ""
+            if veh is not None:  # the autopilot's reason, and what it does instead
+                why = veh.said_since(started)
+                if profile(veh.flavour).landing_by_itself(veh.mode):
+                    why += f"; it is landing by itself ({veh.mode}), which is waited for"
+            self._note(f"{what} FAILED for vehicle {self.specs[i].sysid}: {exc}{why}")
             return False
 
     async def _hold(self, i: int) -> bool:
@@ -170,13 +183,18 @@ class Ending:
                 self.state.fire(i, Event.MODE_LEFT)
                 self._note(
                     f"vehicle {sysid} left {ours} (now {veh.mode}: its pilot or its own "
-                    "failsafe); no longer commanded, avoided as an obstacle"
+                    f"failsafe{self._said_lately(veh)}); no longer commanded, avoided as an "
+                    "obstacle"
                 )
             elif (
                 self.phase[i] is Phase.UNCOMMANDED and veh.mode == ours and self.registry.armed(veh)
             ):
                 self.state.fire(i, Event.REACQUIRED)
                 self._note(f"vehicle {sysid} is back in {ours}; flying it again")
+
+    def _said_lately(self, veh: Vehicle) -> str:
+        """The vehicle's own warnings of the last moments, quoted ("" when none)."""
+        return veh.said_since(self.clock.now() - SAID_BEFORE_MODE_CHANGE_S)
 
     def _landing_by_itself(self, i: int) -> bool:
         """An uncommanded vehicle already landing or returning on its own is left to it."""

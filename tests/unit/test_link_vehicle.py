@@ -162,6 +162,36 @@ def test_modes_armed_battery_landed_home_and_statustext() -> None:
     assert v2.statustext[-1][2] == "AHRS: waiting for home"
 
 
+def test_chunked_statustext_is_joined_and_warnings_are_quoted_from_a_time_on() -> None:
+    """PX4 sends a long text in 50-character chunks sharing an id, and ends texts with a
+    tab; what a vehicle said as a warning or worse since a time is quoted whole for an error
+    line, and its info texts and older warnings are not."""
+    reg = VehicleRegistry(ORIGIN)
+    px4 = VehicleSide(sysid=1)
+    reg.handle(0, px4.recv(heartbeat(base_mode=mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)), 0.0)
+    (veh,) = reg.vehicles
+
+    def text(t: float, severity: int, body: bytes, chunk_id: int = 0, seq: int = 0) -> None:
+        msg = mavlink.MAVLink_statustext_message(severity, body, chunk_id, seq)
+        reg.handle(0, px4.recv(msg), t)
+
+    text(1.0, mavlink.MAV_SEVERITY_CRITICAL, b"Preflight Fail: vertical velocity unstable\t")
+    text(5.0, mavlink.MAV_SEVERITY_WARNING, b"Preflight Fail: No connection to the ground ", 7, 0)
+    text(5.0, mavlink.MAV_SEVERITY_WARNING, b"control station\t", 7, 1)
+    text(6.0, mavlink.MAV_SEVERITY_INFO, b"Armed by external command\t")
+    text(7.0, mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe activated\t", 8, 0)
+    text(8.0, mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe activated\t", 9, 0)
+    assert [t for _, _, t in veh.statustext][1] == (
+        "Preflight Fail: No connection to the ground control station\t"
+    )
+    assert veh.said_since(4.0) == (
+        '; vehicle says "Preflight Fail: No connection to the ground control station"; '
+        '"Failsafe activated"'
+    )
+    assert veh.said_since(7.5) == '; vehicle says "Failsafe activated"'
+    assert veh.said_since(9.0) == ""
+
+
 def test_one_odd_heartbeat_changes_neither_armed_state_nor_mode() -> None:
     """A single disarmed heartbeat among armed ones (a stray sender reusing the sysid) used
     to drop a vehicle from the flight for good; now a change needs two in a row."""
