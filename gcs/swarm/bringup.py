@@ -130,15 +130,19 @@ class BringUp:
         say) and ``on_bringup_failure = "fly-others"``: it stays there as an obstacle and the
         others fly. Otherwise (or once it was armed) the whole bring-up fails."""
         veh = self.registry.vehicles[self.rows[i]]
+        said = self._said_lately(veh)  # the autopilot's own reason, where it gave one
         grounded = self.phase[i] is Phase.WAITING and not self.registry.armed(veh)
         if not grounded or self.options.on_bringup_failure != "fly-others":
+            if said and isinstance(exc, FlightError):
+                raise FlightError(f"{exc}{said}") from exc
             raise exc
         self.state.fire(i, Event.DISARMED)
         self._armed_by_us.discard(i)
         self._hold_start[i] = False
         self._note(
-            f"vehicle {self.specs[i].sysid} cannot fly ({exc}); it stays on the ground as an "
-            "obstacle, the others fly (--on-bringup-failure land-all to land them all instead)"
+            f"vehicle {self.specs[i].sysid} cannot fly ({exc}{said}); it stays on the ground "
+            "as an obstacle, the others fly (--on-bringup-failure land-all to land them all "
+            "instead)"
         )
 
     def _placing_report(self, i: int) -> str:

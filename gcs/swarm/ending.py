@@ -24,7 +24,7 @@ from gcs.swarm.states import Event, Phase
 
 #: How far back (sim seconds) a vehicle's warnings are quoted when it leaves our mode: a
 #: failsafe says why a moment before it switches (PX4: "Failsafe activated")
-SAID_BEFORE_MODE_CHANGE_S = 10.0
+SAID_BEFORE_MODE_CHANGE_S = 5.0
 
 
 class Ending:

@@ -92,6 +92,37 @@ def test_ardupilot_arm_refused_past_the_window_fails_with_the_reason() -> None:
     assert "arm failed" in a.error and "MAV_RESULT_TEMPORARILY_REJECTED" in a.error
 
 
+def test_ardupilot_climb_abandoned_at_once_when_its_failsafe_takes_it() -> None:
+    """ArduCopter's GCS failsafe switches a climbing vehicle to LAND: the climb wait fails
+    the moment that is seen, not when its 60 s run out. Before it was seen armed in GUIDED
+    (the registry's state lags the ACKs by a heartbeat or two) nothing is judged."""
+    m = SequenceMachine(ardupilot_guided_takeoff(5.0), target_system=2)
+    t = 0.0
+    for _ in range(3):  # mode, arm, takeoff: accepted
+        a = m.next_action(t, status())
+        assert isinstance(a, IssueCommand)
+        m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), t)
+    # still shown disarmed in STABILIZE (lagging state): waits, no failure
+    assert isinstance(m.next_action(0.5, status(mode="STABILIZE", altitude_m=0.0)), WaitUntil)
+    assert isinstance(
+        m.next_action(1.5, status(armed=True, mode="GUIDED", altitude_m=1.2)), WaitUntil
+    )
+    a = m.next_action(2.5, status(armed=True, mode="LAND", altitude_m=2.0))
+    assert isinstance(a, Failed)
+    assert "climb to 5 m abandoned" in a.error and "mode=LAND" in a.error
+    # and a vehicle that keeps GUIDED still reaches its height
+    m = SequenceMachine(ardupilot_guided_takeoff(5.0), target_system=2)
+    for _ in range(3):
+        a = m.next_action(0.0, status())
+        m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), 0.0)
+    assert isinstance(
+        m.next_action(1.0, status(armed=True, mode="GUIDED", altitude_m=1.0)), WaitUntil
+    )
+    assert isinstance(
+        m.next_action(9.0, status(armed=True, mode="GUIDED", altitude_m=4.9)), Finished
+    )
+
+
 def test_denied_is_not_retried() -> None:
     m = SequenceMachine(ardupilot_guided_takeoff(5.0), target_system=2)
     a = m.next_action(0.0, status())

@@ -46,6 +46,9 @@ class WaitStep:
     condition: Callable[[VehicleStatus], bool]
     timeout_s: float
     poll_s: float = 0.1
+    #: what must stay true while waiting, once seen true (armed in our mode): when it stops,
+    #: the step fails at once instead of running out its timeout (a failsafe took over)
+    holds: Callable[[VehicleStatus], bool] | None = None
 
 
 Step = CommandStep | WaitStep
@@ -90,12 +93,14 @@ class SequenceMachine:
     _awaiting: bool = False
     _retry_at: float | None = None
     _failed: str | None = None
+    _held: bool = False  # the current wait step's ``holds`` was seen true
 
     def _advance(self, now: float, note: str) -> None:
         self.log.append(note)
         self.index += 1
         self._step_started = None
         self._retry_at = None
+        self._held = False
 
     def next_action(self, now: float, status: VehicleStatus) -> Action:
         if self._failed is not None:
@@ -120,6 +125,16 @@ class SequenceMachine:
             if step.condition(status):
                 self._advance(now, f"{step.name}: done")
                 continue
+            if step.holds is not None:
+                if step.holds(status):
+                    self._held = True
+                elif self._held:  # (debounced state: seen armed in our mode, now not)
+                    self._failed = (
+                        f"vehicle {self.target_system}: {step.name} abandoned: it left our "
+                        f"control (armed={status.armed}, mode={status.mode}, "
+                        f"altitude={status.altitude_m:.1f} m: its pilot or its own failsafe)"
+                    )
+                    return Failed(self._failed)
             if now - self._step_started > step.timeout_s:
                 self._failed = (
                     f"vehicle {self.target_system}: {step.name} not reached within "
@@ -215,6 +230,7 @@ def ardupilot_guided_takeoff(
             f"climb to {altitude_m:g} m",
             lambda s: s.altitude_m >= reached,
             climb_timeout_s,
+            holds=lambda s: s.armed and s.mode == "GUIDED",
         ),
     ]
 
