@@ -259,11 +259,14 @@ def vehicle_clock(record: RunRecord, i: int, k: int) -> dict[str, float | None] 
     if ok.size < 2:
         return None
     first, last = int(ok[0]), int(ok[-1])
-    span = float(record.t[last] - record.t[first])
-    rate = float(c[last] - c[first]) / span if span > 0 else None
     travel = float(c[k] - c[first]) if k >= first and np.isfinite(c[k]) else None
     # the run times at which the clock moved on; the widest gap between two is a silence
     moved = ok[np.flatnonzero(np.diff(c[ok]) > 0) + 1]
+    # the rate up to the clock's last move: a vehicle that stopped sending positions (PX4
+    # without a global position estimate) would otherwise look slow by its final silence
+    until = int(moved[-1]) if moved.size else last
+    span = float(record.t[until] - record.t[first])
+    rate = float(c[until] - c[first]) / span if span > 0 else None
     changes = np.concatenate(([first], moved, [last]))
     silence = float(np.max(np.diff(record.t[changes]))) if changes.size > 1 else 0.0
     return {"travel_time_s": travel, "rate": rate, "max_silence_s": silence}

@@ -158,3 +158,17 @@ def test_a_vehicle_whose_clock_stands_still_reports_the_silence() -> None:
     clock[4:7, 0] = clock[3, 0]
     rec.extra["vehicle_clock_s"] = clock
     assert summarize(rec)["vehicles"][0]["vehicle_clock"]["max_silence_s"] == pytest.approx(4.0)
+
+
+def test_a_clock_that_stops_before_the_end_is_not_called_slow() -> None:
+    """A PX4 that lost its global position stops sending GLOBAL_POSITION_INT: its clock
+    stands still from t = 4 to the end. It ran at the run's rate while it moved (1.0x, not
+    4/9), and the silence it ended with is still reported."""
+    rec = record(base_positions())
+    clock = np.full((rec.t.size, 2), np.nan)
+    clock[:, 0] = 100.0 + rec.t
+    clock[5:, 0] = clock[4, 0]
+    rec.extra["vehicle_clock_s"] = clock
+    row = summarize(rec)["vehicles"][0]["vehicle_clock"]
+    assert row["rate"] == pytest.approx(1.0)
+    assert row["max_silence_s"] == pytest.approx(float(rec.t[-1] - rec.t[4]))
