@@ -229,6 +229,14 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         web map's hold-all and land-all take this same path."""
         if then is not None:
             self.options = replace(self.options, on_stop=then)  # validated by FlightOptions
+        elif self._stop_requested:  # Ctrl-C again: say what is going on, change nothing
+            self._note(
+                "already stopping: every vehicle is told to hold, then land, and the ground "
+                f"station stays until they have disarmed (up to {self.options.disarm_wait_s:g} "
+                "s); SIGKILL would leave them to their own ground-station-loss failsafes"
+                if self.options.on_stop == "land"
+                else "already stopping: every vehicle is told to hold (--on-stop hold)"
+            )
         self._stop_requested = True
 
     def request_priority_reload(self) -> None:

@@ -158,9 +158,12 @@ def test_sigint_mid_flight_leaves_every_vehicle_holding_or_landed(
     assert reload.returncode == 0, reload.stderr
     gcs.wait_for("priorities reloaded")
     gcs.proc.send_signal(signal.SIGINT)
+    gcs.wait_for("told to hold, then land")
+    # Ctrl-C again while they come down (seconds): said, and nothing else changes
+    gcs.proc.send_signal(signal.SIGINT)
     rc = gcs.finish()
     assert rc == 1, gcs.lines  # the mission did not complete
-    assert any("told to hold, then land" in ln for ln in gcs.lines)
+    assert any("already stopping" in ln for ln in gcs.lines), gcs.lines
     # what every vehicle itself now reports (PX4 custom mode: main << 16 | sub << 24)
     for k, spec in enumerate(load_scenario(scenario_dir).vehicles):
         hb = _heartbeat_of(base + k, spec.sysid)
