@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
+from tests.freezing import freeze_for, never_left_frozen
 from tests.netutil import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,19 +65,12 @@ def test_a_ground_station_frozen_for_seconds_loses_nobody(tmp_path: Path) -> Non
 
         reader = threading.Thread(target=read_stderr, daemon=True)
         reader.start()
-        try:
+        with never_left_frozen(gcs):
             assert flying.wait(180), "".join(lines)[-3000:]
             time.sleep(2.0)  # in flight, before any two routes meet
-            gcs.send_signal(signal.SIGSTOP)
-            time.sleep(STALL_S)
-            gcs.send_signal(signal.SIGCONT)
+            freeze_for(gcs, STALL_S)
             out = gcs.stdout.read() if gcs.stdout is not None else ""
             gcs.wait(timeout=240)
-        finally:
-            if gcs.poll() is None:
-                gcs.send_signal(signal.SIGCONT)
-                gcs.kill()
-                gcs.wait()
         reader.join(10)
     finally:
         stop_sim_vehicle(emulator)

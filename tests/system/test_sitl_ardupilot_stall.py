@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from tests.freezing import freeze_for, never_left_frozen
 from tests.sitl import ardupilot_sitl
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts
 
@@ -75,19 +76,12 @@ def test_a_stall_during_the_climb_ends_the_bring_up_at_once_and_all_land(tmp_pat
         assert gcs.stderr is not None and gcs.stdout is not None
         reader = threading.Thread(target=lambda: lines.extend(gcs.stderr), daemon=True)
         reader.start()
-        try:
+        with never_left_frozen(gcs):
             wait_all_armed(out / "priority.tlog", len(sitl.connect), gcs, 240)
             time.sleep(0.3)  # climbing after NAV_TAKEOFF
-            gcs.send_signal(signal.SIGSTOP)
-            time.sleep(STALL_S)
-            gcs.send_signal(signal.SIGCONT)
+            freeze_for(gcs, STALL_S)
             gcs.stdout.read()
             gcs.wait(timeout=300)
-        finally:
-            if gcs.poll() is None:
-                gcs.send_signal(signal.SIGCONT)
-                gcs.kill()
-                gcs.wait()
         reader.join(10)
     err = "".join(lines)
     assert gcs.returncode == 1, err[-3000:]
