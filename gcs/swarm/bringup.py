@@ -37,6 +37,7 @@ from gcs.link.transport import Link
 from gcs.scenario.law import flock_controller
 from gcs.swarm.options import (
     FLIGHT_TELEMETRY,
+    OURS_WITHIN_S,
     START_REPEATS,
     STILL_S,
     FlightError,
@@ -95,7 +96,7 @@ class BringUp:
                         exc = t.exception()
                         if exc is not None:
                             self._bring_up_failed(tasks.index(t), exc)
-                elif all(ph in (Phase.READY, Phase.LANDED) for ph in self.phase):
+                elif self._placed_and_ours():
                     if all(ph is Phase.LANDED for ph in self.phase):
                         raise FlightError("no vehicle could be brought up")
                     break
@@ -124,6 +125,16 @@ class BringUp:
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)  # none left unretrieved
+
+    def _placed_and_ours(self) -> bool:
+        """Whether the flight may start: every vehicle on its start point (or on the
+        ground), each placed one seen in our mode (``_check_placing_modes``), and what the
+        registry says is not from before a stall of this loop."""
+        if not all(ph in (Phase.READY, Phase.LANDED) for ph in self.phase):
+            return False
+        if any(self._mode_seen[i] < 0 for i in self.state.among(Phase.READY).tolist()):
+            return False
+        return self._fresh_since_stall(self.clock.now())
 
     def _bring_up_failed(self, i: int, exc: BaseException) -> None:
         """One vehicle's bring-up failed. Still disarmed on the ground (it would not arm,
@@ -432,14 +443,17 @@ class BringUp:
         follows the placing setpoints: waiting for it to reach its start point would only
         run out the bring-up budget, so the bring-up is refused at once (every armed vehicle
         holds, then lands). Modes are debounced by the registry, as in flight."""
+        now = self.clock.now()
         for i in self._mode_changed_since_ours(Phase.CLIMBING, Phase.READY).tolist():
             veh = self.registry.vehicles[self.rows[i]]
             ours = profile(veh.flavour).control_mode
-            if ours is None or not veh.mode or not self.registry.armed(veh):
+            if not veh.mode or not self.registry.armed(veh):
                 continue  # a disarmed one is started again by ``_bring_up``
-            if veh.mode == ours:
+            if ours is None or veh.mode == ours:  # (no mode of ours to judge by)
                 self._mode_seen[i] = self.registry.mode_changes([self.rows[i]])[0]
-            elif self._mode_seen[i] >= 0:  # seen in ours, and changed since
+            elif self._mode_seen[i] >= 0 or now - self._climb_since[i] > OURS_WITHIN_S:
+                # seen in ours and changed since, or taken before it was seen (its start
+                # sequence was accepted in ours: a ground-station stall hid the change)
                 self._runaway = (
                     f"vehicle {self.specs[i].sysid} left {ours} while being placed (now "
                     f"{veh.mode}: its pilot or its own failsafe{self._said_lately(veh)})"

@@ -32,6 +32,18 @@ LOCAL_AGREE_M = 1.0  # local+home must agree with GLOBAL_POSITION_INT within thi
 STILL_S = 2.0  # a vehicle's position estimate must hold this still (sim s) before it flies
 
 
+#: after the ground station's own stall, sim seconds before the bring-up may start the flight:
+#: what the vehicles sent meanwhile is read oldest first, so the state it judged by was the
+#: state before the stall; a mode change needs two 1 Hz heartbeats to be believed
+FRESH_AFTER_STALL_S = 2.5
+
+
+#: sim seconds a vehicle being placed may go unseen in our mode (armed) before the bring-up is
+#: refused: the mode is judged from 1 Hz heartbeats confirmed twice, so one still shown in its
+#: old mode for a moment after the climb is fine; one taken by its failsafe before that is not
+OURS_WITHIN_S = 3.0
+
+
 START_REPEATS = 1  # a vehicle disarmed by its autopilot before it was placed is started again
 
 

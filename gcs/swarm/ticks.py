@@ -18,6 +18,7 @@ from gcs.control.safety import limit_speed
 from gcs.frames import enu_to_ned
 from gcs.link.fastsend import send_velocity_setpoints
 from gcs.link.setpoints import velocity_setpoint
+from gcs.swarm.options import FRESH_AFTER_STALL_S
 from gcs.swarm.states import PHASE_CODE, Event, Phase
 
 TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
@@ -116,6 +117,15 @@ class Ticks:
             "machine?): no setpoints went out; link loss is judged from what comes in now"
             + (f" ({more} more such stalls since the last line)" if more else "")
         )
+
+    def _fresh_since_stall(self, now: float) -> bool:
+        """Whether what the registry holds may be taken as the vehicles' state now: not while
+        this loop is stalled or has just been (the first tick after a stall not run yet, or
+        less than ``FRESH_AFTER_STALL_S`` since it ran), as the backlog is read oldest first."""
+        last = self._last_tick_at
+        if last is not None and now - last > STALL_TICKS / self.options.rate_hz:
+            return False
+        return now - self._listening_since >= FRESH_AFTER_STALL_S
 
     def _link_lost(
         self, now: float, last_heartbeat: NDArray[np.float64], last_seen: NDArray[np.float64]

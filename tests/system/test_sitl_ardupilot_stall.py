@@ -31,25 +31,34 @@ from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts
 SPEEDUP = 3.0
 #: wall seconds: 7.5 s of SITL time, over ArduCopter's 5 s FS_GCS_TIMEOUT
 STALL_S = 2.5
+#: metres above home that show a vehicle climbing after NAV_TAKEOFF (its start is at 5 m)
+CLIMBING_M = 1.0
 
 pytestmark = pytest.mark.skipif(
     not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP/SIGCONT (POSIX)"
 )
 
 
-def wait_all_armed(tlog: Path, n: int, gcs: subprocess.Popen[str], timeout_s: float) -> None:
-    """Follow the flight's own tlog until every vehicle's HEARTBEAT says armed."""
+def wait_all_climbing(tlog: Path, n: int, gcs: subprocess.Popen[str], timeout_s: float) -> None:
+    """Follow the flight's own tlog until every vehicle is armed and at least ``CLIMBING_M``
+    above its home: the takeoff was sent and taken, so a stall now falls in the climb (an
+    armed-only wait let a loaded run freeze before the takeoff, when ArduCopter's failsafe
+    disarms on the ground instead)."""
     deadline = time.monotonic() + timeout_s
     while not tlog.exists():
         assert gcs.poll() is None and time.monotonic() < deadline, "no tlog"
         time.sleep(0.1)
     log = mavutil.mavlink_connection(str(tlog))
     armed: set[int] = set()
-    while len(armed) < n:
-        assert gcs.poll() is None and time.monotonic() < deadline, f"armed only {armed}"
-        msg = log.recv_match(type="HEARTBEAT")
+    up: set[int] = set()
+    while len(armed & up) < n:
+        assert gcs.poll() is None and time.monotonic() < deadline, f"armed {armed}, up {up}"
+        msg = log.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"])
         if msg is None:
             time.sleep(0.05)
+        elif msg.get_type() == "GLOBAL_POSITION_INT":
+            if msg.relative_alt > CLIMBING_M * 1000:
+                up.add(msg.get_srcSystem())
         elif msg.type != mavutil.mavlink.MAV_TYPE_GCS and msg.base_mode & 128:
             armed.add(msg.get_srcSystem())
 
@@ -77,8 +86,7 @@ def test_a_stall_during_the_climb_ends_the_bring_up_at_once_and_all_land(tmp_pat
         reader = threading.Thread(target=lambda: lines.extend(gcs.stderr), daemon=True)
         reader.start()
         with never_left_frozen(gcs):
-            wait_all_armed(out / "priority.tlog", len(sitl.connect), gcs, 240)
-            time.sleep(0.3)  # climbing after NAV_TAKEOFF
+            wait_all_climbing(out / "priority.tlog", len(sitl.connect), gcs, 240)
             freeze_for(gcs, STALL_S)
             gcs.stdout.read()
             gcs.wait(timeout=300)
@@ -88,6 +96,7 @@ def test_a_stall_during_the_climb_ends_the_bring_up_at_once_and_all_land(tmp_pat
     # in the climb after NAV_TAKEOFF, or (one that got there first) while being placed
     failed = [ln for ln in lines if "bring-up failed" in ln]
     assert failed, err[-3000:]
+    print(failed[0])
     assert "climb to 5 m abandoned" in failed[0] or "left GUIDED while being placed" in failed[0]
     assert "LAND" in failed[0] and '"GCS Failsafe"' in failed[0], failed[0]
     assert "not reached within" not in err, err[-3000:]  # no climb budget run out

@@ -123,6 +123,24 @@ def test_ardupilot_climb_abandoned_at_once_when_its_failsafe_takes_it() -> None:
     )
 
 
+def test_ardupilot_climb_never_seen_in_guided_is_abandoned_after_its_grace() -> None:
+    """A ground-station stall between the takeoff's ACK and the climb wait: ArduCopter's
+    failsafe took the vehicle before the wait first looked, so ``holds`` is never true. A
+    status older than the ACKs is waited out for ``held_within_s`` (5 s), not for the 60 s
+    climb budget."""
+    m = SequenceMachine(ardupilot_guided_takeoff(5.0), target_system=2)
+    for _ in range(3):  # mode, arm, takeoff: accepted
+        a = m.next_action(0.0, status())
+        m.on_outcome(answer(a, mavlink.MAV_RESULT_ACCEPTED), 0.0)
+    landing = status(armed=True, mode="LAND", altitude_m=0.8)
+    for t in (0.0, 2.0, 4.9):
+        assert isinstance(m.next_action(t, landing), WaitUntil)
+    a = m.next_action(5.1, landing)
+    assert isinstance(a, Failed)
+    assert "climb to 5 m abandoned: not seen in our control within 5 s" in a.error
+    assert "mode=LAND" in a.error
+
+
 def test_denied_is_not_retried() -> None:
     m = SequenceMachine(ardupilot_guided_takeoff(5.0), target_system=2)
     a = m.next_action(0.0, status())

@@ -49,6 +49,10 @@ class WaitStep:
     #: what must stay true while waiting, once seen true (armed in our mode): when it stops,
     #: the step fails at once instead of running out its timeout (a failsafe took over)
     holds: Callable[[VehicleStatus], bool] | None = None
+    #: ``holds`` never seen true this long after the step began fails it too: the vehicle was
+    #: taken before the first look (a ground-station stall between the command and the wait),
+    #: while a status merely older than the command shows true within a heartbeat or two
+    held_within_s: float = 5.0
 
 
 Step = CommandStep | WaitStep
@@ -133,6 +137,14 @@ class SequenceMachine:
                         f"vehicle {self.target_system}: {step.name} abandoned: it left our "
                         f"control (armed={status.armed}, mode={status.mode}, "
                         f"altitude={status.altitude_m:.1f} m: its pilot or its own failsafe)"
+                    )
+                    return Failed(self._failed)
+                elif now - self._step_started > step.held_within_s:
+                    self._failed = (
+                        f"vehicle {self.target_system}: {step.name} abandoned: not seen in our "
+                        f"control within {step.held_within_s:g} s (armed={status.armed}, "
+                        f"mode={status.mode}, altitude={status.altitude_m:.1f} m: its pilot or "
+                        "its own failsafe)"
                     )
                     return Failed(self._failed)
             if now - self._step_started > step.timeout_s:
