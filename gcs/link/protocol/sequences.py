@@ -133,29 +133,27 @@ class SequenceMachine:
                 if step.holds(status):
                     self._held = True
                 elif self._held:  # (debounced state: seen armed in our mode, now not)
-                    self._failed = (
-                        f"vehicle {self.target_system}: {step.name} abandoned: it left our "
-                        f"control (armed={status.armed}, mode={status.mode}, "
-                        f"altitude={status.altitude_m:.1f} m: its pilot or its own failsafe)"
-                    )
-                    return Failed(self._failed)
+                    return self._wait_failed(step, "abandoned: it left our control", status)
                 elif now - self._step_started > step.held_within_s:
-                    self._failed = (
-                        f"vehicle {self.target_system}: {step.name} abandoned: not seen in our "
-                        f"control within {step.held_within_s:g} s (armed={status.armed}, "
-                        f"mode={status.mode}, altitude={status.altitude_m:.1f} m: its pilot or "
-                        "its own failsafe)"
-                    )
-                    return Failed(self._failed)
+                    why = f"abandoned: not seen in our control within {step.held_within_s:g} s"
+                    return self._wait_failed(step, why, status)
             if now - self._step_started > step.timeout_s:
-                self._failed = (
-                    f"vehicle {self.target_system}: {step.name} not reached within "
-                    f"{step.timeout_s:g} s (armed={status.armed}, mode={status.mode}, "
-                    f"altitude={status.altitude_m:.1f} m)"
-                )
-                return Failed(self._failed)
+                why = f"not reached within {step.timeout_s:g} s"
+                return self._wait_failed(step, why, status, taken=False)
             return WaitUntil(now + step.poll_s)
         return Finished()
+
+    def _wait_failed(
+        self, step: WaitStep, why: str, status: VehicleStatus, taken: bool = True
+    ) -> Failed:
+        """Fail a wait step, saying what the vehicle was doing (and, when it left our
+        control, who may have taken it)."""
+        who = ": its pilot or its own failsafe" if taken else ""
+        self._failed = (
+            f"vehicle {self.target_system}: {step.name} {why} (armed={status.armed}, "
+            f"mode={status.mode}, altitude={status.altitude_m:.1f} m{who})"
+        )
+        return Failed(self._failed)
 
     def on_outcome(self, outcome: CommandOutcome, now: float) -> None:
         """Feed back the outcome of the command last asked for."""
