@@ -102,6 +102,8 @@ def split_links(scenario: Scenario) -> tuple[Scenario, list[Scenario]]:
 
 #: pass --coalesce to the emulators (set by --emulator-coalesce)
 EMULATOR_EXTRA: list[str] = []
+#: GLOBAL_POSITION_INT rate the ground station asks for (--global-rate; None: 20 Hz)
+GLOBAL_RATE_HZ: float | None = None
 
 
 def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
@@ -140,6 +142,7 @@ async def fly_gcs(
         settle_tolerance_m=0.2,
         settle_speed_mps=0.2,
         command_timeout_wall_s=1.5,  # hundreds of bring-ups share two cores with emulators
+        global_position_hz=GLOBAL_RATE_HZ,
     )
     station = flight_station(scenario, SimClock(1.0), options)
     live = LiveFlights() if web else None
@@ -306,7 +309,7 @@ def _growth_table(rows: dict[int, dict[str, dict]], peers: list[str]) -> None:
 
 
 def main() -> None:
-    global PER_LINK, PINNING
+    global PER_LINK, PINNING, GLOBAL_RATE_HZ
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 200, 500])
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
@@ -341,6 +344,14 @@ def main() -> None:
         " datagrams (sim-vehicle --coalesce: a router or mesh radio that batches)",
     )
     parser.add_argument(
+        "--global-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="GLOBAL_POSITION_INT rate the ground station asks for (gcs fly --global-rate;"
+        " default: the 20 Hz control rate; the law flies on LOCAL_POSITION_NED)",
+    )
+    parser.add_argument(
         "--per-link",
         type=int,
         default=250,
@@ -362,6 +373,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.emulator_coalesce:
         EMULATOR_EXTRA.append("--coalesce")
+    GLOBAL_RATE_HZ = args.global_rate
     if not 1 <= args.per_link <= 255:
         parser.error("--per-link must be 1..255 (a link is one sysid space)")
     PER_LINK = args.per_link

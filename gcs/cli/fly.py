@@ -63,6 +63,15 @@ def fly(
         float, typer.Option("--speedup", help="Match an emulator run S times faster.")
     ] = 1.0,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 20.0,
+    global_rate: Annotated[
+        float | None,
+        typer.Option(
+            "--global-rate",
+            help="GLOBAL_POSITION_INT rate asked of each vehicle, Hz (default: the control "
+            "rate). The law flies on LOCAL_POSITION_NED where the two agree; a large swarm "
+            "may ask 5 Hz, a third fewer packets.",
+        ),
+    ] = None,
     at_target: Annotated[
         AtTarget, typer.Option("--at-target", help="At the target: land or hold.")
     ] = AtTarget.land,
@@ -152,6 +161,7 @@ def fly(
     web_address = web_address_arg(web, web_control)
     check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
     check_number("--rate", rate, above=0.0, high=MAX_RATE_HZ)
+    check_number("--global-rate", global_rate, above=0.0, high=rate)
     check_number("--discovery-timeout", discovery_timeout, above=0.0, high=MAX_WAIT_S)
     check_number("--arm-wait", arm_wait, above=0.0, high=MAX_WAIT_S)
     check_number("--bringup-timeout", bringup_timeout, above=0.0, high=MAX_WAIT_S)
@@ -170,6 +180,7 @@ def fly(
             settle_speed_mps=settle_speed,
             on_bringup_failure=on_bringup_failure.value,
             velocity_trim=velocity_trim,
+            global_position_hz=global_rate,
         )
     except ValueError as exc:
         raise exit_bad_input(exc) from None

@@ -36,7 +36,6 @@ from gcs.link.runner import walk_sequence
 from gcs.link.transport import Link
 from gcs.scenario.law import flock_controller
 from gcs.swarm.options import (
-    FLIGHT_TELEMETRY,
     OURS_WITHIN_S,
     START_REPEATS,
     STILL_S,
@@ -205,7 +204,7 @@ class BringUp:
 
     async def _request_telemetry(self, i: int) -> None:
         link, key = self._link_of(i)
-        for req in interval_requests(key[1], 0, self.options.rate_hz, FLIGHT_TELEMETRY):
+        for req in interval_requests(key[1], 0, self.options.rate_hz, self.options.telemetry()):
             out = await self._send_command(key, req)
             if not out.ok and req.params[1] < 0:
                 # a stream we never read kept on: costs bandwidth only (PX4 refuses some)

@@ -110,10 +110,22 @@ class FlightOptions:
     #: and the change of its reported position (gcs.swarm.velocity_trim), so it truly flies
     #: the law's velocity when its autopilot tracks a biased velocity estimate
     velocity_trim: bool = True
+    #: GLOBAL_POSITION_INT asked at this rate (Hz; None: the control rate). The law flies on
+    #: LOCAL_POSITION_NED + home where the two agree; the global position checks that, stands
+    #: in where they disagree (the separation filter allows for its age) and is what `gcs
+    #: report` reads from a tlog. A large swarm may ask a quarter of the control rate: a
+    #: third fewer packets to send, carry and read
+    global_position_hz: float | None = None
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
             raise ValueError("rate_hz must be > 0")
+        g = self.global_position_hz
+        if g is not None and not (math.isfinite(g) and 0 < g <= self.rate_hz):
+            raise ValueError(
+                f"global_position_hz must be > 0 and at most the control rate "
+                f"({self.rate_hz:g} Hz), got {g}"
+            )
         for name in (
             "heartbeat_timeout_s",
             "discovery_timeout_s",
@@ -142,6 +154,14 @@ class FlightOptions:
         ):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}")
+
+    def telemetry(self) -> tuple[tuple[int, float], ...]:
+        """``FLIGHT_TELEMETRY`` with GLOBAL_POSITION_INT at ``global_position_hz``."""
+        if self.global_position_hz is None:
+            return FLIGHT_TELEMETRY
+        fraction = self.global_position_hz / self.rate_hz
+        gpi = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+        return tuple((m, fraction if m == gpi else f) for m, f in FLIGHT_TELEMETRY)
 
 
 @dataclass

@@ -302,3 +302,50 @@ def test_priorities_reload_unknown_pid_exits_2() -> None:
     )
     assert proc.returncode == 2
     assert "no such process" in proc.stderr
+
+
+@pytest.mark.timeout(180)
+def test_global_position_at_a_quarter_of_the_rate_still_flies_the_paper_scenario(
+    emulator: tuple[Emulator, list[str]], scenario_dir: Path, tmp_path: Path
+) -> None:
+    """`--global-rate 5`: the vehicles stream GLOBAL_POSITION_INT at 5 Hz and LOCAL_POSITION_NED
+    at the 20 Hz control rate; the law, flying on the local positions, still brings every
+    drone to its target without a collision, and the tlog holds a quarter as many globals."""
+    emu, urls = emulator
+    run = tmp_path / "run"
+    gcs = GcsProcess(
+        [str(scenario_dir), *_connect_args(urls), "--speedup", str(SPEEDUP),
+         "--global-rate", "5", "--json", "--out", str(run)]
+    )  # fmt: skip
+    gcs.wait_for("flying priority")
+    m = mavutil.mavlink
+    assert emu.telemetry is not None
+    for i in range(len(emu.autopilots)):
+        assert emu.telemetry.rate_hz(i, m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == pytest.approx(5.0)
+        assert emu.telemetry.rate_hz(i, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(20.0)
+    assert gcs.finish(120) == 0, gcs.lines[-20:]
+    assert gcs.proc.stdout is not None
+    flown = json.loads(gcs.proc.stdout.read())["runs"]["priority"]
+    assert flown["collisions"] == 0
+    assert all(v["arrived"] for v in flown["vehicles"]), flown["vehicles"]
+    log = mavutil.mavlink_connection(str(run / "priority.tlog"))
+    counts = {"GLOBAL_POSITION_INT": 0, "LOCAL_POSITION_NED": 0}
+    while (msg := log.recv_match(type=list(counts))) is not None:
+        counts[msg.get_type()] += 1
+    ratio = counts["GLOBAL_POSITION_INT"] / counts["LOCAL_POSITION_NED"]
+    print(counts)
+    assert 0.15 < ratio < 0.4, counts  # 1:1 at boot (PX4 streams both at 5 Hz), then 1:4
+
+
+@pytest.mark.parametrize("value", ["0", "25", "nan"])
+def test_global_rate_outside_zero_to_the_control_rate_exits_2(
+    value: str, scenario_dir: Path
+) -> None:
+    proc = subprocess.run(
+        [*GCS_FLY, str(scenario_dir), "--connect", "udpin:127.0.0.1:9", "--global-rate", value],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "--global-rate" in proc.stderr
