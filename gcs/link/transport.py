@@ -157,7 +157,8 @@ class Link:
             self.enable_signing(signing_key, self.signing_state_path)
         #: sysid -> address its packets are taken from (datagram links route replies with this)
         self.peers: dict[int, Address] = {}
-        self._peer_seen: dict[int, float] = {}
+        #: monotonic time each sysid was last heard from its address (0: never), by sysid
+        self._peer_seen = np.zeros(256)
         #: (sysid, address) pairs refused as a second source, each warned about once
         self.foreign_sources: dict[tuple[int, Address], int] = {}
         self.closed = False
@@ -301,9 +302,7 @@ class Link:
         if frames.starts:
             self.stats.rx_packets += len(frames.starts)
             if frames.addressed:  # the sysids' addresses were heard from now
-                ids = batch.sysid
-                heard = ids if isinstance(ids, list) else np.unique(ids).tolist()
-                self._peer_seen.update(dict.fromkeys(heard, time.monotonic()))
+                self._peer_seen[batch.sysid] = time.monotonic()
         try:
             self.on_telemetry(self.link_id, batch)  # type: ignore[misc]
         except Exception:  # a handler bug must not close the socket
@@ -415,7 +414,7 @@ class Link:
             self._peer_seen[sysid] = now
             return True
         authenticated = self.signed and m.get_signed()
-        if authenticated or now - self._peer_seen.get(sysid, 0.0) > PEER_STALE_S:
+        if authenticated or now - self._peer_seen[sysid] > PEER_STALE_S:
             log.info("%s: sysid %d now at %s:%d (was %s:%d)", self, sysid, *addr, *known)
             self.peers[sysid] = addr
             self._peer_seen[sysid] = now
