@@ -131,8 +131,12 @@ class BringUp:
         registry says is not from before a stall of this loop."""
         if not all(ph in (Phase.READY, Phase.LANDED) for ph in self.phase):
             return False
-        if any(self._mode_seen[i] < 0 for i in self.state.among(Phase.READY).tolist()):
-            return False
+        for i in self.state.among(Phase.READY).tolist():
+            veh = self.registry.vehicles[self.rows[i]]
+            # (one the check cannot judge, disarmed or of no known mode, does not hold it up:
+            # an armed one unseen in ours refuses the bring-up within ``OURS_WITHIN_S``)
+            if self._mode_seen[i] < 0 and veh.mode and self.registry.armed(veh):
+                return False
         return self._fresh_since_stall(self.clock.now())
 
     def _bring_up_failed(self, i: int, exc: BaseException) -> None:
