@@ -34,6 +34,8 @@ class SimClock:
         self._t0 = float(t0)
         self._source = time_source
         self._wall0 = time_source()
+        #: it runs on the wall clock (``time.monotonic``), not on a virtual-time loop's
+        self.follows_wall_clock = time_source is time.monotonic
 
     def now(self) -> float:
         """Simulated seconds since the clock started (plus t0)."""

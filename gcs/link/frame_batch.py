@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.fastcodec import message_spec
@@ -79,6 +80,9 @@ class FrameBatch:
     status: list[tuple[int, int, bytes]] = field(default_factory=list)
     messages: list[Any] = field(default_factory=list)
     message_frames: list[int] = field(default_factory=list)
+    #: msgid -> wall seconds each position of ``payloads`` waited in the socket before it was
+    #: read (a paced read, ``gcs.link.batch_read``); absent: read as it came
+    waited: dict[int, Sequence[float]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -89,14 +93,17 @@ class ReadFrames:
     starts (``starts``, offsets into the datagrams joined), and the message objects of the
     others with their place in the order. ``batch`` turns that into a ``FrameBatch``."""
 
-    __slots__ = ("addressed", "chunks", "message_frames", "messages", "starts")
+    __slots__ = ("addressed", "chunks", "message_frames", "messages", "stamped", "starts", "waited")
 
-    def __init__(self) -> None:
+    def __init__(self, stamped: bool = False) -> None:
         self.chunks: list[bytes] = []  # the datagrams, in order
         self.starts: list[int] = []
         self.messages: list[Any] = []
         self.message_frames: list[int] = []
         self.addressed = False  # a datagram came with a source address
+        #: per datagram, the wall seconds it waited in the socket (``stamped``: else empty)
+        self.waited: list[float] = []
+        self.stamped = stamped
 
     def __len__(self) -> int:
         return len(self.starts) + len(self.messages)
@@ -112,11 +119,31 @@ class ReadFrames:
 
     def batch(self) -> FrameBatch:
         out = FrameBatch(messages=self.messages, message_frames=self.message_frames)
+        ends = None
+        if self.stamped and self.starts:  # where each datagram ends in the joined bytes
+            ends = np.cumsum([len(c) for c in self.chunks])
         if len(self) < VECTOR_MIN_FRAMES:
             self._fill_lists(out, self._buf() if self.starts else b"")
         else:
             self._fill_arrays(out, self._buf() + _PAD)
+        if ends is not None:
+            self._date_positions(out, ends)
         return out
+
+    def _date_positions(self, out: FrameBatch, ends: NDArray[np.int64]) -> None:
+        """``out.waited``: for each position, the wait of the datagram it came in."""
+        waited = np.asarray(self.waited)
+        starts = np.asarray(self.starts, dtype=np.int64)
+        # the frame number of each byte-path frame, in ``starts`` order
+        if self.messages:
+            bytes_at = np.ones(len(self), dtype=bool)
+            bytes_at[self.message_frames] = False
+            number = np.flatnonzero(bytes_at)
+        else:
+            number = np.arange(len(starts))
+        for mid, (frames, _) in out.payloads.items():
+            at = np.searchsorted(number, np.asarray(frames, dtype=np.int64))
+            out.waited[mid] = waited[np.searchsorted(ends, starts[at], side="right")]
 
     def _fill_lists(self, out: FrameBatch, buf: bytes) -> None:
         starts = self.starts

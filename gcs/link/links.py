@@ -10,7 +10,7 @@ import threading
 from collections.abc import Iterable
 from typing import Any
 
-from gcs.link.batch_read import read_in_batches
+from gcs.link.batch_read import BatchReader
 from gcs.link.endpoints import Endpoint, parse_connection_string
 from gcs.link.transport import TCP_RECONNECT_S, UDP_RCVBUF_BYTES, Address, Link, LinkOpenError
 
@@ -81,6 +81,7 @@ class UdpLink(Link):
     def __init__(self, endpoint: Endpoint, link_id: int = 0, **kwargs: Any) -> None:
         super().__init__(endpoint, link_id, **kwargs)
         self._transport: asyncio.DatagramTransport | None = None
+        self._reader: BatchReader | None = None
         self.remote: Address | None = (
             (endpoint.host, endpoint.port) if endpoint.kind == "udpout" else None
         )
@@ -120,7 +121,29 @@ class UdpLink(Link):
         def wakeup() -> None:
             self.stats.rx_wakeups += 1
 
-        read_in_batches(loop, sock, self.feed_datagrams, error, wakeup)
+        reader = BatchReader(
+            loop,
+            sock,
+            self.feed_datagrams,
+            error,
+            wakeup,
+            stamped=True,
+            rcvbuf_bytes=self.stats.rcvbuf_bytes,
+        )
+        if reader.install():
+            self._reader = reader
+
+    def pace_reads(self, hold_s: float) -> bool:
+        reader = self._reader
+        if reader is None:
+            return False
+        if hold_s > 0 and (self.signed or self.on_telemetry is None):
+            return False  # its messages are dated when parsed: they must be read when they come
+        return reader.pace(hold_s)
+
+    def read_pending(self) -> int:
+        reader = self._reader
+        return 0 if reader is None else reader.read_now()
 
     @property
     def local_address(self) -> Address:
@@ -184,6 +207,9 @@ class UdpLink(Link):
 
     async def close(self) -> None:
         await super().close()
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
         if self._transport is not None:
             self._transport.close()
             self._transport = None

@@ -373,14 +373,19 @@ class VehicleRegistry:
             veh.mode = mode
             self._mode_changes[i] += 1
 
-    def handle_batch(self, link_id: int, batch: FrameBatch, now: float) -> None:
+    def handle_batch(
+        self, link_id: int, batch: FrameBatch, now: float, clock_per_wall: float = 1.0
+    ) -> None:
         """``handle`` for every frame of one link read at once (``gcs.link.frame_batch``):
         sequence numbers and last-seen times of all frames, in arrival order, and the
         positions decoded from their bytes, with a few numpy operations; the same state as
         ``handle`` leaves message by message. Its ``messages`` are then to be handled with
         ``counted=True``. A HEARTBEAT that discovers a vehicle does so before the pass: it
         counts for the whole read it came in, so that vehicle's frames before it in the same
-        read are taken too (one by one they would be ignored, a few ms earlier)."""
+        read are taken too (one by one they would be ignored, a few ms earlier).
+
+        A position that waited in the socket (``batch.waited``, wall seconds) is dated when
+        it arrived: ``now`` less its wait times ``clock_per_wall``."""
         if not len(batch):
             return
         table = self._rows_of(link_id)
@@ -389,7 +394,7 @@ class VehicleRegistry:
             if table[sysid] < 0 and msg.get_type() == "HEARTBEAT" and self._is_vehicle(msg):
                 self._discover((link_id, sysid), msg, now)
         if len(batch) < BATCH_MIN_FRAMES and isinstance(batch.seq, list):
-            self._handle_frames(table, batch, now)
+            self._handle_frames(table, batch, now, clock_per_wall)
             return
         rows = table[np.asarray(batch.sysid, dtype=np.int64)]
         known = rows >= 0
@@ -411,13 +416,19 @@ class VehicleRegistry:
                     rec = payloads[use]
                 else:
                     rec = np.frombuffer(b"".join(payloads), dtype=POSITION_LAYOUTS[msgid])[use]
-                self._store_positions(msgid, rows[at][use], rec, now)
+                waited = batch.waited.get(msgid)
+                t: float | NDArray[np.float64] = now
+                if waited is not None:
+                    t = now - np.asarray(waited, dtype=np.float64)[use] * clock_per_wall
+                self._store_positions(msgid, rows[at][use], rec, t)
         vehicles = self.vehicles
         for k, msgid, payload in batch.status:
             if ok[k]:
                 self._set_status(vehicles[rows[k]], msgid, payload)
 
-    def _handle_frames(self, table: NDArray[np.int64], batch: FrameBatch, now: float) -> None:
+    def _handle_frames(
+        self, table: NDArray[np.int64], batch: FrameBatch, now: float, clock_per_wall: float
+    ) -> None:
         """``handle_batch`` frame by frame: what numpy's fixed cost per call makes cheaper
         for a small read (a few vehicles, or a link that is not busy)."""
         vehicles = self.vehicles
@@ -439,15 +450,17 @@ class VehicleRegistry:
         for msgid, (frames, payloads) in batch.payloads.items():
             unpack = POSITION_STRUCTS[msgid].unpack
             gpi = msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-            for k, payload in zip(frames, payloads, strict=True):
+            waited = batch.waited.get(msgid)
+            for j, (k, payload) in enumerate(zip(frames, payloads, strict=True)):
                 veh = taken[k]
                 if veh is None:
                     continue
                 fields = unpack(payload)
+                t = now if waited is None else now - float(waited[j]) * clock_per_wall
                 if gpi:
-                    self._set_global_position(veh, *fields[:8], now)
+                    self._set_global_position(veh, *fields[:8], t)
                 else:
-                    self._set_local_position(veh, *fields[1:7], now)
+                    self._set_local_position(veh, *fields[1:7], t)
         for k, msgid, payload in batch.status:
             veh = taken[k]
             if veh is not None:
@@ -495,19 +508,30 @@ class VehicleRegistry:
         self._last_seq[group] = s[ends]
 
     def _store_positions(
-        self, msgid: int, rows: NDArray[np.int64], rec: NDArray[Any], now: float
+        self,
+        msgid: int,
+        rows: NDArray[np.int64],
+        rec: NDArray[Any],
+        now: float | NDArray[np.float64],
     ) -> None:
         """``_set_global_position`` / ``_set_local_position`` for many messages: the last one
-        of each vehicle wins, as it would one by one."""
+        of each vehicle wins, as it would one by one. ``now``: when they arrived (one time
+        for all, or one each)."""
+        each = isinstance(now, np.ndarray)
         if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             no_fix = (rec["lat"] == 0) & (rec["lon"] == 0)
             for i in rows[no_fix].tolist():
                 self.vehicles[i].no_fix_positions += 1
             rows, rec = rows[~no_fix], rec[~no_fix]
+            if each:
+                now = now[~no_fix]  # type: ignore[index]
         if not rows.size:
             return
         rows, first_from_end = np.unique(rows[::-1], return_index=True)
-        rec = rec[len(rec) - 1 - first_from_end]
+        last = len(rec) - 1 - first_from_end
+        rec = rec[last]
+        if each:
+            now = now[last]  # type: ignore[index]
         f8 = np.float64
         if msgid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             self._raw_pos[rows, 0] = rec["lat"].astype(f8) * 1e-7

@@ -218,7 +218,22 @@ class GroundStation:
             self.driver.deliver(veh.key, msg)
 
     def _on_telemetry(self, link_id: int, batch: FrameBatch) -> None:
-        self.registry.handle_batch(link_id, batch, self.clock.now())
+        clock = self.clock
+        self.registry.handle_batch(link_id, batch, clock.now(), clock.speedup)
+
+    def pace_reads(self, hold_s: float) -> int:
+        """Read each link at most every ``hold_s`` simulated seconds (while its socket cannot
+        fill), the rest by ``read_pending``; 0 turns it off. Returns how many links pace.
+        Only on a clock that follows the wall clock: the wait of a datagram is measured in
+        wall time, and a virtual-time loop has none."""
+        if hold_s > 0 and not getattr(self.clock, "follows_wall_clock", False):
+            return 0
+        wall = self._wall(hold_s)
+        return sum(link.pace_reads(wall) for link in self.links)
+
+    def read_pending(self) -> int:
+        """Take what every link has received by now (a control tick about to use it)."""
+        return sum(link.read_pending() for link in self.links)
 
     def link_of(self, vehicle: Vehicle) -> Link:
         return self.links[vehicle.link_id]

@@ -198,12 +198,17 @@ class Link:
             return 0
         return sum(self._accept(m, addr) for m in msgs)
 
-    def feed_datagrams(self, datagrams: Iterable[tuple[bytes, Address | None]]) -> int:
+    def feed_datagrams(
+        self,
+        datagrams: Iterable[tuple[bytes, Address | None]],
+        waited: list[float] | None = None,
+    ) -> int:
         """Datagrams read together, each standing alone. Unsigned, with ``on_telemetry`` set,
-        their frames become one ``FrameBatch`` (``_collect``); otherwise each is parsed by
+        their frames become one ``FrameBatch`` (``_collect``; ``waited``, the wall seconds
+        each datagram sat in the socket, dates its positions); otherwise each is parsed by
         itself. Returns how many messages were taken."""
         if self.on_telemetry is not None and not self.signed:
-            return self._collect(datagrams)
+            return self._collect(datagrams, waited)
         n = 0
         for data, addr in datagrams:
             self.stats.rx_bytes += len(data)
@@ -226,7 +231,9 @@ class Link:
         self._undecoded = frozenset(ids)
         self._byte_ids = frozenset(PAYLOAD_SIZE) | self._undecoded
 
-    def _collect(self, datagrams: Iterable[tuple[bytes, Address | None]]) -> int:
+    def _collect(
+        self, datagrams: Iterable[tuple[bytes, Address | None]], waited: list[float] | None = None
+    ) -> int:
         """One read as one batch. The unsigned frames of the ids kept as bytes
         (``PAYLOAD_SIZE``, ``undecoded``) from their sysid's known address are only checked
         (length, CRC) and noted in ``ReadFrames``; every other good frame is built as pymavlink
@@ -234,16 +241,18 @@ class Link:
         that lies about its length, a signed or unknown packet) goes, from there to the end of
         its datagram, to the full parser, which counts and resynchronises; what came before
         it is dispatched first, keeping the order. (This loop runs for every packet heard.)"""
-        frames = ReadFrames()
-        chunks, starts = frames.chunks, frames.starts
+        frames = ReadFrames(waited is not None)
+        chunks, starts, waits = frames.chunks, frames.starts, frames.waited
         byte_ids = self._byte_ids
         peer = self.peers.get
         tlog = self.tlog
         base = received = n = 0
-        for data, addr in datagrams:
+        for k, (data, addr) in enumerate(datagrams):
             size = len(data)
             received += size
             chunks.append(data)
+            if waited is not None:
+                waits.append(waited[k])
             if addr is not None:
                 frames.addressed = True
             off = 0
@@ -273,8 +282,8 @@ class Link:
             base += size
             if off < size:
                 n += self._flush(frames)
-                frames = ReadFrames()
-                chunks, starts = frames.chunks, frames.starts
+                frames = ReadFrames(waited is not None)
+                chunks, starts, waits = frames.chunks, frames.starts, frames.waited
                 base = 0
                 n += self._parse_datagram(data[off:] if off else data, addr)
         self.stats.rx_bytes += received
@@ -519,6 +528,17 @@ class Link:
     # ---------------------------------------------------------------- lifecycle
     async def open(self) -> None:
         raise NotImplementedError
+
+    def pace_reads(self, hold_s: float) -> bool:
+        """Read at most every ``hold_s`` wall seconds while the socket cannot fill, the rest
+        by ``read_pending`` (``gcs.link.batch_read``); False (reads as data comes) where
+        the link cannot date what waited."""
+        return False
+
+    def read_pending(self) -> int:
+        """Take what has arrived now; returns how many datagrams (0: a stream link, which
+        reads as data comes)."""
+        return 0
 
     async def close(self) -> None:
         self.closed = True

@@ -93,6 +93,7 @@ class Ending:
     # ------------------------------------------------------------------ stop
     async def _finish(self) -> None:
         """Let pending land/hold commands complete; on a stop or timeout hold, then land."""
+        self.station.pace_reads(0.0)  # answers to the ending's commands are read as they come
         if self._flying:
             self._flight_wall_s = time.monotonic() - self._flight_wall0
             self._flight_cpu_s = time.process_time() - self._flight_cpu0

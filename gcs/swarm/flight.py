@@ -191,6 +191,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flight_ticks = 0
         self._flight_late = 0
         self.setpoints_sent = 0
+        self.paced_links = 0  # links read once a tick in flight (gcs.link.batch_read)
         #: every velocity setpoint written to a link, all phases (to set against what the
         #: vehicles counted as received)
         self.setpoints_sent_total = 0
@@ -304,6 +305,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
                 return self._result()
             await self._finish()
         finally:
+            self.station.pace_reads(0.0)
             self._stop.set()
             if ticker is not None:
                 with contextlib.suppress(asyncio.CancelledError):
@@ -390,6 +392,9 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flight_wall0 = time.monotonic()
         self._flight_cpu0 = time.process_time()
         self.setpoints_sent = 0
+        # each link is read once a tick, at its start, in one batch (gcs.link.batch_read):
+        # ~5x fewer reads than as data comes, with every position dated when it arrived
+        self.paced_links = self.station.pace_reads(1.0 / self.options.rate_hz)
         self.state.fire_all(Event.GO)
         self._say(f"all {self.n} vehicles on their start points: flying {self.method}")
         if self.view is not None:

@@ -39,6 +39,8 @@ class Ticks:
         while not self._stop.is_set():
             await clock.sleep_until(t0 + k * dt)
             w0 = time.perf_counter()
+            if self._flying:  # the links rest between ticks (_begin_flight): read them now
+                self.station.read_pending()
             now = clock.now()
             try:
                 self._tick(now, dt)

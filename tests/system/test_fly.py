@@ -23,6 +23,7 @@ from pymavlink import mavutil
 
 from gcs.clock import SimClock
 from gcs.demo import emulator_setups
+from gcs.link.batch_read import BatchReader
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.failsafe_ledger import FailsafeLedger
 from sim_vehicle_stub.emulator import Emulator
@@ -310,7 +311,8 @@ def test_global_position_at_a_quarter_of_the_rate_still_flies_the_paper_scenario
 ) -> None:
     """`--global-rate 5`: the vehicles stream GLOBAL_POSITION_INT at 5 Hz and LOCAL_POSITION_NED
     at the 20 Hz control rate; the law, flying on the local positions, still brings every
-    drone to its target without a collision, and the tlog holds a quarter as many globals."""
+    drone to its target without a collision, and the tlog holds a quarter as many globals.
+    Every link was read once a tick in flight (paced reads, positions dated by arrival)."""
     emu, urls = emulator
     run = tmp_path / "run"
     gcs = GcsProcess(
@@ -335,6 +337,9 @@ def test_global_position_at_a_quarter_of_the_rate_still_flies_the_paper_scenario
     ratio = counts["GLOBAL_POSITION_INT"] / counts["LOCAL_POSITION_NED"]
     print(counts)
     assert 0.15 < ratio < 0.4, counts  # 1:1 at boot (PX4 streams both at 5 Hz), then 1:4
+    facts = json.loads((run / "summary.json").read_text())["flights"]["priority"]
+    if BatchReader.stamps_arrivals():
+        assert facts["flight_phase"]["paced_links"] == len(urls)
 
 
 @pytest.mark.parametrize("value", ["0", "25", "nan"])
