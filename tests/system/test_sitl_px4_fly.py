@@ -155,8 +155,12 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
             assert end["armed"] is False and end["phase"] == "landed", (end, loop)
             target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
             assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
-            # never placed 30 m (or 456 m) off: every vehicle ends on the ground
-            assert abs(end["position_m"][2]) < 1.0, end
+            # never placed 30 m (or 456 m) off: every vehicle ends on the ground. Not to the
+            # metre: the end is read when the last vehicle is down, and PX4 re-sets the home of
+            # one that disarmed earlier while it sits there (CI of 2026-12-24: vehicle 5, 15 s
+            # after "Disarmed by landing", "Preflight Fail: horizontal velocity unstable", a new
+            # HOME_POSITION, relative_alt -0.48 -> -2.05 m)
+            assert abs(end["position_m"][2]) < 3.0, end
         # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts, in
         # PX4's own time: SIH runs slower than real time on a loaded machine (0.8-0.9x measured
         # with five instances on two cores), which the ground station's clock would count
