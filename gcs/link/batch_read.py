@@ -73,7 +73,6 @@ class BatchReader:
         self._rcvbuf = rcvbuf_bytes
         #: wall seconds the reader rests after each read (0: it reads whenever data comes)
         self.hold_s = 0.0
-        self.reads = 0
         self._last_read = time.monotonic()
         self._rest: asyncio.TimerHandle | None = None
         self._per_s = 0.0  # datagrams and queued bytes a second, as last measured
@@ -180,7 +179,6 @@ class BatchReader:
                     self._on_error()
         now = time.monotonic()
         since, self._last_read = now - self._last_read, now
-        self.reads += 1
         if got:
             waited = None
             if dated:  # (on a virtual-time loop, which never paces, wall time must not leak in)

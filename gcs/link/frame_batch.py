@@ -119,33 +119,22 @@ class ReadFrames:
 
     def batch(self) -> FrameBatch:
         out = FrameBatch(messages=self.messages, message_frames=self.message_frames)
-        ends = None
-        if self.stamped and self.starts:  # where each datagram ends in the joined bytes
-            ends = np.cumsum([len(c) for c in self.chunks])
+        waits = self._start_waits()
         if len(self) < VECTOR_MIN_FRAMES:
-            self._fill_lists(out, self._buf() if self.starts else b"")
+            self._fill_lists(out, self._buf() if self.starts else b"", waits)
         else:
-            self._fill_arrays(out, self._buf() + _PAD)
-        if ends is not None:
-            self._date_positions(out, ends)
+            self._fill_arrays(out, self._buf() + _PAD, waits)
         return out
 
-    def _date_positions(self, out: FrameBatch, ends: NDArray[np.int64]) -> None:
-        """``out.waited``: for each position, the wait of the datagram it came in."""
-        waited = np.asarray(self.waited)
-        starts = np.asarray(self.starts, dtype=np.int64)
-        # the frame number of each byte-path frame, in ``starts`` order
-        if self.messages:
-            bytes_at = np.ones(len(self), dtype=bool)
-            bytes_at[self.message_frames] = False
-            number = np.flatnonzero(bytes_at)
-        else:
-            number = np.arange(len(starts))
-        for mid, (frames, _) in out.payloads.items():
-            at = np.searchsorted(number, np.asarray(frames, dtype=np.int64))
-            out.waited[mid] = waited[np.searchsorted(ends, starts[at], side="right")]
+    def _start_waits(self) -> NDArray[np.float64] | None:
+        """For each frame of ``starts``, the wait of the datagram it came in (None: not
+        stamped). Before ``_buf`` joins the datagrams: their sizes place the frames."""
+        if not self.stamped or not self.starts:
+            return None
+        ends = np.cumsum([len(c) for c in self.chunks])
+        return np.asarray(self.waited)[np.searchsorted(ends, self.starts, side="right")]
 
-    def _fill_lists(self, out: FrameBatch, buf: bytes) -> None:
+    def _fill_lists(self, out: FrameBatch, buf: bytes, waits: NDArray[np.float64] | None) -> None:
         starts = self.starts
         sysid = [buf[s + 5] for s in starts]
         compid = [buf[s + 6] for s in starts]
@@ -160,7 +149,7 @@ class ReadFrames:
             taken = set(self.message_frames)
             places = [k for k in range(len(seq)) if k not in taken]
         sizes = PAYLOAD_SIZE
-        for k, s in zip(places, starts, strict=True):
+        for j, (k, s) in enumerate(zip(places, starts, strict=True)):
             msgid = buf[s + 7] | buf[s + 8] << 8 | buf[s + 9] << 16
             size = sizes.get(msgid)
             if size is None:
@@ -174,9 +163,11 @@ class ReadFrames:
                 entry = out.payloads[msgid] = ([], [])
             entry[0].append(k)  # type: ignore[attr-defined]
             entry[1].append(payload)
+            if waits is not None:
+                out.waited.setdefault(msgid, []).append(float(waits[j]))  # type: ignore[attr-defined]
         out.sysid, out.compid, out.seq = sysid, compid, seq
 
-    def _fill_arrays(self, out: FrameBatch, buf: bytes) -> None:
+    def _fill_arrays(self, out: FrameBatch, buf: bytes, waits: NDArray[np.float64] | None) -> None:
         a = np.frombuffer(buf, dtype=np.uint8)
         s = np.array(self.starts, dtype=np.int64)
         head = a[s[:, None] + _HEAD]  # (k, 9): header bytes 1..9 of every frame
@@ -215,6 +206,8 @@ class ReadFrames:
             if (cut < size).any():  # MAVLink 2 cuts trailing zero bytes: they read 0
                 rows[_COLS[None, :size] >= cut[:, None]] = 0
             out.payloads[mid] = (frames[sel], rows.view(dtype).reshape(sel.size))
+            if waits is not None:
+                out.waited[mid] = waits[sel]
         if positions.all():
             return
         for j in np.flatnonzero(~positions).tolist():

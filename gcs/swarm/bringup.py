@@ -31,7 +31,7 @@ from gcs.link.protocol.sequences import (
     SequenceMachine,
     VehicleStatus,
 )
-from gcs.link.registry import VehicleKey
+from gcs.link.registry import Vehicle, VehicleKey
 from gcs.link.runner import walk_sequence
 from gcs.link.transport import Link
 from gcs.scenario.law import flock_controller
@@ -132,10 +132,11 @@ class BringUp:
         if not all(ph in (Phase.READY, Phase.LANDED) for ph in self.phase):
             return False
         for i in self.state.among(Phase.READY).tolist():
-            veh = self.registry.vehicles[self.rows[i]]
-            # (one the check cannot judge, disarmed or of no known mode, does not hold it up:
-            # an armed one unseen in ours refuses the bring-up within ``OURS_WITHIN_S``)
-            if self._mode_seen[i] < 0 and veh.mode and self.registry.armed(veh):
+            # (one the check cannot judge does not hold it up: an armed one unseen in ours
+            # refuses the bring-up within ``OURS_WITHIN_S``)
+            if self._mode_seen[i] < 0 and self._mode_judgeable(
+                self.registry.vehicles[self.rows[i]]
+            ):
                 return False
         return self._fresh_since_stall(self.clock.now())
 
@@ -440,6 +441,10 @@ class BringUp:
                 self.send_mask[i] = True
         self.v_sp[:] = self._clamp_to_fence(p, self.v_sp)
 
+    def _mode_judgeable(self, veh: Vehicle) -> bool:
+        """Whether a placed vehicle's mode tells whether we fly it: armed, mode known."""
+        return bool(veh.mode) and self.registry.armed(veh)
+
     def _check_placing_modes(self) -> None:
         """An armed vehicle being placed that was seen in our mode and then left it (its
         pilot, or its own failsafe: PX4 holds when the setpoint stream stops) no longer
@@ -450,7 +455,7 @@ class BringUp:
         for i in self._mode_changed_since_ours(Phase.CLIMBING, Phase.READY).tolist():
             veh = self.registry.vehicles[self.rows[i]]
             ours = profile(veh.flavour).control_mode
-            if not veh.mode or not self.registry.armed(veh):
+            if not self._mode_judgeable(veh):
                 continue  # a disarmed one is started again by ``_bring_up``
             if ours is None or veh.mode == ours:  # (no mode of ours to judge by)
                 self._mode_seen[i] = self.registry.mode_changes([self.rows[i]])[0]

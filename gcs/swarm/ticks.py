@@ -39,7 +39,7 @@ class Ticks:
         while not self._stop.is_set():
             await clock.sleep_until(t0 + k * dt)
             w0 = time.perf_counter()
-            if self._flying:  # the links rest between ticks (_begin_flight): read them now
+            if self._flying and self.paced_links:  # they rest between ticks: read them now
                 self.station.read_pending()
             now = clock.now()
             try:
