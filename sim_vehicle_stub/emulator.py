@@ -66,7 +66,7 @@ TRANSPORTS = ("udp", "tcp", "shared-udp")
 DEFAULT_BASE_PORT = {"udp": 14540, "tcp": 5760, "shared-udp": 14550}
 DEFAULT_TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
 # Realistic time from power-on until arming is allowed (EKF has a GPS position).
-DEFAULT_BOOT_TIME_S = {"px4": 8.0, "ardupilot": 40.0}
+DEFAULT_BOOT_TIME_S = {"px4": 36.0, "ardupilot": 40.0}
 # Estimate errors each flavour reports when noise is on (sim_vehicle_stub.estimate), as measured
 # on each SITL: ArduPilot's noise and AMSL bias, PX4's relative-altitude bias and EKF origin.
 ESTIMATE_MODELS: dict[str, EstimateModel] = {"px4": PX4_ESTIMATE, "ardupilot": ARDUPILOT_ESTIMATE}
@@ -164,7 +164,7 @@ class Emulator:
         (ArduPilot style: vehicle i listens on host:base_port+10*i) or "shared-udp" (all
         vehicles on one socket sending to host:base_port). Defaults follow the flavour.
         boot_time_s: seconds after start before arming is allowed (None = realistic
-        default: 8 s PX4, 40 s ArduPilot). signing_key: 32 bytes enables MAVLink 2 signing.
+        default: 36 s PX4, 40 s ArduPilot). signing_key: 32 bytes enables MAVLink 2 signing.
         ref: (lat, lon, alt) anchor of the truth ENU frame (default: first vehicle's home).
         min_loop_wall_s: the shortest wall time between two wake-ups of the main loop.
         estimate_noise: report the state as a real EKF does (ArduPilot: velocity noise of

@@ -25,6 +25,11 @@ def factor(f: float) -> Check:
     )
 
 
+def one_of(*allowed: Any) -> Check:
+    """Both among ``allowed`` (a real autopilot seen doing either on different runs)."""
+    return lambda a, b: a in allowed and b in allowed
+
+
 def absolute(tol: float) -> Check:
     return lambda a, b: a is not None and b is not None and abs(a - b) <= tol
 

@@ -123,6 +123,10 @@ def _boot_and_streams(s: Session, obs: Observation) -> None:
             "BATTERY_STATUS",
         }
     )
+    # with the stock airframe EKF2 aligns for ~34 s before PX4 has a global position and
+    # sends GLOBAL_POSITION_INT at all (HOME_POSITION and LOCAL_POSITION_NED come much earlier)
+    gpi = s.wait_for("GLOBAL_POSITION_INT", 60.0)
+    obs["gpi_first_s"] = None if gpi is None else round(s.t, 1)
     # what a ground station asks: position at 20 Hz, one unread stream stopped
     obs["ack_interval_gpi"] = s.interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20.0)
     obs["ack_interval_local"] = s.interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20.0)
@@ -168,8 +172,9 @@ def _prearm(m: Any) -> bool:
 
 def _ready(s: Session, obs: Observation) -> None:
     """Wait for the pre-arm bit; note the mode PX4 starts in and its landed state."""
-    ok = s.wait_for("SYS_STATUS", 30.0, _prearm)
+    ok = s.wait_for("SYS_STATUS", 60.0, _prearm)
     obs["prearm_healthy"] = ok is not None
+    obs["prearm_s"] = None if ok is None else round(s.t, 1)
     ess = s.of_type("EXTENDED_SYS_STATE")
     obs["ground_landed_state"] = sorted({m.landed_state for _, m in ess[-3:]})
     obs["boot_mode"] = mode_name(s.custom_mode)
@@ -357,13 +362,13 @@ async def _mavsdk_mission(
 
         watcher = asyncio.create_task(watch())
         out["arm_errors"] = []
-        for _ in range(40):  # a GCS retries while the estimator settles
+        for _ in range(30):  # a GCS retries while the estimator aligns (~36 s after boot)
             try:
                 await action.arm()
                 break
             except Exception as exc:
                 out["arm_errors"].append(str(exc))
-                await asyncio.sleep(0.5)
+                await asyncio.sleep(2.0)
         t0 = time.monotonic()
         try:
             await mission.start_mission()

@@ -37,7 +37,12 @@ PX4_AUTO_RTL, PX4_AUTO_LAND = 5, 6
 # never in present/enabled; MAVSDK's health().is_armable reads exactly that health bit.
 PX4_SENSORS_BOOT = (0x0220000D, 0x0221000D, 0x2200803F)
 PX4_SENSORS_READY = (0x0220002D, 0x0221002D, 0x2220803F)
-PX4_POSITION_FRACTION = 0.5
+#: PX4 1.15 SITL with the stock airframe (EKF2's own tilt alignment), seen from the first
+#: HEARTBEAT: HOME_POSITION after 1 s, the first GLOBAL_POSITION_INT after 33.7 s, the pre-arm
+#: bit and arming after 36 s; as fractions of the boot, so a shorter ``boot_time_s`` keeps
+#: their order
+PX4_HOME_FRACTION = 0.03
+PX4_POSITION_FRACTION = 0.94
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 
 
@@ -61,11 +66,9 @@ class Px4Autopilot(Autopilot):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        # PX4 1.15 SITL: HOME_POSITION at 2.2 s and the first GLOBAL_POSITION_INT at 2.3 s,
-        # pre-arm checks pass at 4.2 s: position and home come half way through the boot
-        self.gps_fix_at_s = self.home_set_at_s = self.boot_s + PX4_POSITION_FRACTION * (
-            self.ready_at_s - self.boot_s
-        )
+        boot_time = self.ready_at_s - self.boot_s
+        self.home_set_at_s = self.boot_s + PX4_HOME_FRACTION * boot_time
+        self.gps_fix_at_s = self.boot_s + PX4_POSITION_FRACTION * boot_time
         self.custom_mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
         #: OFFBOARD asked for while disarmed and without a stream: PX4 1.15 ACKs it, keeps
         #: its mode, and takes OFFBOARD once setpoints arrive (its user mode intention)

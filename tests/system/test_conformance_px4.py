@@ -19,6 +19,12 @@ give bands: the EKF origin lay 0.4-1.6 m from home (HOME_POSITION z from -0.41 t
 resting vehicle read relative_alt -0.08 to -0.16 m, LAND touched down in 3.5-5.5 s and
 disarmed 11-20 s after the command. A later CI run saw relative_alt +0.04 m, local z 0.045 m
 below home and a 2.5 s touchdown, so those rules take either sign and a factor 3.5.
+On 2026-12-24 the shared airframe went back to stock (EKF2's own tilt alignment): two runs
+then sent the first GLOBAL_POSITION_INT 34.6-35.0 s and the pre-arm bit 37.3-37.8 s into the
+boot (``gpi_first_s``, ``prearm_s``; HOME_POSITION and LOCAL_POSITION_NED come within 3 s),
+and one of them showed OFFBOARD in its HEARTBEAT right after a refused-for-now request (the
+other, like every earlier run, stayed in AUTO.LOITER until the stream started), so
+``mode_after_refusal`` takes either.
 
 Differences that remain, with the reason they are not fixed here:
 
@@ -62,6 +68,7 @@ from tests.conformance_rules import (
     equal,
     factor,
     magnitude,
+    one_of,
     rel,
     request_kinds,
 )
@@ -76,7 +83,8 @@ SCRIPT_INSTANCE, MAVSDK_INSTANCE = 8, 9  # clear of the flight tests' PX4 instan
 
 PX4_REFERENCE: dict[str, Any] = {
     "hb_type": 2, "hb_autopilot": 12, "hb_custom_flag": True, "hb_first_mode": "4.3",
-    "hb_rate_hz": 1.0, "ack_interval_gpi": 0, "ack_interval_local": 0, "ack_stop_attitude": 0,
+    "hb_rate_hz": 1.0, "gpi_first_s": 34.8, "prearm_s": 37.5, "ack_interval_gpi": 0,
+    "ack_interval_local": 0, "ack_stop_attitude": 0,
     "gpi_rate_hz": 20.0, "local_rate_hz": 20.0, "attitude_rate_hz": 0.0,
     "param_COM_OF_LOSS_T": [1.0, 9], "param_COM_OBL_RC_ACT": [0.0, 6],
     "param_NAV_DLL_ACT": [0.0, 6], "param_COM_DISARM_LAND": [2.0, 9],
@@ -106,7 +114,9 @@ PX4_REFERENCE: dict[str, Any] = {
 RULES: dict[str, Check] = {
     # identity, boot mode, the streams a GCS sets
     "hb_type": equal, "hb_autopilot": equal, "hb_custom_flag": equal,
-    "hb_first_mode": equal, "hb_rate_hz": rel(0.05), "ack_interval_gpi": equal,
+    "hb_first_mode": equal, "hb_rate_hz": rel(0.05),
+    # the boot timeline (stock airframe: EKF2's tilt alignment takes ~34 s)
+    "gpi_first_s": factor(1.3), "prearm_s": factor(1.3), "ack_interval_gpi": equal,
     "ack_interval_local": equal, "ack_stop_attitude": equal, "gpi_rate_hz": rel(0.1),
     "local_rate_hz": rel(0.1), "attitude_rate_hz": equal,
     # parameters (values and types; PX4's integers are bytewise)
@@ -119,7 +129,7 @@ RULES: dict[str, Check] = {
     "ground_rel_alt_m": magnitude(0.01, 0.25), "home_seen": equal,
     "home_local_m.off": band(0.2, 3.0), "ground_local_from_home_m": magnitude(0.01, 0.25),
     # OFFBOARD entry and arming
-    "offboard_without_stream": equal, "mode_after_refusal": equal,
+    "offboard_without_stream": equal, "mode_after_refusal": one_of("4.3", "6.0"),
     "offboard_refusal_text": equal, "mode_once_streaming": equal,
     "offboard_with_stream": equal, "mode_in_offboard": equal, "ack_arm": equal,
     "armed_after_arm": equal,

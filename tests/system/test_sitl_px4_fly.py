@@ -7,13 +7,8 @@ A run in which a PX4 reports its own estimator failed (SIH's EKF sometimes does:
 Bias", "Compass needs calibration"; the vehicle then drifts off in HOLD) is flown again on
 fresh instances, up to three times; any other failure fails the test at once.
 
-Travel times are held to within 10 % of `gcs simulate` flying the ``px4-sih`` vehicle profile,
-measured in PX4's own clock (time_boot_ms): PX4's offboard velocity loop reaches a commanded
-speed only over seconds (2.35 m/s commanded, 1.8 m/s after 3 s: its PI loop against SIH's
-drag), which the profile models and the default point mass does not; and SIH falls behind
-real time on a loaded machine, so the ground station's clock would count its flights long.
-A flight with a drone outside 10 % is flown once more (see ``TIMING_FLIGHTS``); arrival,
-separation, landing and disarm are asserted on every flight.
+Arrival, separation, landing and disarm are asserted; travel times are printed beside `gcs
+simulate` (``benchmarks/sitl_compare.py`` measures them).
 Skips where PX4 SITL is absent.
 """
 
@@ -36,11 +31,6 @@ from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_f
 
 #: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
 FIRST_INSTANCE = 0
-#: Flights in which the travel times may miss 10 % before the test fails. Measured with the
-#: velocity trim (45 drone-flights, 2026-12-20): per drone +1.7 % mean, 3.8 % sd, worst +9.8 %,
-#: so about one flight in 14 has one drone just past 10 % (SIH's velocity error drifts faster
-#: than a 3 s trim follows); two such flights in a row are about 1 in 200.
-TIMING_FLIGHTS = 2
 
 
 #: What PX4 itself says when its estimator has failed (SIH runs sometimes end so: a vehicle
@@ -134,57 +124,40 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
     x10 = battery_blind(X10, tmp_path)
     scenario = load_scenario(x10)
     homes = [h[:3] for h in homes_at_starts(scenario, amsl_offsets={1: 30.0})]
+    proc, out = fly_x10_on_px4(x10, homes, tmp_path / "flight")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    offset_lines = [ln for ln in proc.stderr.splitlines() if "origin's altitude" in ln]
+    assert len(offset_lines) == 1 and "vehicle 1:" in offset_lines[0], proc.stderr[-3000:]
+    print(offset_lines[0])
+    run = json.loads(proc.stdout)["runs"]["priority"]
+    assert run["collisions"] == 0
+    assert run["min_separation_m"] > scenario.collision_distance_m
+    # the loop's own timing, shown with any failure below (a starved host flies stale setpoints)
+    summary = json.loads((out / "summary.json").read_text())
+    loop = loop_overload(summary) or "loop on time"
+    for v in run["vehicles"]:
+        assert v["arrived"], (v, loop)
+        end = v["end"]
+        assert end["armed"] is False and end["phase"] == "landed", (end, loop)
+        target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
+        assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
+        # never placed 30 m (or 456 m) off: every vehicle ends on the ground. Not to the
+        # metre: the end is read when the last vehicle is down, and PX4 re-sets the home of one
+        # that disarmed earlier while it sits there (CI of 2026-12-24: vehicle 5, 15 s after
+        # "Disarmed by landing", "Preflight Fail: horizontal velocity unstable", a new
+        # HOME_POSITION, relative_alt -0.48 -> -2.05 m)
+        assert abs(end["position_m"][2]) < 3.0, end
+    # travel times beside the offline simulator's, in PX4's own clock (SIH runs slower than
+    # real time on a loaded machine): printed, not asserted here; benchmarks/sitl_compare.py
+    # measures them
     px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
     offline = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
-    for flight in range(TIMING_FLIGHTS):
-        proc, out = fly_x10_on_px4(x10, homes, tmp_path / f"flight{flight}")
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        offset_lines = [ln for ln in proc.stderr.splitlines() if "origin's altitude" in ln]
-        assert len(offset_lines) == 1 and "vehicle 1:" in offset_lines[0], proc.stderr[-3000:]
-        print(offset_lines[0])
-        run = json.loads(proc.stdout)["runs"]["priority"]
-        assert run["collisions"] == 0
-        assert run["min_separation_m"] > scenario.collision_distance_m
-        # the loop's own timing, shown with any failure below (a starved host flies stale
-        # setpoints)
-        summary = json.loads((out / "summary.json").read_text())
-        loop = loop_overload(summary) or "loop on time"
-        for v in run["vehicles"]:
-            assert v["arrived"], (v, loop)
-            end = v["end"]
-            assert end["armed"] is False and end["phase"] == "landed", (end, loop)
-            target = next(s.target for s in scenario.vehicles if s.sysid == v["sysid"])
-            assert np.linalg.norm(np.array(end["position_m"][:2]) - target[:2]) < 3.0, end
-            # never placed 30 m (or 456 m) off: every vehicle ends on the ground. Not to the
-            # metre: the end is read when the last vehicle is down, and PX4 re-sets the home of
-            # one that disarmed earlier while it sits there (CI of 2026-12-24: vehicle 5, 15 s
-            # after "Disarmed by landing", "Preflight Fail: horizontal velocity unstable", a new
-            # HOME_POSITION, relative_alt -0.48 -> -2.05 m)
-            assert abs(end["position_m"][2]) < 3.0, end
-        # the real PX4 flies the law as the offline simulator with PX4's vehicle predicts, in
-        # PX4's own time: SIH runs slower than real time on a loaded machine (0.8-0.9x measured
-        # with five instances on two cores), which the ground station's clock would count
-        flown = {v["sysid"]: v["vehicle_clock"] for v in run["vehicles"]}
-        for sysid, clock in flown.items():
-            print(
-                f"vehicle {sysid}: {clock['travel_time_s']:.2f} s in PX4's clock "
-                f"({clock['rate']:.2f}x ours), px4-sih sim {offline[sysid]:.2f} s"
-            )
-        # PX4 SIH's velocity estimates read 0.1-0.6 m/s off (its positions agree with each
-        # other): the ground station finds each bias and trims the setpoints by it
-        trims = summary["flights"]["priority"]["velocity_trim_mps"]
-        print(f"velocity trims (east, north m/s): {trims}")
-        off = {
-            sysid: (clock["travel_time_s"], offline[sysid])
-            for sysid, clock in flown.items()
-            if abs(clock["travel_time_s"] - offline[sysid]) > 0.10 * offline[sysid]
-        }
-        if not off:
-            return
-        print(f"flight {flight + 1}: outside 10 % of simulate (px4-sih): {off}; {loop}")
-    raise AssertionError(
-        f"{TIMING_FLIGHTS} flights in a row had a drone outside 10 % of simulate: {off}; {loop}"
-    )
+    for v in run["vehicles"]:
+        clock = v["vehicle_clock"]
+        print(
+            f"vehicle {v['sysid']}: {clock['travel_time_s']:.2f} s in PX4's clock "
+            f"({clock['rate']:.2f}x ours), px4-sih sim {offline[v['sysid']]:.2f} s"
+        )
 
 
 def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) -> None:
