@@ -7,7 +7,7 @@ simulator flies the default point-mass vehicle and, where one is given (PX4's de
 a measured vehicle profile too (``sim_vehicle_stub/profiles.py``); times are relative to each.
 
     python benchmarks/sitl_compare.py [SCENARIO] [--autopilot ardupilot|px4] [--speedup S]
-        [--profile NAME] [--keep DIR]
+        [--profile NAME] [--keep DIR] [--setpoint auto|velocity|position-velocity]
 
 Needs ArduCopter SITL (../shared/sitl or ARDUPILOT_SITL) or PX4 SITL (../shared/px4-sitl or
 PX4_SITL); PX4 SITL runs in real time only.
@@ -47,7 +47,12 @@ def _gcs(args: list[str]) -> tuple[dict[str, Any], float]:
 
 
 def sitl_run(
-    scenario_dir: Path, method: str, autopilot: str, speedup: float, keep: Path | None = None
+    scenario_dir: Path,
+    method: str,
+    autopilot: str,
+    speedup: float,
+    keep: Path | None = None,
+    setpoint: str = "auto",
 ) -> tuple:
     scenario = load_scenario(scenario_dir)
     homes = homes_at_starts(scenario)
@@ -60,16 +65,19 @@ def sitl_run(
             ctx = ardupilot_sitl(len(homes), homes=homes, speedup=speedup)
         with ctx as sitl:
             args = ["fly", str(scenario_dir), "--method", method, "--json", "--out", out]
-            args += ["--speedup", str(speedup)]
+            args += ["--speedup", str(speedup), "--setpoint", setpoint]
             for url in sitl.connect:
                 args += ["--connect", url]
             data, wall = _gcs(args)
     return data["runs"][method], wall
 
 
-def emulator_run(scenario_dir: Path, method: str, autopilot: str, speedup: float) -> tuple:
+def emulator_run(
+    scenario_dir: Path, method: str, autopilot: str, speedup: float, setpoint: str = "auto"
+) -> tuple:
     with tempfile.TemporaryDirectory() as out:
         args = ["demo", str(scenario_dir), "--method", method, "--flavor", autopilot]
+        args += ["--setpoint", setpoint]
         args += ["--speedup", str(speedup), "--json", "--out", out]
         data, wall = _gcs(args)
     return data["runs"][method], wall
@@ -101,21 +109,30 @@ def main() -> None:
         help="vehicle profile for a second offline run (default: px4-sih for PX4, none else)",
     )
     ap.add_argument("--keep", type=Path, default=None, help="keep the SITL flights' logs here")
+    ap.add_argument(
+        "--setpoint",
+        choices=("auto", "velocity", "position-velocity"),
+        default="auto",
+        help="what the ground station sends (gcs fly --setpoint), on SITL and the emulator",
+    )
     a = ap.parse_args()
     scenario_dir = Path(a.scenario)
     methods = ["classic", "priority"] if a.method == "both" else [a.method]
     prof = a.profile or ("px4-sih" if a.autopilot == "px4" else "point-mass")
     for method in methods:
         runs = {
-            "SITL": sitl_run(scenario_dir, method, a.autopilot, a.speedup, a.keep),
-            "emulator": emulator_run(scenario_dir, method, a.autopilot, a.speedup),
+            "SITL": sitl_run(scenario_dir, method, a.autopilot, a.speedup, a.keep, a.setpoint),
+            "emulator": emulator_run(scenario_dir, method, a.autopilot, a.speedup, a.setpoint),
             "simulate": sim_run(scenario_dir, method),
         }
         refs = ["simulate"]
         if prof != "point-mass":
             runs[f"sim {prof}"] = sim_run(scenario_dir, method, prof)
             refs.append(f"sim {prof}")
-        print(f"\n{method} ({a.autopilot}) — per drone: travel time s, distance m, avoids")
+        print(
+            f"\n{method} ({a.autopilot}, --setpoint {a.setpoint}) — per drone: "
+            "travel time s, distance m, avoids"
+        )
         print(
             "drone | "
             + " | ".join(f"{k:^18}" for k in runs)

@@ -85,7 +85,8 @@ class World:
         v_hold = np.empty_like(err)
         v_hold[:, :2] = err[:, :2] * POSITION_GAIN_XY
         v_hold[:, 2] = err[:, 2] * POSITION_GAIN_Z
-        v = np.where(self.hold_axis, v_hold, self.v_target)
+        # a held axis takes its target velocity as feed-forward (position + velocity setpoints)
+        v = np.where(self.hold_axis, v_hold + self.v_target, self.v_target)
         speed = np.hypot(v[:, 0], v[:, 1])
         scale = np.minimum(1.0, self.max_xy / np.maximum(speed, 1e-9))
         v[:, :2] *= scale[:, None]
@@ -140,6 +141,17 @@ class World:
             return self.home_enu[i]
         return self.home_enu[i] + self.estimate.local_origin[i]
 
+    def target_of_local(self, i: int, d_enu: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where (ENU, truth) vehicle ``i`` goes for a target given in its local frame (ENU
+        offsets from the origin LOCAL_POSITION_NED counts from): its loop steers its own
+        *estimate* to the target, so the truth ends up off by the estimate's error."""
+        d = np.asarray(d_enu, dtype=np.float64).copy()
+        d[2] += self.reported_home_alt(i) - self.home_geodetic[i, 2]
+        p = self.home_enu[i] + d
+        if self.estimate.enabled:
+            p = p + self.estimate.local_origin[i] - self.estimate.p_offset[i]
+        return p
+
     def reported_home_alt(self, i: int) -> float:
         """Home altitude AMSL as vehicle ``i`` reports it (HOME_POSITION, relative_alt)."""
         bias = self.estimate.home_alt_offset[i] if self.estimate.enabled else 0.0
@@ -169,10 +181,11 @@ class World:
         p_enu: NDArray[np.float64],
         v_enu: NDArray[np.float64],
     ) -> None:
-        """Mixed setpoint: position on axes where ``hold`` is True, velocity elsewhere."""
+        """Mixed setpoint: position on axes where ``hold`` is True (with ``v_enu`` there as
+        feed-forward, as PX4's and ArduCopter's position loops take it), velocity elsewhere."""
         self.hold_axis[i] = hold
         self.p_target[i] = np.where(hold, p_enu, self.fleet.p[i])
-        self.v_target[i] = np.where(hold, 0.0, v_enu)
+        self.v_target[i] = v_enu
 
     def set_velocity(self, i: int, east: float, north: float, up: float) -> None:
         """Velocity on every axis (``set_axes`` with nothing held), without temporaries."""

@@ -61,6 +61,12 @@ class BringupFailure(StrEnum):
     land_all = "land-all"
 
 
+class SetpointKind(StrEnum):
+    auto = "auto"
+    velocity = "velocity"
+    position_velocity = "position-velocity"
+
+
 class AltitudeRef(StrEnum):
     ground = "ground"
     amsl = "amsl"
@@ -71,6 +77,16 @@ OutOption = Annotated[
     Path | None, typer.Option("--out", help="Run directory (default: runs/<UTC time>/).")
 ]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")]
+SetpointOption = Annotated[
+    SetpointKind,
+    typer.Option(
+        "--setpoint",
+        help="What each tick sends a steered vehicle: position + velocity (the law's velocity "
+        "integrated into a position target in the vehicle's local frame, with the velocity as "
+        "feed-forward), velocity only, or auto (position + velocity for PX4, velocity for "
+        "ArduCopter).",
+    ),
+]
 PlotsOption = Annotated[
     Path | None, typer.Option("--plots", help="Also write figures + HTML report here.")
 ]

@@ -18,6 +18,8 @@ from gcs.cli.common import (
     MethodChoice,
     OutOption,
     PlotsOption,
+    SetpointKind,
+    SetpointOption,
     WebControlOption,
     WebOption,
     WebTilesOption,
@@ -69,6 +71,7 @@ def demo(
         float,
         typer.Option("--latency", help="One-way delay (emulated seconds) of every packet."),
     ] = 0.0,
+    setpoint: SetpointOption = SetpointKind.auto,
     web: WebOption = None,
     web_control: WebControlOption = False,
     web_tiles: WebTilesOption = None,
@@ -79,7 +82,7 @@ def demo(
     comparison, and saves <method>.tlog files and summary.json in the run directory.
     """
     from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
-    from gcs.swarm.options import FlightError
+    from gcs.swarm.options import FlightError, FlightOptions
     from gcs.web.access import WebAddressError
     from gcs.web.session import live_map
     from sim_vehicle_stub.faults import FaultConfig
@@ -108,6 +111,7 @@ def demo(
         faults=FaultConfig(loss_in_pct=loss, loss_out_pct=loss, latency_s=latency)
         if loss or latency
         else None,
+        flight=FlightOptions(setpoint=setpoint.value),
     )
     methods = method.methods()
     run_dir = run_directory(out)

@@ -21,6 +21,8 @@ from gcs.cli.common import (
     JsonOption,
     OutOption,
     PlotsOption,
+    SetpointKind,
+    SetpointOption,
     WebControlOption,
     WebOption,
     WebTilesOption,
@@ -132,6 +134,7 @@ def fly(
             "its position change (its loop tracks the biased estimate).",
         ),
     ] = True,
+    setpoint: SetpointOption = SetpointKind.auto,
     plots: PlotsOption = None,
     web: WebOption = None,
     web_control: WebControlOption = False,
@@ -180,6 +183,7 @@ def fly(
             settle_speed_mps=settle_speed,
             on_bringup_failure=on_bringup_failure.value,
             velocity_trim=velocity_trim,
+            setpoint=setpoint.value,
             global_position_hz=global_rate,
         )
     except ValueError as exc:

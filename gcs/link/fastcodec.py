@@ -236,12 +236,14 @@ def velocity_setpoint_values(
     target_system: ArrayLike,
     target_component: ArrayLike,
     v_ned: ArrayLike,
-    type_mask: int,
+    type_mask: ArrayLike,
     coordinate_frame: int,
+    p_ned: ArrayLike | None = None,
 ) -> dict[str, Any]:
-    """The fields of velocity SET_POSITION_TARGET_LOCAL_NED for ``encode`` / ``encode_rows``."""
+    """The fields of SET_POSITION_TARGET_LOCAL_NED for ``encode`` / ``encode_rows``: velocity
+    (n, 3), and with ``p_ned`` a position target per row too (``type_mask`` per row or one)."""
     v = np.asarray(v_ned, dtype=np.float64).reshape(-1, 3)
-    return {
+    values: dict[str, Any] = {
         "time_boot_ms": time_boot_ms,
         "target_system": target_system,
         "target_component": target_component,
@@ -251,6 +253,10 @@ def velocity_setpoint_values(
         "vy": v[:, 1],
         "vz": v[:, 2],
     }
+    if p_ned is not None:
+        p = np.asarray(p_ned, dtype=np.float64).reshape(-1, 3)
+        values |= {"x": p[:, 0], "y": p[:, 1], "z": p[:, 2]}
+    return values
 
 
 def encode_velocity_setpoints(
@@ -259,16 +265,18 @@ def encode_velocity_setpoints(
     target_component: ArrayLike,
     v_ned: ArrayLike,
     *,
-    type_mask: int,
+    type_mask: ArrayLike,
     coordinate_frame: int,
     seq: int,
     src_system: int,
     src_component: int,
     signing: Signing | None = None,
+    p_ned: ArrayLike | None = None,
 ) -> Encoded:
-    """Velocity SET_POSITION_TARGET_LOCAL_NED for a tick's vehicles; ``v_ned`` is (n, 3)."""
+    """SET_POSITION_TARGET_LOCAL_NED for a tick's vehicles; ``v_ned`` (and ``p_ned``, for
+    position + velocity setpoints) is (n, 3)."""
     values = velocity_setpoint_values(
-        time_boot_ms, target_system, target_component, v_ned, type_mask, coordinate_frame
+        time_boot_ms, target_system, target_component, v_ned, type_mask, coordinate_frame, p_ned
     )
     return encode(
         SET_POSITION_TARGET_LOCAL_NED,

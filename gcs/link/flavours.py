@@ -54,6 +54,9 @@ class AutopilotProfile:
     #: ground station trims for it; ArduCopter's GUIDED integrates the setpoint into a
     #: position target held on its GPS-anchored position, which a velocity bias does not move
     tracks_velocity_estimate: bool = False
+    #: setpoints a flight sends it unless told otherwise: "position-velocity" where the
+    #: velocity loop tracks a drifting estimate (PX4), else "velocity"
+    default_setpoint: str = "velocity"
     storage: StorageRules = GENERIC_RULES
 
     @property
@@ -125,6 +128,7 @@ PX4 = AutopilotProfile(
     failsafe_params={"COM_OBL_RC_ACT": 5.0, "NAV_DLL_ACT": 3.0},
     bytewise_params=True,
     tracks_velocity_estimate=True,
+    default_setpoint="position-velocity",
     storage=PX4_RULES,
 )
 

@@ -1,4 +1,4 @@
-"""The messages a ground station streams on its own: velocity setpoints and its heartbeat.
+"""The messages a ground station streams on its own: setpoints and its heartbeat.
 
 Both ``GroundStation`` and the swarm control loop send these, so they are built in one place.
 """
@@ -12,6 +12,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
 #: acceleration, yaw and yaw rate).
 VELOCITY_ONLY_TYPE_MASK = 3527
+#: the same with the position target used too: position + velocity feed-forward (PX4's
+#: position loop then holds the integrated target on its GPS-anchored position estimate)
+POSITION_VELOCITY_TYPE_MASK = 3520
 
 _SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
 _LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
@@ -39,6 +42,21 @@ def velocity_setpoint(
         0.0,
         0.0,
     )
+
+
+def position_velocity_setpoint(
+    t_boot_ms: int,
+    sysid: int,
+    component: int,
+    p_ned: tuple[float, float, float],
+    v_ned: tuple[float, float, float],
+) -> Any:
+    """A position + velocity SET_POSITION_TARGET_LOCAL_NED (the vehicle's local NED frame, m
+    and m/s) for one vehicle."""
+    return _SETPOINT(
+        t_boot_ms, sysid, component, _LOCAL_NED, POSITION_VELOCITY_TYPE_MASK,
+        *p_ned, *v_ned, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
 
 
 def gcs_heartbeat() -> Any:

@@ -439,6 +439,7 @@ class BringUp:
                     cmd *= climb_speed / speed
                 self.v_sp[i] = cmd
                 self.send_mask[i] = True
+                self.steered[i] = True
         self.v_sp[:] = self._clamp_to_fence(p, self.v_sp)
 
     def _mode_judgeable(self, veh: Vehicle) -> bool:

@@ -59,6 +59,7 @@ from gcs.swarm.options import (
     VehicleMissingError,
 )
 from gcs.swarm.outcome import Outcome
+from gcs.swarm.position_targets import REST_LEAD_XY_M, REST_LEAD_Z_M, PositionTargets
 from gcs.swarm.states import AIRBORNE, Event, FleetState, Phase
 from gcs.swarm.ticks import Ticks
 from gcs.swarm.velocity_trim import VelocityTrim
@@ -208,6 +209,19 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self.trim = VelocityTrim(self.n)  # velocity-estimate bias per vehicle (set-point trim)
         self._trim_said = np.zeros(self.n, dtype=bool)
         self._trims_velocity = np.zeros(self.n, dtype=bool)  # from each autopilot's profile
+        #: vehicles sent position + velocity setpoints while steered (options.setpoint and
+        #: each autopilot's profile), and their position targets (gcs.swarm.position_targets)
+        self._position_setpoints = np.zeros(self.n, dtype=bool)
+        # a target's lead at rest (what holds a biased vehicle) scales with the scenario: at
+        # most twice the collision distance sideways, once vertically
+        self.targets = PositionTargets(
+            self.n,
+            rest_lead_xy_m=min(REST_LEAD_XY_M, 2.0 * self.law.filter_distance),
+            rest_lead_z_m=min(REST_LEAD_Z_M, self.law.filter_distance),
+            tau_s=self.law.tracking_tau_s,
+        )
+        #: the vehicles the law or placing steered this tick (the others get zero velocity)
+        self.steered = np.zeros(self.n, dtype=bool)
         self._ground_z: dict[int, float] = {}
         self._climb_since: dict[int, float] = {}  # vehicle -> clock time it was armed
         self._closest = np.full(self.n, np.inf)  # nearest it has come to its start (placing)
@@ -362,6 +376,12 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
             if not missing:
                 self._trims_velocity[:] = [
                     self._profile(i).tracks_velocity_estimate for i in range(self.n)
+                ]
+                kind = self.options.setpoint
+                self._position_setpoints[:] = [
+                    (self._profile(i).default_setpoint if kind == "auto" else kind)
+                    == "position-velocity"
+                    for i in range(self.n)
                 ]
                 return
             if self._stop_requested:

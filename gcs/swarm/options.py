@@ -55,6 +55,9 @@ class VehicleMissingError(FlightError):
     """A scenario vehicle never showed up on any link (CLI exit code 2)."""
 
 
+SETPOINT_KINDS = ("auto", "velocity", "position-velocity")
+
+
 @dataclass(frozen=True)
 class FlightOptions:
     """How the flight is flown (the law itself is configured by ``LawConfig``)."""
@@ -110,6 +113,12 @@ class FlightOptions:
     #: and the change of its reported position (gcs.swarm.velocity_trim), so it truly flies
     #: the law's velocity when its autopilot tracks a biased velocity estimate
     velocity_trim: bool = True
+    #: what each tick sends a vehicle the law (or placing) steers: "position-velocity" (the
+    #: law's velocity integrated into a position target in the vehicle's own local frame, with
+    #: the velocity as feed-forward: gcs.swarm.position_targets), "velocity" (velocity only),
+    #: or "auto": each autopilot's own choice (position + velocity for PX4, whose velocity
+    #: loop tracks a drifting estimate; velocity for ArduCopter, whose GUIDED integrates it)
+    setpoint: str = "auto"
     #: GLOBAL_POSITION_INT asked at this rate (Hz; None: the control rate). The law flies on
     #: LOCAL_POSITION_NED + home where the two agree; the global position checks that, stands
     #: in where they disagree (the separation filter allows for its age) and is what `gcs
@@ -120,6 +129,10 @@ class FlightOptions:
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
             raise ValueError("rate_hz must be > 0")
+        if self.setpoint not in SETPOINT_KINDS:
+            raise ValueError(
+                f"setpoint must be one of {', '.join(SETPOINT_KINDS)}, got {self.setpoint!r}"
+            )
         g = self.global_position_hz
         if g is not None and not (math.isfinite(g) and 0 < g <= self.rate_hz):
             raise ValueError(

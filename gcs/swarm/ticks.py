@@ -2,7 +2,8 @@
 
 Each tick snapshots every vehicle in the shared frame, detects lost links (heartbeat timeout
 confirmed by silence), runs the law for the flying vehicles (or places the climbing ones during
-bring-up), checks the geofence and sends one velocity setpoint per commanded vehicle."""
+bring-up), checks the geofence and sends one setpoint per commanded vehicle: velocity, or
+position + velocity (gcs.swarm.position_targets) where the autopilot needs it."""
 
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ from gcs.control.fence import clamp_to_fence
 from gcs.control.safety import limit_speed
 from gcs.frames import enu_to_ned
 from gcs.link.fastsend import send_velocity_setpoints
-from gcs.link.setpoints import velocity_setpoint
-from gcs.swarm.options import FRESH_AFTER_STALL_S
+from gcs.link.setpoints import position_velocity_setpoint, velocity_setpoint
+from gcs.swarm.options import FRESH_AFTER_STALL_S, LOCAL_FRESH_S
 from gcs.swarm.states import PHASE_CODE, Event, Phase
 
 TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
@@ -82,6 +83,7 @@ class Ticks:
             now, self._link_lost(now, snap.last_heartbeat[rows], snap.last_seen[rows])
         )
         self.send_mask[:] = False
+        self.steered[:] = False
         if self._flying:
             self._tick_flight(now, dt, p, v, battery, snap.armed[rows], snap.position_boot_s[rows])
             # vehicles being taken back (PX4 enters OFFBOARD only on a running stream)
@@ -91,10 +93,12 @@ class Ticks:
                     self.send_mask[i] = True
         else:
             self._tick_bringup(p, v)
+        # position + velocity vehicles need no trim: their own position loop takes the bias out
+        steered_pv = self.steered & self._position_setpoints
         if trim.any():  # within the law's speed limits still
-            m = self.send_mask
+            m = self.send_mask & ~steered_pv
             self.v_sp[m] = limit_speed(self.v_sp[m] + trim[m], self.law)
-        self._send_setpoints(now)
+        self._send_setpoints(now, self._position_target_ned(now, dt, snap, steered_pv))
         if self.view is not None and getattr(self.view, "enabled", False):
             self._draw(now, p, v, battery, snap)
 
@@ -247,6 +251,30 @@ class Ticks:
         mask = cmd.commanded & (self.status == Status.ACTIVE)
         self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
         self.send_mask[:] = mask
+        self.steered[:] = mask
+
+    def _position_target_ned(
+        self, now: float, dt: float, snap: Any, steered: NDArray[np.bool_]
+    ) -> NDArray[np.float64] | None:
+        """Each steered position + velocity vehicle's target in its own local NED frame (NaN
+        rows: velocity only), from its latest LOCAL_POSITION_NED carried to now; None when no
+        vehicle of the flight takes position + velocity setpoints."""
+        if not self._position_setpoints.any():
+            return None
+        rows = self.rows
+        local_t = snap.local_time[rows]
+        fresh = (now - local_t < LOCAL_FRESH_S)[:, None]
+        age = np.clip(now - local_t, 0.0, LOCAL_FRESH_S)[:, None]
+        v_local = snap.local_v[rows]
+        p_local = np.where(fresh, snap.local_p[rows] + v_local * age, np.nan)
+        v_ned = enu_to_ned(self.v_sp)
+        # the feed-forward stays the law's own velocity: a vehicle that tracks it with the
+        # planned lag is then exactly on its target, and the position term only takes out
+        # what differs (an estimate's bias, a slower velocity loop)
+        p_ref, _ = self.targets.update(
+            now, dt, steered, v_ned, p_local, v_local, snap.position_boot_s[rows]
+        )
+        return p_ref
 
     def _velocity_trim(self) -> NDArray[np.float64]:
         """Each vehicle's settled velocity-estimate bias (0 with the trim off, and for an
@@ -259,14 +287,20 @@ class Ticks:
         big = (np.hypot(trim[:, 0], trim[:, 1]) > TRIM_SAY_MPS) & ~self._trim_said
         for i in np.flatnonzero(big):
             self._trim_said[i] = True
+            fix = (
+                "its position + velocity setpoints hold it on its positions"
+                if self._position_setpoints[i]
+                else "its setpoints are trimmed by that"
+            )
             self._note(
                 f"vehicle {self.specs[i].sysid} reports a velocity {trim[i, 0]:+.2f} m/s east, "
-                f"{trim[i, 1]:+.2f} m/s north of what its positions show; its setpoints are "
-                "trimmed by that"
+                f"{trim[i, 1]:+.2f} m/s north of what its positions show; {fix}"
             )
         return trim
 
-    def _send_setpoints(self, now: float) -> None:
+    def _send_setpoints(self, now: float, p_ned: NDArray[np.float64] | None = None) -> None:
+        """This tick's setpoint to every vehicle in ``send_mask``: velocity, with a position
+        target where row ``p_ned`` is finite (the vehicle's local NED frame)."""
         idx = np.flatnonzero(self.send_mask)
         if self._flying:
             # vehicle-seconds under control, to express the setpoint rate each one received
@@ -279,22 +313,29 @@ class Ticks:
         if idx.size == 0:
             return
         ned = enu_to_ned(self.v_sp[idx])
+        pos = None if p_ned is None else p_ned[idx]
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         if self.options.fast_setpoints:
-            self._send_setpoints_fast(idx, ned, boot_ms)
+            self._send_setpoints_fast(idx, ned, boot_ms, pos)
             return
         per_link: dict[int, list[tuple[Any, int | None]]] = {}
-        for i, (vn, ve, vd) in zip(idx, ned.tolist(), strict=True):
+        for k, (i, (vn, ve, vd)) in enumerate(zip(idx, ned.tolist(), strict=True)):
             key = self.keys[i]
             if key is None:
                 continue
-            msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
+            if pos is not None and np.isfinite(pos[k]).all():
+                x, y, z = pos[k].tolist()
+                msg = position_velocity_setpoint(boot_ms, key[1], 0, (x, y, z), (vn, ve, vd))
+            else:
+                msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
             per_link.setdefault(key[0], []).append((msg, key[1]))
             self.setpoints_sent_total += 1
         for link_id, items in per_link.items():
             self.links[link_id].send_many(items)
 
-    def _send_setpoints_fast(self, idx: NDArray[np.intp], ned: NDArray, boot_ms: int) -> None:
+    def _send_setpoints_fast(
+        self, idx: NDArray[np.intp], ned: NDArray, boot_ms: int, pos: NDArray | None = None
+    ) -> None:
         """The same setpoints, encoded for all vehicles of a link at once (gcs.link.fastsend)."""
         keys = tuple(self.keys)
         cached = getattr(self, "_key_arrays", None)
@@ -306,7 +347,10 @@ class Ticks:
         known = link_of[idx] >= 0
         rows = idx[known]
         self.setpoints_sent_total += int(rows.size)
-        send_velocity_setpoints(self.links, link_of[rows], sysid_of[rows], ned[known], boot_ms)
+        p_rows = None if pos is None else pos[known]
+        send_velocity_setpoints(
+            self.links, link_of[rows], sysid_of[rows], ned[known], boot_ms, p_rows
+        )
 
     def _clamp_to_fence(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]

@@ -298,7 +298,7 @@ class Autopilot(AutopilotCore):
         pos = ned_to_enu((msg.x, msg.y, msg.z))
         vel = ned_to_enu((msg.vx, msg.vy, msg.vz))
         if msg.coordinate_frame in (c.MAV_FRAME_LOCAL_NED,):
-            pos = pos + self._home()
+            pos = self.world.target_of_local(self.index, pos)
         elif msg.coordinate_frame in (c.MAV_FRAME_LOCAL_OFFSET_NED, c.MAV_FRAME_BODY_OFFSET_NED):
             if msg.coordinate_frame == c.MAV_FRAME_BODY_OFFSET_NED:
                 pos = _rotate_body(pos, self.world.heading[self.index])

@@ -7,8 +7,10 @@ A run in which a PX4 reports its own estimator failed (SIH's EKF sometimes does:
 Bias", "Compass needs calibration"; the vehicle then drifts off in HOLD) is flown again on
 fresh instances, up to three times; any other failure fails the test at once.
 
-Arrival, separation, landing and disarm are asserted; travel times are printed beside `gcs
-simulate` (``benchmarks/sitl_compare.py`` measures them).
+Arrival, separation, landing and disarm are asserted, and each drone's travel time in PX4's
+own clock (time_boot_ms) within 10 % of the plain `gcs simulate`: PX4 is flown on position +
+velocity setpoints (gcs.swarm.position_targets), so neither its drifting velocity estimate
+nor its slow velocity loop under SIH moves it off the plan.
 Skips where PX4 SITL is absent.
 """
 
@@ -20,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
@@ -119,6 +122,7 @@ def fly_x10_on_px4(
     return proc, run
 
 
+@pytest.mark.timeout(900)  # up to three flights of ~100 s when PX4's own estimator fails
 def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Path) -> None:
     require_px4()
     x10 = battery_blind(X10, tmp_path)
@@ -147,17 +151,30 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
         # "Disarmed by landing", "Preflight Fail: horizontal velocity unstable", a new
         # HOME_POSITION, relative_alt -0.48 -> -2.05 m)
         assert abs(end["position_m"][2]) < 3.0, end
-    # travel times beside the offline simulator's, in PX4's own clock (SIH runs slower than
-    # real time on a loaded machine): printed, not asserted here; benchmarks/sitl_compare.py
-    # measures them
+    # the real PX4 flies the law as the plain offline simulator predicts (its position +
+    # velocity setpoints hold it on the plan whatever its velocity estimate says), in PX4's
+    # own time: SIH runs slower than real time on a loaded machine, which the ground
+    # station's clock would count
+    plain = {
+        v["sysid"]: v["travel_time_s"]
+        for v in summarize(simulate(scenario, "priority"))["vehicles"]
+    }
     px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
-    offline = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
-    for v in run["vehicles"]:
-        clock = v["vehicle_clock"]
+    fitted = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
+    flown = {v["sysid"]: v["vehicle_clock"] for v in run["vehicles"]}
+    for sysid, clock in flown.items():
         print(
-            f"vehicle {v['sysid']}: {clock['travel_time_s']:.2f} s in PX4's clock "
-            f"({clock['rate']:.2f}x ours), px4-sih sim {offline[v['sysid']]:.2f} s"
+            f"vehicle {sysid}: {clock['travel_time_s']:.2f} s in PX4's clock "
+            f"({clock['rate']:.2f}x ours), simulate {plain[sysid]:.2f} s "
+            f"({100 * (clock['travel_time_s'] / plain[sysid] - 1):+.1f} %), "
+            f"px4-sih sim {fitted[sysid]:.2f} s"
         )
+    off = {
+        sysid: (clock["travel_time_s"], plain[sysid])
+        for sysid, clock in flown.items()
+        if abs(clock["travel_time_s"] - plain[sysid]) > 0.10 * plain[sysid]
+    }
+    assert not off, f"outside 10 % of simulate: {off}; {loop}"
 
 
 def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""Vehicles whose autopilots track a biased velocity estimate still fly the plan.
+"""Vehicles whose autopilots track a biased velocity estimate still fly the plan: trimmed
+velocity setpoints, or position + velocity setpoints (PX4's default) with no trim at all.
 
 The emulator is given PX4 SIH's failure: two vehicles' velocity estimates read 0.2 m/s off
 (their loops track it; their positions stay true). With the trim the flight matches
@@ -8,6 +9,7 @@ their start points (they sit 0.17 m off, reading 0.2 m/s), so bring-up cannot pl
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ from gcs.results.metrics import summarize
 from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.options import FlightOptions, FlightResult
+from gcs.swarm.states import Phase
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
@@ -80,3 +83,58 @@ def test_without_the_trim_the_biased_vehicles_cannot_be_placed(tmp_path: Path) -
     assert all(s["armed"] is False and s["phase"] == "landed" for s in result.end_states), (
         result.end_states
     )
+
+
+#: From the start of the flight (placing with a bias is the tests above) vehicles 1 and 4
+#: report this much more velocity than they fly (ENU m/s): a fifth of the paper's 0.25 m/s
+#: cruise, as SIH's 0.1-0.6 m/s is of the x10 scenario's 2.3-3.2 m/s. The trim is off, so
+#: only the setpoints decide
+FLIGHT_BIAS = {1: (0.05, 0.0), 4: (-0.035, 0.035)}
+
+
+def _fly_biased_in_flight(tmp_path: Path, setpoint: str) -> FlightResult:
+    scenario = load_scenario(PAPER)
+
+    async def bias_when_flying(emulator, flight) -> None:  # type: ignore[no-untyped-def]
+        while not flight.phase.count(Phase.FLYING):
+            await asyncio.sleep(0.01)
+        for sysid, (e, n) in FLIGHT_BIAS.items():
+            emulator.world.velocity_bias[emulator.autopilot(sysid).index, :2] = (e, n)
+
+    flight = FlightOptions(setpoint=setpoint, velocity_trim=False)
+    options = DemoOptions(speedup=10.0, boot_time_s=2.0, flight=flight)
+    return run_on_virtual_time(
+        fly_demo_method(
+            scenario,
+            "priority",
+            RunDirectory(tmp_path / f"bias-{setpoint}"),
+            options,
+            on_emulator=bias_when_flying,
+        )
+    )
+
+
+@pytest.mark.timeout(180)
+def test_a_biased_px4_flies_to_plan_on_position_velocity_setpoints(tmp_path: Path) -> None:
+    """PX4's default (position + velocity): its own position loop holds the integrated target
+    on its GPS-anchored position, whatever its velocity estimate says."""
+    result = _fly_biased_in_flight(tmp_path, "position-velocity")
+    assert result.error is None, result.error
+    summary = summarize(result.record)
+    assert summary["collisions"] == 0
+    assert all(v["arrived"] for v in summary["vehicles"])
+    errors = _time_errors(summary)
+    print(f"position + velocity: {errors}")
+    assert max(abs(e) for e in errors.values()) <= 0.05, errors
+
+
+@pytest.mark.timeout(180)
+def test_a_biased_px4_flies_off_the_plan_on_velocity_setpoints(tmp_path: Path) -> None:
+    """The same flight on velocity setpoints: the biased vehicles fly the bias off their
+    setpoints, slower or faster (measured: vehicle 1 +8 %, vehicle 4 -17 %; position +
+    velocity: within 3.2 % for every vehicle)."""
+    result = _fly_biased_in_flight(tmp_path, "velocity")
+    assert result.error is None, result.error
+    errors = _time_errors(summarize(result.record))
+    print(f"velocity only: {errors}")
+    assert max(abs(errors[sysid]) for sysid in FLIGHT_BIAS) > 0.05, errors
