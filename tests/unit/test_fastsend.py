@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from gcs.link.endpoints import parse_connection_string
 from gcs.link.fastsend import send_velocity_setpoints
 from gcs.link.links import _datagrams, coalesce
-from gcs.link.setpoints import velocity_setpoint
+from gcs.link.setpoints import position_velocity_setpoint, velocity_setpoint
 from gcs.link.signing import timestamp_now
 from gcs.link.transport import Link
 
@@ -39,6 +39,27 @@ def _twins(signed: bool, tmp_path: Path) -> tuple[CaptureLink, CaptureLink]:
         link.mav.seq = 250
         links.append(link)
     return links[0], links[1]
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_position_velocity_setpoints_equal_send_many(signed: bool, tmp_path: Path) -> None:
+    """Rows with a finite position target go out as position + velocity (type_mask 3520), the
+    others as velocity only, byte for byte as pymavlink builds them."""
+    slow, fast = _twins(signed, tmp_path)
+    v = np.array([[1.0, -2.0, 0.5], [0.0, 0.0, 0.0], [3.0, 0.0, -1.0]])
+    p = np.array([[10.5, -3.25, -5.0], [np.nan, np.nan, np.nan], [0.0, 1.0, -2.5]])
+    sysids = np.array([3, 7, 1])
+    for _ in range(2):
+        items = []
+        for s, row, pos in zip(sysids.tolist(), v.tolist(), p.tolist(), strict=True):
+            if np.isfinite(pos).all():
+                items.append((position_velocity_setpoint(777, s, 0, tuple(pos), tuple(row)), s))
+            else:
+                items.append((velocity_setpoint(777, s, 0, *row), s))
+        slow.send_many(items)
+        send_velocity_setpoints([fast], np.zeros(3, dtype=np.int64), sysids, v, 777, p)
+    assert fast.written == slow.written
+    assert fast.mav.seq == slow.mav.seq
 
 
 @pytest.mark.parametrize("signed", [False, True])
