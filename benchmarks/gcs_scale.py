@@ -104,6 +104,7 @@ def split_links(scenario: Scenario) -> tuple[Scenario, list[Scenario]]:
 EMULATOR_EXTRA: list[str] = []
 #: GLOBAL_POSITION_INT rate the ground station asks for (--global-rate; None: 20 Hz)
 GLOBAL_RATE_HZ: float | None = None
+SETPOINT = "auto"  # gcs fly --setpoint: PX4 emulators get position + velocity by default
 
 
 def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
@@ -143,6 +144,7 @@ async def fly_gcs(
         settle_speed_mps=0.2,
         command_timeout_wall_s=1.5,  # hundreds of bring-ups share two cores with emulators
         global_position_hz=GLOBAL_RATE_HZ,
+        setpoint=SETPOINT,
     )
     station = flight_station(scenario, SimClock(1.0), options)
     live = LiveFlights() if web else None
@@ -309,7 +311,7 @@ def _growth_table(rows: dict[int, dict[str, dict]], peers: list[str]) -> None:
 
 
 def main() -> None:
-    global PER_LINK, PINNING, GLOBAL_RATE_HZ
+    global PER_LINK, PINNING, GLOBAL_RATE_HZ, SETPOINT
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 200, 500])
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of flight per N")
@@ -352,6 +354,13 @@ def main() -> None:
         " default: the 20 Hz control rate; the law flies on LOCAL_POSITION_NED)",
     )
     parser.add_argument(
+        "--setpoint",
+        choices=("auto", "velocity", "position-velocity"),
+        default="auto",
+        help="what the ground station sends (gcs fly --setpoint; auto: position + velocity "
+        "to the PX4 emulators)",
+    )
+    parser.add_argument(
         "--per-link",
         type=int,
         default=250,
@@ -374,6 +383,7 @@ def main() -> None:
     if args.emulator_coalesce:
         EMULATOR_EXTRA.append("--coalesce")
     GLOBAL_RATE_HZ = args.global_rate
+    SETPOINT = args.setpoint
     if not 1 <= args.per_link <= 255:
         parser.error("--per-link must be 1..255 (a link is one sysid space)")
     PER_LINK = args.per_link

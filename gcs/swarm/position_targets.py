@@ -32,6 +32,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.frames import enu_to_ned
+
 #: how far a target may lead a vehicle at rest, horizontally and vertically (m) ...
 REST_LEAD_XY_M = 0.5
 REST_LEAD_Z_M = 0.5
@@ -167,3 +169,23 @@ class PositionTargets:
         self._rate_measured[rows[good]] = True
         # a clock that went back (a reboot) starts over
         self._rate_t0[rows], self._rate_boot0[rows] = now, boot_s[due]
+
+
+def clamp_to_fence(
+    p_ref: NDArray[np.float64],
+    fence_min_enu: NDArray[np.float64],
+    fence_max_enu: NDArray[np.float64],
+    home_enu: NDArray[np.float64],
+    home_local: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Targets (n, 3, each vehicle's local NED) moved inside the geofence box (shared ENU),
+    the box placed in each vehicle's frame through its home (shared ENU and local NED, as the
+    fusion places the vehicle); rows whose home is not known yet, or NaN, stay as they are."""
+    offset = home_local - enu_to_ned(home_enu)
+    a = enu_to_ned(fence_min_enu) + offset
+    b = enu_to_ned(fence_max_enu) + offset
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    ok = np.isfinite(offset).all(axis=1) & np.isfinite(p_ref).all(axis=1)
+    out = p_ref.copy()
+    out[ok] = np.clip(p_ref[ok], lo[ok], hi[ok])
+    return out

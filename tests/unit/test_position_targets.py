@@ -12,6 +12,7 @@ from gcs.swarm.position_targets import (
     MAX_LEAD_Z_M,
     REST_LEAD_XY_M,
     PositionTargets,
+    clamp_to_fence,
 )
 
 DT = 0.05
@@ -142,3 +143,18 @@ def test_the_target_moves_as_a_vehicle_with_the_planned_tracking_lag() -> None:
     assert abs(v_sent[0, 0] - 2.0 * (1 - np.exp(-1))) < 0.01
     lagged = 2.0 * (0.25 - 0.25 * (1 - np.exp(-1)))  # the lagged vehicle's distance by then
     assert abs(ref[0, 0] - lagged) < 0.05
+
+
+def test_a_target_outside_the_fence_is_moved_inside_in_the_vehicles_own_frame() -> None:
+    """Fence 0..10 m east/north, 0..5 m up (shared ENU); vehicle 0's home is at (2, 3, 0)
+    shared and (1, -1, 0.5) in its local NED (EKF origin elsewhere); vehicle 1's home unknown."""
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([10.0, 10.0, 5.0])
+    home_enu = np.array([[2.0, 3.0, 0.0], [np.nan, np.nan, np.nan]])
+    home_local = np.array([[1.0, -1.0, 0.5], [0.0, 0.0, 0.0]])
+    # vehicle 0 target: 12 m north, 3 m west, 7 m up of the shared origin, in its local NED
+    shared = np.array([-3.0, 12.0, 7.0])
+    local = np.array([shared[1] - 3.0 + 1.0, shared[0] - 2.0 - 1.0, -shared[2] + 0.5])
+    out = clamp_to_fence(np.array([local, [50.0, 50.0, -50.0]]), lo, hi, home_enu, home_local)
+    back = np.array([out[0, 1] + 2.0 + 1.0, out[0, 0] + 3.0 - 1.0, -(out[0, 2] - 0.5)])
+    assert np.allclose(back, [0.0, 10.0, 5.0])  # east 0, north 10, up 5: on the fence
+    assert np.allclose(out[1], [50.0, 50.0, -50.0])  # home unknown: left alone
