@@ -56,7 +56,7 @@ from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.scenario.saving import save_scenario
 from gcs.swarm.flight import SwarmFlight, flight_station
-from gcs.swarm.options import FlightError, FlightOptions
+from gcs.swarm.options import SETPOINT_KINDS, FlightError, FlightOptions
 from gcs.web.access import WebAddress
 from gcs.web.live import LiveFlights
 from gcs.web.server import MapServer
@@ -355,7 +355,7 @@ def main() -> None:
     )
     parser.add_argument(
         "--setpoint",
-        choices=("auto", "velocity", "position-velocity"),
+        choices=SETPOINT_KINDS,
         default="auto",
         help="what the ground station sends (gcs fly --setpoint; auto: position + velocity "
         "to the PX4 emulators)",

@@ -32,6 +32,7 @@ from gcs.scenario.loading import load_scenario  # noqa: E402
 from gcs.scenario.model import Scenario  # noqa: E402
 from gcs.scenario.random_crossings import random_crossing  # noqa: E402
 from gcs.scenario.saving import save_scenario  # noqa: E402
+from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
 from tests.sitl import px4_sitl, require_px4  # noqa: E402
 from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 
@@ -97,7 +98,7 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=8)
     ap.add_argument("--tries", type=int, default=10)
     ap.add_argument("--seed", type=int, default=31)
-    ap.add_argument("--setpoint", choices=("auto", "velocity", "position-velocity"), default="auto")
+    ap.add_argument("--setpoint", choices=SETPOINT_KINDS, default="auto")
     a = ap.parse_args()
     require_px4()
     if not 1 <= a.count <= 10:

@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from gcs.offline import simulate  # noqa: E402
 from gcs.results.metrics import summarize  # noqa: E402
 from gcs.scenario.loading import load_scenario  # noqa: E402
+from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
 from sim_vehicle_stub.profiles import PROFILE_NAMES, profile  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
@@ -111,7 +112,7 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep the SITL flights' logs here")
     ap.add_argument(
         "--setpoint",
-        choices=("auto", "velocity", "position-velocity"),
+        choices=SETPOINT_KINDS,
         default="auto",
         help="what the ground station sends (gcs fly --setpoint), on SITL and the emulator",
     )

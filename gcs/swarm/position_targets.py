@@ -96,14 +96,13 @@ class PositionTargets:
         p_local: NDArray[np.float64],
         v_local: NDArray[np.float64],
         vehicle_boot_s: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Targets (n, 3) and the velocities they move with (n, 3) for the vehicles in
-        ``mask`` that the law sends ``v_ned`` (NED m/s, the feed-forward to send with them)
-        for the next ``dt`` seconds;
-        ``p_local``/``v_local`` are their latest local position and velocity (NaN where not
-        known or stale), ``vehicle_boot_s`` the vehicle's own clock at that position. Rows
-        outside ``mask`` or without a local position are NaN and are anchored again (target
-        on the vehicle, feed-forward at its velocity) when they next come."""
+    ) -> NDArray[np.float64]:
+        """Targets (n, 3) for the vehicles in ``mask`` that the law sends ``v_ned`` (NED m/s,
+        the feed-forward to send with them) for the next ``dt`` seconds; ``p_local`` /
+        ``v_local`` are their latest local position and velocity (NaN where not known or
+        stale), ``vehicle_boot_s`` the vehicle's own clock at that position. Rows outside
+        ``mask`` or without a local position are NaN and are anchored again (on the vehicle,
+        ``v_ref`` at its velocity) when they next come."""
         self._measure_rate(now, vehicle_boot_s)
         known = mask & np.isfinite(p_local).all(axis=1)
         # an estimator reset moves the local position by more than the velocity explains:
@@ -129,8 +128,7 @@ class PositionTargets:
         self.p_ref[known] = p_local[known] + self._bounded(
             ahead - p_local[known], self.v_ref[known]
         )
-        v_ff = np.where(known[:, None], self.v_ref, np.nan)
-        return self.p_ref.copy(), v_ff
+        return self.p_ref.copy()
 
     def _bounded(
         self, lead: NDArray[np.float64], v_ref: NDArray[np.float64]
@@ -171,7 +169,7 @@ class PositionTargets:
         self._rate_t0[rows], self._rate_boot0[rows] = now, boot_s[due]
 
 
-def clamp_to_fence(
+def clamp_targets_to_fence(
     p_ref: NDArray[np.float64],
     fence_min_enu: NDArray[np.float64],
     fence_max_enu: NDArray[np.float64],

@@ -20,7 +20,7 @@ from gcs.frames import enu_to_ned
 from gcs.link.fastsend import send_velocity_setpoints
 from gcs.link.setpoints import position_velocity_setpoint, velocity_setpoint
 from gcs.swarm.options import FRESH_AFTER_STALL_S, LOCAL_FRESH_S
-from gcs.swarm.position_targets import clamp_to_fence as clamp_target_to_fence
+from gcs.swarm.position_targets import clamp_targets_to_fence
 from gcs.swarm.states import PHASE_CODE, Event, Phase
 
 TRIM_SAY_MPS = 0.05  # a velocity trim above this is worth a line to the operator
@@ -272,14 +272,14 @@ class Ticks:
         # the feed-forward stays the law's own velocity: a vehicle that tracks it with the
         # planned lag is then exactly on its target, and the position term only takes out
         # what differs (an estimate's bias, a slower velocity loop)
-        p_ref, _ = self.targets.update(
+        p_ref = self.targets.update(
             now, dt, steered, v_ned, p_local, v_local, snap.position_boot_s[rows]
         )
         fence = self.scenario.geofence
         if fence is None or not self._flying:
             return p_ref  # (placing is bounded by its own velocity clamp, as before)
         # in flight a target is a command too: never outside the fence
-        return clamp_target_to_fence(
+        return clamp_targets_to_fence(
             p_ref, fence.min_xyz, fence.max_xyz, snap.home_enu[rows], snap.home_local[rows]
         )
 

@@ -12,7 +12,7 @@ from gcs.swarm.position_targets import (
     MAX_LEAD_Z_M,
     REST_LEAD_XY_M,
     PositionTargets,
-    clamp_to_fence,
+    clamp_targets_to_fence,
 )
 
 DT = 0.05
@@ -37,7 +37,7 @@ def fly(
     for k in range(round(seconds / DT)):
         now = k * DT
         v_est = np.zeros((1, 3)) if stuck else None
-        ref, _ = targets.update(
+        ref = targets.update(
             now,
             DT,
             np.array([position_velocity]),
@@ -87,7 +87,7 @@ def test_a_braking_vehicle_is_not_pulled_on() -> None:
     mask, p = np.array([True]), np.zeros((1, 3))
     for k in range(100):
         v = np.array([[2.0, 0.0, 0.0]]) if k < 60 else np.zeros((1, 3))
-        ref, _ = targets.update(k * DT, DT, mask, v, p, v * 0, np.array([k * DT]))
+        ref = targets.update(k * DT, DT, mask, v, p, v * 0, np.array([k * DT]))
     assert np.hypot(*(ref[0] - p[0])[:2]) <= REST_LEAD_XY_M + 0.05
 
 
@@ -103,11 +103,12 @@ def test_an_estimator_reset_moves_the_target_with_the_estimate() -> None:
     mask, v = np.array([True]), np.array([[1.0, 0.0, 0.0]])
     p = np.zeros((1, 3))
     for k in range(10):
-        ref, _ = targets.update(k * DT, DT, mask, v, p, v, np.array([k * DT]))
+        ref = targets.update(k * DT, DT, mask, v, p, v, np.array([k * DT]))
         p = p + v * DT
     lead = ref[0] - (p[0] - v[0] * DT)
     jumped = p + np.array([[5.0, -3.0, 0.0]])
-    after, v_after = targets.update(10 * DT, DT, mask, v, jumped, v, np.array([10 * DT]))
+    after = targets.update(10 * DT, DT, mask, v, jumped, v, np.array([10 * DT]))
+    v_after = targets.v_ref
     assert targets.resets[0] == 1
     assert np.allclose(after[0] - jumped[0], lead + v_after[0] * DT, atol=1e-9)
 
@@ -119,16 +120,17 @@ def test_a_vehicle_not_steered_is_anchored_again_where_it_is() -> None:
     both = np.array([True, True])
     for k in range(20):
         targets.update(k * DT, DT, both, v, p, v * 0, np.array([k * DT] * 2))
-    out, _ = targets.update(1.0, DT, np.array([True, False]), v, p, v * 0, np.array([1.0] * 2))
+    out = targets.update(1.0, DT, np.array([True, False]), v, p, v * 0, np.array([1.0] * 2))
     assert np.isnan(out[1]).all() and np.isfinite(out[0]).all()
     moved = p[1] + np.array([3.0, 0.0, 0.0])
     at = np.array([p[0], moved])
-    back, v_back = targets.update(1.05, DT, both, v, at, v * 0, np.array([1.05] * 2))
+    back = targets.update(1.05, DT, both, v, at, v * 0, np.array([1.05] * 2))
+    v_back = targets.v_ref
     # anchored on the vehicle, at the velocity it reports (0), which starts towards the law's
     assert np.allclose(back[1], moved + v_back[1] * DT)
     assert 0 < v_back[1, 1] < v[1, 1]
     # no local position: no target (velocity only)
-    none, _ = targets.update(1.1, DT, both, v, np.full((2, 3), np.nan), v, np.array([1.1] * 2))
+    none = targets.update(1.1, DT, both, v, np.full((2, 3), np.nan), v, np.array([1.1] * 2))
     assert np.isnan(none).all()
 
 
@@ -139,8 +141,8 @@ def test_the_target_moves_as_a_vehicle_with_the_planned_tracking_lag() -> None:
     mask, v = np.array([True]), np.array([[2.0, 0.0, 0.0]])
     p = np.zeros((1, 3))
     for k in range(5):  # 0.25 s
-        ref, v_sent = targets.update(k * DT, DT, mask, v, p, v * 0, np.array([k * DT]))
-    assert abs(v_sent[0, 0] - 2.0 * (1 - np.exp(-1))) < 0.01
+        ref = targets.update(k * DT, DT, mask, v, p, v * 0, np.array([k * DT]))
+    assert abs(targets.v_ref[0, 0] - 2.0 * (1 - np.exp(-1))) < 0.01
     lagged = 2.0 * (0.25 - 0.25 * (1 - np.exp(-1)))  # the lagged vehicle's distance by then
     assert abs(ref[0, 0] - lagged) < 0.05
 
@@ -154,7 +156,8 @@ def test_a_target_outside_the_fence_is_moved_inside_in_the_vehicles_own_frame() 
     # vehicle 0 target: 12 m north, 3 m west, 7 m up of the shared origin, in its local NED
     shared = np.array([-3.0, 12.0, 7.0])
     local = np.array([shared[1] - 3.0 + 1.0, shared[0] - 2.0 - 1.0, -shared[2] + 0.5])
-    out = clamp_to_fence(np.array([local, [50.0, 50.0, -50.0]]), lo, hi, home_enu, home_local)
+    targets = np.array([local, [50.0, 50.0, -50.0]])
+    out = clamp_targets_to_fence(targets, lo, hi, home_enu, home_local)
     back = np.array([out[0, 1] + 2.0 + 1.0, out[0, 0] + 3.0 - 1.0, -(out[0, 2] - 0.5)])
     assert np.allclose(back, [0.0, 10.0, 5.0])  # east 0, north 10, up 5: on the fence
     assert np.allclose(out[1], [50.0, 50.0, -50.0])  # home unknown: left alone
