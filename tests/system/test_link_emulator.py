@@ -192,7 +192,15 @@ def test_px4_offboard_needs_the_setpoint_stream_then_flies_on_velocity() -> None
                 st = emu.state(1)
                 assert st.armed and st.mode.upper().startswith("OFFBOARD")
                 assert st.position_enu[2] > 1.5
-                assert abs(hub.snapshot().p[0, 2] - truth_enu(emu, 1)[2]) < 0.3
+                # the station holds the height the vehicle last reported; compared with the
+                # truth at that moment of the vehicle's own clock (it climbs at ~1 m/s, so a
+                # wall-clock hiccup of 20 ms at this speedup is 0.2 m by now: CI of 19e87b2
+                # failed on 0.345 m against the truth now; 10 runs read 0.185-0.345, the 0.155 m
+                # relative-altitude bias of PX4 included)
+                snap = hub.snapshot()
+                age = clock.now() - emu.autopilot(1).boot_s - snap.position_boot_s[0]
+                then = truth_enu(emu, 1)[2] - st.velocity_enu[2] * max(0.0, age)
+                assert abs(snap.p[0, 2] - then) < 0.3
             finally:
                 task.cancel()
 

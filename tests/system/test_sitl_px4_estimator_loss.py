@@ -96,8 +96,11 @@ def test_a_px4_losing_its_position_in_our_hands_is_left_to_its_failsafe_and_all_
     assert proc.returncode == 1, log  # refused, or flown without it: not a clean flight
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"]["priority"]["collisions"] == 0
+    # every vehicle disarmed on the ground: landed, or never armed at all (stock PX4 arms ~36 s
+    # after boot and the five start 3 s apart, so the bring-up can be refused before the last
+    # is armed: CI of 19e87b2, vehicle 5 still "waiting", disarmed in AUTO.LOITER)
     for end in summary["flights"]["priority"]["end_states"]:
-        assert end["armed"] is False and end["phase"] == "landed", (end, log)
+        assert end["armed"] is False and end["phase"] in ("landed", "waiting"), (end, log)
     # the suite's evidence that the simulated vehicle, not the ground station, failed
     failures = estimator_failures(out / "priority.tlog")
     assert any(f.startswith(f"vehicle {VICTIM}:") for f in failures), (failures, log)
