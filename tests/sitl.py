@@ -57,6 +57,15 @@ def px4_launcher() -> Path | None:
     return path if path.is_file() else None
 
 
+def px4_events_metadata() -> Path | None:
+    """The events metadata of the PX4 build ``px4_launcher`` starts (``etc/extras``)."""
+    launcher = px4_launcher()
+    if launcher is None:
+        return None
+    path = launcher.parent / "etc" / "extras" / "all_events.json.xz"
+    return path if path.is_file() else None
+
+
 def require_ardupilot() -> Path:
     """The SITL binary, or skip the calling test with a reason that says how to enable it."""
     binary = ardupilot_binary()

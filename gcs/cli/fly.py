@@ -135,6 +135,15 @@ def fly(
         ),
     ] = True,
     setpoint: SetpointOption = SetpointKind.auto,
+    px4_events: Annotated[
+        Path | None,
+        typer.Option(
+            "--px4-events",
+            help="PX4's events metadata (all_events.json[.xz], in a PX4 build's etc/extras/): "
+            "its EVENT messages, such as why it refuses to arm, in its own words (without "
+            "it, a built-in table covers the arming checks).",
+        ),
+    ] = None,
     plots: PlotsOption = None,
     web: WebOption = None,
     web_control: WebControlOption = False,
@@ -147,6 +156,7 @@ def fly(
     """
     from gcs.clock import SimClock
     from gcs.link.endpoints import ConnectionStringError, parse_connection_string
+    from gcs.link.px4_events import EventCatalog, EventsMetadataError
     from gcs.link.transport import LinkOpenError
     from gcs.results.tlog_writer import TlogWriter
     from gcs.swarm.flight import SwarmFlight, flight_station
@@ -160,6 +170,10 @@ def fly(
     except ConnectionStringError as exc:
         raise exit_bad_input(exc) from None
     key = signing_key_arg(signing_key)
+    try:
+        catalog = EventCatalog.load(px4_events) if px4_events is not None else None
+    except EventsMetadataError as exc:
+        raise exit_bad_input(f"--px4-events: {exc}") from None
     check_plots_dir(plots)
     web_address = web_address_arg(web, web_control)
     check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
@@ -198,7 +212,9 @@ def fly(
 
     async def go() -> FlightResult:
         tlog = TlogWriter(run_dir.tlog_path(method.value))
-        station = flight_station(loaded, SimClock(speedup), options, tlog=tlog, signing_key=key)
+        station = flight_station(
+            loaded, SimClock(speedup), options, tlog=tlog, signing_key=key, event_catalog=catalog
+        )
         try:
             for ep in endpoints:
                 await station.add_link(ep)

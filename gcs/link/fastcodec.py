@@ -36,6 +36,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link import event_messages  # noqa: F401  (the events protocol in the dialect first)
 from gcs.link.fastcrc import ROW_CRC_MAX, crc_columns, crc_rows, crc_spans
 
 MAGIC_V2 = 0xFD

@@ -57,6 +57,10 @@ class AutopilotProfile:
     #: setpoints a flight sends it unless told otherwise: "position-velocity" where the
     #: velocity loop tracks a drifting estimate (PX4), else "velocity"
     default_setpoint: str = "velocity"
+    #: it explains refused arming only in an arming-check report that it sends when its
+    #: checks change or when asked (MAV_CMD_RUN_PREARM_CHECKS): PX4's EVENTs; asked for at
+    #: bring-up, so a ground station that connected late knows the checks too
+    asks_for_check_report: bool = False
     storage: StorageRules = GENERIC_RULES
 
     @property
@@ -129,6 +133,7 @@ PX4 = AutopilotProfile(
     bytewise_params=True,
     tracks_velocity_estimate=True,
     default_setpoint="position-velocity",
+    asks_for_check_report=True,
     storage=PX4_RULES,
 )
 

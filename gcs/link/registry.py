@@ -40,6 +40,7 @@ from gcs.link.frame_batch import (
     FrameBatch,
 )
 from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
+from gcs.link.px4_events import LEVEL_PROTOCOL, ArmingReport, EventCatalog
 
 VehicleKey = tuple[int, int]  # (link_id, sysid)
 
@@ -104,6 +105,10 @@ class Vehicle:
     pending: tuple[int, int] | None = None  # (base_mode, custom_mode) seen once, unconfirmed
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
     statustext_id: int = 0  # MAVLink 2 id of the last text (its chunks share it; 0: none)
+    #: (time, level, text) of each EVENT for people (PX4 says most things only so)
+    events: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=100))
+    #: PX4's last complete arming-check report (its EVENTs)
+    arming_report: ArmingReport = field(default_factory=ArmingReport)
     #: the registry whose arrays hold this vehicle's link counters and local position
     _registry: VehicleRegistry | None = field(default=None, repr=False, compare=False)
 
@@ -111,11 +116,28 @@ class Vehicle:
         """What the vehicle said at ``severity`` or worse since ``since``, quoted for an error
         line ('; vehicle says "Failsafe activated"'), or "" when nothing: the autopilot's
         own reason, where it gave one, belongs beside ours."""
-        # (stripped: PX4 ends its texts with a tab)
-        said = [text.strip() for t, sev, text in self.statustext if t >= since and sev <= severity]
+        # (stripped: PX4 ends its texts with a tab; its events say much the same again)
+        said = [
+            text.strip()
+            for t, sev, text in sorted([*self.statustext, *self.events])
+            if t >= since and sev <= severity
+        ]
         if not said:
             return ""
         return "; vehicle says " + "; ".join(f'"{text}"' for text in dict.fromkeys(said))
+
+    def failing_checks(self, custom_mode: int | None = None) -> str:
+        """What PX4's last arming-check report says blocks arming in ``custom_mode`` (its
+        present mode when None), quoted for an error line ('; its failing checks: "No valid
+        attitude estimate"'), or "" (none, or not a PX4): the reason a refused arm or mode
+        switch leaves out of its STATUSTEXT."""
+        reg = self._registry
+        catalog = reg.event_catalog if reg is not None else EventCatalog.builtin()
+        mode = self.custom_mode if custom_mode is None else custom_mode
+        checks = self.arming_report.blocking(catalog.mode_group(mode))
+        if not checks:
+            return ""
+        return "; its failing checks: " + "; ".join(f'"{c}"' for c in checks)
 
     @property
     def packets(self) -> int:
@@ -203,12 +225,15 @@ class VehicleRegistry:
         capacity: int = 64,
         heartbeat_timeout_s: float = 3.0,
         altitude_ref: str = "ground",
+        event_catalog: EventCatalog | None = None,
     ) -> None:
         if altitude_ref not in ALTITUDE_REFS:
             raise ValueError(f"altitude_ref must be one of {ALTITUDE_REFS}")
         self.origin = origin
         self.altitude_ref = altitude_ref
         self.heartbeat_timeout_s = heartbeat_timeout_s
+        #: PX4's events metadata (built-in table unless a file was given)
+        self.event_catalog = event_catalog or EventCatalog.builtin()
         self.vehicles: list[Vehicle] = []
         self.by_key: dict[VehicleKey, Vehicle] = {}
         self.ignored_heartbeats = 0  # GCSs, companions, gimbals, ... (not vehicles)
@@ -224,6 +249,7 @@ class VehicleRegistry:
             "EXTENDED_SYS_STATE": self._on_extended_sys_state,
             "HOME_POSITION": self._on_home_position,
             "STATUSTEXT": self._on_statustext,
+            "EVENT": self._on_event,
         }
 
     # ------------------------------------------------------------------ arrays
@@ -655,6 +681,15 @@ class VehicleRegistry:
         else:
             veh.statustext.append((now, int(m.severity), text))
         veh.statustext_id = chunk_id
+
+    def _on_event(self, veh: Vehicle, m: Any, now: float) -> None:
+        """PX4's events: the arming-check report kept, the rest kept as the vehicle's words.
+        (Events it resends on request, or one missed, are not asked for: the next report
+        replaces the whole picture, and texts only explain.)"""
+        event = self.event_catalog.decode(int(m.id), int(m.log_levels), m.arguments)
+        veh.arming_report.add(event)
+        if event.level < LEVEL_PROTOCOL and event.group != "arming_check":
+            veh.events.append((now, event.level, event.text))
 
     # ------------------------------------------------------------------- read
     def position(self, veh: Vehicle) -> NDArray[np.float64]:

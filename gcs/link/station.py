@@ -50,6 +50,7 @@ from gcs.link.protocol.sequences import (
     VehicleStatus,
 )
 from gcs.link.protocol.storage import compare_stored
+from gcs.link.px4_events import EventCatalog
 from gcs.link.registry import Snapshot, Vehicle, VehicleKey, VehicleRegistry
 from gcs.link.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
@@ -124,6 +125,7 @@ class GroundStation:
         altitude_ref: str = "ground",
         capacity: int = 64,
         wall_clock: Callable[[], float] = time.monotonic,
+        event_catalog: EventCatalog | None = None,
     ) -> None:
         self.clock: Clock = clock if clock is not None else SimClock(1.0)
         self.registry = VehicleRegistry(
@@ -131,6 +133,7 @@ class GroundStation:
             capacity=capacity,
             heartbeat_timeout_s=heartbeat_timeout_s,
             altitude_ref=altitude_ref,
+            event_catalog=event_catalog,
         )
         self.links: list[Link] = []
         self.signing_key = signing_key

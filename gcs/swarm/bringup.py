@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.control import Status, VehicleLimits
 from gcs.link.flavours import AutopilotProfile, profile
@@ -25,7 +26,7 @@ from gcs.link.protocol.command import (
     CommandStatus,
 )
 from gcs.link.protocol.intervals import interval_requests
-from gcs.link.protocol.modes import Flavour
+from gcs.link.protocol.modes import Flavour, mode_params
 from gcs.link.protocol.params import ParamRead, ParamWrite
 from gcs.link.protocol.sequences import (
     SequenceMachine,
@@ -145,7 +146,8 @@ class BringUp:
         say) and ``on_bringup_failure = "fly-others"``: it stays there as an obstacle and the
         others fly. Otherwise (or once it was armed) the whole bring-up fails."""
         veh = self.registry.vehicles[self.rows[i]]
-        said = self._said_lately(veh)  # the autopilot's own reason, where it gave one
+        # the autopilot's own reason, where it gave one (PX4: its checks for our mode)
+        said = self._said_lately(veh) + veh.failing_checks(self._control_custom_mode(i))
         grounded = self.phase[i] is Phase.WAITING and not self.registry.armed(veh)
         if not grounded or self.options.on_bringup_failure != "fly-others":
             if said and isinstance(exc, FlightError):
@@ -159,6 +161,15 @@ class BringUp:
             "as an obstacle, the others fly (--on-bringup-failure land-all to land them all "
             "instead)"
         )
+
+    def _control_custom_mode(self, i: int) -> int | None:
+        """HEARTBEAT.custom_mode of our control mode on vehicle ``i`` (PX4 packs its main
+        and sub mode in it), None where that does not apply."""
+        veh = self.registry.vehicles[self.rows[i]]
+        if veh.flavour is not Flavour.PX4:
+            return None
+        _, main, sub = mode_params(veh.flavour, "CONTROL")
+        return int(main) << 16 | int(sub) << 24
 
     def _placing_report(self, i: int) -> str:
         """'3 (2.41 m from its start, 0.31 m/s)': why a vehicle is not READY."""
@@ -219,6 +230,17 @@ class BringUp:
                 why = "".join(f"; {w}" for w in link.signing_trouble([key[1]]))
                 self._note(f"telemetry interval refused: {out.describe()}{why}")
 
+    async def _request_check_report(self, i: int) -> None:
+        """Ask an autopilot that explains refusals only in its check report for one now
+        (PX4 sends it on a change; a ground station that connected later never saw it)."""
+        if not self._profile(i).asks_for_check_report:
+            return
+        key = self._key(i)
+        request = CommandRequest.make(mavlink.MAV_CMD_RUN_PREARM_CHECKS, target_system=key[1])
+        out = await self._send_command(key, request)
+        if not out.ok:  # the report still comes whenever the checks change
+            log.debug("vehicle %d: no arming-check report on request: %s", key[1], out.describe())
+
     async def _wait_state(self, i: int) -> None:
         """Until position and battery of vehicle ``i`` are known, and its position estimate
         has held still for ``STILL_S`` (an estimator settling after its first fix can jump by
@@ -228,9 +250,9 @@ class BringUp:
         while not (self.registry.has_position(veh) and math.isfinite(self.registry.battery(veh))):
             if self.clock.now() > deadline:
                 what = (
-                    "a position (GPS fix and home)"
+                    "position (GPS fix and home)"
                     if not self.registry.has_position(veh)
-                    else "its battery"
+                    else "battery state"
                 )
                 raise FlightError(
                     f"vehicle {self.specs[i].sysid} reported no {what} within "
@@ -341,6 +363,7 @@ class BringUp:
 
     async def _bring_up(self, i: int) -> None:
         await self._request_telemetry(i)
+        await self._request_check_report(i)
         await self._read_params(i)
         await self._wait_state(i)
         veh = self.registry.vehicles[self.rows[i]]

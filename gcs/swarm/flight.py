@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from gcs.clock import SimClock
 from gcs.control import LawConfig, Status
+from gcs.link.px4_events import EventCatalog
 from gcs.link.registry import Snapshot, VehicleKey
 from gcs.link.station import GroundStation
 from gcs.link.transport import TlogSink
@@ -79,6 +80,7 @@ def flight_station(
     signing_key: bytes | None = None,
     signing_state_dir: str | Path | None = None,
     wall_clock: Callable[[], float] = time.monotonic,
+    event_catalog: EventCatalog | None = None,
 ) -> GroundStation:
     """The ground station a flight of ``scenario`` runs on: its registry in the scenario's
     frame with the flight's heartbeat timeout and altitude reference. Open links on it with
@@ -94,6 +96,7 @@ def flight_station(
         altitude_ref=opt.altitude_ref,
         capacity=max(64, len(scenario.vehicles)),
         wall_clock=wall_clock,
+        event_catalog=event_catalog,
     )
 
 

@@ -51,6 +51,12 @@ def ned_to_enu(v: tuple[float, float, float]) -> np.ndarray:
 class Autopilot(AutopilotCore):
     """Flavour-independent part of one emulated autopilot: its MAVLink message handlers."""
 
+    #: answers MAV_CMD_RUN_PREARM_CHECKS with its arming-check report again (PX4's EVENTs)
+    reports_checks = False
+
+    def report_checks_again(self) -> None:
+        """Send the arming-check report again at the next tick (flavours that have one)."""
+
     # ------------------------------------------------------------------ message entry point
 
     def handle(self, msg: Message, now: float, src: tuple[int, int]) -> list[Message]:
@@ -129,6 +135,9 @@ class Autopilot(AutopilotCore):
             result = self.cmd_reposition(p, p7, frame, now, out)
         elif command in (c.MAV_CMD_MISSION_START, c.MAV_CMD_DO_SET_MISSION_CURRENT):
             result = self.cmd_mission(command, p, now, out)
+        elif command == c.MAV_CMD_RUN_PREARM_CHECKS and self.reports_checks:
+            self.report_checks_again()
+            result = ACCEPTED
         else:
             self.unsupported_commands[command] = self.unsupported_commands.get(command, 0) + 1
             result = UNSUPPORTED

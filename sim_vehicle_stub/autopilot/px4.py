@@ -7,6 +7,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.link.event_messages import MAVLink_event_message
+from gcs.link.px4_events import ARMING_SUMMARY, EVENT_IDS, HEALTH_SUMMARY
 from sim_vehicle_stub.autopilot.base import Autopilot
 from sim_vehicle_stub.autopilot.core import (
     ACCEPTED,
@@ -45,6 +47,18 @@ PX4_HOME_FRACTION = 0.03
 PX4_POSITION_FRACTION = 0.94
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
 
+#: PX4 1.15 SITL's failing arming checks while it boots, as its EVENTs carry them: log
+#: levels (internal and external nibble), the navigation-mode groups each blocks (bit i:
+#: nav_state i; 0x4000 is OFFBOARD), the health component index
+CHECK_ATTITUDE = ("check_modes_attitude", 0x22, 0x007ED07E, 20)
+CHECK_LOCAL_POSITION = ("check_modes_local_pos", 0x33, 0x007E007C, 20)
+CHECK_GLOBAL_POSITION = ("check_modes_global_pos", 0x33, 0x00000038, 20)
+CHECK_OFFBOARD_SIGNAL = ("check_modes_offboard_signal", 0x33, 0x00004000, 20)
+CHECK_NO_GCS = ("check_rc_dl_no_dllink", 0x66, 0xFFFFFFFF, 12)  # info: blocks nothing
+ARM_DENIED_EVENT = "commander_arm_denied_resolve_failures"
+LEVELS_PROTOCOL = 0x88
+LEVELS_CRITICAL = 0x62  # the arm-denied event: critical outside, info in the log
+
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     """PX4 custom_mode word for a main/sub mode pair."""
@@ -63,6 +77,7 @@ class Px4Autopilot(Autopilot):
     takeoff_text = "Takeoff detected"
     touchdown_text = "Landing detected"
     landed_disarm_text = "Disarmed by landing"
+    reports_checks = True
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -74,6 +89,9 @@ class Px4Autopilot(Autopilot):
         #: its mode, and takes OFFBOARD once setpoints arrive (its user mode intention)
         self.offboard_requested = False
         self._apply_speed_params()
+        #: the failing checks last reported in EVENTs, and the events protocol's sequence
+        self._checks_reported: tuple[tuple[str, int, int, int], ...] | None = None
+        self._event_seq = 0
 
     @staticmethod
     def make_params() -> ParamStore:
@@ -170,6 +188,8 @@ class Px4Autopilot(Autopilot):
                 out.append(
                     self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Arming denied: {reason}")
                 )
+                if not self.ready:  # as PX4: the reasons are in its last check report
+                    out.append(self._event(ARM_DENIED_EVENT, LEVELS_CRITICAL))
                 return TEMP_REJECTED
         self.arm(now)
         out.append(self.statustext(mavlink.MAV_SEVERITY_INFO, "Armed by external command"))
@@ -276,6 +296,48 @@ class Px4Autopilot(Autopilot):
             if self.armed:
                 self.start_rtl()
         return ACCEPTED
+
+    def tick(self, now: float) -> list[Message]:
+        out = super().tick(now)
+        self._report_checks(out)
+        return out
+
+    def report_checks_again(self) -> None:
+        self._checks_reported = None
+
+    def _failing_checks(self) -> tuple[tuple[str, int, int, int], ...]:
+        """The arming checks PX4 would report failing now: the estimator's while it boots,
+        the offboard stream's while none comes, and (for information) no ground station
+        yet, so the report changes, and is sent again, when one is first heard."""
+        checks: tuple[tuple[str, int, int, int], ...] = ()
+        if not self.ready:
+            checks = (CHECK_ATTITUDE,)
+            if self._now < self.gps_fix_at_s:
+                checks += (CHECK_LOCAL_POSITION, CHECK_GLOBAL_POSITION)
+        elif not self.armed and self._now - self.last_setpoint_s > self.params["COM_OF_LOSS_T"]:
+            checks = (CHECK_OFFBOARD_SIGNAL,)
+        if not self.gcs_seen:
+            checks += (CHECK_NO_GCS,)
+        return checks
+
+    def _report_checks(self, out: list[Message]) -> None:
+        """PX4 sends its arming-check report again whenever it changes: a summary event,
+        one event per failing check, a health summary."""
+        checks = self._failing_checks()
+        if checks == self._checks_reported:
+            return
+        self._checks_reported = checks
+        out.append(self._event(ARMING_SUMMARY, LEVELS_PROTOCOL, bytes(17)))
+        for name, levels, modes, component in checks:
+            out.append(self._event(name, levels, modes.to_bytes(4, "little") + bytes([component])))
+        out.append(self._event(HEALTH_SUMMARY, LEVELS_PROTOCOL, bytes(13)))
+
+    def _event(self, name: str, levels: int, args: bytes = b"") -> Message:
+        self._event_seq = (self._event_seq + 1) & 0xFFFF
+        boot_ms = int(max(0.0, self._now - self.boot_s) * 1000) & 0xFFFFFFFF
+        return MAVLink_event_message(
+            0, 0, EVENT_IDS[name], boot_ms, self._event_seq, levels, list(args.ljust(40, b"\0"))
+        )
 
     def _tick_flavor(self, now: float, out: list[Message]) -> None:
         lost = now - self.last_setpoint_s > self.params["COM_OF_LOSS_T"]

@@ -95,6 +95,27 @@ def test_a_vehicle_that_cannot_arm_lands_everyone_when_asked(tmp_path: Path) -> 
         assert not emu.state(s).armed and emu.state(s).landed, s
 
 
+@pytest.mark.timeout(120)
+def test_a_px4_still_booting_is_refused_with_its_failing_checks(tmp_path: Path) -> None:
+    from gcs.swarm.options import FlightOptions
+
+    # stock PX4 can arm ~36 s after boot; given 0.5 s, the bring-up gives up, and why the
+    # vehicle is not ready PX4 says only in its arming-check EVENTs
+    result, _ = fly_keeping_emulator(
+        load_scenario(PAPER),
+        "priority",
+        tmp_path,
+        boot_time_s=36.0,
+        flight=FlightOptions(on_bringup_failure="land-all", arm_wait_s=0.5),
+    )
+    assert result.error is not None and "bring-up failed" in result.error
+    assert 'its failing checks: "no attitude estimate yet"' in result.error, result.error
+    assert all(e["armed"] is False for e in result.end_states), result.end_states
+    # its events and event sequence are messages the link knows, not unknown ids
+    for link, stats in result.record.extra["link_stats"].items():
+        assert stats["unknown_msgid"] == 0 and stats["rx_packets"] > 0, (link, stats)
+
+
 @pytest.mark.timeout(150)
 def test_a_link_cut_that_ends_gets_the_vehicle_back_and_it_arrives(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)

@@ -227,3 +227,36 @@ def test_gcs_killed_mid_flight_px4_holds_then_lands_by_itself(tmp_path: Path) ->
     assert "4.3" in modes, modes  # AUTO.LOITER: held on the lost stream
     assert "4.6" in modes, modes  # AUTO.LAND: landed on the lost ground station
     assert disarmed, modes
+
+
+@pytest.mark.timeout(180)
+def test_a_px4_still_aligning_is_refused_in_its_own_words(tmp_path: Path) -> None:
+    """Stock PX4 arms ~35 s after boot (EKF2's tilt alignment). A flight that gives it 8 s
+    is refused, and the error quotes what PX4's arming checks say in its EVENTs, decoded with
+    the build's own events metadata; nothing was armed."""
+    import sys
+
+    from tests.sitl import px4_events_metadata
+
+    require_px4()
+    metadata = px4_events_metadata()
+    if metadata is None:
+        pytest.skip("this PX4 build has no etc/extras/all_events.json.xz")
+    full = load_scenario(X10)
+    instance = 6
+    one = [replace(full.vehicles[0], sysid=instance + 1)]
+    scenario_dir = save_scenario(replace(full, name="x10-one", vehicles=one), tmp_path / "one")
+    homes = [h[:3] for h in homes_at_starts(load_scenario(scenario_dir))]
+    with px4_sitl(1, first_instance=instance, homes=homes) as sitl:
+        run = subprocess.run(
+            [sys.executable, "-m", "gcs", "fly", str(scenario_dir), "--connect", sitl.connect[0],
+             "--out", str(tmp_path / "run"), "--json", "--arm-wait", "8",
+             "--on-bringup-failure", "land-all", "--px4-events", str(metadata)],
+            capture_output=True, text=True, timeout=150,
+        )  # fmt: skip
+    assert run.returncode == 1, run.stderr[-2000:]
+    error = next(line for line in run.stderr.splitlines() if line.startswith("error:"))
+    assert "bring-up failed" in error, error
+    assert 'its failing checks: "No valid attitude estimate"' in error, error
+    end = [line for line in run.stderr.splitlines() if line.startswith("gcs: end: vehicle 7")]
+    assert len(end) == 1 and "disarmed" in end[0], run.stderr[-2000:]

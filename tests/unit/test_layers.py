@@ -56,6 +56,8 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "gcs.link.fastcrc",
         "gcs.link.fastmessage",
         "gcs.link.batch_read",
+        "gcs.link.event_messages",
+        "gcs.link.px4_events",
     ),
 }
 
