@@ -161,6 +161,7 @@ class FlockController:
         nav: Nav,
         terminal: Array,
         dt: float,
+        parked: BoolArray,
     ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict]:
         """Paper eq. 1 (2D): dv, directed avoidance pairs (mover, other), separation sum."""
         cfg, n = self.cfg, self.n
@@ -168,7 +169,9 @@ class FlockController:
         # test); parked obstacles only on a near-miss course, else a drone whose target lies
         # between two landed drones is held off it for ever by their constant pushes
         both_fly = flying[pairs.i] & flying[pairs.j]
-        m = (pairs.d < cfg.r_avoid) & (both_fly | priority.encounter_mask(pairs, v, cfg))
+        m = (pairs.d < cfg.r_avoid) & (
+            both_fly | priority.encounter_mask(pairs, v, cfg, parked=parked)
+        )
         i, j, diff, d = pairs.i[m], pairs.j[m], pairs.diff[m], pairs.d[m]
         y = np.concatenate([i, j])
         lead = np.concatenate([j, i])
@@ -193,11 +196,12 @@ class FlockController:
         nav: Nav,
         terminal: Array,
         dt: float,
+        parked: BoolArray,
         pos: NDArray[np.intp],
     ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict]:
         """Paper eqs. 2-3 (3D): dv of the yielding drones only, yield pairs, separation sum."""
         cfg, n = self.cfg, self.n
-        encounter = priority.encounter_mask(pairs, v, cfg)
+        encounter = priority.encounter_mask(pairs, v, cfg, parked=parked)
         y, lead, dif, dd = priority.yield_pairs(pairs, pos, ~flying, flying, encounter)
         n_close, n_far = priority.neighbour_counts(pairs, n, cfg)
         k1p, k2p, k3p = priority.dynamic_gains(n_close, n_far, cfg)
@@ -351,7 +355,10 @@ class FlockController:
         p_law, v_law, v_avg, p_cm, pairs = self._law_inputs(p_safe, v, flying, planar)
         order, pos = self._order(battery)
         terminal = flocking.terminal_fade(nav.d_target, cfg.terminal_radius)
-        args = (p_law, v_law, v_avg, p_cm, pairs, flying, nav, terminal, dt)
+        # on (or landing on) their own targets: avoided as obstacles of their real size only
+        # (a lost or failsafe vehicle may still move: avoided as any neighbour)
+        parked = known & ((st == Status.LANDED) | (arrived & active))
+        args = (p_law, v_law, v_avg, p_cm, pairs, flying, nav, terminal, dt, parked)
         if planar:
             dv, y, lead, sep, diag = self._classic_terms(*args)
         else:

@@ -41,29 +41,55 @@ def priority_order(
     return order, pos
 
 
-def encounter_mask(pairs: Pairs, v: Array, cfg: LawConfig) -> BoolArray:
+def encounter_mask(
+    pairs: Pairs, v: Array, cfg: LawConfig, parked: BoolArray | None = None
+) -> BoolArray:
     """Pairs that need avoiding: inside ``r_hold``, or inside ``r_avoid`` on a near miss.
 
     A near miss: the gap is closing and, flying on straight, the two would pass closer than
     ``r_miss`` (closest point of approach of the relative motion). With
     ``yield_only_closing`` off every pair inside ``r_avoid`` counts (the paper's rule).
+
+    A pair with a ``parked`` drone (landed, or arrived and landing on its own target: it does
+    not move out of the way,
+    and it does not come closer) is avoided only within the protected distance
+    (``obstacle_radius``): held off any farther, a drone whose target lies closer to a parked
+    one than ``r_miss`` would hover beside its target for ever (16 drones onto pads 0.6 m
+    apart left 2 hovering 0.13-0.16 m off theirs, pushed by the landed drones around them).
     """
     inside = pairs.d < cfg.r_avoid
-    if not cfg.yield_only_closing:
+    if not cfg.yield_only_closing and parked is None:
         return inside
     idx = np.flatnonzero(inside)
+    d = pairs.d[idx]
+    r_hold = np.full(idx.size, cfg.r_hold)
+    r_miss = np.full(idx.size, cfg.r_miss)
+    if parked is not None:
+        static = parked[pairs.i[idx]] | parked[pairs.j[idx]]
+        r_obstacle = obstacle_radius(cfg)
+        r_hold = np.where(static, np.minimum(r_hold, r_obstacle), r_hold)
+        r_miss = np.where(static, np.minimum(r_miss, r_obstacle), r_miss)
+        if not cfg.yield_only_closing:
+            out = np.zeros(inside.shape, dtype=bool)
+            out[idx] = ~static | (d < r_obstacle)
+            return out
     rel = v[pairs.i[idx]] - v[pairs.j[idx]]
     diff = pairs.diff[idx]
-    d = pairs.d[idx]
     rdotw = np.einsum("ij,ij->i", diff, rel)
     w2 = np.einsum("ij,ij->i", rel, rel)
     closing = rdotw < 0.0
     # squared miss distance |r|^2 - (r.w)^2/|w|^2 of the straight-line relative motion
     miss2 = d**2 - np.where(closing, rdotw**2 / np.maximum(w2, 1e-12), 0.0)
-    near_miss = closing & (miss2 < cfg.r_miss**2)
+    near_miss = closing & (miss2 < r_miss**2)
     out = np.zeros(inside.shape, dtype=bool)
-    out[idx] = near_miss | (d < cfg.r_hold)
+    out[idx] = near_miss | (d < r_hold)
     return out
+
+
+def obstacle_radius(cfg: LawConfig) -> float:
+    """How far a parked drone is avoided: the distance the filter protects (its size and
+    margin), below the safe distance between targets, so every target stays reachable."""
+    return cfg.filter_distance + cfg.filter_margin
 
 
 def yield_pairs(

@@ -50,6 +50,60 @@ def opposing_streams(
     return _scenario(f"streams-{n}-seed{seed}", starts, targets, cruise, rng, _BATTERY, extra)
 
 
+def four_way(n: int, seed: int = 0, *, gap_m: float = 1.0, length_m: float = 6.0) -> Scenario:
+    """A four-way intersection: a quarter of the drones in each of four blocks (west, south,
+    east, north of the centre, ``gap_m`` apart), each block flying straight across to land
+    where the opposite block started; the four streams meet in the middle at once."""
+    if n < 4:
+        raise ValueError("four_way needs n >= 4")
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    arm = k % 4
+    idx = k // 4
+    per_arm = math.ceil(n / 4)
+    lanes = max(1, math.ceil(math.sqrt(per_arm)))
+    lane, depth = idx % lanes, idx // lanes
+    across = (lane - (lanes - 1) / 2.0) * gap_m
+    along = length_m / 2.0 + depth * gap_m
+    angle = arm * (math.pi / 2.0)
+    out = np.column_stack([np.cos(angle), np.sin(angle)])  # from the centre to the block
+    side = np.column_stack([-np.sin(angle), np.cos(angle)])
+    start_xy = out * along[:, None] + side * across[:, None]
+    start_xy += rng.normal(0.0, 0.05 * gap_m, (n, 2))
+    target_xy = -out * along[:, None] + side * across[:, None]
+    starts = np.column_stack([start_xy, np.full(n, 1.0)])
+    targets = np.column_stack([target_xy, np.zeros(n)])
+    cruise = rng.uniform(*_CRUISE, n)
+    extra = {"generator": "four_way", "seed": seed}
+    return _scenario(f"four-way-{n}-seed{seed}", starts, targets, cruise, rng, _BATTERY, extra)
+
+
+def pad_grid(
+    n: int, seed: int = 0, *, pad_spacing_m: float = 0.6, ring_spacing_m: float = 0.8
+) -> Scenario:
+    """Congestion onto a tight landing grid: ``n`` drones on a ring fly inwards, each to a
+    pad of a square grid whose pads sit ``pad_spacing_m`` apart, closer than the law's
+    avoidance radius (1 m) but farther than the safe distance (0.5 m), so every pad is
+    reachable. Pads are handed out around the ring (the seed turns the hand-out), so drones
+    cross little, and everyone converges on one small area at once."""
+    if n < 2:
+        raise ValueError("pad_grid needs n >= 2")
+    rng = np.random.default_rng(seed)
+    side = math.ceil(math.sqrt(n))
+    cells = np.array([(i, j) for i in range(side) for j in range(side)], float)[:n]
+    pads = (cells - cells.mean(axis=0)) * pad_spacing_m
+    extent = float(np.abs(pads).max()) if n > 1 else 0.0
+    r = max(extent + 3.0, n * ring_spacing_m / (2.0 * math.pi))
+    ang = 2.0 * math.pi * np.arange(n) / n
+    starts = np.column_stack([np.cos(ang) * r, np.sin(ang) * r, np.full(n, 1.0)])
+    by_angle = np.argsort(np.arctan2(pads[:, 1], pads[:, 0]), kind="stable")
+    pads = pads[np.roll(by_angle, int(rng.integers(n)))]
+    targets = np.column_stack([pads, np.zeros(n)])
+    cruise = rng.uniform(*_CRUISE, n)
+    extra = {"generator": "pad_grid", "seed": seed, "pad_spacing_m": pad_spacing_m}
+    return _scenario(f"pads-{n}-seed{seed}", starts, targets, cruise, rng, _BATTERY, extra)
+
+
 def overtaking(n: int, seed: int = 0, *, gap_m: float = 1.0, lane_m: float = 1.5) -> Scenario:
     """Lanes of four drones in line astern, slowest in front and fastest behind, all flying
     the same distance along their lane: every faster drone has to overtake the slower ones."""
@@ -103,6 +157,8 @@ FAMILIES: dict[str, Family] = {
     "circle": circle_swap,
     "grid": grid_swap,
     "streams": opposing_streams,
+    "four-way": four_way,
+    "pads": pad_grid,
     "overtaking": overtaking,
     "waypoints": multi_waypoint,
     "equal": equal_priority,
