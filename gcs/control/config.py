@@ -142,6 +142,11 @@ class LawConfig:
     target_clearance: float = 0.08
     """Until arrival a drone stays this high [m] above a target that lies below alt_min (on
     the ground), so the route's end does not skim the ground (land detectors would disarm)."""
+    parked_dome: float = 0.4
+    """A drone passing a parked one (landed, or landing on its own target) stays above a dome
+    of this radius [m] over it: it crosses a field of landed drones over them, not through
+    gaps narrower than the filter lets it, and descends only where the dome ends. Less than
+    the safe distance between targets, so no dome covers another drone's target."""
     alt_max: float = 120.0
     """Highest altitude [m] any drone is commanded to."""
     alt_gain: float = 2.0
@@ -296,6 +301,7 @@ _LENGTHS = (
     "alt_min",
     "route_dip",
     "target_clearance",
+    "parked_dome",
     "verlet_skin",
     "filter_distance",
     "filter_margin",
@@ -343,6 +349,7 @@ _NON_NEGATIVE = (
     "alt_min",
     "route_dip",
     "target_clearance",
+    "parked_dome",
     "alt_gain",
     "battery_bucket",
     "head_on_deg",

@@ -247,6 +247,7 @@ class FlockController:
         pairs: Pairs,
         nav: Nav,
         p_safe: Array,
+        parked: BoolArray,
     ) -> tuple[Array, Array, Array, tuple[Array, Array] | None]:
         """The safety limits in order: acceleration, hard bubble, speed, altitude, geofence.
 
@@ -261,6 +262,8 @@ class FlockController:
         floor = np.minimum(cfg.alt_min, nav.foot[:, 2] - cfg.route_dip)
         tz = self.route.target[:, 2]
         floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
+        domes = safety.parked_domes(pairs, p_safe[:, 2], flying, parked, cfg.parked_dome)
+        floor = np.minimum(np.maximum(floor, domes), cfg.alt_max - cfg.climb_margin)
         limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
         cmd = np.where(flying[:, None], limited, cmd)
         box = None
@@ -278,7 +281,7 @@ class FlockController:
         v_seen: Array,
         prev: Array,
         dt: float,
-        commanded: Array,
+        movable: Array,
         flying: Array,
         urgency: Array,
         floor: Array,
@@ -301,7 +304,7 @@ class FlockController:
             v_seen,
             prev,
             dt,
-            commanded,
+            movable,
             urgency,
             vz_lo,
             vz_hi,
@@ -374,10 +377,14 @@ class FlockController:
         cmd[arrived] = (0.0, 0.0, -cfg.landing_speed)
         prev = v if self._prev_cmd is None else self._prev_cmd
         commanded = active.copy()
-        cmd, hard, floor, box = self._limited(cmd, prev, dt, commanded, flying, pairs, nav, p_safe)
+        cmd, hard, floor, box = self._limited(
+            cmd, prev, dt, commanded, flying, pairs, nav, p_safe, parked
+        )
         if cfg.filter:  # last stage: no pair may be driven within the protected distance
             urgency = np.where(arrived, -1.0, 0.0 if planar else pos.astype(float))
             p_seen = np.where(known[:, None], p, np.nan)
+            # a drone landing on its own target is not moved aside (live, its autopilot's LAND
+            # has it; displaced, it would land off its pad, an obstacle on someone else's)
             cmd = self._filtered(
                 cmd,
                 p_safe,
@@ -385,7 +392,7 @@ class FlockController:
                 v_seen,
                 prev,
                 dt,
-                commanded,
+                commanded & ~arrived,
                 flying,
                 urgency,
                 floor,

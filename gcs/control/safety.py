@@ -68,3 +68,29 @@ def limit_altitude(v_cmd: Array, z: Array, floor: Array, cfg: LawConfig) -> Arra
     hi = cfg.alt_gain * (cfg.alt_max - z)
     out[:, 2] = np.minimum(np.maximum(out[:, 2], lo), np.maximum(hi, lo))
     return out
+
+
+def parked_domes(
+    pairs: Pairs, z: Array, flying: BoolArray, parked: BoolArray, radius: float
+) -> Array:
+    """Per drone, the lowest altitude (N,) that keeps it above the domes of ``radius`` over
+    the parked drones it is horizontally within ``radius`` of (-inf: none near).
+
+    A field of landed drones whose pads sit closer than the filter's reach leaves gaps a
+    drone cannot fly through; above them it passes, and on its own target, at least the safe
+    distance from every other, no dome reaches it."""
+    out = np.full(z.shape[0], -np.inf)
+    if radius <= 0:
+        return out
+    i, j = pairs.i, pairs.j
+    m = (flying[i] & parked[j]) | (flying[j] & parked[i])
+    if not m.any():
+        return out
+    i, j, diff = i[m], j[m], pairs.diff[m]
+    mover = np.where(flying[i], i, j)
+    still = np.where(flying[i], j, i)
+    h2 = np.einsum("ij,ij->i", diff[:, :2], diff[:, :2])
+    near = h2 < radius * radius
+    top = z[still[near]] + np.sqrt(radius * radius - h2[near])
+    np.maximum.at(out, mover[near], top)
+    return out
