@@ -23,6 +23,10 @@ class EvalMethod(StrEnum):
     both = "both"
 
 
+class EvalPeer(StrEnum):
+    orca = "orca"
+
+
 class FilterChoice(StrEnum):
     on = "on"
     off = "off"
@@ -78,30 +82,6 @@ def load_law_table(path: Path | None) -> dict[str, Any]:
     return law
 
 
-def build_specs(
-    families: list[str],
-    sizes: list[int],
-    seeds: range,
-    methods: list[str],
-    filters: list[bool],
-    link: tuple[float, int, float],
-    law: dict[str, Any],
-    time_factor: float = 3.0,
-) -> list[RunSpec]:
-    """Every run of the grid, families x sizes x methods x filters x seeds."""
-    from gcs.evaluate.runs import RunSpec
-
-    law_items = tuple(sorted(law.items()))
-    return [
-        RunSpec(f, n, s, m, flt, link[0], link[1], link[2], law_items, time_factor)
-        for f in families
-        for n in sizes
-        for m in methods
-        for flt in filters
-        for s in seeds
-    ]
-
-
 def evaluate(
     family: Annotated[
         str, typer.Option("--family", "-f", help="Families, comma-separated, or all.")
@@ -142,6 +122,15 @@ def evaluate(
     summary_json: Annotated[
         Path | None, typer.Option("--summary-json", help="Also write the summary rows as JSON.")
     ] = None,
+    peer: Annotated[
+        EvalPeer | None,
+        typer.Option(
+            "--peer",
+            help="Also fly every scenario with this method and print its rows beside ours "
+            "(orca: RVO2 through pyrvo, discs in the plane, same radii and speeds, on an "
+            "ideal link).",
+        ),
+    ] = None,
 ) -> None:
     """Fly many offline runs per scenario family and summarise safety, arrival and delays.
 
@@ -164,6 +153,8 @@ def evaluate(
         raise exit_bad_input(
             f"--scheduler must be an address like tcp://host:8786, got {scheduler}"
         )
+    from gcs.evaluate.runner import build_specs
+
     overrides = load_law_table(law)
     methods = ["classic", "priority"] if method is EvalMethod.both else [method.value]
     filters = {"on": [True], "off": [False], "both": [True, False]}[filter_.value]
@@ -171,6 +162,18 @@ def evaluate(
         fams, ns, range(seed_start, seed_start + seeds), methods, filters,
         (noise, latency_ticks, loss), overrides, time_factor,
     )  # fmt: skip
+    if peer is not None:
+        from gcs.evaluate.orca_peer import OrcaUnavailableError, check_available
+
+        try:
+            check_available()
+        except OrcaUnavailableError as exc:
+            raise exit_bad_input(exc) from None
+        # (on an ideal link: the peer has no telemetry model; its rows say "ideal")
+        specs += build_specs(
+            fams, ns, range(seed_start, seed_start + seeds), [peer.value], [True],
+            (0.0, 0, 0.0), overrides, time_factor,
+        )  # fmt: skip
     rows = run_with_progress(specs, workers, scheduler, batch_drones, out)
     from rich.console import Console
 

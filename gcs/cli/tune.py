@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from gcs.cli.common import exit_bad_input
-from gcs.cli.evaluate import EvalMethod, build_specs, parse_families, parse_sizes
+from gcs.cli.evaluate import EvalMethod, parse_families, parse_sizes
 
 
 def tune(
@@ -54,6 +54,8 @@ def tune(
         raise exit_bad_input(f"--workers must be in [1, 512], got {workers}")
     methods = ["classic", "priority"] if method is EvalMethod.both else [method.value]
     grid = (fams, ns)
+    from gcs.evaluate.runner import build_specs
+
     train = build_specs(*grid, range(seeds), methods, [True], (0.0, 0, 0.0), {})
     held = build_specs(*grid, range(seeds, seeds + holdout), methods, [True], (0.0, 0, 0.0), {})
 

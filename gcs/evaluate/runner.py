@@ -16,12 +16,35 @@ from typing import Any
 
 from gcs.evaluate.batch import simulate_batch
 from gcs.evaluate.families import family_scenario
-from gcs.evaluate.runs import RunSpec, family_law, run_row, time_limit_s
+from gcs.evaluate.orca_peer import fly_orca
+from gcs.evaluate.runs import PEER_ORCA, RunSpec, family_law, run_row, time_limit_s
 
 Row = dict[str, Any]
 Progress = Callable[[int], None]  # called with the number of runs just finished
 
 DEFAULT_BATCH_DRONES = 1200
+
+
+def build_specs(
+    families: list[str],
+    sizes: list[int],
+    seeds: range,
+    methods: list[str],
+    filters: list[bool],
+    link: tuple[float, int, float],
+    law: dict[str, Any],
+    time_factor: float = 3.0,
+) -> list[RunSpec]:
+    """Every run of the grid, families x sizes x methods x filters x seeds."""
+    law_items = tuple(sorted(law.items()))
+    return [
+        RunSpec(f, n, s, m, flt, link[0], link[1], link[2], law_items, time_factor)
+        for f in families
+        for n in sizes
+        for m in methods
+        for flt in filters
+        for s in seeds
+    ]
 
 
 def run_batch(specs: Sequence[RunSpec]) -> list[Row]:
@@ -32,6 +55,11 @@ def run_batch(specs: Sequence[RunSpec]) -> list[Row]:
     scenarios = [family_scenario(s.family, s.n, s.seed) for s in specs]
     cfg = family_law(scenarios[0], first)
     limits = [time_limit_s(sc, s) for sc, s in zip(scenarios, specs, strict=True)]
+    if first.method == PEER_ORCA:  # the peer flies each run on its own
+        return [
+            run_row(s, fly_orca(sc, cfg, limit))
+            for s, sc, limit in zip(specs, scenarios, limits, strict=True)
+        ]
     seeds = [s.seed for s in specs]
     records = simulate_batch(scenarios, first.method, cfg, seeds, link=first.link, timeout_s=limits)
     return [run_row(s, r) for s, r in zip(specs, records, strict=True)]

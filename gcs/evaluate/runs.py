@@ -21,8 +21,10 @@ from gcs.scenario.model import Scenario
 
 #: a drone that has not arrived and ends slower than this share of its cruise speed is stalled
 STALL_SHARE = 0.2
+#: the method name of runs flown by ORCA (``gcs.evaluate.orca_peer``), beside the laws
+PEER_ORCA = "orca"
 #: version of the JSON-line schema below; bump on any change of its keys
-SCHEMA = 1
+SCHEMA = 2
 
 
 @dataclass(frozen=True)
@@ -91,10 +93,7 @@ def run_row(spec: RunSpec, record: RunRecord) -> dict[str, Any]:
         )
     n_arrived = sum(v["arrived"] for v in vehicles)
     return {
-        "schema": SCHEMA,
-        **{k: val for k, val in asdict(spec).items() if k != "law"},
-        "law": dict(spec.law),
-        "scenario": record.scenario,
+        **row_identity(spec, record.scenario),
         "collisions": int(s["collisions"]),
         "min_separation_m": s["min_separation_m"],
         "arrived": n_arrived,
@@ -102,7 +101,27 @@ def run_row(spec: RunSpec, record: RunRecord) -> dict[str, Any]:
         "stalls": sum(v["stalled"] for v in vehicles),
         "timed_out": bool(record.extra.get("timed_out", False)),
         "duration_s": s["duration_s"],
+        "makespan_ratio": makespan_ratio(s["vehicles"]),
         "vehicles": vehicles,
+    }
+
+
+def makespan_ratio(vehicles: list[dict[str, Any]]) -> float | None:
+    """The last arrival over the slowest drone's planned straight-line time (None unless
+    all arrived): 1.0 is everyone on time with nobody in anyone's way."""
+    if not vehicles or not all(v["arrived"] for v in vehicles):
+        return None
+    planned = max(float(v["real_time_s"]) for v in vehicles)
+    return max(float(v["travel_time_s"]) for v in vehicles) / planned if planned > 0 else None
+
+
+def row_identity(spec: RunSpec, scenario: str) -> dict[str, Any]:
+    """The keys of a row that say which run it is."""
+    return {
+        "schema": SCHEMA,
+        **{k: val for k, val in asdict(spec).items() if k != "law"},
+        "law": dict(spec.law),
+        "scenario": scenario,
     }
 
 
@@ -123,6 +142,7 @@ ROW_KEYS = frozenset(
         "scenario",
         "collisions",
         "min_separation_m",
+        "makespan_ratio",
         "arrived",
         "arrival_rate",
         "stalls",

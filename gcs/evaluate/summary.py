@@ -40,6 +40,7 @@ def summarize_group(rows: Sequence[Row]) -> dict[str, Any]:
     """Aggregate figures of runs sharing one group key."""
     seps = [float(r["min_separation_m"]) for r in rows if r["min_separation_m"] is not None]
     vehicles = [v for r in rows for v in r["vehicles"]]
+    spans = [float(r["makespan_ratio"]) for r in rows if r.get("makespan_ratio") is not None]
     out: dict[str, Any] = {k: rows[0][k] for k in GROUP_KEYS}
     out.update(
         runs=len(rows),
@@ -52,6 +53,8 @@ def summarize_group(rows: Sequence[Row]) -> dict[str, Any]:
         arrival_rate=sum(v["arrived"] for v in vehicles) / max(1, len(vehicles)),
         stalls=sum(bool(v["stalled"]) for v in vehicles),
         timed_out=sum(bool(r["timed_out"]) for r in rows),
+        makespan_mean=_mean(spans) if len(spans) == len(rows) else None,
+        makespan_max=max(spans) if spans and len(spans) == len(rows) else None,
     )
     for rank in RANKS:
         mine = [v for v in vehicles if int(v["rank"]) == rank]
@@ -96,6 +99,7 @@ def family_table(family: str, summaries: Sequence[Mapping[str, Any]]) -> Table:
         ("arrived", "right"),
         ("stalls", "right"),
         ("timed\nout", "right"),
+        ("makespan x\nmean/max", "right"),
         ("delay s\nr1/r2/r3", "right"),
         ("detour %\nr1/r2/r3", "right"),
         ("[bold]urgent p95[/]\ndelay s/detour %", "right"),
@@ -117,6 +121,7 @@ def family_table(family: str, summaries: Sequence[Mapping[str, Any]]) -> Table:
             f"{100 * s['arrival_rate']:.1f}%",
             str(s["stalls"]),
             str(s["timed_out"]),
+            f"{_f(s['makespan_mean'])}/{_f(s['makespan_max'])}",
             "/".join(_f(s[f"r{k}_delay_s"], 1) for k in RANKS),
             "/".join(_f(s[f"r{k}_detour_pct"], 1) for k in RANKS),
             f"[bold]{_f(s['r1_delay_p95_s'], 1)}/{_f(s['r1_detour_p95_pct'], 1)}[/]",

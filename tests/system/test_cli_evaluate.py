@@ -93,3 +93,17 @@ def test_an_existing_scheduler_by_address_runs_the_same_rows() -> None:
     assert {k: r["min_separation_m"] for k, r in here.items()} == pytest.approx(
         {k: r["min_separation_m"] for k, r in there.items()}
     )
+
+
+def test_the_orca_peer_flies_the_same_runs_and_prints_beside_ours(tmp_path: Path) -> None:
+    pytest.importorskip("pyrvo", reason='ORCA peer needs pyrvo (pip install ".[orca]")')
+    out = tmp_path / "runs.jsonl"
+    args = ["evaluate", "-f", "pads,streams", "-n", "6", "--seeds", "2", "-m", "priority"]
+    result = CliRunner().invoke(app, [*args, "--peer", "orca", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    runs = {(r["family"], r["seed"], r["method"]) for r in rows}
+    methods = ("priority", "orca")
+    assert runs == {(f, s, m) for f in ("pads", "streams") for s in (0, 1) for m in methods}
+    assert all(set(r) == ROW_KEYS for r in rows)
+    assert "orca" in result.output
