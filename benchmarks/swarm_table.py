@@ -3,9 +3,10 @@
 Flies `gcs evaluate`'s runs (filter on, ideal link) and prints, per family, size and method,
 the arrival rate, stalls, collisions (pairs below the collision distance), the minimum
 separation over all runs, the makespan ratio (last arrival / slowest planned straight-line
-time; mean and worst, only where everyone arrived) and the urgent class's (rank 1) 95th
-percentile delay and detour. ``--readme`` writes the table into README.md between its
-``swarm-table`` markers, so the README's table is this script's output, not typed by hand.
+time; mean and worst, only where everyone arrived) and the urgent classes' (rank 1-2) 95th
+percentile delay (% of the planned time) and detour (% of the planned distance).
+``--readme`` writes the table into README.md between its ``swarm-table`` markers, so the
+README's table is this script's output, not typed by hand.
 
     python benchmarks/swarm_table.py [--sizes 12,50,200] [--seeds 10] [--workers 2] [--readme]
 
@@ -42,7 +43,7 @@ def markdown(summaries: list[dict], header: str) -> str:
         header,
         "",
         "| family | N | method | arrived | stalls | collisions | min sep m | makespan × "
-        "mean/max | urgent p95 delay s / detour % |",
+        "mean/max | rank 1-2 p95 delay % / detour % |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     rows = sorted(summaries, key=lambda s: (s["family"], s["n"], METHOD_ORDER[s["method"]]))
@@ -51,7 +52,7 @@ def markdown(summaries: list[dict], header: str) -> str:
             f"| {s['family']} | {s['n']} | {s['method']} | {100 * s['arrival_rate']:.1f} % | "
             f"{s['stalls']} | {s['collisions']} | {_f(s['sep_min'])} | "
             f"{_f(s['makespan_mean'])}/{_f(s['makespan_max'])} | "
-            f"{_f(s['r1_delay_p95_s'], 1)} / {_f(s['r1_detour_p95_pct'], 1)} |"
+            f"{_f(s['urgent_delay_p95_pct'], 1)} / {_f(s['urgent_detour_p95_pct'], 1)} |"
         )
     return "\n".join(lines)
 

@@ -24,7 +24,7 @@ STALL_SHARE = 0.2
 #: the method name of runs flown by ORCA (``gcs.evaluate.orca_peer``), beside the laws
 PEER_ORCA = "orca"
 #: version of the JSON-line schema below; bump on any change of its keys
-SCHEMA = 2
+SCHEMA = 3
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,7 @@ def run_row(spec: RunSpec, record: RunRecord) -> dict[str, Any]:
         arrived = bool(v["arrived"])
         stalled = not arrived and float(end_speed[i]) < STALL_SHARE * float(record.cruise_speed[i])
         delay = v["travel_time_s"] - v["real_time_s"] if arrived else None
+        late = 100.0 * delay / v["real_time_s"] if delay is not None and v["real_time_s"] else None
         detour = 100.0 * (v["travel_distance_m"] / v["real_distance_m"] - 1.0) if arrived else None
         vehicles.append(
             {
@@ -88,6 +89,7 @@ def run_row(spec: RunSpec, record: RunRecord) -> dict[str, Any]:
                 "arrived": arrived,
                 "stalled": stalled,
                 "delay_s": delay,
+                "delay_pct": late,
                 "detour_pct": detour,
             }
         )
@@ -151,4 +153,6 @@ ROW_KEYS = frozenset(
         "vehicles",
     }
 )
-VEHICLE_KEYS = frozenset({"sysid", "rank", "arrived", "stalled", "delay_s", "detour_pct"})
+VEHICLE_KEYS = frozenset(
+    {"sysid", "rank", "arrived", "stalled", "delay_s", "delay_pct", "detour_pct"}
+)

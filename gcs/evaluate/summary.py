@@ -22,6 +22,7 @@ from rich.table import Table
 Row = Mapping[str, Any]
 GROUP_KEYS = ("family", "n", "method", "filter", "noise_m", "latency_ticks", "loss_p")
 RANKS = (1, 2, 3)  # the paper's classes: 1 water (urgent), 2 medicine, 3 the rest
+URGENT_RANK = 2  # ranks 1-2 keep their route: their p95 delay (% of the plan) and detour
 
 
 def _pct(values: Sequence[float], q: float) -> float | None:
@@ -66,6 +67,9 @@ def summarize_group(rows: Sequence[Row]) -> dict[str, Any]:
         out[f"r{rank}_detour_pct"] = _mean(detour)
         out[f"r{rank}_delay_p95_s"] = _pct(delay, 95)
         out[f"r{rank}_detour_p95_pct"] = _pct(detour, 95)
+    urgent = [v for v in vehicles if int(v["rank"]) <= URGENT_RANK and v["arrived"]]
+    out["urgent_delay_p95_pct"] = _pct([float(v["delay_pct"]) for v in urgent], 95)
+    out["urgent_detour_p95_pct"] = _pct([float(v["detour_pct"]) for v in urgent], 95)
     return out
 
 
