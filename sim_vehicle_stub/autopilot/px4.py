@@ -46,6 +46,11 @@ PX4_SENSORS_READY = (0x0220002D, 0x0221002D, 0x2220803F)
 PX4_HOME_FRACTION = 0.03
 PX4_POSITION_FRACTION = 0.94
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # PX4 wants > 2 Hz before OFFBOARD is allowed
+#: PX4's land detector declares "landed" some seconds after touchdown (ground contact, then
+#: maybe landed, then landed); COM_DISARM_LAND counts from there. PX4 1.15 SITL disarmed
+#: 16 s after NAV_LAND in the reference run and 10-27 s over others (20 s on a loaded CI run
+#: against the emulator's 11 s before this hold)
+PX4_LAND_DETECT_S = 5.0
 
 #: PX4 1.15 SITL's failing arming checks while it boots, as its EVENTs carry them: log
 #: levels (internal and external nibble), the navigation-mode groups each blocks (bit i:
@@ -147,7 +152,7 @@ class Px4Autopilot(Autopilot):
         return self.params["COM_DISARM_PRELAND"]
 
     def landed_disarm_delay(self) -> float:
-        return self.params["COM_DISARM_LAND"]
+        return PX4_LAND_DETECT_S + self.params["COM_DISARM_LAND"]
 
     def accepts_setpoints(self) -> bool:
         return self.main_mode == PX4_OFFBOARD
