@@ -146,7 +146,8 @@ class LawConfig:
     """A drone passing a parked one (landed, or landing on its own target) stays above a dome
     of this radius [m] over it: it crosses a field of landed drones over them, not through
     gaps narrower than the filter lets it, and descends only where the dome ends. Less than
-    the safe distance between targets, so no dome covers another drone's target."""
+    the safe distance between targets, so no dome covers another drone's target (one that
+    would, closer than this to a drone's target, raises none for that drone)."""
     alt_max: float = 120.0
     """Highest altitude [m] any drone is commanded to."""
     alt_gain: float = 2.0

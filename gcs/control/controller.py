@@ -262,7 +262,9 @@ class FlockController:
         floor = np.minimum(cfg.alt_min, nav.foot[:, 2] - cfg.route_dip)
         tz = self.route.target[:, 2]
         floor = np.where(tz < cfg.alt_min, np.maximum(floor, tz + cfg.target_clearance), floor)
-        domes = safety.parked_domes(pairs, p_safe[:, 2], flying, parked, cfg.parked_dome)
+        domes = safety.parked_domes(
+            pairs, p_safe, flying, parked, cfg.parked_dome, self.route.target[:, :2]
+        )
         floor = np.minimum(np.maximum(floor, domes), cfg.alt_max - cfg.climb_margin)
         limited = safety.limit_altitude(cmd, p_safe[:, 2], floor, cfg)
         cmd = np.where(flying[:, None], limited, cmd)

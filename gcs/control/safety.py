@@ -71,26 +71,37 @@ def limit_altitude(v_cmd: Array, z: Array, floor: Array, cfg: LawConfig) -> Arra
 
 
 def parked_domes(
-    pairs: Pairs, z: Array, flying: BoolArray, parked: BoolArray, radius: float
+    pairs: Pairs,
+    p: Array,
+    flying: BoolArray,
+    parked: BoolArray,
+    radius: float,
+    target_xy: Array | None = None,
 ) -> Array:
     """Per drone, the lowest altitude (N,) that keeps it above the domes of ``radius`` over
     the parked drones it is horizontally within ``radius`` of (-inf: none near).
 
     A field of landed drones whose pads sit closer than the filter's reach leaves gaps a
     drone cannot fly through; above them it passes, and on its own target, at least the safe
-    distance from every other, no dome reaches it."""
-    out = np.full(z.shape[0], -np.inf)
+    distance from every other, no dome reaches it. A parked drone closer than ``radius`` to a
+    mover's own target (``target_xy``, (N, 2)) raises no dome for it: that target would be
+    out of reach for ever."""
+    out = np.full(p.shape[0], -np.inf)
     if radius <= 0:
         return out
     i, j = pairs.i, pairs.j
     m = (flying[i] & parked[j]) | (flying[j] & parked[i])
     if not m.any():
         return out
-    i, j, diff = i[m], j[m], pairs.diff[m]
+    i, j = i[m], j[m]
     mover = np.where(flying[i], i, j)
     still = np.where(flying[i], j, i)
-    h2 = np.einsum("ij,ij->i", diff[:, :2], diff[:, :2])
-    near = h2 < radius * radius
-    top = z[still[near]] + np.sqrt(radius * radius - h2[near])
+    gap = p[mover, :2] - p[still, :2]
+    near = np.einsum("ij,ij->i", gap, gap) < radius * radius
+    if target_xy is not None:
+        own = target_xy[mover] - p[still, :2]
+        near &= np.einsum("ij,ij->i", own, own) >= radius * radius
+    h2 = np.einsum("ij,ij->i", gap[near], gap[near])
+    top = p[still[near], 2] + np.sqrt(radius * radius - h2)
     np.maximum.at(out, mover[near], top)
     return out

@@ -65,3 +65,15 @@ def test_every_pad_of_the_family_is_farther_apart_than_the_safe_distance() -> No
     np.fill_diagonal(gaps, np.inf)
     assert gaps.min() > sc.safe_distance_m
     assert len({tuple(p) for p in pads.round(6)}) == 30  # one pad each
+
+
+def test_a_target_beside_a_landed_drone_is_still_reached_from_above() -> None:
+    # a pad 0.35 m from another (closer than the safe distance, farther than the filter's
+    # 0.25 m): the dome over the first one's drone must not hold the second above its pad
+    rng = np.random.default_rng(0)
+    starts = np.array([[0.0, 0.0, 0.4], [3.0, 0.5, 1.0]])
+    targets = np.array([[0.0, 0.0, 0.0], [0.35, 0.0, 0.0]])
+    sc = _scenario("beside", starts, targets, np.array([0.3, 0.2]), rng, (50, 60), {})
+    s = summarize(simulate(sc, "priority"))
+    assert all(v["arrived"] for v in s["vehicles"]), s["vehicles"]
+    assert s["collisions"] == 0
