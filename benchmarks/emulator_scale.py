@@ -26,10 +26,10 @@ import asyncio
 import math
 import time
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.telemetry import COLUMN, GLOBAL_POSITION_INT, PX4_DEFAULT_HZ
 from sim_vehicle_stub.vehicles import grid_setups
+from swarm_base.clock import SimClock
 
 MAX_PER_NETWORK = 250
 PHYSICS_HZ = 100.0

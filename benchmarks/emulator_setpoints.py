@@ -21,10 +21,10 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.endpoint import join_datagrams
 from sim_vehicle_stub.vehicles import grid_setups
+from swarm_base.clock import SimClock
 
 VELOCITY_ONLY = 3527  # ignore position, acceleration, yaw and yaw rate (what gcs fly sends)
 

@@ -1,4 +1,4 @@
-"""What one tick's MAVLink costs: pymavlink per packet vs the vectorised ``gcs.link.fastcodec``.
+"""What one tick's MAVLink costs: pymavlink per packet vs the vectorised ``swarm_base.wire.codec``.
 
 Encode: N velocity setpoints (SET_POSITION_TARGET_LOCAL_NED), as ``Link.encode`` builds them
 (message object, ``pack``, sequence number) vs one ``encode_velocity_setpoints`` call split into
@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link import fastcodec as fc
-from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK, velocity_setpoint
-from gcs.link.signature import timestamp_now
+from gcs.link.wire.setpoints import VELOCITY_ONLY_TYPE_MASK, velocity_setpoint
+from swarm_base.wire import codec as fc
+from swarm_base.wire.signature import timestamp_now
 
 KEY = bytes(range(32))
 

@@ -5,7 +5,7 @@ for an optimizer) and fits its constants to the recorded velocity with scipy's N
 once with the autopilot's own PID gains held at their parameter values (only drag and the
 thrust lag free) and once with every constant free. Then it replays the same setpoints
 through the real ``Fleet`` with the chosen profile, and through the default point-mass model,
-and prints the RMS velocity error of each (the numbers quoted in ``sim_vehicle_stub/profiles``).
+and prints the RMS velocity error of each (the numbers quoted in ``swarm_base/vehicle_models``).
 
     python benchmarks/fit_vehicle_model.py px4-steps.json [--profile px4-sih]
 """
@@ -25,8 +25,8 @@ from scipy.optimize import minimize
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from sim_vehicle_stub.dynamics import VehicleModel  # noqa: E402
-from sim_vehicle_stub.profiles import replay_setpoints  # noqa: E402
+from swarm_base.dynamics import VehicleModel  # noqa: E402
+from swarm_base.vehicle_models import replay_setpoints  # noqa: E402
 
 DT = 0.005
 

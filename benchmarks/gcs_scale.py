@@ -51,7 +51,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from gcs.clock import SimClock
 from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.scenario.saving import save_scenario
@@ -61,6 +60,7 @@ from gcs.web.access import WebAddress
 from gcs.web.live import LiveFlights
 from gcs.web.server import MapServer
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
+from swarm_base.clock import SimClock
 
 #: vehicles per emulator process and per GCS link (--per-link); a link is one sysid space
 PER_LINK = 250
@@ -319,7 +319,7 @@ def main() -> None:
     parser.add_argument(
         "--pymavlink-setpoints",
         action="store_true",
-        help="encode setpoints one pymavlink message at a time (default: gcs.link.fastcodec)",
+        help="encode setpoints one pymavlink message at a time (default: swarm_base.wire.codec)",
     )
     parser.add_argument(
         "--coalesce",

@@ -23,10 +23,10 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.endpoints import parse_connection_string
-from gcs.link.links import UdpLink
-from gcs.link.registry import VehicleRegistry
-from gcs.link.station import undecoded_types
+from gcs.link.session.registry import VehicleRegistry
+from gcs.link.session.station import undecoded_types
+from gcs.link.transport.connection_strings import parse_connection_string
+from gcs.link.transport.sockets import UdpLink
 
 VEHICLES = 100
 PER_VEHICLE = 50

@@ -4,7 +4,7 @@ Prints, per method and drone, travel time / distance / avoids from each, plus ea
 minimum separation and wall time, so a user sees how far the emulator and `gcs simulate`
 predict what a real autopilot does. Homes are the start points on the ground. The offline
 simulator flies the default point-mass vehicle and, where one is given (PX4's default: px4-sih),
-a measured vehicle profile too (``sim_vehicle_stub/profiles.py``); times are relative to each.
+a measured vehicle profile too (``swarm_base/vehicle_models.py``); times are relative to each.
 
     python benchmarks/sitl_compare.py [SCENARIO] [--autopilot ardupilot|px4] [--speedup S]
         [--profile NAME] [--keep DIR] [--setpoint auto|velocity|position-velocity]
@@ -31,7 +31,7 @@ from gcs.offline import simulate  # noqa: E402
 from gcs.results.metrics import summarize  # noqa: E402
 from gcs.scenario.loading import load_scenario  # noqa: E402
 from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
-from sim_vehicle_stub.profiles import PROFILE_NAMES, profile  # noqa: E402
+from swarm_base.vehicle_models import PROFILE_NAMES, profile  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 

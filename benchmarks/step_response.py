@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink import mavutil  # noqa: E402
 
-from gcs.link.setpoints import velocity_setpoint  # noqa: E402
+from gcs.link.wire.setpoints import velocity_setpoint  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 
 PX4_PARAMS = (

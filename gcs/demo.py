@@ -2,7 +2,7 @@
 
 For each method a fresh ``sim_vehicle_stub.Emulator`` boots one vehicle per scenario entry at
 its start point (on the ground below it) with its battery, on OS-chosen free loopback ports; the
-ground station connects through the same link code a real flight uses (``gcs.link.transport``),
+ground station connects through the same link code a real flight uses (``gcs.link.transport.link``),
 flies the scenario with ``SwarmFlight`` and writes ``<method>.tlog``. Emulator and ground station
 share one ``SimClock``, so ``--speedup`` makes both run faster together. ``gcs demo`` runs on a
 ``VirtualTimeLoop`` (``run_on_virtual_time``) so that CPU load does not change the flight.
@@ -19,16 +19,16 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from gcs.clock import SimClock
 from gcs.results.run_directory import RunDirectory
 from gcs.results.tlog_writer import TlogWriter
 from gcs.scenario.model import Scenario
 from gcs.swarm.flight import SwarmFlight, flight_station
 from gcs.swarm.options import FlightOptions, FlightResult
-from gcs.virtual_time import new_virtual_time_loop
 from sim_vehicle_stub.emulator import TCP_PORT_STEP, Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
+from swarm_base.virtual_time import new_virtual_time_loop
 
 T = TypeVar("T")
 

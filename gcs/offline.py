@@ -1,6 +1,6 @@
 """Offline lockstep simulator: the same controller and vehicle model as a MAVLink run, no sockets.
 
-The control law runs at ``control_hz`` on the true state of a ``sim_vehicle_stub.dynamics.Fleet``
+The control law runs at ``control_hz`` on the true state of a ``swarm_base.dynamics.Fleet``
 stepped at ``physics_hz``; samples are recorded at the control rate into a ``RunRecord``, so the
 metrics of an offline run and of a telemetry log come from the same code.
 """
@@ -19,7 +19,7 @@ from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import arrival_points_of, flock_controller, law_config
 from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
-from sim_vehicle_stub.dynamics import Fleet, VehicleModel
+from swarm_base.dynamics import Fleet, VehicleModel
 
 
 @dataclass(frozen=True)

@@ -28,16 +28,16 @@ TYPE_CHECKING = False
 if TYPE_CHECKING:
     from typing import Any
 
-    from gcs.clock import SimClock
     from sim_vehicle_stub.emulator import DEFAULT_BOOT_TIME_S, Emulator
     from sim_vehicle_stub.emulator_thread import EmulatorThread
     from sim_vehicle_stub.endpoint import parse_signing_key
     from sim_vehicle_stub.faults import FaultConfig, LinkCut
     from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
     from sim_vehicle_stub.vehicles import VehicleSetup, VehicleState, grid_setups
+    from swarm_base.clock import SimClock
 
 # Public name -> the module that defines it. The package imports nothing up front (PEP 562
-# ``__getattr__`` below), so ``import sim_vehicle_stub.dynamics`` (as gcs.sim does) stays cheap
+# ``__getattr__`` below), so ``import swarm_base.dynamics`` (as gcs.sim does) stays cheap
 # and does not load the emulator, the autopilots or pymavlink.
 _EXPORTS = {
     "DEFAULT_BOOT_TIME_S": "sim_vehicle_stub.emulator",
@@ -46,7 +46,7 @@ _EXPORTS = {
     "FaultConfig": "sim_vehicle_stub.faults",
     "LinkCut": "sim_vehicle_stub.faults",
     "ScenarioFileError": "sim_vehicle_stub.scenario_file",
-    "SimClock": "gcs.clock",
+    "SimClock": "swarm_base.clock",
     "VehicleSetup": "sim_vehicle_stub.vehicles",
     "VehicleState": "sim_vehicle_stub.vehicles",
     "grid_setups": "sim_vehicle_stub.vehicles",

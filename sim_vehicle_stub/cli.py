@@ -19,7 +19,6 @@ from typing import Annotated
 
 import typer
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import (
     DEFAULT_BOOT_TIME_S,
     FLAVORS,
@@ -30,6 +29,7 @@ from sim_vehicle_stub.endpoint import parse_signing_key
 from sim_vehicle_stub.faults import FaultConfig, LinkCut
 from sim_vehicle_stub.scenario_file import ScenarioFileError, load_scenario_vehicles
 from sim_vehicle_stub.vehicles import VehicleSetup, grid_setups
+from swarm_base.clock import SimClock
 
 app = typer.Typer(
     add_completion=False,

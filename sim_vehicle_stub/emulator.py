@@ -27,10 +27,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.autopilot.base import is_velocity_setpoint
-from sim_vehicle_stub.dynamics import VehicleModel
 from sim_vehicle_stub.emulator_thread import EmulatorThread
 from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink, join_datagrams
 from sim_vehicle_stub.estimate import (
@@ -50,6 +48,8 @@ from sim_vehicle_stub.faults import FaultConfig, LinkCut, LinkFaults
 from sim_vehicle_stub.telemetry import BUILDERS, HEARTBEAT, STREAMABLE, TelemetryScheduler
 from sim_vehicle_stub.vehicles import VehicleSetup, VehicleState
 from sim_vehicle_stub.world import GeoRef, World
+from swarm_base.clock import SimClock
+from swarm_base.dynamics import VehicleModel
 
 log = logging.getLogger("sim_vehicle_stub")
 HEARTBEAT_COLUMN = STREAMABLE.index(HEARTBEAT)

@@ -20,11 +20,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
-from gcs.link.batch_read import read_in_batches
-from gcs.link.fastmessage import frame_bounds, frame_fields, frame_message
-from gcs.link.signature import SignatureVerifier
 from sim_vehicle_stub.faults import LinkFaults
+from swarm_base.clock import SimClock
+from swarm_base.udp_reads import read_in_batches
+from swarm_base.wire.decode import frame_bounds, frame_fields, frame_message
+from swarm_base.wire.signature import SignatureVerifier
 
 SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
 UNSIGNED_ALLOWED = frozenset(
@@ -205,7 +205,7 @@ class Link:
 
     def _parse_frames(self, data: bytes, addr: Address | None) -> None:
         """An unsigned datagram: the good frames it starts with built at once
-        (``gcs.link.fastmessage``, the same objects pymavlink builds); from the first frame
+        (``swarm_base.wire.decode``, the same objects pymavlink builds); from the first frame
         that is not one on, all of it through pymavlink, which resynchronises inside a corrupt
         frame as it always did."""
         frames, rest = frame_bounds(data)

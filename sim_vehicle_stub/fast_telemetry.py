@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.link.fastcodec import MessageSpec, encode_rows, message_spec
+from swarm_base.wire.codec import MessageSpec, encode_rows, message_spec
 
 if TYPE_CHECKING:
     from sim_vehicle_stub.world import World

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_vehicle_stub.dynamics import Fleet, VehicleModel
 from sim_vehicle_stub.estimate import EXACT_ESTIMATE, EstimateModel, EstimateNoise
 from sim_vehicle_stub.geo import enu_to_geodetic, geodetic_to_enu
+from swarm_base.dynamics import Fleet, VehicleModel
 
 POSITION_GAIN_XY = 0.95  # 1/s, like PX4's MPC_XY_P
 POSITION_GAIN_Z = 1.0  # 1/s

@@ -15,10 +15,10 @@ from typing import Any, TypeVar
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.netutil import free_udp_port
 
 GCS_SYSID = 255

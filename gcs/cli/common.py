@@ -212,7 +212,7 @@ def load_scenario_arg(path: Path) -> Any:
 def signing_key_arg(text: str | None) -> bytes | None:
     if text is None:
         return None
-    from gcs.link.signing import SigningKeyError, parse_signing_key
+    from gcs.link.transport.signing import SigningKeyError, parse_signing_key
 
     try:
         return parse_signing_key(text)

@@ -154,15 +154,15 @@ def fly(
     SIGINT/SIGTERM: every vehicle holds, then lands. SIGHUP (or `gcs priorities reload
     --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
     """
-    from gcs.clock import SimClock
-    from gcs.link.endpoints import ConnectionStringError, parse_connection_string
-    from gcs.link.px4_events import EventCatalog, EventsMetadataError
-    from gcs.link.transport import LinkOpenError
+    from gcs.link.session.px4_events import EventCatalog, EventsMetadataError
+    from gcs.link.transport.connection_strings import ConnectionStringError, parse_connection_string
+    from gcs.link.transport.link import LinkOpenError
     from gcs.results.tlog_writer import TlogWriter
     from gcs.swarm.flight import SwarmFlight, flight_station
     from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError
     from gcs.web.access import WebAddressError
     from gcs.web.session import live_map
+    from swarm_base.clock import SimClock
 
     loaded = load_scenario_arg(scenario)
     try:

@@ -35,9 +35,9 @@ def signing_setup(
     """
     import asyncio
 
-    from gcs.link.endpoints import ConnectionStringError, parse_connection_string
-    from gcs.link.signing import SigningKeyError, parse_signing_key
-    from gcs.link.transport import LinkOpenError
+    from gcs.link.transport.connection_strings import ConnectionStringError, parse_connection_string
+    from gcs.link.transport.link import LinkOpenError
+    from gcs.link.transport.signing import SigningKeyError, parse_signing_key
 
     try:
         parse_connection_string(connect)
@@ -47,7 +47,7 @@ def signing_setup(
     except (ConnectionStringError, SigningKeyError) as exc:
         raise exit_bad_input(exc) from None
 
-    from gcs.link.signing_setup import SigningSetupError, provision
+    from gcs.link.session.signing_setup import SigningSetupError, provision
 
     try:
         report = asyncio.run(provision(connect, secret, sysid=sysid, wait_s=timeout))

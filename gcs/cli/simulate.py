@@ -37,7 +37,7 @@ def simulate(
         typer.Option(
             "--vehicle-model",
             help="Vehicle profile: point-mass (default, the paper's), px4-sih (PX4 SITL's "
-            "slow velocity loop under SIH drag; sim_vehicle_stub/profiles.py).",
+            "slow velocity loop under SIH drag; swarm_base/vehicle_models.py).",
         ),
     ] = "point-mass",
 ) -> None:
@@ -57,7 +57,7 @@ def simulate(
     from gcs.results.jsonable import jsonable
     from gcs.results.metrics import summarize
     from gcs.scenario.law import law_config
-    from sim_vehicle_stub.profiles import profile
+    from swarm_base.vehicle_models import profile
 
     try:
         model = profile(vehicle_model)

@@ -44,9 +44,9 @@ def upload(
     """
     import asyncio
 
-    from gcs.link.endpoints import ConnectionStringError, parse_connection_string
-    from gcs.link.signing import SigningKeyError, parse_signing_key
-    from gcs.link.transport import LinkOpenError
+    from gcs.link.transport.connection_strings import ConnectionStringError, parse_connection_string
+    from gcs.link.transport.link import LinkOpenError
+    from gcs.link.transport.signing import SigningKeyError, parse_signing_key
     from gcs.scenario.errors import ScenarioError
     from gcs.scenario.mission_files import load_mission
 
@@ -59,8 +59,8 @@ def upload(
     except (ScenarioError, ConnectionStringError, SigningKeyError) as exc:
         raise exit_bad_input(exc) from None
 
-    from gcs.link.mission_upload import upload_plan
-    from gcs.link.station import CommandError, GroundStation, MissionError, NoVehicleError
+    from gcs.link.session.mission_upload import upload_plan
+    from gcs.link.session.station import CommandError, GroundStation, MissionError, NoVehicleError
 
     async def run() -> int:
         async with GroundStation(signing_key=key) as hub:

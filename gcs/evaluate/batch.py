@@ -25,7 +25,7 @@ from gcs.offline_telemetry import LinkModel, Telemetry
 from gcs.results.metrics import RunRecord
 from gcs.scenario.law import arrival_points_of
 from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
-from sim_vehicle_stub.dynamics import Fleet, VehicleModel
+from swarm_base.dynamics import Fleet, VehicleModel
 
 Array = NDArray[np.float64]
 

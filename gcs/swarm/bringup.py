@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.control import Status, VehicleLimits
-from gcs.link.flavours import AutopilotProfile, profile
 from gcs.link.protocol.command import (
     CommandOutcome,
     CommandRequest,
@@ -32,9 +31,10 @@ from gcs.link.protocol.sequences import (
     SequenceMachine,
     VehicleStatus,
 )
-from gcs.link.registry import Vehicle, VehicleKey
-from gcs.link.runner import walk_sequence
-from gcs.link.transport import Link
+from gcs.link.session.autopilots import AutopilotProfile, profile
+from gcs.link.session.registry import Vehicle, VehicleKey
+from gcs.link.session.runner import walk_sequence
+from gcs.link.transport.link import Link
 from gcs.scenario.law import flock_controller
 from gcs.swarm.options import (
     OURS_WITHIN_S,
@@ -183,13 +183,12 @@ class BringUp:
         veh = self.registry.vehicles[self.rows[i]]
         p = self.registry.position(veh)
         ground = self._ground_z.get(i, float("nan"))
-        stream_since = self._stream_since.get(i)
         return VehicleStatus(
             armed=self.registry.armed(veh),
             mode=veh.mode,
             altitude_m=float(p[2] - ground),
             landed_state=self.registry.landed_state(veh),
-            setpoint_stream_s=0.0 if stream_since is None else self.clock.now() - stream_since,
+            setpoint_stream_s=self.registry.setpoint_stream_s(veh, self.clock.now()),
         )
 
     async def _run_sequence(self, i: int, steps: Sequence[Any]) -> None:
@@ -401,7 +400,6 @@ class BringUp:
         if prof.stream_before_control:
             # setpoints stream (zero velocity) before the mode switch; the loop then climbs
             self._hold_start[i] = True
-            self._stream_since[i] = self.clock.now()
             try:
                 await self._run_sequence(i, steps)
             finally:

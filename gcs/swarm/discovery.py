@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from gcs.link.registry import VehicleKey
+from gcs.link.session.registry import VehicleKey
 from gcs.scenario.model import VehicleSpec
 from gcs.swarm.options import FlightError
 

@@ -14,9 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control import Status
-from gcs.link.flavours import profile
 from gcs.link.protocol.params import ParamWrite
-from gcs.link.registry import Vehicle
+from gcs.link.session.autopilots import profile
+from gcs.link.session.registry import Vehicle
 from gcs.swarm.options import (
     FlightError,
 )

@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from gcs.link.signing import default_state_dir
+from gcs.link.transport.signing import default_state_dir
 
 LEDGER_FILE = "failsafe-ledger.json"
 #: how long the first ``begin`` waits for others to share its file write (bring-up takes

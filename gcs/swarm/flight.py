@@ -37,12 +37,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.clock import SimClock
 from gcs.control import LawConfig, Status
-from gcs.link.px4_events import EventCatalog
-from gcs.link.registry import Snapshot, VehicleKey
-from gcs.link.station import GroundStation
-from gcs.link.transport import TlogSink
+from gcs.link.session.px4_events import EventCatalog
+from gcs.link.session.registry import Snapshot, VehicleKey
+from gcs.link.session.station import GroundStation
+from gcs.link.transport.link import TlogSink
 from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import flock_controller, law_config
 from gcs.scenario.loading import load_priorities
@@ -64,6 +63,7 @@ from gcs.swarm.position_targets import REST_LEAD_XY_M, REST_LEAD_Z_M, PositionTa
 from gcs.swarm.states import AIRBORNE, Event, FleetState, Phase
 from gcs.swarm.ticks import Ticks
 from gcs.swarm.velocity_trim import VelocityTrim
+from swarm_base.clock import SimClock
 
 
 def _say(text: str) -> None:
@@ -195,7 +195,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flight_ticks = 0
         self._flight_late = 0
         self.setpoints_sent = 0
-        self.paced_links = 0  # links read once a tick in flight (gcs.link.batch_read)
+        self.paced_links = 0  # links read once a tick in flight (swarm_base.udp_reads)
         #: every velocity setpoint written to a link, all phases (to set against what the
         #: vehicles counted as received)
         self.setpoints_sent_total = 0
@@ -205,7 +205,6 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
         #: per vehicle, its registry mode-change count when last seen flying in our mode
         self._mode_seen = np.full(self.n, -1, dtype=np.int64)
-        self._stream_since: dict[int, float] = {}
         self._p_last = np.full((self.n, 3), np.nan)
         self._v_last = np.zeros((self.n, 3))
         self._local_disagree = np.zeros(self.n, dtype=bool)
@@ -415,7 +414,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._flight_wall0 = time.monotonic()
         self._flight_cpu0 = time.process_time()
         self.setpoints_sent = 0
-        # each link is read once a tick, at its start, in one batch (gcs.link.batch_read):
+        # each link is read once a tick, at its start, in one batch (swarm_base.udp_reads):
         # ~5x fewer reads than as data comes, with every position dated when it arrived
         self.paced_links = self.station.pace_reads(1.0 / self.options.rate_hz)
         self.state.fire_all(Event.GO)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.frames import ned_to_enu
-from gcs.link.registry import Snapshot
+from gcs.link.session.registry import Snapshot
 from gcs.swarm.options import LOCAL_AGREE_M, LOCAL_FRESH_S
 
 

@@ -105,7 +105,7 @@ class FlightOptions:
     #: "fly-others" keeps it there as an obstacle, "land-all" ends the flight for everyone
     on_bringup_failure: str = "fly-others"
     handle_signals: bool = True  # SIGINT/SIGTERM stop, SIGHUP reloads priorities
-    #: encode each tick's setpoints for a whole link at once (gcs.link.fastcodec), not with
+    #: encode each tick's setpoints for a whole link at once (swarm_base.wire.codec), not with
     #: one pymavlink message per vehicle; the bytes on the wire are the same (False: pymavlink,
     #: kept to measure against)
     fast_setpoints: bool = True

@@ -59,7 +59,7 @@ class Outcome:
                 self.setpoints_sent / self._active_vehicle_s if self._active_vehicle_s else None
             ),
             "setpoints_sent_total": self.setpoints_sent_total,
-            # links read once a tick (the others as data came: see gcs.link.batch_read)
+            # links read once a tick (the others as data came: see swarm_base.udp_reads)
             "paced_links": self.paced_links,
             # discovery, streams, arm and climb to the start points (wall s; None: never flew)
             "bringup_wall_s": self._flight_wall0 - self._run_wall0 if self._flight_wall0 else None,

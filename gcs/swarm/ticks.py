@@ -17,8 +17,6 @@ from gcs.control import Status
 from gcs.control.fence import clamp_to_fence
 from gcs.control.safety import limit_speed
 from gcs.frames import enu_to_ned
-from gcs.link.fastsend import send_velocity_setpoints
-from gcs.link.setpoints import position_velocity_setpoint, velocity_setpoint
 from gcs.swarm.options import FRESH_AFTER_STALL_S, LOCAL_FRESH_S
 from gcs.swarm.position_targets import clamp_targets_to_fence
 from gcs.swarm.states import PHASE_CODE, Event, Phase
@@ -319,44 +317,13 @@ class Ticks:
             self.setpoints_sent += int(np.count_nonzero(self.status[idx] == Status.ACTIVE))
         if idx.size == 0:
             return
+        known = np.array([self.keys[i] is not None for i in idx.tolist()], dtype=bool)
+        idx = idx[known]
         ned = enu_to_ned(self.v_sp[idx])
         pos = None if p_ned is None else p_ned[idx]
-        boot_ms = int(now * 1000) & 0xFFFFFFFF
-        if self.options.fast_setpoints:
-            self._send_setpoints_fast(idx, ned, boot_ms, pos)
-            return
-        per_link: dict[int, list[tuple[Any, int | None]]] = {}
-        for k, (i, (vn, ve, vd)) in enumerate(zip(idx, ned.tolist(), strict=True)):
-            key = self.keys[i]
-            if key is None:
-                continue
-            if pos is not None and np.isfinite(pos[k]).all():
-                x, y, z = pos[k].tolist()
-                msg = position_velocity_setpoint(boot_ms, key[1], 0, (x, y, z), (vn, ve, vd))
-            else:
-                msg = velocity_setpoint(boot_ms, key[1], 0, vn, ve, vd)
-            per_link.setdefault(key[0], []).append((msg, key[1]))
-            self.setpoints_sent_total += 1
-        for link_id, items in per_link.items():
-            self.links[link_id].send_many(items)
-
-    def _send_setpoints_fast(
-        self, idx: NDArray[np.intp], ned: NDArray, boot_ms: int, pos: NDArray | None = None
-    ) -> None:
-        """The same setpoints, encoded for all vehicles of a link at once (gcs.link.fastsend)."""
-        keys = tuple(self.keys)
-        cached = getattr(self, "_key_arrays", None)
-        if cached is None or cached[0] != keys:
-            link_of = np.array([-1 if k is None else k[0] for k in keys], dtype=np.int64)
-            sysid_of = np.array([0 if k is None else k[1] for k in keys], dtype=np.int64)
-            cached = self._key_arrays = (keys, link_of, sysid_of)
-        _, link_of, sysid_of = cached
-        known = link_of[idx] >= 0
-        rows = idx[known]
-        self.setpoints_sent_total += int(rows.size)
-        p_rows = None if pos is None else pos[known]
-        send_velocity_setpoints(
-            self.links, link_of[rows], sysid_of[rows], ned[known], boot_ms, p_rows
+        self.setpoints_sent_total += int(idx.size)
+        self.station.send_setpoints(
+            self.rows[idx], ned, int(now * 1000), pos, batched=self.options.fast_setpoints
         )
 
     def _clamp_to_fence(

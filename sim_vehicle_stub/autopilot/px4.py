@@ -7,8 +7,6 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.event_messages import MAVLink_event_message
-from gcs.link.px4_events import ARMING_SUMMARY, EVENT_IDS, HEALTH_SUMMARY
 from sim_vehicle_stub.autopilot.base import Autopilot
 from sim_vehicle_stub.autopilot.core import (
     ACCEPTED,
@@ -19,6 +17,8 @@ from sim_vehicle_stub.autopilot.core import (
     Phase,
 )
 from sim_vehicle_stub.params import PX4_PARAMS, ParamStore
+from swarm_base.px4_event_table import ARMING_SUMMARY, EVENT_IDS, HEALTH_SUMMARY
+from swarm_base.wire.event_messages import MAVLink_event_message
 
 # PX4 custom mode: main mode in bits 16-23, sub mode in bits 24-31.
 PX4_MANUAL, PX4_ALTCTL, PX4_POSCTL, PX4_AUTO, PX4_ACRO, PX4_OFFBOARD, PX4_STABILIZED = (

@@ -12,7 +12,7 @@ the disarm after it, the mission protocol (upload, read back) and PX4's STATUSTE
 half has MAVSDK fly a mission in AUTO.MISSION on a fresh vehicle (SIH refuses to arm again soon
 after a landing: "Preflight Fail: height estimate not stable").
 
-The emulator flies the ``px4-sih`` vehicle profile (sim_vehicle_stub.profiles), fitted to SIH.
+The emulator flies the ``px4-sih`` vehicle profile (swarm_base.vehicle_models), fitted to SIH.
 ``PX4_REFERENCE`` is PX4 SITL as observed by ``run_script`` on ``px4_sitl(1)`` (instance 6,
 home 47.397742, 8.545594, 488 m) on 2026-12-20. Five runs that day differed where the rules
 give bands: the EKF origin lay 0.4-1.6 m from home (HOME_POSITION z from -0.41 to +1.6 m), a
@@ -60,7 +60,7 @@ from typing import Any
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
-from sim_vehicle_stub.profiles import profile
+from swarm_base.vehicle_models import profile
 from tests.conformance_rules import (
     Check,
     absolute,

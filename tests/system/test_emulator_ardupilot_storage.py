@@ -9,9 +9,9 @@ import math
 import pytest
 from pymavlink import mavutil
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests import mission_client as mc
 from tests.netutil import free_port_block, free_tcp_port
 

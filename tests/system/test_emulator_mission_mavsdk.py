@@ -16,10 +16,10 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.plugins.mission_raw import MissionItem
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.geo import geodetic_to_enu
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.emulator_client import eventually
 from tests.netutil import free_tcp_port, free_udp_port
 

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil, mavwp
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests import mission_client
 from tests.netutil import free_tcp_port
 

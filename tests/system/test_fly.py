@@ -21,13 +21,13 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs.clock import SimClock
 from gcs.demo import emulator_setups
-from gcs.link.batch_read import BatchReader
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.failsafe_ledger import FailsafeLedger
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
+from swarm_base.clock import SimClock
+from swarm_base.udp_reads import BatchReader
 from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]

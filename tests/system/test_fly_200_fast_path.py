@@ -1,4 +1,4 @@
-"""`gcs fly` of 200 emulated vehicles over the fast setpoint path (gcs.link.fastcodec).
+"""`gcs fly` of 200 emulated vehicles over the fast setpoint path (swarm_base.wire.codec).
 
 Two `sim-vehicle` processes of 100 vehicles each (one shared UDP link apiece, as a router or
 a mesh radio would carry them; on the second both ends batch many vehicles' packets per

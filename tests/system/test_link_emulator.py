@@ -12,16 +12,16 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as ARM
 
-from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.protocol.modes import Flavour
-from gcs.link.station import GroundStation, NoVehicleError, SequenceError
+from gcs.link.session.mission_upload import items_for_vehicle
+from gcs.link.session.station import GroundStation, NoVehicleError, SequenceError
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]

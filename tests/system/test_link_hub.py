@@ -9,10 +9,10 @@ import socket
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK
-from gcs.link.station import GroundStation
+from gcs.link.session.station import GroundStation
+from gcs.link.wire.setpoints import VELOCITY_ONLY_TYPE_MASK
+from swarm_base.clock import SimClock
 from tests.linkutil import VehicleSide, heartbeat
 from tests.netutil import LOOPBACK, free_udp_port, udp_socket_on_loopback
 

@@ -11,10 +11,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.endpoints import ConnectionStringError, parse_connection_string
-from gcs.link.links import open_link
-from gcs.link.signing import SigningKeyError, load_timestamp, parse_signing_key
-from gcs.link.transport import UDP_RCVBUF_BYTES, Link
+from gcs.link.transport.connection_strings import ConnectionStringError, parse_connection_string
+from gcs.link.transport.link import UDP_RCVBUF_BYTES, Link
+from gcs.link.transport.signing import SigningKeyError, load_timestamp, parse_signing_key
+from gcs.link.transport.sockets import open_link
 from gcs.results.tlog_writer import TlogWriter
 from tests.linkutil import VehicleSide, heartbeat
 from tests.netutil import LOOPBACK, free_tcp_port, free_udp_port, udp_socket_on_loopback

@@ -14,10 +14,10 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from gcs.clock import SimClock
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.netutil import free_udp_port
 
 mavlink = mavutil.mavlink

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from gcs.clock import SimClock
 from gcs.demo import emulator_setups
 from gcs.scenario.loading import load_scenario
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.netutil import LOOPBACK, free_port_block
 
 ROOT = Path(__file__).resolve().parents[2]

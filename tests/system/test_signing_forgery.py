@@ -19,11 +19,11 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.signing import timestamp_now
-from gcs.link.station import GroundStation
+from gcs.link.session.station import GroundStation
+from gcs.link.transport.signing import timestamp_now
 from sim_vehicle_stub import Emulator, VehicleSetup
+from swarm_base.clock import SimClock
 from tests.emulator_client import command, connect, recv
 from tests.netutil import LOOPBACK, free_udp_port
 

@@ -15,13 +15,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from gcs.frames import Origin
 from gcs.link.protocol.command import CommandStatus
-from gcs.link.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
-from gcs.link.station import CommandError, GroundStation
+from gcs.link.session.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
+from gcs.link.session.station import CommandError, GroundStation
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.netutil import LOOPBACK, free_port_block
 from tests.sitl import ardupilot_sitl
 

@@ -10,10 +10,10 @@ from typing import Any
 
 import pytest
 
-import gcs.link.transport as transport
+import gcs.link.transport.link as transport
 from gcs.demo import DemoOptions, fly_demo_method
-from gcs.link.links import open_link
-from gcs.link.signing import load_timestamp, state_path_for
+from gcs.link.transport.signing import load_timestamp, state_path_for
+from gcs.link.transport.sockets import open_link
 from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from tests.netutil import LOOPBACK, free_udp_port

@@ -31,7 +31,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.saving import save_scenario
-from sim_vehicle_stub.profiles import profile
+from swarm_base.vehicle_models import profile
 from tests.sitl import battery_blind, loop_overload, px4_sitl, require_px4
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 

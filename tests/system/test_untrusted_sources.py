@@ -20,13 +20,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-import gcs.link.transport as transport
-from gcs.clock import SimClock
+import gcs.link.transport.link as transport
 from gcs.frames import Origin
-from gcs.link.links import open_link
-from gcs.link.signing import timestamp_now
-from gcs.link.station import GroundStation
+from gcs.link.session.station import GroundStation
+from gcs.link.transport.signing import timestamp_now
+from gcs.link.transport.sockets import open_link
 from sim_vehicle_stub import Emulator, VehicleSetup
+from swarm_base.clock import SimClock
 from tests.linkutil import heartbeat
 from tests.netutil import LOOPBACK, free_port_block, free_udp_port
 
@@ -219,7 +219,7 @@ def test_second_unauthenticated_source_for_a_sysid_is_warned_about_and_ignored(
         try:
             genuine.sendto(pack(vehicle, heartbeat(custom_mode=1)), (LOOPBACK, port))
             assert await _until(lambda: got == [(5, 1)])
-            with caplog.at_level(logging.WARNING, logger="gcs.link.transport"):
+            with caplog.at_level(logging.WARNING, logger="gcs.link.transport.link"):
                 for _ in range(3):
                     spoof.sendto(pack(impostor, heartbeat(custom_mode=2)), (LOOPBACK, port))
                 assert await _until(lambda: link.stats.foreign_source == 3)

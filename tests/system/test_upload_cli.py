@@ -14,12 +14,12 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
-from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.modes import Flavour
+from gcs.link.session.mission_upload import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]

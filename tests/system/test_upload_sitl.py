@@ -18,13 +18,13 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs.clock import SimClock
-from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
+from gcs.link.session.mission_upload import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
+from swarm_base.clock import SimClock
 from tests import mission_client as mc
 from tests.netutil import free_tcp_port
 from tests.sitl import DEFAULT_HOME, SitlSwarm, ardupilot_sitl

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.clock import SimClock
 from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
 from gcs.results.metrics import summarize
 from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
-from gcs.virtual_time import VirtualTimeLoop
+from swarm_base.clock import SimClock
+from swarm_base.virtual_time import VirtualTimeLoop
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"

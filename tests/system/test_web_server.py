@@ -216,10 +216,10 @@ def test_demo_pushes_the_whole_swarm_over_a_websocket(tmp_path: Path) -> None:
 @pytest.mark.timeout(180)
 def test_fly_serves_the_map_too(tmp_path: Path) -> None:
     """`gcs fly --web`: the same map on a real flight's loop (emulator on a thread here)."""
-    from gcs.clock import SimClock
     from gcs.demo import emulator_setups
     from gcs.scenario.loading import load_scenario
     from sim_vehicle_stub.emulator import Emulator
+    from swarm_base.clock import SimClock
     from tests.netutil import free_port_block
 
     scenario_dir = ROOT / "missions" / "paper-scenario-1"

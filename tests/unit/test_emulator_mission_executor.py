@@ -1,6 +1,6 @@
 """AUTO mission execution against the shared vehicle dynamics, without sockets.
 
-The executor's velocity setpoints drive ``sim_vehicle_stub.dynamics.Fleet`` exactly as the
+The executor's velocity setpoints drive ``swarm_base.dynamics.Fleet`` exactly as the
 emulated autopilot does; the assertions are about where the vehicle goes and what it reports.
 """
 
@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle_stub.dynamics import Fleet
 from sim_vehicle_stub.geo import geodetic_to_enu
 from sim_vehicle_stub.mission_executor import MissionExecutor
 from sim_vehicle_stub.mission_items import MISSION, MissionItem
 from sim_vehicle_stub.mission_server import MissionServer
+from swarm_base.dynamics import Fleet
 
 HOME = (47.397742, 8.545594, 488.0)
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT

@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.endpoints import parse_connection_string
-from gcs.link.links import UdpLink
-from gcs.link.registry import VehicleRegistry
-from gcs.link.station import undecoded_types
+from gcs.link.session.registry import VehicleRegistry
+from gcs.link.session.station import undecoded_types
+from gcs.link.transport.connection_strings import parse_connection_string
+from gcs.link.transport.sockets import UdpLink
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 PEER = ("127.0.0.1", 24001)

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link import fastcodec as fc
+from swarm_base.wire import codec as fc
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 #: decoded on the fast path, plus three that are not (they must come back as ``others``)
@@ -120,8 +120,8 @@ def _encode_equals_pymavlink(
 
 
 def test_velocity_setpoints_equal_the_link_messages() -> None:
-    """The helper the flight uses builds what ``gcs.link.setpoints.velocity_setpoint`` builds."""
-    from gcs.link.setpoints import VELOCITY_ONLY_TYPE_MASK, velocity_setpoint
+    """The helper the flight uses builds what ``gcs.link.wire.setpoints.velocity_setpoint`` builds."""
+    from gcs.link.wire.setpoints import VELOCITY_ONLY_TYPE_MASK, velocity_setpoint
 
     v = np.array([[1.5, -2.0, 0.0], [0.0, 0.0, 0.0], [3.25, 0.0, -1.0]])
     mav = _mav(255, 190, 250, None)
@@ -324,7 +324,7 @@ def test_signature_ok(pkts: list[bytes], key: bytes, wrong: bool) -> None:
 
 
 def test_signature_ok_matches_the_verifier() -> None:
-    from gcs.link.signature import SignatureVerifier, timestamp_now
+    from swarm_base.wire.signature import SignatureVerifier, timestamp_now
 
     key = bytes(range(32))
     t0 = timestamp_now()

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.fastmessage import frame_bounds, frame_fields, frame_message
+from swarm_base.wire.decode import frame_bounds, frame_fields, frame_message
 
 INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1),

@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.link.endpoints import parse_connection_string
-from gcs.link.fastsend import send_velocity_setpoints
-from gcs.link.links import _datagrams, coalesce
-from gcs.link.setpoints import position_velocity_setpoint, velocity_setpoint
-from gcs.link.signing import timestamp_now
-from gcs.link.transport import Link
+from gcs.link.session.setpoint_send import send_velocity_setpoints
+from gcs.link.transport.connection_strings import parse_connection_string
+from gcs.link.transport.link import Link
+from gcs.link.transport.signing import timestamp_now
+from gcs.link.transport.sockets import _datagrams, coalesce
+from gcs.link.wire.setpoints import position_velocity_setpoint, velocity_setpoint
 
 
 class CaptureLink(Link):

@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.flavours import profile
-from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.command import CommandRequest, CommandStatus, CommandTransaction
 from gcs.link.protocol.mission import MissionDownload, MissionUpload
 from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.params import ParamRead
 from gcs.link.protocol.storage import compare_stored
+from gcs.link.session.autopilots import profile
+from gcs.link.session.mission_upload import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from tests.pairing import GCS_SYSID, SYSID, MachinePair
 

@@ -1,4 +1,4 @@
-"""Reads paced to the control tick (``gcs.link.batch_read.BatchReader``) on real loopback
+"""Reads paced to the control tick (``swarm_base.udp_reads.BatchReader``) on real loopback
 sockets: the reader rests between reads, a tick's ``read_now`` takes everything waiting, each
 datagram is dated when it arrived rather than when it was read, a backlog cuts the rest
 short, and the registry stores positions at their arrival time."""
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gcs.link.batch_read import READ_BATCH, BatchReader
+from swarm_base.udp_reads import READ_BATCH, BatchReader
 from tests.unit.test_fast_position import PEER, packets, station
 
 

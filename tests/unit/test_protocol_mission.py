@@ -6,7 +6,6 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.mission_upload import items_for_vehicle
 from gcs.link.protocol.mission import (
     MissionDownload,
     MissionUpload,
@@ -14,6 +13,7 @@ from gcs.link.protocol.mission import (
     item_message,
 )
 from gcs.link.protocol.modes import Flavour
+from gcs.link.session.mission_upload import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from gcs.scenario.mission_items import MissionItem
 from tests.linkutil import VehicleSide

@@ -6,7 +6,6 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.flavours import profile
 from gcs.link.protocol.command import CommandOutcome, CommandStatus
 from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
 from gcs.link.protocol.modes import Flavour
@@ -20,6 +19,7 @@ from gcs.link.protocol.sequences import (
     ardupilot_guided_takeoff,
     px4_offboard_start,
 )
+from gcs.link.session.autopilots import profile
 
 
 def status(**kw: object) -> VehicleStatus:

@@ -9,10 +9,10 @@ from dataclasses import replace
 
 import pytest
 
-from gcs.link.flavours import profile
 from gcs.link.protocol.mission import compare_missions
 from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
+from gcs.link.session.autopilots import profile
 from tests import mission_client as mc
 
 CASES = [(0, mc.ODD_MISSION), (1, mc.ODD_FENCE), (2, mc.ODD_RALLY)]

@@ -10,17 +10,13 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.event_messages import (
+from gcs.link.session.px4_events import ArmingReport, EventCatalog, EventsMetadataError
+from swarm_base.px4_event_table import EVENT_IDS
+from swarm_base.wire.decode import frame_message
+from swarm_base.wire.event_messages import (
     EVENT_CLASSES,
     MAVLink_current_event_sequence_message,
     MAVLink_event_message,
-)
-from gcs.link.fastmessage import frame_message
-from gcs.link.px4_events import (
-    EVENT_IDS,
-    ArmingReport,
-    EventCatalog,
-    EventsMetadataError,
 )
 
 #: common.xml's generated C headers: (CRC_EXTRA, payload length) of messages 410-413

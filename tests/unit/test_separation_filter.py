@@ -16,7 +16,7 @@ from gcs.control.separation_filter import (
     stopping_speed,
 )
 from gcs.scenario.model import VehicleSpec
-from sim_vehicle_stub.dynamics import Fleet
+from swarm_base.dynamics import Fleet
 
 CFG = LawConfig()
 DT = 0.05

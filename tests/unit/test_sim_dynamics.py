@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicle_stub.dynamics import Fleet, VehicleModel
+from swarm_base.dynamics import Fleet, VehicleModel
 
 
 def fly(fleet: Fleet, v_cmd, seconds: float, dt: float = 0.005) -> None:

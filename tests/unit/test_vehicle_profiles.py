@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from sim_vehicle_stub.dynamics import Fleet, VehicleModel, VelocityLoop
-from sim_vehicle_stub.profiles import PROFILE_NAMES, PX4_SIH, profile, replay_setpoints
+from swarm_base.dynamics import Fleet, VehicleModel, VelocityLoop
+from swarm_base.vehicle_models import PROFILE_NAMES, PX4_SIH, profile, replay_setpoints
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 

@@ -19,7 +19,7 @@ Byte-for-byte what pymavlink does:
   and longer payloads are cut to it, as in ``MAVLink.decode``. Every marker is a candidate, so
   a corrupt packet cannot hide the good ones behind it (like ``Link``'s datagram resync).
   Signatures are not checked by ``decode``: ``signature_ok`` checks the HMAC, and the replay
-  policy stays ``gcs.link.signature``'s.
+  policy stays ``swarm_base.wire.signature``'s.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link import event_messages  # noqa: F401  (the events protocol in the dialect first)
-from gcs.link.fastcrc import ROW_CRC_MAX, crc_columns, crc_rows, crc_spans
+from swarm_base.wire import event_messages  # noqa: F401  (the events protocol in the dialect first)
+from swarm_base.wire.crc import ROW_CRC_MAX, crc_columns, crc_rows, crc_spans
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE

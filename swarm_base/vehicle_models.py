@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from sim_vehicle_stub.dynamics import Fleet, VehicleModel, VelocityLoop
+from swarm_base.dynamics import Fleet, VehicleModel, VelocityLoop
 
 G = 9.80665
 

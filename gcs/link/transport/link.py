@@ -25,25 +25,28 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.endpoints import Endpoint
-from gcs.link.fastmessage import CRC_EXTRA, crc16, frame_bounds, frame_message
-from gcs.link.frame_batch import PAYLOAD_SIZE, FrameBatch, ReadFrames
-from gcs.link.signature import SignatureVerifier, packet_header
-from gcs.link.signing import (
+from gcs.link.transport.connection_strings import Endpoint
+from gcs.link.transport.signing import (
     enable_signing,
     save_timestamp,
     signing_trouble,
     state_path_for,
     timestamp_now,
 )
+from gcs.link.wire.frame_batch import PAYLOAD_SIZE, FrameBatch, ReadFrames
+from gcs.link.wire.setpoints import setpoint_masks
+from swarm_base.wire.codec import Encoded, Signing, encode_velocity_setpoints
+from swarm_base.wire.decode import CRC_EXTRA, crc16, frame_bounds, frame_message
+from swarm_base.wire.signature import SignatureVerifier, packet_header
 
 log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MessageHandler = Callable[["Link", Any], None]
-#: (link id, the frames of one read): see ``gcs.link.frame_batch``
+#: (link id, the frames of one read): see ``gcs.link.wire.frame_batch``
 TelemetryHandler = Callable[[int, FrameBatch], None]
 
 
@@ -495,10 +498,51 @@ class Link:
             if self.tlog is not None:
                 self.tlog.write(buf)
 
+    def take_sequence(self, count: int) -> int:
+        """Reserve the next ``count`` sequence numbers for packets encoded in one batch with
+        other links' (``gcs.link.session.setpoint_send``); returns the first."""
+        first = self.mav.seq
+        self.mav.seq = (first + count) & 0xFF
+        return first
+
+    def encode_setpoints(
+        self,
+        sysids: ArrayLike,
+        v_ned: ArrayLike,
+        time_boot_ms: int,
+        p_ned: NDArray[np.floating] | None = None,
+    ) -> Encoded:
+        """Setpoints for many vehicles of this link in one vectorised encode, with its ids,
+        next sequence numbers and signing, moving its state past them as ``encode`` does per
+        packet. Rows of ``p_ned`` that are finite make position + velocity setpoints."""
+        mav = self.mav
+        signing = None
+        if self.signed:  # the timestamp follows real time (never back), as ``encode`` does
+            mav.signing.timestamp = max(mav.signing.timestamp, timestamp_now())
+            signing = Signing(mav.signing.secret_key, mav.signing.link_id, mav.signing.timestamp)
+        mask, p = setpoint_masks(p_ned)
+        enc = encode_velocity_setpoints(
+            time_boot_ms & 0xFFFFFFFF,
+            sysids,
+            0,
+            v_ned,
+            type_mask=mask,
+            coordinate_frame=mavlink.MAV_FRAME_LOCAL_NED,
+            p_ned=p,
+            seq=mav.seq,
+            src_system=mav.srcSystem,
+            src_component=mav.srcComponent,
+            signing=signing,
+        )
+        mav.seq = enc.next_seq
+        if enc.next_timestamp is not None:
+            mav.signing.timestamp = enc.next_timestamp
+        return enc
+
     def send_encoded(self, buf: bytes, offsets: list[int], sysids: list[int]) -> None:
-        """Send packets encoded elsewhere with this link's sequence numbers and signing state
-        (``gcs.link.fastsend``; packet i is ``buf[offsets[i]:offsets[i + 1]]``, for vehicle
-        ``sysids[i]``), counted and logged as ``send_many`` does."""
+        """Send packets encoded with this link's sequence numbers and signing state (packet i
+        is ``buf[offsets[i]:offsets[i + 1]]``, for vehicle ``sysids[i]``), counted and logged as
+        ``send_many`` does."""
         if self.signed and self.signing_state_path is not None:
             self._note_sent(())
         self.stats.tx_packets += len(sysids)
@@ -531,7 +575,7 @@ class Link:
 
     def pace_reads(self, hold_s: float) -> bool:
         """Read at most every ``hold_s`` wall seconds while the socket cannot fill, the rest
-        by ``read_pending`` (``gcs.link.batch_read``); False (reads as data comes) where
+        by ``read_pending`` (``swarm_base.udp_reads``); False (reads as data comes) where
         the link cannot date what waited."""
         return False
 

@@ -1,6 +1,6 @@
 """The X.25 CRC (CRC-16/MCRF4XX) of many MAVLink packets at once, in numpy.
 
-Split from ``gcs.link.fastcodec``, which checks and writes every packet's CRC with these: one
+Split from ``swarm_base.wire.codec``, which checks and writes every packet's CRC with these: one
 table lookup per byte step for all packets still that long, so the Python work is per byte
 position, not per packet. That costs ~150 us however few the packets are (two numpy calls per
 byte position), so below ``ROW_CRC_MAX`` packets ``crc_rows`` calls pymavlink's C CRC

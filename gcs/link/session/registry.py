@@ -32,15 +32,16 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.frame_batch import (
+from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
+from gcs.link.session.px4_events import ArmingReport, EventCatalog
+from gcs.link.wire.frame_batch import (
     POSITION_LAYOUTS,
     POSITION_STRUCTS,
     STATUS_LAYOUTS,
     VECTOR_MIN_FRAMES,
     FrameBatch,
 )
-from gcs.link.protocol.modes import Flavour, flavour_of, mode_name
-from gcs.link.px4_events import LEVEL_PROTOCOL, ArmingReport, EventCatalog
+from swarm_base.px4_event_table import LEVEL_PROTOCOL
 
 VehicleKey = tuple[int, int]  # (link_id, sysid)
 
@@ -402,7 +403,7 @@ class VehicleRegistry:
     def handle_batch(
         self, link_id: int, batch: FrameBatch, now: float, clock_per_wall: float = 1.0
     ) -> None:
-        """``handle`` for every frame of one link read at once (``gcs.link.frame_batch``):
+        """``handle`` for every frame of one link read at once (``gcs.link.wire.frame_batch``):
         sequence numbers and last-seen times of all frames, in arrival order, and the
         positions decoded from their bytes, with a few numpy operations; the same state as
         ``handle`` leaves message by message. Its ``messages`` are then to be handled with

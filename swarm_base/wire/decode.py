@@ -21,7 +21,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link import event_messages  # noqa: F401  (the events protocol in the dialect first)
+from swarm_base.wire import event_messages  # noqa: F401  (the events protocol in the dialect first)
 
 HEADER = 10  # MAVLink 2 header, magic included
 MAGIC_V2 = 0xFD

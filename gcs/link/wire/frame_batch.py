@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.fastcodec import message_spec
+from swarm_base.wire.codec import message_spec
 
 #: the high-rate telemetry stored for a whole read at once: msgid -> payload layout
 POSITION_LAYOUTS: dict[int, np.dtype[Any]] = {
@@ -81,7 +81,7 @@ class FrameBatch:
     messages: list[Any] = field(default_factory=list)
     message_frames: list[int] = field(default_factory=list)
     #: msgid -> wall seconds each position of ``payloads`` waited in the socket before it was
-    #: read (a paced read, ``gcs.link.batch_read``); absent: read as it came
+    #: read (a paced read, ``swarm_base.udp_reads``); absent: read as it came
     waited: dict[int, Sequence[float]] = field(default_factory=dict)
 
     def __len__(self) -> int:

@@ -27,8 +27,8 @@ from gcs.link.protocol.sequences import (
     VehicleStatus,
     WaitUntil,
 )
-from gcs.link.registry import VehicleKey
-from gcs.link.transport import Link
+from gcs.link.session.registry import VehicleKey
+from gcs.link.transport.link import Link
 
 #: Message types a protocol machine may be waiting for; everything else never reaches one.
 ROUTED_TYPES = frozenset(

@@ -19,7 +19,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from gcs.link.signature import SignatureVerifier
+from swarm_base.wire.signature import SignatureVerifier
 
 #: Seconds from the UNIX epoch to 2015-01-01T00:00:00Z, the MAVLink signing epoch.
 SIGNING_EPOCH_UNIX_S = 1_420_070_400

@@ -10,9 +10,9 @@ import threading
 from collections.abc import Iterable
 from typing import Any
 
-from gcs.link.batch_read import BatchReader
-from gcs.link.endpoints import Endpoint, parse_connection_string
-from gcs.link.transport import TCP_RECONNECT_S, UDP_RCVBUF_BYTES, Address, Link, LinkOpenError
+from gcs.link.transport.connection_strings import Endpoint, parse_connection_string
+from gcs.link.transport.link import TCP_RECONNECT_S, UDP_RCVBUF_BYTES, Address, Link, LinkOpenError
+from swarm_base.udp_reads import BatchReader
 
 
 def coalesce(packets: list[tuple[bytes, Address]], limit: int) -> list[tuple[bytes, Address]]:

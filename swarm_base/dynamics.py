@@ -5,7 +5,7 @@ offline simulator ``gcs.offline`` so that a MAVLink run and an offline run fly t
 Frame: local ENU metres (x east, y north, z up). Velocity setpoints are tracked through a
 first-order lag, then limited in acceleration and speed; the ground stops descent. A model
 with a ``VelocityLoop`` instead flies an autopilot's own velocity controller against drag
-(``sim_vehicle_stub.profiles``: PX4 under SIH reaches a step only over seconds).
+(``swarm_base.vehicle_models``: PX4 under SIH reaches a step only over seconds).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ class VehicleModel:
     @classmethod
     def profile(cls, name: str) -> VehicleModel:
         """A named, measured vehicle (``PROFILE_NAMES``); "point-mass" is the default model."""
-        from sim_vehicle_stub.profiles import profile
+        from swarm_base.vehicle_models import profile
 
         return profile(name)
 

@@ -5,7 +5,7 @@ sends the GCS heartbeat at 1 Hz (clock time) on every link and runs the sans-IO 
 machines (commands, parameters, missions, sequences) over the links, one command transaction
 at a time per vehicle. ``gcs upload``, ``gcs fly`` and ``gcs demo`` are all its clients, the
 way MAVSDK's plugins sit on one system: the control loop reads ``snapshot()`` and sends with
-``send_velocity_ned()``; everything else is ``await station.<request>(vehicle, ...)``.
+``send_setpoints()``; everything else is ``await station.<request>(vehicle, ...)``.
 
 Two clocks: telemetry, heartbeats and sequence waits run on the ``clock`` (``SimClock``:
 simulated seconds, so they scale with an emulator's speedup); protocol timeouts run on
@@ -25,14 +25,10 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.clock import SimClock
 from gcs.frames import Origin
-from gcs.link.flavours import profile
-from gcs.link.frame_batch import FrameBatch
-from gcs.link.links import TcpLink, make_link
 from gcs.link.protocol.command import (
     DEFAULT_RETRIES,
     DEFAULT_TIMEOUT_S,
@@ -50,12 +46,17 @@ from gcs.link.protocol.sequences import (
     VehicleStatus,
 )
 from gcs.link.protocol.storage import compare_stored
-from gcs.link.px4_events import EventCatalog
-from gcs.link.registry import Snapshot, Vehicle, VehicleKey, VehicleRegistry
-from gcs.link.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
-from gcs.link.setpoints import gcs_heartbeat, velocity_setpoint
-from gcs.link.transport import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink
+from gcs.link.session.autopilots import profile
+from gcs.link.session.px4_events import EventCatalog
+from gcs.link.session.registry import Snapshot, Vehicle, VehicleKey, VehicleRegistry
+from gcs.link.session.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
+from gcs.link.session.setpoint_send import send_velocity_setpoints
+from gcs.link.transport.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink
+from gcs.link.transport.sockets import TcpLink, make_link
+from gcs.link.wire.frame_batch import FrameBatch
+from gcs.link.wire.setpoints import gcs_heartbeat, position_velocity_setpoint, velocity_setpoint
 from gcs.scenario.mission_items import MissionItem
+from swarm_base.clock import SimClock
 
 
 def undecoded_types(registry: VehicleRegistry) -> frozenset[int]:
@@ -150,6 +151,7 @@ class GroundStation:
         self._locks: dict[tuple[Any, ...], asyncio.Lock] = defaultdict(asyncio.Lock)
         self._heartbeat_task: asyncio.Task[None] | None = None
         self._boot = self.clock.now()
+        self._addresses: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
 
     # ---------------------------------------------------------------- links
     async def add_link(self, connection: str) -> Link:
@@ -317,20 +319,58 @@ class GroundStation:
         self.link_of(vehicle).send(msg, vehicle.sysid)
 
     def send_velocity_ned(self, vehicles: Sequence[Vehicle], v_ned: ArrayLike) -> None:
-        """One velocity-only SET_POSITION_TARGET_LOCAL_NED per vehicle, batched per link.
+        """One velocity-only setpoint per vehicle (``v_ned`` (N, 3) north/east/down m/s, row i
+        for ``vehicles[i]``); NED velocity is the same whatever a vehicle's local origin."""
+        t_ms = int((self.clock.now() - self._boot) * 1000)
+        rows = np.array([v.index for v in vehicles], dtype=np.intp)
+        self.send_setpoints(rows, np.asarray(v_ned, dtype=np.float64), t_ms, batched=False)
 
-        ``v_ned`` is (N, 3) north/east/down m/s, row i for ``vehicles[i]``. NED velocity is the
-        same whatever a vehicle's local origin, so no per-vehicle frame correction is needed.
-        """
-        vel = np.asarray(v_ned, dtype=np.float64).reshape(len(vehicles), 3).tolist()
-        t_ms = int((self.clock.now() - self._boot) * 1000) & 0xFFFFFFFF
-        per_link: dict[int, list[tuple[Any, int]]] = defaultdict(list)
-        for veh, (vn, ve, vd) in zip(vehicles, vel, strict=True):
-            msg = velocity_setpoint(t_ms, veh.sysid, veh.component, vn, ve, vd)
-            per_link[veh.link_id].append((msg, veh.sysid))
-        for link_id, items in per_link.items():
-            self.links[link_id].send_many(items)
-        self.registry.note_setpoints([v.index for v in vehicles], self.clock.now())
+    def send_setpoints(
+        self,
+        rows: NDArray[np.intp],
+        v_ned: NDArray[np.float64],
+        time_boot_ms: int,
+        p_ned: NDArray[np.float64] | None = None,
+        *,
+        batched: bool = True,
+    ) -> None:
+        """The one door for setpoints: row ``rows[i]`` of the registry gets velocity
+        ``v_ned[i]`` (north/east/down m/s), with ``p_ned[i]`` as its position target where that
+        is finite (its own local NED frame). Each link's sequence numbers and signing stay its
+        own; the stream age the arming sequences wait for is fed here. ``batched`` encodes a
+        whole link at once (``setpoint_send``), else one message object per vehicle."""
+        rows = np.asarray(rows, dtype=np.intp)
+        if rows.size == 0:
+            return
+        v = np.asarray(v_ned, dtype=np.float64).reshape(-1, 3)
+        t_ms = time_boot_ms & 0xFFFFFFFF
+        link_of, sysid_of = self._row_addresses()
+        if batched:
+            send_velocity_setpoints(self.links, link_of[rows], sysid_of[rows], v, t_ms, p_ned)
+        else:
+            per_link: dict[int, list[tuple[Any, int]]] = defaultdict(list)
+            for k, row in enumerate(rows.tolist()):
+                sysid = int(sysid_of[row])
+                vn, ve, vd = v[k].tolist()
+                if p_ned is not None and np.isfinite(p_ned[k]).all():
+                    x, y, z = p_ned[k].tolist()
+                    msg = position_velocity_setpoint(t_ms, sysid, 0, (x, y, z), (vn, ve, vd))
+                else:
+                    msg = velocity_setpoint(t_ms, sysid, 0, vn, ve, vd)
+                per_link[int(link_of[row])].append((msg, sysid))
+            for link_id, items in per_link.items():
+                self.links[link_id].send_many(items)
+        self.registry.note_setpoints(rows, self.clock.now())
+
+    def _row_addresses(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(link id, sysid) of every registry row, as arrays (rebuilt when vehicles join)."""
+        vehicles = self.registry.vehicles
+        cached = self._addresses
+        if cached is None or len(cached[0]) != len(vehicles):
+            link_of = np.array([v.link_id for v in vehicles], dtype=np.int64)
+            sysid_of = np.array([v.sysid for v in vehicles], dtype=np.int64)
+            cached = self._addresses = (link_of, sysid_of)
+        return cached
 
     # ------------------------------------------------------------- machines
     async def _run(self, vehicle: Vehicle, machine: Machine) -> None:

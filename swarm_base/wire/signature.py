@@ -9,7 +9,7 @@ its timestamp is more than one minute behind ours) and only an accepted one upda
 
 It plugs into a pymavlink ``MAVLink`` object (``install``), so the parser, CRC checks and
 ``allow_unsigned_callback`` stay pymavlink's. Both the emulator and the ground station use it;
-it has no I/O and imports nothing else from ``gcs``. Per sysid it counts what was refused and
+it has no I/O and imports nothing from ``gcs``. Per sysid it counts what was refused and
 why, so a ground station can say "vehicle 3 answers, but its packets are signed with another key".
 """
 

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.registry import Vehicle
-from gcs.link.signing import KEY_LEN, key_fingerprint, timestamp_now
-from gcs.link.station import GroundStation, NoVehicleError
-from gcs.link.transport import Link
+from gcs.link.session.registry import Vehicle
+from gcs.link.session.station import GroundStation, NoVehicleError
+from gcs.link.transport.link import Link
+from gcs.link.transport.signing import KEY_LEN, key_fingerprint, timestamp_now
 
 RESEND_S = 1.0  # wall seconds between SETUP_SIGNING resends while waiting for signed packets
 

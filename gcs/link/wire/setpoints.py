@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz only (ignore position,
@@ -15,6 +17,21 @@ VELOCITY_ONLY_TYPE_MASK = 3527
 #: the same with the position target used too: position + velocity feed-forward (PX4's
 #: position loop then holds the integrated target on its GPS-anchored position estimate)
 POSITION_VELOCITY_TYPE_MASK = 3520
+
+
+
+def setpoint_masks(
+    p_ned: NDArray[np.floating] | None,
+) -> tuple[int | NDArray[np.int64], NDArray[np.float64] | None]:
+    """type_mask per row (position + velocity where the position is finite) and the positions
+    to encode (0 where unused), for the vectorised encoder."""
+    if p_ned is None:
+        return VELOCITY_ONLY_TYPE_MASK, None
+    p = np.asarray(p_ned, dtype=np.float64).reshape(-1, 3)
+    with_position = np.isfinite(p).all(axis=1)
+    mask = np.where(with_position, POSITION_VELOCITY_TYPE_MASK, VELOCITY_ONLY_TYPE_MASK)
+    return mask.astype(np.int64), np.where(with_position[:, None], p, 0.0)
+
 
 _SETPOINT = mavlink.MAVLink_set_position_target_local_ned_message
 _LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED

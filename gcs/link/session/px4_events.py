@@ -24,21 +24,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from swarm_base.px4_event_table import (
+    ARMING_GROUP,
+    ARMING_SUMMARY,
+    BUILTIN_ENUMS,
+    BUILTIN_EVENTS,
+    HEALTH_SUMMARY,
+    LEVEL_ERROR,
+    EventEnum,
+    EventSpec,
+)
+
 #: bytes and struct code of each base argument type
 _BASE_TYPES = {
     "uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h", "uint32_t": "I",
     "int32_t": "i", "uint64_t": "Q", "int64_t": "q", "float": "f",
 }  # fmt: skip
-
-#: an event id is its component's id in the top byte and the event's sub id below
-PX4_COMPONENT = 1
-ARMING_SUMMARY = "commander_arming_check_summary"
-HEALTH_SUMMARY = "commander_health_summary"
-ARMING_GROUP = "arming_check"
-#: log level "protocol": an event for machines (the summaries), not for people
-LEVEL_PROTOCOL = 8
-#: levels as MAV_SEVERITY numbers them: 0 emergency ... 3 error, 4 warning ... 7 debug
-LEVEL_ERROR = 3
 
 #: PX4 navigation-mode group (its nav_state number) of each (main, sub) mode in custom_mode;
 #: what the metadata's ``navigation_mode_groups`` says, for a catalog without it
@@ -46,25 +47,6 @@ _PX4_MODE_GROUPS = {
     (1, 0): 0, (2, 0): 1, (3, 0): 2, (4, 4): 3, (4, 3): 4, (4, 5): 5, (5, 0): 10, (6, 0): 14,
     (7, 0): 15, (4, 2): 17, (4, 6): 18, (4, 8): 19, (4, 9): 20, (4, 10): 22,
 }  # fmt: skip
-
-
-@dataclass(frozen=True)
-class EventSpec:
-    """One event of the metadata: its name, group, message template and argument types."""
-
-    name: str
-    group: str
-    message: str
-    arg_types: tuple[str, ...] = ()
-
-
-@dataclass(frozen=True)
-class EventEnum:
-    """An enum or bitfield argument type: value (or bit) -> words."""
-
-    base: str
-    entries: Mapping[int, str]
-    bitfield: bool = False
 
 
 @dataclass(frozen=True)
@@ -85,64 +67,6 @@ class DecodedEvent:
             return int(self.args[0])
         return None
 
-
-#: the events a bring-up meets, in our words (ids as PX4 1.15 sends them; names as in its
-#: metadata, so a report decodes the same with or without the file)
-_BUILTIN: dict[int, EventSpec] = {
-    16910493: EventSpec(
-        "commander_arm_denied_resolve_failures", "default",
-        "Arming denied: Resolve system health failures first",
-    ),
-    27825120: EventSpec(
-        ARMING_SUMMARY, ARMING_GROUP, "arming checks (summary)",
-        ("uint8_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t"),
-    ),
-    18691879: EventSpec(
-        HEALTH_SUMMARY, "health", "health (summary)",
-        ("uint8_t", "uint32_t", "uint32_t", "uint32_t"),
-    ),
-    27227279: EventSpec(
-        "check_modes_attitude", ARMING_GROUP, "no attitude estimate yet", ("uint32_t", "uint8_t")
-    ),
-    30612409: EventSpec(
-        "check_modes_local_pos", ARMING_GROUP, "no local position estimate yet",
-        ("uint32_t", "uint8_t"),
-    ),
-    26788467: EventSpec(
-        "check_modes_global_pos", ARMING_GROUP, "no global position estimate yet",
-        ("uint32_t", "uint8_t"),
-    ),
-    17154777: EventSpec(
-        "check_modes_mission", ARMING_GROUP, "no valid mission", ("uint32_t", "uint8_t")
-    ),
-    19865031: EventSpec(
-        "check_modes_offboard_signal", ARMING_GROUP, "no offboard setpoints streaming",
-        ("uint32_t", "uint8_t"),
-    ),
-    17231145: EventSpec(
-        "check_modes_manual_control", ARMING_GROUP, "no manual control input",
-        ("uint32_t", "uint8_t"),
-    ),
-    23579003: EventSpec(
-        "check_rc_dl_no_dllink", ARMING_GROUP, "no ground station link",
-        ("uint32_t", "uint8_t"),
-    ),
-    26266355: EventSpec("commander_armed_by", "default", "armed ({1})", ("arm_disarm_reason_t",)),
-    32794487: EventSpec(
-        "commander_disarmed_by", "default", "disarmed ({1})", ("arm_disarm_reason_t",)
-    ),
-    26622124: EventSpec("commander_landing_detected", "default", "landing detected"),
-}  # fmt: skip
-_BUILTIN_ENUMS = {
-    "arm_disarm_reason_t": EventEnum(
-        "uint8_t",
-        {3: "internal command", 4: "external command", 5: "mission start", 6: "landing",
-         7: "auto preflight disarming", 8: "kill switch", 14: "failsafe"},
-    ),
-}  # fmt: skip
-
-#: name -> id of the built-in events (what an emulated PX4 sends)
-EVENT_IDS = {spec.name: event_id for event_id, spec in _BUILTIN.items()}
 
 _PLACEHOLDER = re.compile(r"\{(\d+)(?::\.(\d+))?([a-zA-Z_/]*)\}")
 _TAG = re.compile(r"<[^>]+>")
@@ -165,7 +89,7 @@ class EventCatalog:
     def builtin(cls) -> EventCatalog:
         """The small table this module carries (no file needed)."""
         groups = {main << 16 | sub << 24: g for (main, sub), g in _PX4_MODE_GROUPS.items()}
-        return cls(dict(_BUILTIN), dict(_BUILTIN_ENUMS), groups)
+        return cls(dict(BUILTIN_EVENTS), dict(BUILTIN_ENUMS), groups)
 
     @classmethod
     def load(cls, path: str | Path) -> EventCatalog:
