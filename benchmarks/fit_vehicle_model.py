@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from swarm_base.dynamics import VehicleModel  # noqa: E402
-from swarm_base.vehicle_models import replay_setpoints  # noqa: E402
+from swarm_base.vehicle_models import replay_setpoints, vehicle_model  # noqa: E402
 
 DT = 0.005
 
@@ -189,7 +189,7 @@ def main() -> None:
     print("Fleet replay (the real model code):")
     rms_report(rec, "point-mass", VehicleModel())
     if a.profile:
-        rms_report(rec, a.profile, VehicleModel.profile(a.profile))
+        rms_report(rec, a.profile, vehicle_model(a.profile))
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ from gcs.offline import simulate  # noqa: E402
 from gcs.results.metrics import summarize  # noqa: E402
 from gcs.scenario.loading import load_scenario  # noqa: E402
 from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
-from swarm_base.vehicle_models import PROFILE_NAMES, profile  # noqa: E402
+from swarm_base.vehicle_models import MODEL_NAMES, vehicle_model  # noqa: E402
 from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 
@@ -86,7 +86,7 @@ def emulator_run(
 
 def sim_run(scenario_dir: Path, method: str, model_name: str = "point-mass") -> tuple:
     t0 = time.monotonic()
-    run = summarize(simulate(load_scenario(scenario_dir), method, model=profile(model_name)))
+    run = summarize(simulate(load_scenario(scenario_dir), method, model=vehicle_model(model_name)))
     return run, time.monotonic() - t0
 
 
@@ -105,7 +105,7 @@ def main() -> None:
     ap.add_argument("--method", choices=("classic", "priority", "both"), default="both")
     ap.add_argument(
         "--profile",
-        choices=PROFILE_NAMES,
+        choices=MODEL_NAMES,
         default=None,
         help="vehicle profile for a second offline run (default: px4-sih for PX4, none else)",
     )

@@ -35,13 +35,6 @@ class VehicleModel:
     # None: the first-order lag above; else the autopilot's velocity loop against drag
     loop: VelocityLoop | None = None
 
-    @classmethod
-    def profile(cls, name: str) -> VehicleModel:
-        """A named, measured vehicle (``PROFILE_NAMES``); "point-mass" is the default model."""
-        from swarm_base.vehicle_models import profile
-
-        return profile(name)
-
 
 @dataclass(frozen=True)
 class VelocityLoop:

@@ -49,19 +49,19 @@ PX4_SIH = VehicleModel(
     ),
 )
 
-PROFILES: dict[str, VehicleModel] = {
+MODELS: dict[str, VehicleModel] = {
     "point-mass": VehicleModel(),
     "px4-sih": PX4_SIH,
 }
-PROFILE_NAMES: tuple[str, ...] = tuple(PROFILES)
+MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
 
 
-def profile(name: str) -> VehicleModel:
+def vehicle_model(name: str) -> VehicleModel:
     """The named model; a ValueError names the known ones."""
     try:
-        return PROFILES[name]
+        return MODELS[name]
     except KeyError:
-        known = ", ".join(PROFILE_NAMES)
+        known = ", ".join(MODEL_NAMES)
         raise ValueError(f"unknown vehicle model {name!r}; known: {known}") from None
 
 

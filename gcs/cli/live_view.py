@@ -1,7 +1,7 @@
 """Live terminal view of a flight (rich ``Live``): one row per vehicle, redrawn often.
 
-The control loop hands over plain ``VehicleRow`` snapshots; this module never touches MAVLink or
-the controller, so a slow terminal cannot stall a tick (the redraw is rate-limited and rich's
+The flight hands over its ``FlightFrame`` (``LiveView.show``); this module never touches MAVLink
+or the controller, so a slow terminal cannot stall a tick (the redraw is rate-limited and rich's
 own refresh thread is off). With ``--json`` or a stdout that is not a terminal the view is a
 no-op, so machine-readable output stays clean.
 """
@@ -14,11 +14,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
 
+import numpy as np
 from rich.console import Console, Group
 from rich.live import Live
 from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
+
+from gcs.swarm.frame import FlightFrame
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,12 @@ class LiveView:
         """True when a redraw would be shown now (lets callers skip building rows)."""
         return self._live is not None and time.monotonic() - self._last_draw >= self._min_interval
 
+    def show(self, frame: FlightFrame) -> None:
+        """Redraw from a flight's frame (``gcs.swarm.frame``), rate-limited as ``update``."""
+        if self._live is None:
+            return
+        self.update(frame.t, rows_of(frame), frame.late_ticks)
+
     def update(
         self,
         t_s: float,
@@ -107,6 +116,27 @@ class LiveView:
             return
         self._last_draw = now
         self._live.update(render_table(self.title, t_s, rows, late_ticks), refresh=True)
+
+
+def rows_of(frame: FlightFrame) -> list[VehicleRow]:
+    """One table row per vehicle of a flight's frame."""
+    return [
+        VehicleRow(
+            sysid=int(frame.sysid[i]),
+            mission=frame.mission[i],
+            mode=frame.mode[i],
+            armed=bool(frame.armed[i]),
+            battery_pct=float(frame.battery[i]),
+            priority_rank=int(frame.rank[i]),
+            yielding_to=frame.yielding_to(i) if frame.flying else (),
+            distance_to_target_m=float(frame.distance_to_target_m[i]),
+            speed_mps=float(np.linalg.norm(frame.v[i])),
+            link_quality_pct=float(frame.link_pct[i]),
+            progress=float(frame.progress[i]),
+            status=frame.phase[i],
+        )
+        for i in range(len(frame.sysid))
+    ]
 
 
 def render_table(title: str, t_s: float, rows: Sequence[VehicleRow], late_ticks: int) -> Group:

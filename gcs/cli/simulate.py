@@ -57,10 +57,10 @@ def simulate(
     from gcs.results.jsonable import jsonable
     from gcs.results.metrics import summarize
     from gcs.scenario.law import law_config
-    from swarm_base.vehicle_models import profile
+    from swarm_base.vehicle_models import vehicle_model as named_model
 
     try:
-        model = profile(vehicle_model)
+        model = named_model(vehicle_model)
     except ValueError as exc:
         raise exit_bad_input(exc) from None
     cfg = law_config(loaded)  # validated by the loader

@@ -156,7 +156,7 @@ class BringUp:
         self.state.fire(i, Event.DISARMED)
         self._armed_by_us.discard(i)
         self._hold_start[i] = False
-        self._note(
+        self.note(
             f"vehicle {self.specs[i].sysid} cannot fly ({exc}{said}); it stays on the ground "
             "as an obstacle, the others fly (--on-bringup-failure land-all to land them all "
             "instead)"
@@ -227,7 +227,7 @@ class BringUp:
                           out.describe())  # fmt: skip
             elif not out.ok:
                 why = "".join(f"; {w}" for w in link.signing_trouble([key[1]]))
-                self._note(f"telemetry interval refused: {out.describe()}{why}")
+                self.note(f"telemetry interval refused: {out.describe()}{why}")
 
     async def _request_check_report(self, i: int) -> None:
         """Ask an autopilot that explains refusals only in its check report for one now
@@ -291,7 +291,7 @@ class BringUp:
             keeps = (
                 "; the law keeps a stock quad's limits" if set(read.missing) & set(limits) else ""
             )
-            self._note(
+            self.note(
                 f"vehicle {sysid}: no answer for parameter(s) {', '.join(read.missing)}{keeps}"
             )
         change = {
@@ -305,7 +305,7 @@ class BringUp:
             ledger = self.failsafe_ledger
             left = await ledger.begin(flavour, sysid, read.values, saved, failsafe)
             if left:  # an earlier flight died before putting these back: theirs are originals
-                self._note(
+                self.note(
                     f"vehicle {sysid}: {', '.join(f'{k}={read.values[k]:g}' for k in left)} "
                     "left by an earlier flight that did not end; the values from before it "
                     f"({', '.join(f'{k}={v:g}' for k, (v, _) in left.items())}) come back at "
@@ -314,7 +314,7 @@ class BringUp:
                 saved.update(left)
             if ledger.trouble and not self._ledger_said:
                 self._ledger_said = True
-                self._note(
+                self.note(
                     f"failsafe ledger unusable ({ledger.trouble}): should this "
                     "ground station die mid-flight, its next flight cannot restore the "
                     "failsafe values from before"
@@ -324,7 +324,7 @@ class BringUp:
             write = ParamWrite(change, key[1], timeout_s=timeout, bytewise=bytewise)
             await self.station.run_machine(key, write)
             if write.missing:
-                self._note(
+                self.note(
                     f"vehicle {sysid}: could not set {', '.join(write.missing)}; if this ground "
                     "station dies the vehicle follows its own settings"
                 )
@@ -347,7 +347,7 @@ class BringUp:
                 if ref == "ground"
                 else "heights are AMSL minus the origin's altitude (--altitude-ref amsl)"
             )
-            self._note(
+            self.note(
                 f"vehicle {sysid}: home is {offset:+.1f} m from the scenario origin's altitude "
                 f"({veh.home_lat_lon_alt[2]:.1f} vs {self.scenario.origin.alt_m:.1f} m AMSL); "
                 + rule
@@ -384,7 +384,7 @@ class BringUp:
                 await self.clock.sleep(0.1)
             if self.phase[i] is not Phase.CLIMBING or attempt == START_REPEATS:
                 return
-            self._note(
+            self.note(
                 f"vehicle {self.specs[i].sysid} disarmed before it was placed (its autopilot "
                 "disarms one that does not take off in time); starting it again"
             )
@@ -497,7 +497,7 @@ class BringUp:
         if err - self._closest[i] <= self.runaway_m or self.status[i] != Status.ACTIVE:
             return False
         self.state.fire(i, Event.HOLD)
-        self._note(
+        self.note(
             f"vehicle {self.specs[i].sysid} is moving away from its start point ({err:.1f} m "
             f"off, it had come within {self._closest[i]:.1f} m); holding it"
         )
@@ -520,7 +520,7 @@ class BringUp:
             for k in ("a_max", "brake_accel", "vz_max", "landing_speed")
             if getattr(self.law, k) != getattr(capped, k)
         }
-        self._note(
+        self.note(
             "law capped to the vehicles' own limits: "
             + ", ".join(f"{k} {a:g} -> {b:g}" for k, (a, b) in changed.items())
         )

@@ -54,7 +54,7 @@ class Ending:
         )
         for i, write, _ in jobs:
             if write.missing:
-                self._note(
+                self.note(
                     f"vehicle {self.specs[i].sysid}: could not restore "
                     f"{', '.join(write.missing)}; it still lands on ground-station loss"
                 )
@@ -78,7 +78,7 @@ class Ending:
                 why = veh.said_since(started)
                 if profile(veh.flavour).landing_by_itself(veh.mode):
                     why += f"; it is landing by itself ({veh.mode}), which is waited for"
-            self._note(f"{what} FAILED for vehicle {self.specs[i].sysid}: {exc}{why}")
+            self.note(f"{what} FAILED for vehicle {self.specs[i].sysid}: {exc}{why}")
             return False
 
     async def _hold(self, i: int) -> bool:
@@ -122,7 +122,7 @@ class Ending:
                 if armed[i] and not self._landing_by_itself(i)
             ]
         if targets:
-            self._note(
+            self.note(
                 f"stopping: vehicle(s) {', '.join(str(self.specs[i].sysid) for i in targets)}"
                 " told to hold" + (", then land" if land else "")
             )
@@ -151,7 +151,7 @@ class Ending:
         empty = np.isfinite(battery) & (battery <= floor) & (self.status == Status.ACTIVE)
         for i in np.flatnonzero(empty):
             self.state.fire(i, Event.LAND)
-            self._note(
+            self.note(
                 f"LOW BATTERY: vehicle {self.specs[i].sysid} at {battery[i]:.0f} % "
                 f"(<= {floor:g} %); landing it where it is, an obstacle from now on"
             )
@@ -182,7 +182,7 @@ class Ending:
             sysid = self.specs[i].sysid
             if self.phase[i] is Phase.FLYING and veh.mode != ours:
                 self.state.fire(i, Event.MODE_LEFT)
-                self._note(
+                self.note(
                     f"vehicle {sysid} left {ours} (now {veh.mode}: its pilot or its own "
                     f"failsafe{self._said_lately(veh)}); no longer commanded, avoided as an "
                     "obstacle"
@@ -191,7 +191,7 @@ class Ending:
                 self.phase[i] is Phase.UNCOMMANDED and veh.mode == ours and self.registry.armed(veh)
             ):
                 self.state.fire(i, Event.REACQUIRED)
-                self._note(f"vehicle {sysid} is back in {ours}; flying it again")
+                self.note(f"vehicle {sysid} is back in {ours}; flying it again")
 
     def _said_lately(self, veh: Vehicle) -> str:
         """The vehicle's own warnings of the last moments, quoted ("" when none)."""
@@ -231,7 +231,7 @@ class Ending:
             if not waiting:
                 return
             if self.clock.now() > deadline:
-                self._note(
+                self.note(
                     f"vehicle(s) {', '.join(str(self.specs[i].sysid) for i in waiting)} still "
                     f"armed {self.options.disarm_wait_s:g} s into the wait for their landing"
                 )

@@ -50,6 +50,7 @@ from gcs.swarm.bringup import BringUp
 from gcs.swarm.discovery import match_vehicles
 from gcs.swarm.ending import Ending
 from gcs.swarm.failsafe_ledger import FailsafeLedger
+from gcs.swarm.frame import FlightFrame, FlightObserver, FlightView
 from gcs.swarm.fusion import fuse_positions
 from gcs.swarm.options import (
     LOCAL_AGREE_M,
@@ -64,6 +65,11 @@ from gcs.swarm.states import AIRBORNE, Event, FleetState, Phase
 from gcs.swarm.ticks import Ticks
 from gcs.swarm.velocity_trim import VelocityTrim
 from swarm_base.clock import SimClock
+
+#: HEARTBEAT.system_status from here up: the autopilot is in a failsafe
+MAV_STATE_CRITICAL = 5
+#: flight phases a view marks as a failsafe
+FAILSAFE_PHASES = ("uncommanded", "fenced")
 
 
 def _say(text: str) -> None:
@@ -112,8 +118,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         options: FlightOptions | None = None,
         law: LawConfig | None = None,
         priorities_path: str | Path | None = None,
-        view: Any = None,
-        observer: Any = None,
+        view: FlightView | None = None,
+        observer: FlightObserver | None = None,
         say: Callable[[str], None] = _say,
     ) -> None:
         if not station.links:
@@ -168,7 +174,6 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._pending_ranks: Mapping[str, int] | None = None
         self._flying = False
         self._t_start = 0.0
-        self._yield_to: list[tuple[int, ...]] = [()] * self.n
         self.last_command: Any = None  # the law's last Command (None when it did not run)
         self._background: set[asyncio.Task[Any]] = set()
         self._rec = RunRecorder(self.n)
@@ -247,7 +252,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         if then is not None:
             self.options = replace(self.options, on_stop=then)  # validated by FlightOptions
         elif self._stop_requested:  # Ctrl-C again: say what is going on, change nothing
-            self._note(
+            self.note(
                 "already stopping: every vehicle is told to hold, then land, and the ground "
                 f"station stays until they have disarmed (up to {self.options.disarm_wait_s:g} "
                 "s); SIGKILL would leave them to their own ground-station-loss failsafes"
@@ -264,7 +269,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         """Replace the mission ranks in flight; applied at the start of the next tick."""
         self._pending_ranks = dict(ranks)
 
-    def _note(self, text: str) -> None:
+    def note(self, text: str) -> None:
+        """Say ``text`` to the operator, and keep it in the result's messages."""
         self.messages.append(text)
         self._say(text)
 
@@ -284,7 +290,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._age = np.where(local, 0.0, np.maximum(0.0, now - snap.position_time[self.rows]))
         for i in np.flatnonzero(np.isfinite(gap) & (gap >= LOCAL_AGREE_M) & ~self._local_disagree):
             self._local_disagree[i] = True
-            self._note(
+            self.note(
                 f"vehicle {self.specs[i].sysid}: LOCAL_POSITION_NED + home is {gap[i]:.2f} m from "
                 "GLOBAL_POSITION_INT; using the global position"
             )
@@ -316,7 +322,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
                 internal = not isinstance(exc, FlightError)
                 kind = f"internal error {type(exc).__name__}: " if internal else ""
                 self.error = f"{where} failed: {kind}{exc}"
-                self._note(f"{self.error}; every armed vehicle holds, then lands")
+                self.note(f"{self.error}; every armed vehicle holds, then lands")
                 await self._finish()
                 return self._result()
             await self._finish()
@@ -436,7 +442,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
                 return
             if self.clock.now() - self._t_start > limit:
                 self._timed_out = True
-                self._note(f"flight timed out after {limit:.0f} s; holding the swarm")
+                self.note(f"flight timed out after {limit:.0f} s; holding the swarm")
                 return
             await self.clock.sleep(1.0 / self.options.rate_hz)
 
@@ -456,7 +462,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
             return False
         if latest != self._lost_wait_said_for:  # said once per loss, not once per flight
             self._lost_wait_said_for = latest
-            self._note(
+            self.note(
                 f"no vehicle left to fly, but {', '.join(str(self.specs[i].sysid) for i in lost)}"
                 f" lost in the air: waiting up to {wait:g} s for their links"
             )
@@ -465,44 +471,70 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
     # ------------------------------------------------------------------ priorities
     def _reload_priorities(self) -> None:
         if self.priorities_path is None:
-            self._note("SIGHUP: this scenario has no priority file to reload")
+            self.note("SIGHUP: this scenario has no priority file to reload")
             return
         try:
             ranks = load_priorities(self.priorities_path)
             self.controller.set_ranks(ranks)
         except (ValueError, OSError) as exc:
-            self._note(f"priority reload refused, keeping the old ranks: {exc}")
+            self.note(f"priority reload refused, keeping the old ranks: {exc}")
             return
-        self._note(f"priorities reloaded from {self.priorities_path}")
+        self.note(f"priorities reloaded from {self.priorities_path}")
 
-    # ------------------------------------------------------------------ live view
-    def _draw(self, now: float, p: NDArray, v: NDArray, battery: NDArray, snap: Any) -> None:
-        from gcs.cli.live_view import VehicleRow
+    # ------------------------------------------------------------------ what views see
+    @property
+    def stopping(self) -> bool:
+        """The flight is ending (or over): controls that start things are refused."""
+        return self._stop.is_set() or self._stop_requested
 
-        if hasattr(self.view, "due") and not self.view.due():
-            return
-        rows = []
+    def track(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        return self._rec.track(i)
+
+    def frame(self) -> FlightFrame:
+        """The whole swarm now, for the views (``gcs.swarm.frame``)."""
+        n, registry = self.n, self.registry
+        mode, link, battery = ["-"] * n, np.full(n, np.nan), np.full(n, np.nan)
+        armed, failsafe = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        for i, key in enumerate(self.keys):
+            veh = registry.by_key.get(key) if key is not None else None
+            if veh is None:
+                continue
+            mode[i] = veh.mode or "-"
+            link[i] = 100.0 * veh.link_quality
+            battery[i] = registry.battery(veh)
+            armed[i] = registry.armed(veh)
+            failsafe[i] = veh.system_status >= MAV_STATE_CRITICAL
+        phase = [ph.value for ph in self.phase]
+        failsafe |= np.array([ph in FAILSAFE_PHASES for ph in phase], dtype=bool)
+        cmd = self.last_command if self._flying else None
+        rank = self.controller.rank
+        order = np.empty(n, dtype=np.int64)
+        ranked = cmd.priority_order if cmd is not None else np.argsort(rank, kind="stable")
+        order[np.asarray(ranked, dtype=np.intp)] = np.arange(n)
         total = np.array([max(s.real_distance_m, 1e-9) for s in self.specs])
-        d_target = np.linalg.norm(p - self.target, axis=1)
-        for i, s in enumerate(self.specs):
-            key = self.keys[i]
-            veh = self.registry.by_key.get(key) if key is not None else None
-            rows.append(
-                VehicleRow(
-                    sysid=s.sysid,
-                    mission=s.mission,
-                    mode=veh.mode if veh else "-",
-                    armed=bool(snap.armed[self.rows[i]]) if veh else False,
-                    battery_pct=float(battery[i]),
-                    priority_rank=int(self.controller.rank[i]),
-                    yielding_to=self._yield_to[i] if self._flying else (),
-                    distance_to_target_m=float(d_target[i]),
-                    speed_mps=float(np.linalg.norm(v[i])),
-                    link_quality_pct=100.0 * veh.link_quality if veh else float("nan"),
-                    progress=float(1.0 - min(1.0, d_target[i] / total[i]))
-                    if np.isfinite(d_target[i])
-                    else 0.0,
-                    status=self.phase[i].value,
-                )
-            )
-        self.view.update(now - self._t_start if self._flying else 0.0, rows, self.late_ticks)
+        d_target = np.linalg.norm(self._p_last - self.target, axis=1)
+        progress = np.where(np.isfinite(d_target), 1.0 - np.minimum(1.0, d_target / total), 0.0)
+        return FlightFrame(
+            t=self.clock.now() - self._t_start if self._flying else 0.0,
+            p=self._p_last,
+            v=self._v_last,
+            phase=phase,
+            mode=mode,
+            battery=battery,
+            link_pct=link,
+            armed=armed,
+            order=order,
+            yields=cmd.yield_pairs if cmd is not None else np.zeros((0, 2), dtype=np.intp),
+            filter_active=None if cmd is None else cmd.diag.get("filter_active"),
+            hard=None if cmd is None else cmd.hard,
+            failsafe=failsafe,
+            lost=np.array([ph == "lost" for ph in phase], dtype=bool),
+            late_ticks=self.late_ticks,
+            method=self.method,
+            flying=self._flying,
+            sysid=[s.sysid for s in self.specs],
+            mission=[s.mission for s in self.specs],
+            rank=rank.tolist(),
+            distance_to_target_m=d_target,
+            progress=progress,
+        )

@@ -35,7 +35,7 @@ class Outcome:
             if len(off) > MAX_NAMED:
                 rates = [r for _, r in off]
                 named += f" and {len(off) - MAX_NAMED} more; {min(rates):.2f}x to {max(rates):.2f}x"
-            self._note(
+            self.note(
                 f"vehicle clocks ran off the ground station's during the flight ({named}"
                 "; a simulator falling behind real time?): summary.json gives each travel time "
                 "in the vehicle's own clock too (vehicle_clock)"

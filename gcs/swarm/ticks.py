@@ -45,7 +45,7 @@ class Ticks:
             try:
                 self._tick(now, dt)
             except Exception as exc:  # never let one bad tick silence the setpoint stream
-                self._note(f"tick failed: {type(exc).__name__}: {exc}")
+                self.note(f"tick failed: {type(exc).__name__}: {exc}")
             self._tick_ms.append((time.perf_counter() - w0) * 1e3)
             self.ticks += 1
             k += 1
@@ -62,9 +62,9 @@ class Ticks:
             ranks, self._pending_ranks = self._pending_ranks, None
             try:
                 self.controller.set_ranks(ranks)
-                self._note(f"priorities now {dict(sorted(ranks.items(), key=lambda kv: kv[1]))}")
+                self.note(f"priorities now {dict(sorted(ranks.items(), key=lambda kv: kv[1]))}")
             except ValueError as exc:
-                self._note(f"priority change refused: {exc}")
+                self.note(f"priority change refused: {exc}")
         self._note_stall(now, dt)
         snap = self.registry.snapshot(now)
         rows = self.rows
@@ -98,8 +98,8 @@ class Ticks:
             m = self.send_mask & ~steered_pv
             self.v_sp[m] = limit_speed(self.v_sp[m] + trim[m], self.law)
         self._send_setpoints(now, self._position_target_ned(now, dt, snap, steered_pv))
-        if self.view is not None and getattr(self.view, "enabled", False):
-            self._draw(now, p, v, battery, snap)
+        if self.view is not None and self.view.enabled and self.view.due():
+            self.view.show(self.frame())
 
     def _note_stall(self, now: float, dt: float) -> None:
         """A gap between two ticks far longer than the period is this loop's own stall (a
@@ -117,7 +117,7 @@ class Ticks:
             return  # a machine that keeps stalling gets a line every STALL_SAY_EVERY_S
         more = self._stalls_unsaid - 1
         self._stall_said_at, self._stalls_unsaid = now, 0
-        self._note(
+        self.note(
             f"the ground station itself stalled for {gap:.1f} s (a loaded or suspended "
             "machine?): no setpoints went out; link loss is judged from what comes in now"
             + (f" ({more} more such stalls since the last line)" if more else "")
@@ -151,7 +151,7 @@ class Ticks:
             if self.phase[i] is not Phase.LOST and self.state.fire(i, Event.LINK_LOST):
                 self._lost_at[i] = now
                 self._lost_ever.append(int(self.specs[i].sysid))
-                self._note(
+                self.note(
                     f"LINK LOST: vehicle {self.specs[i].sysid} sent no heartbeat for "
                     f"{self.options.heartbeat_timeout_s:g} s; now an obstacle at its last "
                     "position"
@@ -159,7 +159,7 @@ class Ticks:
         for i in np.flatnonzero(~lost & (self.state.code == PHASE_CODE[Phase.LOST])):
             if self._flying:
                 self.state.fire(i, Event.LINK_BACK)
-                self._note(f"LINK BACK: vehicle {self.specs[i].sysid}; taking it back")
+                self.note(f"LINK BACK: vehicle {self.specs[i].sysid}; taking it back")
                 self._spawn(self._reacquire(i))
 
     async def _reacquire(self, i: int) -> None:
@@ -169,11 +169,11 @@ class Ticks:
         veh = self.registry.vehicles[self.rows[i]]
         if not self.registry.armed(veh):
             self.state.fire(i, Event.DISARMED)
-            self._note(f"vehicle {sysid} came back disarmed; it is an obstacle on the ground")
+            self.note(f"vehicle {sysid} came back disarmed; it is an obstacle on the ground")
             return
         if self.state.before_lost[i] is not Phase.FLYING:
             self.state.fire(i, Event.LAND)
-            self._note(f"vehicle {sysid} came back; it was out of the flight, so it lands")
+            self.note(f"vehicle {sysid} came back; it was out of the flight, so it lands")
             await self._land(i)
             return
         prof = self._profile(i)
@@ -186,7 +186,7 @@ class Ticks:
             self._hold_start[i] = False
         if ok and self.phase[i] is Phase.REACQUIRING:
             self.state.fire(i, Event.REACQUIRED)
-            self._note(f"vehicle {sysid} re-acquired in {veh.mode}; flying on")
+            self.note(f"vehicle {sysid} re-acquired in {veh.mode}; flying on")
         elif self.phase[i] is Phase.REACQUIRING:
             self.state.fire(i, Event.LAND)
             await self._land(i)
@@ -218,7 +218,7 @@ class Ticks:
         self._check_modes()
         for i in np.flatnonzero(~arrived & ~armed & (self.status == Status.ACTIVE)):
             self.state.fire(i, Event.DISARMED)
-            self._note(
+            self.note(
                 f"vehicle {self.specs[i].sysid} disarmed before reaching its target "
                 f"(at {np.round(p[i], 2).tolist()}); it is now an obstacle"
             )
@@ -242,10 +242,6 @@ class Ticks:
         )
         if cmd is None:
             return
-        yt: list[tuple[int, ...]] = [()] * self.n
-        for a, b in cmd.yield_pairs:
-            yt[int(a)] = (*yt[int(a)], int(self.specs[int(b)].sysid))
-        self._yield_to = yt
         v_cmd = cmd.v_cmd  # the law clamps to the geofence itself
         mask = cmd.commanded & (self.status == Status.ACTIVE)
         self.v_sp[:] = np.where(mask[:, None], v_cmd, 0.0)
@@ -297,7 +293,7 @@ class Ticks:
                 if self._position_setpoints[i]
                 else "its setpoints are trimmed by that"
             )
-            self._note(
+            self.note(
                 f"vehicle {self.specs[i].sysid} reports a velocity {trim[i, 0]:+.2f} m/s east, "
                 f"{trim[i, 1]:+.2f} m/s north of what its positions show; {fix}"
             )
@@ -347,7 +343,7 @@ class Ticks:
             self.state.fire(i, Event.FENCE)
             self._fenced_ever.append(int(self.specs[i].sysid))
             action = self.options.fence_action
-            self._note(
+            self.note(
                 f"GEOFENCE BREACH: vehicle {self.specs[i].sysid} at {np.round(p[i], 2).tolist()} "
                 f"is outside the fence; commanding {action.upper()}"
             )

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,31 +19,10 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from gcs.scenario.model import Scenario
+from gcs.swarm.frame import FlightFrame
 
 #: flag bits of a frame's ``f`` column
 ARMED, FILTER, HARD, FAILSAFE, LOST = 1, 2, 4, 8, 16
-
-
-@dataclass(frozen=True)
-class SwarmFrame:
-    """The whole swarm at one instant, as the page needs it (rows follow the scene order)."""
-
-    t: float  # flight seconds (0 before the flight starts)
-    p: NDArray[np.float64]  # (N, 3) shared ENU metres; NaN unknown
-    v: NDArray[np.float64]  # (N, 3) ENU m/s
-    phase: Sequence[str]  # "flying", "lost", ...
-    mode: Sequence[str]  # the autopilot's mode name
-    battery: NDArray[np.float64]  # (N,) percent; NaN unknown
-    link_pct: NDArray[np.float64]  # (N,) packets received / expected; NaN unknown
-    armed: NDArray[np.bool_]
-    order: NDArray[np.int64]  # (N,) place in the priority order, 0 = most urgent
-    yields: NDArray[np.intp]  # (M, 2) rows (i, j): vehicle i gives way to vehicle j
-    filter_active: NDArray[np.bool_] | None = None  # separation filter bent the command
-    hard: NDArray[np.bool_] | None = None  # hard bubble active
-    failsafe: NDArray[np.bool_] | None = None  # the autopilot reports a failsafe state
-    lost: NDArray[np.bool_] | None = None
-    late_ticks: int = 0
-    method: str = ""
 
 
 def scaled_ints(values: NDArray[np.float64], scale: float) -> list[int | None]:
@@ -79,7 +57,7 @@ def closest_pair(p: NDArray[np.float64]) -> tuple[float, int, int] | None:
     return float(d[a, 1]), min(i, b), max(i, b)
 
 
-def _flags(frame: SwarmFrame) -> list[int]:
+def _flags(frame: FlightFrame) -> list[int]:
     n = len(frame.phase)
     f = np.where(np.asarray(frame.armed, dtype=bool), ARMED, 0)
     for bit, col in (
@@ -93,7 +71,7 @@ def _flags(frame: SwarmFrame) -> list[int]:
     return np.asarray(f, dtype=np.int64).tolist()
 
 
-def frame_dict(frame: SwarmFrame, seq: int = 0) -> dict[str, Any]:
+def frame_dict(frame: FlightFrame, seq: int = 0) -> dict[str, Any]:
     """The frame as plain JSON data (``encode_frame`` is its text)."""
     modes, mode_idx = _interned(frame.mode)
     phases, phase_idx = _interned(frame.phase)
@@ -120,7 +98,7 @@ def frame_dict(frame: SwarmFrame, seq: int = 0) -> dict[str, Any]:
     }
 
 
-def encode_frame(frame: SwarmFrame, seq: int = 0) -> str:
+def encode_frame(frame: FlightFrame, seq: int = 0) -> str:
     """One compact JSON text for the whole swarm (no spaces, no per-vehicle keys)."""
     return json.dumps(frame_dict(frame, seq), separators=(",", ":"), allow_nan=False)
 

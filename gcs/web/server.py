@@ -271,7 +271,7 @@ class MapServer:
                 {"ok": False, "error": f"unknown action {action!r}"}, status=404
             )
         flight = self.live.flight if self.live is not None else None
-        if flight is None or flight._stop.is_set():
+        if flight is None or flight.stopping:
             self._log(peer, action, "refused: no flight running")
             return web.json_response({"ok": False, "error": "no flight running"}, status=409)
         if action == "reload":
@@ -279,7 +279,7 @@ class MapServer:
         else:
             flight.request_stop(then=action)  # what SIGINT does, then hold or land
         text = f"web: {ACTIONS[action]} requested from {peer}"
-        flight._note(text)
+        flight.note(text)
         self._log(peer, action, "accepted")
         return web.json_response({"ok": True, "action": action, "method": flight.method})
 

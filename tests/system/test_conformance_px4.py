@@ -60,7 +60,7 @@ from typing import Any
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
-from swarm_base.vehicle_models import profile
+from swarm_base.vehicle_models import vehicle_model
 from tests.conformance_rules import (
     Check,
     absolute,
@@ -204,7 +204,7 @@ def _emulator(port: int) -> Emulator:
         flavor="px4",
         base_port=port,
         clock=SimClock(SPEEDUP),
-        model=profile("px4-sih"),
+        model=vehicle_model("px4-sih"),
     )
 
 

@@ -31,7 +31,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.saving import save_scenario
-from swarm_base.vehicle_models import profile
+from swarm_base.vehicle_models import vehicle_model
 from tests.sitl import battery_blind, loop_overload, px4_sitl, require_px4
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
@@ -164,7 +164,7 @@ def test_x10_paper_scenario_on_five_px4_instances_one_home_30m_off(tmp_path: Pat
         v["sysid"]: v["travel_time_s"]
         for v in summarize(simulate(scenario, "priority"))["vehicles"]
     }
-    px4_model = simulate(scenario, "priority", model=profile("px4-sih"))
+    px4_model = simulate(scenario, "priority", model=vehicle_model("px4-sih"))
     fitted = {v["sysid"]: v["travel_time_s"] for v in summarize(px4_model)["vehicles"]}
     flown = {v["sysid"]: v["vehicle_clock"] for v in run["vehicles"]}
     for sysid, clock in flown.items():

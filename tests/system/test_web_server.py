@@ -16,8 +16,8 @@ import aiohttp
 import numpy as np
 import pytest
 
+from gcs.swarm.frame import FlightFrame
 from gcs.web.access import WebAddress
-from gcs.web.encode import SwarmFrame
 from gcs.web.server import MapServer
 from tests.netutil import free_tcp_port
 
@@ -28,7 +28,7 @@ class FakeFlight:
     method = "priority"
 
     def __init__(self) -> None:
-        self._stop = asyncio.Event()
+        self.stopping = False
         self.calls: list[tuple[str, Any]] = []
         self.notes: list[str] = []
 
@@ -38,7 +38,7 @@ class FakeFlight:
     def request_priority_reload(self) -> None:
         self.calls.append(("reload", None))
 
-    def _note(self, text: str) -> None:
+    def note(self, text: str) -> None:
         self.notes.append(text)
 
 
@@ -48,9 +48,9 @@ class FakeLive:
         self.generation = 1
         self.scene = {"k": "scene", "name": "fake", "methods": ["priority"], "vehicles": []}
 
-    def frame(self) -> SwarmFrame:
+    def frame(self) -> FlightFrame:
         n = 3
-        return SwarmFrame(
+        return FlightFrame(
             t=1.0,
             p=np.arange(9.0).reshape(3, 3),
             v=np.zeros((n, 3)),
@@ -103,7 +103,7 @@ def test_control_needs_the_token(tmp_path: Path) -> None:
                     assert r.status == 200
                 async with http.post(f"{url}/api/control/selfdestruct", headers=ok) as r:
                     assert r.status == 404
-                live.flight._stop.set()  # the flight has ended: nothing to command
+                live.flight.stopping = True  # the flight has ended: nothing to command
                 async with http.post(f"{url}/api/control/hold", headers=ok) as r:
                     assert r.status == 409
         finally:

@@ -12,7 +12,7 @@ class Notes(Outcome):
     def __init__(self) -> None:
         self.said: list[str] = []
 
-    def _note(self, text: str) -> None:
+    def note(self, text: str) -> None:
         self.said.append(text)
 
 

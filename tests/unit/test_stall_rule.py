@@ -25,7 +25,7 @@ class Loop(Ticks):
         self._stalls_unsaid = 0
         self.notes: list[str] = []
 
-    def _note(self, msg: str) -> None:
+    def note(self, msg: str) -> None:
         self.notes.append(msg)
 
 

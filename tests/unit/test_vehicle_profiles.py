@@ -17,7 +17,7 @@ import pytest
 from scipy import signal
 
 from swarm_base.dynamics import Fleet, VehicleModel, VelocityLoop
-from swarm_base.vehicle_models import PROFILE_NAMES, PX4_SIH, profile, replay_setpoints
+from swarm_base.vehicle_models import MODEL_NAMES, PX4_SIH, replay_setpoints, vehicle_model
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
@@ -29,11 +29,11 @@ def fly(fleet: Fleet, v_cmd: list[list[float]], seconds: float, dt: float = 0.00
 
 
 def test_point_mass_profile_is_the_default_model() -> None:
-    assert profile("point-mass") == VehicleModel()
-    assert VehicleModel.profile("point-mass").loop is None
-    assert set(PROFILE_NAMES) >= {"point-mass", "px4-sih"}
+    assert vehicle_model("point-mass") == VehicleModel()
+    assert VehicleModel.vehicle_model("point-mass").loop is None
+    assert set(MODEL_NAMES) >= {"point-mass", "px4-sih"}
     with pytest.raises(ValueError, match="known: point-mass"):
-        profile("gazebo")
+        vehicle_model("gazebo")
 
 
 def test_loop_follows_the_closed_loop_transfer_function() -> None:

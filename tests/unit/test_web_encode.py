@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from gcs.swarm.frame import FlightFrame
 from gcs.web import access
 from gcs.web.access import WebAddressError, parse_web_address, token_ok
 from gcs.web.encode import (
@@ -16,7 +17,6 @@ from gcs.web.encode import (
     FILTER,
     HARD,
     LOST,
-    SwarmFrame,
     closest_pair,
     decode_frame,
     encode_frame,
@@ -24,10 +24,10 @@ from gcs.web.encode import (
 )
 
 
-def _frame(n: int, seed: int = 0) -> SwarmFrame:
+def _frame(n: int, seed: int = 0) -> FlightFrame:
     rng = np.random.default_rng(seed)
     yields = np.array([[1, 0], [2, 0]], dtype=np.intp) if n >= 3 else np.zeros((0, 2), np.intp)
-    return SwarmFrame(
+    return FlightFrame(
         t=12.3456,
         p=rng.uniform(-50, 50, (n, 3)),
         v=rng.uniform(-2, 2, (n, 3)),
@@ -80,7 +80,7 @@ def test_unknown_values_are_null_not_nan() -> None:
     p[2] = np.nan
     bat = f.battery.copy()
     bat[0] = np.nan
-    frame = SwarmFrame(**{**f.__dict__, "p": p, "battery": bat})
+    frame = FlightFrame(**{**f.__dict__, "p": p, "battery": bat})
     text = encode_frame(frame)  # allow_nan=False would raise on a NaN
     msg = json.loads(text)
     assert msg["p"][6:9] == [None, None, None]
@@ -96,7 +96,7 @@ def test_closest_pair_matches_brute_force() -> None:
     best = min((float(np.linalg.norm(p[a] - p[b])), a, b) for a in known for b in known if a < b)
     assert (i, j) == best[1:] and d == pytest.approx(best[0])
     assert closest_pair(p[:1]) is None
-    msg = json.loads(encode_frame(SwarmFrame(**{**_frame(60).__dict__, "p": p})))
+    msg = json.loads(encode_frame(FlightFrame(**{**_frame(60).__dict__, "p": p})))
     assert msg["sep"][1:] == [i, j]
 
 
