@@ -8,12 +8,13 @@ metrics of an offline run and of a telemetry log come from the same code.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
-from gcs.control import LawConfig, Status
+from gcs.control import FlockController, LawConfig, Status
 from gcs.offline_telemetry import LinkModel, Telemetry
 from gcs.results.metrics import RunRecord
 from gcs.results.recorder import RunRecorder
@@ -41,6 +42,58 @@ class SimEvent:
 # Recorded samples: each holds positions, velocities and batteries of every vehicle, so this
 # bounds memory at about MAX_SAMPLES x vehicles x 64 bytes even at a high control rate.
 MAX_SAMPLES = 120_000
+
+
+def fly_lockstep(
+    ctrl: FlockController,
+    fleet: Fleet,
+    telemetry: Telemetry,
+    rec: RunRecorder,
+    run_of: NDArray[np.intp],
+    limit: NDArray[np.float64],
+    dt: float,
+    n_sub: int,
+    before_tick: Callable[[float, NDArray[np.int64]], None] | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """The one lockstep loop (``simulate`` flies one run, ``gcs.evaluate.batch`` many at
+    once): each tick records the state, then the law steps on what ``telemetry`` shows and
+    the physics follows for ``n_sub`` sub-steps. Run ``r`` (its vehicles: ``run_of == r``)
+    ends when none of them is flown any more, or timed out at ``limit[r]`` seconds or
+    ``MAX_SAMPLES``; its drones then hold still as obstacles while the others fly on.
+    ``before_tick(t, status)`` may change batteries, ranks or statuses first (scripted
+    events). Returns each run's last sample index and whether it timed out."""
+    count = len(limit)
+    status = np.full(fleet.n, int(Status.ACTIVE), dtype=np.int64)
+    done = np.zeros(count, dtype=bool)
+    timed_out = np.zeros(count, dtype=bool)
+    end_k = np.zeros(count, dtype=np.int64)
+    k = 0
+    while True:
+        t = k * dt
+        if before_tick is not None:
+            before_tick(t, status)
+        landed_now = ctrl.route.arrived & fleet.on_ground & (status == Status.ACTIVE)
+        fleet.motors_on[landed_now] = False
+        status[landed_now] = Status.LANDED
+        rec.sample(t, fleet.p, fleet.v, fleet.battery)
+        flying = np.bincount(run_of, status == Status.ACTIVE, count) > 0
+        over = ~done & flying & ((t >= limit) | (len(rec) >= MAX_SAMPLES))
+        ends = ~done & (~flying | over)
+        timed_out |= over
+        end_k[ends] = k
+        done |= ends
+        if done.all():
+            rec.yields(None, None)
+            return end_k, timed_out
+        # a finished run's drones hold still, out of everyone's way (its record is cut here)
+        status[done[run_of] & (status == Status.ACTIVE)] = Status.LOST
+        seen, v_seen, age = telemetry.observe(fleet.p, fleet.v)
+        cmd = ctrl.step(t, dt, seen, v_seen, fleet.battery.copy(), status, age)
+        rec.yields(cmd.yielding & ~done[run_of], cmd.yield_pairs)
+        fleet.set_velocity(np.where(cmd.commanded[:, None], cmd.v_cmd, 0.0))
+        for _ in range(n_sub):
+            fleet.step(dt / n_sub)
+        k += 1
 
 
 def simulate(
@@ -97,12 +150,8 @@ def simulate(
     telemetry = Telemetry(link, dt, [(slice(0, n), rng)])
     n_sub = max(1, round(physics_hz / control_hz))
     limit = min(MAX_RUN_S, time_budget_s(scenario) if timeout_s is None else float(timeout_s))
-    status = np.full(n, int(Status.ACTIVE), dtype=np.int64)
-    rec = RunRecorder(n)
-    k = 0
-    timed_out = False
-    while True:
-        t = k * dt
+
+    def apply_events(t: float, status: NDArray[np.int64]) -> None:
         while pending and pending[0].t <= t + 1e-9:
             ev = pending.pop(0)
             idx = sysid_index.get(ev.sysid) if ev.sysid is not None else None
@@ -112,26 +161,13 @@ def simulate(
                 ctrl.set_ranks(ev.ranks)
             if ev.lost and idx is not None:
                 status[idx] = Status.LOST
-        landed_now = ctrl.route.arrived & fleet.on_ground & (status == Status.ACTIVE)
-        fleet.motors_on[landed_now] = False
-        status[landed_now] = Status.LANDED
-        rec.sample(t, fleet.p, fleet.v, fleet.battery)
-        if not (status == Status.ACTIVE).any():
-            rec.yields(None, None)
-            break
-        if t >= limit or len(rec) >= MAX_SAMPLES:
-            timed_out = True
-            rec.yields(None, None)
-            break
-        seen, v_seen, age = telemetry.observe(fleet.p, fleet.v)
-        cmd = ctrl.step(t, dt, seen, v_seen, fleet.battery.copy(), status, age)
-        rec.yields(cmd.yielding, cmd.yield_pairs)
-        v_set = np.where(cmd.commanded[:, None], cmd.v_cmd, 0.0)
-        fleet.set_velocity(v_set)
-        for _ in range(n_sub):
-            fleet.step(dt / n_sub)
-        k += 1
 
+    rec = RunRecorder(n)
+    _, over = fly_lockstep(
+        ctrl, fleet, telemetry, rec, np.zeros(n, dtype=np.intp), np.array([limit]), dt, n_sub,
+        before_tick=apply_events,
+    )  # fmt: skip
+    timed_out = bool(over[0])
     return rec.record(
         scenario,
         method,

@@ -622,17 +622,6 @@ class Emulator:
         start = self.clock.now() if at_s is None else at_s
         self.faults.cuts.append(LinkCut(start, duration_s, sysid))
 
-    def set_loss(self, in_pct: float | None = None, out_pct: float | None = None) -> None:
-        """Packet loss percentages (GCS->vehicle, vehicle->GCS) on every link."""
-        if in_pct is not None:
-            self.faults.loss_in_pct = float(in_pct)
-        if out_pct is not None:
-            self.faults.loss_out_pct = float(out_pct)
-
-    def set_latency(self, latency_s: float, jitter_s: float = 0.0) -> None:
-        self.faults.latency_s = latency_s
-        self.faults.jitter_s = jitter_s
-
     def set_silent(self, sysid: int, silent: bool = True) -> None:
         """A silent vehicle keeps flying but neither answers nor sends anything."""
         if silent:

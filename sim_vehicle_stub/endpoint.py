@@ -503,6 +503,3 @@ class TcpLink(Link):
             return self.bind
         return self.server.sockets[0].getsockname()[:2]
 
-    @property
-    def connected(self) -> bool:
-        return self.writer is not None

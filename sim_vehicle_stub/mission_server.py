@@ -170,10 +170,6 @@ class MissionServer:
         """The stored items of one plan type (a copy of the list)."""
         return list(self._store[mission_type])
 
-    def set_home(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
-        """Home the executor flies relative to, and ArduPilot's item 0 on download."""
-        self.home = (float(lat_deg), float(lon_deg), float(alt_m))
-
     @property
     def first_flyable_seq(self) -> int:
         """Where AUTO starts: ArduPilot skips item 0 (home)."""

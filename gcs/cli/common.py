@@ -76,7 +76,10 @@ class AltitudeRef(StrEnum):
 OutOption = Annotated[
     Path | None, typer.Option("--out", help="Run directory (default: runs/<UTC time>/).")
 ]
-JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) only.")]
+JsonOption = Annotated[
+    bool,
+    typer.Option("--json", help="Print one JSON object only (layout: gcs.results.summary_schema)."),
+]
 SetpointOption = Annotated[
     SetpointKind,
     typer.Option(
@@ -229,7 +232,7 @@ def default_scenario_path() -> Path:
 
 
 def flight_facts(result: FlightResult, tlog: Path) -> dict[str, Any]:
-    """What summary.json records about the flight itself, next to the §8 metrics."""
+    """What summary.json records about the flight itself, next to its metrics (``FlightFacts``)."""
     ex = result.record.extra
     return {
         "tlog": str(tlog),

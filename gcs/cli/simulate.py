@@ -25,7 +25,10 @@ def simulate(
         typer.Option("--method", "-m", help="Law to run; both = classic then priority."),
     ] = MethodChoice.both,
     json_output: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object (DESIGN §8) and nothing else.")
+        bool,
+        typer.Option(
+            "--json", help="Print one JSON object only (layout: gcs.results.summary_schema)."
+        ),
     ] = False,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed for the simulator.")] = 0,
     plots: Annotated[

@@ -125,11 +125,6 @@ class FlockController:
     def arrived(self) -> BoolArray:
         return self.route.arrived.copy()
 
-    @property
-    def waypoint_index(self) -> NDArray[np.intp]:
-        """Index (in start-first waypoints) of the waypoint each drone is flying to."""
-        return self.route.k.copy()
-
     def _order(self, battery: Array) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """Priority order, recomputed only when a rank or a battery bucket changed."""
         b = self.cfg.battery_bucket

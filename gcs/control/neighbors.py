@@ -74,10 +74,6 @@ class NeighborSearch:
         self._cj: IntArray = np.zeros(0, np.intp)
         self.rebuilds = 0
 
-    def invalidate(self) -> None:
-        """Forget the cached candidate list (e.g. after vehicles were added or teleported)."""
-        self._ref = None
-
     def pairs(self, p: Array) -> Pairs:
         """Pairs of rows of ``p`` (N, 3) closer than the cutoff. Rows must be finite."""
         n = p.shape[0]

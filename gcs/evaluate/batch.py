@@ -19,10 +19,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.control import FlockController, LawConfig, Status
-from gcs.offline import MAX_SAMPLES
+from gcs.control import FlockController, LawConfig
+from gcs.offline import fly_lockstep
 from gcs.offline_telemetry import LinkModel, Telemetry
 from gcs.results.metrics import RunRecord
+from gcs.results.recorder import RunRecorder
 from gcs.scenario.law import arrival_points_of
 from gcs.scenario.model import MAX_RUN_S, Scenario, time_budget_s
 from swarm_base.dynamics import Fleet, VehicleModel
@@ -111,50 +112,19 @@ def simulate_batch(
             for sc, t in zip(scenarios, asked, strict=True)
         ]
     )
-    tape = _Tape()
-    status = np.full(fleet.n, int(Status.ACTIVE), dtype=np.int64)
-    done = np.zeros(count, dtype=bool)
-    timed_out = np.zeros(count, dtype=bool)
-    end_k = np.zeros(count, dtype=np.int64)
-    k = 0
-    while True:
-        t = k * dt
-        landed_now = ctrl.route.arrived & fleet.on_ground & (status == Status.ACTIVE)
-        fleet.motors_on[landed_now] = False
-        status[landed_now] = Status.LANDED
-        tape.sample(fleet)
-        flying = np.bincount(run_of, status == Status.ACTIVE, count) > 0
-        over = ~done & flying & ((t >= limit) | (k + 1 >= MAX_SAMPLES))
-        ends = ~done & (~flying | over)
-        timed_out |= over
-        end_k[ends] = k
-        done |= ends
-        if done.all():
-            tape.yields(np.zeros(fleet.n, dtype=bool), None, k)
-            break
-        # a finished run's drones hold still, out of everyone's way (its record is cut here)
-        status[done[run_of] & (status == Status.ACTIVE)] = Status.LOST
-        seen, v_seen, age = telemetry.observe(fleet.p, fleet.v)
-        cmd = ctrl.step(t, dt, seen, v_seen, fleet.battery.copy(), status, age)
-        live = ~done[run_of]
-        tape.yields(cmd.yielding & live, cmd.yield_pairs, k)
-        fleet.set_velocity(np.where(cmd.commanded[:, None], cmd.v_cmd, 0.0))
-        for _ in range(n_sub):
-            fleet.step(dt / n_sub)
-        k += 1
+    rec = RunRecorder(fleet.n)
+    end_k, timed_out = fly_lockstep(ctrl, fleet, telemetry, rec, run_of, limit, dt, n_sub)
     _check_apart(fleet.p, offset[run_of], spacing)
     meta = {"control_hz": control_hz, "physics_hz": physics_hz, "law": asdict(cfg)}
     return [
-        tape.record(
+        rec.record(
             sc,
             method,
-            rows[r],
-            int(end_k[r]) + 1,
-            offset[r],
             ctrl.rank[rows[r]],
             cfg.arrival_radius,
-            arrival_points_of(sc, cfg),
             {**meta, "seed": int(seeds[r]), "timed_out": bool(timed_out[r]), "batched": count},
+            arrival_points_of(sc, cfg),
+            part=(rows[r], int(end_k[r]) + 1, offset[r]),
         )
         for r, sc in enumerate(scenarios)
     ]
@@ -165,62 +135,3 @@ def _check_apart(p: Array, home: Array, spacing: float) -> None:
     wander = float(np.abs(p[:, :2] - home[:, :2]).max(initial=0.0))
     if wander > 0.5 * spacing - 50.0:
         raise RuntimeError(f"a drone left its arena by {wander:.0f} m: the batch may have mixed")
-
-
-class _Tape:
-    """The batch's samples, all vehicles per tick; cut into runs at the end."""
-
-    def __init__(self) -> None:
-        self.p: list[Array] = []
-        self.v: list[Array] = []
-        self.b: list[Array] = []
-        self.y: list[NDArray[np.bool_]] = []
-        self.pairs: list[NDArray[np.int64]] = []
-
-    def sample(self, fleet: Fleet) -> None:
-        self.p.append(fleet.p.copy())
-        self.v.append(fleet.v.copy())
-        self.b.append(fleet.battery.copy())
-
-    def yields(self, yielding: NDArray[np.bool_], pairs: NDArray[np.intp] | None, k: int) -> None:
-        self.y.append(np.array(yielding, dtype=bool))
-        if pairs is not None and len(pairs):
-            self.pairs.append(np.column_stack([np.full(len(pairs), k), pairs]).astype(np.int64))
-
-    def record(
-        self,
-        sc: Scenario,
-        method: str,
-        cols: slice,
-        samples: int,
-        offset: Array,
-        rank: NDArray[np.int64],
-        arrival_radius: float,
-        arrival_points: Array,
-        extra: dict,
-    ) -> RunRecord:
-        """Run ``cols``' first ``samples`` samples, back in its own frame."""
-        p = np.stack([x[cols] for x in self.p[:samples]]) - offset
-        allp = np.concatenate(self.pairs) if self.pairs else np.zeros((0, 3), np.int64)
-        lo, hi = cols.start, cols.stop
-        mine = (allp[:, 1] >= lo) & (allp[:, 1] < hi) & (allp[:, 0] < samples)
-        pairs = allp[mine] - np.array([0, lo, lo])
-        return RunRecord(
-            scenario=sc.name,
-            method=method,
-            sysid=np.array([s.sysid for s in sc.vehicles], dtype=np.int64),
-            mission=[s.mission for s in sc.vehicles],
-            priority_rank=np.array(rank, copy=True),
-            route=[s.waypoints for s in sc.vehicles],
-            cruise_speed=np.array([s.cruise_speed_mps for s in sc.vehicles]),
-            t=np.arange(samples) * (1.0 / float(extra["control_hz"])),
-            p=p,
-            v=np.stack([x[cols] for x in self.v[:samples]]),
-            battery=np.stack([x[cols] for x in self.b[:samples]]),
-            yielding=np.stack([x[cols] for x in self.y[:samples]]),
-            arrival_radius_m=arrival_radius,
-            arrival_points=arrival_points,
-            collision_distance_m=sc.collision_distance_m,
-            safe_distance_m=sc.safe_distance_m,
-            extra={"yield_pairs": pairs, **extra},
-        )

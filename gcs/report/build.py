@@ -9,7 +9,7 @@ GCS or any other MAVLink GCS) or a run directory laid out as::
 
     runs/<timestamp>/
         <method>.tlog      one telemetry log per flown method: classic.tlog, priority.tlog
-        summary.json       optional, the DESIGN §8 object: mission names, ranks and planned
+        summary.json       optional (gcs.results.summary_schema): mission names, ranks and planned
                            speeds only (never its metrics); an optional "scenario_path" field
                            names the scenario file, whose routes and origin are then used
 

@@ -2,7 +2,7 @@
 figures built on the headless Agg backend.
 
 Every function returns a ``Figure`` and draws only from a ``RunRecord`` plus the per-run
-summary dict (DESIGN §8 ``vehicles`` list) and the close-approach events, so the same figures
+summary (``gcs.results.summary_schema``) and the close-approach events, so the same figures
 come out of an offline simulation, a flight, or a log from another GCS. Conventions that tests
 and readers rely on:
 

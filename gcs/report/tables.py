@@ -1,4 +1,4 @@
-"""Terminal tables of run results, built from the DESIGN §8 per-run summary dicts.
+"""Terminal tables of run results, built from the run summaries (``gcs.results.summary_schema``).
 
 Works on plain dicts (not on records) so `gcs simulate`, `gcs demo` and `gcs fly` print the same
 tables from whatever produced the summary. Layout follows the paper: one table per method

@@ -14,6 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from gcs.results.summary_schema import RunSummary
+
 
 @dataclass
 class RunRecord:
@@ -272,8 +274,8 @@ def vehicle_clock(record: RunRecord, i: int, k: int) -> dict[str, float | None] 
     return {"travel_time_s": travel, "rate": rate, "max_silence_s": silence}
 
 
-def summarize(record: RunRecord) -> dict[str, Any]:
-    """The per-run object of DESIGN section 8, computed from the record alone.
+def summarize(record: RunRecord) -> RunSummary:
+    """The per-run object (``RunSummary`` of ``summary_schema``), from the record alone.
 
     Per vehicle: real distance = route length, travel distance = sampled path up to arrival
     plus the part of the last route leg still ahead of the arrival point (a drone counted as

@@ -84,21 +84,38 @@ class RunRecorder:
         arrival_radius_m: float,
         extra: dict[str, Any],
         arrival_points: NDArray[np.float64] | None = None,
+        *,
+        part: tuple[slice, int, NDArray[np.float64]] | None = None,
     ) -> RunRecord:
         """The run so far as a ``RunRecord`` (``extra`` gains ``yield_pairs``: rows
-        (sample, i, j)); ``arrival_points`` as the law measures arrival."""
-        n = self.n
-        if self._t:
-            t, p, v, b = (np.array(x) for x in (self._t, self._p, self._v, self._b))
-            y = np.array(self._y) if len(self._y) == len(self._t) else _padded(self._y, len(t), n)
+        (sample, i, j)); ``arrival_points`` as the law measures arrival. ``part`` (columns,
+        samples, offset) cuts one run out of many flown as one swarm (``gcs.evaluate.batch``):
+        its vehicles' first samples, moved back by ``offset`` into the run's own frame."""
+        cols, samples, offset = part or (slice(0, self.n), len(self._t), np.zeros(3))
+        n = len(range(self.n)[cols])
+        if samples:
+            t = np.array(self._t[:samples])
+            p, v, b = (
+                np.stack([x[cols] for x in rows[:samples]]) for rows in (self._p, self._v, self._b)
+            )
+            p = p - offset
+            y = (
+                np.stack([row[cols] for row in self._y[:samples]]).astype(bool)
+                if len(self._y) >= samples
+                else _padded(self._y, samples, self.n)[:, cols]
+            )
         else:
             t, p, v = np.zeros(0), np.zeros((0, n, 3)), np.zeros((0, n, 3))
             b, y = np.zeros((0, n)), np.zeros((0, n), dtype=bool)
         specs = scenario.vehicles
         pairs = np.concatenate(self._pairs) if self._pairs else np.zeros((0, 3), dtype=np.int64)
+        if part is not None:  # pairs of this run's vehicles, in its own numbering
+            lo, hi = cols.start, cols.stop
+            mine = (pairs[:, 1] >= lo) & (pairs[:, 1] < hi) & (pairs[:, 0] < samples)
+            pairs = pairs[mine] - np.array([0, lo, lo])
         clock: dict[str, Any] = {}
         if self._clock:  # once a clock came, ``sample`` keeps one row per sample
-            clock["vehicle_clock_s"] = np.array(self._clock).reshape(len(t), n)
+            clock["vehicle_clock_s"] = np.array(self._clock[:samples])[:, cols].reshape(len(t), n)
         return RunRecord(
             scenario=scenario.name,
             method=method,

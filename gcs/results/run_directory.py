@@ -1,7 +1,7 @@
 """Run directories: where one `gcs fly` / `gcs demo` invocation leaves its evidence.
 
 Layout: ``<out>/<method>.tlog`` (every MAVLink packet both ways, one file per method flown)
-and ``<out>/summary.json`` (the DESIGN §8 object, plus "flights" and "scenario_path"). The
+and ``<out>/summary.json`` (a ``SummaryFile``: see ``gcs.results.summary_schema``). The
 default ``runs/<UTC timestamp>/`` keeps runs from overwriting each other; ``summary.json`` is
 written atomically (temp file + rename) so a reader never sees half an object.
 """

@@ -87,7 +87,7 @@ class BringUp:
         budget = self.options.bringup_timeout_s
         try:
             pending = set(tasks)
-            while not self._stop_requested:
+            while not self.stages.stop_requested:
                 if pending:
                     done, pending = await asyncio.wait(
                         pending, timeout=0.05, return_when=asyncio.FIRST_EXCEPTION

@@ -17,6 +17,7 @@ from gcs.control import Status
 from gcs.link.protocol.params import ParamWrite
 from gcs.link.session.autopilots import profile
 from gcs.link.session.registry import Vehicle
+from gcs.swarm.flight_stages import EndCause
 from gcs.swarm.options import (
     FlightError,
 )
@@ -94,16 +95,16 @@ class Ending:
     async def _finish(self) -> None:
         """Let pending land/hold commands complete; on a stop or timeout hold, then land."""
         self.station.pace_reads(0.0)  # answers to the ending's commands are read as they come
-        if self._flying:
+        if self.stages.started:
             self._flight_wall_s = time.monotonic() - self._flight_wall0
             self._flight_cpu_s = time.process_time() - self._flight_cpu0
             self._flight_ticks = len(self._tick_ms) - self._flight_tick0
             self._flight_late = self.late_ticks - self._flight_late0
-        stop = self._stop_requested or self._timed_out or self._aborted
+        stop = self.stages.stop_requested or self.stages.cause is not EndCause.COMPLETED
         snap = self.registry.snapshot(self.clock.now())
         armed = snap.armed[self.rows]
         if stop:
-            land = self._aborted or self.options.on_stop == "land"
+            land = self.stages.aborted or self.options.on_stop == "land"
             targets = [
                 i
                 for i in range(self.n)

@@ -50,6 +50,7 @@ from gcs.swarm.bringup import BringUp
 from gcs.swarm.discovery import match_vehicles
 from gcs.swarm.ending import Ending
 from gcs.swarm.failsafe_ledger import FailsafeLedger
+from gcs.swarm.flight_stages import EndCause, FlightStages, Stage, StageEvent
 from gcs.swarm.frame import FlightFrame, FlightObserver, FlightView
 from gcs.swarm.fusion import fuse_positions
 from gcs.swarm.options import (
@@ -168,11 +169,9 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self.start = np.array([s.start for s in self.specs], dtype=float)
         self.target = np.array([s.target for s in self.specs], dtype=float)
         self.messages: list[str] = []
-        self._stop = asyncio.Event()
-        self._stop_requested = False
+        self.stages = FlightStages()  # the flight's own stage, stop request and end cause
         self._reload_requested = False
         self._pending_ranks: Mapping[str, int] | None = None
-        self._flying = False
         self._t_start = 0.0
         self.last_command: Any = None  # the law's last Command (None when it did not run)
         self._background: set[asyncio.Task[Any]] = set()
@@ -189,7 +188,6 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._stall_said_at = -math.inf
         self._stalls_unsaid = 0
         self._fenced_ever: list[int] = []
-        self._timed_out = False
         self._flight_tick0 = 0
         self._flight_late0 = 0
         self._flight_wall0 = 0.0
@@ -238,7 +236,6 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         #: the same on disk, for the next flight should this one die before restoring
         self.failsafe_ledger = FailsafeLedger()  # $SWARM_GCS_STATE_DIR or the XDG state dir
         self._ledger_said = False
-        self._aborted = False  # bring-up failed: every armed vehicle lands
         self.error: str | None = None  # why the run failed, if it did
         self._runaway: str | None = None  # why placing a vehicle was given up
         self.end_states: list[dict[str, Any]] = []
@@ -251,7 +248,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         web map's hold-all and land-all take this same path."""
         if then is not None:
             self.options = replace(self.options, on_stop=then)  # validated by FlightOptions
-        elif self._stop_requested:  # Ctrl-C again: say what is going on, change nothing
+        elif self.stages.stop_requested:  # Ctrl-C again: say what is going on, change nothing
             self.note(
                 "already stopping: every vehicle is told to hold, then land, and the ground "
                 f"station stays until they have disarmed (up to {self.options.disarm_wait_s:g} "
@@ -259,7 +256,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
                 if self.options.on_stop == "land"
                 else "already stopping: every vehicle is told to hold (--on-stop hold)"
             )
-        self._stop_requested = True
+        self.stages.stop_requested = True
 
     def request_priority_reload(self) -> None:
         """SIGHUP: re-read the priority file at the next tick."""
@@ -306,19 +303,23 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         self._run_wall0 = time.monotonic()
         try:
             await self._discover()
+            self.stages.advance(StageEvent.FOUND)
             gc.freeze()  # see _begin_flight
             ticker = asyncio.create_task(self._tick_loop(), name="swarm-ticks")
             try:
                 await self._bring_up_all()
-                if not self._stop_requested:
+                if not self.stages.stop_requested:
                     self._apply_vehicle_limits()
                     self._begin_flight()
                     await self._wait_flight_end()
+                else:
+                    self.stages.advance(StageEvent.STOP, EndCause.OPERATOR)
             except Exception as exc:
                 # no exit path leaves a vehicle flying on: hold, land, wait for the disarm;
                 # the run still ends with its record and end states (the error in it)
-                self._aborted = True
-                where = "flight" if self._flying else "bring-up"
+                if self.stages.stage is not Stage.STOPPING:
+                    self.stages.advance(StageEvent.STOP, EndCause.ABORTED)
+                where = "flight" if self.stages.started else "bring-up"
                 internal = not isinstance(exc, FlightError)
                 kind = f"internal error {type(exc).__name__}: " if internal else ""
                 self.error = f"{where} failed: {kind}{exc}"
@@ -328,7 +329,8 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
             await self._finish()
         finally:
             self.station.pace_reads(0.0)
-            self._stop.set()
+            if not self.stages.ended:
+                self.stages.advance(StageEvent.DONE)
             if ticker is not None:
                 with contextlib.suppress(asyncio.CancelledError):
                     await ticker
@@ -392,7 +394,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
                     for i in range(self.n)
                 ]
                 return
-            if self._stop_requested:
+            if self.stages.stop_requested:
                 raise FlightError("stopped by the operator before every vehicle was found")
             if self.clock.now() > deadline:
                 names = ", ".join(
@@ -414,7 +416,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         # flight's objects took 55-109 ms, a late control tick each time it ran
         gc.freeze()
         self._t_start = self.clock.now()
-        self._flying = True
+        self.stages.advance(StageEvent.GO)
         self._flight_tick0 = len(self._tick_ms)
         self._flight_late0 = self.late_ticks
         self._flight_wall0 = time.monotonic()
@@ -436,12 +438,14 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
     async def _wait_flight_end(self) -> None:
         limit = self._flight_limit()
         while True:
-            if self._stop_requested:
+            if self.stages.stop_requested:
+                self.stages.advance(StageEvent.STOP, EndCause.OPERATOR)
                 return
             if not (self.status == Status.ACTIVE).any() and not self._may_come_back():
+                self.stages.advance(StageEvent.STOP, EndCause.COMPLETED)
                 return
             if self.clock.now() - self._t_start > limit:
-                self._timed_out = True
+                self.stages.advance(StageEvent.STOP, EndCause.TIMED_OUT)
                 self.note(f"flight timed out after {limit:.0f} s; holding the swarm")
                 return
             await self.clock.sleep(1.0 / self.options.rate_hz)
@@ -485,7 +489,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
     @property
     def stopping(self) -> bool:
         """The flight is ending (or over): controls that start things are refused."""
-        return self._stop.is_set() or self._stop_requested
+        return self.stages.stop_requested or self.stages.stage in (Stage.STOPPING, Stage.ENDED)
 
     def track(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         return self._rec.track(i)
@@ -506,7 +510,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
             failsafe[i] = veh.system_status >= MAV_STATE_CRITICAL
         phase = [ph.value for ph in self.phase]
         failsafe |= np.array([ph in FAILSAFE_PHASES for ph in phase], dtype=bool)
-        cmd = self.last_command if self._flying else None
+        cmd = self.last_command if self.stages.started else None
         rank = self.controller.rank
         order = np.empty(n, dtype=np.int64)
         ranked = cmd.priority_order if cmd is not None else np.argsort(rank, kind="stable")
@@ -515,7 +519,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
         d_target = np.linalg.norm(self._p_last - self.target, axis=1)
         progress = np.where(np.isfinite(d_target), 1.0 - np.minimum(1.0, d_target / total), 0.0)
         return FlightFrame(
-            t=self.clock.now() - self._t_start if self._flying else 0.0,
+            t=self.clock.now() - self._t_start if self.stages.started else 0.0,
             p=self._p_last,
             v=self._v_last,
             phase=phase,
@@ -531,7 +535,7 @@ class SwarmFlight(BringUp, Ticks, Ending, Outcome):
             lost=np.array([ph == "lost" for ph in phase], dtype=bool),
             late_ticks=self.late_ticks,
             method=self.method,
-            flying=self._flying,
+            flying=self.stages.started,
             sysid=[s.sysid for s in self.specs],
             mission=[s.mission for s in self.specs],
             rank=rank.tolist(),

@@ -81,9 +81,7 @@ class ObservedFlight(Protocol):
 
     def frame(self) -> FlightFrame: ...
 
-    def track(
-        self, i: int
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    def track(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Vehicle ``i``'s recorded times, positions and yielding flags so far."""
         ...
 

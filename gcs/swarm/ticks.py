@@ -36,10 +36,10 @@ class Ticks:
         clock = self.clock
         t0 = clock.now()
         k = 0
-        while not self._stop.is_set():
+        while not self.stages.ended:
             await clock.sleep_until(t0 + k * dt)
             w0 = time.perf_counter()
-            if self._flying and self.paced_links:  # they rest between ticks: read them now
+            if self.stages.started and self.paced_links:  # they rest between ticks: read them now
                 self.station.read_pending()
             now = clock.now()
             try:
@@ -83,7 +83,7 @@ class Ticks:
         )
         self.send_mask[:] = False
         self.steered[:] = False
-        if self._flying:
+        if self.stages.started:
             self._tick_flight(now, dt, p, v, battery, snap.armed[rows], snap.position_boot_s[rows])
             # vehicles being taken back (PX4 enters OFFBOARD only on a running stream)
             for i, on in self._hold_start.items():
@@ -157,7 +157,7 @@ class Ticks:
                     "position"
                 )
         for i in np.flatnonzero(~lost & (self.state.code == PHASE_CODE[Phase.LOST])):
-            if self._flying:
+            if self.stages.started:
                 self.state.fire(i, Event.LINK_BACK)
                 self.note(f"LINK BACK: vehicle {self.specs[i].sysid}; taking it back")
                 self._spawn(self._reacquire(i))
@@ -270,7 +270,7 @@ class Ticks:
             now, dt, steered, v_ned, p_local, v_local, snap.position_boot_s[rows]
         )
         fence = self.scenario.geofence
-        if fence is None or not self._flying:
+        if fence is None or not self.stages.started:
             return p_ref  # (placing is bounded by its own velocity clamp, as before)
         # in flight a target is a command too: never outside the fence
         return clamp_targets_to_fence(
@@ -303,7 +303,7 @@ class Ticks:
         """This tick's setpoint to every vehicle in ``send_mask``: velocity, with a position
         target where row ``p_ned`` is finite (the vehicle's local NED frame)."""
         idx = np.flatnonzero(self.send_mask)
-        if self._flying:
+        if self.stages.started:
             # vehicle-seconds under control, to express the setpoint rate each one received
             active = int(np.count_nonzero(self.status == Status.ACTIVE))
             if self._last_send_t is not None:

@@ -5,7 +5,7 @@ the messages a real autopilot would send back (COMMAND_ACK, PARAM_VALUE, STATUST
 ``tick`` runs the slow state machine (timeouts, phase changes, failsafes) a few tens of times
 per simulated second. Neither touches sockets or physics: flying means setting guidance
 targets in the shared ``World``. The two flavours differ in mode numbering, acknowledgement
-codes, parameters and timeouts (DESIGN section 6); ``Px4Autopilot`` and ``ArduPilotAutopilot``
+codes, parameters and timeouts; ``Px4Autopilot`` and ``ArduPilotAutopilot``
 hold those differences.
 
 Modules: ``core`` (state, phases, the state machine), ``base`` (``Autopilot``: the message

@@ -1,4 +1,4 @@
-"""`gcs simulate` end to end: the DESIGN §8 JSON, the tables, exit codes, --plots."""
+"""`gcs simulate` end to end: the --json summary, the tables, exit codes, --plots."""
 
 from __future__ import annotations
 

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from gcs.results.summary_schema import FlightFacts, RunSummary, SummaryFile, VehicleSummary
+
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "missions" / "paper-scenario-1"
 TOLERANCE = 0.05
@@ -68,6 +70,15 @@ def test_demo_both_methods_agree_with_simulate(tmp_path: Path) -> None:
     saved = json.loads((out / "summary.json").read_text())
     assert saved["runs"] == demo["runs"]
     assert Path(saved["scenario_path"]) == (SCENARIO / "scenario.toml").resolve()
+    # ... in the layout gcs.results.summary_schema declares, field for field
+    assert saved.keys() == SummaryFile.__required_keys__ | {"scenario_path"}
+    for method in ("classic", "priority"):
+        assert saved["flights"][method].keys() == FlightFacts.__required_keys__
+        assert saved["runs"][method].keys() == RunSummary.__required_keys__
+        for row in saved["runs"][method]["vehicles"]:
+            assert VehicleSummary.__required_keys__ <= row.keys() <= (
+                VehicleSummary.__required_keys__ | VehicleSummary.__optional_keys__
+            )
     for method in ("classic", "priority"):
         log = mavutil.mavlink_connection(str(out / f"{method}.tlog"))
         kinds: set[str] = set()

@@ -55,7 +55,7 @@ def _with_battery(scenario, sysid: int, pct: float):  # type: ignore[no-untyped-
 
 
 async def _until_flying(flight) -> None:  # type: ignore[no-untyped-def]
-    while not flight._flying:
+    while not flight.stages.started:
         await asyncio.sleep(0.01)
 
 

@@ -68,7 +68,7 @@ def test_paper_scenario_loads_as_designed() -> None:
     assert s.name == "paper-scenario-1"
     assert [v.sysid for v in s.vehicles] == [1, 2, 3, 4, 5]
     assert s.rank_of("water") == 1 and s.rank_of("medicine") == 2 and s.rank_of("food") == 3
-    # The reconstruction's straight-line lengths are the paper's real distances (DESIGN §5).
+    # The reconstruction's straight-line lengths are the paper's real distances.
     real = [round(v.real_distance_m, 4) for v in s.vehicles]
     assert real == [4.3012, 3.0822, 3.2016, 5.0249, 4.3012]
     real_time = [round(v.real_time_s, 2) for v in s.vehicles]

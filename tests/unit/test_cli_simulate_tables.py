@@ -1,4 +1,4 @@
-"""The terminal tables from §8 summary dicts: values, savings, and runs that went wrong."""
+"""The terminal tables from run summaries: values, savings, and runs that went wrong."""
 
 from __future__ import annotations
 

@@ -3,7 +3,10 @@ controller status never disagree."""
 
 from __future__ import annotations
 
+import pytest
+
 from gcs.control import Status
+from gcs.swarm.flight_stages import EndCause, FlightStages, Stage, StageEvent
 from gcs.swarm.states import STATUS_OF, TRANSITIONS, Event, FleetState, Phase
 
 
@@ -46,3 +49,28 @@ def test_every_phase_has_a_status_and_landed_is_final() -> None:
     for phase in Phase:
         if phase not in (Phase.LANDING, Phase.LANDED, Phase.LOST):
             assert (phase, Event.LAND) in TRANSITIONS, phase
+
+
+def test_the_flight_stage_walks_its_table_and_keeps_the_first_cause() -> None:
+
+    stages = FlightStages()
+    assert stages.stage is Stage.DISCOVERING and not stages.started
+    stages.advance(StageEvent.FOUND)
+    stages.advance(StageEvent.GO)
+    assert stages.started and stages.stage is Stage.FLYING
+    stages.advance(StageEvent.STOP, EndCause.TIMED_OUT)
+    assert stages.timed_out and not stages.aborted
+    stages.advance(StageEvent.DONE)
+    assert stages.ended and stages.started  # it flew, and that stays known after the end
+    with pytest.raises(RuntimeError, match="does not take"):
+        stages.advance(StageEvent.GO)  # an ended flight never flies again
+
+
+def test_a_stop_must_say_why_and_bring_up_can_stop_before_flying() -> None:
+
+    stages = FlightStages()
+    stages.advance(StageEvent.FOUND)
+    with pytest.raises(ValueError, match="cause"):
+        stages.advance(StageEvent.STOP)
+    stages.advance(StageEvent.STOP, EndCause.ABORTED)
+    assert stages.stage is Stage.STOPPING and stages.aborted and not stages.started

@@ -1,4 +1,4 @@
-"""Run metrics (DESIGN section 8) on hand-built records whose answers are known."""
+"""Run metrics (``gcs.results.summary_schema``) on hand-built records whose answers are known."""
 
 from __future__ import annotations
 

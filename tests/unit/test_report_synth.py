@@ -1,6 +1,6 @@
 """Synthetic runs for the report and tlog tests (no test functions of its own).
 
-Straight-line flights of the paper's scenario 1 at the cruise speeds of DESIGN §5, with an
+Straight-line flights of the paper's scenario 1 at the paper's cruise speeds, with an
 optional sideways bump per drone so travel and real distances differ, and an optional hover
 phase before departure as a real flight has after takeoff.
 """

@@ -1,4 +1,4 @@
-"""The paper's scenario 1 flown offline with both laws (DESIGN section 5)."""
+"""The paper's scenario 1 flown offline with both laws."""
 
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ def fly(fleet: Fleet, v_cmd: list[list[float]], seconds: float, dt: float = 0.00
 
 def test_point_mass_profile_is_the_default_model() -> None:
     assert vehicle_model("point-mass") == VehicleModel()
-    assert VehicleModel.vehicle_model("point-mass").loop is None
+    assert vehicle_model("point-mass").loop is None
     assert set(MODEL_NAMES) >= {"point-mass", "px4-sih"}
     with pytest.raises(ValueError, match="known: point-mass"):
         vehicle_model("gazebo")

@@ -184,10 +184,6 @@ class ParamWrite(_ParamExchange):
         super().__init__(values, target_system, target_component, timeout_s, retries, bytewise)
         self.values = dict(values)
 
-    @property
-    def confirmed(self) -> dict[str, float]:
-        return self.got
-
     def _message(self, name: str) -> Any:
         value, param_type = self.values[name]
         return mavlink.MAVLink_param_set_message(

@@ -198,10 +198,6 @@ def arm_step(retry_refused_for_s: float) -> CommandStep:
     )
 
 
-def disarm_step() -> CommandStep:
-    return CommandStep("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
-
-
 def px4_offboard_start(
     min_stream_s: float = 1.0, arm_wait_s: float = 30.0, timeout_s: float = 10.0
 ) -> list[Step]:

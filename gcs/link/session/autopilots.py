@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.protocol.modes import LANDING_MODES, ROLE_MODES, Flavour, flavour_of
+from gcs.link.protocol.modes import LANDING_MODES, ROLE_MODES, Flavour
 from gcs.link.protocol.sequences import (
     RETRYABLE_REFUSALS,
     CommandStep,
@@ -166,6 +166,3 @@ def profile(flavour: Flavour) -> AutopilotProfile:
     return PROFILES.get(flavour, GENERIC)
 
 
-def profile_for_autopilot(autopilot: int) -> AutopilotProfile:
-    """The profile for a HEARTBEAT.autopilot value (MAV_AUTOPILOT_*)."""
-    return profile(flavour_of(autopilot))

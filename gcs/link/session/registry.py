@@ -4,7 +4,7 @@ A vehicle is identified by ``(link_id, sysid)``: every link is its own sysid spa
 larger than 255 work across several links. It is discovered by a HEARTBEAT from an autopilot
 (a MAV_TYPE that flies, not a GCS, companion computer, gimbal, ...).
 
-Position in the shared swarm frame comes from GLOBAL_POSITION_INT (DESIGN §3): each vehicle's
+Position in the shared swarm frame comes from GLOBAL_POSITION_INT: each vehicle's
 LOCAL_POSITION_NED is relative to its own EKF origin, which differs between vehicles, so it is
 kept as reported, with HOME_POSITION beside it, for a user that places it through that home.
 
@@ -151,6 +151,7 @@ class Vehicle:
 
     @property
     def out_of_order(self) -> int:
+        """Packets that came with an older sequence number than the last (counted, kept)."""
         return int(self._reg._out_of_order[self.index])
 
     @property

@@ -579,5 +579,3 @@ class GroundStation:
     async def hold(self, vehicle: Vehicle) -> list[str]:
         return await self.run_sequence(vehicle, profile(vehicle.flavour).hold())
 
-    async def return_to_launch(self, vehicle: Vehicle) -> list[str]:
-        return await self.run_sequence(vehicle, profile(vehicle.flavour).rtl())

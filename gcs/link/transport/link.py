@@ -599,9 +599,5 @@ class Link:
                 self.stats.other_errors += 1
                 log.warning("%s: cannot save the signing timestamp: %s", self, exc)
 
-    @property
-    def connected(self) -> bool:
-        return not self.closed
-
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.link_id} {self.endpoint}>"

@@ -145,11 +145,6 @@ class UdpLink(Link):
         reader = self._reader
         return 0 if reader is None else reader.read_now()
 
-    @property
-    def local_address(self) -> Address:
-        assert self._transport is not None
-        return self._transport.get_extra_info("sockname")
-
     #: > 0: packets to one address in one write share datagrams of up to this many bytes (the
     #: autopilots parse a datagram as a byte stream); 0: one packet per datagram
     coalesce_bytes = 0
@@ -228,14 +223,6 @@ class TcpLink(Link):
     async def open(self) -> None:
         self._task = asyncio.create_task(self._run(), name=f"tcp-link-{self.link_id}")
 
-    async def wait_connected(self, timeout_s: float) -> bool:
-        """True once connected (within ``timeout_s`` wall seconds)."""
-        try:
-            await asyncio.wait_for(self._connected_event.wait(), timeout_s)
-            return True
-        except TimeoutError:
-            return False
-
     async def _run(self) -> None:
         ep = self.endpoint
         while not self.closed:
@@ -266,10 +253,6 @@ class TcpLink(Link):
                     await writer.wait_closed()
             if not self.closed:
                 await asyncio.sleep(TCP_RECONNECT_S)
-
-    @property
-    def connected(self) -> bool:
-        return self._writer is not None and not self.closed
 
     def _write_packets(self, packets: list[tuple[bytes, int | None]]) -> None:
         w = self._writer
