@@ -8,12 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from gcs.evaluate.families import pad_grid
+from gcs.evaluate.families import CRUISE_TOP_MPS, FAMILIES, pad_grid
 from gcs.evaluate.runner import run_batch
 from gcs.evaluate.runs import RunSpec
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.families import _scenario
+from gcs.scenario.model import scenarios_equal
 
 
 def ring_onto_pads(n: int = 16, pad_m: float = 0.6, ring_m: float = 4.0):  # type: ignore[no-untyped-def]
@@ -77,3 +78,72 @@ def test_a_target_beside_a_landed_drone_is_still_reached_from_above() -> None:
     s = summarize(simulate(sc, "priority"))
     assert all(v["arrived"] for v in s["vehicles"]), s["vehicles"]
     assert s["collisions"] == 0
+
+
+NEW_FAMILIES = ("sphere", "lanes", "box", "lattice")
+
+
+def _min_gap(points: np.ndarray) -> float:
+    gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    np.fill_diagonal(gaps, np.inf)
+    return float(gaps.min())
+
+
+@pytest.mark.parametrize("family", NEW_FAMILIES)
+@pytest.mark.parametrize(("n", "seed"), [(12, 0), (12, 1), (12, 2), (13, 3), (200, 4)])
+def test_the_new_families_keep_starts_targets_and_landings_apart(
+    family: str, n: int, seed: int
+) -> None:
+    sc = FAMILIES[family](n, seed)
+    starts = np.array([v.start for v in sc.vehicles])
+    targets = np.array([v.target for v in sc.vehicles])
+    assert len(sc.vehicles) == n and sc.geofence is None  # (batched runs fly no geofence)
+    assert _min_gap(starts) > sc.safe_distance_m
+    assert _min_gap(targets) > sc.safe_distance_m
+    # a drone lands straight below a target in the air: no two landing columns may meet
+    assert _min_gap(targets[:, :2]) > sc.safe_distance_m
+    assert starts[:, 2].min() >= 1.0 - 1e-9 and targets[:, 2].min() >= 0.0
+    assert all(v.cruise_speed_mps <= CRUISE_TOP_MPS for v in sc.vehicles)
+    assert scenarios_equal(sc, FAMILIES[family](n, seed))  # a pure function of (n, seed)
+
+
+def test_the_sphere_swaps_antipodes_around_a_centre_at_least_a_radius_plus_1_m_up() -> None:
+    sc = FAMILIES["sphere"](1000, 0)
+    starts = np.array([v.start for v in sc.vehicles])
+    targets = np.array([v.target for v in sc.vehicles])
+    r = sc.extra["radius_m"]
+    centre = (starts + targets) / 2.0
+    assert np.allclose(centre, centre[0]) and centre[0, 2] == pytest.approx(r + 1.0)
+    assert np.allclose(np.linalg.norm(starts - centre, axis=1), r)
+    assert starts[:, 2].min() >= 1.0 - 1e-9
+    assert len({v.cruise_speed_mps for v in sc.vehicles}) == 1  # all reach the centre at once
+
+
+def test_the_lanes_are_one_lane_and_the_box_grows_with_n() -> None:
+    lanes = FAMILIES["lanes"](12, 0)
+    pts = np.array([p for v in lanes.vehicles for p in (v.start, v.target)])
+    assert np.all(pts[:, 1] == 0.0) and np.all(pts[:, 2] == 1.0)  # one y, one height
+    assert FAMILIES["box"](500, 0).extra["side_m"] > 3 * FAMILIES["box"](12, 0).extra["side_m"]
+
+
+def test_the_lattice_is_crossed_by_one_urgent_drone_with_a_low_battery() -> None:
+    for seed in range(3):
+        sc = FAMILIES["lattice"](12, seed)
+        ranks = [sc.rank_of(v.mission) for v in sc.vehicles]
+        assert ranks[-1] == 1 and min(ranks[:-1]) >= 3
+        assert sc.vehicles[-1].battery_pct <= 20.0
+        block = np.array([v.target - v.start for v in sc.vehicles[:-1]])
+        assert np.allclose(block, block[0])  # one velocity: the block keeps its shape
+        assert len({v.cruise_speed_mps for v in sc.vehicles[:-1]}) == 1
+        urgent = sc.vehicles[-1].target - sc.vehicles[-1].start
+        assert abs(float(np.dot(urgent[:2], block[0, :2]))) < 1e-9  # it crosses square on
+
+
+@pytest.mark.parametrize("family", NEW_FAMILIES)
+def test_everyone_arrives_in_the_new_families(family: str) -> None:
+    # the priority law with the separation filter on, three seeds flown as one batch
+    rows = run_batch([RunSpec(family, 12, seed, "priority", filter=True) for seed in range(3)])
+    for row in rows:
+        assert row["collisions"] == 0, row["scenario"]
+        assert row["min_separation_m"] > 0.15, row["scenario"]
+        assert row["arrived"] == 12, (row["scenario"], row["stalls"], row["timed_out"])
