@@ -55,7 +55,7 @@ def _with_battery(scenario, sysid: int, pct: float):  # type: ignore[no-untyped-
 
 
 async def _until_flying(flight) -> None:  # type: ignore[no-untyped-def]
-    while not flight.stages.started:
+    while not flight.ctx.stages.started:
         await asyncio.sleep(0.01)
 
 
@@ -125,9 +125,9 @@ def test_a_link_cut_that_ends_gets_the_vehicle_back_and_it_arrives(tmp_path: Pat
 
     async def cut(emulator, flight):  # type: ignore[no-untyped-def]
         await _until_flying(flight)
-        await flight.clock.sleep(2.0)
+        await flight.ctx.clock.sleep(2.0)
         emulator.cut_link(5.0, sysid=victim)
-        while flight.phase[k] is not Phase.LOST:
+        while flight.ctx.phase[k] is not Phase.LOST:
             await asyncio.sleep(0.01)
         seen["lost"] = True
 
@@ -150,7 +150,7 @@ def test_a_stray_disarmed_heartbeat_with_the_same_sysid_changes_nothing(tmp_path
 
     async def stray(emulator, flight):  # type: ignore[no-untyped-def]
         await _until_flying(flight)
-        link = flight.links[k]
+        link = flight.ctx.links[k]
         port = link.endpoint.port
         mav = mavlink.MAVLink(None, srcSystem=victim, srcComponent=1)
         hb = mavlink.MAVLink_heartbeat_message(
@@ -175,16 +175,16 @@ def test_a_vehicle_taken_out_of_offboard_gets_no_more_setpoints(tmp_path: Path) 
 
     async def switch(emulator, flight):  # type: ignore[no-untyped-def]
         await _until_flying(flight)
-        await flight.clock.sleep(2.0)
+        await flight.ctx.clock.sleep(2.0)
         now = emulator.clock.now()
         emulator.autopilot(pilot).cmd_set_mode(1, POSCTL, 0, now, [])  # its pilot takes it
         ap = emulator.autopilot(failsafe)
         ap.custom_mode = px4_custom_mode(AUTO, AUTO_LAND)  # its own battery failsafe, say
         ap.start_land()
-        await flight.clock.sleep(3.0)  # two heartbeats to be believed, then a tick
+        await flight.ctx.clock.sleep(3.0)  # two heartbeats to be believed, then a tick
         counts["pilot"] = emulator.autopilot(pilot).counters["setpoints"]
         counts["failsafe"] = ap.counters["setpoints"]
-        await flight.clock.sleep(3.0)
+        await flight.ctx.clock.sleep(3.0)
         counts["pilot_later"] = emulator.autopilot(pilot).counters["setpoints"]
         counts["failsafe_later"] = ap.counters["setpoints"]
 

@@ -34,11 +34,11 @@ def test_a_signed_flight_saves_its_timestamps_while_it_flies(
     seen: dict[str, Any] = {}
 
     async def watch(_emulator: Any, flight: Any) -> None:
-        paths = [state_path_for(KEY, ln.link_id) for ln in flight.links]
+        paths = [state_path_for(KEY, ln.link_id) for ln in flight.ctx.links]
         first: list[int] | None = None
         while True:
             values = [load_timestamp(p) for p in paths]
-            open_now = all(not ln.closed for ln in flight.links)
+            open_now = all(not ln.closed for ln in flight.ctx.links)
             if first is None and all(values) and open_now:
                 first = values
             elif (
@@ -47,7 +47,7 @@ def test_a_signed_flight_saves_its_timestamps_while_it_flies(
                 and all(v > f for v, f in zip(values, first, strict=True))
             ):
                 seen["first"], seen["later"] = first, values
-                seen["live"] = [ln.mav.signing.timestamp for ln in flight.links]
+                seen["live"] = [ln.mav.signing.timestamp for ln in flight.ctx.links]
                 return
             await asyncio.sleep(0.05)
 

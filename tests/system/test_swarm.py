@@ -79,7 +79,7 @@ def test_one_shared_udp_link_carries_every_sysid(tmp_path: Path) -> None:
     seen: dict[str, int] = {}
 
     def check(emulator, flight):  # type: ignore[no-untyped-def]
-        seen["links"] = len(flight.links)
+        seen["links"] = len(flight.ctx.links)
 
     result = fly(scenario, "priority", tmp_path, link="shared", boot_time_s=2.0, on_emulator=check)
     assert seen["links"] == 1
@@ -103,11 +103,11 @@ def test_link_cut_vehicle_is_lost_and_avoided(tmp_path: Path) -> None:
     truth: dict[str, object] = {}
 
     async def cut_when_flying(emulator, flight):  # type: ignore[no-untyped-def]
-        while flight.phase[0] is not Phase.FLYING:
+        while flight.ctx.phase[0] is not Phase.FLYING:
             await asyncio.sleep(0.01)
-        await flight.clock.sleep(4.0)
+        await flight.ctx.clock.sleep(4.0)
         emulator.cut_link(1e6, sysid=victim)
-        while flight.phase[scenario.vehicles.index(_spec(scenario, victim))] is not Phase.LOST:
+        while flight.ctx.phase[scenario.vehicles.index(_spec(scenario, victim))] is not Phase.LOST:
             await asyncio.sleep(0.01)
         truth["at_loss"] = emulator.state(victim).position_enu
 
@@ -135,9 +135,9 @@ def test_every_link_cut_for_four_seconds_the_swarm_is_taken_back_and_flies_on(
     scenario = load_scenario(PAPER)
 
     async def cut_all_when_flying(emulator, flight):  # type: ignore[no-untyped-def]
-        while flight.phase[0] is not Phase.FLYING:
+        while flight.ctx.phase[0] is not Phase.FLYING:
             await asyncio.sleep(0.01)
-        await flight.clock.sleep(4.0)
+        await flight.ctx.clock.sleep(4.0)
         emulator.cut_link(4.0)
 
     result = fly(scenario, "priority", tmp_path, boot_time_s=2.0, on_emulator=cut_all_when_flying)
@@ -161,11 +161,11 @@ def test_vehicles_their_own_failsafe_lands_are_waited_for_until_they_disarm(
     scenario = load_scenario(PAPER)
 
     async def failsafe_lands_all(emulator, flight):  # type: ignore[no-untyped-def]
-        while flight.phase[0] is not Phase.FLYING:
+        while flight.ctx.phase[0] is not Phase.FLYING:
             await asyncio.sleep(0.01)
-        await flight.clock.sleep(3.0)
+        await flight.ctx.clock.sleep(3.0)
         for spec in scenario.vehicles:
-            emulator.autopilot(spec.sysid).cmd_simple_mode("land", flight.clock.now(), [])
+            emulator.autopilot(spec.sysid).cmd_simple_mode("land", flight.ctx.clock.now(), [])
 
     result = fly(scenario, "priority", tmp_path, flavor="ardupilot", on_emulator=failsafe_lands_all)
     assert sum("left GUIDED (now LAND" in m for m in result.messages) == 5, result.messages
@@ -186,9 +186,11 @@ def test_a_vehicle_leaving_offboard_while_being_placed_refuses_the_bring_up_at_o
     sysid = scenario.vehicles[0].sysid
 
     async def hold_while_placing(emulator, flight):  # type: ignore[no-untyped-def]
-        while not (flight.phase[0] is Phase.CLIMBING and emulator.state(sysid).mode == "OFFBOARD"):
+        while not (
+            flight.ctx.phase[0] is Phase.CLIMBING and emulator.state(sysid).mode == "OFFBOARD"
+        ):
             await asyncio.sleep(0.01)
-        await flight.clock.sleep(1.0)
+        await flight.ctx.clock.sleep(1.0)
         emulator.autopilot(sysid).enter_hold_mode()  # as COM_OBL_RC_ACT = 5 does
 
     result = fly(scenario, "priority", tmp_path, on_emulator=hold_while_placing)
@@ -238,7 +240,7 @@ def test_priority_reload_in_flight_changes_who_yields(tmp_path: Path) -> None:
     lines = ["[ranks]"] + [f"{m} = {r}" for m, r in inverted.items()]
 
     async def reload_when_flying(emulator, flight):  # type: ignore[no-untyped-def]
-        while flight.phase[0] is not Phase.FLYING:
+        while flight.ctx.phase[0] is not Phase.FLYING:
             await asyncio.sleep(0.01)
         (scenario_dir / "priorities.toml").write_text("\n".join(lines) + "\n")
         flight.request_priority_reload()  # what SIGHUP and `gcs priorities reload` trigger

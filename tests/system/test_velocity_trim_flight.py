@@ -96,7 +96,7 @@ def _fly_biased_in_flight(tmp_path: Path, setpoint: str) -> FlightResult:
     scenario = load_scenario(PAPER)
 
     async def bias_when_flying(emulator, flight) -> None:  # type: ignore[no-untyped-def]
-        while not flight.phase.count(Phase.FLYING):
+        while not flight.ctx.phase.count(Phase.FLYING):
             await asyncio.sleep(0.01)
         for sysid, (e, n) in FLIGHT_BIAS.items():
             emulator.world.velocity_bias[emulator.autopilot(sysid).index, :2] = (e, n)

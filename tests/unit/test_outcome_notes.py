@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.results.metrics import RunRecord
-from gcs.swarm.outcome import MAX_NAMED, Outcome
+from gcs.swarm.outcome import MAX_NAMED, note_slow_clocks
 
 
-class Notes(Outcome):
+class Notes:
     def __init__(self) -> None:
         self.said: list[str] = []
 
-    def note(self, text: str) -> None:
-        self.said.append(text)
+    def _note_slow_clocks(self, record: RunRecord) -> None:
+        note_slow_clocks(record, self.said.append)
 
 
 def _record(rates: list[float]) -> RunRecord:
