@@ -32,7 +32,7 @@ from gcs.results.metrics import summarize  # noqa: E402
 from gcs.scenario.loading import load_scenario  # noqa: E402
 from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
 from swarm_base.vehicle_models import PROFILE_NAMES, profile  # noqa: E402
-from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
+from tests.support.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
 
 

@@ -10,7 +10,7 @@ time) that ``benchmarks/fit_vehicle_model.py`` fits ``VehicleModel`` profiles to
     python benchmarks/step_response.py --autopilot px4 --out px4-steps.json
     python benchmarks/step_response.py --autopilot ardupilot --speedup 1 --out ap-steps.json
 
-Only loopback traffic: the SITL is started here (tests/sitl.py) and stopped on exit.
+Only loopback traffic: the SITL is started here (tests/support/sitl.py) and stopped on exit.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 from pymavlink import mavutil  # noqa: E402
 
 from gcs.link.wire.setpoints import velocity_setpoint  # noqa: E402
-from tests.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
+from tests.support.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
 
 PX4_PARAMS = (
     "MPC_XY_VEL_P_ACC",

@@ -1,14 +1,14 @@
 """What the autopilot *thinks*: state-estimate errors layered on the emulator's ground truth.
 
 A real EKF never reports a vehicle at rest as exactly still: on ArduCopter 4.7 SITL (measured
-with tests/ardupilot_script.py, speedup 1 and 5 alike) a copter on the ground or in a steady
+with tests/support/ardupilot_script.py, speedup 1 and 5 alike) a copter on the ground or in a steady
 hover reads a horizontal velocity of 1.2-3.5 cm/s (mean 2.4 cm/s, never below 1 cm/s), its
 position wanders by about 2 cm within 6 s, and the altitude it reports AMSL (GLOBAL_POSITION_INT
 ``alt``, HOME_POSITION) sits 0.10 m above the configured home altitude while ``relative_alt``
 reads about -0.01 m (LOCAL_POSITION_NED z +0.011 m). A ground station that builds its frame
 from the AMSL altitude therefore sees a landed copter 0.08-0.10 m above the ground.
 
-PX4 1.15 SITL (SIH, measured with tests/px4_script.py) reports a resting vehicle's
+PX4 1.15 SITL (SIH, measured with tests/support/px4_script.py) reports a resting vehicle's
 ``relative_alt`` 0.13-0.16 m below its home, and its local frame (LOCAL_POSITION_NED) starts at
 the EKF's origin, not at home: HOME_POSITION's x/y/z put home at (-0.36, -0.19, +1.6) m NED
 from that origin, so a landed vehicle reads LOCAL_POSITION_NED z = +1.75 m. A ground station

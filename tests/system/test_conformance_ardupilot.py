@@ -1,6 +1,6 @@
 """Conformance: the emulator's ArduPilot flavour against real ArduCopter 4.7 SITL.
 
-One script of MAVLink exchanges (tests/ardupilot_script.py: pymavlink over the real TCP
+One script of MAVLink exchanges (tests/support/ardupilot_script.py: pymavlink over the real TCP
 socket) runs against the emulator and, where it is installed, against ArduCopter SITL; both
 record what a ground station observes, timed in the vehicle's own simulated time, and the two
 observations are compared with the rules in ``RULES``: ACK results, parameter values, modes and
@@ -46,8 +46,8 @@ from typing import Any
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
-from tests.ardupilot_script import Observation, run_script
-from tests.conformance_rules import (
+from tests.support.ardupilot_script import Observation, run_script
+from tests.support.conformance_rules import (
     Check,
     absolute,
     at_least,
@@ -57,10 +57,10 @@ from tests.conformance_rules import (
     rel,
     request_kinds,
 )
-from tests.conformance_rules import differences as rule_differences
-from tests.emulator_client import observe_unthinned
-from tests.netutil import free_tcp_port
-from tests.sitl import DEFAULT_HOME, ardupilot_sitl, require_ardupilot
+from tests.support.conformance_rules import differences as rule_differences
+from tests.support.emulator_client import observe_unthinned
+from tests.support.netutil import free_tcp_port
+from tests.support.sitl import DEFAULT_HOME, ardupilot_sitl, require_ardupilot
 
 SPEEDUP = 5.0
 

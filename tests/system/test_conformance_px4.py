@@ -1,16 +1,16 @@
 """Conformance: the emulator's PX4 flavour against real PX4 1.15 SITL (SIH physics).
 
-One script of MAVLink exchanges (tests/px4_script.py: pymavlink over the real UDP socket, a GCS
-HEARTBEAT each second) runs against the emulator and, where it is installed, against PX4 SITL;
+One script of MAVLink exchanges (tests/support/px4_script.py: pymavlink over the real UDP socket, a
+GCS HEARTBEAT each second) runs against the emulator and, where it is installed, against PX4 SITL;
 both record what a ground station observes, timed in the vehicle's own clock, and the two are
-compared with ``RULES``. The script covers HEARTBEAT and the boot mode, the stream intervals a
-GCS sets (and a stream stopped), the parameters a swarm GCS reads (integers bytewise), the
-pre-arm bit, the local frame's origin against home (HOME_POSITION x/y/z) and the resting
-relative altitude, the OFFBOARD entry rules (asked without a stream, then with one), arming,
-a climb and 2 m/s velocity tracking, the offboard-loss failsafe after COM_OF_LOSS_T, LAND and
-the disarm after it, the mission protocol (upload, read back) and PX4's STATUSTEXTs. A second
-half has MAVSDK fly a mission in AUTO.MISSION on a fresh vehicle (SIH refuses to arm again soon
-after a landing: "Preflight Fail: height estimate not stable").
+compared with ``RULES``. The script covers HEARTBEAT and the boot mode, the stream intervals a GCS
+sets (and a stream stopped), the parameters a swarm GCS reads (integers bytewise), the pre-arm bit,
+the local frame's origin against home (HOME_POSITION x/y/z) and the resting relative altitude, the
+OFFBOARD entry rules (asked without a stream, then with one), arming, a climb and 2 m/s velocity
+tracking, the offboard-loss failsafe after COM_OF_LOSS_T, LAND and the disarm after it, the mission
+protocol (upload, read back) and PX4's STATUSTEXTs. A second half has MAVSDK fly a mission in
+AUTO.MISSION on a fresh vehicle (SIH refuses to arm again soon after a landing: "Preflight Fail:
+height estimate not stable").
 
 The emulator flies the ``px4-sih`` vehicle profile (swarm_base.vehicle_models), fitted to SIH.
 ``PX4_REFERENCE`` is PX4 SITL as observed by ``run_script`` on ``px4_sitl(1)`` (instance 6,
@@ -61,7 +61,7 @@ import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
 from swarm_base.vehicle_models import profile
-from tests.conformance_rules import (
+from tests.support.conformance_rules import (
     Check,
     absolute,
     band,
@@ -72,11 +72,11 @@ from tests.conformance_rules import (
     rel,
     request_kinds,
 )
-from tests.conformance_rules import differences as rule_differences
-from tests.emulator_client import HOME, observe_unthinned
-from tests.netutil import free_udp_port
-from tests.px4_script import Observation, run_mavsdk_mission, run_script
-from tests.sitl import px4_sitl, require_px4
+from tests.support.conformance_rules import differences as rule_differences
+from tests.support.emulator_client import HOME, observe_unthinned
+from tests.support.netutil import free_udp_port
+from tests.support.px4_script import Observation, run_mavsdk_mission, run_script
+from tests.support.sitl import px4_sitl, require_px4
 
 SPEEDUP = 4.0  # the emulator's; PX4 SITL runs in real time
 SCRIPT_INSTANCE, MAVSDK_INSTANCE = 8, 9  # clear of the flight tests' PX4 instances

@@ -21,9 +21,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle_stub import Emulator, SimClock, grid_setups
-from tests.emulator_client import connect
-from tests.netutil import free_udp_port
-from tests.sitl import px4_sitl, require_px4
+from tests.support.emulator_client import connect
+from tests.support.netutil import free_udp_port
+from tests.support.sitl import px4_sitl, require_px4
 
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 PX4_REFERENCE: dict[str, Any] = {

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
-from tests.emulator_client import (
+from tests.support.emulator_client import (
     command,
     command_until,
     connect,
@@ -18,7 +18,7 @@ from tests.emulator_client import (
     speed,
     wait_until,
 )
-from tests.netutil import free_tcp_port
+from tests.support.netutil import free_tcp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 SPEEDUP = 3.0

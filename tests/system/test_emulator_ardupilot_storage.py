@@ -12,8 +12,8 @@ from pymavlink import mavutil
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests import mission_client as mc
-from tests.netutil import free_port_block, free_tcp_port
+from tests.support import mission_client as mc
+from tests.support.netutil import free_port_block, free_tcp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.emulator_client import command, connect, mavlink, recv, wait_peer
-from tests.netutil import free_port_block, free_tcp_port
+from tests.support.emulator_client import command, connect, mavlink, recv, wait_peer
+from tests.support.netutil import free_port_block, free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-c", "from sim_vehicle_stub.cli import main; main()"]

@@ -8,7 +8,7 @@ import socket
 import pytest
 
 from sim_vehicle_stub import Emulator, FaultConfig, SimClock, VehicleSetup
-from tests.emulator_client import (
+from tests.support.emulator_client import (
     HOME,
     command,
     connect,
@@ -20,7 +20,7 @@ from tests.emulator_client import (
     sim_sleep,
     wait_until,
 )
-from tests.netutil import free_tcp_port, free_udp_port
+from tests.support.netutil import free_tcp_port, free_udp_port
 
 PX4_LAND = (4 << 16) | (6 << 24)
 PX4_OFFBOARD = 6 << 16

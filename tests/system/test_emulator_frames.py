@@ -18,8 +18,8 @@ import pytest
 from gcs.frames import Origin
 from sim_vehicle_stub import Emulator, grid_setups, load_scenario_vehicles
 from sim_vehicle_stub.geo import enu_to_geodetic, geodetic_to_enu
-from tests.emulator_client import connect, recv, wait_peer
-from tests.netutil import free_udp_port
+from tests.support.emulator_client import connect, recv, wait_peer
+from tests.support.netutil import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "missions" / "paper-scenario-1"
@@ -122,7 +122,7 @@ def test_a_coalescing_shared_link_puts_several_vehicles_in_one_datagram(coalesce
     without it, each datagram carries one vehicle's packets. Every packet stays whole."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    from tests.netutil import udp_socket_on_loopback
+    from tests.support.netutil import udp_socket_on_loopback
 
     sock = udp_socket_on_loopback(0.2)  # the ground station's end of the link
     port = sock.getsockname()[1]

@@ -13,8 +13,8 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sim_vehicle_stub import Emulator, SimClock, grid_setups
-from tests.emulator_client import eventually
-from tests.netutil import free_port_block
+from tests.support.emulator_client import eventually
+from tests.support.netutil import free_port_block
 
 SPEEDUP = 2.0
 N = 3

@@ -20,8 +20,8 @@ from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.geo import geodetic_to_enu
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests.emulator_client import eventually
-from tests.netutil import free_tcp_port, free_udp_port
+from tests.support.emulator_client import eventually
+from tests.support.netutil import free_tcp_port, free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 SPEEDUP = 4.0

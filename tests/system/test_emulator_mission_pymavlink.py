@@ -17,8 +17,8 @@ from pymavlink import mavutil, mavwp
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests import mission_client
-from tests.netutil import free_tcp_port
+from tests.support import mission_client
+from tests.support.netutil import free_tcp_port
 
 HOME = (-35.363262, 149.165237, 584.0)
 SPEEDUP = 5.0

@@ -14,7 +14,7 @@ import pytest
 
 from sim_vehicle_stub import SimClock, VehicleSetup
 from sim_vehicle_stub.faults import FaultConfig
-from tests.emulator_client import (
+from tests.support.emulator_client import (
     HOME,
     VELOCITY_ONLY,
     command,

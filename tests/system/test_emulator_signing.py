@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from sim_vehicle_stub import Emulator, VehicleSetup
-from tests.emulator_client import command, connect, mavlink, recv, wait_peer
-from tests.netutil import free_udp_port
+from tests.support.emulator_client import command, connect, mavlink, recv, wait_peer
+from tests.support.netutil import free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 KEY = bytes(range(32))

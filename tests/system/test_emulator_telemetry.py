@@ -11,7 +11,7 @@ import time
 import pytest
 
 from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
-from tests.emulator_client import (
+from tests.support.emulator_client import (
     HOME,
     command,
     connect,
@@ -23,7 +23,7 @@ from tests.emulator_client import (
     wait_peer,
     wait_until,
 )
-from tests.netutil import free_udp_port
+from tests.support.netutil import free_udp_port
 
 GPI = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 

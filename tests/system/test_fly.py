@@ -28,7 +28,7 @@ from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 from swarm_base.clock import SimClock
 from swarm_base.udp_reads import BatchReader
-from tests.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
+from tests.support.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"

@@ -24,7 +24,7 @@ from gcs.scenario.model import Scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.scenario.saving import save_scenario
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
-from tests.netutil import free_udp_port
+from tests.support.netutil import free_udp_port
 
 ROWS, COLS, GAP_M = 10, 20, 1.2
 MISSIONS = ("medicine", "food", "water", "monitoring", "clothes")

@@ -23,8 +23,8 @@ from pathlib import Path
 import pytest
 
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
-from tests.freezing import freeze_for, never_left_frozen
-from tests.netutil import free_udp_port
+from tests.support.freezing import freeze_for, never_left_frozen
+from tests.support.netutil import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"

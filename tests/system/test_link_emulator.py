@@ -22,7 +22,7 @@ from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests.netutil import LOOPBACK, free_port_block, free_udp_port, udp_socket_on_loopback
+from tests.support.netutil import LOOPBACK, free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]
 ORIGIN = Origin(47.397742, 8.545594, 488.0)

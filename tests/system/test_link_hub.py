@@ -13,8 +13,8 @@ from gcs.frames import Origin
 from gcs.link.session.station import GroundStation
 from gcs.link.wire.setpoints import VELOCITY_ONLY_TYPE_MASK
 from swarm_base.clock import SimClock
-from tests.linkutil import VehicleSide, heartbeat
-from tests.netutil import LOOPBACK, free_udp_port, udp_socket_on_loopback
+from tests.support.linkutil import VehicleSide, heartbeat
+from tests.support.netutil import LOOPBACK, free_udp_port, udp_socket_on_loopback
 
 
 def _drain(sock: socket.socket) -> list:

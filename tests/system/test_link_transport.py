@@ -16,8 +16,8 @@ from gcs.link.transport.link import UDP_RCVBUF_BYTES, Link
 from gcs.link.transport.signing import SigningKeyError, load_timestamp, parse_signing_key
 from gcs.link.transport.sockets import open_link
 from gcs.results.tlog_writer import TlogWriter
-from tests.linkutil import VehicleSide, heartbeat
-from tests.netutil import LOOPBACK, free_tcp_port, free_udp_port, udp_socket_on_loopback
+from tests.support.linkutil import VehicleSide, heartbeat
+from tests.support.netutil import LOOPBACK, free_tcp_port, free_udp_port, udp_socket_on_loopback
 
 KEY = bytes(range(32))
 

@@ -18,7 +18,7 @@ from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests.netutil import free_udp_port
+from tests.support.netutil import free_udp_port
 
 mavlink = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)

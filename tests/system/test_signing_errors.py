@@ -16,7 +16,7 @@ from gcs.scenario.loading import load_scenario
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests.netutil import LOOPBACK, free_port_block
+from tests.support.netutil import LOOPBACK, free_port_block
 
 ROOT = Path(__file__).resolve().parents[2]
 WAYPOINTS = ROOT / "missions" / "examples" / "survey-square.waypoints"

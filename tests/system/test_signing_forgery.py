@@ -24,8 +24,8 @@ from gcs.link.session.station import GroundStation
 from gcs.link.transport.signing import timestamp_now
 from sim_vehicle_stub import Emulator, VehicleSetup
 from swarm_base.clock import SimClock
-from tests.emulator_client import command, connect, recv
-from tests.netutil import LOOPBACK, free_udp_port
+from tests.support.emulator_client import command, connect, recv
+from tests.support.netutil import LOOPBACK, free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 KEY = bytes(range(32))

@@ -22,8 +22,8 @@ from gcs.link.session.station import CommandError, GroundStation
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests.netutil import LOOPBACK, free_port_block
-from tests.sitl import ardupilot_sitl
+from tests.support.netutil import LOOPBACK, free_port_block
+from tests.support.sitl import ardupilot_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 HOME = (47.397742, 8.545594, 488.0)

@@ -16,7 +16,7 @@ from gcs.link.transport.signing import load_timestamp, state_path_for
 from gcs.link.transport.sockets import open_link
 from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
-from tests.netutil import LOOPBACK, free_udp_port
+from tests.support.netutil import LOOPBACK, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"

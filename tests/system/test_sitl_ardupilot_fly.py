@@ -5,7 +5,7 @@ positions before the GPS fix, estimate noise, a copter's own acceleration limits
 landing and auto-disarm. Homes are the start points on the ground, as a field user would set
 them up. SITL runs faster than real time (the GCS's ``--speedup`` matches it); every check is
 on what the vehicles did, never on wall-clock time. Skips where SITL is absent (see
-``tests/sitl.py``).
+``tests/support/sitl.py``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
-from tests.sitl import ardupilot_sitl, battery_blind, loop_overload, require_ardupilot
+from tests.support.sitl import ardupilot_sitl, battery_blind, loop_overload, require_ardupilot
 
 ROOT = Path(__file__).resolve().parents[2]
 X10 = ROOT / "missions" / "paper-scenario-1-x10"

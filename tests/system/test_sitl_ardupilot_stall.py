@@ -24,8 +24,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.freezing import freeze_for, never_left_frozen
-from tests.sitl import ardupilot_sitl
+from tests.support.freezing import freeze_for, never_left_frozen
+from tests.support.sitl import ardupilot_sitl
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts
 
 SPEEDUP = 3.0

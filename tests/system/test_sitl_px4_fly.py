@@ -32,7 +32,7 @@ from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.saving import save_scenario
 from swarm_base.vehicle_models import profile
-from tests.sitl import battery_blind, loop_overload, px4_sitl, require_px4
+from tests.support.sitl import battery_blind, loop_overload, px4_sitl, require_px4
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
 
 #: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
@@ -241,7 +241,7 @@ def test_a_px4_still_aligning_is_refused_in_its_own_words(tmp_path: Path) -> Non
     the build's own events metadata; nothing was armed."""
     import sys
 
-    from tests.sitl import px4_events_metadata
+    from tests.support.sitl import px4_events_metadata
 
     require_px4()
     metadata = px4_events_metadata()

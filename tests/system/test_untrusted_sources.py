@@ -27,8 +27,8 @@ from gcs.link.transport.signing import timestamp_now
 from gcs.link.transport.sockets import open_link
 from sim_vehicle_stub import Emulator, VehicleSetup
 from swarm_base.clock import SimClock
-from tests.linkutil import heartbeat
-from tests.netutil import LOOPBACK, free_port_block, free_udp_port
+from tests.support.linkutil import heartbeat
+from tests.support.netutil import LOOPBACK, free_port_block, free_udp_port
 
 HOME = (47.397742, 8.545594, 488.0)
 KEY = bytes(range(32))

@@ -20,7 +20,7 @@ from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
+from tests.support.netutil import LOOPBACK, free_port_block, free_tcp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"

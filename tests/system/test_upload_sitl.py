@@ -25,9 +25,9 @@ from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock
-from tests import mission_client as mc
-from tests.netutil import free_tcp_port
-from tests.sitl import DEFAULT_HOME, SitlSwarm, ardupilot_sitl
+from tests.support import mission_client as mc
+from tests.support.netutil import free_tcp_port
+from tests.support.sitl import DEFAULT_HOME, SitlSwarm, ardupilot_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
@@ -155,7 +155,7 @@ def test_real_difference_in_sitl_read_back_is_reported(sitl: SitlSwarm) -> None:
 def test_plan_with_fence_and_rally_on_px4_sitl() -> None:
     """The same .plan against real PX4 1.15 SITL: accepted and read back equal under PX4's
     rules (fence items come back with autocontinue 0), and the .waypoints file too."""
-    from tests.sitl import px4_sitl, require_px4
+    from tests.support.sitl import px4_sitl, require_px4
 
     require_px4()
     with px4_sitl(1, first_instance=8) as px4:

@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 
-from tests.netutil import free_tcp_port
+from tests.support.netutil import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "missions" / "paper-scenario-1"

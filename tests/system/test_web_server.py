@@ -19,7 +19,7 @@ import pytest
 from gcs.web.access import WebAddress
 from gcs.web.encode import SwarmFrame
 from gcs.web.server import MapServer
-from tests.netutil import free_tcp_port
+from tests.support.netutil import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -220,7 +220,7 @@ def test_fly_serves_the_map_too(tmp_path: Path) -> None:
     from gcs.scenario.loading import load_scenario
     from sim_vehicle_stub.emulator import Emulator
     from swarm_base.clock import SimClock
-    from tests.netutil import free_port_block
+    from tests.support.netutil import free_port_block
 
     scenario_dir = ROOT / "missions" / "paper-scenario-1"
     scenario = load_scenario(scenario_dir)

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from sim_vehicle_stub import SimClock, VehicleSetup
-from tests.emulator_client import (
+from tests.support.emulator_client import (
     HOME,
     command,
     mavlink,

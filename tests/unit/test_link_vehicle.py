@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.frames import Origin
 from gcs.link.protocol.modes import Flavour
 from gcs.link.session.registry import VehicleRegistry
-from tests.linkutil import VehicleSide, heartbeat
+from tests.support.linkutil import VehicleSide, heartbeat
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 

@@ -1,4 +1,4 @@
-"""The GCS protocol machines against the emulator's autopilot in memory (tests/pairing.py):
+"""The GCS protocol machines against the emulator's autopilot in memory (tests/support/pairing.py):
 lossy links and refusals, deterministic and socket-free. The same features keep one
 real-socket test each in tests/system (test_upload_cli, test_link_emulator, test_swarm)."""
 
@@ -17,7 +17,7 @@ from gcs.link.protocol.storage import compare_stored
 from gcs.link.session.autopilots import profile
 from gcs.link.session.mission_upload import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
-from tests.pairing import GCS_SYSID, SYSID, MachinePair
+from tests.support.pairing import GCS_SYSID, SYSID, MachinePair
 
 ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.protocol.command import CommandRequest, CommandStatus, CommandTransaction
-from tests.linkutil import VehicleSide
+from tests.support.linkutil import VehicleSide
 
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 

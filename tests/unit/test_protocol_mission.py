@@ -16,7 +16,7 @@ from gcs.link.protocol.modes import Flavour
 from gcs.link.session.mission_upload import items_for_vehicle
 from gcs.scenario.mission_files import load_mission
 from gcs.scenario.mission_items import MissionItem
-from tests.linkutil import VehicleSide
+from tests.support.linkutil import VehicleSide
 
 ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "missions" / "examples" / "survey-square.plan"

@@ -1,5 +1,5 @@
 """The per-autopilot storage rules, sans-IO: ArduPilot's rules turn what was sent into what
-ArduCopter 4.7 SITL reported (the pairs in tests/mission_client.py were measured there), and
+ArduCopter 4.7 SITL reported (the pairs in tests/support/mission_client.py were measured there), and
 still report anything the vehicle does store differently."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from gcs.link.protocol.mission import compare_missions
 from gcs.link.protocol.modes import Flavour
 from gcs.link.protocol.storage import ARDUPILOT_RULES, PX4_RULES, compare_stored
 from gcs.link.session.autopilots import profile
-from tests import mission_client as mc
+from tests.support import mission_client as mc
 
 CASES = [(0, mc.ODD_MISSION), (1, mc.ODD_FENCE), (2, mc.ODD_RALLY)]
 

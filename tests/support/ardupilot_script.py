@@ -16,7 +16,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.emulator_client import connect
+from tests.support.emulator_client import connect
 
 VELOCITY_ONLY = 3527
 GUIDED, LAND = 4, 9

@@ -8,7 +8,7 @@ import socket
 import threading
 from types import TracebackType
 
-from tests.netutil import LOOPBACK
+from tests.support.netutil import LOOPBACK
 
 
 class CuttableUdpRelay:

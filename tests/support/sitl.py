@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SHARED = ROOT.parent / "shared"
 ARDUPILOT_DIR = SHARED / "sitl"
 PX4_DIR = SHARED / "px4-sitl"

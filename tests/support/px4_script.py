@@ -2,9 +2,10 @@
 
 The same ``run_script`` drives real PX4 SITL (SIH) and the emulator's PX4 flavour, so
 tests/system/test_conformance_px4.py can compare the two observations. As in
-``tests.ardupilot_script`` (whose ``Session`` it uses), everything is timed in the vehicle's own
-clock (``time_boot_ms``); wall time only bounds the waits. ``run_mavsdk_mission`` is the second
-half: MAVSDK uploads a mission, arms, starts AUTO.MISSION and waits for it to finish.
+``tests.support.ardupilot_script`` (whose ``Session`` it uses), everything is timed in the
+vehicle's own clock (``time_boot_ms``); wall time only bounds the waits.
+``run_mavsdk_mission`` is the second half: MAVSDK uploads a mission, arms, starts
+AUTO.MISSION and waits for it to finish.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.ardupilot_script import (
+from tests.support.ardupilot_script import (
     Observation,
     Session,
     _rate,

@@ -1,0 +1,1 @@
+"""Helpers the tests share (clients, scripts, SITL launchers, port pickers, flights); no tests."""
