@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from gcs.cli.app import app
 from gcs.results.tlog_writer import write_record_tlog
-from tests.unit.test_report_synth import HEAD_ON, ORIGIN, straight_run
+from tests.support.synthetic_runs import HEAD_ON, ORIGIN, straight_run
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -23,7 +23,7 @@ from gcs.report.figures import (
     run_figures,
 )
 from gcs.results.metrics import close_approaches, summarize
-from tests.unit.test_report_synth import HEAD_ON, straight_run
+from tests.support.synthetic_runs import HEAD_ON, straight_run
 
 PANELS = {  # figure -> titles of its axes (method appended), in order
     "paths_3d": ["3D paths"],

@@ -15,7 +15,7 @@ from gcs.results.tlog import TlogError, read_tlog
 from gcs.results.tlog_scan import scan_tlog
 from gcs.results.tlog_writer import TlogWriter, write_record_tlog
 from gcs.scenario.loading import load_scenario
-from tests.unit.test_report_synth import ORIGIN, straight_run
+from tests.support.synthetic_runs import ORIGIN, straight_run
 
 ROOT = Path(__file__).resolve().parents[2]
 BUMPS = {1: 0.3, 2: 0.2, 5: 0.5}  # sideways detours (m) so travel and real distance differ

@@ -1,4 +1,4 @@
-"""Synthetic runs for the report and tlog tests (no test functions of its own).
+"""Synthetic runs for the report and tlog tests.
 
 Straight-line flights of the paper's scenario 1 at the cruise speeds of DESIGN §5, with an
 optional sideways bump per drone so travel and real distances differ, and an optional hover
