@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from swarm_base.udp_reads import READ_BATCH, BatchReader
-from tests.unit.test_fast_position import PEER, packets, station
+from tests.support.position_telemetry import PEER, packets, station
 
 
 @pytest.fixture
