@@ -11,9 +11,8 @@ import pytest
 
 from tests.support.emulator_client import command, connect, mavlink, recv, wait_peer
 from tests.support.netutil import free_port_block, free_tcp_port
+from tests.support.sim_vehicle_cli import CLI, ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
-CLI = [sys.executable, "-c", "from sim_vehicle_stub.cli import main; main()"]
 # the two module entry points, `python -m sim_vehicle_stub` and `python -m sim_vehicle_stub.cli`
 AS_PACKAGE = [sys.executable, "-m", "sim_vehicle_stub"]
 AS_MODULE = [sys.executable, "-m", "sim_vehicle_stub.cli"]

@@ -17,7 +17,7 @@ from sim_vehicle_stub import Emulator, SimClock, VehicleSetup
 from sim_vehicle_stub.estimate import ARDUPILOT_ESTIMATE, EstimateNoise
 from tests.support.emulator_client import command, connect, mavlink, recv
 from tests.support.netutil import free_tcp_port
-from tests.system.test_emulator_cli import CLI, ROOT
+from tests.support.sim_vehicle_cli import CLI, ROOT
 
 HOME = (47.397742, 8.545594, 488.0)
 
