@@ -30,8 +30,8 @@ from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.swarm.states import Phase
 from sim_vehicle_stub.autopilot import px4_custom_mode
+from tests.support.gcs_process import GcsProcess
 from tests.support.netutil import free_port_block
-from tests.system.test_fly import GcsProcess
 from tests.system.test_swarm import PAPER, _spec, fly, fly_keeping_emulator
 
 POSCTL, AUTO, AUTO_LAND = 3, 4, 6

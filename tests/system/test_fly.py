@@ -13,7 +13,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,47 +27,13 @@ from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.process import start_sim_vehicle, stop_sim_vehicle
 from swarm_base.clock import SimClock
 from swarm_base.udp_reads import BatchReader
+from tests.support.gcs_process import GcsProcess
 from tests.support.netutil import free_port_block, free_udp_port, udp_socket_on_loopback
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 SPEEDUP = 4.0
 GCS_FLY = [sys.executable, "-m", "gcs", "fly"]
-
-
-class GcsProcess:
-    """A `gcs fly` child process whose stderr is collected line by line in the background."""
-
-    def __init__(self, args: list[str]) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gcs", "fly", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.lines.append(line.rstrip("\n"))
-
-    def wait_for(self, text: str, timeout_s: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if any(text in ln for ln in self.lines):
-                return
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.02)
-        raise AssertionError(f"never saw {text!r}; stderr so far: {self.lines}")
-
-    def finish(self, timeout_s: float = 60.0) -> int:
-        rc = self.proc.wait(timeout_s)
-        self._reader.join(5.0)
-        return rc
 
 
 @pytest.fixture

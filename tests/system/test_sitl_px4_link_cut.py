@@ -15,10 +15,10 @@ import json
 import time
 from pathlib import Path
 
+from tests.support.gcs_process import GcsProcess
 from tests.support.netutil import free_udp_port
 from tests.support.sitl import battery_blind, px4_sitl, require_px4
 from tests.support.udp_relay import CuttableUdpRelay
-from tests.system.test_fly import GcsProcess
 from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts
 from tests.system.test_sitl_px4_fly import FIRST_INSTANCE, estimator_failures
 
