@@ -32,7 +32,7 @@ from gcs.swarm.states import Phase
 from sim_vehicle_stub.autopilot import px4_custom_mode
 from tests.support.gcs_process import GcsProcess
 from tests.support.netutil import free_port_block
-from tests.system.test_swarm import PAPER, _spec, fly, fly_keeping_emulator
+from tests.support.swarm_flights import PAPER, fly, fly_keeping_emulator, spec_of
 
 POSCTL, AUTO, AUTO_LAND = 3, 4, 6
 
@@ -120,7 +120,7 @@ def test_a_px4_still_booting_is_refused_with_its_failing_checks(tmp_path: Path) 
 def test_a_link_cut_that_ends_gets_the_vehicle_back_and_it_arrives(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)
     victim = 4
-    k = scenario.vehicles.index(_spec(scenario, victim))
+    k = scenario.vehicles.index(spec_of(scenario, victim))
     seen: dict[str, bool] = {}
 
     async def cut(emulator, flight):  # type: ignore[no-untyped-def]
@@ -146,7 +146,7 @@ def test_a_link_cut_that_ends_gets_the_vehicle_back_and_it_arrives(tmp_path: Pat
 def test_a_stray_disarmed_heartbeat_with_the_same_sysid_changes_nothing(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)
     victim = 2
-    k = scenario.vehicles.index(_spec(scenario, victim))
+    k = scenario.vehicles.index(spec_of(scenario, victim))
 
     async def stray(emulator, flight):  # type: ignore[no-untyped-def]
         await _until_flying(flight)

@@ -14,42 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.demo import DemoOptions, fly_demo_method, run_on_virtual_time
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
-from gcs.results.run_directory import RunDirectory
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.random_crossings import random_crossing
 from gcs.swarm.options import FlightOptions
 from gcs.swarm.states import Phase
 from sim_vehicle_stub.faults import FaultConfig
+from tests.support.swarm_flights import PAPER, fly, fly_keeping_emulator, spec_of
 
-ROOT = Path(__file__).resolve().parents[2]
-PAPER = ROOT / "missions" / "paper-scenario-1"
 TOLERANCE = 0.05
-
-
-def fly(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[no-untyped-def]
-    opts = DemoOptions(speedup=demo.pop("speedup", 10.0), **demo)
-    # on virtual time, as `gcs demo` flies: the same run on an idle or a loaded machine
-    return run_on_virtual_time(
-        fly_demo_method(
-            scenario, method, RunDirectory(tmp_path / method), opts, on_emulator=on_emulator
-        )
-    )
-
-
-def fly_keeping_emulator(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[no-untyped-def]
-    """``fly``, and the emulator it flew against (its vehicles' end state stays readable);
-    ``on_emulator`` is still called (and its coroutine run) as ``fly`` would."""
-    kept = []
-
-    def keep(emu, flight):  # type: ignore[no-untyped-def]
-        kept.append(emu)
-        return on_emulator(emu, flight) if on_emulator is not None else None
-
-    result = fly(scenario, method, tmp_path, on_emulator=keep, **demo)
-    return result, kept[0]
 
 
 def assert_matches_sim(result, scenario, method) -> dict:  # type: ignore[no-untyped-def]
@@ -107,7 +81,7 @@ def test_link_cut_vehicle_is_lost_and_avoided(tmp_path: Path) -> None:
             await asyncio.sleep(0.01)
         await flight.clock.sleep(4.0)
         emulator.cut_link(1e6, sysid=victim)
-        while flight.phase[scenario.vehicles.index(_spec(scenario, victim))] is not Phase.LOST:
+        while flight.phase[scenario.vehicles.index(spec_of(scenario, victim))] is not Phase.LOST:
             await asyncio.sleep(0.01)
         truth["at_loss"] = emulator.state(victim).position_enu
 
@@ -204,10 +178,6 @@ def test_lost_wait_must_be_a_finite_non_negative_time() -> None:
         with pytest.raises(ValueError, match="lost_wait_s"):
             FlightOptions(lost_wait_s=bad)
     assert FlightOptions(lost_wait_s=0.0).lost_wait_s == 0.0
-
-
-def _spec(scenario, sysid):  # type: ignore[no-untyped-def]
-    return next(s for s in scenario.vehicles if s.sysid == sysid)
 
 
 @pytest.mark.timeout(150)
