@@ -34,7 +34,7 @@ from gcs.scenario.random_crossings import random_crossing  # noqa: E402
 from gcs.scenario.saving import save_scenario  # noqa: E402
 from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
 from tests.support.sitl import px4_sitl, require_px4  # noqa: E402
-from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
+from tests.support.sitl_flights import homes_at_starts  # noqa: E402
 
 SCALE = 10.0
 

@@ -33,7 +33,7 @@ from gcs.scenario.loading import load_scenario  # noqa: E402
 from gcs.swarm.options import SETPOINT_KINDS  # noqa: E402
 from swarm_base.vehicle_models import PROFILE_NAMES, profile  # noqa: E402
 from tests.support.sitl import ardupilot_sitl, px4_sitl  # noqa: E402
-from tests.system.test_sitl_ardupilot_fly import homes_at_starts  # noqa: E402
+from tests.support.sitl_flights import homes_at_starts  # noqa: E402
 
 
 def _gcs(args: list[str]) -> tuple[dict[str, Any], float]:

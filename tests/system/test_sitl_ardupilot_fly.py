@@ -24,20 +24,9 @@ from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.model import Scenario
 from tests.support.sitl import ardupilot_sitl, battery_blind, loop_overload, require_ardupilot
+from tests.support.sitl_flights import X10, homes_at_starts, run_gcs_fly
 
-ROOT = Path(__file__).resolve().parents[2]
-X10 = ROOT / "missions" / "paper-scenario-1-x10"
 SPEEDUP = 3.0
-
-
-def homes_at_starts(scenario: Scenario, amsl_offsets: dict[int, float] | None = None) -> list:
-    """Each vehicle's home on the ground below its start (lat, lon, alt AMSL, heading)."""
-    homes = []
-    for v in scenario.vehicles:
-        lat, lon, alt = scenario.origin.to_geodetic(np.array([v.start[0], v.start[1], 0.0]))
-        alt = float(alt) + (amsl_offsets or {}).get(v.sysid, 0.0)
-        homes.append((float(lat), float(lon), alt, 0.0))
-    return homes
 
 
 def _timing_report(run: dict, offline: dict, flights: dict) -> str:
@@ -57,15 +46,6 @@ def _timing_report(run: dict, offline: dict, flights: dict) -> str:
         keys = ("ticks", "late_ticks", "tick_ms_p50", "tick_ms_p99", "lost", "events")
         lines.append(f"flight {name}: " + json.dumps({k: f.get(k) for k in keys}))
     return "\n".join(lines)
-
-
-def run_gcs_fly(args: list[str], timeout_s: float = 600.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "gcs", "fly", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-    )
 
 
 def _fly_x10_once(x10: Path, scenario: Scenario, out: Path) -> tuple[str | None, str | None]:

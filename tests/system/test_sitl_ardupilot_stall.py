@@ -26,7 +26,7 @@ from pymavlink import mavutil
 
 from tests.support.freezing import freeze_for, never_left_frozen
 from tests.support.sitl import ardupilot_sitl
-from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts
+from tests.support.sitl_flights import X10, homes_at_starts
 
 SPEEDUP = 3.0
 #: wall seconds: 7.5 s of SITL time, over ArduCopter's 5 s FS_GCS_TIMEOUT

@@ -22,8 +22,14 @@ from pymavlink import mavutil
 
 from gcs.scenario.loading import load_scenario
 from tests.support.sitl import battery_blind, px4_sitl, require_px4
-from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
-from tests.system.test_sitl_px4_fly import FIRST_INSTANCE, PX4_OFFBOARD, estimator_failures
+from tests.support.sitl_flights import (
+    FIRST_INSTANCE,
+    PX4_OFFBOARD,
+    X10,
+    estimator_failures,
+    homes_at_starts,
+    run_gcs_fly,
+)
 
 #: the vehicle whose GPS is taken away (sysid; PX4 instance sysid - 1)
 VICTIM = 3

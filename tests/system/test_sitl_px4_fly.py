@@ -33,78 +33,16 @@ from gcs.scenario.loading import load_scenario
 from gcs.scenario.saving import save_scenario
 from swarm_base.vehicle_models import profile
 from tests.support.sitl import battery_blind, loop_overload, px4_sitl, require_px4
-from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts, run_gcs_fly
-
-#: PX4's ports follow the instance number; 0-4 keep clear of the emulator conformance tests
-FIRST_INSTANCE = 0
-#: a drone's travel time may differ this much from the plain simulate's (see the docstring)
-REGRESSION_BOUND = 0.15
-
-
-#: What PX4 itself says when its estimator has failed (SIH runs sometimes end so: a vehicle
-#: then drifts off in HOLD, which the ground station's runaway check catches and refuses).
-ESTIMATOR_FAILURE = (
-    "High Gyro Bias",
-    "High Accelerometer Bias",
-    "Navigation failure",
-    "Attitude failure",
-    "Compass needs calibration",
+from tests.support.sitl_flights import (
+    FIRST_INSTANCE,
+    X10,
+    estimator_failures,
+    homes_at_starts,
+    run_gcs_fly,
 )
 
-
-#: ESTIMATOR_STATUS flags: what a PX4 needs to fly our velocity setpoints ...
-ESTIMATOR_NEEDED = 2 | 4 | 8 | 16 | 32  # velocity horiz/vert, position rel/abs, altitude
-#: ... and what says its estimate failed (constant-position fallback, accel error, GPS glitch)
-ESTIMATOR_BAD = 128 | 1024 | 2048
-#: ESTIMATOR_STATUS comes at 1 Hz: a failure that made PX4 leave OFFBOARD (its failsafe
-#: "Descend", reported as AUTO.LAND) may show in the first message after the switch
-AFTER_OFFBOARD_S = 2.0
-#: a switch out of OFFBOARD this soon after our own DO_SET_MODE (hold, land) was ours
-OURS_WITHIN_S = 5.0
-PX4_OFFBOARD = 6  # custom main mode
-
-
-def estimator_failures(tlog: Path) -> list[str]:
-    """What in a flight's tlog says a PX4's own estimator failed while we flew it: a
-    STATUSTEXT saying so, or an ESTIMATOR_STATUS without a position and velocity estimate (or
-    flagging an accel error or GPS glitch) while it was armed in OFFBOARD or just after it
-    left OFFBOARD. PX4 1.14+ gives a failsafe's reason as an event, not a STATUSTEXT ("Failsafe
-    activated" only), so the flags are the evidence then. Estimates lost after a hold or
-    landing we commanded (SIH's ground contact does that) do not count."""
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(tlog))
-    found = []
-    in_offboard: dict[int, bool] = {}
-    left_offboard_at: dict[int, float] = {}
-    we_set_mode_at: dict[int, float] = {}
-    kinds = ["STATUSTEXT", "HEARTBEAT", "ESTIMATOR_STATUS", "COMMAND_LONG"]
-    while (msg := log.recv_match(type=kinds)) is not None:
-        sysid, kind = msg.get_srcSystem(), msg.get_type()
-        if kind == "COMMAND_LONG":  # ours, as the tlog records what we sent
-            if msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
-                we_set_mode_at[msg.target_system] = msg._timestamp
-        elif kind == "STATUSTEXT":
-            if any(text in msg.text for text in ESTIMATOR_FAILURE):
-                found.append(f"vehicle {sysid}: {msg.text}")
-        elif kind == "HEARTBEAT":
-            if msg.type == mavutil.mavlink.MAV_TYPE_GCS:
-                continue
-            armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            offboard = armed and (msg.custom_mode >> 16) & 0xFF == PX4_OFFBOARD
-            ours = msg._timestamp - we_set_mode_at.get(sysid, -1e9) <= OURS_WITHIN_S
-            if in_offboard.get(sysid) and not offboard and not ours:
-                left_offboard_at[sysid] = msg._timestamp
-            in_offboard[sysid] = offboard
-        else:
-            flying_ours = in_offboard.get(sysid) or (
-                msg._timestamp - left_offboard_at.get(sysid, -1e9) <= AFTER_OFFBOARD_S
-            )
-            if flying_ours and (
-                msg.flags & ESTIMATOR_NEEDED != ESTIMATOR_NEEDED or msg.flags & ESTIMATOR_BAD
-            ):
-                found.append(f"vehicle {sysid}: ESTIMATOR_STATUS flags {msg.flags:#x} in flight")
-    return found
+#: a drone's travel time may differ this much from the plain simulate's (see the docstring)
+REGRESSION_BOUND = 0.15
 
 
 def fly_x10_on_px4(

@@ -18,9 +18,8 @@ from pathlib import Path
 from tests.support.gcs_process import GcsProcess
 from tests.support.netutil import free_udp_port
 from tests.support.sitl import battery_blind, px4_sitl, require_px4
+from tests.support.sitl_flights import FIRST_INSTANCE, X10, estimator_failures, homes_at_starts
 from tests.support.udp_relay import CuttableUdpRelay
-from tests.system.test_sitl_ardupilot_fly import X10, homes_at_starts
-from tests.system.test_sitl_px4_fly import FIRST_INSTANCE, estimator_failures
 
 #: the vehicle whose link is cut (sysid), how long into the flight, for how long (wall s)
 VICTIM, CUT_AFTER_S, CUT_FOR_S = 3, 3.0, 5.0
