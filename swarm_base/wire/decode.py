@@ -11,7 +11,7 @@ values (arrays as lists, strings cut at the first NUL run), header, buffer, payl
 Only unsigned MAVLink 2 frames of ids pymavlink knows are taken; anything else (signed frames,
 whose signature the full parser checks; MAVLink 1; unknown ids; a bad CRC or length) returns
 None, and the caller hands the bytes to the full parser, which counts and resynchronises.
-``tests/unit/test_fastmessage.py`` holds the objects equal to pymavlink's for every message.
+``tests/unit/test_wire_decode.py`` holds the objects equal to pymavlink's for every message.
 """
 
 from __future__ import annotations

@@ -120,7 +120,8 @@ def _encode_equals_pymavlink(
 
 
 def test_velocity_setpoints_equal_the_link_messages() -> None:
-    """The helper the flight uses builds what ``gcs.link.wire.setpoints.velocity_setpoint`` builds."""
+    """The helper the flight uses builds what ``gcs.link.wire.setpoints.velocity_setpoint``
+    builds."""
     from gcs.link.wire.setpoints import VELOCITY_ONLY_TYPE_MASK, velocity_setpoint
 
     v = np.array([[1.5, -2.0, 0.0], [0.0, 0.0, 0.0], [3.25, 0.0, -1.0]])
