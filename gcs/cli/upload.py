@@ -63,13 +63,13 @@ def upload(
     from gcs.link.session.station import CommandError, GroundStation, MissionError, NoVehicleError
 
     async def run() -> int:
-        async with GroundStation(signing_key=key) as hub:
-            await hub.add_link(connect)
-            found = await hub.wait_for_vehicles(
+        async with GroundStation(signing_key=key) as station:
+            await station.add_link(connect)
+            found = await station.wait_for_vehicles(
                 1, sysids=None if sysid is None else [sysid], timeout_s=timeout
             )
             vehicle = found[0]
-            reports = await upload_plan(hub, vehicle, plan)
+            reports = await upload_plan(station, vehicle, plan)
         failed = False
         for part, rep in reports.items():
             where = f"{vehicle} via {connect}"

@@ -45,11 +45,11 @@ def truth_enu(emu: Emulator, sysid: int) -> np.ndarray:
     return ORIGIN.to_enu(st.lat_deg, st.lon_deg, st.alt_m)
 
 
-async def _positions_settle(hub: GroundStation, emu: Emulator, tol: float) -> np.ndarray:
+async def _positions_settle(station: GroundStation, emu: Emulator, tol: float) -> np.ndarray:
     """Shared-frame positions once they track the emulator's truth (or the last try)."""
     err = np.inf
     for _ in range(100):
-        snap = hub.snapshot()
+        snap = station.snapshot()
         truth = np.array([truth_enu(emu, int(s)) for s in snap.sysid])
         err = float(np.nanmax(np.linalg.norm(snap.p - truth, axis=1)))
         if err < tol:
@@ -69,21 +69,21 @@ def test_one_link_per_vehicle_discovery_and_shared_frame_positions() -> None:
             setups(n), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE,
             boot_time_s=1, estimate_noise=False,
         )  # fmt: skip
-        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as station:
             for i in range(n):
-                await hub.add_link(f"udpin:{LOOPBACK}:{base + i}")
-            found = await hub.wait_for_vehicles(n, timeout_s=20, with_position=True)
+                await station.add_link(f"udpin:{LOOPBACK}:{base + i}")
+            found = await station.wait_for_vehicles(n, timeout_s=20, with_position=True)
             assert sorted((v.link_id, v.sysid) for v in found) == [(0, 1), (1, 2), (2, 3)]
             assert all(v.flavour is Flavour.PX4 for v in found)
-            assert await _positions_settle(hub, emu, 0.05) < 0.05
+            assert await _positions_settle(station, emu, 0.05) < 0.05
             # every vehicle's LOCAL_POSITION_NED is ~0 (its own home), the shared frame is not
             await asyncio.sleep(0.3)
-            local = np.array([v.local_ned for v in hub.vehicles])
-            shared = hub.snapshot().p
+            local = np.array([v.local_ned for v in station.vehicles])
+            shared = station.snapshot().p
             assert np.abs(local).max() < 0.05
             spread = np.linalg.norm(shared[:, None] - shared[None], axis=-1).max()
             assert spread > 10.0
-            assert all(v.link_quality > 0.95 for v in hub.vehicles)
+            assert all(v.link_quality > 0.95 for v in station.vehicles)
 
     asyncio.run(run())
 
@@ -103,17 +103,17 @@ def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> N
             boot_time_s=0.5,
             estimate_noise=False,  # positions against the truth
         )
-        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
-            link = await hub.add_link(f"udpin:{LOOPBACK}:{port}")
-            found = await hub.wait_for_vehicles(n, timeout_s=20, with_position=True)
+        async with emu, GroundStation(ORIGIN, clock=clock) as station:
+            link = await station.add_link(f"udpin:{LOOPBACK}:{port}")
+            found = await station.wait_for_vehicles(n, timeout_s=20, with_position=True)
             assert sorted(v.sysid for v in found) == list(range(1, n + 1))
             assert {v.link_id for v in found} == {0} and len(set(link.peers.values())) == 1
-            oks = await asyncio.gather(*(hub.request_telemetry(v, 20.0) for v in found))
+            oks = await asyncio.gather(*(station.request_telemetry(v, 20.0) for v in found))
             assert all(oks)
-            assert await _positions_settle(hub, emu, 0.05) < 0.05
+            assert await _positions_settle(station, emu, 0.05) < 0.05
             # one vehicle told to arm: only that one arms, and the GCS sees it in its heartbeat
-            target = hub.registry.by_key[(0, 3)]
-            await hub.command(target, ARM, 1)
+            target = station.registry.by_key[(0, 3)]
+            await station.command(target, ARM, 1)
             assert [emu.state(s).armed for s in range(1, n + 1)] == [
                 False,
                 False,
@@ -122,7 +122,7 @@ def test_shared_link_carries_every_sysid_and_commands_reach_the_right_one() -> N
                 False,
             ]
             await asyncio.sleep(0.3)
-            assert [hub.registry.armed(v) for v in found] == [v.sysid == 3 for v in found]
+            assert [station.registry.armed(v) for v in found] == [v.sysid == 3 for v in found]
 
     asyncio.run(run())
 
@@ -140,19 +140,19 @@ def test_ardupilot_streams_only_after_interval_requests_then_guided_takeoff() ->
             ref=ORIGIN_TUPLE,
             boot_time_s=12.0,  # arming refused until then, as on a real ArduCopter
         )
-        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
+        async with emu, GroundStation(ORIGIN, clock=clock) as station:
             for i in range(2):
-                await hub.add_link(f"tcp:{LOOPBACK}:{base + 10 * i}")
-            found = await hub.wait_for_vehicles(2, timeout_s=20)
+                await station.add_link(f"tcp:{LOOPBACK}:{base + 10 * i}")
+            found = await station.wait_for_vehicles(2, timeout_s=20)
             assert all(v.flavour is Flavour.ARDUPILOT for v in found)
             await asyncio.sleep(0.2)
-            assert not any(hub.registry.has_position(v) for v in found)  # only HEARTBEAT
+            assert not any(station.registry.has_position(v) for v in found)  # only HEARTBEAT
             for v in found:
-                assert await hub.request_telemetry(v, 20.0)
-            await hub.wait_for_vehicles(2, timeout_s=10, with_position=True)
-            assert await _positions_settle(hub, emu, 0.05) < 0.05
-            v1 = hub.registry.by_key[(0, 1)]
-            log = await hub.start_flying(v1, altitude_m=3.0, arm_wait_s=30.0)
+                assert await station.request_telemetry(v, 20.0)
+            await station.wait_for_vehicles(2, timeout_s=10, with_position=True)
+            assert await _positions_settle(station, emu, 0.05) < 0.05
+            v1 = station.registry.by_key[(0, 1)]
+            log = await station.start_flying(v1, altitude_m=3.0, arm_wait_s=30.0)
             assert any("retrying" in line for line in log)  # refused during boot, retried
             st = emu.state(1)
             assert st.armed and st.mode == "GUIDED" and st.position_enu[2] > 2.4
@@ -169,23 +169,23 @@ def test_px4_offboard_needs_the_setpoint_stream_then_flies_on_velocity() -> None
         emu = Emulator(
             setups(1), "px4", "udp", base_port=base, clock=clock, ref=ORIGIN_TUPLE, boot_time_s=1
         )
-        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
-            await hub.add_link(f"udpin:{LOOPBACK}:{base}")
-            (v,) = await hub.wait_for_vehicles(1, timeout_s=20, with_position=True)
+        async with emu, GroundStation(ORIGIN, clock=clock) as station:
+            await station.add_link(f"udpin:{LOOPBACK}:{base}")
+            (v,) = await station.wait_for_vehicles(1, timeout_s=20, with_position=True)
             with pytest.raises(SequenceError, match="setpoint stream"):
                 from gcs.link.protocol.sequences import px4_offboard_start
 
-                await hub.run_sequence(v, px4_offboard_start(timeout_s=1.0))
+                await station.run_sequence(v, px4_offboard_start(timeout_s=1.0))
             climb = np.array([[0.0, 0.0, -1.0]])  # NED: up at 1 m/s
 
             async def stream() -> None:
                 while True:
-                    hub.send_velocity_ned([v], climb)
+                    station.send_velocity_ned([v], climb)
                     await asyncio.sleep(0.05 / SPEEDUP)
 
             task = asyncio.create_task(stream())
             try:
-                await hub.start_flying(v, altitude_m=2.0)
+                await station.start_flying(v, altitude_m=2.0)
                 t0 = clock.now()
                 while clock.now() - t0 < 3.0:
                     await asyncio.sleep(0.02)
@@ -197,7 +197,7 @@ def test_px4_offboard_needs_the_setpoint_stream_then_flies_on_velocity() -> None
                 # wall-clock hiccup of 20 ms at this speedup is 0.2 m by now: CI of 19e87b2
                 # failed on 0.345 m against the truth now; 10 runs read 0.185-0.345, the 0.155 m
                 # relative-altitude bias of PX4 included)
-                snap = hub.snapshot()
+                snap = station.snapshot()
                 age = clock.now() - emu.autopilot(1).boot_s - snap.position_boot_s[0]
                 then = truth_enu(emu, 1)[2] - st.velocity_enu[2] * max(0.0, age)
                 assert abs(snap.p[0, 2] - then) < 0.3
@@ -226,23 +226,23 @@ def test_signing_with_the_emulator_right_key_works_unsigned_and_wrong_key_do_not
         url = f"udpin:{LOOPBACK}:{base}"
         async with emu:
             # wrong key: every vehicle packet fails the signature check, nobody is discovered
-            async with GroundStation(ORIGIN, clock=clock, signing_key=bytes(32)) as hub:
-                link = await hub.add_link(url)
+            async with GroundStation(ORIGIN, clock=clock, signing_key=bytes(32)) as station:
+                link = await station.add_link(url)
                 with pytest.raises(NoVehicleError):
-                    await hub.wait_for_vehicles(1, timeout_s=1.0)
+                    await station.wait_for_vehicles(1, timeout_s=1.0)
                 assert link.stats.bad_signature > 0 and link.stats.rx_packets == 0
             # no key: telemetry is readable, but the vehicle ignores our unsigned command
-            async with GroundStation(ORIGIN, clock=clock) as hub:
-                await hub.add_link(url)
-                (v,) = await hub.wait_for_vehicles(1, timeout_s=10)
-                out = await hub.command(v, ARM, 1, timeout_s=0.5, retries=1, check=False)
+            async with GroundStation(ORIGIN, clock=clock) as station:
+                await station.add_link(url)
+                (v,) = await station.wait_for_vehicles(1, timeout_s=10)
+                out = await station.command(v, ARM, 1, timeout_s=0.5, retries=1, check=False)
                 assert out.status is CommandStatus.TIMED_OUT
                 assert not emu.state(1).armed
             # the right key: the same command is accepted
-            async with GroundStation(ORIGIN, clock=clock, signing_key=key) as hub:
-                link = await hub.add_link(url)
-                (v,) = await hub.wait_for_vehicles(1, timeout_s=10)
-                out = await hub.command(v, ARM, 1)
+            async with GroundStation(ORIGIN, clock=clock, signing_key=key) as station:
+                link = await station.add_link(url)
+                (v,) = await station.wait_for_vehicles(1, timeout_s=10)
+                out = await station.command(v, ARM, 1)
                 assert out.ok and link.stats.bad_signature == 0
                 assert emu.state(1).armed
 
@@ -265,20 +265,20 @@ def test_two_links_with_the_same_sysids_are_separate_vehicles_and_silence_marks_
             )
             for port in ports
         ]
-        async with emus[0], emus[1], GroundStation(ORIGIN, clock=clock) as hub:
+        async with emus[0], emus[1], GroundStation(ORIGIN, clock=clock) as station:
             for port in ports:
-                await hub.add_link(f"udpin:{LOOPBACK}:{port}")
-            found = await hub.wait_for_vehicles(6, timeout_s=20)
+                await station.add_link(f"udpin:{LOOPBACK}:{port}")
+            found = await station.wait_for_vehicles(6, timeout_s=20)
             assert sorted(v.key for v in found) == [(0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3)]
             # sysid 2 behind the second link is a different vehicle from sysid 2 behind the first
-            await hub.command(hub.registry.by_key[(1, 2)], ARM, 1)
+            await station.command(station.registry.by_key[(1, 2)], ARM, 1)
             assert emus[1].state(2).armed and not emus[0].state(2).armed
             # a vehicle that goes silent is marked lost after the heartbeat timeout
             emus[0].set_silent(3)
             t0 = clock.now()
-            while clock.now() - t0 < hub.registry.heartbeat_timeout_s + 1.0:
+            while clock.now() - t0 < station.registry.heartbeat_timeout_s + 1.0:
                 await asyncio.sleep(0.02)
-            snap = hub.snapshot()
+            snap = station.snapshot()
             lost = {key for key, is_lost in zip(snap.keys, snap.lost, strict=True) if is_lost}
             assert lost == {(0, 3)}
 
@@ -304,15 +304,15 @@ def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -
             faults=faults,
         )
         url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
-        async with emu, GroundStation(ORIGIN, clock=clock) as hub:
-            await hub.add_link(url)
-            (v,) = await hub.wait_for_vehicles(1, timeout_s=20)
+        async with emu, GroundStation(ORIGIN, clock=clock) as station:
+            await station.add_link(url)
+            (v,) = await station.wait_for_vehicles(1, timeout_s=20)
             items = items_for_vehicle(plan, v.flavour)
             skip = 1 if flavor == "ardupilot" else 0  # ArduPilot's home slot
             # A short mission is only a few dozen packets, so 10 % loss may spare one round:
             # repeat the round trip (each must read back equal) until loss has hit both ways.
             for _ in range(8):
-                report = await hub.upload_and_verify(v, items)
+                report = await station.upload_and_verify(v, items)
                 assert report.equal, report.differences
                 stored = emu.autopilot(1).mission.server.items(0)
                 assert [(it.command, it.x, it.y) for it in stored[skip:]] == [

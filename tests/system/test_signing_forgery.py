@@ -189,8 +189,8 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
         )
         attacker = attacker_socket()
         try:
-            async with emu, GroundStation(Origin(*HOME), clock=clock, signing_key=KEY) as hub:
-                link = await hub.add_link(f"udpin:{LOOPBACK}:{gcs_port}")
+            async with emu, GroundStation(Origin(*HOME), clock=clock, signing_key=KEY) as station:
+                link = await station.add_link(f"udpin:{LOOPBACK}:{gcs_port}")
                 beats: list[float] = []
                 dispatch = link.on_message
                 assert dispatch is not None
@@ -201,7 +201,7 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
                     dispatch(ln, msg)
 
                 link.on_message = observe
-                (veh,) = await hub.wait_for_vehicles(sysids=[3], timeout_s=20)
+                (veh,) = await station.wait_for_vehicles(sysids=[3], timeout_s=20)
                 verifier = link.verifier
                 assert verifier is not None
 
@@ -213,9 +213,9 @@ def test_gcs_forged_future_packet_replay_and_old_new_stream_keep_the_vehicle_ali
                             break
                         await asyncio.sleep(0.05)
                     assert len(beats) >= n + 2, "vehicle 3's genuine heartbeats stopped"
-                    assert not hub.registry.is_lost(veh, clock.now())
-                    assert (await hub.command(veh, ARM, 1)).ok and emu.state(3).armed
-                    assert (await hub.command(veh, ARM, 0)).ok and not emu.state(3).armed
+                    assert not station.registry.is_lost(veh, clock.now())
+                    assert (await station.command(veh, ARM, 1)).ok and emu.state(3).armed
+                    assert (await station.command(veh, ARM, 0)).ok and not emu.state(3).armed
 
                 await genuine_still_works()
                 vehicle_stream = (0, 3, 1)  # the emulator signs on link id 0 as (3, 1)

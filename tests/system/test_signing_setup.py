@@ -73,19 +73,19 @@ def test_cli_gives_the_emulated_ardupilot_a_key_then_only_signed_commands_work()
             assert "vehicle 1" in out and "now signs with key" in out
             assert KEY.hex() not in out  # the key itself is never printed
             # signed with the key: obeyed, and what the vehicle sends passes our check
-            async with GroundStation(Origin(*HOME), signing_key=KEY) as hub:
-                link = await hub.add_link(url)
-                (veh,) = await hub.wait_for_vehicles(1, timeout_s=10)
-                assert (await hub.command(veh, SET_MODE, CUSTOM, LOITER)).ok
+            async with GroundStation(Origin(*HOME), signing_key=KEY) as station:
+                link = await station.add_link(url)
+                (veh,) = await station.wait_for_vehicles(1, timeout_s=10)
+                assert (await station.command(veh, SET_MODE, CUSTOM, LOITER)).ok
                 assert emu.autopilot(1).custom_mode == LOITER
                 assert link.verifier is not None and link.verifier.peers[1].good > 0
                 assert link.stats.bad_signature == 0
             # unsigned: ignored, and the error says why
-            async with GroundStation(Origin(*HOME)) as hub:
-                await hub.add_link(url)
-                (veh,) = await hub.wait_for_vehicles(1, timeout_s=10)
+            async with GroundStation(Origin(*HOME)) as station:
+                await station.add_link(url)
+                (veh,) = await station.wait_for_vehicles(1, timeout_s=10)
                 with pytest.raises(CommandError, match="vehicle 1 signs its packets"):
-                    await hub.command(veh, SET_MODE, CUSTOM, ALT_HOLD, timeout_s=0.3, retries=1)
+                    await station.command(veh, SET_MODE, CUSTOM, ALT_HOLD, timeout_s=0.3, retries=1)
                 assert emu.autopilot(1).custom_mode == LOITER
 
     asyncio.run(run())
@@ -95,16 +95,16 @@ def test_an_armed_vehicle_is_refused_by_the_gcs_and_by_the_emulated_ardupilot() 
     async def run() -> None:
         base = free_port_block(1, "tcp")
         emu = ardupilot_emulator(base)
-        async with emu, GroundStation(Origin(*HOME)) as hub:
-            link = await hub.add_link(f"tcp:{LOOPBACK}:{base}")
-            (veh,) = await hub.wait_for_vehicles(1, timeout_s=10)
-            await hub.command(veh, ARM, 1)
+        async with emu, GroundStation(Origin(*HOME)) as station:
+            link = await station.add_link(f"tcp:{LOOPBACK}:{base}")
+            (veh,) = await station.wait_for_vehicles(1, timeout_s=10)
+            await station.command(veh, ARM, 1)
             for _ in range(100):
-                if hub.registry.armed(veh):
+                if station.registry.armed(veh):
                     break
                 await asyncio.sleep(0.02)
             with pytest.raises(SigningSetupError, match="armed"):
-                await setup_signing(hub, veh, KEY)
+                await setup_signing(station, veh, KEY)
             # sent anyway (bypassing the GCS's own check): the vehicle refuses it, as ArduPilot
             with pytest.raises(SigningSetupError, match="did not start signing"):
                 await setup_signing_on_link(link, 1, KEY, timeout_s=1.5)
@@ -132,9 +132,9 @@ def test_cli_rejects_bad_input_with_exit_2() -> None:
 # --- real ArduCopter SITL ---------------------------------------------------------------------
 
 
-async def _param(hub: GroundStation, veh: Any, name: str, timeout_s: float = 5.0) -> Any | None:
+async def _param(station: GroundStation, veh: Any, name: str, timeout_s: float = 5.0) -> Any | None:
     """PARAM_REQUEST_READ by name; the PARAM_VALUE that answers it (None if none came)."""
-    link = hub.link_of(veh)
+    link = station.link_of(veh)
     got: list[Any] = []
     dispatch = link.on_message
     assert dispatch is not None
@@ -162,13 +162,13 @@ async def _param(hub: GroundStation, veh: Any, name: str, timeout_s: float = 5.0
 
 
 async def _mode_change_seen(
-    hub: GroundStation, veh: Any, mode: int, timeout_s: float = 5.0
+    station: GroundStation, veh: Any, mode: int, timeout_s: float = 5.0
 ) -> bool:
     """Command ``mode``; whether it is ACKed and a HEARTBEAT of ``veh`` then reports it. Raw
     heartbeats, watched from before the command: a disarmed SITL leaves ALT_HOLD again within
     half a second (its immediate heartbeat shows the change), faster than the registry, which
     believes a mode only after two heartbeats in a row."""
-    link = hub.link_of(veh)
+    link = station.link_of(veh)
     dispatch = link.on_message
     assert dispatch is not None
     seen: list[int] = []
@@ -180,7 +180,7 @@ async def _mode_change_seen(
 
     link.on_message = observe
     try:
-        if not (await hub.command(veh, SET_MODE, CUSTOM, mode)).ok:
+        if not (await station.command(veh, SET_MODE, CUSTOM, mode)).ok:
             return False
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
@@ -201,22 +201,22 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
 
         async def run() -> None:
             # provision over SERIAL0 (ArduPilot's trusted port), from Python
-            async with GroundStation(Origin(*HOME)) as hub:
-                link = await hub.add_link(serial0)
-                (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=60)
-                report = await setup_signing(hub, veh, KEY, timeout_s=15)
+            async with GroundStation(Origin(*HOME)) as station:
+                link = await station.add_link(serial0)
+                (veh,) = await station.wait_for_vehicles(sysids=[1], timeout_s=60)
+                report = await setup_signing(station, veh, KEY, timeout_s=15)
                 assert report.sysid == 1 and report.verified_packets >= 2
                 assert link.signed and link.verifier is not None
                 assert link.verifier.peers[1].bad_signature == 0
             # signed on SERIAL1: a parameter read and a mode change are obeyed, and SITL's
             # signed telemetry passes our signature check
-            async with GroundStation(Origin(*HOME), signing_key=KEY) as hub:
-                link = await hub.add_link(serial1)
-                (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=30)
-                value = await _param(hub, veh, "MAV_SYSID")
+            async with GroundStation(Origin(*HOME), signing_key=KEY) as station:
+                link = await station.add_link(serial1)
+                (veh,) = await station.wait_for_vehicles(sysids=[1], timeout_s=30)
+                value = await _param(station, veh, "MAV_SYSID")
                 assert value is not None and value.param_value == 1 and value.get_signed()
-                assert await _mode_change_seen(hub, veh, ALT_HOLD)
-                assert (await hub.command(veh, SET_MODE, CUSTOM, STABILIZE)).ok
+                assert await _mode_change_seen(station, veh, ALT_HOLD)
+                assert (await station.command(veh, SET_MODE, CUSTOM, STABILIZE)).ok
                 # telemetry asked for with signed SET_MESSAGE_INTERVAL arrives, signed
                 positions: list[Any] = []
                 dispatch = link.on_message
@@ -228,7 +228,7 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                     dispatch(ln, m)
 
                 link.on_message = observe
-                assert await hub.request_telemetry(veh, 5.0)
+                assert await station.request_telemetry(veh, 5.0)
                 for _ in range(200):
                     if len(positions) >= 5:
                         break
@@ -239,14 +239,14 @@ def test_real_ardupilot_takes_the_key_and_then_obeys_only_signed_commands() -> N
                 assert v is not None and v.peers[1].good >= 3  # heartbeats, PARAM_VALUE, ACKs
                 assert v.peers[1].bad_signature == 0 and link.stats.unsigned_rejected == 0
             # unsigned on SERIAL1: refused (no ACK, no PARAM_VALUE), and the error says why
-            async with GroundStation(Origin(*HOME)) as hub:
-                link = await hub.add_link(serial1)
-                (veh,) = await hub.wait_for_vehicles(sysids=[1], timeout_s=30)
-                out = await hub.command(
+            async with GroundStation(Origin(*HOME)) as station:
+                link = await station.add_link(serial1)
+                (veh,) = await station.wait_for_vehicles(sysids=[1], timeout_s=30)
+                out = await station.command(
                     veh, SET_MODE, CUSTOM, ALT_HOLD, timeout_s=1.0, retries=2, check=False
                 )
                 assert out.status is CommandStatus.TIMED_OUT
-                assert await _param(hub, veh, "MAV_SYSID", timeout_s=2.0) is None
+                assert await _param(station, veh, "MAV_SYSID", timeout_s=2.0) is None
                 assert link.signed_unverified.get(1, 0) > 0
                 assert any("vehicle 1 signs its packets" in t for t in link.signing_trouble())
 

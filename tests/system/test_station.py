@@ -36,17 +36,17 @@ def test_one_tick_sends_one_velocity_setpoint_per_vehicle_in_ned() -> None:
         port = free_udp_port()
         router = udp_socket_on_loopback()  # many sysids, one address
         router.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        async with GroundStation(Origin(47.4, 8.5, 488.0), clock=SimClock(1.0)) as hub:
-            await hub.add_link(f"udpin:{LOOPBACK}:{port}")
+        async with GroundStation(Origin(47.4, 8.5, 488.0), clock=SimClock(1.0)) as station:
+            await station.add_link(f"udpin:{LOOPBACK}:{port}")
             for sysid in range(1, n + 1):
                 router.sendto(VehicleSide(sysid=sysid).pack(heartbeat()), (LOOPBACK, port))
-            found = await hub.wait_for_vehicles(n, timeout_s=5)
+            found = await station.wait_for_vehicles(n, timeout_s=5)
             await asyncio.to_thread(_drain, router)  # GCS heartbeats so far
             by_sysid = sorted(found, key=lambda v: v.sysid)
             v_ned = np.array([[0.01 * s, -0.02 * s, 0.5] for s in range(1, n + 1)])
-            hub.send_velocity_ned(by_sysid, v_ned)
+            station.send_velocity_ned(by_sysid, v_ned)
             got = await asyncio.to_thread(_drain, router)
-            snap = hub.snapshot()
+            snap = station.snapshot()
             assert snap.n == n
         router.close()
         return got
@@ -63,13 +63,13 @@ def test_one_tick_sends_one_velocity_setpoint_per_vehicle_in_ned() -> None:
 def test_gcs_heartbeat_goes_out_on_every_link_at_1_hz_clock_time() -> None:
     async def run() -> list[list]:
         socks = []
-        async with GroundStation(clock=SimClock(10.0)) as hub:
+        async with GroundStation(clock=SimClock(10.0)) as station:
             for _ in range(2):
                 s = udp_socket_on_loopback()
                 socks.append(s)
-                await hub.add_link(f"udpout:{LOOPBACK}:{s.getsockname()[1]}")
-            t0 = hub.now()
-            while hub.now() - t0 < 5.0:  # 5 simulated seconds, 0.5 s of wall time
+                await station.add_link(f"udpout:{LOOPBACK}:{s.getsockname()[1]}")
+            t0 = station.now()
+            while station.now() - t0 < 5.0:  # 5 simulated seconds, 0.5 s of wall time
                 await asyncio.sleep(0.01)
         got = [await asyncio.to_thread(_drain, s) for s in socks]
         for s in socks:
@@ -94,14 +94,14 @@ def test_telemetry_request_falls_back_to_request_data_stream_when_intervals_are_
         streams: set[int] = set()
         refused: list[int] = []
         loop = asyncio.get_running_loop()
-        async with GroundStation(clock=SimClock(1.0)) as hub:
+        async with GroundStation(clock=SimClock(1.0)) as station:
             port = free_udp_port()
-            await hub.add_link(f"udpin:{LOOPBACK}:{port}")
+            await station.add_link(f"udpin:{LOOPBACK}:{port}")
             vehicle.sendto(
                 side.pack(heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)), (LOOPBACK, port)
             )
-            (v,) = await hub.wait_for_vehicles(1, timeout_s=5)
-            task = asyncio.create_task(hub.request_telemetry(v, 10.0))
+            (v,) = await station.wait_for_vehicles(1, timeout_s=5)
+            task = asyncio.create_task(station.request_telemetry(v, 10.0))
             while True:  # until the request is over and nothing more arrives
                 try:
                     data = await asyncio.wait_for(loop.sock_recv(vehicle, 4096), 0.3)

@@ -105,8 +105,8 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
         fuzzer.setblocking(False)
         positions: dict[int, int] = {1: 0, 2: 0}
         try:
-            async with emu, GroundStation(Origin(*HOME), clock=clock, signing_key=key) as hub:
-                links = [await hub.add_link(f"udpin:{LOOPBACK}:{base + i}") for i in range(2)]
+            async with emu, GroundStation(Origin(*HOME), clock=clock, signing_key=key) as station:
+                links = [await station.add_link(f"udpin:{LOOPBACK}:{base + i}") for i in range(2)]
                 for ln in links:
                     dispatch = ln.on_message
                     assert dispatch is not None
@@ -129,9 +129,9 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
                         fast(link_id, batch)
 
                     ln.on_telemetry = observe_fast
-                vehicles = await hub.wait_for_vehicles(sysids=sysids, timeout_s=20)
+                vehicles = await station.wait_for_vehicles(sysids=sysids, timeout_s=20)
                 for v in vehicles:
-                    await hub.request_telemetry(v, 10.0)
+                    await station.request_telemetry(v, 10.0)
                 remotes = {s: emu.link(s).remote for s in sysids}
                 junk = fuzz_packets(sysids, signed)
 
@@ -161,7 +161,7 @@ def test_fuzzer_at_the_vehicle_ports_does_not_steal_the_telemetry(signed: bool) 
                 assert stolen == 0, f"{stolen} vehicle datagram(s) went to the fuzzer"
                 now = clock.now()
                 for v in vehicles:
-                    assert not hub.registry.is_lost(v, now)
+                    assert not station.registry.is_lost(v, now)
                 for s in sysids:
                     link = emu.link(s)
                     assert link.remote == remotes[s]

@@ -50,7 +50,7 @@ def _with_seq(item: MissionItem, seq: int) -> MissionItem:
 
 
 async def upload_plan(
-    hub: GroundStation, vehicle: Vehicle, plan: MissionPlan
+    station: GroundStation, vehicle: Vehicle, plan: MissionPlan
 ) -> dict[str, UploadReport]:
     """Upload a mission file's mission (and its fence and rally points when it has any),
     each read back and compared; keyed "mission" / "fence" / "rally"."""
@@ -63,7 +63,7 @@ async def upload_plan(
     for mission_type, items in parts:
         if mission_type != mavlink.MAV_MISSION_TYPE_MISSION and not items:
             continue
-        reports[MISSION_TYPE_NAMES[mission_type]] = await hub.upload_and_verify(
+        reports[MISSION_TYPE_NAMES[mission_type]] = await station.upload_and_verify(
             vehicle, items, mission_type=mission_type
         )
     return reports

@@ -8,7 +8,7 @@ is the vehicle's packets arriving signed with it. So ``setup_signing_on_link`` s
 SETUP_SIGNING, switches the link to signing with the same key, and waits until packets from the
 vehicle pass our signature check, resending now and then in case one was lost.
 
-From Python: ``await setup_signing(hub, vehicle, key)`` on a ``GroundStation``, or
+From Python: ``await setup_signing(station, vehicle, key)`` on a ``GroundStation``, or
 ``await setup_signing_on_link(link, sysid, key)`` on any open ``Link`` (e.g. those a
 ``SwarmFlight`` flies over), or ``await provision(url, key)`` which opens and closes its own
 connection. ``gcs signing setup`` is the command-line form.
@@ -115,20 +115,24 @@ async def setup_signing_on_link(
 
 
 async def setup_signing(
-    hub: GroundStation, vehicle: Vehicle, key: bytes, *, timeout_s: float = 10.0
+    station: GroundStation, vehicle: Vehicle, key: bytes, *, timeout_s: float = 10.0
 ) -> SigningSetupReport:
-    """``setup_signing_on_link`` for a vehicle of ``hub``; refused up front while it is armed
-    (as ArduPilot would), and later links of the hub sign with ``key`` too."""
+    """``setup_signing_on_link`` for a vehicle of ``station``; refused up front while it is armed
+    (as ArduPilot would), and later links of the station sign with ``key`` too."""
     _check_key(key)
-    if hub.registry.armed(vehicle):
+    if station.registry.armed(vehicle):
         raise SigningSetupError(
             f"vehicle {vehicle.sysid} is armed: ArduPilot refuses SETUP_SIGNING while armed; "
             "disarm it first"
         )
     report = await setup_signing_on_link(
-        hub.link_of(vehicle), vehicle.sysid, key, component=vehicle.component, timeout_s=timeout_s
+        station.link_of(vehicle),
+        vehicle.sysid,
+        key,
+        component=vehicle.component,
+        timeout_s=timeout_s,
     )
-    hub.signing_key = bytes(key)
+    station.signing_key = bytes(key)
     return report
 
 
@@ -143,15 +147,15 @@ async def provision(
     """Open ``connection``, wait (``wait_s``) for vehicle ``sysid`` (default: the first heard),
     give it ``key`` and close again. The vehicle is awaited without a key, so it is found
     whether it signs already (its packets are then read unchecked) or not."""
-    async with GroundStation() as hub:
-        await hub.add_link(connection)
+    async with GroundStation() as station:
+        await station.add_link(connection)
         try:
-            found = await hub.wait_for_vehicles(
+            found = await station.wait_for_vehicles(
                 1, sysids=None if sysid is None else [sysid], timeout_s=wait_s
             )
         except NoVehicleError as exc:
             raise SigningSetupError(str(exc)) from None
-        return await setup_signing(hub, found[0], key, timeout_s=timeout_s)
+        return await setup_signing(station, found[0], key, timeout_s=timeout_s)
 
 
 __all__ = [

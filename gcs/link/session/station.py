@@ -425,7 +425,7 @@ class GroundStation:
         retries: int = DEFAULT_RETRIES,
         check: bool = True,
     ) -> CommandOutcome:
-        """``await hub.command(v, MAV_CMD_..., p1, ..., p7)``."""
+        """``await station.command(v, MAV_CMD_..., p1, ..., p7)``."""
         req = CommandRequest.make(
             command,
             *params,
