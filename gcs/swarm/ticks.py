@@ -108,7 +108,7 @@ class ControlLoop:
             self.ctx.v_sp[m] = limit_speed(self.ctx.v_sp[m] + trim[m], self.ctx.law)
         self._send_setpoints(now, self._position_target_ned(now, dt, snap, steered_pv))
         if self.ctx.view is not None and self.ctx.view.enabled and self.ctx.view.due():
-            self.ctx.view.show(self.frame())
+            self.ctx.view.show(self.ctx.frame())
 
     def _update_lost(self, now: float, lost: NDArray[np.bool_]) -> None:
         for i in np.flatnonzero(lost):
