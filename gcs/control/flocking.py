@@ -21,7 +21,8 @@ IntArray = NDArray[np.intp]
 
 def row_norm(a: Array) -> Array:
     """Euclidean norm of each row (cheaper than np.linalg.norm for small row counts)."""
-    return np.sqrt(np.einsum("ij,ij->i", a, a))
+    norms: Array = np.sqrt(np.einsum("ij,ij->i", a, a))
+    return norms
 
 
 def scatter_sum(index: IntArray, values: Array, n: int) -> Array:
@@ -35,12 +36,14 @@ def scatter_sum(index: IntArray, values: Array, n: int) -> Array:
 
 def alignment(v_avg: Array, v: Array, k1: Array | float, dt: float) -> Array:
     """Alignment term ``k1 (v_avg - v_i) dt``; ``k1`` may be per drone (N,)."""
-    return np.asarray(k1, float).reshape(-1, 1) * (v_avg - v) * dt
+    term: Array = np.asarray(k1, float).reshape(-1, 1) * (v_avg - v) * dt
+    return term
 
 
 def cohesion(p_cm: Array, p: Array, k2: Array | float, dt: float) -> Array:
     """Cohesion term ``k2 (p_cm - p_i) dt``; ``k2`` may be per drone (N,)."""
-    return np.asarray(k2, float).reshape(-1, 1) * (p_cm - p) * dt
+    term: Array = np.asarray(k2, float).reshape(-1, 1) * (p_cm - p) * dt
+    return term
 
 
 def flock_means(
@@ -109,7 +112,8 @@ def terminal_fade(d_target: Array, radius: float) -> Array:
     """
     if radius <= 0:
         return np.ones_like(d_target)
-    return np.clip(np.asarray(d_target, float) / radius, 0.0, 1.0)
+    weight: Array = np.clip(np.asarray(d_target, float) / radius, 0.0, 1.0)
+    return weight
 
 
 def edge_fade(d: Array, radius: float, band: float) -> Array:
@@ -148,7 +152,8 @@ def keep_right(sep: Array, heading: Array, ratio: float, head_on_deg: float = 60
     lateral = np.einsum("ij,ij->i", sep[:, :2], right[:, :2])
     # within ~3 degrees of straight back counts as exactly head-on: keep right
     side = np.where(lateral < -0.05 * oppose, -1.0, 1.0)
-    return ratio * (side * fade * oppose)[:, None] * right
+    push: Array = ratio * (side * fade * oppose)[:, None] * right
+    return push
 
 
 def classic_dv(

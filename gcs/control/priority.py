@@ -9,6 +9,8 @@ most important drone of an encounter keeps its route, the others give way.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -136,7 +138,8 @@ def adjustment_fa(dt: float, d_target: Array, rho: Array, cfg: LawConfig) -> Arr
     z = np.clip(-cfg.fa_steep * (np.asarray(d_target, float) - cfg.fa_mid), -60.0, 60.0)
     path = 1.0 + cfg.fa_amp / (1.0 + np.exp(z))
     density = 1.0 + cfg.fa_density * np.log1p(np.asarray(rho, float))
-    return damping * path * density
+    fa: Array = damping * path * density
+    return fa
 
 
 def separation_inverse_square(yielder: IntArray, diff: Array, d: Array, n: int) -> Array:
@@ -165,7 +168,10 @@ def vertical_escape(
     sign = np.where(level & near_ceiling, -1.0, sign)
     h = row_norm(diff[:, :2])
     push = cfg.vertical_ratio * sign * h / np.maximum(d, 1e-6) ** 3
-    return np.bincount(yielder, weights=push, minlength=n) if yielder.size else np.zeros(n)
+    if not yielder.size:
+        return np.zeros(n)
+    # float64 with float weights; numpy's stubs say intp whatever the weights
+    return cast(Array, np.bincount(yielder, weights=push, minlength=n))
 
 
 def priority_dv(
