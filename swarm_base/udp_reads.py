@@ -44,8 +44,9 @@ _TIMESPEC = struct.Struct("@qq")
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 Datagrams = list[tuple[bytes, tuple[str, int]]]
-#: (datagrams, wall seconds each waited in the socket before this read, or None: not stamped)
-DatagramHandler = Callable[[Datagrams, list[float] | None], None]
+#: (datagrams, wall seconds each waited in the socket before this read, or None: not stamped);
+#: what it returns is not used
+DatagramHandler = Callable[[Datagrams, list[float] | None], object]
 
 
 class BatchReader:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields, replace
+from typing import TypedDict, Unpack
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -174,7 +175,17 @@ def _params(item: MissionItem) -> _Params:
     return (item.param1, item.param2, item.param3, item.param4)
 
 
-def _with_params(item: MissionItem, p: _Params, **more: float | int) -> MissionItem:
+class _OtherFields(TypedDict, total=False):
+    """The fields besides the params that a stored item may change."""
+
+    frame: int
+    autocontinue: int
+    x: int
+    y: int
+    z: float
+
+
+def _with_params(item: MissionItem, p: _Params, **more: Unpack[_OtherFields]) -> MissionItem:
     return replace(item, param1=p[0], param2=p[1], param3=p[2], param4=p[3], **more)
 
 

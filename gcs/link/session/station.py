@@ -68,9 +68,17 @@ def undecoded_types(registry: VehicleRegistry) -> frozenset[int]:
 
 
 class Clock(Protocol):
+    """The station's clock (a ``SimClock``): the station reads it, a flight also sleeps on it."""
+
     speedup: float
 
     def now(self) -> float: ...
+
+    def wall_of(self, sim_seconds: float) -> float: ...
+
+    async def sleep(self, sim_seconds: float) -> None: ...
+
+    async def sleep_until(self, sim_time: float) -> None: ...
 
 
 class CommandError(RuntimeError):

@@ -16,7 +16,6 @@ pymavlink objects, so that every frame's sequence number counts in the same pass
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,6 +62,11 @@ VECTOR_MIN_FRAMES = 64
 _PAD = bytes(max(PAYLOAD_SIZE.values()))  # so a payload read past the last frame stays inside
 
 
+#: one value per frame: a list below ``VECTOR_MIN_FRAMES`` frames, else an array
+IntColumn = list[int] | NDArray[np.integer[Any]]
+FloatColumn = list[float] | NDArray[np.float64]
+
+
 @dataclass
 class FrameBatch:
     """Every frame of one read that a link took, in arrival order: its source and sequence
@@ -71,18 +75,18 @@ class FrameBatch:
     the status payloads, in order; the message object of each other one (``messages``, at
     frame ``message_frames``)."""
 
-    sysid: Sequence[int] = field(default_factory=list)
-    compid: Sequence[int] = field(default_factory=list)
-    seq: Sequence[int] = field(default_factory=list)
+    sysid: IntColumn = field(default_factory=list)
+    compid: IntColumn = field(default_factory=list)
+    seq: IntColumn = field(default_factory=list)
     #: msgid -> (frame numbers, payloads) of the position messages
-    payloads: dict[int, tuple[Sequence[int], Any]] = field(default_factory=dict)
+    payloads: dict[int, tuple[IntColumn, Any]] = field(default_factory=dict)
     #: (frame number, msgid, payload zero-extended to the full size) of each status message
     status: list[tuple[int, int, bytes]] = field(default_factory=list)
     messages: list[Any] = field(default_factory=list)
     message_frames: list[int] = field(default_factory=list)
     #: msgid -> wall seconds each position of ``payloads`` waited in the socket before it was
     #: read (a paced read, ``swarm_base.udp_reads``); absent: read as it came
-    waited: dict[int, Sequence[float]] = field(default_factory=dict)
+    waited: dict[int, FloatColumn] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -149,6 +153,8 @@ class ReadFrames:
             taken = set(self.message_frames)
             places = [k for k in range(len(seq)) if k not in taken]
         sizes = PAYLOAD_SIZE
+        payloads: dict[int, tuple[list[int], list[bytes]]] = {}
+        waited: dict[int, list[float]] = {}
         for j, (k, s) in enumerate(zip(places, starts, strict=True)):
             msgid = buf[s + 7] | buf[s + 8] << 8 | buf[s + 9] << 16
             size = sizes.get(msgid)
@@ -158,13 +164,15 @@ class ReadFrames:
             if msgid in STATUS_LAYOUTS:
                 out.status.append((k, msgid, payload))
                 continue
-            entry = out.payloads.get(msgid)
+            entry = payloads.get(msgid)
             if entry is None:
-                entry = out.payloads[msgid] = ([], [])
-            entry[0].append(k)  # type: ignore[attr-defined]
+                entry = payloads[msgid] = ([], [])
+            entry[0].append(k)
             entry[1].append(payload)
             if waits is not None:
-                out.waited.setdefault(msgid, []).append(float(waits[j]))  # type: ignore[attr-defined]
+                waited.setdefault(msgid, []).append(float(waits[j]))
+        out.payloads.update(payloads)
+        out.waited.update(waited)
         out.sysid, out.compid, out.seq = sysid, compid, seq
 
     def _fill_arrays(self, out: FrameBatch, buf: bytes, waits: NDArray[np.float64] | None) -> None:

@@ -5,7 +5,7 @@ Both ``GroundStation`` and the swarm control loop send these, so they are built 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +28,8 @@ def setpoint_masks(
     if p_ned is None:
         return VELOCITY_ONLY_TYPE_MASK, None
     p = np.asarray(p_ned, dtype=np.float64).reshape(-1, 3)
-    with_position = np.isfinite(p).all(axis=1)
+    # (N,): numpy's stubs allow a scalar for any axis
+    with_position = cast(NDArray[np.bool_], np.isfinite(p).all(axis=1))
     mask = np.where(with_position, POSITION_VELOCITY_TYPE_MASK, VELOCITY_ONLY_TYPE_MASK)
     return mask.astype(np.int64), np.where(with_position[:, None], p, 0.0)
 
