@@ -360,7 +360,7 @@ class BringUp:
         settled = (err < self.ctx.settle_tolerance_m) & (
             np.linalg.norm(v, axis=1) < self.ctx.settle_speed_mps
         )
-        for i in np.flatnonzero(settled):
+        for i in np.flatnonzero(settled).tolist():
             self.ctx.state.fire(i, Event.PLACED)
         climb_speed = opt.climb_speed_mps or 0.8 * self.ctx.law.vz_max
         aim = self.ctx.start.copy()

@@ -105,7 +105,8 @@ class FlightContext:
     def _init_vehicles(self) -> None:
         """Who each vehicle is, its phase and setpoint, and what the flight said and recorded."""
         self.keys: list[VehicleKey | None] = [None] * self.n
-        self.rows = np.zeros(self.n, dtype=np.intp)  # registry row of each scenario vehicle
+        #: the registry row of each scenario vehicle
+        self.rows: NDArray[np.intp] = np.zeros(self.n, dtype=np.intp)
         self.state = FleetState(self.n)
         # views of the state machine (its list and array, changed only through _fire)
         self.phase = self.state.phase
@@ -158,9 +159,9 @@ class FlightContext:
         self.stopping: list[int] = []  # vehicles being told to hold/land at a stop
         self.hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
         #: per vehicle, its registry mode-change count when last seen flying in our mode
-        self.mode_seen = np.full(self.n, -1, dtype=np.int64)
-        self.p_last = np.full((self.n, 3), np.nan)
-        self.v_last = np.zeros((self.n, 3))
+        self.mode_seen: NDArray[np.int64] = np.full(self.n, -1, dtype=np.int64)
+        self.p_last: NDArray[np.float64] = np.full((self.n, 3), np.nan)
+        self.v_last: NDArray[np.float64] = np.zeros((self.n, 3))
         self.local_disagree = np.zeros(self.n, dtype=bool)
         self.trim = VelocityTrim(self.n)  # velocity-estimate bias per vehicle (set-point trim)
         self.trim_said = np.zeros(self.n, dtype=bool)
@@ -190,7 +191,7 @@ class FlightContext:
         self.error: str | None = None  # why the run failed, if it did
         self.runaway: str | None = None  # why placing a vehicle was given up
         self.end_states: list[dict[str, Any]] = []
-        self.age = np.zeros(self.n)
+        self.age: NDArray[np.float64] = np.zeros(self.n)
 
     def note(self, text: str) -> None:
         """Say ``text`` to the operator, and keep it in the result's messages."""
@@ -223,14 +224,17 @@ class FlightContext:
     def position(self, i: int) -> NDArray[np.float64]:
         """Latest shared-frame position (as the last tick saw it, else from the registry)."""
         if np.isfinite(self.p_last[i]).all():
-            return self.p_last[i].copy()
+            p: NDArray[np.float64] = self.p_last[i].copy()
+            return p
         return self.registry.position(self.registry.vehicles[self.rows[i]])
 
     def velocity(self, i: int) -> NDArray[np.float64]:
         if np.isfinite(self.p_last[i]).all():
-            return self.v_last[i].copy()
+            last: NDArray[np.float64] = self.v_last[i].copy()
+            return last
         v = self.registry.velocity(self.registry.vehicles[self.rows[i]])
-        return np.where(np.isfinite(v), v, 0.0)
+        known: NDArray[np.float64] = np.where(np.isfinite(v), v, 0.0)
+        return known
 
     def said_lately(self, veh: Vehicle) -> str:
         """The vehicle's own warnings of the last moments, quoted ("" when none)."""
@@ -241,7 +245,10 @@ class FlightContext:
         in our mode (``_mode_seen``; all of them before that): the only ones whose mode needs
         a look this tick, so a swarm that keeps its modes costs one array comparison."""
         idx = self.state.among(*phases)
-        return idx[self.registry.mode_changes(self.rows[idx]) != self.mode_seen[idx]]
+        changed: NDArray[np.intp] = idx[
+            self.registry.mode_changes(self.rows[idx]) != self.mode_seen[idx]
+        ]
+        return changed
 
     def clamp_to_fence(
         self, p: NDArray[np.float64], v_cmd: NDArray[np.float64]

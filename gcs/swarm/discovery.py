@@ -31,10 +31,10 @@ def match_vehicles(
     (s-1)%255+1 on link (s-1)//255. Otherwise a scenario sysid is found on whichever link
     carries it; the same sysid on two links is refused as ambiguous once all are seen.
     """
-    missing = []
+    missing: list[int] = []
     by_sysid: dict[int, list[VehicleKey]] = {}
-    for key in seen:
-        by_sysid.setdefault(key[1], []).append(key)
+    for heard in seen:
+        by_sysid.setdefault(heard[1], []).append(heard)
     global_numbering = any(s.sysid > 255 for s in specs)
     for i, spec in enumerate(specs):
         if keys[i] is not None:

@@ -124,18 +124,18 @@ class FailsafeLedger:
         """One locked read-modify-write for every waiting ``begin``; then each goes on."""
         self._flush = None
         pending, self._pending = self._pending, []
-        results = []
+        results: list[tuple[asyncio.Future[Any], Any, Exception | None]] = []
         with self._locked() as data:
             for work, done in pending:
                 try:
                     results.append((done, work(data), None))
                 except Exception as exc:  # one bad entry must not lose the others' records
                     results.append((done, None, exc))
-        for done, value, exc in results:
+        for done, value, error in results:
             if done.done():
                 continue  # its bring-up was cancelled meanwhile
-            if exc is not None:
-                done.set_exception(exc)
+            if error is not None:
+                done.set_exception(error)
             else:
                 done.set_result(value)
 

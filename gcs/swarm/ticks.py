@@ -111,7 +111,7 @@ class ControlLoop:
             self.ctx.view.show(self.ctx.frame())
 
     def _update_lost(self, now: float, lost: NDArray[np.bool_]) -> None:
-        for i in np.flatnonzero(lost):
+        for i in np.flatnonzero(lost).tolist():
             if self.ctx.phase[i] is not Phase.LOST and self.ctx.state.fire(i, Event.LINK_LOST):
                 self.ctx.lost_at[i] = now
                 self.ctx.lost_ever.append(int(self.ctx.specs[i].sysid))
@@ -120,7 +120,7 @@ class ControlLoop:
                     f"{self.ctx.options.heartbeat_timeout_s:g} s; now an obstacle at its last "
                     "position"
                 )
-        for i in np.flatnonzero(~lost & (self.ctx.state.code == PHASE_CODE[Phase.LOST])):
+        for i in np.flatnonzero(~lost & (self.ctx.state.code == PHASE_CODE[Phase.LOST])).tolist():
             if self.ctx.stages.started:
                 self.ctx.state.fire(i, Event.LINK_BACK)
                 self.ctx.note(f"LINK BACK: vehicle {self.ctx.specs[i].sysid}; taking it back")
@@ -170,7 +170,7 @@ class ControlLoop:
         # arrived vehicles leave the flight: the autopilot's own landing (gentle touchdown,
         # auto-disarm) or hold; they are obstacles from here
         arrived = ctrl.arrived
-        for i in np.flatnonzero(arrived & (self.ctx.status == Status.ACTIVE)):
+        for i in np.flatnonzero(arrived & (self.ctx.status == Status.ACTIVE)).tolist():
             if self.ctx.options.at_target == "hold":
                 self.ctx.state.fire(i, Event.ARRIVED_HOLD)
                 self.ctx.spawn(self.commands.hold(i))
@@ -180,7 +180,7 @@ class ControlLoop:
         self.ctx.mark_touchdowns(armed)
         self.land_empty_batteries(battery)
         self.check_modes()
-        for i in np.flatnonzero(~arrived & ~armed & (self.ctx.status == Status.ACTIVE)):
+        for i in np.flatnonzero(~arrived & ~armed & (self.ctx.status == Status.ACTIVE)).tolist():
             self.ctx.state.fire(i, Event.DISARMED)
             self.ctx.note(
                 f"vehicle {self.ctx.specs[i].sysid} disarmed before reaching its target "
@@ -197,7 +197,13 @@ class ControlLoop:
         # a lost, landed or failsafe vehicle is an obstacle where it was last seen (as the law
         # has it), not extrapolated along its last velocity for as long as it stays silent
         age = np.where(self.ctx.status == Status.ACTIVE, self.ctx.age, 0.0)
-        cmd = ctrl.step(t, dt, p, v, battery, self.ctx.status, age) if active_any else None
+        # the status codes are integers; FlockController.step (gcs/control/controller.py, being
+        # split in issue 26) still annotates them as float64: the ignore goes once that is fixed
+        cmd = (
+            ctrl.step(t, dt, p, v, battery, self.ctx.status, age)  # type: ignore[arg-type]
+            if active_any
+            else None
+        )
         self.ctx.last_command = cmd
         # record one sample per tick (the sim records before stepping, so do we)
         self.ctx.recorder.sample(t, p, v, battery, vehicle_clock)
@@ -295,7 +301,7 @@ class ControlLoop:
         outside = known & (
             np.any(p < fence.min_xyz - tol, axis=1) | np.any(p > fence.max_xyz + tol, axis=1)
         )
-        for i in np.flatnonzero(outside & (self.ctx.status == Status.ACTIVE)):
+        for i in np.flatnonzero(outside & (self.ctx.status == Status.ACTIVE)).tolist():
             self.ctx.state.fire(i, Event.FENCE)
             self.ctx.fenced_ever.append(int(self.ctx.specs[i].sysid))
             action = self.ctx.options.fence_action
@@ -313,7 +319,7 @@ class ControlLoop:
         if floor <= 0:
             return
         empty = np.isfinite(battery) & (battery <= floor) & (self.ctx.status == Status.ACTIVE)
-        for i in np.flatnonzero(empty):
+        for i in np.flatnonzero(empty).tolist():
             self.ctx.state.fire(i, Event.LAND)
             self.ctx.note(
                 f"LOW BATTERY: vehicle {self.ctx.specs[i].sysid} at {battery[i]:.0f} % "
