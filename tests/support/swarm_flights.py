@@ -12,12 +12,17 @@ ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper-scenario-1"
 
 
-def fly(scenario, method, tmp_path, on_emulator=None, **demo):  # type: ignore[no-untyped-def]
+def fly(scenario, method, tmp_path, on_emulator=None, view=None, **demo):  # type: ignore[no-untyped-def]
     opts = DemoOptions(speedup=demo.pop("speedup", 10.0), **demo)
     # on virtual time, as `gcs demo` flies: the same run on an idle or a loaded machine
     return run_on_virtual_time(
         fly_demo_method(
-            scenario, method, RunDirectory(tmp_path / method), opts, on_emulator=on_emulator
+            scenario,
+            method,
+            RunDirectory(tmp_path / method),
+            opts,
+            on_emulator=on_emulator,
+            view=view,
         )
     )
 

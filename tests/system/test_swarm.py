@@ -14,10 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.cli.live_view import rows_of
 from gcs.offline import simulate
 from gcs.results.metrics import summarize
 from gcs.scenario.loading import load_scenario
 from gcs.scenario.random_crossings import random_crossing
+from gcs.swarm.frame import FlightFrame
 from gcs.swarm.options import FlightOptions
 from gcs.swarm.states import Phase
 from sim_vehicle_stub.faults import FaultConfig
@@ -358,3 +360,38 @@ def test_a_home_30m_off_in_amsl_flies_above_its_own_ground_like_the_rest(
     assert highest[1] > 0.8 * start_1  # it did climb to its start height, above its home
     for s in emulator.states():
         assert abs(s.position_from_home_ned[2]) < 0.3, s  # ends on its own ground
+
+
+class RecordingView:
+    """A ``FlightView`` that keeps what it was shown (the terminal table's interface)."""
+
+    enabled = True
+
+    def __init__(self) -> None:
+        self.frames: list[FlightFrame] = []
+        self.said: list[str] = []
+
+    def message(self, text: str) -> None:
+        self.said.append(text)
+
+    def due(self) -> bool:
+        return True
+
+    def show(self, frame: FlightFrame) -> None:
+        self.frames.append(frame)
+
+
+def test_a_view_is_shown_the_flight_frame_by_frame_and_no_tick_fails(tmp_path: Path) -> None:
+    view = RecordingView()
+    result = fly(load_scenario(PAPER), "priority", tmp_path, view=view)
+    assert not [m for m in result.messages if "tick failed" in m], result.messages
+    assert view.said[:3] == ["waiting for 5 vehicles", "bringing vehicles up", "flying"]
+    flying = [f for f in view.frames if f.flying]
+    assert flying and flying[-1].t > flying[0].t
+    last = view.frames[-1]
+    assert list(last.sysid) == [1, 2, 3, 4, 5] and len(last.phase) == 5
+    assert all(ph in ("arrived", "landing", "landed") for ph in last.phase), last.phase
+    # the frame is what the table shows: its rows come out of it
+    rows = rows_of(last)
+    assert [r.sysid for r in rows] == [1, 2, 3, 4, 5]
+    assert all(0.0 <= r.progress <= 1.0 for r in rows)
