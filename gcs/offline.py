@@ -121,12 +121,7 @@ def simulate(
     Without ``cfg`` the defaults plus the scenario's ``[law]`` overrides are used. The run
     stops (``timed_out``) at the timeout, ``MAX_RUN_S`` or ``MAX_SAMPLES``, whichever is first.
     """
-    if not (math.isfinite(control_hz) and math.isfinite(physics_hz)):
-        raise ValueError("control_hz and physics_hz must be finite")
-    if control_hz <= 0 or physics_hz <= 0:
-        raise ValueError("control_hz and physics_hz must be > 0")
-    if timeout_s is not None and not timeout_s > 0:  # also refuses nan
-        raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+    _check_rates(control_hz, physics_hz, timeout_s)
     if cfg is None:
         cfg = law_config(scenario)
     specs = scenario.vehicles
@@ -140,27 +135,12 @@ def simulate(
         model=model,
     )
     fleet.motors_on[:] = True
-    sysid_index = {s.sysid: k for k, s in enumerate(specs)}
-    pending = sorted(events or [], key=lambda e: e.t)
-    for ev in pending:
-        if ev.sysid is not None and ev.sysid not in sysid_index:
-            raise ValueError(f"event at t={ev.t}: unknown sysid {ev.sysid}")
+    apply_events = _scripted_events(events or [], scenario, fleet, ctrl)
 
     dt = 1.0 / control_hz
     telemetry = Telemetry(link, dt, [(slice(0, n), rng)])
     n_sub = max(1, round(physics_hz / control_hz))
     limit = min(MAX_RUN_S, time_budget_s(scenario) if timeout_s is None else float(timeout_s))
-
-    def apply_events(t: float, status: NDArray[np.int64]) -> None:
-        while pending and pending[0].t <= t + 1e-9:
-            ev = pending.pop(0)
-            idx = sysid_index.get(ev.sysid) if ev.sysid is not None else None
-            if ev.battery_pct is not None and idx is not None:
-                fleet.battery[idx] = float(ev.battery_pct)
-            if ev.ranks is not None:
-                ctrl.set_ranks(ev.ranks)
-            if ev.lost and idx is not None:
-                status[idx] = Status.LOST
 
     rec = RunRecorder(n)
     _, over = fly_lockstep(
@@ -182,3 +162,37 @@ def simulate(
         },
         arrival_points_of(scenario, cfg),
     )
+
+
+def _check_rates(control_hz: float, physics_hz: float, timeout_s: float | None) -> None:
+    if not (math.isfinite(control_hz) and math.isfinite(physics_hz)):
+        raise ValueError("control_hz and physics_hz must be finite")
+    if control_hz <= 0 or physics_hz <= 0:
+        raise ValueError("control_hz and physics_hz must be > 0")
+    if timeout_s is not None and not timeout_s > 0:  # also refuses nan
+        raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+
+
+def _scripted_events(
+    events: Sequence[SimEvent], scenario: Scenario, fleet: Fleet, ctrl: FlockController
+) -> Callable[[float, NDArray[np.int64]], None]:
+    """``fly_lockstep``'s ``before_tick``: applies each event once its time has come (an
+    unknown sysid is refused here, before the run starts)."""
+    sysid_index = {s.sysid: k for k, s in enumerate(scenario.vehicles)}
+    pending = sorted(events, key=lambda e: e.t)
+    for ev in pending:
+        if ev.sysid is not None and ev.sysid not in sysid_index:
+            raise ValueError(f"event at t={ev.t}: unknown sysid {ev.sysid}")
+
+    def apply_events(t: float, status: NDArray[np.int64]) -> None:
+        while pending and pending[0].t <= t + 1e-9:
+            ev = pending.pop(0)
+            idx = sysid_index.get(ev.sysid) if ev.sysid is not None else None
+            if ev.battery_pct is not None and idx is not None:
+                fleet.battery[idx] = float(ev.battery_pct)
+            if ev.ranks is not None:
+                ctrl.set_ranks(ev.ranks)
+            if ev.lost and idx is not None:
+                status[idx] = Status.LOST
+
+    return apply_events
