@@ -67,8 +67,6 @@ def fly_orca(scenario: Scenario, cfg: LawConfig, timeout_s: float) -> RunRecord:
     specs = scenario.vehicles
     n = len(specs)
     dt = 1.0 / CONTROL_HZ
-    arrive = arrival_points_of(scenario, cfg)
-    height = float(arrive[:, 2].max())
     routes = [np.asarray(s.waypoints, float)[:, :2] for s in specs]  # start first
     cruise = np.array([s.cruise_speed_mps for s in specs], float)
     radius = 0.5 * (cfg.filter_distance + cfg.filter_margin)
@@ -94,25 +92,7 @@ def fly_orca(scenario: Scenario, cfg: LawConfig, timeout_s: float) -> RunRecord:
         if done.all():
             timed_out = False
             break
-        landed_now = []
-        for i in np.flatnonzero(~done):
-            route = routes[i]
-            last = leg[i] == len(route) - 1
-            to = route[leg[i]] - p[i]
-            dist = float(np.hypot(*to))
-            if last and dist < cfg.arrival_radius:
-                landed_now.append(i)
-                continue
-            if not last and dist < cfg.waypoint_radius:
-                leg[i] += 1
-                to = route[leg[i]] - p[i]
-                dist = float(np.hypot(*to))
-                last = leg[i] == len(route) - 1
-            speed = cruise[i]
-            if last:
-                speed = min(speed, math.sqrt(2.0 * cfg.brake_accel * dist))
-            pref = to / dist * speed if dist > 1e-9 else np.zeros(2)
-            sim.set_agent_pref_velocity(int(i), (float(pref[0]), float(pref[1])))
+        landed_now = _steer(sim, routes, leg, done, p, cruise, cfg)
         for i in landed_now:
             done[i] = True
             v[i] = 0.0
@@ -128,6 +108,57 @@ def fly_orca(scenario: Scenario, cfg: LawConfig, timeout_s: float) -> RunRecord:
             pos, vel = sim.get_agent_position(int(i)), sim.get_agent_velocity(int(i))
             p[i] = (pos.x, pos.y)
             v[i] = (vel.x, vel.y)
+    return _planar_record(scenario, cfg, routes, cruise, ts, ps, vs, timed_out)
+
+
+def _steer(
+    sim: Any,
+    routes: list[Array],
+    leg: NDArray[np.intp],
+    done: NDArray[np.bool_],
+    p: Array,
+    cruise: Array,
+    cfg: LawConfig,
+) -> list[int]:
+    """One tick's preferred velocities (towards each flying agent's next waypoint, braking
+    on its last leg; ``leg`` advances in place); returns the agents that arrive now."""
+    landed_now = []
+    for i in np.flatnonzero(~done):
+        route = routes[i]
+        last = leg[i] == len(route) - 1
+        to = route[leg[i]] - p[i]
+        dist = float(np.hypot(*to))
+        if last and dist < cfg.arrival_radius:
+            landed_now.append(i)
+            continue
+        if not last and dist < cfg.waypoint_radius:
+            leg[i] += 1
+            to = route[leg[i]] - p[i]
+            dist = float(np.hypot(*to))
+            last = leg[i] == len(route) - 1
+        speed = cruise[i]
+        if last:
+            speed = min(speed, math.sqrt(2.0 * cfg.brake_accel * dist))
+        pref = to / dist * speed if dist > 1e-9 else np.zeros(2)
+        sim.set_agent_pref_velocity(int(i), (float(pref[0]), float(pref[1])))
+    return landed_now
+
+
+def _planar_record(
+    scenario: Scenario,
+    cfg: LawConfig,
+    routes: list[Array],
+    cruise: Array,
+    ts: list[float],
+    ps: list[Array],
+    vs: list[Array],
+    timed_out: bool,
+) -> RunRecord:
+    """The sampled planar run as a ``RunRecord``, every sample and route at the arrival
+    height."""
+    specs = scenario.vehicles
+    n = len(specs)
+    height = float(arrival_points_of(scenario, cfg)[:, 2].max())
     t = np.array(ts)
     flat = np.full((t.size, n, 1), height)
     return RunRecord(
