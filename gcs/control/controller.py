@@ -336,15 +336,8 @@ class FlockController:
         the seconds since each drone's sample (default 0): the separation filter extrapolates
         over it and widens its distance.
         """
-        cfg, n = self.cfg, self.n
-        p = np.asarray(p, float).reshape(n, 3)
-        v = np.asarray(v, float).reshape(n, 3)
-        battery = np.asarray(battery, float).reshape(n)
-        st = np.zeros(n, np.int64) if status is None else np.asarray(status).reshape(n)
-        known = np.isfinite(p).all(axis=1)
-        v_seen = v  # the filter widens its distance where a velocity is unknown (NaN)
-        v = np.where(np.isfinite(v), v, 0.0)
-        p_safe = np.where(known[:, None], p, self._sentinel)
+        cfg = self.cfg
+        p, v, v_seen, battery, st, known, p_safe = self._observed(p, v, battery, status)
         active = known & (st == Status.ACTIVE)
 
         nav = self.route.update(p_safe, cfg, active)
@@ -363,12 +356,7 @@ class FlockController:
             dv, y, lead, sep, diag = self._classic_terms(*args)
         else:
             dv, y, lead, sep, diag = self._priority_terms(*args, pos)
-        yielding = np.zeros(n, dtype=bool)
-        yielding[y] = True
-
-        decay = np.exp(-dt / cfg.return_tau)
-        self.u = self.u * decay + np.where(flying[:, None], dv, 0.0)
-        self.u[~flying] = 0.0
+        self._integrate_avoidance(dv, flying, dt)
 
         cmd = nav.v_nav + self.u
         cmd[arrived] = (0.0, 0.0, -cfg.landing_speed)
@@ -400,16 +388,55 @@ class FlockController:
         self._prev_cmd = cmd.copy()
 
         diag.update(sep=sep, u=self.u.copy(), v_nav=nav.v_nav, flying=flying)
-        ypairs = (
-            np.stack([y, lead], axis=1).astype(np.intp) if y.size else np.zeros((0, 2), np.intp)
-        )
-        return Command(
-            v_cmd=cmd,
-            commanded=commanded,
-            yielding=yielding,
-            yield_pairs=ypairs,
-            arrived=arrived,
-            priority_order=order,
-            hard=hard,
-            diag=diag,
-        )
+        return _command(cmd, commanded, y, lead, arrived, order, hard, diag)
+
+    def _observed(
+        self, p: Array, v: Array, battery: Array, status: Array | None
+    ) -> tuple[Array, Array, Array, Array, NDArray[np.int64], BoolArray, Array]:
+        """The tick's inputs as arrays of the swarm's shape: positions, velocities (0 where
+        unknown), velocities as seen (NaN kept: the filter widens its distance there),
+        batteries, statuses, which positions are known, and positions with the sentinel
+        where not."""
+        n = self.n
+        p = np.asarray(p, float).reshape(n, 3)
+        v = np.asarray(v, float).reshape(n, 3)
+        battery = np.asarray(battery, float).reshape(n)
+        st = np.zeros(n, np.int64) if status is None else np.asarray(status).reshape(n)
+        known = np.isfinite(p).all(axis=1)
+        v_seen = v
+        v = np.where(np.isfinite(v), v, 0.0)
+        p_safe = np.where(known[:, None], p, self._sentinel)
+        return p, v, v_seen, battery, st, known, p_safe
+
+    def _integrate_avoidance(self, dv: Array, flying: BoolArray, dt: float) -> None:
+        """The paper's ``V_{t+1} = V_t + dv`` on the avoidance part, decaying with
+        ``return_tau``; zero for anyone not flying."""
+        decay = np.exp(-dt / self.cfg.return_tau)
+        self.u = self.u * decay + np.where(flying[:, None], dv, 0.0)
+        self.u[~flying] = 0.0
+
+
+def _command(
+    cmd: Array,
+    commanded: BoolArray,
+    y: NDArray[np.intp],
+    lead: NDArray[np.intp],
+    arrived: BoolArray,
+    order: NDArray[np.intp],
+    hard: BoolArray,
+    diag: dict[str, Any],
+) -> Command:
+    """The tick's ``Command``; drone ``y[k]`` yields to ``lead[k]``."""
+    yielding = np.zeros(len(cmd), dtype=bool)
+    yielding[y] = True
+    ypairs = np.stack([y, lead], axis=1).astype(np.intp) if y.size else np.zeros((0, 2), np.intp)
+    return Command(
+        v_cmd=cmd,
+        commanded=commanded,
+        yielding=yielding,
+        yield_pairs=ypairs,
+        arrived=arrived,
+        priority_order=order,
+        hard=hard,
+        diag=diag,
+    )
