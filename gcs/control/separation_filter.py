@@ -284,18 +284,8 @@ class SeparationFilter:
         cfg = self.cfg
         n = v_des.shape[0]
         v_des = np.asarray(v_des, float)
-        known = np.isfinite(p).all(axis=1)
+        known, vel, infl, ext, q = self._lead_points(p, v, age)
         movable = np.asarray(movable, bool) & known
-        v_ok = np.isfinite(v).all(axis=1)
-        vel = np.where(v_ok[:, None], v, 0.0)
-        ages = np.zeros(n) if age is None else np.asarray(age, float).reshape(n)
-        ages = np.where(np.isfinite(ages), np.maximum(ages, 0.0), 1e3)
-        # what we do not know grows the distance: an unseen acceleration, an unknown velocity
-        infl = age_inflation(ages, cfg) + np.where(v_ok, 0.0, cfg.v_max * cfg.tracking_tau_s)
-        ext = np.where(known[:, None], p, 0.0) + vel * ages[:, None]  # extrapolated position
-        lead = ext + vel * cfg.tracking_tau_s
-        park = np.column_stack([_SENTINEL + np.arange(n) * 1e3, np.full(n, _SENTINEL), np.zeros(n)])
-        q = np.where(known[:, None], lead, park)
 
         # centre and radius of each drone's reachable set of commands this tick
         u0 = np.where(movable[:, None], np.asarray(u_prev, float), vel)
@@ -317,11 +307,7 @@ class SeparationFilter:
             """Exact pruning: pairs that some command within reach ``r`` could violate."""
             return base - nm_len * (r[pi] + r[pj]) < b + _TOL
 
-        # responsibility shares: the more urgent drone takes filter_urgent_share
-        s = cfg.filter_urgent_share
-        urg_i, urg_j = urgency[pi], urgency[pj]
-        ri = np.where(urg_i < urg_j, s, np.where(urg_i > urg_j, 1.0 - s, 0.5))
-        ri = np.where(~movable[pj], 1.0, np.where(~movable[pi], 0.0, ri))
+        ri = self._shares(urgency, movable, pi, pj)
         both = movable[pi] & movable[pj]
 
         if xy_box is None:
@@ -339,6 +325,35 @@ class SeparationFilter:
             constraints=n_solved,
             residual=residual,
         )
+
+    def _lead_points(
+        self, p: Array, v: Array, age: Array | None
+    ) -> tuple[BoolArray, Array, Array, Array, Array]:
+        """Which positions are known, velocities (0 where unknown), each drone's distance
+        inflation, its position extrapolated over its age, and its lead point (parked far
+        away where its position is unknown)."""
+        cfg = self.cfg
+        n = len(p)
+        known = np.isfinite(p).all(axis=1)
+        v_ok = np.isfinite(v).all(axis=1)
+        vel = np.where(v_ok[:, None], v, 0.0)
+        ages = np.zeros(n) if age is None else np.asarray(age, float).reshape(n)
+        ages = np.where(np.isfinite(ages), np.maximum(ages, 0.0), 1e3)
+        # what we do not know grows the distance: an unseen acceleration, an unknown velocity
+        infl = age_inflation(ages, cfg) + np.where(v_ok, 0.0, cfg.v_max * cfg.tracking_tau_s)
+        ext = np.where(known[:, None], p, 0.0) + vel * ages[:, None]  # extrapolated position
+        lead = ext + vel * cfg.tracking_tau_s
+        park = np.column_stack([_SENTINEL + np.arange(n) * 1e3, np.full(n, _SENTINEL), np.zeros(n)])
+        q = np.where(known[:, None], lead, park)
+        return known, vel, infl, ext, q
+
+    def _shares(self, urgency: Array, movable: BoolArray, pi: IntArray, pj: IntArray) -> Array:
+        """Each row's share of responsibility for drone ``i``: the more urgent drone takes
+        ``filter_urgent_share``, equals half each, an obstacle none."""
+        s = self.cfg.filter_urgent_share
+        urg_i, urg_j = urgency[pi], urgency[pj]
+        ri = np.where(urg_i < urg_j, s, np.where(urg_i > urg_j, 1.0 - s, 0.5))
+        return np.where(~movable[pj], 1.0, np.where(~movable[pi], 0.0, ri))
 
 
 class _Solver:
