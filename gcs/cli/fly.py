@@ -38,7 +38,9 @@ from gcs.cli.common import (
 )
 
 if TYPE_CHECKING:
-    from gcs.swarm.options import FlightResult
+    from gcs.link.session.px4_events import EventCatalog
+    from gcs.link.transport.connection_strings import Endpoint
+    from gcs.swarm.options import FlightOptions, FlightResult
 
 
 def fly(
@@ -154,54 +156,36 @@ def fly(
     SIGINT/SIGTERM: every vehicle holds, then lands. SIGHUP (or `gcs priorities reload
     --pid PID`) re-reads the scenario's priority file; it applies at the next tick.
     """
-    from gcs.link.session.px4_events import EventCatalog, EventsMetadataError
-    from gcs.link.transport.connection_strings import ConnectionStringError, parse_connection_string
     from gcs.link.transport.link import LinkOpenError
     from gcs.results.tlog_writer import TlogWriter
     from gcs.swarm.flight import SwarmFlight, flight_station
-    from gcs.swarm.options import FlightError, FlightOptions, VehicleMissingError
+    from gcs.swarm.options import FlightError, VehicleMissingError
     from gcs.web.access import WebAddressError
     from gcs.web.session import live_map
     from swarm_base.clock import SimClock
 
     loaded = load_scenario_arg(scenario)
-    try:
-        endpoints = [parse_connection_string(url) for url in connect]
-    except ConnectionStringError as exc:
-        raise exit_bad_input(exc) from None
+    endpoints = _endpoints(connect)
     key = signing_key_arg(signing_key)
-    try:
-        catalog = EventCatalog.load(px4_events) if px4_events is not None else None
-    except EventsMetadataError as exc:
-        raise exit_bad_input(f"--px4-events: {exc}") from None
+    catalog = _event_catalog(px4_events)
     check_plots_dir(plots)
     web_address = web_address_arg(web, web_control)
     check_number("--speedup", speedup, above=0.0, high=MAX_SPEEDUP)
-    check_number("--rate", rate, above=0.0, high=MAX_RATE_HZ)
-    check_number("--global-rate", global_rate, above=0.0, high=rate)
-    check_number("--discovery-timeout", discovery_timeout, above=0.0, high=MAX_WAIT_S)
-    check_number("--arm-wait", arm_wait, above=0.0, high=MAX_WAIT_S)
-    check_number("--bringup-timeout", bringup_timeout, above=0.0, high=MAX_WAIT_S)
-    check_number("--settle-tolerance", settle_tolerance, above=0.0, high=1000.0)
-    check_number("--settle-speed", settle_speed, above=0.0, high=100.0)
-    try:
-        options = FlightOptions(
-            rate_hz=rate,
-            at_target=at_target.value,
-            on_stop=on_stop.value,
-            discovery_timeout_s=discovery_timeout,
-            altitude_ref=altitude_ref.value,
-            arm_wait_s=arm_wait,
-            bringup_timeout_s=bringup_timeout,
-            settle_tolerance_m=settle_tolerance,
-            settle_speed_mps=settle_speed,
-            on_bringup_failure=on_bringup_failure.value,
-            velocity_trim=velocity_trim,
-            setpoint=setpoint.value,
-            global_position_hz=global_rate,
-        )
-    except ValueError as exc:
-        raise exit_bad_input(exc) from None
+    options = _flight_options(
+        rate,
+        global_rate,
+        at_target,
+        on_stop,
+        discovery_timeout,
+        altitude_ref,
+        arm_wait,
+        bringup_timeout,
+        settle_tolerance,
+        settle_speed,
+        on_bringup_failure,
+        velocity_trim,
+        setpoint,
+    )
     run_dir = run_directory(out)
     print(
         f"gcs fly: pid {os.getpid()}; `gcs priorities reload --pid {os.getpid()}` reloads "
@@ -239,3 +223,66 @@ def fly(
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(code=1) from None
     finish_run(loaded, {method.value: result}, run_dir, json_output, plots)
+
+
+def _endpoints(connect: list[str]) -> list[Endpoint]:
+    from gcs.link.transport.connection_strings import ConnectionStringError, parse_connection_string
+
+    try:
+        return [parse_connection_string(url) for url in connect]
+    except ConnectionStringError as exc:
+        raise exit_bad_input(exc) from None
+
+
+def _event_catalog(px4_events: Path | None) -> EventCatalog | None:
+    from gcs.link.session.px4_events import EventCatalog, EventsMetadataError
+
+    try:
+        return EventCatalog.load(px4_events) if px4_events is not None else None
+    except EventsMetadataError as exc:
+        raise exit_bad_input(f"--px4-events: {exc}") from None
+
+
+def _flight_options(
+    rate: float,
+    global_rate: float | None,
+    at_target: AtTarget,
+    on_stop: AtTarget,
+    discovery_timeout: float,
+    altitude_ref: AltitudeRef,
+    arm_wait: float,
+    bringup_timeout: float,
+    settle_tolerance: float | None,
+    settle_speed: float | None,
+    on_bringup_failure: BringupFailure,
+    velocity_trim: bool,
+    setpoint: SetpointKind,
+) -> FlightOptions:
+    """The flight's options from the command line, each number checked (bad input exits)."""
+    from gcs.swarm.options import FlightOptions
+
+    check_number("--rate", rate, above=0.0, high=MAX_RATE_HZ)
+    check_number("--global-rate", global_rate, above=0.0, high=rate)
+    check_number("--discovery-timeout", discovery_timeout, above=0.0, high=MAX_WAIT_S)
+    check_number("--arm-wait", arm_wait, above=0.0, high=MAX_WAIT_S)
+    check_number("--bringup-timeout", bringup_timeout, above=0.0, high=MAX_WAIT_S)
+    check_number("--settle-tolerance", settle_tolerance, above=0.0, high=1000.0)
+    check_number("--settle-speed", settle_speed, above=0.0, high=100.0)
+    try:
+        return FlightOptions(
+            rate_hz=rate,
+            at_target=at_target.value,
+            on_stop=on_stop.value,
+            discovery_timeout_s=discovery_timeout,
+            altitude_ref=altitude_ref.value,
+            arm_wait_s=arm_wait,
+            bringup_timeout_s=bringup_timeout,
+            settle_tolerance_m=settle_tolerance,
+            settle_speed_mps=settle_speed,
+            on_bringup_failure=on_bringup_failure.value,
+            velocity_trim=velocity_trim,
+            setpoint=setpoint.value,
+            global_position_hz=global_rate,
+        )
+    except ValueError as exc:
+        raise exit_bad_input(exc) from None
