@@ -249,42 +249,20 @@ def read_tlog(
         raise TlogError(f"{p}: no GLOBAL_POSITION_INT from any vehicle; nothing to analyse")
     samples = {s: _samples(c, s) for s in sysids}
     times, base, rate, log0 = _run_times(samples, time_base)
-
-    if origin is None and scenario is not None:
-        origin = scenario.origin
-    if origin is None:
-        first = min(sysids, key=lambda s: samples[s][0, 0])
-        lat, lon, alt = samples[first][0, 2:5]
-        origin = Origin(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+    origin = _origin(origin, scenario, sysids, samples)
 
     grid, pos, vel, batt, home_amsl, step = _resample(
         c, sysids, samples, times, origin, resample_hz, smooth_s, rate, log0
     )
     speed_h = np.hypot(vel[:, :, 0], vel[:, :, 1])
-    cruise = _estimate_cruise(np.linalg.norm(vel, axis=2))
     spec = {v.sysid: v for v in scenario.vehicles} if scenario is not None else {}
-    for i, sysid in enumerate(sysids):
-        if sysid in spec:
-            cruise[i] = spec[sysid].cruise_speed_mps
+    cruise = _cruise(vel, sysids, spec)
     k0 = _departure_index(speed_h, cruise) if trim_start else 0
     grid, pos, vel, batt = grid[k0:] - grid[k0], pos[k0:], vel[k0:], batt[k0:]
     routes = _routes(c, sysids, origin, home_amsl, pos, spec)
     missions = [spec[s].mission if s in spec else "" for s in sysids]
     ranks = [scenario.ranks.get(m, 0) if scenario is not None else 0 for m in missions]
-    extra_sep: dict = {}
-    if scenario is not None:  # separation and arrival as the scenario's law has them
-        from gcs.scenario.law import arrival_points_of, law_config
-
-        law = law_config(scenario)
-        points = dict(zip(spec, arrival_points_of(scenario, law), strict=True))
-        extra_sep = {
-            "collision_distance_m": scenario.collision_distance_m,
-            "safe_distance_m": scenario.safe_distance_m,
-            "arrival_radius_m": law.arrival_radius,
-            "arrival_points": np.array(
-                [points[s] if s in points else r[-1] for s, r in zip(sysids, routes, strict=True)]
-            ),
-        }
+    extra_sep = _scenario_separation(scenario, spec, sysids, routes)
     return RunRecord(
         scenario=scenario.name if scenario is not None else p.stem,
         method=method or p.stem,
@@ -305,14 +283,68 @@ def read_tlog(
             "log_start_s": log0,
             "trimmed_s": float(k0 * step),
             "autopilot": _autopilots(c, sysids),
-            "tlog_stats": {
-                "records": c.records,
-                "decoded": c.decoded,
-                "bad": c.bad,
-                "truncated_tail_bytes": c.truncated_tail_bytes,
-            },
+            "tlog_stats": _stats(c),
         },
     )
+
+
+def _origin(
+    origin: Origin | None,
+    scenario: Scenario | None,
+    sysids: list[int],
+    samples: dict[int, np.ndarray],
+) -> Origin:
+    """The shared frame's origin: the one given, else the scenario's, else the first position
+    of the first vehicle seen in the log."""
+    if origin is None and scenario is not None:
+        origin = scenario.origin
+    if origin is None:
+        first = min(sysids, key=lambda s: samples[s][0, 0])
+        lat, lon, alt = samples[first][0, 2:5]
+        origin = Origin(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+    return origin
+
+
+def _cruise(vel: np.ndarray, sysids: list[int], spec: dict[int, VehicleSpec]) -> np.ndarray:
+    """Each vehicle's cruise speed: the scenario's, else estimated from the speeds flown."""
+    cruise = _estimate_cruise(np.linalg.norm(vel, axis=2))
+    for i, sysid in enumerate(sysids):
+        if sysid in spec:
+            cruise[i] = spec[sysid].cruise_speed_mps
+    return cruise
+
+
+def _scenario_separation(
+    scenario: Scenario | None,
+    spec: dict[int, VehicleSpec],
+    sysids: list[int],
+    routes: list[np.ndarray],
+) -> dict:
+    """Separation and arrival as the scenario's law has them (nothing without a scenario)."""
+    if scenario is None:
+        return {}
+    from gcs.scenario.law import arrival_points_of, law_config
+
+    law = law_config(scenario)
+    points = dict(zip(spec, arrival_points_of(scenario, law), strict=True))
+    return {
+        "collision_distance_m": scenario.collision_distance_m,
+        "safe_distance_m": scenario.safe_distance_m,
+        "arrival_radius_m": law.arrival_radius,
+        "arrival_points": np.array(
+            [points[s] if s in points else r[-1] for s, r in zip(sysids, routes, strict=True)]
+        ),
+    }
+
+
+def _stats(c: TlogContents) -> dict[str, int]:
+    """What the scan met: records, decoded ones, bad ones, and a truncated tail's bytes."""
+    return {
+        "records": c.records,
+        "decoded": c.decoded,
+        "bad": c.bad,
+        "truncated_tail_bytes": c.truncated_tail_bytes,
+    }
 
 
 def _resample(
