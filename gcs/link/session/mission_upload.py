@@ -8,8 +8,8 @@ from gcs.link.protocol.mission import (
     MISSION_TYPE_NAMES,
 )
 from gcs.link.protocol.modes import Flavour
-from gcs.link.session.registry import Vehicle
 from gcs.link.session.station import GroundStation, UploadReport
+from gcs.link.session.vehicle_state import Vehicle
 from gcs.scenario.mission_items import MissionItem, MissionPlan
 
 

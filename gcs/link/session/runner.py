@@ -27,7 +27,7 @@ from gcs.link.protocol.sequences import (
     VehicleStatus,
     WaitUntil,
 )
-from gcs.link.session.registry import VehicleKey
+from gcs.link.session.vehicle_state import VehicleKey
 from gcs.link.transport.link import Link
 
 #: Message types a protocol machine may be waiting for; everything else never reaches one.
