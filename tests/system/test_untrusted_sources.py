@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-import gcs.link.transport.link as transport
+import gcs.link.transport.receive as receive
 from gcs.frames import Origin
 from gcs.link.session.station import GroundStation
 from gcs.link.transport.signing import timestamp_now
@@ -219,7 +219,7 @@ def test_second_unauthenticated_source_for_a_sysid_is_warned_about_and_ignored(
         try:
             genuine.sendto(pack(vehicle, heartbeat(custom_mode=1)), (LOOPBACK, port))
             assert await _until(lambda: got == [(5, 1)])
-            with caplog.at_level(logging.WARNING, logger="gcs.link.transport.link"):
+            with caplog.at_level(logging.WARNING, logger="gcs.link.transport.receive"):
                 for _ in range(3):
                     spoof.sendto(pack(impostor, heartbeat(custom_mode=2)), (LOOPBACK, port))
                 assert await _until(lambda: link.stats.foreign_source == 3)
@@ -238,7 +238,7 @@ def test_second_unauthenticated_source_for_a_sysid_is_warned_about_and_ignored(
             assert await _until(lambda: got[-1] == (5, 3))
             # a vehicle that went silent and came back from a new port is taken (after
             # PEER_STALE_S of silence; shortened here so the test does not sleep for it)
-            monkeypatch.setattr(transport, "PEER_STALE_S", 0.2)
+            monkeypatch.setattr(receive, "PEER_STALE_S", 0.2)
             await asyncio.sleep(0.4)
             spoof.sendto(pack(impostor, heartbeat(custom_mode=4)), (LOOPBACK, port))
             assert await _until(lambda: got[-1] == (5, 4))

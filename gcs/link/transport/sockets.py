@@ -11,7 +11,8 @@ from collections.abc import Iterable
 from typing import Any
 
 from gcs.link.transport.connection_strings import Endpoint, parse_connection_string
-from gcs.link.transport.link import TCP_RECONNECT_S, UDP_RCVBUF_BYTES, Address, Link, LinkOpenError
+from gcs.link.transport.link import TCP_RECONNECT_S, UDP_RCVBUF_BYTES, Link, LinkOpenError
+from gcs.link.transport.receive import Address
 from swarm_base.udp_reads import BatchReader
 
 
