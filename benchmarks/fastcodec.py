@@ -1,4 +1,5 @@
-"""What one tick's MAVLink costs: pymavlink per packet vs the vectorised ``swarm_base.wire.codec``.
+"""What one tick's MAVLink costs: pymavlink per packet vs the vectorised ``swarm_base.wire.codec``
+(encode) and ``swarm_base.wire.batch_decode`` (decode).
 
 Encode: N velocity setpoints (SET_POSITION_TARGET_LOCAL_NED), as ``Link.encode`` builds them
 (message object, ``pack``, sequence number) vs one ``encode_velocity_setpoints`` call split into
@@ -21,6 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.wire.setpoints import VELOCITY_ONLY_TYPE_MASK, velocity_setpoint
+from swarm_base.wire import batch_decode as fd
 from swarm_base.wire import codec as fc
 from swarm_base.wire.signature import timestamp_now
 
@@ -123,11 +125,11 @@ def decode_pymavlink(buf: bytes, signed: bool) -> Callable[[], int]:
 
 def decode_fast(buf: bytes, signed: bool) -> Callable[[], int]:
     def run() -> int:
-        dec = fc.decode(buf)
+        dec = fd.decode(buf)
         if signed:
-            fc.signature_ok(buf, dec.frames, KEY)
+            fd.signature_ok(buf, dec.frames, KEY)
         for records in dec.messages.values():
-            fc.latest_by_source(records)
+            fd.latest_by_source(records)
         return dec.stats.frames
 
     return run

@@ -17,6 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from swarm_base.wire import batch_decode as fd
 from swarm_base.wire import codec as fc
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -170,7 +171,7 @@ def packets(draw: st.DrawFn, max_size: int = 12) -> list[bytes]:
     return out
 
 
-def _check_against_pymavlink(buf: bytes, dec: fc.Decoded) -> None:
+def _check_against_pymavlink(buf: bytes, dec: fd.Decoded) -> None:
     """Every decoded frame is one pymavlink parses alone, with the fields pymavlink reads."""
     ref = {}
     for i in range(dec.frames.size):
@@ -212,8 +213,8 @@ def _check_against_pymavlink(buf: bytes, dec: fc.Decoded) -> None:
 @given(pkts=packets())
 def test_decode_equals_pymavlink(pkts: list[bytes]) -> None:
     buf = b"".join(pkts)
-    dec = fc.decode(buf)
-    assert dec.stats == fc.DecodeStats(frames=len(pkts))
+    dec = fd.decode(buf)
+    assert dec.stats == fd.DecodeStats(frames=len(pkts))
     assert dec.tail == len(buf)
     offsets = np.cumsum([0, *map(len, pkts)])[:-1]
     assert dec.frames["start"].tolist() == offsets.tolist()
@@ -222,7 +223,7 @@ def test_decode_equals_pymavlink(pkts: list[bytes]) -> None:
     _check_against_pymavlink(buf, dec)
 
 
-def _recovered(pkts: list[bytes], at: list[int], buf: bytes, dec: fc.Decoded) -> None:
+def _recovered(pkts: list[bytes], at: list[int], buf: bytes, dec: fd.Decoded) -> None:
     """Each intact packet is decoded at its offset, unless a frame that is not one of them
     (garbage whose CRC happens to pass) covers its start."""
     found = dict(zip(dec.frames["start"].tolist(), dec.frames["length"].tolist(), strict=True))
@@ -251,11 +252,11 @@ def test_garbage_between_packets(pkts: list[bytes], junk: list[bytes], markers: 
         at.append(pos + len(g))
         pos += len(g) + len(p)
     buf = b"".join(parts)
-    dec = fc.decode(buf)
+    dec = fd.decode(buf)
     _recovered(pkts, at, buf, dec)
     _check_against_pymavlink(buf, dec)
     if not markers:
-        assert dec.stats == fc.DecodeStats(
+        assert dec.stats == fd.DecodeStats(
             frames=len(pkts), garbage_bytes=len(buf) - sum(map(len, pkts))
         )
 
@@ -267,7 +268,7 @@ def test_bit_flips(pkts: list[bytes], flips: list[tuple[int, int]]) -> None:
     for byte, bit in flips:
         buf[byte % len(buf)] ^= 1 << bit
     at = np.cumsum([0, *map(len, pkts)])[:-1].tolist()
-    dec = fc.decode(bytes(buf))
+    dec = fd.decode(bytes(buf))
     _recovered(pkts, at, bytes(buf), dec)
     _check_against_pymavlink(bytes(buf), dec)
     damaged = sum(bytes(buf[a : a + len(p)]) != p for p, a in zip(pkts, at, strict=True))
@@ -281,7 +282,7 @@ def test_cut_tail(pkts: list[bytes], cut: int) -> None:
     buf = full[: cut % len(full)]
     at = np.cumsum([0, *map(len, pkts)]).tolist()
     whole = [p for p, end in zip(pkts, at[1:], strict=True) if end <= len(buf)]
-    dec = fc.decode(buf)
+    dec = fd.decode(buf)
     _recovered(whole, at[: len(whole)], buf, dec)
     _check_against_pymavlink(buf, dec)
     if dec.stats.frames == len(whole) and len(buf) not in at:
@@ -292,7 +293,7 @@ def test_cut_tail(pkts: list[bytes], cut: int) -> None:
 @settings(max_examples=100, deadline=None)
 @given(st.binary(max_size=2000))
 def test_random_bytes_never_raise(buf: bytes) -> None:
-    dec = fc.decode(buf)
+    dec = fd.decode(buf)
     _check_against_pymavlink(buf, dec)
     assert 0 <= dec.stats.garbage_bytes <= len(buf)
     assert 0 <= dec.tail <= len(buf)
@@ -300,7 +301,7 @@ def test_random_bytes_never_raise(buf: bytes) -> None:
 
 def test_empty_and_tiny_buffers() -> None:
     for buf in (b"", b"\xfd", b"\xfe", b"\xfd\x09", bytes(5)):
-        dec = fc.decode(buf)
+        dec = fd.decode(buf)
         assert dec.stats.frames == 0
         assert dec.stats.truncated == int(buf[:1] in (b"\xfd", b"\xfe"))
 
@@ -317,8 +318,8 @@ def test_signature_ok(pkts: list[bytes], key: bytes, wrong: bool) -> None:
     if wrong:
         mine[-1] ^= 0x80  # the last packet's HMAC
     buf = b"".join(pkts) + bytes(mine)
-    dec = fc.decode(buf, specs=[spec])
-    ok = fc.signature_ok(buf, dec.frames, key)
+    dec = fd.decode(buf, specs=[spec])
+    ok = fd.signature_ok(buf, dec.frames, key)
     assert ok[-3:].tolist() == [True, True, not wrong]
     assert not ok[~dec.frames["signed"]].any()
 
@@ -339,8 +340,8 @@ def test_signature_ok_matches_the_verifier() -> None:
     )
     verifier = SignatureVerifier(key)
     assert all(verifier.check(p, 9, 1, t0) for p in enc.packets())
-    dec = fc.decode(enc.buf, specs=[])
-    assert fc.signature_ok(enc.buf, dec.frames, key).all()
+    dec = fd.decode(enc.buf, specs=[])
+    assert fd.signature_ok(enc.buf, dec.frames, key).all()
     assert dec.frames["timestamp"].tolist() == [t0 + i for i in range(4)]
 
 
@@ -350,14 +351,14 @@ def test_latest_by_source_keeps_the_last_per_sender() -> None:
     for sysid, lat in ((1, 10), (2, 20), (1, 11), (3, 30), (2, 21)):
         m = mavlink.MAVLink_global_position_int_message(0, lat, 1, 2, 3, 0, 0, 0, 0)
         rows.append(m.pack(_mav(sysid, 1, 0, None)))
-    recs = fc.decode(b"".join(rows)).messages["GLOBAL_POSITION_INT"]
-    last = fc.latest_by_source(recs)
+    recs = fd.decode(b"".join(rows)).messages["GLOBAL_POSITION_INT"]
+    last = fd.latest_by_source(recs)
     assert list(zip(last["sysid"].tolist(), last["lat"].tolist(), strict=True)) == [
         (1, 11),
         (3, 30),
         (2, 21),
     ]
-    assert fc.latest_by_source(recs[:0]).size == 0
+    assert fd.latest_by_source(recs[:0]).size == 0
 
 
 @pytest.mark.parametrize("name", sorted(ALL))
