@@ -28,7 +28,7 @@ from sim_vehicle_stub.autopilot import Autopilot, make_autopilot
 from sim_vehicle_stub.emulator_io import COMPID
 from sim_vehicle_stub.emulator_loop import EmulatorLoop, EmulatorStats
 from sim_vehicle_stub.emulator_thread import EmulatorThread
-from sim_vehicle_stub.endpoint import Encoder, Link, TcpLink, UdpLink
+from sim_vehicle_stub.endpoint import Encoder, Link
 from sim_vehicle_stub.estimate import (
     ARDUPILOT_ESTIMATE,
     EXACT_ESTIMATE,
@@ -36,6 +36,7 @@ from sim_vehicle_stub.estimate import (
     EstimateModel,
 )
 from sim_vehicle_stub.faults import FaultConfig, LinkFaults
+from sim_vehicle_stub.sockets import TcpLink, UdpLink
 from sim_vehicle_stub.telemetry import TelemetryScheduler
 from sim_vehicle_stub.vehicles import VehicleSetup, VehicleState
 from sim_vehicle_stub.world import GeoRef, World
