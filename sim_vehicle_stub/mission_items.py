@@ -280,3 +280,17 @@ def item_message(item: MissionItem, partner: tuple[int, int], use_int: bool) -> 
 
 def statustext(severity: int, text: str) -> mav.MAVLink_statustext_message:
     return mav.MAVLink_statustext_message(severity, text.encode("ascii")[:50], 0, 0)
+
+
+def partner_of(msg: mav.MAVLink_message) -> tuple[int, int]:
+    """The (sysid, compid) a mission message came from: where its answers go."""
+    return (msg.get_srcSystem(), msg.get_srcComponent())
+
+
+def mission_type_of(msg: mav.MAVLink_message) -> int:
+    """A message's plan type (MISSION when the field is absent: MAVLink 1 clients)."""
+    return int(getattr(msg, "mission_type", MISSION) or 0)
+
+
+def mission_ack(partner: tuple[int, int], result: int, mission_type: int) -> mav.MAVLink_message:
+    return mav.MAVLink_mission_ack_message(partner[0], partner[1], result, mission_type)

@@ -46,7 +46,7 @@ Protocol choices, as the real autopilots behave (and where the emulator differs,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -58,13 +58,13 @@ from sim_vehicle_stub.mission_items import (
     MISSION_TYPES,
     PX4,
     MissionItem,
-    ardupilot_nan_result,
-    ardupilot_stored,
-    item_from_message,
     item_message,
+    mission_ack,
+    mission_type_of,
+    partner_of,
     statustext,
-    validate_item,
 )
+from sim_vehicle_stub.mission_upload import MissionUploads
 
 HANDLED_MESSAGES = frozenset(
     {
@@ -95,35 +95,7 @@ class MissionTimeouts:
         return cls(0.25, 5.0) if flavor == PX4 else cls(1.0, 8.0)
 
 
-@dataclass
-class _Upload:
-    """An upload in progress: who sends it, what has arrived, when we last heard/asked."""
-
-    partner: tuple[int, int]
-    mission_type: int
-    count: int
-    items: list[MissionItem] = field(default_factory=list)
-    use_int: bool = True
-    last_received: float = 0.0
-    last_requested: float = 0.0
-    requests_sent: int = 0
-
-    @property
-    def expected(self) -> int:
-        return len(self.items)
-
-
-@dataclass
-class _Finished:
-    """The last completed upload, to re-ACK a repeated last item when our ACK was lost."""
-
-    partner: tuple[int, int]
-    mission_type: int
-    count: int
-    at: float
-
-
-class MissionServer:
+class MissionServer(MissionUploads):
     """Per-vehicle mission store and the server half of the MAVLink mission protocol."""
 
     def __init__(
@@ -160,8 +132,8 @@ class MissionServer:
             "downloads_served": 0,
             "ignored": 0,
         }
-        self._upload: _Upload | None = None
-        self._finished: _Finished | None = None
+        self._upload = None  # the upload in progress, if any (see MissionUploads)
+        self._finished = None  # the last completed upload
         self._download: tuple[tuple[int, int], int, float] | None = None
 
     # ------------------------------------------------------------------ public state
@@ -246,25 +218,12 @@ class MissionServer:
 
     def poll(self, now: float) -> list[mav.MAVLink_message]:
         """Timers: re-request a missing item, or give the upload up after the timeout."""
-        up = self._upload
-        out: list[mav.MAVLink_message] = []
         if (
             self._download is not None
             and now - self._download[2] > self.timeouts.transfer_timeout_s
         ):
             self._download = None
-        if up is None:
-            return out
-        if now - up.last_received > self.timeouts.transfer_timeout_s:
-            self._upload = None
-            self.counters["uploads_failed"] += 1
-            out.append(self._ack(up.partner, mav.MAV_MISSION_OPERATION_CANCELLED, up.mission_type))
-            out.append(statustext(mav.MAV_SEVERITY_WARNING, "Mission upload timed out"))
-            return out
-        if now - up.last_requested >= self.timeouts.item_retry_s:
-            self.counters["requests_resent"] += 1
-            out.append(self._request(up, now))
-        return out
+        return self._poll_upload(now)
 
     # -- helpers
 
@@ -273,123 +232,8 @@ class MissionServer:
         tc = getattr(msg, "target_component", 0)
         return ts in (0, self.sysid) and tc in (0, self.compid, mav.MAV_COMP_ID_MISSIONPLANNER)
 
-    @staticmethod
-    def _partner(msg: mav.MAVLink_message) -> tuple[int, int]:
-        return (msg.get_srcSystem(), msg.get_srcComponent())
-
-    @staticmethod
-    def _mission_type(msg: mav.MAVLink_message) -> int:
-        return int(getattr(msg, "mission_type", MISSION) or 0)
-
-    @staticmethod
-    def _ack(partner: tuple[int, int], result: int, mission_type: int) -> mav.MAVLink_message:
-        return mav.MAVLink_mission_ack_message(partner[0], partner[1], result, mission_type)
-
-    def _request(self, up: _Upload, now: float) -> mav.MAVLink_message:
-        up.last_requested = now
-        up.requests_sent += 1
-        cls = (
-            mav.MAVLink_mission_request_int_message
-            if up.use_int
-            else mav.MAVLink_mission_request_message
-        )
-        return cls(up.partner[0], up.partner[1], up.expected, up.mission_type)
-
-    # -- upload
-
-    def _on_mission_count(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:
-        partner = self._partner(msg)
-        mtype = self._mission_type(msg)
-        if mtype not in MISSION_TYPES:
-            return [self._ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
-        if self._upload is not None and self._upload.partner != partner:
-            return [self._ack(partner, mav.MAV_MISSION_DENIED, mtype)]
-        self._upload = None  # the same client may restart its upload
-        count = int(msg.count)
-        # ArduPilot's mission storage has room for nothing until it has initialised
-        capacity = self.max_items if now >= self.storage_ready_at_s else 0
-        if count > capacity:
-            self.counters["uploads_failed"] += 1
-            return [
-                self._ack(partner, mav.MAV_MISSION_NO_SPACE, mtype),
-                statustext(mav.MAV_SEVERITY_WARNING, f"Only {capacity} items are supported"),
-            ]
-        if count == 0:
-            self._commit(mtype, [], partner, now)
-            return [self._ack(partner, mav.MAV_MISSION_ACCEPTED, mtype)]
-        up = _Upload(partner, mtype, count, last_received=now)
-        self._upload = up
-        return [self._request(up, now)]
-
-    def _on_mission_item_int(
-        self, msg: mav.MAVLink_message, now: float
-    ) -> list[mav.MAVLink_message]:
-        return self._on_item(msg, now)
-
-    def _on_mission_item(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:
-        return self._on_item(msg, now)
-
-    def _on_item(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:
-        partner = self._partner(msg)
-        up = self._upload
-        item, malformed = item_from_message(msg)
-        if up is None or up.partner != partner:
-            fin = self._finished
-            if (
-                up is None
-                and fin is not None
-                and fin.partner == partner
-                and fin.mission_type == item.mission_type
-                and item.seq == fin.count - 1
-                and now - fin.at <= self.timeouts.transfer_timeout_s
-            ):
-                return [self._ack(partner, mav.MAV_MISSION_ACCEPTED, fin.mission_type)]
-            self.counters["ignored"] += 1
-            return []
-        if item.mission_type != up.mission_type or item.seq != up.expected:
-            self.counters["items_out_of_sequence"] += 1
-            if item.mission_type == up.mission_type and item.seq > up.expected:
-                return [self._request(up, now)]
-            return []  # stale duplicate: the retry timer handles a real loss
-        up.last_received = now
-        if msg.get_type() == "MISSION_ITEM":
-            up.use_int = False
-        result = malformed if malformed is not None else validate_item(item, up.mission_type)
-        if result == mav.MAV_MISSION_ACCEPTED and self.flavor == ARDUPILOT:
-            result = ardupilot_nan_result(item)
-        if result != mav.MAV_MISSION_ACCEPTED:
-            self._upload = None
-            self.counters["uploads_failed"] += 1
-            return [self._ack(partner, result, up.mission_type)]
-        if self.flavor == ARDUPILOT:
-            item = ardupilot_stored(item)
-        elif up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
-            item = replace(item, autocontinue=0)  # PX4 1.15 SITL reads fence items back so
-        up.items.append(item)
-        if up.expected < up.count:
-            return [self._request(up, now)]
-        self._upload = None
-        self._commit(up.mission_type, up.items, partner, now)
-        return [self._ack(partner, mav.MAV_MISSION_ACCEPTED, up.mission_type)]
-
-    def _commit(
-        self, mtype: int, items: list[MissionItem], partner: tuple[int, int], now: float
-    ) -> None:
-        self._store[mtype] = list(items)
-        self._finished = _Finished(partner, mtype, len(items), now)
-        self.counters["uploads_accepted"] += 1
-        if mtype == MISSION:
-            self.mission_version += 1
-            self.mission_complete = False
-            self.last_reached = -1
-            if self.flavor == PX4:  # PX4 honours the item flagged ``current``
-                flagged = [it.seq for it in items if it.current]
-                self.current_seq = flagged[0] if flagged else 0
-            elif not (self.mission_running and self.current_seq < len(items)):
-                self.current_seq = 0  # ArduPilot ignores the flag; a running mission keeps its item
-
     def _on_mission_ack(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:
-        partner = self._partner(msg)
+        partner = partner_of(msg)
         if self._download is not None and self._download[0] == partner:
             self._download = None  # the client's final ACK of a download
         elif self._upload is not None and self._upload.partner == partner:
@@ -402,12 +246,12 @@ class MissionServer:
     def _on_mission_request_list(
         self, msg: mav.MAVLink_message, now: float
     ) -> list[mav.MAVLink_message]:
-        partner = self._partner(msg)
-        mtype = self._mission_type(msg)
+        partner = partner_of(msg)
+        mtype = mission_type_of(msg)
         if mtype not in MISSION_TYPES:
-            return [self._ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
         if self._upload is not None:
-            return [self._ack(partner, mav.MAV_MISSION_DENIED, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_DENIED, mtype)]
         self._download = (partner, mtype, now)
         self.counters["downloads_served"] += 1
         count = self.mission_count_reported(mtype)
@@ -426,15 +270,15 @@ class MissionServer:
     def _serve_item(
         self, msg: mav.MAVLink_message, now: float, use_int: bool
     ) -> list[mav.MAVLink_message]:
-        partner = self._partner(msg)
-        mtype = self._mission_type(msg)
+        partner = partner_of(msg)
+        mtype = mission_type_of(msg)
         if mtype not in MISSION_TYPES:
-            return [self._ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
         if self._upload is not None:  # no reading while a plan is being written
-            return [self._ack(partner, mav.MAV_MISSION_DENIED, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_DENIED, mtype)]
         item = self._item_for_download(mtype, int(msg.seq))
         if item is None:
-            return [self._ack(partner, mav.MAV_MISSION_ERROR, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_ERROR, mtype)]
         if self._download is not None and self._download[0] == partner:
             self._download = (partner, mtype, now)
         return [item_message(item, partner, use_int)]
@@ -463,19 +307,19 @@ class MissionServer:
     def _on_mission_clear_all(
         self, msg: mav.MAVLink_message, now: float
     ) -> list[mav.MAVLink_message]:
-        partner = self._partner(msg)
-        mtype = self._mission_type(msg)
+        partner = partner_of(msg)
+        mtype = mission_type_of(msg)
         if mtype == mav.MAV_MISSION_TYPE_ALL:
             types: tuple[int, ...] = MISSION_TYPES
         elif mtype in MISSION_TYPES:
             types = (mtype,)
         else:
-            return [self._ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
         busy = self._upload is not None
         # ArduPilot refuses to clear the mission it is flying; PX4 clears and then holds.
         running_ap = self.flavor == ARDUPILOT and self.mission_running and MISSION in types
         if busy or running_ap:
-            return [self._ack(partner, mav.MAV_MISSION_ERROR, mtype)]
+            return [mission_ack(partner, mav.MAV_MISSION_ERROR, mtype)]
         for t in types:
             self._store[t] = []
             if t == MISSION:
@@ -483,7 +327,7 @@ class MissionServer:
                 self.current_seq = 0
                 self.mission_complete = False
                 self.last_reached = -1
-        return [self._ack(partner, mav.MAV_MISSION_ACCEPTED, mtype)]
+        return [mission_ack(partner, mav.MAV_MISSION_ACCEPTED, mtype)]
 
     def _on_mission_set_current(
         self, msg: mav.MAVLink_message, now: float
