@@ -23,10 +23,10 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.session.registry import VehicleRegistry
-from gcs.link.session.station import undecoded_types
+from gcs.link.session.registry import VehicleRegistry, undecoded_types
 from gcs.link.transport.connection_strings import parse_connection_string
 from gcs.link.transport.sockets import UdpLink
+from gcs.link.wire.frame_batch import FrameBatch
 
 VEHICLES = 100
 PER_VEHICLE = 50
@@ -36,11 +36,17 @@ def wired(fast: bool) -> UdpLink:
     reg = VehicleRegistry(Origin(47.397742, 8.545594, 488.0), capacity=2 * VEHICLES)
 
     def on_message(link: UdpLink, m: Any) -> None:
-        reg.handle(link.link_id, m, 1.0, counted=link.batch_counted)
+        reg.handle(link.link_id, m, 1.0, counted=False)
 
     link = UdpLink(parse_connection_string("udpin:127.0.0.1:14550"), 0, on_message=on_message)
     if fast:
-        link.on_telemetry = lambda link_id, batch: reg.handle_batch(link_id, batch, 1.0)
+
+        def on_batch(link_id: int, batch: FrameBatch) -> None:  # as GroundStation applies it
+            reg.handle_batch(link_id, batch, 1.0)
+            for m in batch.messages:
+                reg.handle(link_id, m, 1.0, counted=True)
+
+        link.on_telemetry = on_batch
         link.undecoded = undecoded_types(reg)
     return link
 

@@ -60,7 +60,8 @@ def upload(
         raise exit_bad_input(exc) from None
 
     from gcs.link.session.mission_upload import upload_plan
-    from gcs.link.session.station import CommandError, GroundStation, MissionError, NoVehicleError
+    from gcs.link.session.station import GroundStation
+    from gcs.link.session.station_errors import CommandError, MissionError, NoVehicleError
 
     async def run() -> int:
         async with GroundStation(signing_key=key) as station:

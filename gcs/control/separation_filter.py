@@ -52,7 +52,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -334,17 +334,17 @@ class SeparationFilter:
         away where its position is unknown)."""
         cfg = self.cfg
         n = len(p)
-        known = np.isfinite(p).all(axis=1)
+        known = cast(BoolArray, np.isfinite(p).all(axis=1))  # stubs: "or a scalar"; (n, 3) in
         v_ok = np.isfinite(v).all(axis=1)
-        vel = np.where(v_ok[:, None], v, 0.0)
+        vel: Array = np.where(v_ok[:, None], v, 0.0)
         ages = np.zeros(n) if age is None else np.asarray(age, float).reshape(n)
         ages = np.where(np.isfinite(ages), np.maximum(ages, 0.0), 1e3)
         # what we do not know grows the distance: an unseen acceleration, an unknown velocity
-        infl = age_inflation(ages, cfg) + np.where(v_ok, 0.0, cfg.v_max * cfg.tracking_tau_s)
-        ext = np.where(known[:, None], p, 0.0) + vel * ages[:, None]  # extrapolated position
+        infl: Array = age_inflation(ages, cfg) + np.where(v_ok, 0.0, cfg.v_max * cfg.tracking_tau_s)
+        ext: Array = np.where(known[:, None], p, 0.0) + vel * ages[:, None]  # extrapolated
         lead = ext + vel * cfg.tracking_tau_s
         park = np.column_stack([_SENTINEL + np.arange(n) * 1e3, np.full(n, _SENTINEL), np.zeros(n)])
-        q = np.where(known[:, None], lead, park)
+        q: Array = np.where(known[:, None], lead, park)
         return known, vel, infl, ext, q
 
     def _shares(self, urgency: Array, movable: BoolArray, pi: IntArray, pj: IntArray) -> Array:

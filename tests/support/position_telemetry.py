@@ -9,10 +9,10 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.frames import Origin
-from gcs.link.session.registry import VehicleRegistry
-from gcs.link.session.station import undecoded_types
+from gcs.link.session.registry import VehicleRegistry, undecoded_types
 from gcs.link.transport.connection_strings import parse_connection_string
 from gcs.link.transport.sockets import UdpLink
+from gcs.link.wire.frame_batch import FrameBatch
 
 ORIGIN = Origin(47.397742, 8.545594, 488.0)
 PEER = ("127.0.0.1", 24001)
@@ -25,11 +25,18 @@ def station(fast: bool) -> tuple[UdpLink, VehicleRegistry, list[Any]]:
 
     def on_message(link: UdpLink, m: Any) -> None:
         seen.append(m.get_type())
-        reg.handle(link.link_id, m, 5.0, counted=link.batch_counted)
+        reg.handle(link.link_id, m, 5.0, counted=False)
 
     link = UdpLink(parse_connection_string("udpin:127.0.0.1:14550"), 0, on_message=on_message)
     if fast:
-        link.on_telemetry = lambda link_id, batch: reg.handle_batch(link_id, batch, 5.0)
+
+        def on_batch(link_id: int, batch: FrameBatch) -> None:  # as GroundStation applies it
+            reg.handle_batch(link_id, batch, 5.0)
+            for m in batch.messages:
+                seen.append(m.get_type())
+                reg.handle(link_id, m, 5.0, counted=True)
+
+        link.on_telemetry = on_batch
         link.undecoded = undecoded_types(reg)
     return link, reg, seen
 

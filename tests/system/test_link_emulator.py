@@ -15,8 +15,10 @@ from pymavlink.dialects.v20.ardupilotmega import MAV_CMD_COMPONENT_ARM_DISARM as
 from gcs.frames import Origin
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.protocol.modes import Flavour
+from gcs.link.session.mission_transfer import upload_and_verify
 from gcs.link.session.mission_upload import items_for_vehicle
-from gcs.link.session.station import GroundStation, NoVehicleError, SequenceError
+from gcs.link.session.station import GroundStation
+from gcs.link.session.station_errors import NoVehicleError, SequenceError
 from gcs.scenario.mission_files import load_mission
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.faults import FaultConfig
@@ -312,7 +314,7 @@ def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -
             # A short mission is only a few dozen packets, so 10 % loss may spare one round:
             # repeat the round trip (each must read back equal) until loss has hit both ways.
             for _ in range(8):
-                report = await station.upload_and_verify(v, items)
+                report = await upload_and_verify(station, v, items)
                 assert report.equal, report.differences
                 stored = emu.autopilot(1).mission.server.items(0)
                 assert [(it.command, it.x, it.y) for it in stored[skip:]] == [

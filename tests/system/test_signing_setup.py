@@ -18,7 +18,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.frames import Origin
 from gcs.link.protocol.command import CommandStatus
 from gcs.link.session.signing_setup import SigningSetupError, setup_signing, setup_signing_on_link
-from gcs.link.session.station import CommandError, GroundStation
+from gcs.link.session.station import GroundStation
+from gcs.link.session.station_errors import CommandError
 from sim_vehicle_stub.emulator import Emulator
 from sim_vehicle_stub.vehicles import VehicleSetup
 from swarm_base.clock import SimClock

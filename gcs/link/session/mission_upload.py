@@ -8,7 +8,9 @@ from gcs.link.protocol.mission import (
     MISSION_TYPE_NAMES,
 )
 from gcs.link.protocol.modes import Flavour
-from gcs.link.session.station import GroundStation, UploadReport
+from gcs.link.session.mission_transfer import upload_and_verify
+from gcs.link.session.station import GroundStation
+from gcs.link.session.station_errors import UploadReport
 from gcs.link.session.vehicle_state import Vehicle
 from gcs.scenario.mission_items import MissionItem, MissionPlan
 
@@ -63,7 +65,7 @@ async def upload_plan(
     for mission_type, items in parts:
         if mission_type != mavlink.MAV_MISSION_TYPE_MISSION and not items:
             continue
-        reports[MISSION_TYPE_NAMES[mission_type]] = await station.upload_and_verify(
-            vehicle, items, mission_type=mission_type
+        reports[MISSION_TYPE_NAMES[mission_type]] = await upload_and_verify(
+            station, vehicle, items, mission_type=mission_type
         )
     return reports

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.frames import Origin
 from gcs.link.protocol.modes import flavour_of, mode_name
 from gcs.link.session.px4_events import EventCatalog
+from gcs.link.session.runner import ROUTED_TYPES
 from gcs.link.session.vehicle_state import Snapshot, Vehicle, VehicleArrays, VehicleKey
 from gcs.link.wire.frame_batch import (
     POSITION_LAYOUTS,
@@ -381,3 +382,11 @@ class VehicleRegistry(VehicleArrays):
         veh.arming_report.add(event)
         if event.level < LEVEL_PROTOCOL and event.group != "arming_check":
             veh.events.append((now, event.level, event.text))
+
+
+def undecoded_types(registry: VehicleRegistry) -> frozenset[int]:
+    """Message ids a ground station never reads: neither the registry nor a protocol machine
+    (an autopilot's default ATTITUDE, VFR_HUD, GPS_RAW_INT, ...); its links count them and
+    track their sequence numbers without decoding them."""
+    read = registry.handled_types | ROUTED_TYPES
+    return frozenset(mid for mid, cls in mavlink.mavlink_map.items() if cls.msgname not in read)

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.session.station import GroundStation, NoVehicleError
+from gcs.link.session.station import GroundStation
+from gcs.link.session.station_errors import NoVehicleError
 from gcs.link.session.vehicle_state import Vehicle
 from gcs.link.transport.link import Link
 from gcs.link.transport.signing import KEY_LEN, key_fingerprint, timestamp_now

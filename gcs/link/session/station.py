@@ -20,7 +20,6 @@ import contextlib
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -36,35 +35,33 @@ from gcs.link.protocol.command import (
     CommandRequest,
 )
 from gcs.link.protocol.intervals import interval_requests, legacy_stream_requests
-from gcs.link.protocol.mission import (
-    MissionDownload,
-    MissionUpload,
-)
 from gcs.link.protocol.sequences import (
     SequenceMachine,
     Step,
     VehicleStatus,
 )
-from gcs.link.protocol.storage import compare_stored
 from gcs.link.session.autopilots import profile
 from gcs.link.session.px4_events import EventCatalog
-from gcs.link.session.registry import Snapshot, Vehicle, VehicleKey, VehicleRegistry
+from gcs.link.session.registry import (
+    Snapshot,
+    Vehicle,
+    VehicleKey,
+    VehicleRegistry,
+    undecoded_types,
+)
 from gcs.link.session.runner import ROUTED_TYPES, Machine, MachineDriver, walk_sequence
 from gcs.link.session.setpoint_send import send_velocity_setpoints
+from gcs.link.session.station_errors import (
+    CommandError,
+    MissionError,
+    NoVehicleError,
+    SequenceError,
+)
 from gcs.link.transport.link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Link, TlogSink
 from gcs.link.transport.sockets import TcpLink, make_link
 from gcs.link.wire.frame_batch import FrameBatch
 from gcs.link.wire.setpoints import gcs_heartbeat, position_velocity_setpoint, velocity_setpoint
-from gcs.scenario.mission_items import MissionItem
 from swarm_base.clock import SimClock
-
-
-def undecoded_types(registry: VehicleRegistry) -> frozenset[int]:
-    """Message ids a ground station never reads: neither the registry nor a protocol machine
-    (an autopilot's default ATTITUDE, VFR_HUD, GPS_RAW_INT, ...); its links count them and
-    track their sequence numbers without decoding them."""
-    read = registry.handled_types | ROUTED_TYPES
-    return frozenset(mid for mid, cls in mavlink.mavlink_map.items() if cls.msgname not in read)
 
 
 class Clock(Protocol):
@@ -79,40 +76,6 @@ class Clock(Protocol):
     async def sleep(self, sim_seconds: float) -> None: ...
 
     async def sleep_until(self, sim_time: float) -> None: ...
-
-
-class CommandError(RuntimeError):
-    """A command the vehicle refused or never acknowledged (message says which and why)."""
-
-    def __init__(self, outcome: CommandOutcome, cause: str = "") -> None:
-        super().__init__(outcome.describe() + (f"; {cause}" if cause else ""))
-        self.outcome = outcome
-
-
-class MissionError(RuntimeError):
-    """A mission upload/download that failed, or a read-back that differs."""
-
-
-class SequenceError(RuntimeError):
-    """A mode/arm/takeoff sequence that did not complete."""
-
-
-class NoVehicleError(TimeoutError):
-    """No (matching) vehicle heartbeat within the timeout."""
-
-
-@dataclass
-class UploadReport:
-    """What ``upload_and_verify`` did."""
-
-    uploaded: list[MissionItem]
-    read_back: list[MissionItem]
-    differences: list[str]
-    resends: int
-
-    @property
-    def equal(self) -> bool:
-        return not self.differences
 
 
 class GroundStation:
@@ -211,6 +174,13 @@ class GroundStation:
     def _wall(self, sim_s: float) -> float:
         return max(0.0, sim_s) / self.clock.speedup
 
+    def lock(self, vehicle: Vehicle, kind: str) -> asyncio.Lock:
+        """One transaction of ``kind`` ("cmd", "mission") per vehicle at a time."""
+        return self._locks[(vehicle.key, kind)]
+
+    def protocol_timeout(self, clock_s: float) -> float:
+        return self._timeout(clock_s)
+
     def _timeout(self, clock_s: float) -> float:
         """A protocol timeout given in clock seconds, in wall seconds for the machine runner
         (floored at ``min_wall_timeout_s``)."""
@@ -225,14 +195,25 @@ class GroundStation:
                 self._send_heartbeat(link)
             await asyncio.sleep(self._wall(self.heartbeat_period_s))
 
-    def _on_message(self, link: Link, msg: Any) -> None:
-        veh = self.registry.handle(link.link_id, msg, self.clock.now(), counted=link.batch_counted)
-        if veh is not None and msg.get_type() in ROUTED_TYPES:
-            self.driver.deliver(veh.key, msg)
-
+    # the one receive path: a datagram read's batch (its frames, then its messages, already
+    # counted), or one message the full parser decoded (a stream link, a signed one)
     def _on_telemetry(self, link_id: int, batch: FrameBatch) -> None:
         clock = self.clock
-        self.registry.handle_batch(link_id, batch, clock.now(), clock.speedup)
+        now = clock.now()
+        self.registry.handle_batch(link_id, batch, now, clock.speedup)
+        for msg in batch.messages:
+            try:
+                self._apply(link_id, msg, now, counted=True)
+            except Exception:  # one bad message must not lose the rest of the read
+                self.links[link_id].stats.handler_errors += 1
+
+    def _on_message(self, link: Link, msg: Any) -> None:
+        self._apply(link.link_id, msg, self.clock.now(), counted=False)
+
+    def _apply(self, link_id: int, msg: Any, now: float, *, counted: bool) -> None:
+        veh = self.registry.handle(link_id, msg, now, counted=counted)
+        if veh is not None and msg.get_type() in ROUTED_TYPES:
+            self.driver.deliver(veh.key, msg)
 
     def pace_reads(self, hold_s: float) -> int:
         """Read each link at most every ``hold_s`` simulated seconds (while its socket cannot
@@ -444,81 +425,6 @@ class GroundStation:
         return await self.command_request(
             vehicle, req, timeout_s=timeout_s, retries=retries, check=check
         )
-
-    async def upload_mission(
-        self,
-        vehicle: Vehicle,
-        items: Sequence[MissionItem],
-        *,
-        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-        timeout_s: float = 1.5,
-        retries: int = 5,
-        boot_timeout_s: float = 30.0,
-    ) -> MissionUpload:
-        """Upload ``items``; first waits while the vehicle still boots (it would refuse)."""
-        await self.wait_until_booted(vehicle, boot_timeout_s)
-        up = MissionUpload(
-            items,
-            vehicle.sysid,
-            vehicle.component,
-            mission_type=mission_type,
-            timeout_s=self._timeout(timeout_s),
-            retries=retries,
-            own_system=self.source_system,
-        )
-        await self._transfer(vehicle, up)
-        return up
-
-    async def download_mission(
-        self,
-        vehicle: Vehicle,
-        *,
-        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-        timeout_s: float = 1.5,
-        retries: int = 5,
-    ) -> list[MissionItem]:
-        down = MissionDownload(
-            vehicle.sysid,
-            vehicle.component,
-            mission_type=mission_type,
-            timeout_s=self._timeout(timeout_s),
-            retries=retries,
-            own_system=self.source_system,
-        )
-        await self._transfer(vehicle, down)
-        return down.items
-
-    async def _transfer(self, vehicle: Vehicle, transfer: MissionUpload | MissionDownload) -> None:
-        """One mission transfer per vehicle at a time; ``MissionError`` if it failed."""
-        async with self._locks[(vehicle.key, "mission")]:
-            await self._run(vehicle, transfer)
-        if not transfer.ok:
-            raise MissionError(
-                f"{transfer.error}{self.signing_trouble([vehicle.sysid], self.link_of(vehicle))}"
-            )
-
-    async def upload_and_verify(
-        self,
-        vehicle: Vehicle,
-        items: Sequence[MissionItem],
-        *,
-        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-    ) -> UploadReport:
-        """Upload, download back, compare field by field under the vehicle's storage rules
-        (``gcs.link.protocol.storage``: e.g. ArduPilot's home in seq 0, its integer params)."""
-        rules = profile(vehicle.flavour).storage
-        sent = [rules.prepare(it) for it in items]
-        started = self.clock.now()
-        try:
-            up = await self.upload_mission(vehicle, sent, mission_type=mission_type)
-        except MissionError as exc:  # add what the vehicle said why (ArduPilot explains)
-            said = vehicle.said_since(started)
-            if not said:
-                raise
-            raise MissionError(f"{exc}{said}") from None
-        back = await self.download_mission(vehicle, mission_type=mission_type)
-        diffs = compare_stored(items, back, rules)
-        return UploadReport(list(items), back, diffs, up.resends)
 
     async def wait_until_booted(self, vehicle: Vehicle, timeout_s: float = 30.0) -> None:
         """Wait while the vehicle's HEARTBEAT says MAV_STATE_BOOT.

@@ -191,7 +191,9 @@ class VehicleArrays:
         n = len(self.vehicles)
         old = getattr(self, "_raw_pos", None)
 
-        def grow(a: NDArray | None, shape: tuple[int, ...], fill: Any, dtype: Any) -> NDArray:
+        def grow(
+            a: NDArray[Any] | None, shape: tuple[int, ...], fill: Any, dtype: Any
+        ) -> NDArray[Any]:
             new = np.full(shape, fill, dtype=dtype)
             if a is not None:
                 new[:n] = a[:n]
@@ -373,7 +375,8 @@ class VehicleArrays:
         return self._mode_changes[np.asarray(rows, dtype=np.intp)]
 
     def velocity(self, veh: Vehicle) -> NDArray[np.float64]:
-        return self._vel[veh.index].copy()
+        v: NDArray[np.float64] = self._vel[veh.index].copy()
+        return v
 
     def battery(self, veh: Vehicle) -> float:
         return float(self._battery[veh.index])

@@ -136,11 +136,9 @@ class Link(LinkReceiver):
         self.tlog = tlog
         self.on_message = on_message
         #: set by a ground station: what an unsigned datagram read brings goes here as one
-        #: ``FrameBatch`` (positions and status as payload bytes, other messages as objects),
-        #: and the batch's messages then to ``on_message`` with ``batch_counted`` set
+        #: ``FrameBatch`` (positions and status as payload bytes, other messages as objects,
+        #: all counted); ``on_message`` then gets only what the full parser decodes
         self.on_telemetry: TelemetryHandler | None = None
-        #: True while ``on_message`` gets messages whose packets ``on_telemetry`` counted
-        self.batch_counted = False
         self.undecoded = frozenset()
         self.signing_state_path = Path(signing_state_path) if signing_state_path else None
         self.signed = False

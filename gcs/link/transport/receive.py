@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +24,7 @@ from swarm_base.wire.decode import CRC_EXTRA, crc16, frame_bounds, frame_message
 from swarm_base.wire.signature import SignatureVerifier, packet_header
 
 if TYPE_CHECKING:
-    from gcs.link.transport.link import LinkStats, MessageHandler, TlogSink
+    from gcs.link.transport.link import Link, LinkStats, MessageHandler, TlogSink
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,6 @@ class LinkReceiver:
     tlog: TlogSink | None
     on_message: MessageHandler | None
     on_telemetry: TelemetryHandler | None
-    batch_counted: bool
     signed: bool
     verifier: SignatureVerifier | None
     signed_unverified: dict[int, int]
@@ -178,9 +177,9 @@ class LinkReceiver:
         return rest
 
     def _flush(self, frames: ReadFrames) -> int:
-        """Hand a read's batch to ``on_telemetry`` (counters, positions and status of all its
-        frames), then its other messages to ``on_message``, in order, with
-        ``batch_counted`` set."""
+        """Hand a read's batch to ``on_telemetry``: its frames (counters, positions and
+        status of all of them) and, in order, its other messages, whose packets the batch
+        has counted already; the handler applies both (one receive path)."""
         if not frames.starts and not frames.messages:
             return 0
         batch = frames.batch()
@@ -192,16 +191,6 @@ class LinkReceiver:
             self.on_telemetry(self.link_id, batch)  # type: ignore[misc]
         except Exception:  # a handler bug must not close the socket
             self.stats.handler_errors += 1
-        if self.on_message is not None and batch.messages:
-            self.batch_counted = True
-            try:
-                for m in batch.messages:
-                    try:
-                        self.on_message(self, m)
-                    except Exception:
-                        self.stats.handler_errors += 1
-            finally:
-                self.batch_counted = False
         return len(batch)
 
     def _parse_datagram(self, data: bytes, addr: Address | None) -> int:
@@ -260,7 +249,7 @@ class LinkReceiver:
             return 0
         if self.on_message is not None:
             try:
-                self.on_message(self, m)
+                self.on_message(cast("Link", self), m)  # the receive half of a Link
             except Exception:  # a handler bug must not close the socket (asyncio would)
                 self.stats.handler_errors += 1
         return 1
