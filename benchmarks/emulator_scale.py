@@ -53,7 +53,7 @@ async def measure(
         emulators.append(
             Emulator(
                 grid_setups(k, spacing_m=4.0),
-                flavor="px4",
+                flavour="px4",
                 base_port=port,
                 boot_time_s=0.0,
                 clock=clock,

@@ -109,7 +109,7 @@ SETPOINT = "auto"  # gcs fly --setpoint: PX4 emulators get position + velocity b
 
 def start_emulator(scenario_dir: Path, port: int) -> subprocess.Popen[str]:
     proc = start_sim_vehicle(
-        *("--scenario", str(scenario_dir), "--flavor", "px4", "--transport", "shared-udp"),
+        *("--scenario", str(scenario_dir), "--flavour", "px4", "--transport", "shared-udp"),
         *("--base-port", str(port), "--boot-time", "1", *EMULATOR_EXTRA),
     )
     if PINNING is not None:

@@ -77,7 +77,7 @@ def emulator_run(
     scenario_dir: Path, method: str, autopilot: str, speedup: float, setpoint: str = "auto"
 ) -> tuple:
     with tempfile.TemporaryDirectory() as out:
-        args = ["demo", str(scenario_dir), "--method", method, "--flavor", autopilot]
+        args = ["demo", str(scenario_dir), "--method", method, "--flavour", autopilot]
         args += ["--setpoint", setpoint]
         args += ["--speedup", str(speedup), "--json", "--out", out]
         data, wall = _gcs(args)

@@ -32,7 +32,7 @@ from swarm_base.virtual_time import new_virtual_time_loop
 
 T = TypeVar("T")
 
-FLAVORS = ("px4", "ardupilot")
+FLAVOURS = ("px4", "ardupilot")
 LINK_LAYOUTS = ("per-vehicle", "shared")
 LOOPBACK = "127.0.0.1"
 
@@ -42,7 +42,7 @@ class DemoOptions:
     """How the in-process demo is set up (the flight itself: ``FlightOptions``)."""
 
     speedup: float = 1.0
-    flavor: str = "px4"
+    flavour: str = "px4"
     link: str = "per-vehicle"  # one GCS link per vehicle, or one UDP link for every sysid
     signing_key: bytes | None = None
     boot_time_s: float | None = None  # None: the emulator's realistic default per flavour
@@ -53,8 +53,8 @@ class DemoOptions:
     home_alt_offsets_m: dict[int, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.flavor not in FLAVORS:
-            raise ValueError(f"flavor must be one of {FLAVORS}, got {self.flavor!r}")
+        if self.flavour not in FLAVOURS:
+            raise ValueError(f"flavour must be one of {FLAVOURS}, got {self.flavour!r}")
         if self.link not in LINK_LAYOUTS:
             raise ValueError(f"link must be one of {LINK_LAYOUTS}, got {self.link!r}")
         if not self.speedup > 0:
@@ -106,12 +106,12 @@ def free_port_block(count: int, step: int, kind: int) -> int:
     raise RuntimeError(f"no block of {count} free ports found on {LOOPBACK}")
 
 
-def connection_plan(n: int, flavor: str, layout: str) -> tuple[str, int, list[str]]:
+def connection_plan(n: int, flavour: str, layout: str) -> tuple[str, int, list[str]]:
     """(emulator transport, emulator base port, GCS connection strings) on free ports."""
     if layout == "shared":
         base = free_port_block(1, 1, socket.SOCK_DGRAM)
         return "shared-udp", base, [f"udpin:{LOOPBACK}:{base}"]
-    if flavor == "ardupilot":
+    if flavour == "ardupilot":
         base = free_port_block(n, TCP_PORT_STEP, socket.SOCK_STREAM)
         return "tcp", base, [f"tcp:{LOOPBACK}:{base + TCP_PORT_STEP * k}" for k in range(n)]
     base = free_port_block(n, 1, socket.SOCK_DGRAM)
@@ -142,10 +142,10 @@ async def fly_demo_method(
     """
     # the loop's own clock: virtual time under run_demo_loop, time.monotonic on a standard loop
     clock = SimClock(options.speedup, time_source=asyncio.get_running_loop().time)
-    transport, base, urls = connection_plan(len(scenario.vehicles), options.flavor, options.link)
+    transport, base, urls = connection_plan(len(scenario.vehicles), options.flavour, options.link)
     emulator = Emulator(
         emulator_setups(scenario, options.home_alt_offsets_m),
-        flavor=options.flavor,
+        flavour=options.flavour,
         transport=transport,
         base_port=base,
         host=LOOPBACK,
@@ -180,7 +180,7 @@ async def fly_demo_method(
                 side = asyncio.create_task(maybe)
         result = await flight.run()
         result.record.extra["tlog"] = str(run_dir.tlog_path(method))
-        result.record.extra["flavor"] = options.flavor
+        result.record.extra["flavour"] = options.flavour
         result.record.extra["link_layout"] = options.link
         return result
     finally:

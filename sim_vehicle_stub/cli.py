@@ -21,7 +21,7 @@ import typer
 
 from sim_vehicle_stub.emulator import (
     DEFAULT_BOOT_TIME_S,
-    FLAVORS,
+    FLAVOURS,
     TRANSPORTS,
     Emulator,
 )
@@ -164,7 +164,7 @@ def _fault_config(
 
 def build_emulator(
     count: int | None,
-    flavor: str,
+    flavour: str,
     sysid_base: int,
     base_port: int | None,
     transport: str | None,
@@ -191,8 +191,8 @@ def build_emulator(
     coalesce: bool = False,
 ) -> Emulator:
     """Validate the options and build the emulator (nothing is bound yet)."""
-    if flavor not in FLAVORS:
-        raise BadOptionError(f"--flavor must be one of {', '.join(FLAVORS)}, got {flavor!r}")
+    if flavour not in FLAVOURS:
+        raise BadOptionError(f"--flavour must be one of {', '.join(FLAVOURS)}, got {flavour!r}")
     if transport is not None and transport not in TRANSPORTS:
         raise BadOptionError(
             f"--transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}"
@@ -224,7 +224,7 @@ def build_emulator(
     try:
         return Emulator(
             setups,
-            flavor=flavor,
+            flavour=flavour,
             transport=transport,
             base_port=base_port,
             host=host,
@@ -256,7 +256,7 @@ async def _serve(emu: Emulator, duration: float | None) -> None:
             else:
                 remote = emu.base_port + (0 if emu.transport == "shared-udp" else i)
                 where = f"udp {h}:{port} -> {emu.host}:{remote}"
-            _say(f"sysid {sysid} {emu.flavor}: {where}")
+            _say(f"sysid {sysid} {emu.flavour}: {where}")
         _say("ready")
         if duration is None:
             await stop.wait()
@@ -301,7 +301,9 @@ def _exit_stats(emu: Emulator) -> dict[str, float | int]:
 @app.command()
 def run(
     count: Annotated[int | None, typer.Option(help="Number of vehicles (default 1).")] = None,
-    flavor: Annotated[str, typer.Option(help="px4 or ardupilot.")] = "px4",
+    flavour: Annotated[
+        str, typer.Option("--flavour", "--flavor", help="px4 or ardupilot.")
+    ] = "px4",
     sysid_base: Annotated[int, typer.Option(help="Sysid of the first vehicle.")] = 1,
     base_port: Annotated[
         int | None,
@@ -369,7 +371,7 @@ def run(
     try:
         emu = build_emulator(
             count,
-            flavor,
+            flavour,
             sysid_base,
             base_port,
             transport,

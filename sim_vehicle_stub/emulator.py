@@ -45,7 +45,7 @@ from swarm_base.dynamics import VehicleModel
 
 log = logging.getLogger("sim_vehicle_stub")
 
-FLAVORS = ("px4", "ardupilot")
+FLAVOURS = ("px4", "ardupilot")
 TRANSPORTS = ("udp", "tcp", "shared-udp")
 DEFAULT_BASE_PORT = {"udp": 14540, "tcp": 5760, "shared-udp": 14550}
 DEFAULT_TRANSPORT = {"px4": "udp", "ardupilot": "tcp"}
@@ -63,7 +63,7 @@ INPUT_HZ = 50.0
 
 def _checked_transport(
     vehicles: list[VehicleSetup],
-    flavor: str,
+    flavour: str,
     transport: str | None,
     signing_key: bytes | None,
     physics_hz: float,
@@ -71,9 +71,9 @@ def _checked_transport(
 ) -> str:
     """Refuse ``Emulator`` options that cannot work (ValueError); return the transport, the
     flavour's default when None. The port range is checked once the base port is known."""
-    if flavor not in FLAVORS:
-        raise ValueError(f"flavor must be one of {FLAVORS}, got {flavor!r}")
-    transport = transport or DEFAULT_TRANSPORT[flavor]
+    if flavour not in FLAVOURS:
+        raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
+    transport = transport or DEFAULT_TRANSPORT[flavour]
     if transport not in TRANSPORTS:
         raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
     if not vehicles:
@@ -96,7 +96,7 @@ class Emulator(EmulatorLoop):
     def __init__(
         self,
         vehicles: list[VehicleSetup],
-        flavor: str = "px4",
+        flavour: str = "px4",
         transport: str | None = None,
         base_port: int | None = None,
         host: str = "127.0.0.1",
@@ -116,7 +116,7 @@ class Emulator(EmulatorLoop):
     ) -> None:
         """Build (not start) the emulator.
 
-        flavor: "px4" or "ardupilot". transport: "udp" (PX4 style: vehicle i sends to
+        flavour: "px4" or "ardupilot". transport: "udp" (PX4 style: vehicle i sends to
         host:base_port+i from local port local_base_port+i, or an OS-chosen port), "tcp"
         (ArduPilot style: vehicle i listens on host:base_port+10*i) or "shared-udp" (all
         vehicles on one socket sending to host:base_port). Defaults follow the flavour.
@@ -133,11 +133,11 @@ class Emulator(EmulatorLoop):
         of up to 1400 bytes, as a router or mesh radio that batches would deliver it.
         """
         transport = _checked_transport(
-            vehicles, flavor, transport, signing_key, physics_hz, min_loop_wall_s
+            vehicles, flavour, transport, signing_key, physics_hz, min_loop_wall_s
         )
         self.setups = list(vehicles)
         self._sysids = np.array([v.sysid for v in self.setups], dtype=np.int64)
-        self.flavor = flavor
+        self.flavour = flavour
         self.transport = transport
         self.base_port = DEFAULT_BASE_PORT[transport] if base_port is None else base_port
         n = len(vehicles)
@@ -149,13 +149,13 @@ class Emulator(EmulatorLoop):
         self.clock = clock or SimClock()
         self.signing_key = signing_key
         self.faults = faults or FaultConfig()
-        self.boot_time_s = DEFAULT_BOOT_TIME_S[flavor] if boot_time_s is None else boot_time_s
+        self.boot_time_s = DEFAULT_BOOT_TIME_S[flavour] if boot_time_s is None else boot_time_s
         self.physics_dt = 1.0 / physics_hz
         self.min_loop_wall_s = min_loop_wall_s
         self.autopilot_every = max(1, round(physics_hz / autopilot_hz))
         self.model = model
         self.ref = ref
-        self.estimate_model = ESTIMATE_MODELS[flavor] if estimate_noise else EXACT_ESTIMATE
+        self.estimate_model = ESTIMATE_MODELS[flavour] if estimate_noise else EXACT_ESTIMATE
         self.seed = seed
         if coalesce and transport != "shared-udp":
             raise ValueError("coalesce needs the shared-udp transport (one socket for all)")
@@ -192,10 +192,10 @@ class Emulator(EmulatorLoop):
         )
         self.world.time_s = now
         n = len(self.setups)
-        self.telemetry = TelemetryScheduler(n, self.flavor, now)
+        self.telemetry = TelemetryScheduler(n, self.flavour, now)
         for i, setup in enumerate(self.setups):
             ap = make_autopilot(
-                self.flavor, i, setup.sysid, self.world, self.telemetry, now, self.boot_time_s
+                self.flavour, i, setup.sysid, self.world, self.telemetry, now, self.boot_time_s
             )
             self.autopilots.append(ap)
             self.by_sysid[setup.sysid] = ap

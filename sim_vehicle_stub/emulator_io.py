@@ -32,7 +32,7 @@ class EmulatorIO:
     """Messages in and out of the emulated vehicles (``Emulator`` sets up the state below)."""
 
     clock: SimClock
-    flavor: str
+    flavour: str
     faults: FaultConfig
     stats: EmulatorStats
     by_sysid: dict[int, Autopilot]
@@ -64,7 +64,7 @@ class EmulatorIO:
                 self.stats.setpoints_received += 1
             if (
                 msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
-                and self.flavor == "ardupilot"
+                and self.flavour == "ardupilot"
             ):
                 self._send(ap, self._setup_signing(ap, link, msg))
                 continue

@@ -197,7 +197,7 @@ class EmulatorLoop(EmulatorIO):
             return False
         if column == FAST_COLUMNS[0]:
             return ap.has_gps_fix
-        return ap.flavor != "ardupilot" or ap.ready
+        return ap.flavour != "ardupilot" or ap.ready
 
     def _pack_fast(self, column: int, idx: list[int], seqs: list[int], now: float) -> list[bytes]:
         assert self.world is not None
@@ -205,7 +205,7 @@ class EmulatorLoop(EmulatorIO):
         boot_s = np.array([self.autopilots[i].boot_s for i in idx])
         sysids = self._sysids[rows]
         if column == FAST_COLUMNS[0]:
-            fields = global_position_int_fields(self.world, rows, boot_s, now, self.flavor)
+            fields = global_position_int_fields(self.world, rows, boot_s, now, self.flavour)
             return pack_rows(GLOBAL_POSITION_INT, fields, sysids, np.array(seqs), COMPID)
         fields = local_position_ned_fields(self.world, rows, boot_s, now)
         return pack_rows(LOCAL_POSITION_NED, fields, sysids, np.array(seqs), COMPID)

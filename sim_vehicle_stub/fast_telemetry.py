@@ -48,7 +48,7 @@ def _reported_home_alt(world: World, idx: NDArray[np.intp]) -> NDArray[np.float6
 
 
 def global_position_int_fields(
-    world: World, idx: NDArray[np.intp], boot_s: NDArray[np.float64], now: float, flavor: str
+    world: World, idx: NDArray[np.intp], boot_s: NDArray[np.float64], now: float, flavour: str
 ) -> dict[str, NDArray]:
     """GLOBAL_POSITION_INT of vehicles ``idx`` (all with a GPS fix)."""
     lat, lon, alt = world.estimated_geodetic_cached()
@@ -56,7 +56,7 @@ def global_position_int_fields(
     v = _estimated_velocity(world, idx)
     rel = alt - _reported_home_alt(world, idx)
     # ArduPilot truncates the float cm/s to int16, PX4 rounds (telemetry._global_position_int)
-    cms = np.trunc if flavor == "ardupilot" else np.rint
+    cms = np.trunc if flavour == "ardupilot" else np.rint
     heading = np.trunc(np.degrees(world.heading[idx]) * 100.0).astype(np.int64) % 36000
     return {
         "time_boot_ms": _boot_ms(now, boot_s),

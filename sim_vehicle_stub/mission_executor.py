@@ -5,13 +5,13 @@ position, and gets back a velocity setpoint and the messages to send.
 
 Interface for the autopilot::
 
-    executor = MissionExecutor(server, limits=FlightLimits.for_flavor(flavor))
+    executor = MissionExecutor(server, limits=FlightLimits.for_flavour(flavour))
     executor.start(now, position_ned_m, landed)     # on entering AUTO / MISSION mode
     step = executor.update(now, position_ned_m, landed)  # every physics tick while in AUTO
     fleet.set_velocity(ENU of step.velocity_ned) ; send step.messages
     executor.stop()                                 # on leaving AUTO
 
-``VehicleMission(sysid, compid, flavor, home)`` bundles server and executor for an
+``VehicleMission(sysid, compid, flavour, home)`` bundles server and executor for an
 autopilot's hooks:
 ``handle``, ``poll``, ``command`` (MAV_CMD_MISSION_START / DO_SET_MISSION_CURRENT -> MAV_RESULT),
 ``start``, ``update``, ``stop``, ``mission_current_message``; ``sim_vehicle_stub.autopilot``
@@ -69,18 +69,18 @@ class FlightLimits:
     position_gain_per_s: float = 1.0  # P gain from position error to velocity
 
     @classmethod
-    def for_flavor(cls, flavor: str) -> FlightLimits:
-        if flavor == PX4:
+    def for_flavour(cls, flavour: str) -> FlightLimits:
+        if flavour == PX4:
             return cls(5.0, 3.0, 1.5, 0.7, 5.0, 2.0, 0.8, 30.0, takeoff_mps=1.5)
         return cls(10.0, 2.5, 1.5, 0.5, 10.0, 2.0, 0.8, 15.0)
 
     @classmethod
-    def from_params(cls, flavor: str, params: Any) -> FlightLimits:
+    def from_params(cls, flavour: str, params: Any) -> FlightLimits:
         """Flavour defaults overridden by whichever of the named parameters ``params`` has.
 
         ``params`` maps parameter names to values (``in`` and ``[]``); ArduPilot's are in cm.
         """
-        base = cls.for_flavor(flavor)
+        base = cls.for_flavour(flavour)
         names = (
             {
                 "cruise_mps": ("MPC_XY_CRUISE", 1.0),
@@ -92,7 +92,7 @@ class FlightLimits:
                 "rtl_alt_m": ("RTL_RETURN_ALT", 1.0),
                 "takeoff_mps": ("MPC_TKO_SPEED", 1.0),
             }
-            if flavor == PX4
+            if flavour == PX4
             else {
                 "cruise_mps": ("WPNAV_SPEED", 0.01),
                 "climb_mps": ("WPNAV_SPEED_UP", 0.01),
@@ -127,7 +127,7 @@ class MissionExecutor:
 
     def __init__(self, server: MissionServer, limits: FlightLimits | None = None) -> None:
         self.server = server
-        self.defaults = limits or FlightLimits.for_flavor(server.flavor)
+        self.defaults = limits or FlightLimits.for_flavour(server.flavour)
         self.limits = self.defaults
         self.active = False
         self._version = -1
@@ -202,7 +202,7 @@ class MissionExecutor:
             if landed_final:
                 self._advance(items, pos, now, messages)
                 return MissionStep(np.zeros(3), messages, self._phase, None, True, False)
-            if not item.autocontinue and server.flavor == PX4 and self._seq < len(items) - 1:
+            if not item.autocontinue and server.flavour == PX4 and self._seq < len(items) - 1:
                 # PX4 waits at an item without autocontinue until a client sets the next one
                 self._phase = "paused"
                 self._hold_point = self._target.copy() if self._target is not None else pos
@@ -387,11 +387,11 @@ class VehicleMission:
         self,
         sysid: int,
         compid: int,
-        flavor: str,
+        flavour: str,
         home: tuple[float, float, float],
         limits: FlightLimits | None = None,
     ) -> None:
-        self.server = MissionServer(sysid, compid, flavor, home=home)
+        self.server = MissionServer(sysid, compid, flavour, home=home)
         self.executor = MissionExecutor(self.server, limits)
 
     def handle(self, msg: mav.MAVLink_message, now: float) -> list[mav.MAVLink_message]:

@@ -7,7 +7,7 @@ fills in sysid/compid, sequence numbers and the signature.
 
 Interface for the endpoint / autopilot (the only calls they need)::
 
-    server = MissionServer(sysid, compid, flavor="px4" | "ardupilot")
+    server = MissionServer(sysid, compid, flavour="px4" | "ardupilot")
     server.set_home(lat_deg, lon_deg, alt_amsl_m)            # whenever home is (re)set
     out = server.handle(msg, now)      # for every MISSION_* message (see HANDLED_MESSAGES)
                                        # and COMMAND_LONG/INT MAV_CMD_DO_SET_MISSION_CURRENT
@@ -90,9 +90,9 @@ class MissionTimeouts:
     transfer_timeout_s: float
 
     @classmethod
-    def for_flavor(cls, flavor: str) -> MissionTimeouts:
+    def for_flavour(cls, flavour: str) -> MissionTimeouts:
         """PX4: 250 ms / 5 s; ArduPilot: 1 s / 8 s (their mission managers' constants)."""
-        return cls(0.25, 5.0) if flavor == PX4 else cls(1.0, 8.0)
+        return cls(0.25, 5.0) if flavour == PX4 else cls(1.0, 8.0)
 
 
 class MissionServer(MissionUploads):
@@ -102,18 +102,18 @@ class MissionServer(MissionUploads):
         self,
         sysid: int,
         compid: int = mav.MAV_COMP_ID_AUTOPILOT1,
-        flavor: str = PX4,
+        flavour: str = PX4,
         timeouts: MissionTimeouts | None = None,
         max_items: int | None = None,
         home: tuple[float, float, float] | None = None,
     ) -> None:
-        if flavor not in (PX4, ARDUPILOT):
-            raise ValueError(f"flavor must be 'px4' or 'ardupilot', got {flavor!r}")
+        if flavour not in (PX4, ARDUPILOT):
+            raise ValueError(f"flavour must be 'px4' or 'ardupilot', got {flavour!r}")
         self.sysid = sysid
         self.compid = compid
-        self.flavor = flavor
-        self.timeouts = timeouts or MissionTimeouts.for_flavor(flavor)
-        self.max_items = max_items or (2000 if flavor == PX4 else 700)
+        self.flavour = flavour
+        self.timeouts = timeouts or MissionTimeouts.for_flavour(flavour)
+        self.max_items = max_items or (2000 if flavour == PX4 else 700)
         #: before this time a MISSION_COUNT finds no room (ArduPilot while it initialises)
         self.storage_ready_at_s = -math.inf
         self.home = home
@@ -145,7 +145,7 @@ class MissionServer(MissionUploads):
     @property
     def first_flyable_seq(self) -> int:
         """Where AUTO starts: ArduPilot skips item 0 (home)."""
-        return 1 if self.flavor == ARDUPILOT else 0
+        return 1 if self.flavour == ARDUPILOT else 0
 
     @property
     def upload_in_progress(self) -> bool:
@@ -154,15 +154,15 @@ class MissionServer(MissionUploads):
     def mission_count_reported(self, mission_type: int = MISSION) -> int:
         """The count a MISSION_COUNT reply carries (ArduPilot always includes home)."""
         n = len(self._store[mission_type])
-        if self.flavor == ARDUPILOT and mission_type == MISSION:
+        if self.flavour == ARDUPILOT and mission_type == MISSION:
             return max(n, 1)
         return n
 
     def mission_current_message(self) -> mav.MAVLink_mission_current_message:
         """MISSION_CURRENT for the endpoint to stream (seq, total, mission_state, mode)."""
         n = len(self._store[MISSION])
-        total = max(n - 1, 0) if self.flavor == ARDUPILOT else n
-        if n == 0 or (self.flavor == ARDUPILOT and n <= 1):
+        total = max(n - 1, 0) if self.flavour == ARDUPILOT else n
+        if n == 0 or (self.flavour == ARDUPILOT and n <= 1):
             state = mav.MISSION_STATE_NO_MISSION
         elif self.mission_complete:
             state = mav.MISSION_STATE_COMPLETE
@@ -186,7 +186,7 @@ class MissionServer(MissionUploads):
         client on a lossy link still learns that the final item was reached.
         """
         out: list[mav.MAVLink_message] = [self.mission_current_message()]
-        if self.flavor == PX4 and self.last_reached >= 0 and self._reached_repeats < 10:
+        if self.flavour == PX4 and self.last_reached >= 0 and self._reached_repeats < 10:
             self._reached_repeats += 1
             out.append(mav.MAVLink_mission_item_reached_message(self.last_reached))
         return out
@@ -194,7 +194,7 @@ class MissionServer(MissionUploads):
     def set_current(self, seq: int) -> bool:
         """Make ``seq`` the current item (False if it is out of range)."""
         n = len(self._store[MISSION])
-        if self.flavor == ARDUPILOT and seq == 0 and n > 1:
+        if self.flavour == ARDUPILOT and seq == 0 and n > 1:
             seq = 1  # ArduPilot restarts at the first item after home
         if not 0 <= seq < n:
             return False
@@ -285,7 +285,7 @@ class MissionServer(MissionUploads):
 
     def _item_for_download(self, mtype: int, seq: int) -> MissionItem | None:
         items = self._store[mtype]
-        if self.flavor == ARDUPILOT and mtype == MISSION and seq == 0 and self.home is not None:
+        if self.flavour == ARDUPILOT and mtype == MISSION and seq == 0 and self.home is not None:
             lat, lon, alt = self.home
             return MissionItem(
                 0, mav.MAV_FRAME_GLOBAL, CMD_WAYPOINT, 0, 1,
@@ -295,7 +295,7 @@ class MissionServer(MissionUploads):
             return None
         item = items[seq]
         if mtype == MISSION:
-            if self.flavor == PX4:
+            if self.flavour == PX4:
                 item = replace(item, current=int(seq == self.current_seq))
             else:  # only the item being flown is marked, and autocontinue is always set
                 current = int(self.mission_running and seq == self.current_seq)
@@ -317,7 +317,7 @@ class MissionServer(MissionUploads):
             return [mission_ack(partner, mav.MAV_MISSION_UNSUPPORTED, mtype)]
         busy = self._upload is not None
         # ArduPilot refuses to clear the mission it is flying; PX4 clears and then holds.
-        running_ap = self.flavor == ARDUPILOT and self.mission_running and MISSION in types
+        running_ap = self.flavour == ARDUPILOT and self.mission_running and MISSION in types
         if busy or running_ap:
             return [mission_ack(partner, mav.MAV_MISSION_ERROR, mtype)]
         for t in types:

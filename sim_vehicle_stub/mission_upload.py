@@ -64,7 +64,7 @@ class _Finished:
 class MissionUploads:
     """Receiving a plan (``MissionServer`` holds the store and the state below)."""
 
-    flavor: str
+    flavour: str
     timeouts: MissionTimeouts
     max_items: int
     storage_ready_at_s: float
@@ -165,13 +165,13 @@ class MissionUploads:
         if msg.get_type() == "MISSION_ITEM":
             up.use_int = False
         result = malformed if malformed is not None else validate_item(item, up.mission_type)
-        if result == mav.MAV_MISSION_ACCEPTED and self.flavor == ARDUPILOT:
+        if result == mav.MAV_MISSION_ACCEPTED and self.flavour == ARDUPILOT:
             result = ardupilot_nan_result(item)
         if result != mav.MAV_MISSION_ACCEPTED:
             self._upload = None
             self.counters["uploads_failed"] += 1
             return [mission_ack(partner, result, up.mission_type)]
-        if self.flavor == ARDUPILOT:
+        if self.flavour == ARDUPILOT:
             item = ardupilot_stored(item)
         elif up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
             item = replace(item, autocontinue=0)  # PX4 1.15 SITL reads fence items back so
@@ -192,7 +192,7 @@ class MissionUploads:
             self.mission_version += 1
             self.mission_complete = False
             self.last_reached = -1
-            if self.flavor == PX4:  # PX4 honours the item flagged ``current``
+            if self.flavour == PX4:  # PX4 honours the item flagged ``current``
                 flagged = [it.seq for it in items if it.current]
                 self.current_seq = flagged[0] if flagged else 0
             elif not (self.mission_running and self.current_seq < len(items)):

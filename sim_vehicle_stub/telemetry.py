@@ -94,8 +94,8 @@ def _interval_of(hz: float) -> float:
 class TelemetryScheduler:
     """Per-vehicle, per-message intervals and next send times (simulated seconds)."""
 
-    def __init__(self, n: int, flavor: str, now: float) -> None:
-        defaults = PX4_DEFAULT_HZ if flavor == "px4" else ARDUPILOT_DEFAULT_HZ
+    def __init__(self, n: int, flavour: str, now: float) -> None:
+        defaults = PX4_DEFAULT_HZ if flavour == "px4" else ARDUPILOT_DEFAULT_HZ
         row = np.array([_interval_of(defaults.get(m, 0.0)) for m in STREAMABLE])
         self.default_interval = row
         self.interval = np.tile(row, (n, 1))
@@ -162,7 +162,7 @@ class TelemetrySource(Protocol):
 
     index: int
     sysid: int
-    flavor: str
+    flavour: str
     mav_autopilot: int
     boot_s: float
     armed: bool
@@ -196,7 +196,7 @@ def _voltage_mv(pct: float) -> int:
     return int((3.5 + 0.7 * pct / 100.0) * CELL_COUNT * 1000)
 
 
-def battery_remaining_pct(flavor: str, msg_id: int, pct: float) -> int:
+def battery_remaining_pct(flavour: str, msg_id: int, pct: float) -> int:
     """The integer percent each firmware puts in ``battery_remaining``.
 
     PX4's mavlink streams round the remaining fraction up in SYS_STATUS (ceilf) and to the
@@ -205,7 +205,7 @@ def battery_remaining_pct(flavor: str, msg_id: int, pct: float) -> int:
     truncates: 9.99 % reads 9 in both messages.
     """
     pct = min(max(pct, 0.0), 100.0)
-    if flavor != "px4":
+    if flavour != "px4":
         return int(pct)
     if msg_id == SYS_STATUS:
         return math.ceil(pct)
@@ -248,7 +248,7 @@ def _sys_status(ap: TelemetrySource, now: float) -> Any:
         250,
         _voltage_mv(pct),
         _current_ca(ap),
-        battery_remaining_pct(ap.flavor, SYS_STATUS, pct),
+        battery_remaining_pct(ap.flavour, SYS_STATUS, pct),
         0,
         0,
         0,
@@ -271,7 +271,7 @@ def _battery_status(ap: TelemetrySource, now: float) -> Any:
         _current_ca(ap),
         -1,
         -1,
-        battery_remaining_pct(ap.flavor, BATTERY_STATUS, pct),
+        battery_remaining_pct(ap.flavour, BATTERY_STATUS, pct),
         0,
         M.MAV_BATTERY_CHARGE_STATE_OK if pct > 15 else M.MAV_BATTERY_CHARGE_STATE_LOW,
     )
@@ -289,7 +289,7 @@ def _heading_cdeg(ap: TelemetrySource) -> int:
 
 
 def _global_position_int(ap: TelemetrySource, now: float) -> Any:
-    if not ap.has_gps_fix and ap.flavor == "px4":
+    if not ap.has_gps_fix and ap.flavour == "px4":
         return None  # PX4 sends none until its global position is valid
     if not ap.has_gps_fix:  # ArduPilot before its GPS fix: a message, but no position in it
         return M.MAVLink_global_position_int_message(
@@ -300,7 +300,7 @@ def _global_position_int(ap: TelemetrySource, now: float) -> Any:
     rel = alt - ap.world.reported_home_alt(ap.index)
     # ArduPilot converts the float cm/s to int16 by C truncation (SITL at rest reads 1-2 cm/s
     # where LOCAL_POSITION_NED says 2-3); PX4 kept as it was (not measured)
-    cms: Any = int if ap.flavor == "ardupilot" else round
+    cms: Any = int if ap.flavour == "ardupilot" else round
     return M.MAVLink_global_position_int_message(
         _boot_ms(ap, now),
         round(lat * 1e7),
@@ -315,7 +315,7 @@ def _global_position_int(ap: TelemetrySource, now: float) -> Any:
 
 
 def _local_position_ned(ap: TelemetrySource, now: float) -> Any | None:
-    if ap.flavor == "ardupilot" and not ap.ready:
+    if ap.flavour == "ardupilot" and not ap.ready:
         return None  # ArduCopter sends none until the EKF uses GPS
     i = ap.index
     p, v = ap.world.estimated_state(i)
@@ -355,7 +355,7 @@ def _gps_raw_int(ap: TelemetrySource, now: float) -> Any:
     speed = math.hypot(v[0], v[1])
     cog = int(math.degrees(math.atan2(v[0], v[1])) * 100) % 36000 if speed > 0.2 else 65535
     fix, sats = (M.GPS_FIX_TYPE_3D_FIX, 12) if ap.ready else (M.GPS_FIX_TYPE_2D_FIX, 5)
-    if ap.flavor == "ardupilot":
+    if ap.flavour == "ardupilot":
         fix = M.GPS_FIX_TYPE_3D_FIX  # ArduPilot: a 3D fix well before the EKF uses it
     return M.MAVLink_gps_raw_int_message(
         int(now * 1e6),
@@ -422,7 +422,7 @@ def _autopilot_version(ap: TelemetrySource, now: float) -> Any:
         | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
         | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     )
-    if ap.flavor == "px4":
+    if ap.flavour == "px4":
         caps |= M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
         version = (1 << 24) | (15 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
     else:

@@ -41,7 +41,7 @@ class MethodChoice(StrEnum):
         return ["classic", "priority"] if self is MethodChoice.both else [self.value]
 
 
-class Flavor(StrEnum):
+class FlavourChoice(StrEnum):
     px4 = "px4"
     ardupilot = "ardupilot"
 

@@ -12,7 +12,7 @@ from gcs.cli.common import (
     DEFAULT_SCENARIO,
     MAX_SPEEDUP,
     MAX_WAIT_S,
-    Flavor,
+    FlavourChoice,
     JsonOption,
     LinkLayout,
     MethodChoice,
@@ -48,7 +48,10 @@ def demo(
     speedup: Annotated[
         float, typer.Option("--speedup", help="Emulator and GCS run S times faster.")
     ] = 1.0,
-    flavor: Annotated[Flavor, typer.Option("--flavor", help="Emulated autopilot.")] = Flavor.px4,
+    flavour: Annotated[
+        FlavourChoice,
+        typer.Option("--flavour", "--flavor", help="Emulated autopilot (px4 or ardupilot)."),
+    ] = FlavourChoice.px4,
     link: Annotated[
         LinkLayout,
         typer.Option("--link", help="One link per vehicle, or one UDP link for all sysids."),
@@ -104,7 +107,7 @@ def demo(
     web_address = web_address_arg(web, web_control)
     options = DemoOptions(
         speedup=speedup,
-        flavor=flavor.value,
+        flavour=flavour.value,
         link=link.value,
         signing_key=key,
         boot_time_s=boot_time,
@@ -122,7 +125,7 @@ def demo(
             web_address, control=web_control, run_dir=run_dir.path, tiles=web_tiles
         ) as observer:
             for m in methods:
-                view = make_view(f"gcs demo {loaded.name} ({m}, {flavor.value})", json_output)
+                view = make_view(f"gcs demo {loaded.name} ({m}, {flavour.value})", json_output)
                 with view:
                     results[m] = await fly_demo_method(
                         loaded, m, run_dir, options, view=view, observer=observer

@@ -83,7 +83,7 @@ __all__ = [
 
 
 def make_autopilot(
-    flavor: str,
+    flavour: str,
     index: int,
     sysid: int,
     world: World,
@@ -92,12 +92,12 @@ def make_autopilot(
     boot_time_s: float,
 ) -> Autopilot:
     """Build the autopilot of the given flavour ("px4" or "ardupilot")."""
-    if flavor == "px4":
+    if flavour == "px4":
         return Px4Autopilot(
             index, sysid, world, telemetry, now, boot_time_s, Px4Autopilot.make_params()
         )
-    if flavor == "ardupilot":
+    if flavour == "ardupilot":
         return ArduPilotAutopilot(
             index, sysid, world, telemetry, now, boot_time_s, ArduPilotAutopilot.make_params()
         )
-    raise ValueError(f"unknown flavor {flavor!r} (expected 'px4' or 'ardupilot')")
+    raise ValueError(f"unknown flavour {flavour!r} (expected 'px4' or 'ardupilot')")

@@ -39,7 +39,7 @@ BRAKE_DECEL_MPS2 = 1.4  # ArduCopter GUIDED timeout / BRAKE: ~1.5 s to stop from
 class ArduPilotAutopilot(Autopilot):
     """ArduCopter 4.7: numbered modes, GUIDED velocity timeout, slow EKF start."""
 
-    flavor = "ardupilot"
+    flavour = "ardupilot"
     mav_autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     sysid_param = "MAV_SYSID"
     mission_mode = AC_AUTO
@@ -239,7 +239,7 @@ class ArduPilotAutopilot(Autopilot):
     def cmd_simple_mode(self, what: str, now: float, out: list[Message]) -> int:
         return self.cmd_set_mode(1, AC_LAND if what == "land" else AC_RTL, 0, now, out)
 
-    def _tick_flavor(self, now: float, out: list[Message]) -> None:
+    def _tick_flavour(self, now: float, out: list[Message]) -> None:
         if self.phase == Phase.TAKEOFF and now >= self.spool_until_s:
             self.world.p_target[self.index, 2] = self.takeoff_alt_enu
         if not self.origin_reported and self.home_set:
@@ -275,7 +275,7 @@ class ArduPilotAutopilot(Autopilot):
             # the mission protocol's timers run while the EKF still waits for GPS: ArduPilot
             # accepts uploads then and re-requests lost items as always
             out: list[Message] = self.mission.poll(now)
-            self._tick_flavor(now, out)
+            self._tick_flavour(now, out)
             return out
         return super().tick(now)
 

@@ -240,11 +240,11 @@ class Autopilot(AutopilotCore):
         out: list[Message] = []
         main = (msg.custom_mode >> 16) & 0xFF
         sub = (msg.custom_mode >> 24) & 0xFF
-        if self.flavor == "ardupilot":
+        if self.flavour == "ardupilot":
             main, sub = msg.custom_mode, 0
         result = self.cmd_set_mode(msg.base_mode, main, sub, now, out)
         # ArduPilot acknowledges the SET_MODE message id; PX4 turns it into DO_SET_MODE
-        acked = mavlink.MAVLINK_MSG_ID_SET_MODE if self.flavor == "ardupilot" else 176
+        acked = mavlink.MAVLINK_MSG_ID_SET_MODE if self.flavour == "ardupilot" else 176
         return [self.ack(acked, result, src), *out]
 
     # parameters ----------------------------------------------------------------------

@@ -62,7 +62,7 @@ def _text(s: str) -> bytes:
 class AutopilotCore:
     """Flavour-independent state and state machine of one emulated autopilot."""
 
-    flavor = "base"
+    flavour = "base"
     mav_autopilot = mavlink.MAV_AUTOPILOT_GENERIC
     sysid_param = "MAV_SYS_ID"
     mission_mode = 0
@@ -109,7 +109,7 @@ class AutopilotCore:
         self.battery_warned: set[str] = set()
         home = world.home_geodetic[index]
         self.mission = VehicleMission(
-            sysid, COMPID_AUTOPILOT, self.flavor, (float(home[0]), float(home[1]), float(home[2]))
+            sysid, COMPID_AUTOPILOT, self.flavour, (float(home[0]), float(home[1]), float(home[2]))
         )
         self.counters: dict[str, int] = {"commands": 0, "setpoints": 0}
         self.log: list[str] = []  # STATUSTEXTs sent, for tests and debugging
@@ -287,7 +287,7 @@ class AutopilotCore:
     def on_landed(self) -> None:
         """Called once the vehicle has touched down and disarmed after LAND/RTL."""
 
-    def _tick_flavor(self, now: float, out: list[Message]) -> None:
+    def _tick_flavour(self, now: float, out: list[Message]) -> None:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ tick parts
@@ -307,7 +307,7 @@ class AutopilotCore:
                 self.start_land()
         elif self.phase == Phase.MISSION:
             self.mission_tick(now, out)
-        self._tick_flavor(now, out)
+        self._tick_flavour(now, out)
 
     def _tick_disarm(self, now: float, out: list[Message]) -> None:
         """Land detector: disarm after touchdown, or when armed but never taken off."""
@@ -346,7 +346,7 @@ class AutopilotCore:
 
     def _begin_mission(self, now: float) -> None:
         executor = self.mission.executor
-        executor.limits = executor.defaults = FlightLimits.from_params(self.flavor, self.params)
+        executor.limits = executor.defaults = FlightLimits.from_params(self.flavour, self.params)
         self.world.set_limits(self.index, *self.cruise_limits())
         if self.mission.start(now, self._position_ned(), self.landed):
             self.phase = Phase.MISSION

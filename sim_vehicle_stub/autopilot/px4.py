@@ -73,7 +73,7 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
 class Px4Autopilot(Autopilot):
     """PX4 multicopter: AUTO/OFFBOARD/POSCTL main modes, offboard-loss failsafe."""
 
-    flavor = "px4"
+    flavour = "px4"
     mav_autopilot = mavlink.MAV_AUTOPILOT_PX4
     sysid_param = "MAV_SYS_ID"
     mission_mode = (PX4_AUTO << 16) | (PX4_AUTO_MISSION << 24)
@@ -344,7 +344,7 @@ class Px4Autopilot(Autopilot):
             0, 0, EVENT_IDS[name], boot_ms, self._event_seq, levels, list(args.ljust(40, b"\0"))
         )
 
-    def _tick_flavor(self, now: float, out: list[Message]) -> None:
+    def _tick_flavour(self, now: float, out: list[Message]) -> None:
         lost = now - self.last_setpoint_s > self.params["COM_OF_LOSS_T"]
         if self.main_mode == PX4_OFFBOARD and self.armed and lost:
             self._offboard_loss(out)

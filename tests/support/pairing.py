@@ -41,7 +41,7 @@ class _Wire:
 class MachinePair:
     """``machine`` (start / receive / poll / done / deadline) against one emulated vehicle."""
 
-    flavor: str = "px4"
+    flavour: str = "px4"
     loss_up: float = 0.0  # fraction of GCS -> vehicle packets lost
     loss_down: float = 0.0  # fraction of vehicle -> GCS packets lost
     seed: int = 0
@@ -56,9 +56,9 @@ class MachinePair:
     def __post_init__(self) -> None:
         self.rng = random.Random(self.seed)
         self.world = World(GeoRef(*HOME), np.array([HOME]), np.array([100.0]), np.array([0.0]))
-        telemetry = TelemetryScheduler(SYSID, self.flavor, 0.0)
+        telemetry = TelemetryScheduler(SYSID, self.flavour, 0.0)
         self.vehicle: Autopilot = make_autopilot(
-            self.flavor, 0, SYSID, self.world, telemetry, 0.0, self.boot_time_s
+            self.flavour, 0, SYSID, self.world, telemetry, 0.0, self.boot_time_s
         )
         self.up = _Wire(GCS_SYSID, GCS_COMPID)
         self.down = _Wire(SYSID, 1)

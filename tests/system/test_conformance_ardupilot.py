@@ -194,7 +194,7 @@ def emulator_observation() -> dict[str, Any]:
     obs = observe_unthinned(
         lambda: Emulator(
             [VehicleSetup(1, *DEFAULT_HOME)],
-            flavor="ardupilot",
+            flavour="ardupilot",
             base_port=free_tcp_port(),
             clock=SimClock(SPEEDUP),
         ),

@@ -201,7 +201,7 @@ def _observed(obs: Observation, mavsdk: dict[str, Any]) -> dict[str, Any]:
 def _emulator(port: int) -> Emulator:
     return Emulator(
         [VehicleSetup(1, *HOME)],
-        flavor="px4",
+        flavour="px4",
         base_port=port,
         clock=SimClock(SPEEDUP),
         model=vehicle_model("px4-sih"),

@@ -67,7 +67,7 @@ def observe_sys_status(url: str, sysid: int, wall_s: float) -> dict[str, Any]:
 def _emulator_observation() -> dict[str, Any]:
     port = free_udp_port()
     emu = Emulator(
-        grid_setups(1), flavor="px4", base_port=port, clock=SimClock(4.0), boot_time_s=8.0
+        grid_setups(1), flavour="px4", base_port=port, clock=SimClock(4.0), boot_time_s=8.0
     )
     with emu.run_in_thread():
         return observe_sys_status(f"udpin:127.0.0.1:{port}", 1, 20.0)

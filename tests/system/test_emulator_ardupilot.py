@@ -31,7 +31,7 @@ def test_guided_takeoff_velocity_and_guid_timeout_stop() -> None:
     clock = SimClock(SPEEDUP)
     emu = Emulator(
         [VehicleSetup(7, *HOME)],
-        flavor="ardupilot",
+        flavour="ardupilot",
         base_port=port,
         clock=clock,
         boot_time_s=BOOT_S,
@@ -121,7 +121,7 @@ def test_guided_takeoff_velocity_and_guid_timeout_stop() -> None:
 @pytest.mark.timeout(30)
 def test_tcp_port_serves_one_client_and_ack_codes() -> None:
     port = free_tcp_port()
-    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port, boot_time_s=0.0)
+    emu = Emulator([VehicleSetup(1, *HOME)], flavour="ardupilot", base_port=port, boot_time_s=0.0)
     with emu.run_in_thread():
         first = connect(f"tcp:127.0.0.1:{port}")
         assert recv(first, "HEARTBEAT", 5.0, sysid=1) is not None
@@ -145,7 +145,7 @@ def test_global_position_target_and_gcs_failsafe_rtl() -> None:
     port = free_tcp_port()
     clock = SimClock(8.0)
     emu = Emulator(
-        [VehicleSetup(2, *HOME)], flavor="ardupilot", base_port=port, clock=clock, boot_time_s=0.0
+        [VehicleSetup(2, *HOME)], flavour="ardupilot", base_port=port, clock=clock, boot_time_s=0.0
     )
     with emu.run_in_thread():
         conn = connect(f"tcp:127.0.0.1:{port}")

@@ -20,7 +20,7 @@ HOME = (47.397742, 8.545594, 488.0)
 
 def _ardupilot() -> tuple[Emulator, str]:
     port = free_tcp_port()
-    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port,
+    emu = Emulator([VehicleSetup(1, *HOME)], flavour="ardupilot", base_port=port,
                    clock=SimClock(5.0), boot_time_s=0.5)  # fmt: skip
     return emu, f"tcp:127.0.0.1:{port}"
 
@@ -92,7 +92,7 @@ def test_ardupilot_flavour_refuses_uploads_while_booting_like_sitl() -> None:
     """SITL heartbeats MAV_STATE_BOOT for ~1.5 s after its first client connects and answers
     MISSION_COUNT then with NO_SPACE and "Only 0 items are supported"; so does the emulator."""
     port = free_tcp_port()
-    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port,
+    emu = Emulator([VehicleSetup(1, *HOME)], flavour="ardupilot", base_port=port,
                    clock=SimClock(1.0), boot_time_s=5.0)  # fmt: skip
     mission = mc.items([row for row, _ in mc.ODD_MISSION[:3]])
     with emu.run_in_thread():

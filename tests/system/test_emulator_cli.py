@@ -89,7 +89,7 @@ def test_cli_counts_the_setpoints_its_vehicles_received_and_says_so_at_sigterm()
 @pytest.mark.timeout(60)
 def test_cli_ardupilot_scenario_over_tcp() -> None:
     port = free_tcp_port()
-    proc = _start("--flavor", "ardupilot", "--scenario", str(ROOT / "missions/paper-scenario-1"),
+    proc = _start("--flavour", "ardupilot", "--scenario", str(ROOT / "missions/paper-scenario-1"),
                   "--base-port", str(port), "--boot-time", "0", "--duration", "60",
                   entry=AS_MODULE)  # fmt: skip
     try:
@@ -109,7 +109,7 @@ def test_cli_ardupilot_scenario_over_tcp() -> None:
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--flavor", "inav"], "--flavor"),
+        (["--flavour", "inav"], "--flavour"),
         (["--count", "0"], "--count"),
         (["--count", "300"], "255"),
         (["--speedup", "0"], "--speedup"),

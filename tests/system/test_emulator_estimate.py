@@ -26,7 +26,7 @@ def _ground_telemetry(noise: bool, seconds: float = 4.0) -> dict[str, list[float
     """LOCAL_POSITION_NED speeds and GLOBAL_POSITION_INT / HOME_POSITION altitudes at rest."""
     port = free_tcp_port()
     clock = SimClock(4.0)
-    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port, clock=clock,
+    emu = Emulator([VehicleSetup(1, *HOME)], flavour="ardupilot", base_port=port, clock=clock,
                    boot_time_s=0.0, estimate_noise=noise, seed=3)  # fmt: skip
     out: dict[str, list[float]] = {"hspeed": [], "alt": [], "rel": [], "home": [], "lz": []}
     with emu.run_in_thread():
@@ -100,7 +100,7 @@ def test_noise_is_deterministic_per_seed_and_bounded() -> None:
 def test_cli_no_noise_flag() -> None:
     port = free_tcp_port()
     proc = subprocess.Popen(
-        [*CLI, "--flavor", "ardupilot", "--base-port", str(port), "--boot-time", "0",
+        [*CLI, "--flavour", "ardupilot", "--base-port", str(port), "--boot-time", "0",
          "--no-noise", "--seed", "5", "--duration", "30"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
     )  # fmt: skip

@@ -175,7 +175,7 @@ def test_latency_delays_replies_and_duplication_repeats_packets() -> None:
 @pytest.mark.timeout(30)
 def test_garbage_in_the_tcp_stream_is_skipped_and_parsing_resyncs() -> None:
     port = free_tcp_port()
-    emu = Emulator([VehicleSetup(1, *HOME)], flavor="ardupilot", base_port=port, boot_time_s=0.0)
+    emu = Emulator([VehicleSetup(1, *HOME)], flavour="ardupilot", base_port=port, boot_time_s=0.0)
     with emu.run_in_thread():
         conn = connect(f"tcp:127.0.0.1:{port}")
         assert recv(conn, "HEARTBEAT", 5.0, sysid=1) is not None

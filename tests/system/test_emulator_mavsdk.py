@@ -60,7 +60,7 @@ async def _not(getter) -> bool:
 async def _scenario() -> None:
     base = free_port_block(N, "udp")
     clock = SimClock(SPEEDUP)
-    emu = Emulator(grid_setups(N, spacing_m=8.0), flavor="px4", base_port=base, clock=clock,
+    emu = Emulator(grid_setups(N, spacing_m=8.0), flavour="px4", base_port=base, clock=clock,
                    boot_time_s=1.0)  # fmt: skip
     async with emu:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -146,7 +146,7 @@ async def _armable_scenario() -> None:
     boot_s = 4.0
     port = free_port_block(1, "udp")
     clock = SimClock(2.0)
-    emu = Emulator(grid_setups(1), flavor="px4", base_port=port, clock=clock, boot_time_s=boot_s)
+    emu = Emulator(grid_setups(1), flavour="px4", base_port=port, clock=clock, boot_time_s=boot_s)
     async with emu:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mavsdk:

@@ -81,7 +81,7 @@ async def _scenario() -> dict:
     port = free_udp_port()
     emulator = Emulator(
         [VehicleSetup(1, *HOME)],
-        flavor="px4",
+        flavour="px4",
         base_port=port,
         clock=SimClock(SPEEDUP),
         boot_time_s=2.0,
@@ -145,7 +145,7 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_raw_on_px4() -> None:
 async def _set_current_and_clear() -> dict:
     port = free_udp_port()
     emulator = Emulator(
-        [VehicleSetup(1, *HOME)], flavor="px4", base_port=port, clock=SimClock(SPEEDUP)
+        [VehicleSetup(1, *HOME)], flavour="px4", base_port=port, clock=SimClock(SPEEDUP)
     )
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     out: dict = {}
@@ -185,7 +185,7 @@ AP_HOME = (-35.363262, 149.165237, 584.0)
 async def _ardupilot_round_trip() -> dict:
     port = free_tcp_port()
     emulator = Emulator(
-        [VehicleSetup(1, *AP_HOME)], flavor="ardupilot", base_port=port, clock=SimClock(SPEEDUP)
+        [VehicleSetup(1, *AP_HOME)], flavour="ardupilot", base_port=port, clock=SimClock(SPEEDUP)
     )
     lat, lon = round(AP_HOME[0] * 1e7), round(AP_HOME[1] * 1e7)
     rel, cmd = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav

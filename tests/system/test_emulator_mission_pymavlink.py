@@ -109,7 +109,7 @@ def test_mavwp_upload_download_equal_and_auto_flight_on_ardupilot(tmp_path: Path
     port = free_tcp_port()
     emulator = Emulator(
         [VehicleSetup(1, *HOME)],
-        flavor="ardupilot",
+        flavour="ardupilot",
         base_port=port,
         clock=SimClock(SPEEDUP),
         boot_time_s=0.5,

@@ -50,7 +50,7 @@ def emulator(scenario_dir: Path) -> Iterator[tuple[Emulator, list[str]]]:
     base = free_port_block(n, "udp")
     emu = Emulator(
         emulator_setups(scenario),
-        flavor="px4",
+        flavour="px4",
         transport="udp",
         base_port=base,
         clock=SimClock(SPEEDUP),

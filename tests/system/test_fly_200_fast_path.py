@@ -56,7 +56,7 @@ def two_streams() -> Scenario:
 def start_emulator(scenario_dir: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
     port = free_udp_port()
     proc = start_sim_vehicle(
-        *("--scenario", str(scenario_dir), "--flavor", "px4", "--transport", "shared-udp"),
+        *("--scenario", str(scenario_dir), "--flavour", "px4", "--transport", "shared-udp"),
         *("--base-port", str(port), "--boot-time", "1", *extra),
     )
     return proc, port

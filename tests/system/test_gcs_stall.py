@@ -41,7 +41,7 @@ pytestmark = pytest.mark.skipif(
 def test_a_ground_station_frozen_for_seconds_loses_nobody(tmp_path: Path) -> None:
     port = free_udp_port()
     emulator = start_sim_vehicle(
-        *("--scenario", str(PAPER), "--flavor", "ardupilot", "--transport", "shared-udp"),
+        *("--scenario", str(PAPER), "--flavour", "ardupilot", "--transport", "shared-udp"),
         *("--base-port", str(port), "--boot-time", "1"),
     )
     lines: list[str] = []

@@ -287,30 +287,30 @@ def test_two_links_with_the_same_sysids_are_separate_vehicles_and_silence_marks_
     asyncio.run(run())
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
-def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavor: str) -> None:
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_mission_upload_and_read_back_survive_loss_and_duplicates(flavour: str) -> None:
     plan = load_mission(ROOT / "missions" / "examples" / "survey-square.plan")
 
     async def run() -> None:
         clock = SimClock(SPEEDUP)
-        transport = "udp" if flavor == "px4" else "tcp"
+        transport = "udp" if flavour == "px4" else "tcp"
         base = free_port_block(1, transport)
         faults = FaultConfig(loss_in_pct=10.0, loss_out_pct=10.0, duplicate_pct=10.0, seed=4)
         emu = Emulator(
             setups(1),
-            flavor,
+            flavour,
             transport,
             base_port=base,
             clock=clock,
             ref=ORIGIN_TUPLE,
             faults=faults,
         )
-        url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
+        url = f"udpin:{LOOPBACK}:{base}" if flavour == "px4" else f"tcp:{LOOPBACK}:{base}"
         async with emu, GroundStation(ORIGIN, clock=clock) as station:
             await station.add_link(url)
             (v,) = await station.wait_for_vehicles(1, timeout_s=20)
             items = items_for_vehicle(plan, v.flavour)
-            skip = 1 if flavor == "ardupilot" else 0  # ArduPilot's home slot
+            skip = 1 if flavour == "ardupilot" else 0  # ArduPilot's home slot
             # A short mission is only a few dozen packets, so 10 % loss may spare one round:
             # repeat the round trip (each must read back equal) until loss has hit both ways.
             for _ in range(8):

@@ -100,7 +100,7 @@ def test_upload_survives_loss_and_duplicates_through_vehicle_re_requests() -> No
     faults = FaultConfig(loss_in_pct=25.0, loss_out_pct=25.0, duplicate_pct=20.0, seed=3)
     emulator = Emulator(
         [VehicleSetup(1, *HOME)],
-        flavor="px4",
+        flavour="px4",
         base_port=port,
         clock=SimClock(2.0),
         faults=faults,

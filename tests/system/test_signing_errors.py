@@ -25,18 +25,18 @@ KEY_A = "ab" * 32
 KEY_B = "cd" * 32
 
 
-async def _upload(vehicle_key: str | None, gcs_key: str | None, flavor: str) -> tuple[int, str]:
-    transport = "udp" if flavor == "px4" else "tcp"
+async def _upload(vehicle_key: str | None, gcs_key: str | None, flavour: str) -> tuple[int, str]:
+    transport = "udp" if flavour == "px4" else "tcp"
     base = free_port_block(1, transport)
     emu = Emulator(
         [VehicleSetup(3, 47.3977420, 8.5455940, 488.0)],
-        flavor,
+        flavour,
         transport,
         base_port=base,
         clock=SimClock(1.0),
         signing_key=bytes.fromhex(vehicle_key) if vehicle_key else None,
     )
-    url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
+    url = f"udpin:{LOOPBACK}:{base}" if flavour == "px4" else f"tcp:{LOOPBACK}:{base}"
     args = [str(WAYPOINTS), "--connect", url, "--timeout", "3"]
     if gcs_key:
         args += ["--signing-key", gcs_key]
@@ -58,9 +58,9 @@ async def _upload(vehicle_key: str | None, gcs_key: str | None, flavor: str) -> 
     return proc.returncode, err.decode()
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
-def test_another_key_on_the_vehicle_is_named(flavor: str) -> None:
-    code, err = asyncio.run(_upload(KEY_B, KEY_A, flavor))
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_another_key_on_the_vehicle_is_named(flavour: str) -> None:
+    code, err = asyncio.run(_upload(KEY_B, KEY_A, flavour))
     assert code == 1
     (line,) = err.strip().splitlines()
     assert "no heartbeat" in line

@@ -44,8 +44,8 @@ def assert_matches_sim(result, scenario, method) -> dict:  # type: ignore[no-unt
 def test_ardupilot_guided_flight_matches_simulation(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)
     # boot_time > 0: arming is refused at first and the GCS must keep retrying
-    result = fly(scenario, "priority", tmp_path, flavor="ardupilot", boot_time_s=15.0)
-    assert result.record.extra["flavor"] == "ardupilot"
+    result = fly(scenario, "priority", tmp_path, flavour="ardupilot", boot_time_s=15.0)
+    assert result.record.extra["flavour"] == "ardupilot"
     assert_matches_sim(result, scenario, "priority")
 
 
@@ -144,7 +144,9 @@ def test_vehicles_their_own_failsafe_lands_are_waited_for_until_they_disarm(
         for spec in scenario.vehicles:
             emulator.autopilot(spec.sysid).cmd_simple_mode("land", flight.ctx.clock.now(), [])
 
-    result = fly(scenario, "priority", tmp_path, flavor="ardupilot", on_emulator=failsafe_lands_all)
+    result = fly(
+        scenario, "priority", tmp_path, flavour="ardupilot", on_emulator=failsafe_lands_all
+    )
     assert sum("left GUIDED (now LAND" in m for m in result.messages) == 5, result.messages
     assert summarize(result.record)["collisions"] == 0
     for end in result.end_states:
@@ -310,7 +312,7 @@ def test_a_vehicle_running_out_of_battery_is_landed_and_the_rest_fly_on(tmp_path
     scenario = replace(scenario, vehicles=low)
     # ArduCopter's battery failsafe is off by default, so the ground station's floor acts
     result, emu = fly_keeping_emulator(
-        scenario, "priority", tmp_path, flavor="ardupilot", boot_time_s=2.0
+        scenario, "priority", tmp_path, flavour="ardupilot", boot_time_s=2.0
     )
     assert any("LOW BATTERY: vehicle 1" in m for m in result.messages), result.messages
     flown = summarize(result.record)

@@ -182,13 +182,13 @@ async def _gcs_upload_async(*args: str) -> tuple[int, str, str]:
 
 
 async def _upload_to_emulator(
-    flavor: str, mission: Path, extra: list[str]
+    flavour: str, mission: Path, extra: list[str]
 ) -> tuple[int, str, str, Emulator]:
-    transport = "udp" if flavor == "px4" else "tcp"
+    transport = "udp" if flavour == "px4" else "tcp"
     base = free_port_block(1, transport)
     home = VehicleSetup(3, 47.3977420, 8.5455940, 488.0)
-    emu = Emulator([home], flavor, transport, base_port=base, clock=SimClock(1.0))
-    url = f"udpin:{LOOPBACK}:{base}" if flavor == "px4" else f"tcp:{LOOPBACK}:{base}"
+    emu = Emulator([home], flavour, transport, base_port=base, clock=SimClock(1.0))
+    url = f"udpin:{LOOPBACK}:{base}" if flavour == "px4" else f"tcp:{LOOPBACK}:{base}"
     async with emu:
         code, out, err = await _gcs_upload_async(
             str(mission), "--connect", url, "--timeout", "20", *extra
@@ -196,20 +196,21 @@ async def _upload_to_emulator(
     return code, out, err, emu
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 @pytest.mark.parametrize("mission", [PLAN, WAYPOINTS], ids=["plan", "waypoints"])
-def test_upload_reads_back_equal_on_both_flavours(flavor: str, mission: Path) -> None:
-    code, out, err, emu = asyncio.run(_upload_to_emulator(flavor, mission, ["--sysid", "3"]))
+def test_upload_reads_back_equal_on_both_flavours(flavour: str, mission: Path) -> None:
+    code, out, err, emu = asyncio.run(_upload_to_emulator(flavour, mission, ["--sysid", "3"]))
     assert code == 0, err
     plan = load_mission(mission)
     assert (
-        f"uploaded {len(items_for_vehicle(plan, Flavour(flavor)))} mission item(s); read back equal"
+        f"uploaded {len(items_for_vehicle(plan, Flavour(flavour)))} mission item(s); "
+        "read back equal"
         in out
     )
     # what the vehicle now holds is the file's mission, item by item
     stored = emu.autopilot(3).mission.server.items(0)
     nav = plan.nav_items
-    offset = 1 if flavor == "ardupilot" else 0  # ArduPilot keeps home in seq 0
+    offset = 1 if flavour == "ardupilot" else 0  # ArduPilot keeps home in seq 0
     assert len(stored) == len(nav) + offset
     for want, got in zip(nav, stored[offset:], strict=True):
         assert (got.command, got.x, got.y) == (want.command, want.x, want.y)

@@ -76,7 +76,7 @@ def _connect(url: str):
 def _emulator_read_back() -> dict[int, list]:
     """The odd items through the emulator's ArduPilot flavour, read back."""
     port = free_tcp_port()
-    emu = Emulator([VehicleSetup(1, *DEFAULT_HOME)], flavor="ardupilot", base_port=port,
+    emu = Emulator([VehicleSetup(1, *DEFAULT_HOME)], flavour="ardupilot", base_port=port,
                    clock=SimClock(5.0), boot_time_s=0.5)  # fmt: skip
     out = {}
     with emu.run_in_thread():

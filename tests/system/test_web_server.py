@@ -229,7 +229,7 @@ def test_fly_serves_the_map_too(tmp_path: Path) -> None:
     speedup = 4.0
     emu = Emulator(
         emulator_setups(scenario),
-        flavor="px4",
+        flavour="px4",
         transport="udp",
         base_port=base,
         clock=SimClock(speedup),

@@ -15,10 +15,10 @@ HOME = (47.397742, 8.545594, 488.0)
 GCS = (255, 190)
 
 
-def _vehicle(flavor: str, boot_time_s: float = 0.0) -> tuple[Autopilot, World]:
+def _vehicle(flavour: str, boot_time_s: float = 0.0) -> tuple[Autopilot, World]:
     world = World(GeoRef(*HOME), np.array([HOME]), np.array([100.0]), np.array([0.0]))
-    telemetry = TelemetryScheduler(1, flavor, 0.0)
-    return make_autopilot(flavor, 0, 1, world, telemetry, 0.0, boot_time_s), world
+    telemetry = TelemetryScheduler(1, flavour, 0.0)
+    return make_autopilot(flavour, 0, 1, world, telemetry, 0.0, boot_time_s), world
 
 
 def _cmd(ap: Autopilot, now: float, command: int, *params: float) -> tuple[int, list[str]]:
@@ -127,16 +127,16 @@ def test_ardupilot_stream_rate_parameters_drive_telemetry() -> None:
 
 
 @pytest.mark.parametrize(
-    ("flavor", "sys_status", "battery_status"),
+    ("flavour", "sys_status", "battery_status"),
     [("px4", 10, 10), ("ardupilot", 9, 9)],
 )
 def test_battery_remaining_rounds_like_each_firmware(
-    flavor: str, sys_status: int, battery_status: int
+    flavour: str, sys_status: int, battery_status: int
 ) -> None:
     """A 10 % pack just after arming (9.99 % left): PX4 rounds up (SYS_STATUS ceilf) and to
     nearest (BATTERY_STATUS roundf), ArduPilot truncates into a uint8_t."""
     world = World(GeoRef(*HOME), np.array([HOME]), np.array([10.0]), np.array([0.0]))
-    ap = make_autopilot(flavor, 0, 1, world, TelemetryScheduler(1, flavor, 0.0), 0.0, 0.0)
+    ap = make_autopilot(flavour, 0, 1, world, TelemetryScheduler(1, flavour, 0.0), 0.0, 0.0)
     assert _cmd(ap, 0.0, ARM, 1, 21196)[0] == mavlink.MAV_RESULT_ACCEPTED
     t = _fly(ap, world, 0.0, 0.5)
     assert 9.9 < world.fleet.battery[0] < 10.0
@@ -194,20 +194,20 @@ def test_px4_keeps_an_offboard_request_until_setpoints_come() -> None:
     assert texts == ["Switching to Offboard is currently not available"]
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 @pytest.mark.parametrize("yaw_mask", [1024, 0])
 def test_a_velocity_setpoint_leaves_the_same_guidance_on_the_short_path_and_the_general_one(
-    flavor: str, yaw_mask: int
+    flavour: str, yaw_mask: int
 ) -> None:
     """The velocity stream's short path (LOCAL_NED, velocity only) sets exactly the targets,
     heading and phase the general setpoint path does (reached here through BODY_NED at heading
     0, where the rotation is the identity)."""
     worlds = []
     for frame in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
-        ap, world = _vehicle(flavor)
+        ap, world = _vehicle(flavour)
         ap.arm(0.0)
         ap.custom_mode = (
-            px4_custom_mode(6) if flavor == "px4" else mavlink.COPTER_MODE_GUIDED  # OFFBOARD
+            px4_custom_mode(6) if flavour == "px4" else mavlink.COPTER_MODE_GUIDED  # OFFBOARD
         )
         ap.has_taken_off = True  # ArduPilot's GUIDED flies setpoints only once airborne
         assert ap.accepts_setpoints()

@@ -46,8 +46,8 @@ def ned_of(it: MissionItem) -> np.ndarray:
 class Flight:
     """One vehicle flying a stored mission through the executor and the point-mass model."""
 
-    def __init__(self, flavor: str, items: list[MissionItem], start_ned=(0.0, 0.0, 0.0)) -> None:
-        self.server = MissionServer(1, 1, flavor, home=HOME)
+    def __init__(self, flavour: str, items: list[MissionItem], start_ned=(0.0, 0.0, 0.0)) -> None:
+        self.server = MissionServer(1, 1, flavour, home=HOME)
         self.server._store[MISSION] = list(items)  # as if uploaded
         self.server.mission_version += 1
         self.executor = MissionExecutor(self.server)

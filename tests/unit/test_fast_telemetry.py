@@ -33,14 +33,14 @@ N = 7
 
 @settings(max_examples=40, deadline=None)
 @given(
-    flavor=st.sampled_from(["px4", "ardupilot"]),
+    flavour=st.sampled_from(["px4", "ardupilot"]),
     estimate=st.sampled_from([EXACT_ESTIMATE, ARDUPILOT_ESTIMATE, PX4_ESTIMATE]),
     seed=st.integers(0, 2**31 - 1),
     now=st.floats(0.0, 5e6),
     steps=st.integers(0, 30),
 )
 def test_packed_rows_equal_pymavlink(
-    flavor: str, estimate: EstimateModel, seed: int, now: float, steps: int
+    flavour: str, estimate: EstimateModel, seed: int, now: float, steps: int
 ) -> None:
     rng = np.random.default_rng(seed)
     homes = np.column_stack(
@@ -63,17 +63,17 @@ def test_packed_rows_equal_pymavlink(
     world.velocity_bias[:] = rng.uniform(-0.6, 0.6, (N, 3))
     for _ in range(steps):
         world.estimate.step(0.01)
-    telemetry = TelemetryScheduler(N, flavor, 0.0)
+    telemetry = TelemetryScheduler(N, flavour, 0.0)
     sysids = rng.choice(np.arange(1, 256), N, replace=False)
     aps = [
-        make_autopilot(flavor, i, int(sysids[i]), world, telemetry, float(rng.uniform(0, now)), 0)
+        make_autopilot(flavour, i, int(sysids[i]), world, telemetry, float(rng.uniform(0, now)), 0)
         for i in range(N)
     ]
     seqs = rng.integers(0, 256, N)
     rows = np.arange(N)
     boot_s = np.array([ap.boot_s for ap in aps])
     for spec, fields in (
-        (GLOBAL_POSITION_INT, global_position_int_fields(world, rows, boot_s, now, flavor)),
+        (GLOBAL_POSITION_INT, global_position_int_fields(world, rows, boot_s, now, flavour)),
         (LOCAL_POSITION_NED, local_position_ned_fields(world, rows, boot_s, now)),
     ):
         packed = pack_rows(spec, fields, sysids, seqs, 1)

@@ -24,12 +24,12 @@ PLAN = ROOT / "missions" / "examples" / "survey-square.plan"
 FLAVOURS = {"px4": Flavour.PX4, "ardupilot": Flavour.ARDUPILOT}
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_mission_round_trip_through_30_percent_loss_both_ways(flavor: str, seed: int) -> None:
-    pair = MachinePair(flavor, loss_up=0.3, loss_down=0.3, seed=seed)
-    rules = profile(FLAVOURS[flavor]).storage
-    items = items_for_vehicle(load_mission(PLAN), FLAVOURS[flavor])
+def test_mission_round_trip_through_30_percent_loss_both_ways(flavour: str, seed: int) -> None:
+    pair = MachinePair(flavour, loss_up=0.3, loss_down=0.3, seed=seed)
+    rules = profile(FLAVOURS[flavour]).storage
+    items = items_for_vehicle(load_mission(PLAN), FLAVOURS[flavour])
     up = pair.run(MissionUpload([rules.prepare(it) for it in items], SYSID, own_system=GCS_SYSID))
     assert up.ok, up.error
     down = pair.run(MissionDownload(SYSID, own_system=GCS_SYSID))

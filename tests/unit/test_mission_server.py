@@ -186,8 +186,8 @@ def test_legacy_client_is_asked_with_mission_request_and_served_mission_item() -
 
 
 def test_lost_item_is_re_requested_on_the_flavours_retry_period() -> None:
-    for flavor, period in (("px4", 0.25), ("ardupilot", 1.0)):
-        server = MissionServer(1, 1, flavor, home=HOME)
+    for flavour, period in (("px4", 0.25), ("ardupilot", 1.0)):
+        server = MissionServer(1, 1, flavour, home=HOME)
         client = Client(server)
         items = four_items()
         client.send(count_msg(4), 0.0)
@@ -202,17 +202,17 @@ def test_lost_item_is_re_requested_on_the_flavours_retry_period() -> None:
         for seq in (2, 3):
             assert replies[0].seq == seq
             replies = client.send(item_int(items[seq]), t)
-        assert replies[0].type == mav.MAV_MISSION_ACCEPTED, flavor
+        assert replies[0].type == mav.MAV_MISSION_ACCEPTED, flavour
         assert server.counters["requests_resent"] == 1
 
 
 @pytest.mark.parametrize(
-    ("flavor", "timeout_s", "retries"), [("px4", 5.0, 20), ("ardupilot", 8.0, 8)]
+    ("flavour", "timeout_s", "retries"), [("px4", 5.0, 20), ("ardupilot", 8.0, 8)]
 )
 def test_silent_client_gets_operation_cancelled_after_timeout(
-    flavor: str, timeout_s: float, retries: int
+    flavour: str, timeout_s: float, retries: int
 ) -> None:
-    server = MissionServer(1, 1, flavor, home=HOME)
+    server = MissionServer(1, 1, flavour, home=HOME)
     client = Client(server)
     upload(client, four_items())  # an older mission that must survive
     old = server.items()
@@ -387,15 +387,15 @@ def test_download_of_missing_item_is_an_error() -> None:
 
 
 def test_clear_all_empties_the_plan_px4_and_leaves_home_on_ardupilot() -> None:
-    for flavor, left in (("px4", 0), ("ardupilot", 1)):
-        server = MissionServer(1, 1, flavor, home=HOME)
+    for flavour, left in (("px4", 0), ("ardupilot", 1)):
+        server = MissionServer(1, 1, flavour, home=HOME)
         client = Client(server)
         upload(client, four_items())
         got = client.send(mav.MAVLink_mission_clear_all_message(1, 1, MISSION), 1.0)
         assert got[0].get_type() == "MISSION_ACK" and got[0].type == mav.MAV_MISSION_ACCEPTED
         assert server.items() == []
         listing = client.send(mav.MAVLink_mission_request_list_message(1, 1, MISSION), 1.0)
-        assert listing[0].count == left, flavor
+        assert listing[0].count == left, flavour
 
 
 def test_count_zero_upload_clears_too() -> None:
@@ -496,14 +496,14 @@ def test_vehicle_mission_start_command_needs_a_mission_and_can_pick_the_first_it
 
 
 def test_px4_repeats_the_last_item_reached_ten_times_with_mission_current() -> None:
-    for flavor, repeats in (("px4", 10), ("ardupilot", 0)):
-        server = MissionServer(1, 1, flavor, home=HOME)
+    for flavour, repeats in (("px4", 10), ("ardupilot", 0)):
+        server = MissionServer(1, 1, flavour, home=HOME)
         upload(Client(server), four_items())
         server.note_reached(3)
         sent = [kinds(server.periodic_messages()) for _ in range(15)]
         assert all(k[0] == "MISSION_CURRENT" for k in sent)
         reached = sum(k.count("MISSION_ITEM_REACHED") for k in sent)
-        assert reached == repeats, flavor
+        assert reached == repeats, flavour
 
 
 def test_item_requests_are_denied_while_an_upload_runs() -> None:
