@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,7 +50,7 @@ class Command:
     arrived: BoolArray  # (N,) within the arrival radius of the target (latched)
     priority_order: NDArray[np.intp]  # (N,) indices by priority key, most important first
     hard: BoolArray  # (N,) hard safety bubble active this tick
-    diag: dict = field(default_factory=dict)  # per-drone law internals (gains, fa, counts)
+    diag: dict[str, Any] = field(default_factory=dict)  # per-drone law internals (gains, fa, ...)
 
     def yield_to(self, i: int) -> list[int]:
         """Indices of the drones that drone ``i`` gives way to this tick."""
@@ -157,7 +157,7 @@ class FlockController:
         terminal: Array,
         dt: float,
         parked: BoolArray,
-    ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict]:
+    ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict[str, Any]]:
         """Paper eq. 1 (2D): dv, directed avoidance pairs (mover, other), separation sum."""
         cfg, n = self.cfg, self.n
         # the unmodified law: every flying neighbour inside r_avoid is avoided (no near-miss
@@ -193,7 +193,7 @@ class FlockController:
         dt: float,
         parked: BoolArray,
         pos: NDArray[np.intp],
-    ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict]:
+    ) -> tuple[Array, NDArray[np.intp], NDArray[np.intp], Array, dict[str, Any]]:
         """Paper eqs. 2-3 (3D): dv of the yielding drones only, yield pairs, separation sum."""
         cfg, n = self.cfg, self.n
         encounter = priority.encounter_mask(pairs, v, cfg, parked=parked)
@@ -213,7 +213,7 @@ class FlockController:
         return dv, y, lead, sep, diag
 
     def _law_inputs(
-        self, p_safe: Array, v: Array, flying: Array, planar: bool
+        self, p_safe: Array, v: Array, flying: BoolArray, planar: bool
     ) -> tuple[Array, Array, Array, Array, Pairs]:
         """What the law's terms see: positions and velocities (flattened for the planar classic
         law), the flock's mean velocity and centre per drone, and the neighbour pairs."""
@@ -237,13 +237,13 @@ class FlockController:
         cmd: Array,
         prev: Array,
         dt: float,
-        commanded: Array,
-        flying: Array,
+        commanded: BoolArray,
+        flying: BoolArray,
         pairs: Pairs,
         nav: Nav,
         p_safe: Array,
         parked: BoolArray,
-    ) -> tuple[Array, Array, Array, tuple[Array, Array] | None]:
+    ) -> tuple[Array, BoolArray, Array, tuple[Array, Array] | None]:
         """The safety limits in order: acceleration, hard bubble, speed, altitude, geofence.
 
         Returns the limited commands, the hard-bubble flags, each drone's altitude floor and
@@ -278,8 +278,8 @@ class FlockController:
         v_seen: Array,
         prev: Array,
         dt: float,
-        movable: Array,
-        flying: Array,
+        movable: BoolArray,
+        flying: BoolArray,
         urgency: Array,
         floor: Array,
         box: tuple[Array, Array] | None,
@@ -325,7 +325,7 @@ class FlockController:
         p: Array,
         v: Array,
         battery: Array,
-        status: Array | None = None,
+        status: NDArray[np.int64] | None = None,
         age: Array | None = None,
     ) -> Command:
         """Commands for this tick from positions p, velocities v (N, 3), battery % (N,).
@@ -391,7 +391,7 @@ class FlockController:
         return _command(cmd, commanded, y, lead, arrived, order, hard, diag)
 
     def _observed(
-        self, p: Array, v: Array, battery: Array, status: Array | None
+        self, p: Array, v: Array, battery: Array, status: NDArray[np.int64] | None
     ) -> tuple[Array, Array, Array, Array, NDArray[np.int64], BoolArray, Array]:
         """The tick's inputs as arrays of the swarm's shape: positions, velocities (0 where
         unknown), velocities as seen (NaN kept: the filter widens its distance there),
@@ -402,7 +402,7 @@ class FlockController:
         v = np.asarray(v, float).reshape(n, 3)
         battery = np.asarray(battery, float).reshape(n)
         st = np.zeros(n, np.int64) if status is None else np.asarray(status).reshape(n)
-        known = np.isfinite(p).all(axis=1)
+        known = cast(BoolArray, np.isfinite(p).all(axis=1))  # stubs: "or a scalar"; p is (n, 3)
         v_seen = v
         v = np.where(np.isfinite(v), v, 0.0)
         p_safe = np.where(known[:, None], p, self._sentinel)

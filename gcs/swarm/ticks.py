@@ -197,13 +197,7 @@ class ControlLoop:
         # a lost, landed or failsafe vehicle is an obstacle where it was last seen (as the law
         # has it), not extrapolated along its last velocity for as long as it stays silent
         age = np.where(self.ctx.status == Status.ACTIVE, self.ctx.age, 0.0)
-        # the status codes are integers; FlockController.step (gcs/control/controller.py, being
-        # split in issue 26) still annotates them as float64: the ignore goes once that is fixed
-        cmd = (
-            ctrl.step(t, dt, p, v, battery, self.ctx.status, age)  # type: ignore[arg-type]
-            if active_any
-            else None
-        )
+        cmd = ctrl.step(t, dt, p, v, battery, self.ctx.status, age) if active_any else None
         self.ctx.last_command = cmd
         # record one sample per tick (the sim records before stepping, so do we)
         self.ctx.recorder.sample(t, p, v, battery, vehicle_clock)
