@@ -85,8 +85,8 @@ class FilterResult:
 def stopping_speed(gap: Array, dt: float, accel: float, recover_s: float) -> Array:
     """Largest closing speed from which a pair can still stop within ``gap`` braking at
     ``accel`` in steps of ``dt``; inside (``gap < 0``) the negative opening speed required."""
-    g = np.asarray(gap, float)
-    pos = accel * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(g, 0.0) / accel) - 0.5 * dt)
+    g: Array = np.asarray(gap, float)
+    pos: Array = accel * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(g, 0.0) / accel) - 0.5 * dt)
     return np.where(g >= 0.0, pos, g / recover_s)
 
 
@@ -100,7 +100,7 @@ def protected_distance(cfg: LawConfig) -> float:
 def age_inflation(age: Array, cfg: LawConfig) -> Array:
     """How far a drone can be from its constant-velocity extrapolation after ``age`` seconds:
     half a_max age^2, and never more than a full speed reversal (2 v_max age)."""
-    a = np.asarray(age, float)
+    a: Array = np.asarray(age, float)
     return np.minimum(0.5 * cfg.a_max * a * a, 2.0 * math.hypot(cfg.v_max, cfg.vz_max) * a)
 
 
@@ -300,8 +300,8 @@ class SeparationFilter:
         cmax = stopping_speed(gap, dt, accel, cfg.filter_horizon_s)
         b = -cmax  # constraint: n . (u_i - u_j) >= b
         nm = nrm * self.axes
-        nm_len = np.sqrt(np.einsum("ij,ij->i", nm, nm))
-        base = np.einsum("ij,ij->i", nrm, u0[pi] - u0[pj])
+        nm_len: Array = np.sqrt(np.einsum("ij,ij->i", nm, nm))
+        base: Array = np.einsum("ij,ij->i", nrm, u0[pi] - u0[pj])
 
         def reachable(r: Array) -> BoolArray:
             """Exact pruning: pairs that some command within reach ``r`` could violate."""
@@ -335,7 +335,7 @@ class SeparationFilter:
         cfg = self.cfg
         n = len(p)
         known = cast(BoolArray, np.isfinite(p).all(axis=1))  # stubs: "or a scalar"; (n, 3) in
-        v_ok = np.isfinite(v).all(axis=1)
+        v_ok = cast(BoolArray, np.isfinite(v).all(axis=1))  # as ``known``: v is (n, 3)
         vel: Array = np.where(v_ok[:, None], v, 0.0)
         ages = np.zeros(n) if age is None else np.asarray(age, float).reshape(n)
         ages = np.where(np.isfinite(ages), np.maximum(ages, 0.0), 1e3)
@@ -376,11 +376,13 @@ class _Solver:
         vz_hi: Array,
         xy_box: tuple[Array, Array],
         owner: SeparationFilter,
+        *,  # the callers spread the rows' arrays (``args`` of ``_solve``) positionally before it
         group: IntArray | None = None,
     ) -> None:
         self.keep = keep
         self._n_all = pi.shape[0]
-        self.rows, inv = np.unique(np.concatenate([pi[keep], pj[keep]]), return_inverse=True)
+        rows, inv = np.unique(np.concatenate([pi[keep], pj[keep]]), return_inverse=True)
+        self.rows: IntArray = rows
         k = keep.shape[0]
         self.li, self.lj = inv[:k], inv[k:]
         self.nrm, self.nm, self.b = nrm[keep], nm[keep], b[keep]
@@ -414,7 +416,7 @@ class _Solver:
         d = tgt - self.u0
         nd = np.linalg.norm(d, axis=1)
         scale = np.where(nd > self.reach, self.reach / np.maximum(nd, 1e-12), 1.0)
-        u = self.u0 + d * scale[:, None]
+        u: Array = self.u0 + d * scale[:, None]
         h = np.hypot(u[:, 0], u[:, 1])
         u[:, :2] *= np.where(h > self.v_max, self.v_max / np.maximum(h, 1e-12), 1.0)[:, None]
         u[:, :2] = np.clip(u[:, :2], self.xy_lo, self.xy_hi)
@@ -425,7 +427,8 @@ class _Solver:
 
     def _violation(self, u: Array) -> Array:
         rel = u[self.li] - u[self.lj]
-        return self.b - np.einsum("ij,ij->i", self.nrm, rel)
+        opening: Array = np.einsum("ij,ij->i", self.nrm, rel)  # n . (u_i - u_j)
+        return self.b - opening
 
     def run(self, iters: int) -> None:
         """Jacobi ascent with heavy-ball momentum; stops at the first iterate meeting all."""
@@ -463,7 +466,8 @@ class _Solver:
         if self.gp is None:
             return np.full(viol.shape, bool(viol.max(initial=0.0) < _TOL))
         open_ = np.bincount(self.gp, viol >= _TOL, int(self.gp.max(initial=0)) + 1)
-        return open_[self.gp] == 0
+        met: BoolArray = open_[self.gp] == 0
+        return met
 
     def violated(self) -> BoolArray:
         return self._violation(self.u) > _TOL
