@@ -292,9 +292,9 @@ class VehicleRegistry(VehicleArrays):
                 fields = unpack(payload)
                 t = now if waited is None else now - float(waited[j]) * clock_per_wall
                 if gpi:
-                    self._set_global_position(veh, *fields[:8], t)
+                    self._set_global_position(veh, *fields[:8], now=t)
                 else:
-                    self._set_local_position(veh, *fields[1:7], t)
+                    self._set_local_position(veh, *fields[1:7], now=t)
         for k, msgid, payload in batch.status:
             veh = taken[k]
             if veh is not None:
@@ -343,11 +343,11 @@ class VehicleRegistry(VehicleArrays):
 
     def _on_global_position(self, veh: Vehicle, m: Any, now: float) -> None:
         self._set_global_position(
-            veh, m.time_boot_ms, m.lat, m.lon, m.alt, m.relative_alt, m.vx, m.vy, m.vz, now
+            veh, m.time_boot_ms, m.lat, m.lon, m.alt, m.relative_alt, m.vx, m.vy, m.vz, now=now
         )
 
     def _on_local_position(self, veh: Vehicle, m: Any, now: float) -> None:
-        self._set_local_position(veh, m.x, m.y, m.z, m.vx, m.vy, m.vz, now)
+        self._set_local_position(veh, m.x, m.y, m.z, m.vx, m.vy, m.vz, now=now)
 
     def _on_sys_status(self, veh: Vehicle, m: Any, now: float) -> None:
         self._set_battery(veh, m.battery_remaining)

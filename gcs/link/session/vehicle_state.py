@@ -289,6 +289,7 @@ class VehicleArrays:
         vx: int,
         vy: int,
         vz: int,
+        *,  # the fields come spread from a payload's unpacked tuple: the time by name after them
         now: float,
     ) -> None:
         if lat == 0 and lon == 0:
@@ -316,6 +317,7 @@ class VehicleArrays:
         vx: float,
         vy: float,
         vz: float,
+        *,  # as in _set_global_position
         now: float,
     ) -> None:
         i = veh.index
