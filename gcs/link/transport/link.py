@@ -179,7 +179,7 @@ class Link(LinkReceiver):
         mav = self.mav
         if self.signed:  # the timestamp follows real time (never back), as the spec asks
             mav.signing.timestamp = max(mav.signing.timestamp, timestamp_now())
-        buf = msg.pack(mav)
+        buf: bytes = msg.pack(mav)  # pymavlink's pack is annotated -> bytes
         mav.seq = (mav.seq + 1) & 0xFF
         self._note_sent((buf,))
         return buf
@@ -199,7 +199,7 @@ class Link(LinkReceiver):
     def take_sequence(self, count: int) -> int:
         """Reserve the next ``count`` sequence numbers for packets encoded in one batch with
         other links' (``gcs.link.session.setpoint_send``); returns the first."""
-        first = self.mav.seq
+        first: int = self.mav.seq  # pymavlink keeps it an int in 0..255
         self.mav.seq = (first + count) & 0xFF
         return first
 
