@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from gcs.evaluate.families import FAMILIES  # noqa: E402
-from gcs.evaluate.runner import build_specs, evaluate  # noqa: E402
+from gcs.evaluate.runner import build_specs, evaluate, planar_peer_skips  # noqa: E402
 from gcs.evaluate.runs import PEER_ORCA  # noqa: E402
 from gcs.evaluate.summary import summarize_rows  # noqa: E402
 
@@ -84,7 +84,12 @@ def main() -> None:
     header = (
         f"`python benchmarks/swarm_table.py{chosen} --sizes {args.sizes} --seeds {args.seeds}` "
         f"({len(rows)} runs, seeds 0-{args.seeds - 1}, filter on, ideal link; {wall:.0f} s "
-        f"on {args.workers} worker(s)):"
+        f"on {args.workers} worker(s))"
+        + (
+            f"; ORCA flies in the plane, so not on {', '.join(skipped)}:"
+            if PEER_ORCA in methods and (skipped := planar_peer_skips(fams))
+            else ":"
+        )
     )
     table = markdown(summarize_rows(rows), header)
     print(table)

@@ -153,7 +153,7 @@ def evaluate(
         raise exit_bad_input(
             f"--scheduler must be an address like tcp://host:8786, got {scheduler}"
         )
-    from gcs.evaluate.runner import build_specs
+    from gcs.evaluate.runner import build_specs, planar_peer_skips
 
     overrides = load_law_table(law)
     methods = ["classic", "priority"] if method is EvalMethod.both else [method.value]
@@ -169,6 +169,13 @@ def evaluate(
             check_available()
         except OrcaUnavailableError as exc:
             raise exit_bad_input(exc) from None
+        skipped = planar_peer_skips(fams)
+        if skipped:  # said, not silently left out of the table
+            print(
+                f"{peer.value} flies in the plane: no {peer.value} rows for "
+                f"{', '.join(skipped)} (drones at many heights)",
+                file=sys.stderr,
+            )
         # (on an ideal link: the peer has no telemetry model; its rows say "ideal")
         specs += build_specs(
             fams, ns, range(seed_start, seed_start + seeds), [peer.value], [True],

@@ -310,6 +310,10 @@ def _with_urgent_last(sc: Scenario, rng: np.random.Generator) -> Scenario:
 
 Family = Callable[[int, int], Scenario]
 
+#: the families whose drones start or end at many heights: a peer that flies in the plane
+#: (ORCA) would stack drones of two heights on one spot, so it does not fly these
+VOLUMETRIC = frozenset({"sphere", "box"})
+
 #: family name -> generator; the names `gcs evaluate --family` accepts
 FAMILIES: dict[str, Family] = {
     "crossing": random_crossing,

@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from gcs.evaluate.batch import simulate_batch
-from gcs.evaluate.families import family_scenario
+from gcs.evaluate.families import VOLUMETRIC, family_scenario
 from gcs.evaluate.orca_peer import fly_orca
 from gcs.evaluate.runs import PEER_ORCA, RunSpec, family_law, run_row, time_limit_s
 
@@ -35,7 +35,8 @@ def build_specs(
     law: dict[str, Any],
     time_factor: float = 3.0,
 ) -> list[RunSpec]:
-    """Every run of the grid, families x sizes x methods x filters x seeds."""
+    """Every run of the grid, families x sizes x methods x filters x seeds (ORCA, flying in
+    the plane, skips the volumetric families: ``planar_peer_skips`` names them)."""
     law_items = tuple(sorted(law.items()))
     return [
         RunSpec(f, n, s, m, flt, link[0], link[1], link[2], law_items, time_factor)
@@ -44,7 +45,13 @@ def build_specs(
         for m in methods
         for flt in filters
         for s in seeds
+        if not (m == PEER_ORCA and f in VOLUMETRIC)
     ]
+
+
+def planar_peer_skips(families: list[str]) -> list[str]:
+    """The families of ``families`` a planar peer (ORCA) does not fly."""
+    return [f for f in families if f in VOLUMETRIC]
 
 
 def run_batch(specs: Sequence[RunSpec]) -> list[Row]:

@@ -37,3 +37,15 @@ def test_the_peer_runs_as_a_method_of_the_evaluator() -> None:
     for row in rows:
         assert row["method"] == "orca" and row["collisions"] == 0
         assert row["arrived"] == 12 and row["makespan_ratio"] is not None
+
+
+def test_orca_is_not_flown_on_the_volumetric_families() -> None:
+    from gcs.evaluate.runner import build_specs, planar_peer_skips
+
+    specs = build_specs(
+        ["sphere", "circle", "box"], [12], range(2), ["priority", "orca"], [True], (0.0, 0, 0.0), {}
+    )
+    assert {(s.family, s.method) for s in specs} == {
+        ("sphere", "priority"), ("circle", "priority"), ("box", "priority"), ("circle", "orca"),
+    }  # fmt: skip
+    assert planar_peer_skips(["sphere", "circle", "box"]) == ["sphere", "box"]
