@@ -147,3 +147,19 @@ def test_everyone_arrives_in_the_new_families(family: str) -> None:
         assert row["collisions"] == 0, row["scenario"]
         assert row["min_separation_m"] > 0.15, row["scenario"]
         assert row["arrived"] == 12, (row["scenario"], row["stalls"], row["timed_out"])
+
+
+def test_a_drone_landing_above_a_landed_one_holds_instead_of_coming_down_on_it() -> None:
+    """Two targets 1 m apart in height but 5 cm apart from above: both drones arrive; the
+    first lands, and the second, landing on the same spot, must hold above it (before: it
+    came down onto it, 0.03 m apart)."""
+    rng = np.random.default_rng(0)
+    starts = np.array([[-3.0, 0.0, 1.0], [3.0, 0.0, 2.0]])
+    targets = np.array([[0.0, 0.0, 1.0], [0.05, 0.0, 2.0]])
+    sc = _scenario("stacked", starts, targets, np.array([0.3, 0.3]), rng, (50.0, 100.0), {})
+    rec = simulate(sc, "priority")
+    summary = summarize(rec)
+    assert summary["collisions"] == 0
+    assert summary["min_separation_m"] > sc.collision_distance_m
+    assert [v["arrived"] for v in summary["vehicles"]] == [True, True]
+    assert rec.p[-1, 0, 2] < 0.05 < sc.collision_distance_m < rec.p[-1, 1, 2]  # one down, one up
