@@ -270,6 +270,19 @@ class FlockController:
         cmd[~commanded] = 0.0
         return cmd, hard, floor, box
 
+    def _hold_above_landed(
+        self, cmd: Array, landing: BoolArray, landed: BoolArray, pairs: Pairs, p_safe: Array
+    ) -> Array:
+        """A drone landing on its target never comes down onto a landed one (two targets
+        whose ground spots are closer than a drone's size): it holds above it instead."""
+        if not landing.any():
+            return cmd
+        radius = priority.obstacle_radius(self.cfg)
+        under = safety.parked_domes(pairs, p_safe, landing, landed, radius)
+        held = safety.limit_altitude(cmd, p_safe[:, 2], under, self.cfg)
+        out: Array = np.where(landing[:, None] & np.isfinite(under)[:, None], held, cmd)
+        return out
+
     def _filtered(
         self,
         cmd: Array,
@@ -365,16 +378,9 @@ class FlockController:
         cmd, hard, floor, box = self._limited(
             cmd, prev, dt, commanded, flying, pairs, nav, p_safe, parked
         )
-        # a drone landing on its target never comes down onto a landed one (two targets
-        # whose ground spots are closer than a drone's size): it holds above it instead
-        landing = commanded & arrived
-        if landing.any():
-            landed = known & (st == Status.LANDED)
-            under = safety.parked_domes(
-                pairs, p_safe, landing, landed, priority.obstacle_radius(cfg)
-            )
-            held = safety.limit_altitude(cmd, p_safe[:, 2], under, cfg)
-            cmd = np.where(landing[:, None] & np.isfinite(under)[:, None], held, cmd)
+        cmd = self._hold_above_landed(
+            cmd, commanded & arrived, known & (st == Status.LANDED), pairs, p_safe
+        )
         if cfg.filter:  # last stage: no pair may be driven within the protected distance
             urgency = np.where(arrived, -1.0, 0.0 if planar else pos.astype(float))
             p_seen = np.where(known[:, None], p, np.nan)
