@@ -53,7 +53,8 @@ def test_garbage_bad_crc_unknown_and_truncated_packets_are_counted_and_skipped(
             f"udpin:{LOOPBACK}:{port}", on_message=lambda _l, m: got.append(m.get_type())
         )
         if fast_telemetry:
-            link.on_telemetry = lambda _link_id, _batch: None  # the messages still reach on_message
+            # one receive path: a read's batch carries its decoded messages to the handler
+            link.on_telemetry = lambda _id, batch: got.extend(m.get_type() for m in batch.messages)
         v = VehicleSide(sysid=9)
         tx = _udp_sender()
         dest = (LOOPBACK, port)
