@@ -127,7 +127,8 @@ RULES: dict[str, Check] = {
     "prearm_healthy": equal, "ground_landed_state": equal, "boot_mode": equal,
     # (live SITL read -0.16 to +0.04 m for both over the runs so far: never exactly zero)
     "ground_rel_alt_m": magnitude(0.01, 0.25), "home_seen": equal,
-    "home_local_m.off": band(0.2, 3.0), "ground_local_from_home_m": magnitude(0.01, 0.25),
+    # (live SITL: local z on the ground 0.007 to 0.16 m from home's; near zero is PX4 too)
+    "home_local_m.off": band(0.2, 3.0), "ground_local_from_home_m": magnitude(0.0, 0.25),
     # OFFBOARD entry and arming
     "offboard_without_stream": equal, "mode_after_refusal": one_of("4.3", "6.0"),
     "offboard_refusal_text": equal, "mode_once_streaming": equal,
