@@ -350,9 +350,9 @@ class BringUp:
         Placing is bounded: the aim point lies under the law's ceiling, the setpoint is
         clamped to the geofence and the climb speed, and a vehicle that ends up farther from
         its start than it has been by ``runaway_m`` is held and the flight refused."""
-        if self.ctx.stopping:
-            self.ctx.v_sp[self.ctx.stopping] = 0.0
-            self.ctx.send_mask[self.ctx.stopping] = True
+        if self.ctx.stopping_vehicles:
+            self.ctx.v_sp[self.ctx.stopping_vehicles] = 0.0
+            self.ctx.send_mask[self.ctx.stopping_vehicles] = True
             return
         self._check_placing_modes()
         opt = self.ctx.options

@@ -156,7 +156,7 @@ class FlightContext:
 
     def _init_handover(self) -> None:
         """Per-vehicle bring-up, tracking and ending state (placing, limits, failsafes)."""
-        self.stopping: list[int] = []  # vehicles being told to hold/land at a stop
+        self.stopping_vehicles: list[int] = []  # being told to hold/land at a stop
         self.hold_start: dict[int, bool] = {}  # PX4 before OFFBOARD: zero-velocity stream
         #: per vehicle, its registry mode-change count when last seen flying in our mode
         self.mode_seen: NDArray[np.int64] = np.full(self.n, -1, dtype=np.int64)

@@ -93,7 +93,7 @@ class Ending:
         for i in targets:
             self.ctx.state.fire(i, Event.HOLD)  # out of the law from here
         # the tick loop streams zero velocity to these while the mode changes go out
-        self.ctx.stopping = targets
+        self.ctx.stopping_vehicles = targets
         await asyncio.gather(*(self.commands.hold(i) for i in targets), return_exceptions=True)
         if land and targets:
             await self.ctx.clock.sleep(self.ctx.options.hold_before_land_s)

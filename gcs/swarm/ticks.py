@@ -187,11 +187,11 @@ class ControlLoop:
                 f"(at {np.round(p[i], 2).tolist()}); it is now an obstacle"
             )
         self._check_fence(p)
-        if self.ctx.stopping:
+        if self.ctx.stopping_vehicles:
             self.ctx.last_command = None  # the law no longer runs
             # hold/land commands are on their way: keep the stream alive with zero velocity
             self.ctx.v_sp[:] = 0.0
-            self.ctx.send_mask[self.ctx.stopping] = True
+            self.ctx.send_mask[self.ctx.stopping_vehicles] = True
             return
         active_any = (self.ctx.status == Status.ACTIVE).any()
         # a lost, landed or failsafe vehicle is an obstacle where it was last seen (as the law
