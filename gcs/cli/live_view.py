@@ -120,6 +120,7 @@ class LiveView:
 
 def rows_of(frame: FlightFrame) -> list[VehicleRow]:
     """One table row per vehicle of a flight's frame."""
+    yields = frame.yielding_to()
     return [
         VehicleRow(
             sysid=int(frame.sysid[i]),
@@ -128,7 +129,7 @@ def rows_of(frame: FlightFrame) -> list[VehicleRow]:
             armed=bool(frame.armed[i]),
             battery_pct=float(frame.battery[i]),
             priority_rank=int(frame.rank[i]),
-            yielding_to=frame.yielding_to(i) if frame.flying else (),
+            yielding_to=yields[i] if frame.flying else (),
             distance_to_target_m=float(frame.distance_to_target_m[i]),
             speed_mps=float(np.linalg.norm(frame.v[i])),
             link_quality_pct=float(frame.link_pct[i]),

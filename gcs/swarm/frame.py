@@ -48,11 +48,12 @@ class FlightFrame:
     distance_to_target_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     progress: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))  # 0..1
 
-    def yielding_to(self, i: int) -> tuple[int, ...]:
-        """The sysids vehicle ``i`` gives way to now."""
-        if not self.sysid:
-            return ()
-        return tuple(int(self.sysid[j]) for a, j in self.yields.tolist() if a == i)
+    def yielding_to(self) -> list[tuple[int, ...]]:
+        """Per vehicle, the sysids it gives way to now (one pass over ``yields``)."""
+        out: list[tuple[int, ...]] = [()] * len(self.sysid)
+        for a, j in self.yields.tolist():
+            out[a] = (*out[a], int(self.sysid[j]))
+        return out
 
 
 class FlightView(Protocol):

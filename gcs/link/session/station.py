@@ -179,9 +179,6 @@ class GroundStation:
         return self._locks[(vehicle.key, kind)]
 
     def protocol_timeout(self, clock_s: float) -> float:
-        return self._timeout(clock_s)
-
-    def _timeout(self, clock_s: float) -> float:
         """A protocol timeout given in clock seconds, in wall seconds for the machine runner
         (floored at ``min_wall_timeout_s``)."""
         return max(self._wall(clock_s), self.min_wall_timeout_s)
@@ -397,7 +394,7 @@ class GroundStation:
     ) -> CommandOutcome:
         """Send a command until ACKed; raise ``CommandError`` on refusal/timeout if ``check``."""
         outcome = await self.send_command(
-            vehicle.key, request, timeout_wall_s=self._timeout(timeout_s), retries=retries
+            vehicle.key, request, timeout_wall_s=self.protocol_timeout(timeout_s), retries=retries
         )
         if check and not outcome.ok:
             link = self.link_of(vehicle)
